@@ -1,0 +1,300 @@
+"""The rig configuration (``config/cdli.toml``) as typed, validated dataclasses.
+
+Every error names the file, the key and the reason, so a malformed or
+inconsistent configuration stops the stack before anything moves.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .gait import GaitParams
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_CONFIG = CONFIG_DIR / "cdli.toml"
+CABLES_PER_PLATFORM = 8
+PLATFORM_NAMES = ("left", "right")
+
+
+class ConfigError(ValueError):
+    """A configuration problem: ``file: [key] reason``."""
+
+    def __init__(self, path: Path | str, key: str, reason: str):
+        super().__init__(f"{path}: [{key}] {reason}")
+        self.path, self.key, self.reason = str(path), key, reason
+
+
+class _Table:
+    """Typed access to one TOML table, with errors that name file and key."""
+
+    def __init__(self, data: dict[str, Any], path: Path, prefix: str):
+        self.data, self.path, self.prefix = data, path, prefix
+
+    def _key(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def error(self, key: str, reason: str) -> ConfigError:
+        return ConfigError(self.path, self._key(key), reason)
+
+    def table(self, key: str) -> "_Table":
+        value = self.data.get(key)
+        if not isinstance(value, dict):
+            raise self.error(key, "missing table" if value is None else "must be a table")
+        return _Table(value, self.path, self._key(key))
+
+    def number(self, key: str, low: float | None = None, high: float | None = None, default: float | None = None) -> float:
+        value = self.data.get(key, default)
+        if value is None:
+            raise self.error(key, "missing")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, f"must be a number, got {value!r}")
+        value = float(value)
+        if not np.isfinite(value):
+            raise self.error(key, "must be finite")
+        if low is not None and value < low:
+            raise self.error(key, f"must be >= {low}, got {value}")
+        if high is not None and value > high:
+            raise self.error(key, f"must be <= {high}, got {value}")
+        return value
+
+    def integer(self, key: str, low: int | None = None, high: int | None = None, default: int | None = None) -> int:
+        value = self.data.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"must be an integer, got {value!r}")
+        return int(self.number(key, low, high, default))
+
+    def array(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
+        value = self.data.get(key)
+        if value is None:
+            raise self.error(key, "missing")
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise self.error(key, "must be an array of numbers") from None
+        if arr.shape != shape:
+            raise self.error(key, f"must have shape {shape}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise self.error(key, "must be finite")
+        return arr
+
+
+@dataclass(frozen=True)
+class PlatformConfig:
+    """One foot platform: its 8 cables (numbered 1-8) and home pose."""
+
+    name: str
+    anchors: np.ndarray  # (8, 3) frame anchor points P_m, m
+    attachments: np.ndarray  # (8, 3) attachment points in the platform frame, m
+    home: np.ndarray  # (6,) pose [x, y, z, rx, ry, rz]
+
+
+@dataclass(frozen=True)
+class BodyConfig:
+    mass_kg: float
+    inertia_kg_m2: np.ndarray  # (3, 3) about the platform origin, platform axes
+
+
+@dataclass(frozen=True)
+class TensionLimits:
+    min_n: float
+    max_n: float
+    reference_n: float
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    rate_hz: float
+    deadline_fraction: float  # share of the period the controller waits for frames
+    lockstep_timeout_s: float  # wall-clock limit for one lock-step exchange
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class DkpConfig:
+    max_iterations: int
+    step_tolerance: float  # m or rad
+    residual_limit_m: float  # RMS length residual that a valid pose must meet
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    jerk_noise_translation: float  # white-noise jerk-rate variance, (m/s^4)^2 s
+    jerk_noise_rotation: float
+    measurement_std_m: float
+    measurement_std_rad: float
+
+
+@dataclass(frozen=True)
+class ImpedanceConfig:
+    stiffness_n_m: float
+    damping_ns_m: float
+    stiffness_nm_rad: float
+    damping_nms_rad: float
+
+
+@dataclass(frozen=True)
+class InterferenceConfig:
+    eps_e_m: float  # effective cable radius, eq. (5)
+    eps_r_m: float  # distance below which IETA is computed
+    horizon_steps: int  # IETA acted on below this many steps
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    missing_frames_trip: int  # consecutive cycles without a node's frame
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    physics_dt_s: float
+    winch_natural_hz: float
+    winch_damping_ratio: float
+    winch_latency_s: float
+    winch_max_tension_n: float
+    encoder_resolution_m: float
+    force_noise_n: float
+    torque_noise_nm: float
+    force_range_n: float
+    torque_range_nm: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Config:
+    path: Path
+    dbc_path: Path
+    platforms: tuple[PlatformConfig, PlatformConfig]
+    body: BodyConfig
+    tension: TensionLimits
+    control: ControlConfig
+    dkp: DkpConfig
+    estimator: EstimatorConfig
+    impedance: ImpedanceConfig
+    interference: InterferenceConfig
+    safety: SafetyConfig
+    firmware: FirmwareConfig
+    gait: GaitParams
+    trial: TrialConfig
+
+    def with_rate(self, rate_hz: float) -> "Config":
+        return _replace(self, control=_replace(self.control, rate_hz=_check_rate(self.path, rate_hz)))
+
+    def with_duration(self, duration_s: float) -> "Config":
+        if not duration_s > 0:
+            raise ConfigError(self.path, "trial.duration_s", f"must be > 0, got {duration_s}")
+        return _replace(self, trial=TrialConfig(duration_s))
+
+
+def _replace(obj, **changes):
+    values = {f.name: getattr(obj, f.name) for f in fields(obj)}
+    values.update(changes)
+    return type(obj)(**values)
+
+
+def _check_rate(path: Path, rate_hz: float) -> float:
+    if not 1.0 <= rate_hz <= 1000.0:
+        raise ConfigError(path, "control.rate_hz", f"must be within 1..1000 Hz, got {rate_hz}")
+    return float(rate_hz)
+
+
+def _plain(table: _Table, cls, **overrides):
+    """Build a dataclass whose fields are plain numbers of ``table``."""
+    values = {}
+    for f in fields(cls):
+        if f.name in overrides:
+            values[f.name] = overrides[f.name]
+        elif f.type in ("int", int):
+            values[f.name] = table.integer(f.name)
+        else:
+            values[f.name] = table.number(f.name)
+    return cls(**values)
+
+
+def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
+    """Read and validate a configuration file; raises :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(path, "-", "file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
+    root = _Table(raw, path, "")
+
+    platforms = []
+    for name in PLATFORM_NAMES:
+        t = root.table("platform").table(name)
+        platforms.append(PlatformConfig(
+            name=name,
+            anchors=t.array("anchors", (CABLES_PER_PLATFORM, 3)),
+            attachments=t.array("attachments", (CABLES_PER_PLATFORM, 3)),
+            home=t.array("home", (6,)),
+        ))
+
+    body_t = root.table("body")
+    body = BodyConfig(body_t.number("mass_kg", low=0.1), body_t.array("inertia_kg_m2", (3, 3)))
+    if not np.allclose(body.inertia_kg_m2, body.inertia_kg_m2.T) or np.any(np.linalg.eigvalsh(body.inertia_kg_m2) <= 0):
+        raise body_t.error("inertia_kg_m2", "must be symmetric positive definite")
+
+    tens_t = root.table("tension")
+    tension = _plain(tens_t, TensionLimits)
+    if not 0 <= tension.min_n < tension.max_n:
+        raise tens_t.error("max_n", f"limits out of order: need 0 <= min_n < max_n, got {tension.min_n} and {tension.max_n}")
+    if not tension.min_n <= tension.reference_n <= tension.max_n:
+        raise tens_t.error("reference_n", "must lie within [min_n, max_n]")
+
+    ctrl_t = root.table("control")
+    control = ControlConfig(
+        rate_hz=_check_rate(path, ctrl_t.number("rate_hz")),
+        deadline_fraction=ctrl_t.number("deadline_fraction", low=0.05, high=1.0),
+        lockstep_timeout_s=ctrl_t.number("lockstep_timeout_s", low=0.01),
+    )
+    dbc_name = root.table("bus").data.get("dbc")
+    if not isinstance(dbc_name, str):
+        raise ConfigError(path, "bus.dbc", "must be a file name")
+    dbc_path = (path.parent / dbc_name).resolve()
+    if not dbc_path.is_file():
+        raise ConfigError(path, "bus.dbc", f"DBC file {dbc_path} not found")
+
+    fw_t = root.table("firmware")
+    firmware = _plain(fw_t, FirmwareConfig)
+    period = 1.0 / control.rate_hz
+    if abs(period / firmware.physics_dt_s - round(period / firmware.physics_dt_s)) > 1e-9:
+        raise fw_t.error("physics_dt_s", f"must divide the control period {period} s")
+
+    return Config(
+        path=path,
+        dbc_path=dbc_path,
+        platforms=tuple(platforms),
+        body=body,
+        tension=tension,
+        control=control,
+        dkp=_plain(root.table("dkp"), DkpConfig),
+        estimator=_plain(root.table("estimator"), EstimatorConfig),
+        impedance=_plain(root.table("impedance"), ImpedanceConfig),
+        interference=_plain(root.table("interference"), InterferenceConfig),
+        safety=_plain(root.table("safety"), SafetyConfig),
+        firmware=firmware,
+        gait=_gait(root.table("walker")),
+        trial=_plain(root.table("trial"), TrialConfig),
+    )
+
+
+def _gait(t: _Table) -> GaitParams:
+    values = {f.name: (t.integer(f.name, low=1) if f.type in ("int", int) else t.number(f.name)) for f in fields(GaitParams)}
+    if not 0.3 <= values["stance_fraction"] <= 0.8:
+        raise t.error("stance_fraction", "must be within 0.3..0.8")
+    return GaitParams(**values)

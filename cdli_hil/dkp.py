@@ -1,0 +1,73 @@
+"""Direct kinematic problem: platform pose from measured cable lengths (Fig. 1, DKP).
+
+Levenberg-Marquardt on the length residuals ``rho_measured - rho(pose)`` with the
+analytic Jacobian. A small rotation ``d_theta`` (frame axes) and a translation
+``d_p`` change cable i's length by ``-u_i . d_p - (r_i x u_i) . d_theta``, so the
+Jacobian with respect to that twist is ``-W^T`` (W the wrench matrix), and the
+orientation is updated multiplicatively, R <- exp(d_theta) R.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kinematics import cable_vectors, rotation_matrix, rotation_vector, wrench_matrix
+
+
+@dataclass(frozen=True)
+class DkpResult:
+    """A DKP solve. ``pose`` is only to be used when ``converged`` is True."""
+
+    pose: np.ndarray
+    converged: bool
+    iterations: int
+    residual_rms_m: float
+
+
+def solve_dkp(
+    lengths: np.ndarray,
+    anchors: np.ndarray,
+    attachments: np.ndarray,
+    start: np.ndarray,
+    max_iterations: int = 20,
+    step_tolerance: float = 1e-12,
+    residual_limit_m: float = 1e-4,
+) -> DkpResult:
+    """Pose whose cable lengths match ``lengths``, warm-started from ``start``.
+
+    Converged means the last step was below ``step_tolerance`` (m and rad) and
+    the RMS length residual is below ``residual_limit_m``; anything else is
+    reported as not converged, with the last iterate for diagnosis only.
+    """
+    position = np.array(start[:3], dtype=float)
+    rot = rotation_matrix(np.asarray(start[3:], dtype=float))
+    damping = 1e-9
+    r, model, units = cable_vectors(np.concatenate((position, rotation_vector(rot))), anchors, attachments)
+    residual = lengths - model
+    cost = float(residual @ residual)
+    for iteration in range(1, max_iterations + 1):
+        jac_t = -wrench_matrix(r, units)  # J^T, 6 x m
+        normal = jac_t @ jac_t.T
+        gradient = jac_t @ residual
+        step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), gradient)
+        new_position = position + step[:3]
+        new_rot = rotation_matrix(step[3:]) @ rot
+        new_pose = np.concatenate((new_position, rotation_vector(new_rot)))
+        r_new, model_new, units_new = cable_vectors(new_pose, anchors, attachments)
+        new_residual = lengths - model_new
+        new_cost = float(new_residual @ new_residual)
+        if new_cost <= cost:
+            position, rot, r, units, residual, cost = new_position, new_rot, r_new, units_new, new_residual, new_cost
+            damping = max(damping * 0.1, 1e-12)
+            if float(np.max(np.abs(step))) < step_tolerance or cost == 0.0:
+                break
+        else:
+            damping *= 10.0
+            if damping > 1e6:
+                break
+    rms = float(np.sqrt(cost / len(lengths)))
+    converged = float(np.max(np.abs(step))) < step_tolerance and rms < residual_limit_m
+    pose = np.concatenate((position, rotation_vector(rot)))
+    return DkpResult(pose, converged, iteration, rms)

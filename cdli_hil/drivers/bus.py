@@ -1,0 +1,92 @@
+"""Bus set-up and the logged port every node talks through.
+
+Any python-can interface works; the in-process default is python-can's
+``virtual`` bus. Every frame a port sends or receives is written to a CAN log in
+a python-can format chosen by the file suffix (``.log`` is candump's format).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+
+class BusError(RuntimeError):
+    """A bus could not be opened: names the interface and channel, with a hint."""
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """python-can's standard bus options (``-i/-c/-b/--fd/--data-bitrate/--bus-kwargs``)."""
+
+    interface: str = "virtual"
+    channel: str = "cdli"
+    bitrate: int | None = None
+    fd: bool = False
+    data_bitrate: int | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    ignore_config: bool = True
+
+
+def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
+    """Open a python-can bus, turning every failure into a :class:`BusError`.
+
+    In lock-step on the virtual bus the sender's (simulated) timestamps are kept,
+    so the CAN log is as deterministic as the run.
+    """
+    kwargs: dict[str, Any] = dict(options.kwargs)
+    if options.bitrate is not None:
+        kwargs["bitrate"] = options.bitrate
+    if options.fd:
+        kwargs["fd"] = True
+        if options.data_bitrate is not None:
+            kwargs["data_bitrate"] = options.data_bitrate
+    if options.interface == "virtual":
+        kwargs.setdefault("preserve_timestamps", lockstep)
+    try:
+        return can.Bus(interface=options.interface, channel=options.channel, ignore_config=options.ignore_config, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+        hint = ""
+        if options.interface == "socketcan":
+            hint = (f" (hint: create it with 'sudo ip link add dev {options.channel} type vcan && "
+                    f"sudo ip link set up {options.channel}' for a virtual bus, or "
+                    f"'sudo ip link set {options.channel} up type can bitrate 1000000' for an adapter)")
+        raise BusError(f"cannot open CAN interface '{options.interface}' channel '{options.channel}': {exc}{hint}") from None
+
+
+class CanPort:
+    """A bus plus the CAN log of everything that crossed it here."""
+
+    def __init__(self, bus: can.BusABC, log_path: Path | None = None):
+        self.bus = bus
+        self._log = can.Logger(str(log_path)) if log_path is not None else None
+
+    def send(self, frame_id: int, data: bytes, timestamp: float | None = None) -> can.Message:
+        msg = can.Message(
+            arbitration_id=frame_id, data=data, is_extended_id=False,
+            timestamp=time.time() if timestamp is None else timestamp,
+        )
+        self.bus.send(msg)
+        if self._log is not None:
+            self._log(msg)
+        return msg
+
+    def recv(self, timeout: float) -> can.Message | None:
+        msg = self.bus.recv(timeout=max(timeout, 0.0))
+        if msg is not None and self._log is not None:
+            self._log(msg)
+        return msg
+
+    def flush_log(self) -> None:
+        if self._log is not None:
+            self._log.file.flush()
+
+    def close(self) -> None:
+        if self._log is not None:
+            self._log.stop()
+            self._log = None
+        self.bus.shutdown()

@@ -1,0 +1,56 @@
+"""Pose estimation from DKP poses: pose, velocity, acceleration and jerk.
+
+One filterpy Kalman filter over the six pose coordinates, each a constant-jerk
+model (state q, q', q'', q''') driven by white noise on the jerk's derivative.
+The derivatives feed the impedance controller (velocity) and, in IETA, the
+Taylor extrapolations of eqs (6) and (9) (acceleration for n = 2, jerk for n = 3).
+"""
+
+from __future__ import annotations
+
+from math import factorial
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.linalg import block_diag
+
+ORDER = 3  # highest derivative estimated (jerk)
+
+
+class PoseEstimator:
+    """Kalman filter over [x, y, z, rx, ry, rz] with 4 derivatives each."""
+
+    def __init__(self, dt: float, initial_pose: np.ndarray, jerk_noise_translation: float,
+                 jerk_noise_rotation: float, measurement_std_m: float, measurement_std_rad: float):
+        n = ORDER + 1
+        kf = KalmanFilter(dim_x=6 * n, dim_z=6)
+        # Taylor transition of one coordinate: q_i(t+dt) = sum_j q_j dt^(j-i)/(j-i)!
+        step = np.array([[dt ** (j - i) / factorial(j - i) if j >= i else 0.0 for j in range(n)] for i in range(n)])
+        kf.F = block_diag(*[step] * 6)
+        kf.H = np.zeros((6, 6 * n))
+        kf.H[np.arange(6), np.arange(6) * n] = 1.0
+        kf.Q = block_diag(
+            Q_discrete_white_noise(n, dt=dt, var=jerk_noise_translation, block_size=3),
+            Q_discrete_white_noise(n, dt=dt, var=jerk_noise_rotation, block_size=3),
+        )
+        kf.R = np.diag([measurement_std_m**2] * 3 + [measurement_std_rad**2] * 3)
+        kf.x = np.zeros((6 * n, 1))
+        kf.x[np.arange(6) * n, 0] = initial_pose
+        kf.P = np.diag(np.tile([1e-6, 1e-4, 1e-2, 1.0], 6))
+        self._kf = kf
+        self._order = n
+
+    def step(self, measured_pose: np.ndarray | None) -> np.ndarray:
+        """Advance one period and fuse a DKP pose (None: predict only).
+
+        Returns the estimate as rows: pose, velocity, acceleration, jerk (4, 6).
+        """
+        self._kf.predict()
+        if measured_pose is not None:
+            self._kf.update(measured_pose)
+        return self.derivatives
+
+    @property
+    def derivatives(self) -> np.ndarray:
+        return self._kf.x[:, 0].reshape(6, self._order).T.copy()

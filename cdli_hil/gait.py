@@ -1,0 +1,169 @@
+"""Normal-gait foot trajectory and foot wrench for a walker held in place.
+
+On a locomotion interface the walker stays put: in stance the platform carries
+the foot backwards at walking speed, in swing it brings it forward again, lifted
+and pitched. The target profile of one stride is built from published normal-gait
+parameters (cadence, speed, stance share; see ``config/cdli.toml``), then replaced
+by its truncated Fourier series so that position, velocity, acceleration and jerk
+are smooth, periodic and exact. A smooth amplitude ramp starts the trial from the
+home pose at rest.
+
+The foot wrench is the reaction of the vertical double-hump ground-reaction force
+(peaks near 1.15 body weight), the antero-posterior braking/propulsion force and
+a small medio-lateral force, applied at a centre of pressure that rolls from heel
+to toe, expressed in the platform (sensor) frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+
+import numpy as np
+from numpy.polynomial import Polynomial
+
+GRAVITY = 9.81
+_SAMPLES = 2000  # grid of one stride for the Fourier fit
+_RAMP = Polynomial([0, 0, 0, 10, -15, 6])
+
+
+@dataclass(frozen=True)
+class GaitParams:
+    walker_mass_kg: float
+    cadence_steps_per_min: float
+    speed_m_s: float
+    stance_fraction: float
+    swing_height_m: float
+    heel_strike_pitch_rad: float
+    toe_off_pitch_rad: float
+    lateral_sway_m: float
+    harmonics: int
+    ramp_s: float
+    vertical_peak_bw: float
+    vertical_valley_bw: float
+    anteroposterior_peak_bw: float
+    mediolateral_peak_bw: float
+    cop_heel_m: float
+    cop_toe_m: float
+    sole_height_m: float
+
+    @property
+    def stride_s(self) -> float:
+        return 120.0 / self.cadence_steps_per_min
+
+    @property
+    def stance_excursion_m(self) -> float:
+        """Distance the platform carries the foot backwards during stance."""
+        return self.speed_m_s * self.stance_fraction * self.stride_s
+
+
+def _min_jerk(s: np.ndarray) -> np.ndarray:
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def _stride_profile(p: GaitParams, phase: np.ndarray) -> np.ndarray:
+    """Target offsets from home (x, y, z, roll, pitch, yaw) over one stride."""
+    out = np.zeros((len(phase), 6))
+    half = p.stance_excursion_m / 2
+    stance = phase < p.stance_fraction
+    s_st = phase / p.stance_fraction
+    s_sw = (phase - p.stance_fraction) / (1 - p.stance_fraction)
+    out[:, 0] = np.where(stance, half - 2 * half * s_st, -half + 2 * half * _min_jerk(np.clip(s_sw, 0, 1)))
+    out[:, 1] = p.lateral_sway_m * np.sin(2 * np.pi * phase)
+    out[:, 2] = np.where(stance, 0.0, p.swing_height_m * np.sin(np.pi * np.clip(s_sw, 0, 1)) ** 2)
+    # Pitch: toe up at heel strike, flat in mid-stance, toe down at toe-off.
+    hs, to = p.heel_strike_pitch_rad, p.toe_off_pitch_rad
+    pitch_stance = np.interp(s_st, [0.0, 0.25, 0.7, 1.0], [hs, 0.0, 0.0, to])
+    pitch_swing = to + (hs - to) * _min_jerk(np.clip(s_sw, 0, 1))
+    out[:, 4] = np.where(stance, pitch_stance, pitch_swing)
+    return out
+
+
+class GaitTrajectory:
+    """Desired platform pose and its derivatives for one foot.
+
+    ``phase_offset`` is the fraction of a stride by which this foot leads (0 for
+    one foot, 0.5 for the other); ``lateral_sign`` mirrors sideways quantities.
+    """
+
+    def __init__(self, params: GaitParams, home: np.ndarray, phase_offset: float, lateral_sign: float):
+        self.params = params
+        self.home = np.asarray(home, float)
+        self.phase_offset = phase_offset
+        self.lateral_sign = lateral_sign
+        phase = np.arange(_SAMPLES) / _SAMPLES
+        target = _stride_profile(params, phase)
+        target[:, [1, 3, 5]] *= lateral_sign
+        k = np.arange(1, params.harmonics + 1)
+        basis = np.hstack((np.ones((_SAMPLES, 1)), np.cos(2 * np.pi * np.outer(phase, k)), np.sin(2 * np.pi * np.outer(phase, k))))
+        coef, *_ = np.linalg.lstsq(basis, target, rcond=None)
+        self._cos = coef[1 : 1 + len(k)]
+        self._sin = coef[1 + len(k) :]
+        self._omega = 2 * np.pi * k / params.stride_s
+
+    def _periodic(self, t: float, order: int) -> np.ndarray:
+        """Zero-mean Fourier series and its derivatives 0..order, shape (order+1, 6)."""
+        theta = self._omega * (t + self.phase_offset * self.params.stride_s)
+        c, s = np.cos(theta), np.sin(theta)
+        out = np.empty((order + 1, 6))
+        for j in range(order + 1):
+            w = self._omega**j
+            # d^j/dt^j cos(theta) = w^j cos(theta + j pi/2), likewise for sin.
+            cj = (c, -s, -c, s)[j % 4]
+            sj = (s, c, -s, -c)[j % 4]
+            out[j] = (w * cj) @ self._cos + (w * sj) @ self._sin
+        return out
+
+    def _ramp(self, t: float, order: int) -> np.ndarray:
+        """Quintic 0 -> 1 amplitude ramp over ``ramp_s`` and its derivatives."""
+        T = self.params.ramp_s
+        if t >= T:
+            return np.eye(order + 1)[0]
+        s = max(t, 0.0) / T
+        return np.array([_RAMP.deriv(j)(s) / T**j for j in range(order + 1)])
+
+    def derivatives(self, t: float, order: int = 3) -> np.ndarray:
+        """Rows: the pose and its time derivatives up to ``order``.
+
+        The pose is home + ramp(t) * (stride profile - its mean): home is the
+        mean pose of the gait and the trial starts there at rest.
+        """
+        g = self._periodic(t, order)
+        b = self._ramp(t, order)
+        out = np.zeros((order + 1, 6))
+        for j in range(order + 1):
+            for i in range(j + 1):
+                out[j] += comb(j, i) * b[i] * g[j - i]  # Leibniz rule
+        out[0] += self.home
+        return out
+
+    def stance_phase(self, t: float) -> float | None:
+        """Progress through stance in [0, 1), or None in swing."""
+        phase = (t / self.params.stride_s + self.phase_offset) % 1.0
+        if phase < self.params.stance_fraction:
+            return phase / self.params.stance_fraction
+        return None
+
+    def foot_wrench(self, t: float, rotation: np.ndarray) -> np.ndarray:
+        """Wrench of the foot on the platform in the platform frame ``[f, m]``.
+
+        ``rotation`` is the platform's orientation, used to express the
+        world-frame ground reaction in the platform frame.
+        """
+        p = self.params
+        s = self.stance_phase(t)
+        if s is None:
+            return np.zeros(6)
+        bw = p.walker_mass_kg * GRAVITY
+        ramp = self._ramp(t, 0)[0]
+        # Double hump a1 sin(pi s) + a3 sin(3 pi s): peak near s=0.25, valley at s=0.5.
+        a3 = (np.sqrt(2) * p.vertical_peak_bw - p.vertical_valley_bw) / 2
+        a1 = p.vertical_valley_bw + a3
+        grf = bw * np.array([
+            -p.anteroposterior_peak_bw * np.sin(2 * np.pi * s),
+            -self.lateral_sign * p.mediolateral_peak_bw * np.sin(np.pi * s),
+            a1 * np.sin(np.pi * s) + a3 * np.sin(3 * np.pi * s),
+        ])
+        force = rotation.T @ (-ramp * grf)
+        cop = np.array([p.cop_heel_m + (p.cop_toe_m - p.cop_heel_m) * s, 0.0, p.sole_height_m])
+        return np.concatenate((force, np.cross(cop, force)))

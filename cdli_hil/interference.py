@@ -1,0 +1,94 @@
+"""Minimal distance between cables (the paper's eqs 1, 2 and conditions 4, 5).
+
+Cables are straight segments from a frame anchor P_m to a platform point P_pf.
+The common perpendicular of two cables meets cable i at P_ci = P_mi + L_ci n_ci;
+L_md is its signed length along n_md = unit(n_c2 x n_c1), so its sign tells on
+which side of each other the cables pass and flips when they cross (eq. 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations, product
+
+import numpy as np
+
+_PARALLEL = 1e-12  # |n_c2 x n_c1|^2 below this: no unique common perpendicular
+
+
+def common_perpendicular(
+    pm1: np.ndarray, pf1: np.ndarray, pm2: np.ndarray, pf2: np.ndarray
+) -> tuple[float, float, float]:
+    """Solve eq. (2) for ``(L_c1, L_c2, L_md)`` so that
+    ``pm1 + L_c1 n_c1 + L_md n_md == pm2 + L_c2 n_c2``.
+
+    For parallel cables the perpendicular is not unique: the one through pm1 is
+    returned (L_c1 = 0) with L_md >= 0.
+    """
+    l_c1, l_c2, l_md = pair_distances(
+        np.asarray(pm1, float)[None], np.asarray(pf1, float)[None],
+        np.asarray(pm2, float)[None], np.asarray(pf2, float)[None],
+    )
+    return float(l_c1[0]), float(l_c2[0]), float(l_md[0])
+
+
+def pair_distances(
+    pm1: np.ndarray, pf1: np.ndarray, pm2: np.ndarray, pf2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised eqs (1)-(2) over P cable pairs; inputs are (P, 3) arrays."""
+    n1 = pf1 - pm1
+    n1 = n1 / np.linalg.norm(n1, axis=1, keepdims=True)
+    n2 = pf2 - pm2
+    n2 = n2 / np.linalg.norm(n2, axis=1, keepdims=True)
+    d = pm2 - pm1
+    cross = np.cross(n2, n1)
+    cross_sq = np.einsum("ij,ij->i", cross, cross)
+    b = np.einsum("ij,ij->i", n1, n2)
+    d1 = np.einsum("ij,ij->i", d, n1)
+    d2 = np.einsum("ij,ij->i", d, n2)
+    parallel = cross_sq < _PARALLEL
+    safe = np.where(parallel, 1.0, cross_sq)
+    l_c1 = np.where(parallel, 0.0, (d1 - b * d2) / safe)
+    l_c2 = np.where(parallel, -d2, (b * d1 - d2) / safe)
+    n_md = cross / np.sqrt(safe)[:, None]
+    l_md_skew = np.einsum("ij,ij->i", d, n_md)
+    l_md_parallel = np.linalg.norm(d - d2[:, None] * n2, axis=1)
+    return l_c1, l_c2, np.where(parallel, l_md_parallel, l_md_skew)
+
+
+@dataclass(frozen=True)
+class CablePairs:
+    """Index pairs into a stacked list of cables (both platforms, 16 cables).
+
+    ``within`` holds 28 pairs per platform, ``across`` the 64 pairs between the
+    two platforms; pairs that share an anchor or an attachment point are left
+    out, because their minimal distance is identically zero.
+    """
+
+    first: np.ndarray
+    second: np.ndarray
+    across: np.ndarray  # bool per pair
+
+    @classmethod
+    def build(cls, anchors: np.ndarray, platform_of: np.ndarray) -> "CablePairs":
+        """``anchors`` (n, 3) for n stacked cables, ``platform_of`` (n,) int."""
+        first, second, across = [], [], []
+        groups = [np.flatnonzero(platform_of == p) for p in np.unique(platform_of)]
+        candidates = [pair for g in groups for pair in combinations(g, 2)]
+        for g1, g2 in combinations(groups, 2):
+            candidates.extend(product(g1, g2))
+        for i, j in candidates:
+            if np.allclose(anchors[i], anchors[j]):
+                continue
+            first.append(i)
+            second.append(j)
+            across.append(platform_of[i] != platform_of[j])
+        return cls(np.array(first), np.array(second), np.array(across, bool))
+
+    def __len__(self) -> int:
+        return len(self.first)
+
+
+def inside_segments(l_c1: np.ndarray, l_c2: np.ndarray, len1: np.ndarray, len2: np.ndarray) -> np.ndarray:
+    """Condition (4): both feet of the perpendicular lie on the cables."""
+    return (l_c1 > 0.0) & (l_c1 < len1) & (l_c2 > 0.0) & (l_c2 < len2)

@@ -1,0 +1,88 @@
+"""Inverse kinematics and the wrench matrix of one cable-driven platform.
+
+A pose is a 6-vector ``[x, y, z, rx, ry, rz]``: the platform origin in the frame
+(m) and its orientation as a rotation vector (rad, axis times angle). Cable ``i``
+runs from its frame anchor ``a_i`` (the paper's P_mi) to its platform attachment
+point, ``p + R b_i`` in the frame (the paper's P_pfi).
+
+Cable tension ``t_i`` pulls the platform towards the anchor along the unit vector
+``u_i``, so the wrench the cables apply is ``W t`` with column
+``[u_i; (R b_i) x u_i]`` (force, then moment about the platform origin).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix: ``skew(a) @ b == a x b``."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula; exact to round-off near zero angle."""
+    angle = float(np.sqrt(rotvec @ rotvec))
+    k = skew(rotvec)
+    if angle < 1e-8:
+        return np.eye(3) + k + 0.5 * (k @ k)
+    return (
+        np.eye(3)
+        + (np.sin(angle) / angle) * k
+        + ((1.0 - np.cos(angle)) / angle**2) * (k @ k)
+    )
+
+
+def rotation_vector(rot: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`rotation_matrix` for angles below pi."""
+    cos_angle = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos_angle))
+    axis_times_sin = 0.5 * np.array(
+        [rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]]
+    )
+    if angle < 1e-8:
+        return axis_times_sin
+    return axis_times_sin * (angle / np.sin(angle))
+
+
+def angular_velocity_map(rotvec: np.ndarray) -> np.ndarray:
+    """Left Jacobian J of SO(3): spatial angular velocity ``omega = J(r) @ dr/dt``."""
+    angle = float(np.sqrt(rotvec @ rotvec))
+    k = skew(rotvec)
+    if angle < 1e-6:
+        return np.eye(3) + 0.5 * k + (k @ k) / 6.0
+    return (
+        np.eye(3)
+        + ((1.0 - np.cos(angle)) / angle**2) * k
+        + ((angle - np.sin(angle)) / angle**3) * (k @ k)
+    )
+
+
+def attachment_points(pose: np.ndarray, attachments: np.ndarray) -> np.ndarray:
+    """Platform attachment points P_pf in the frame, shape (m, 3)."""
+    return pose[:3] + attachments @ rotation_matrix(pose[3:]).T
+
+
+def cable_vectors(
+    pose: np.ndarray, anchors: np.ndarray, attachments: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse kinematics.
+
+    Returns ``(r, lengths, units)``: ``r`` the attachment points relative to the
+    platform origin in frame axes (R b_i), the cable lengths |P_m - P_pf| and the
+    unit vectors from P_pf towards P_m (the pulling directions).
+    """
+    r = attachments @ rotation_matrix(pose[3:]).T
+    vectors = anchors - (pose[:3] + r)
+    lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+    return r, lengths, vectors / lengths[:, None]
+
+
+def cable_lengths(pose: np.ndarray, anchors: np.ndarray, attachments: np.ndarray) -> np.ndarray:
+    """Cable lengths at ``pose``, shape (m,)."""
+    return cable_vectors(pose, anchors, attachments)[1]
+
+
+def wrench_matrix(r: np.ndarray, units: np.ndarray) -> np.ndarray:
+    """The 6 x m wrench matrix W: ``W @ t`` is the cables' wrench on the platform."""
+    return np.vstack((units.T, np.cross(r, units).T))

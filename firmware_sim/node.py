@@ -1,0 +1,127 @@
+"""The prototype's CAN nodes: 16 winch drives and two wrench sensors.
+
+Cycle-driven like the real firmware: on SYNC(k) the nodes first let the
+prototype run one control period under the setpoints they hold (none before the
+first SYNC), then sample and answer with frames stamped for k. Setpoints and
+brake commands are applied as they arrive. Every node sends its heartbeat every
+``HEARTBEAT_S`` of simulated time. Frames failing their E2E check are ignored.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from cdli_hil.config import Config
+from cdli_hil.drivers.bus import CanPort
+from cdli_hil.drivers.codec import E2EError, FrameCodec
+
+from .prototype import Prototype
+
+HEARTBEAT_S = 0.1
+STATE_OPERATIONAL, STATE_BRAKED = 1, 2
+SIDES = "LR"
+
+
+class FirmwareNodes:
+    """All firmware nodes of the prototype behind one CAN port."""
+
+    def __init__(self, config: Config, port: CanPort, lockstep: bool = True):
+        self.config = config
+        self.port = port
+        self.lockstep = lockstep
+        self.codec = FrameCodec(config.dbc_path)
+        self.prototype = Prototype(config)
+        self.period = config.control.period_s
+        self.cycles_seen = 0
+        self._alive = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._heartbeat_every = max(1, int(round(HEARTBEAT_S / self.period)))
+        self._setpoint_ids = {
+            self.codec[f"SETPOINT_{side}{i + 1}"].frame_id: (p, i) for p, side in enumerate(SIDES) for i in range(8)
+        }
+        self._sync_id = self.codec["SYNC"].frame_id
+        self._brake_id = self.codec["BRAKE_CMD"].frame_id
+
+    # -- one frame in ------------------------------------------------------------
+    def handle(self, frame_id: int, data: bytes) -> None:
+        codec = self.codec.by_id(frame_id)
+        if codec is None:
+            return
+        try:
+            values = codec.decode(data)
+        except E2EError:
+            return
+        if frame_id in self._setpoint_ids:
+            p, i = self._setpoint_ids[frame_id]
+            self.prototype.apply_setpoints(p, i, values[f"{codec.name}_Tension"])
+        elif frame_id == self._sync_id:
+            self._on_sync()
+        elif frame_id == self._brake_id and values["BRAKE_CMD_Engage"] == 1:
+            self.prototype.engage_brakes()
+
+    def _on_sync(self) -> None:
+        if self.cycles_seen > 0:
+            self.prototype.advance(self.period)
+        k = self.cycles_seen
+        stamp = k * self.period if self.lockstep else None
+        sample = self.prototype.sample()
+        alive = k & 0xF
+        for p, side in enumerate(SIDES):
+            self._send_truth(side, sample.true_poses[p], stamp)
+        for p, side in enumerate(SIDES):
+            for i in range(8):
+                name = f"WINCH_{side}{i + 1}_FB"
+                self._send(name, {
+                    f"{name}_BrakeEngaged": int(sample.brakes[p, i]),
+                    f"{name}_Fault": 0,
+                    f"{name}_CableLength": float(sample.lengths[p, i]),
+                    f"{name}_Tension": float(np.clip(sample.tensions[p, i], 0.0, 3276.75)),
+                }, alive, stamp)
+        for p, side in enumerate(SIDES):
+            f, m = sample.foot_wrench[p, :3], sample.foot_wrench[p, 3:]
+            sat = int(sample.saturated[p])
+            name = f"FTS_{side}_FORCE"
+            self._send(name, {f"{name}_Saturated": sat, **{f"{name}_F{a}": float(v) for a, v in zip("xyz", f)}}, alive, stamp)
+            name = f"FTS_{side}_TORQUE"
+            self._send(name, {f"{name}_Saturated": sat, **{f"{name}_M{a}": float(v) for a, v in zip("xyz", m)}}, alive, stamp)
+        if k % self._heartbeat_every == 0:
+            self._send_heartbeats(k // self._heartbeat_every, stamp)
+        self.cycles_seen += 1
+
+    def _send_truth(self, side: str, pose: np.ndarray, stamp: float | None) -> None:
+        for kind, values, axes in (("POS", pose[:3], "XYZ"), ("ROT", pose[3:], ("Rx", "Ry", "Rz"))):
+            name = f"SIM_TRUTH_{side}_{kind}"
+            codec = self.codec.get(name)
+            if codec is not None:
+                self._send(name, {f"{name}_{a}": float(v) for a, v in zip(axes, values)}, None, stamp)
+
+    def _send_heartbeats(self, count: int, stamp: float | None) -> None:
+        for p, side in enumerate(SIDES):
+            for i in range(8):
+                state = STATE_BRAKED if self.prototype.brake[p, i] else STATE_OPERATIONAL
+                self._send(f"HB_WINCH_{side}{i + 1}", {f"HB_WINCH_{side}{i + 1}_State": state}, count, stamp)
+            self._send(f"HB_FTS_{side}", {f"HB_FTS_{side}_State": STATE_OPERATIONAL}, count, stamp)
+
+    def _send(self, name: str, values: dict, alive: int | None, stamp: float | None) -> None:
+        codec = self.codec[name]
+        self.port.send(codec.frame_id, codec.encode(values, alive), stamp)
+
+    # -- the node's own loop -----------------------------------------------------
+    def serve(self, poll_s: float = 0.05) -> None:
+        """Handle frames until :meth:`stop` is called."""
+        while not self._stop.is_set():
+            msg = self.port.recv(timeout=poll_s)
+            if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
+                self.handle(msg.arbitration_id, bytes(msg.data))
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self.serve, name="firmware-sim", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
