@@ -134,10 +134,13 @@ class EstimatorConfig:
 
 @dataclass(frozen=True)
 class ImpedanceConfig:
-    stiffness_n_m: float
-    damping_ns_m: float
-    stiffness_nm_rad: float
-    damping_nms_rad: float
+    """Closed-loop natural frequencies and damping ratios: the stiffness and
+    damping follow from the platform's mass and inertia (K = M w^2, D = 2 z M w)."""
+
+    translation_natural_hz: float
+    translation_damping_ratio: float
+    rotation_natural_hz: float
+    rotation_damping_ratio: float
 
 
 @dataclass(frozen=True)
@@ -150,6 +153,7 @@ class InterferenceConfig:
 @dataclass(frozen=True)
 class SafetyConfig:
     missing_frames_trip: int  # consecutive cycles without a node's frame
+    brake_confirm_cycles: int  # after a trip, cycles to wait for all brakes to report engaged
 
 
 @dataclass(frozen=True)

@@ -63,6 +63,8 @@ def solve_dkp(
             damping = max(damping * 0.1, 1e-12)
             if float(np.max(np.abs(step))) < step_tolerance or cost == 0.0:
                 break
+        elif float(np.max(np.abs(step))) < step_tolerance:
+            break  # at the round-off floor: the last accepted iterate stands
         else:
             damping *= 10.0
             if damping > 1e6:

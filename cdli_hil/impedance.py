@@ -1,11 +1,12 @@
 """Cartesian impedance control of one platform (the paper's section II).
 
 The wrench the cables must apply is the platform's desired dynamics plus a
-spring-damper on the tracking error, with gravity and the measured foot wrench
+spring-damper on the tracking error, scaled by the platform's mass and inertia
+so that every axis gets the configured natural frequency and damping, with gravity and the measured foot wrench
 compensated:
 
-    f = m (a_d) + K_p e_p + D_p e_v - m g - f_foot
-    n = I_w alpha_d + K_r e_r + D_r e_w + w x (I_w w) - n_foot
+    f = m (a_d + w_p^2 e_p + 2 z_p w_p e_v) - m g - f_foot
+    n = I_w (alpha_d + w_r^2 e_r + 2 z_r w_r e_w) + w x (I_w w) - n_foot
 
 e_r = log(R_d R^T) is the orientation error and w = J(r) r' the angular velocity
 of the rotation-vector coordinates r (J the left Jacobian of SO(3)). The angular
@@ -35,10 +36,10 @@ def impedance_wrench(
     """
     pose, vel = estimate[0], estimate[1]
     pose_d, vel_d, acc_d = desired[0], desired[1], desired[2]
+    w_p = 2 * np.pi * gains.translation_natural_hz
+    w_r = 2 * np.pi * gains.rotation_natural_hz
     force = (
-        mass_kg * acc_d[:3]
-        + gains.stiffness_n_m * (pose_d[:3] - pose[:3])
-        + gains.damping_ns_m * (vel_d[:3] - vel[:3])
+        mass_kg * (acc_d[:3] + w_p**2 * (pose_d[:3] - pose[:3]) + 2 * gains.translation_damping_ratio * w_p * (vel_d[:3] - vel[:3]))
         - mass_kg * np.array([0.0, 0.0, -GRAVITY])
         - foot_wrench_world[:3]
     )
@@ -48,9 +49,11 @@ def impedance_wrench(
     jac_d = angular_velocity_map(pose_d[3:])
     inertia = rot @ inertia_body @ rot.T
     moment = (
-        inertia @ (jac_d @ acc_d[3:])
-        + gains.stiffness_nm_rad * rotation_vector(rot_d @ rot.T)
-        + gains.damping_nms_rad * (jac_d @ vel_d[3:] - omega)
+        inertia @ (
+            jac_d @ acc_d[3:]
+            + w_r**2 * rotation_vector(rot_d @ rot.T)
+            + 2 * gains.rotation_damping_ratio * w_r * (jac_d @ vel_d[3:] - omega)
+        )
         + np.cross(omega, inertia @ omega)
         - foot_wrench_world[3:]
     )

@@ -38,6 +38,7 @@ class FirmwareNodes:
         self._alive = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.error: Exception | None = None
         self._heartbeat_every = max(1, int(round(HEARTBEAT_S / self.period)))
         self._setpoint_ids = {
             self.codec[f"SETPOINT_{side}{i + 1}"].frame_id: (p, i) for p, side in enumerate(SIDES) for i in range(8)
@@ -68,7 +69,7 @@ class FirmwareNodes:
         k = self.cycles_seen
         stamp = k * self.period if self.lockstep else None
         sample = self.prototype.sample()
-        alive = k & 0xF
+        alive = k
         for p, side in enumerate(SIDES):
             self._send_truth(side, sample.true_poses[p], stamp)
         for p, side in enumerate(SIDES):
@@ -111,11 +112,16 @@ class FirmwareNodes:
 
     # -- the node's own loop -----------------------------------------------------
     def serve(self, poll_s: float = 0.05) -> None:
-        """Handle frames until :meth:`stop` is called."""
-        while not self._stop.is_set():
-            msg = self.port.recv(timeout=poll_s)
-            if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
-                self.handle(msg.arbitration_id, bytes(msg.data))
+        """Handle frames until :meth:`stop` is called. An exception stops the
+        nodes (they fall silent, as crashed firmware would) and is kept in
+        ``self.error``."""
+        try:
+            while not self._stop.is_set():
+                msg = self.port.recv(timeout=poll_s)
+                if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
+                    self.handle(msg.arbitration_id, bytes(msg.data))
+        except Exception as exc:  # noqa: BLE001 - reported by stop()
+            self.error = exc
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self.serve, name="firmware-sim", daemon=True)
@@ -125,3 +131,18 @@ class FirmwareNodes:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        self.port.close()
+
+
+def start_in_process(config_path: str, interface: str, channel: str, lockstep: bool) -> FirmwareNodes:
+    """Entry point ``cdli_hil.firmware:sim``: the prototype's nodes in a thread of
+    this process, on their own bus. Takes plain values only, so the caller needs
+    nothing of this package but the CAN frames."""
+    from cdli_hil.config import load_config
+    from cdli_hil.drivers.bus import BusOptions, open_bus
+
+    config = load_config(config_path)
+    bus = open_bus(BusOptions(interface=interface, channel=channel), lockstep=lockstep)
+    nodes = FirmwareNodes(config, CanPort(bus), lockstep=lockstep)
+    nodes.start()
+    return nodes

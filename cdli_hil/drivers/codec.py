@@ -26,6 +26,14 @@ REQUIRED_MESSAGES = (
 )
 
 
+ALIVE_MODULO = 15  # E2E Profile 1 counters run 0..14; 15 is invalid
+
+
+def alive_for(count: int) -> int:
+    """Alive counter of the ``count``-th transmission (or of cycle ``count``)."""
+    return count % ALIVE_MODULO
+
+
 class DbcError(ValueError):
     """The DBC cannot serve the stack: names the file, the message and why."""
 
@@ -55,7 +63,7 @@ class MessageCodec:
         Protected messages take the alive counter and get their CRC here.
         """
         if self.protected:
-            values = {**values, f"{self.name}_Alive": alive & 0xF, f"{self.name}_CRC": 0}
+            values = {**values, f"{self.name}_Alive": alive_for(alive), f"{self.name}_CRC": 0}
         data = bytearray(self.message.encode(values, strict=True))
         if self.protected:
             e2e.p01.e2e_p01_protect(data, self.frame_id, increment_counter=False)

@@ -1,0 +1,99 @@
+"""The ``cdli-hil`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .config import DEFAULT_CONFIG, ConfigError, load_config
+from .drivers.bus import BusError
+from .drivers.codec import DbcError
+
+EXIT_OK, EXIT_ERROR, EXIT_SAFE_STATE = 0, 1, 2
+
+
+def _config(args) -> object:
+    config = load_config(args.config)
+    if getattr(args, "rate", None) is not None:
+        config = config.with_rate(args.rate)
+    if getattr(args, "duration", None) is not None:
+        config = config.with_duration(args.duration)
+    return config
+
+
+def cmd_simulate(args) -> int:
+    from .simulate import format_summary, simulate
+
+    outcome = simulate(_config(args), Path(args.out), lockstep=not args.realtime, show_progress=not args.quiet)
+    print(format_summary(outcome.summary))
+    print(f"run folder: {outcome.out}")
+    return outcome.exit_code
+
+
+def cmd_workspace(args) -> int:
+    from .workspace_report import format_report, workspace_report
+
+    report = workspace_report(_config(args), step_s=args.step)
+    print(format_report(report, top=args.top))
+    if args.json:
+        import json
+
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    return EXIT_OK if report["closure_everywhere"] else EXIT_ERROR
+
+
+def cmd_bench(args) -> int:
+    from .bench import format_bench, run_bench
+
+    result = run_bench(_config(args), cycles=args.cycles)
+    print(format_bench(result))
+    if args.json:
+        import json
+
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p):
+        p.add_argument("--config", default=str(DEFAULT_CONFIG), help="rig configuration (TOML); default: %(default)s")
+
+    p = sub.add_parser("simulate", help="closed loop against the simulated prototype on python-can's virtual bus")
+    common(p)
+    p.add_argument("--out", default="runs/simulate", help="run folder (default: %(default)s)")
+    p.add_argument("--duration", type=float, help="trial length in seconds (default: from config)")
+    p.add_argument("--rate", type=float, help="control rate in Hz, 1..1000 (default: from config)")
+    p.add_argument("--realtime", action="store_true", help="wall-clock scheduling instead of lock-step")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("workspace", help="wrench-closure margin and closest cable pairs along the default gait")
+    common(p)
+    p.add_argument("--step", type=float, default=0.01, help="sampling step along the trial in seconds")
+    p.add_argument("--top", type=int, default=8, help="closest pairs to list")
+    p.add_argument("--json", help="also write the report as JSON")
+    p.set_defaults(func=cmd_workspace)
+
+    p = sub.add_parser("bench", help="per-stage timings of the controller cycle and the simulation speed")
+    common(p)
+    p.add_argument("--cycles", type=int, default=1000, help="cycles to time")
+    p.add_argument("--json", help="also write the figures as JSON")
+    p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, DbcError, BusError) as exc:
+        print(f"cdli-hil: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

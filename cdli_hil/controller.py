@@ -1,0 +1,83 @@
+"""The update step of one control cycle, in the order of the paper's Fig. 1.
+
+For each platform: DKP (pose from cable lengths), estimation (pose and its
+derivatives), [interference and IETA: to come], Cartesian impedance control
+(commanded wrench), the wrench matrix at the measured pose and OTD (tension
+setpoints). Pure computation: no CAN, no clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Config
+from .dkp import DkpResult, solve_dkp
+from .drivers.nodes import CycleInputs
+from .estimation import PoseEstimator
+from .gait import GaitTrajectory
+from .impedance import impedance_wrench
+from .kinematics import cable_vectors, rotation_matrix, wrench_matrix
+from .otd import OtdResult, TensionDistributor
+
+
+@dataclass(frozen=True)
+class PlatformCycle:
+    """What one platform's update computed in one cycle."""
+
+    dkp: DkpResult
+    estimate: np.ndarray  # (4, 6) pose, velocity, acceleration, jerk
+    desired: np.ndarray  # (4, 6)
+    wrench: np.ndarray  # (6,) commanded cable wrench
+    otd: OtdResult
+    setpoints: np.ndarray  # (8,)
+
+
+class PlatformController:
+    """DKP, estimator, impedance law and OTD of one platform (state kept between cycles)."""
+
+    def __init__(self, config: Config, index: int):
+        platform = config.platforms[index]
+        self.config = config
+        self.anchors = platform.anchors
+        self.attachments = platform.attachments
+        est = config.estimator
+        self.estimator = PoseEstimator(
+            config.control.period_s, platform.home, est.jerk_noise_translation, est.jerk_noise_rotation,
+            est.measurement_std_m, est.measurement_std_rad,
+        )
+        self.trajectory = GaitTrajectory(config.gait, platform.home, phase_offset=0.5 * index,
+                                         lateral_sign=1.0 if platform.name == "left" else -1.0)
+        self.distributor = TensionDistributor(len(self.anchors), config.tension.min_n, config.tension.max_n)
+        self.reference = np.full(len(self.anchors), config.tension.reference_n)
+        self.last_pose = platform.home.copy()
+        self.last_setpoints = self.reference.copy()
+
+    def update(self, t: float, lengths: np.ndarray, foot_wrench_sensor: np.ndarray) -> PlatformCycle:
+        dkp_cfg = self.config.dkp
+        dkp = solve_dkp(lengths, self.anchors, self.attachments, self.last_pose,
+                        dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
+        if dkp.converged:
+            self.last_pose = dkp.pose
+        estimate = self.estimator.step(dkp.pose if dkp.converged else None)
+        desired = self.trajectory.derivatives(t, order=3)
+        rot = rotation_matrix(estimate[0, 3:])
+        foot_world = np.concatenate((rot @ foot_wrench_sensor[:3], rot @ foot_wrench_sensor[3:]))
+        body = self.config.body
+        wrench = impedance_wrench(estimate, desired, foot_world, body.mass_kg, body.inertia_kg_m2, self.config.impedance)
+        r, _, units = cable_vectors(self.last_pose, self.anchors, self.attachments)
+        otd = self.distributor.solve(wrench_matrix(r, units), wrench, self.reference)
+        if otd.solved:
+            self.last_setpoints = np.clip(otd.tensions, self.config.tension.min_n, self.config.tension.max_n)
+        return PlatformCycle(dkp, estimate, desired, wrench, otd, self.last_setpoints.copy())
+
+
+class Controller:
+    """Both platforms' update step."""
+
+    def __init__(self, config: Config):
+        self.platforms = [PlatformController(config, i) for i in range(len(config.platforms))]
+
+    def update(self, t: float, inputs: CycleInputs) -> list[PlatformCycle]:
+        return [pc.update(t, inputs.lengths[p], inputs.foot_wrench[p]) for p, pc in enumerate(self.platforms)]

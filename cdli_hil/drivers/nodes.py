@@ -1,0 +1,164 @@
+"""The controller's view of the rig's nodes: the encoders and tension sensors of
+16 winches, two wrench sensors, the winch setpoint inputs and the brakes.
+
+``RigIO.read`` sends SYNC(k) and gathers the frames stamped for k until the set
+is complete or the deadline passes; a missing frame keeps its last value and is
+reported, so the watchdog can bridge a single loss and trip on a run of them.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bus import CanPort
+from .codec import E2EError, FrameCodec, alive_for
+
+SIDES = "LR"  # platform 0 is the left foot, 1 the right
+HEARTBEAT_S = 0.1
+
+
+@dataclass(frozen=True)
+class CycleInputs:
+    """Everything the rig reported for cycle k (last values where a frame was missing)."""
+
+    cycle: int
+    lengths: np.ndarray  # (2, 8) m
+    tensions: np.ndarray  # (2, 8) N
+    brakes: np.ndarray  # (2, 8) bool
+    winch_faults: np.ndarray  # (2, 8) bool
+    foot_wrench: np.ndarray  # (2, 6) sensor frame [f, m]
+    wrench_saturated: np.ndarray  # (2,) bool
+    true_poses: np.ndarray  # (2, 6), NaN unless a simulator reports them
+    missing: tuple[str, ...]  # required messages not received for this cycle
+    rejected: int  # frames that failed their E2E check or were stale
+
+
+class RigIO:
+    """Cycle-level reads and writes over one CAN port, all through the DBC."""
+
+    def __init__(self, codec: FrameCodec, port: CanPort, period_s: float, lockstep: bool):
+        self.codec = codec
+        self.port = port
+        self.period = period_s
+        self.lockstep = lockstep
+        self._lengths = np.full((2, 8), np.nan)
+        self._tensions = np.zeros((2, 8))
+        self._brakes = np.zeros((2, 8), bool)
+        self._faults = np.zeros((2, 8), bool)
+        self._wrench = np.zeros((2, 6))
+        self._saturated = np.zeros(2, bool)
+        self._truth = np.full((2, 6), np.nan)
+        self._heartbeat_every = max(1, int(round(HEARTBEAT_S / period_s)))
+        self._brake_alive = 0
+        # frame id -> (message name, handler)
+        self._handlers: dict[int, tuple[str, object]] = {}
+        self._required: list[str] = []
+        for p, side in enumerate(SIDES):
+            for i in range(8):
+                self._register(f"WINCH_{side}{i + 1}_FB", self._winch_handler(p, i), required=True)
+            self._register(f"FTS_{side}_FORCE", self._wrench_handler(p, 0, "F"), required=True)
+            self._register(f"FTS_{side}_TORQUE", self._wrench_handler(p, 3, "M"), required=True)
+            for kind, offset, axes in (("POS", 0, "XYZ"), ("ROT", 3, ("Rx", "Ry", "Rz"))):
+                if codec.get(f"SIM_TRUTH_{side}_{kind}") is not None:
+                    self._register(f"SIM_TRUTH_{side}_{kind}", self._truth_handler(p, offset, axes), required=False)
+        self.required = tuple(self._required)
+        self._setpoints = [[codec[f"SETPOINT_{side}{i + 1}"] for i in range(8)] for side in SIDES]
+
+    def _register(self, name: str, handler, required: bool) -> None:
+        self._handlers[self.codec[name].frame_id] = (name, handler)
+        if required:
+            self._required.append(name)
+
+    def _winch_handler(self, p: int, i: int):
+        prefix = f"WINCH_{SIDES[p]}{i + 1}_FB"
+
+        def handle(values: dict) -> None:
+            self._lengths[p, i] = values[f"{prefix}_CableLength"]
+            self._tensions[p, i] = values[f"{prefix}_Tension"]
+            self._brakes[p, i] = values[f"{prefix}_BrakeEngaged"] == 1
+            self._faults[p, i] = values[f"{prefix}_Fault"] == 1
+        return handle
+
+    def _wrench_handler(self, p: int, offset: int, letter: str):
+        name = f"FTS_{SIDES[p]}_{'FORCE' if letter == 'F' else 'TORQUE'}"
+
+        def handle(values: dict) -> None:
+            for j, axis in enumerate("xyz"):
+                self._wrench[p, offset + j] = values[f"{name}_{letter}{axis}"]
+            self._saturated[p] = values[f"{name}_Saturated"] == 1
+        return handle
+
+    def _truth_handler(self, p: int, offset: int, axes):
+        name = f"SIM_TRUTH_{SIDES[p]}_{'POS' if offset == 0 else 'ROT'}"
+
+        def handle(values: dict) -> None:
+            for j, axis in enumerate(axes):
+                self._truth[p, offset + j] = values[f"{name}_{axis}"]
+        return handle
+
+    def _stamp(self, k: int) -> float | None:
+        return k * self.period if self.lockstep else None
+
+    def _send(self, name: str, values: dict, alive: int | None, k: int) -> None:
+        codec = self.codec[name]
+        self.port.send(codec.frame_id, codec.encode(values, alive), self._stamp(k))
+
+    def read(self, k: int, deadline: float) -> CycleInputs:
+        """Send SYNC(k) and gather the frames for k until ``deadline`` (perf_counter)."""
+        self._send("SYNC", {"SYNC_Cycle": k & 0xFFFF}, k, k)
+        if k % self._heartbeat_every == 0:
+            self._send("HB_CTRL", {"HB_CTRL_State": 1}, k // self._heartbeat_every, k)
+        pending = set(self.required)
+        rejected = 0
+        while pending:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                break
+            msg = self.port.recv(timeout=remaining)
+            if msg is None or msg.is_error_frame or msg.is_remote_frame:
+                continue
+            entry = self._handlers.get(msg.arbitration_id)
+            if entry is None:
+                continue  # heartbeats and frames of other nodes
+            name, handler = entry
+            codec = self.codec[name]
+            try:
+                values = codec.decode(bytes(msg.data))
+            except E2EError:
+                rejected += 1
+                continue
+            if codec.protected and codec.alive(values) != alive_for(k):
+                rejected += 1  # stale or early: not a frame for cycle k
+                continue
+            handler(values)
+            pending.discard(name)
+        return CycleInputs(
+            cycle=k,
+            lengths=self._lengths.copy(),
+            tensions=self._tensions.copy(),
+            brakes=self._brakes.copy(),
+            winch_faults=self._faults.copy(),
+            foot_wrench=self._wrench.copy(),
+            wrench_saturated=self._saturated.copy(),
+            true_poses=self._truth.copy(),
+            missing=tuple(sorted(pending)),
+            rejected=rejected,
+        )
+
+    def write(self, k: int, setpoints: np.ndarray) -> None:
+        """Send the 16 tension setpoints for cycle k."""
+        for p in range(2):
+            for i, codec in enumerate(self._setpoints[p]):
+                self.port.send(codec.frame_id, codec.encode({f"{codec.name}_Tension": float(setpoints[p, i])}, k), self._stamp(k))
+
+    def brake(self, k: int, reason_code: int) -> None:
+        """Send the brake command and its bit-inverted copy (SRDO style)."""
+        brake = self.codec["BRAKE_CMD"]
+        data = brake.encode({"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": reason_code}, self._brake_alive)
+        self._brake_alive += 1
+        self.port.send(brake.frame_id, data, self._stamp(k))
+        inverted = int.from_bytes(data, "little") ^ 0xFFFFFFFF
+        self._send("BRAKE_CMD_INV", {"BRAKE_CMD_INV_Payload": inverted}, None, k)

@@ -1,0 +1,177 @@
+"""The run folder: per-cycle log, summary and plots.
+
+``cycles.csv`` is written and flushed row by row (a crash loses at most the
+cycle in progress). Columns whose names start with ``wall_`` hold wall-clock
+timings; every other column is a deterministic function of config and seed, and
+``log_sha256`` hashes exactly those, so two lock-step runs can be compared.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .controller import PlatformCycle
+from .drivers.nodes import SIDES, CycleInputs
+
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
+
+
+def _columns() -> list[str]:
+    cols = ["cycle", "t"]
+    for s in SIDES:
+        cols += [f"true_{s}_{a}" for a in AXES] + [f"est_{s}_{a}" for a in AXES] + [f"des_{s}_{a}" for a in AXES]
+        cols += [f"dkp_iter_{s}", f"dkp_res_{s}", f"otd_iter_{s}", f"wres_{s}"]
+        cols += [f"wrench_{s}_{a}" for a in WRENCH]
+        cols += [f"sp_{s}{i}" for i in range(1, 9)] + [f"meas_{s}{i}" for i in range(1, 9)]
+    cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us"]
+    return cols
+
+
+class CycleLog:
+    """Writer of ``cycles.csv``."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.columns = _columns()
+        self._file = open(path, "w", newline="")
+        self._file.write(",".join(self.columns) + "\n")
+        self._file.flush()
+
+    def record(self, t: float, inputs: CycleInputs, records: list[PlatformCycle] | None,
+               safety_code: int, wall_cycle_us: float, wall_update_us: float) -> None:
+        row: list[float] = [inputs.cycle, t]
+        for p in range(2):
+            row += list(inputs.true_poses[p])
+            if records is None:
+                row += [np.nan] * (6 + 6 + 4 + 6 + 8)
+            else:
+                rec = records[p]
+                row += list(rec.estimate[0]) + list(rec.desired[0])
+                row += [rec.dkp.iterations, rec.dkp.residual_rms_m, rec.otd.iterations, rec.otd.residual]
+                row += list(rec.wrench) + list(rec.setpoints)
+            row += list(inputs.tensions[p])
+        row += [len(inputs.missing), inputs.rejected, safety_code, wall_cycle_us, wall_update_us]
+        self._file.write(",".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in row) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def load_log(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        rows = [list(map(float, r)) for r in reader]
+    data = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {name: data[:, i] for i, name in enumerate(header)}
+
+
+def log_sha256(path: Path) -> str:
+    """SHA-256 of the per-cycle log without its wall-clock columns."""
+    digest = hashlib.sha256()
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        keep = [i for i, name in enumerate(header) if not name.startswith("wall_")]
+        for row in [header, *reader]:
+            digest.update((",".join(row[i] for i in keep) + "\n").encode())
+    return digest.hexdigest()
+
+
+def _stats(values: np.ndarray) -> dict[str, float]:
+    values = values[np.isfinite(values)]
+    if len(values) == 0:
+        return {"rms": None, "max": None}
+    return {"rms": float(np.sqrt(np.mean(values**2))), "max": float(np.max(np.abs(values)))}
+
+
+def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None = None) -> dict:
+    """Build ``summary.json`` content from the per-cycle log."""
+    log = load_log(path)
+    platforms = {}
+    setpoints, measured = [], []
+    for s, name in zip(SIDES, ("left", "right")):
+        true = np.column_stack([log[f"true_{s}_{a}"] for a in AXES[:3]])
+        des = np.column_stack([log[f"des_{s}_{a}"] for a in AXES[:3]])
+        err_mm = 1000.0 * np.linalg.norm(true - des, axis=1)
+        platforms[name] = {
+            "tracking_error_mm": _stats(err_mm),
+            "wrench_residual_n": _stats(log[f"wres_{s}"]),
+            "dkp_iterations_max": float(np.nanmax(log[f"dkp_iter_{s}"])) if len(log["cycle"]) else None,
+        }
+        setpoints.append(np.column_stack([log[f"sp_{s}{i}"] for i in range(1, 9)]))
+        measured.append(np.column_stack([log[f"meas_{s}{i}"] for i in range(1, 9)]))
+    sp = np.hstack(setpoints)
+    valid = np.all(np.isfinite(sp), axis=1)
+    sp = sp[valid]
+    steps = np.abs(np.diff(sp, axis=0)) if len(sp) > 1 else np.zeros((1, 16))
+    wall = log["wall_cycle_us"]
+    summary = {
+        "cycles": int(len(log["cycle"])),
+        "rate_hz": rate_hz,
+        "platforms": platforms,
+        "tension_n": {"min": float(sp.min()) if len(sp) else None, "max": float(sp.max()) if len(sp) else None},
+        "measured_tension_n": {"min": float(np.min(np.hstack(measured))), "max": float(np.max(np.hstack(measured)))},
+        "max_tension_step_n": float(steps.max()),
+        "safety_state": safety_state,
+        "frames_missing": int(log["missing"].sum()),
+        "frames_rejected": int(log["rejected"].sum()),
+        "cycle_time_us": {k: float(np.percentile(wall, q)) for k, q in (("p50", 50), ("p99", 99), ("max", 100))},
+        "update_time_us": {k: float(np.percentile(log["wall_update_us"], q)) for k, q in (("p50", 50), ("p99", 99), ("max", 100))},
+        "log_sha256": log_sha256(path),
+    }
+    if extra:
+        summary.update(extra)
+    return summary
+
+
+def write_summary(out: Path, summary: dict) -> None:
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def plot_run(out: Path, log_path: Path) -> list[Path]:
+    """Tensions per cable and tracking error, as PNG files."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = load_log(log_path)
+    t = log["t"]
+    paths = []
+    fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    for ax, s, name in zip(axes, SIDES, ("left", "right")):
+        for i in range(1, 9):
+            ax.plot(t, log[f"sp_{s}{i}"], lw=1, label=f"cable {i}")
+        ax.set_ylabel(f"{name} setpoint [N]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=8, fontsize=7, loc="upper center")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("Cable tension setpoints (OTD)")
+    fig.tight_layout()
+    paths.append(out / "tensions.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(10, 4))
+    for s, name in zip(SIDES, ("left", "right")):
+        true = np.column_stack([log[f"true_{s}_{a}"] for a in AXES[:3]])
+        des = np.column_stack([log[f"des_{s}_{a}"] for a in AXES[:3]])
+        ax.plot(t, 1000 * np.linalg.norm(true - des, axis=1), lw=1, label=name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("|p - p_d| [mm]")
+    ax.set_title("Tracking error (true platform position vs desired gait)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    paths.append(out / "tracking.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths

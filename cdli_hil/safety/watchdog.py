@@ -1,0 +1,80 @@
+"""The watchdog: judges each cycle's inputs and computation, owns the safe state.
+
+The safe state is all reel brakes engaged (the paper's UID and watchdog case):
+once tripped it is latched, the brake command is repeated every cycle until every
+winch reports its brake engaged, and the setpoints stop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from ..config import Config
+from ..drivers.nodes import CycleInputs
+
+
+class Reason(IntEnum):
+    """Reason codes, also sent in BRAKE_CMD_Reason."""
+
+    MISSING_FRAMES = 1
+    DKP_NOT_CONVERGED = 2
+    OTD_INFEASIBLE = 3
+    NON_FINITE_INPUT = 4
+    WRENCH_SATURATED = 5
+    WINCH_FAULT = 6
+
+
+@dataclass(frozen=True)
+class Trip:
+    cycle: int
+    reason: Reason
+    detail: str
+
+
+@dataclass
+class Watchdog:
+    config: Config
+    trip: Trip | None = None
+    _missing_runs: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def state(self) -> str:
+        return "ok" if self.trip is None else self.trip.reason.name.lower()
+
+    def judge_inputs(self, inputs: CycleInputs) -> Trip | None:
+        """Judge what the rig reported for this cycle; latch and return a trip."""
+        if self.trip is not None:
+            return self.trip
+        k = inputs.cycle
+        for name in list(self._missing_runs):
+            if name not in inputs.missing:
+                del self._missing_runs[name]
+        for name in inputs.missing:
+            self._missing_runs[name] = self._missing_runs.get(name, 0) + 1
+        limit = self.config.safety.missing_frames_trip
+        late = sorted(n for n, run in self._missing_runs.items() if run >= limit)
+        if late:
+            self.trip = Trip(k, Reason.MISSING_FRAMES, f"{len(late)} message(s) missing {limit} cycles in a row: {', '.join(late[:4])}")
+        elif not (np.all(np.isfinite(inputs.lengths)) and np.all(np.isfinite(inputs.foot_wrench))):
+            self.trip = Trip(k, Reason.NON_FINITE_INPUT, "non-finite or never received cable length or wrench reading")
+        elif inputs.wrench_saturated.any():
+            self.trip = Trip(k, Reason.WRENCH_SATURATED, f"wrench sensor saturated on platform(s) {np.flatnonzero(inputs.wrench_saturated).tolist()}")
+        elif inputs.winch_faults.any():
+            self.trip = Trip(k, Reason.WINCH_FAULT, f"winch fault flags {np.argwhere(inputs.winch_faults).tolist()}")
+        return self.trip
+
+    def judge_update(self, k: int, records) -> Trip | None:
+        """Judge the controller's computation for this cycle; latch and return a trip."""
+        if self.trip is not None:
+            return self.trip
+        for p, rec in enumerate(records):
+            if not rec.dkp.converged:
+                self.trip = Trip(k, Reason.DKP_NOT_CONVERGED, f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
+            elif not rec.otd.solved:
+                self.trip = Trip(k, Reason.OTD_INFEASIBLE, f"platform {p}: OSQP {rec.otd.status}")
+            if self.trip is not None:
+                break
+        return self.trip

@@ -1,0 +1,116 @@
+"""The scheduler: owns the period and runs read -> update -> write each cycle.
+
+Two clocks. Lock-step: simulated time advances one period per cycle and the
+controller waits (up to a wall-clock limit) for the full set of frames, so runs
+are bit-identical. Real time: cycles start on a fixed wall-clock grid, frames are
+awaited until a deadline inside the period, and an overrun skips the cycles it
+missed instead of catching up.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .config import Config
+from .controller import Controller
+from .drivers.nodes import RigIO
+from .runlog import CycleLog
+from .safety.watchdog import Watchdog
+
+
+class LockStepClock:
+    def __init__(self, period_s: float, timeout_s: float):
+        self.period, self.timeout = period_s, timeout_s
+
+    def start_cycle(self, k: int) -> tuple[float, float]:
+        """Returns (cycle time t_k, wall-clock deadline for the frames)."""
+        return k * self.period, time.perf_counter() + self.timeout
+
+    def next_cycle(self, k: int) -> int:
+        return k + 1
+
+
+class RealTimeClock:
+    def __init__(self, period_s: float, deadline_fraction: float):
+        self.period, self.fraction = period_s, deadline_fraction
+        self.origin: float | None = None
+        self.overruns = 0
+
+    def start_cycle(self, k: int) -> tuple[float, float]:
+        if self.origin is None:
+            self.origin = time.perf_counter()
+        start = self.origin + k * self.period
+        delay = start - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        return k * self.period, start + self.fraction * self.period
+
+    def next_cycle(self, k: int) -> int:
+        """Next cycle index on the grid, skipping the ones already past."""
+        elapsed = (time.perf_counter() - self.origin) / self.period
+        nxt = max(k + 1, int(elapsed) + 1)
+        self.overruns += nxt - (k + 1)
+        return nxt
+
+
+@dataclass
+class RunResult:
+    cycles: int
+    safety_state: str
+    trip_detail: str | None
+    overruns: int = 0
+    brakes_confirmed_cycle: int | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class Scheduler:
+    """Runs cycles of read (RigIO), update (Controller), judge (Watchdog), write."""
+
+    def __init__(self, config: Config, io: RigIO, controller: Controller, watchdog: Watchdog,
+                 log: CycleLog, clock: LockStepClock | RealTimeClock):
+        self.config, self.io, self.controller, self.watchdog, self.log, self.clock = config, io, controller, watchdog, log, clock
+
+    def run(self, cycles: int, progress: Callable[[int], None] | None = None) -> RunResult:
+        k = 0
+        done = 0
+        brakes_confirmed = None
+        while k < cycles:
+            t, deadline = self.clock.start_cycle(k)
+            wall0 = time.perf_counter()
+            inputs = self.io.read(k, deadline)                       # read
+            records = None
+            update_us = 0.0
+            trip = self.watchdog.judge_inputs(inputs)
+            if trip is None:
+                u0 = time.perf_counter()
+                records = self.controller.update(t, inputs)          # update
+                update_us = (time.perf_counter() - u0) * 1e6
+                trip = self.watchdog.judge_update(k, records)
+            if trip is None:
+                self.io.write(k, np.array([r.setpoints for r in records]))  # write
+            else:
+                self.io.brake(k, int(trip.reason))
+            self.log.record(t, inputs, records, 0 if trip is None else int(trip.reason),
+                            (time.perf_counter() - wall0) * 1e6, update_us)
+            done += 1
+            if progress is not None:
+                progress(done)
+            if trip is not None:
+                if inputs.brakes.all():
+                    brakes_confirmed = k
+                    break
+                if k - trip.cycle >= self.config.safety.brake_confirm_cycles:
+                    break  # brakes never confirmed: reported as such
+            k = self.clock.next_cycle(k)
+        trip = self.watchdog.trip
+        return RunResult(
+            cycles=done,
+            safety_state=self.watchdog.state,
+            trip_detail=None if trip is None else f"cycle {trip.cycle}: {trip.detail}",
+            overruns=getattr(self.clock, "overruns", 0),
+            brakes_confirmed_cycle=brakes_confirmed,
+        )

@@ -1,0 +1,100 @@
+"""``cdli-hil simulate``: the closed loop against the simulated prototype.
+
+The firmware backend is found by name in the ``cdli_hil.firmware`` entry-point
+group (the simulator registers ``sim``), started with plain values (config path,
+bus interface and channel) and reached only through CAN frames, exactly as the
+real firmware would be.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .config import Config
+from .controller import Controller
+from .drivers.bus import BusOptions, CanPort, open_bus
+from .drivers.codec import FrameCodec
+from .drivers.nodes import RigIO
+from .runlog import CycleLog, plot_run, summarise, write_summary
+from .safety.watchdog import Watchdog
+from .scheduler import LockStepClock, RealTimeClock, Scheduler
+
+SIM_CHANNEL = "cdli-sim"
+
+
+def start_firmware(name: str, config: Config, options: BusOptions, lockstep: bool):
+    found = entry_points(group="cdli_hil.firmware", name=name)
+    if not found:
+        raise RuntimeError(f"no firmware backend '{name}' installed (entry-point group cdli_hil.firmware); "
+                           "install the project with pip install -e .")
+    start = next(iter(found)).load()
+    return start(str(config.path), options.interface, options.channel, lockstep)
+
+
+@dataclass(frozen=True)
+class SimulationOutcome:
+    summary: dict
+    exit_code: int
+    out: Path
+
+
+def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bool = True,
+             firmware: str = "sim") -> SimulationOutcome:
+    """Run one trial and write the run folder ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    codec = FrameCodec(config.dbc_path)
+    options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
+    period = config.control.period_s
+    cycles = int(round(config.trial.duration_s / period))
+    firmware_nodes = start_firmware(firmware, config, options, lockstep)
+    port = CanPort(open_bus(options, lockstep=lockstep), out / "can.log")
+    log = CycleLog(out / "cycles.csv")
+    clock = (LockStepClock(period, config.control.lockstep_timeout_s) if lockstep
+             else RealTimeClock(period, config.control.deadline_fraction))
+    scheduler = Scheduler(config, RigIO(codec, port, period, lockstep), Controller(config), Watchdog(config), log, clock)
+    wall0 = time.perf_counter()
+    try:
+        with tqdm(total=cycles, unit="cycle", disable=not show_progress, leave=False) as bar:
+            result = scheduler.run(cycles, progress=lambda n: bar.update(1))
+    finally:
+        log.close()
+        port.close()
+        firmware_nodes.stop()
+    wall = time.perf_counter() - wall0
+    summary = summarise(out / "cycles.csv", config.control.rate_hz, result.safety_state, {
+        "mode": "lock-step" if lockstep else "real-time",
+        "trip": result.trip_detail,
+        "overruns": result.overruns,
+        "sim_speed_x_realtime": result.cycles * period / wall,
+        "config": str(config.path),
+    })
+    write_summary(out, summary)
+    plot_run(out, out / "cycles.csv")
+    return SimulationOutcome(summary, 0 if result.safety_state == "ok" else 2, out)
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"{'cycles':<28}{summary['cycles']} at {summary['rate_hz']:g} Hz ({summary['mode']})"]
+    for name, p in summary["platforms"].items():
+        te = p["tracking_error_mm"]
+        wr = p["wrench_residual_n"]
+        lines.append(f"{name + ' tracking error':<28}rms {te['rms']:.3f} mm, max {te['max']:.3f} mm")
+        lines.append(f"{name + ' wrench residual':<28}rms {wr['rms']:.2e} N, max {wr['max']:.2e} N")
+    tn = summary["tension_n"]
+    lines.append(f"{'tension setpoints':<28}{tn['min']:.1f} .. {tn['max']:.1f} N, largest step {summary['max_tension_step_n']:.1f} N")
+    ct = summary["cycle_time_us"]
+    lines.append(f"{'cycle time':<28}p50 {ct['p50']:.0f} us, p99 {ct['p99']:.0f} us, max {ct['max']:.0f} us")
+    lines.append(f"{'simulation speed':<28}{summary['sim_speed_x_realtime']:.1f} x real time")
+    lines.append(f"{'safety state':<28}{summary['safety_state']}" + (f" ({summary['trip']})" if summary["trip"] else ""))
+    lines.append(f"{'log sha256':<28}{summary['log_sha256'][:16]}...")
+    return "\n".join(lines)
+
+
+def dump(summary: dict) -> str:
+    return json.dumps(summary, indent=2)
