@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import cable_vectors, rotation_matrix, rotation_vector, wrench_matrix
+from .kinematics import cable_geometry, rotation_matrix, rotation_vector, wrench_matrix
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ def solve_dkp(
     position = np.array(start[:3], dtype=float)
     rot = rotation_matrix(np.asarray(start[3:], dtype=float))
     damping = 1e-9
-    r, model, units = cable_vectors(np.concatenate((position, rotation_vector(rot))), anchors, attachments)
+    r, model, units = cable_geometry(position, rot, anchors, attachments)
     residual = lengths - model
     cost = float(residual @ residual)
     for iteration in range(1, max_iterations + 1):
@@ -54,8 +54,7 @@ def solve_dkp(
         step = np.linalg.solve(normal + damping * np.diag(np.diag(normal)), gradient)
         new_position = position + step[:3]
         new_rot = rotation_matrix(step[3:]) @ rot
-        new_pose = np.concatenate((new_position, rotation_vector(new_rot)))
-        r_new, model_new, units_new = cable_vectors(new_pose, anchors, attachments)
+        r_new, model_new, units_new = cable_geometry(new_position, new_rot, anchors, attachments)
         new_residual = lengths - model_new
         new_cost = float(new_residual @ new_residual)
         if new_cost <= cost:

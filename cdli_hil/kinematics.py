@@ -12,6 +12,8 @@ Cable tension ``t_i`` pulls the platform towards the anchor along the unit vecto
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -21,16 +23,28 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula; exact to round-off near zero angle."""
-    angle = float(np.sqrt(rotvec @ rotvec))
-    k = skew(rotvec)
-    if angle < 1e-8:
-        return np.eye(3) + k + 0.5 * (k @ k)
-    return (
-        np.eye(3)
-        + (np.sin(angle) / angle) * k
-        + ((1.0 - np.cos(angle)) / angle**2) * (k @ k)
-    )
+    """Rodrigues' formula, written out in scalars (this runs several times a cycle)."""
+    x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+    angle_sq = x * x + y * y + z * z
+    if angle_sq < 1e-16:
+        a, b = 1.0 - angle_sq / 6.0, 0.5 - angle_sq / 24.0  # Taylor: sin(t)/t, (1-cos t)/t^2
+    else:
+        angle = math.sqrt(angle_sq)
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle_sq
+    return np.array([
+        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+    ])
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (m, 3) arrays (np.cross is slow on small arrays)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def rotation_vector(rot: np.ndarray) -> np.ndarray:
@@ -72,8 +86,15 @@ def cable_vectors(
     platform origin in frame axes (R b_i), the cable lengths |P_m - P_pf| and the
     unit vectors from P_pf towards P_m (the pulling directions).
     """
-    r = attachments @ rotation_matrix(pose[3:]).T
-    vectors = anchors - (pose[:3] + r)
+    return cable_geometry(pose[:3], rotation_matrix(pose[3:]), anchors, attachments)
+
+
+def cable_geometry(
+    position: np.ndarray, rot: np.ndarray, anchors: np.ndarray, attachments: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cable_vectors` for a pose given as position and rotation matrix."""
+    r = attachments @ rot.T
+    vectors = anchors - (position + r)
     lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
     return r, lengths, vectors / lengths[:, None]
 
@@ -85,4 +106,7 @@ def cable_lengths(pose: np.ndarray, anchors: np.ndarray, attachments: np.ndarray
 
 def wrench_matrix(r: np.ndarray, units: np.ndarray) -> np.ndarray:
     """The 6 x m wrench matrix W: ``W @ t`` is the cables' wrench on the platform."""
-    return np.vstack((units.T, np.cross(r, units).T))
+    w = np.empty((6, len(r)))
+    w[:3] = units.T
+    w[3:] = cross_rows(r, units).T
+    return w

@@ -17,7 +17,7 @@ import numpy as np
 
 from cdli_hil.config import Config
 from cdli_hil.gait import GRAVITY, GaitTrajectory
-from cdli_hil.kinematics import cable_vectors, rotation_matrix, rotation_vector
+from cdli_hil.kinematics import cable_vectors, cross_rows, rotation_matrix, rotation_vector
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
@@ -115,12 +115,12 @@ class Prototype:
         for p, state in enumerate(self.states):
             r, lengths, units = cable_vectors(state.pose, self.anchors[p], self.attachments[p])
             if self.brake[p].any():
-                speed = -(units @ state.velocity + np.einsum("ij,ij->i", np.cross(r, units), np.broadcast_to(state.omega, r.shape)))
+                speed = -(units @ state.velocity + np.einsum("ij,ij->i", cross_rows(r, units), np.broadcast_to(state.omega, r.shape)))
                 spring = CABLE_STIFFNESS_N_M * (lengths - self.locked_length[p]) + CABLE_DAMPING_NS_M * speed
                 self.tension[p] = np.where(self.brake[p], np.maximum(spring, 0.0), self.tension[p])
             foot = self.walker[p].foot_wrench(self.time, state.rotation)
             force = units.T @ self.tension[p] + np.array([0.0, 0.0, -self.mass * GRAVITY]) + state.rotation @ foot[:3]
-            moment = np.cross(r, units).T @ self.tension[p] + state.rotation @ foot[3:]
+            moment = cross_rows(r, units).T @ self.tension[p] + state.rotation @ foot[3:]
             inertia = state.rotation @ self.inertia @ state.rotation.T
             alpha = np.linalg.solve(inertia, moment - np.cross(state.omega, inertia @ state.omega))
             state.velocity = state.velocity + force / self.mass * self.dt
