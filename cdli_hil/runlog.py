@@ -92,6 +92,11 @@ def _stats(values: np.ndarray) -> dict[str, float]:
     return {"rms": float(np.sqrt(np.mean(values**2))), "max": float(np.max(np.abs(values)))}
 
 
+def _finite_max(values: np.ndarray) -> float | None:
+    values = values[np.isfinite(values)]
+    return float(values.max()) if len(values) else None
+
+
 def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None = None) -> dict:
     """Build ``summary.json`` content from the per-cycle log."""
     log = load_log(path)
@@ -104,7 +109,7 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
         platforms[name] = {
             "tracking_error_mm": _stats(err_mm),
             "wrench_residual_n": _stats(log[f"wres_{s}"]),
-            "dkp_iterations_max": float(np.nanmax(log[f"dkp_iter_{s}"])) if len(log["cycle"]) else None,
+            "dkp_iterations_max": _finite_max(log[f"dkp_iter_{s}"]),
         }
         setpoints.append(np.column_stack([log[f"sp_{s}{i}"] for i in range(1, 9)]))
         measured.append(np.column_stack([log[f"meas_{s}{i}"] for i in range(1, 9)]))

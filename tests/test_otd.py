@@ -1,0 +1,280 @@
+"""Optimal tension distribution (OSQP) against independent QP solutions.
+
+The QP  min |t - t_ref|^2  s.t.  W t = w,  lo <= t <= hi  has 8 unknowns and 6
+equalities, so its feasible set is a 2-D polytope in W's null space. The exact
+optimum is found here by enumerating active sets (at most 2 active bounds in
+2-D, KKT solve for each, keep the best feasible one) and cross-checked with
+scipy's SLSQP.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
+
+from cdli_hil.config import load_config
+from cdli_hil.kinematics import cable_vectors, wrench_matrix
+from cdli_hil.otd import TensionDistributor
+
+CFG = load_config()
+LEFT = CFG.platforms[0]
+T_MIN, T_MAX = CFG.tension.min_n, CFG.tension.max_n
+T_REF = CFG.tension.reference_n
+
+
+# --------------------------------------------------------------------- helpers
+
+
+def random_pose(rng: np.random.Generator) -> np.ndarray:
+    offset = rng.uniform([-0.3, -0.05, -0.08, -0.15, -0.15, -0.15], [0.3, 0.05, 0.08, 0.15, 0.15, 0.15])
+    return LEFT.home + offset
+
+
+def w_at(pose: np.ndarray) -> np.ndarray:
+    r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
+    return wrench_matrix(r, units)
+
+
+def exact_qp(w_mat, wrench, ref, lo, hi, tol=1e-7):
+    """Exact minimiser of |t - ref|^2 on {W t = w, lo <= t <= hi} by active-set
+    enumeration, or None when infeasible."""
+    m = w_mat.shape[1]
+    lo = np.broadcast_to(np.asarray(lo, float), (m,))
+    hi = np.broadcast_to(np.asarray(hi, float), (m,))
+    best, best_obj = None, np.inf
+    bounds = [(i, lo[i]) for i in range(m)] + [(i, hi[i]) for i in range(m)]
+    candidates = [()] + [(b,) for b in bounds] + list(combinations(bounds, 2))
+    for active in candidates:
+        if len({i for i, _ in active}) < len(active):
+            continue
+        rows = [w_mat] + [np.eye(m)[[i]] for i, _ in active]
+        a = np.vstack(rows)
+        b = np.concatenate([wrench, [v for _, v in active]])
+        k = a.shape[0]
+        kkt = np.block([[np.eye(m), a.T], [a, np.zeros((k, k))]])
+        try:
+            sol = np.linalg.solve(kkt, np.concatenate([ref, b]))
+        except np.linalg.LinAlgError:
+            continue
+        t = sol[:m]
+        if np.any(t < lo - tol) or np.any(t > hi + tol):
+            continue
+        if np.linalg.norm(w_mat @ t - wrench) > 1e-6 * max(1.0, np.linalg.norm(wrench)):
+            continue
+        obj = float(np.sum((t - ref) ** 2))
+        if obj < best_obj:
+            best, best_obj = t, obj
+    return best
+
+
+def slsqp_qp(w_mat, wrench, ref, lo, hi, x0):
+    m = w_mat.shape[1]
+    lo = np.broadcast_to(np.asarray(lo, float), (m,))
+    hi = np.broadcast_to(np.asarray(hi, float), (m,))
+    res = minimize(
+        lambda t: float(np.sum((t - ref) ** 2)),
+        x0,
+        jac=lambda t: 2 * (t - ref),
+        method="SLSQP",
+        bounds=list(zip(lo, hi)),
+        constraints=[{"type": "eq", "fun": lambda t: w_mat @ t - wrench, "jac": lambda t: w_mat}],
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
+    assert res.success, res.message
+    return res.x
+
+
+def check_solution(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
+    assert res.solved, res.status
+    assert res.status == "OSQP_SOLVED" or "SOLVED" in res.status
+    t = res.tensions
+    assert t.shape == (8,)
+    assert np.linalg.norm(w_mat @ t - wrench) <= 1e-3 * np.linalg.norm(wrench) + 1e-9
+    assert res.residual == pytest.approx(np.linalg.norm(w_mat @ t - wrench), rel=1e-9, abs=1e-12)
+    lo_a = np.broadcast_to(lo, (8,))
+    hi_a = np.broadcast_to(hi, (8,))
+    assert np.all(t >= lo_a - 1e-6), t
+    assert np.all(t <= hi_a + 1e-6), t
+    exact = exact_qp(w_mat, wrench, ref, lo_a, hi_a)
+    assert exact is not None
+    obj = float(np.sum((t - ref) ** 2))
+    obj_exact = float(np.sum((exact - ref) ** 2))
+    assert obj == pytest.approx(obj_exact, rel=1e-3, abs=1e-6)
+    np.testing.assert_allclose(t, exact, atol=1e-2)
+    return exact
+
+
+# ------------------------------------------------------------------------ tests
+
+
+def test_random_feasible_cases_match_independent_solvers():
+    rng = np.random.default_rng(100)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    n_active_bound = 0
+    for k in range(40):
+        pose = random_pose(rng)
+        w_mat = w_at(pose)
+        wrench = w_mat @ rng.uniform(200, 1500, size=8)
+        ref = np.full(8, T_REF) if k % 2 == 0 else rng.uniform(0.0, 2500.0, size=8)
+        res = otd.solve(w_mat, wrench, ref)
+        exact = check_solution(res, w_mat, wrench, ref)
+        if np.any(np.isclose(exact, T_MIN, atol=1e-6)) or np.any(np.isclose(exact, T_MAX, atol=1e-6)):
+            n_active_bound += 1
+        if k < 10:
+            sl = slsqp_qp(w_mat, wrench, ref, T_MIN, T_MAX, np.clip(exact + 10.0, T_MIN, T_MAX))
+            assert np.sum((res.tensions - ref) ** 2) == pytest.approx(np.sum((sl - ref) ** 2), rel=1e-3)
+            np.testing.assert_allclose(res.tensions, sl, atol=1e-2)
+    # The cases exercise active bounds, not only the unconstrained optimum.
+    assert n_active_bound >= 5
+
+
+def test_unconstrained_case_equals_kkt_projection():
+    """No bound active: t = ref + W^T (W W^T)^-1 (w - W ref)."""
+    rng = np.random.default_rng(101)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    for _ in range(10):
+        w_mat = w_at(random_pose(rng))
+        ref = rng.uniform(700, 900, size=8)
+        wrench = w_mat @ (ref + rng.uniform(-50, 50, size=8))
+        t_kkt = ref + w_mat.T @ np.linalg.solve(w_mat @ w_mat.T, wrench - w_mat @ ref)
+        assert np.all((t_kkt > T_MIN) & (t_kkt < T_MAX))
+        res = otd.solve(w_mat, wrench, ref)
+        assert res.solved
+        np.testing.assert_allclose(res.tensions, t_kkt, atol=1e-3)
+
+
+def test_zero_wrench_reference_in_null_space_is_returned():
+    """If the reference already balances the wrench it is the optimum."""
+    rng = np.random.default_rng(102)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    w_mat = w_at(random_pose(rng))
+    ref = rng.uniform(300, 1200, size=8)
+    res = otd.solve(w_mat, w_mat @ ref, ref)
+    assert res.solved
+    np.testing.assert_allclose(res.tensions, ref, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "wrench",
+    [
+        [0.0, 0.0, 1e6, 0.0, 0.0, 0.0],
+        [0.0, 0.0, -1e6, 0.0, 0.0, 0.0],
+        [1e6, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0, 0.0, 1e5],
+    ],
+    ids=["+z", "-z", "+x", "+mz"],
+)
+def test_infeasible_wrench_is_not_solved(wrench):
+    rng = np.random.default_rng(103)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    w_mat = w_at(random_pose(rng))
+    wrench = np.array(wrench)
+    res = otd.solve(w_mat, wrench, np.full(8, T_REF))
+    assert not res.solved
+    assert "INFEASIBLE" in res.status or "SOLVED" not in res.status
+    assert res.residual == float("inf")
+    # After an infeasible cycle the same instance solves a feasible one correctly.
+    good = w_mat @ rng.uniform(200, 1500, size=8)
+    check_solution(otd.solve(w_mat, good, np.full(8, T_REF)), w_mat, good, np.full(8, T_REF))
+
+
+def test_warm_resolve_along_slow_trajectory():
+    """One instance, 60 cycles of slowly changing pose, wrench and reference."""
+    rng = np.random.default_rng(104)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    p0, p1 = random_pose(rng), random_pose(rng)
+    t0, t1 = rng.uniform(200, 1500, size=8), rng.uniform(200, 1500, size=8)
+    for k, s in enumerate(np.linspace(0.0, 1.0, 60)):
+        pose = (1 - s) * p0 + s * p1
+        w_mat = w_at(pose)
+        wrench = w_mat @ ((1 - s) * t0 + s * t1)
+        ref = np.full(8, T_REF) + 100.0 * np.sin(2 * np.pi * s + np.arange(8))
+        res = otd.solve(w_mat, wrench, ref)
+        check_solution(res, w_mat, wrench, ref)
+
+
+def test_alternating_problems_do_not_leak_state():
+    """Two unrelated problems alternated on one instance give the same answers
+    as fresh instances."""
+    rng = np.random.default_rng(105)
+    problems = []
+    for _ in range(2):
+        w_mat = w_at(random_pose(rng))
+        problems.append((w_mat, w_mat @ rng.uniform(200, 1500, size=8), rng.uniform(50, 1500, size=8)))
+    fresh = [TensionDistributor(8, T_MIN, T_MAX).solve(*p).tensions for p in problems]
+    shared = TensionDistributor(8, T_MIN, T_MAX)
+    for k in range(6):
+        i = k % 2
+        res = shared.solve(*problems[i])
+        assert res.solved
+        np.testing.assert_allclose(res.tensions, fresh[i], atol=1e-3)
+
+
+def test_narrowed_bounds_are_honoured_and_then_released():
+    rng = np.random.default_rng(106)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    found = 0
+    for _ in range(30):
+        w_mat = w_at(random_pose(rng))
+        wrench = w_mat @ rng.uniform(200, 1500, size=8)
+        ref = np.full(8, T_REF)
+        base = otd.solve(w_mat, wrench, ref)
+        assert base.solved
+        # Force cable i above its free value and cable j below its free value.
+        i, j = rng.choice(8, size=2, replace=False)
+        lower = np.full(8, T_MIN)
+        upper = np.full(8, T_MAX)
+        lower[i] = base.tensions[i] + 100.0
+        upper[j] = max(T_MIN + 1.0, base.tensions[j] - 50.0)
+        if exact_qp(w_mat, wrench, ref, lower, upper) is None:
+            res = otd.solve(w_mat, wrench, ref, lower=lower, upper=upper)
+            assert not res.solved
+            continue
+        found += 1
+        res = otd.solve(w_mat, wrench, ref, lower=lower, upper=upper)
+        check_solution(res, w_mat, wrench, ref, lower, upper)
+        assert res.tensions[i] >= lower[i] - 1e-6
+        assert res.tensions[j] <= upper[j] + 1e-6
+        # The next cycle without narrowed bounds returns to the free optimum.
+        again = otd.solve(w_mat, wrench, ref)
+        np.testing.assert_allclose(again.tensions, base.tensions, atol=1e-3)
+    assert found >= 10
+
+
+def test_released_cable_bounds_for_interference():
+    """A cable held at its minimum (the paper's release during a crossing)."""
+    rng = np.random.default_rng(107)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    checked = 0
+    for _ in range(20):
+        w_mat = w_at(random_pose(rng))
+        wrench = w_mat @ rng.uniform(200, 1500, size=8)
+        ref = np.full(8, T_REF)
+        upper = np.full(8, T_MAX)
+        upper[5] = T_MIN  # cable 6 released
+        if exact_qp(w_mat, wrench, ref, T_MIN, upper) is None:
+            continue
+        checked += 1
+        res = otd.solve(w_mat, wrench, ref, upper=upper)
+        check_solution(res, w_mat, wrench, ref, T_MIN, upper)
+        assert res.tensions[5] == pytest.approx(T_MIN, abs=1e-6)
+    assert checked >= 3
+
+
+def test_rotated_problem_gives_rotated_nothing_changes_tensions():
+    """Physics sanity: the tensions depend only on the wrench expressed with
+    the same W; rotating frame and wrench together leaves t unchanged."""
+    rng = np.random.default_rng(108)
+    w_mat = w_at(random_pose(rng))
+    wrench = w_mat @ rng.uniform(200, 1500, size=8)
+    q = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    big = np.block([[q, np.zeros((3, 3))], [np.zeros((3, 3)), q]])
+    ref = np.full(8, T_REF)
+    a = TensionDistributor(8, T_MIN, T_MAX).solve(w_mat, wrench, ref)
+    b = TensionDistributor(8, T_MIN, T_MAX).solve(big @ w_mat, big @ wrench, ref)
+    assert a.solved and b.solved
+    np.testing.assert_allclose(a.tensions, b.tensions, atol=1e-3)
