@@ -76,13 +76,13 @@ def slsqp_qp(w_mat, wrench, ref, lo, hi, x0):
     lo = np.broadcast_to(np.asarray(lo, float), (m,))
     hi = np.broadcast_to(np.asarray(hi, float), (m,))
     res = minimize(
-        lambda t: float(np.sum((t - ref) ** 2)),
+        lambda t: float(np.sum(((t - ref) / 1000.0) ** 2)),  # scaled for SLSQP
         x0,
-        jac=lambda t: 2 * (t - ref),
+        jac=lambda t: 2 * (t - ref) / 1e6,
         method="SLSQP",
         bounds=list(zip(lo, hi)),
-        constraints=[{"type": "eq", "fun": lambda t: w_mat @ t - wrench, "jac": lambda t: w_mat}],
-        options={"ftol": 1e-14, "maxiter": 500},
+        constraints=[{"type": "eq", "fun": lambda t: (w_mat @ t - wrench) / 1000.0, "jac": lambda t: w_mat / 1000.0}],
+        options={"ftol": 1e-15, "maxiter": 500},
     )
     assert res.success, res.message
     return res.x
@@ -125,7 +125,7 @@ def test_random_feasible_cases_match_independent_solvers():
         if np.any(np.isclose(exact, T_MIN, atol=1e-6)) or np.any(np.isclose(exact, T_MAX, atol=1e-6)):
             n_active_bound += 1
         if k < 10:
-            sl = slsqp_qp(w_mat, wrench, ref, T_MIN, T_MAX, np.clip(exact + 10.0, T_MIN, T_MAX))
+            sl = slsqp_qp(w_mat, wrench, ref, T_MIN, T_MAX, np.full(8, (T_MIN + T_MAX) / 2))
             assert np.sum((res.tensions - ref) ** 2) == pytest.approx(np.sum((sl - ref) ** 2), rel=1e-3)
             np.testing.assert_allclose(res.tensions, sl, atol=1e-2)
     # The cases exercise active bounds, not only the unconstrained optimum.
@@ -265,7 +265,7 @@ def test_released_cable_bounds_for_interference():
     assert checked >= 3
 
 
-def test_rotated_problem_gives_rotated_nothing_changes_tensions():
+def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged():
     """Physics sanity: the tensions depend only on the wrench expressed with
     the same W; rotating frame and wrench together leaves t unchanged."""
     rng = np.random.default_rng(108)

@@ -50,12 +50,17 @@ def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
     try:
         return can.Bus(interface=options.interface, channel=options.channel, ignore_config=options.ignore_config, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
-        hint = ""
-        if options.interface == "socketcan":
-            hint = (f" (hint: create it with 'sudo ip link add dev {options.channel} type vcan && "
-                    f"sudo ip link set up {options.channel}' for a virtual bus, or "
-                    f"'sudo ip link set {options.channel} up type can bitrate 1000000' for an adapter)")
-        raise BusError(f"cannot open CAN interface '{options.interface}' channel '{options.channel}': {exc}{hint}") from None
+        raise BusError(bus_failure(options.interface, options.channel, exc)) from None
+
+
+def bus_failure(interface: str | None, channel: str | None, exc: BaseException) -> str:
+    """The message for a bus that would not open, with a hint for SocketCAN."""
+    hint = ""
+    if interface == "socketcan":
+        hint = (f" (hint: create it with 'sudo ip link add dev {channel} type vcan && "
+                f"sudo ip link set up {channel}' for a virtual bus, or "
+                f"'sudo ip link set {channel} up type can bitrate 1000000' for an adapter)")
+    return f"cannot open CAN interface '{interface}' channel '{channel}': {exc}{hint}"
 
 
 class CanPort:

@@ -1,0 +1,51 @@
+"""``python -m firmware_sim``: the simulated prototype as its own program on any
+python-can bus (python-can's standard options -i/-c/-b/--fd/--data-bitrate/--bus-kwargs).
+
+It serves until interrupted; time advances one control period per SYNC frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import can.cli
+
+from cdli_hil.config import DEFAULT_CONFIG, ConfigError, load_config
+from cdli_hil.drivers.bus import CanPort, bus_failure
+
+from .node import FirmwareNodes
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m firmware_sim", description=__doc__)
+    parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="rig configuration (default: %(default)s)")
+    parser.add_argument("--log", help="CAN log of the frames this node saw (suffix picks the format)")
+    parser.add_argument("--lockstep", action="store_true", help="stamp frames with simulated time")
+    can.cli.add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        config = load_config(args.config)
+        bus = can.cli.create_bus_from_namespace(args)
+    except ConfigError as exc:
+        print(f"firmware_sim: error: {exc}", file=sys.stderr)
+        return 1
+    except argparse.ArgumentError as exc:  # how can.cli reports a bus that would not open
+        print(f"firmware_sim: error: {bus_failure(args.interface, args.channel, exc.__cause__ or exc)}", file=sys.stderr)
+        return 1
+    nodes = FirmwareNodes(config, CanPort(bus, args.log), lockstep=args.lockstep)
+    print(f"firmware_sim: serving on {bus.channel_info}; Ctrl-C to stop", file=sys.stderr)
+    try:
+        nodes.serve()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        nodes.port.close()
+    if nodes.error is not None:
+        print(f"firmware_sim: stopped on error: {nodes.error!r}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
