@@ -64,6 +64,8 @@ class _Table:
 
     def integer(self, key: str, low: int | None = None, high: int | None = None, default: int | None = None) -> int:
         value = self.data.get(key, default)
+        if value is None:
+            raise self.error(key, "missing")
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"must be an integer, got {value!r}")
         return int(self.number(key, low, high, default))
@@ -194,7 +196,9 @@ class Config:
     trial: TrialConfig
 
     def with_rate(self, rate_hz: float) -> "Config":
-        return _replace(self, control=_replace(self.control, rate_hz=_check_rate(self.path, rate_hz)))
+        rate_hz = _check_rate(self.path, rate_hz)
+        _check_physics_step(self.path, 1.0 / rate_hz, self.firmware.physics_dt_s)
+        return _replace(self, control=_replace(self.control, rate_hz=rate_hz))
 
     def with_duration(self, duration_s: float) -> "Config":
         if not duration_s > 0:
@@ -214,6 +218,12 @@ def _check_rate(path: Path, rate_hz: float) -> float:
     return float(rate_hz)
 
 
+def _check_physics_step(path: Path, period_s: float, dt_s: float) -> None:
+    steps = period_s / dt_s
+    if dt_s <= 0 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+        raise ConfigError(path, "firmware.physics_dt_s", f"{dt_s} s must divide the control period {period_s} s")
+
+
 def _plain(table: _Table, cls, **overrides):
     """Build a dataclass whose fields are plain numbers of ``table``."""
     values = {}
@@ -221,7 +231,7 @@ def _plain(table: _Table, cls, **overrides):
         if f.name in overrides:
             values[f.name] = overrides[f.name]
         elif f.type in ("int", int):
-            values[f.name] = table.integer(f.name)
+            values[f.name] = table.integer(f.name, low=0)
         else:
             values[f.name] = table.number(f.name)
     return cls(**values)
@@ -273,11 +283,8 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     if not dbc_path.is_file():
         raise ConfigError(path, "bus.dbc", f"DBC file {dbc_path} not found")
 
-    fw_t = root.table("firmware")
-    firmware = _plain(fw_t, FirmwareConfig)
-    period = 1.0 / control.rate_hz
-    if abs(period / firmware.physics_dt_s - round(period / firmware.physics_dt_s)) > 1e-9:
-        raise fw_t.error("physics_dt_s", f"must divide the control period {period} s")
+    firmware = _plain(root.table("firmware"), FirmwareConfig)
+    _check_physics_step(path, control.period_s, firmware.physics_dt_s)
 
     return Config(
         path=path,

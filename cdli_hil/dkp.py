@@ -44,6 +44,8 @@ def solve_dkp(
     position = np.array(start[:3], dtype=float)
     rot = rotation_matrix(np.asarray(start[3:], dtype=float))
     damping = 1e-9
+    step = np.full(6, np.inf)
+    iteration = 0
     r, model, units = cable_geometry(position, rot, anchors, attachments)
     residual = lengths - model
     cost = float(residual @ residual)

@@ -5,7 +5,7 @@ the foot backwards at walking speed, in swing it brings it forward again, lifted
 and pitched. The target profile of one stride is built from published normal-gait
 parameters (cadence, speed, stance share; see ``config/cdli.toml``), then replaced
 by its truncated Fourier series so that position, velocity, acceleration and jerk
-are smooth, periodic and exact. A smooth amplitude ramp starts the trial from the
+are smooth, periodic and exact. A amplitude ramp, smooth up to the jerk, starts the trial from the
 home pose at rest.
 
 The foot wrench is the reaction of the vertical double-hump ground-reaction force
@@ -24,7 +24,7 @@ from numpy.polynomial import Polynomial
 
 GRAVITY = 9.81
 _SAMPLES = 2000  # grid of one stride for the Fourier fit
-_RAMP = Polynomial([0, 0, 0, 10, -15, 6])
+_RAMP = Polynomial([0, 0, 0, 0, 35, -84, 70, -20])  # 0 -> 1 with zero derivatives up to jerk at both ends
 
 
 @dataclass(frozen=True)
@@ -115,11 +115,13 @@ class GaitTrajectory:
         return out
 
     def _ramp(self, t: float, order: int) -> np.ndarray:
-        """Quintic 0 -> 1 amplitude ramp over ``ramp_s`` and its derivatives."""
+        """0 -> 1 amplitude ramp over ``ramp_s`` (degree 7, smooth to the jerk) and its derivatives."""
         T = self.params.ramp_s
         if t >= T:
             return np.eye(order + 1)[0]
-        s = max(t, 0.0) / T
+        if t <= 0.0:
+            return np.zeros(order + 1)
+        s = t / T
         return np.array([_RAMP.deriv(j)(s) / T**j for j in range(order + 1)])
 
     def derivatives(self, t: float, order: int = 3) -> np.ndarray:

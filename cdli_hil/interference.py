@@ -61,8 +61,9 @@ class CablePairs:
     """Index pairs into a stacked list of cables (both platforms, 16 cables).
 
     ``within`` holds 28 pairs per platform, ``across`` the 64 pairs between the
-    two platforms; pairs that share an anchor or an attachment point are left
-    out, because their minimal distance is identically zero.
+    two platforms; pairs that share an anchor are left out, because their
+    minimal distance is identically zero (attachment points are distinct by
+    construction of the platforms).
     """
 
     first: np.ndarray

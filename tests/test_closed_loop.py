@@ -54,7 +54,7 @@ def test_run_folder_is_complete_and_readable(default_run):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # The CAN log is candump format, readable by python-can, and holds every cycle's SYNC.
     frames = list(can.LogReader(str(out / "can.log")))
-    syncs = [f for f in frames if f.arbitration_id == 0x080]
+    syncs = [f for f in frames if f.arbitration_id == 0x090]
     assert len(syncs) == summary["cycles"]
     setpoints = [f for f in frames if 0x100 <= f.arbitration_id < 0x110]
     assert len(setpoints) == 16 * summary["cycles"]

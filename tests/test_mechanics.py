@@ -512,3 +512,10 @@ def test_gait_starts_at_home_at_rest_and_moves_later():
     # Periodic after the ramp.
     t = CFG.gait.ramp_s + 0.3
     np.testing.assert_allclose(gait.derivatives(t, 3), gait.derivatives(t + stride, 3), atol=1e-9)
+
+
+def test_gait_jerk_continuous_at_ramp_end():
+    gait = GaitTrajectory(CFG.gait, LEFT.home, 0.0, 1.0)
+    T = CFG.gait.ramp_s
+    before, after = gait.derivatives(T - 1e-9, 3)[3], gait.derivatives(T + 1e-9, 3)[3]
+    np.testing.assert_allclose(before, after, atol=1e-3 * max(1.0, float(np.max(np.abs(after)))))

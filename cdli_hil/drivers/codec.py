@@ -101,6 +101,7 @@ class FrameCodec:
                 self._check_e2e_layout(message)
             self._by_name[message.name] = MessageCodec(message, protected)
         self._by_id = {c.frame_id: c for c in self._by_name.values()}
+        self._check_data_ids()
         missing = [name for name in required if name not in self._by_name]
         if missing:
             raise DbcError(f"{self.path}: missing message(s) the stack needs: {', '.join(missing)}")
@@ -113,6 +114,19 @@ class FrameCodec:
                 f"{self.path}: message {message.name}: E2E Profile 1 needs the CRC in byte 0 "
                 "and the alive counter in the low nibble of byte 1"
             )
+
+    def _check_data_ids(self) -> None:
+        """Two protected messages of one length whose data IDs leave CRC-8 in
+        the same state would accept each other's frames: refuse such a DBC."""
+        seen: dict[tuple[int, int], str] = {}
+        for c in self._by_name.values():
+            if not c.protected:
+                continue
+            state = e2e.crc.calculate_crc8(c.frame_id.to_bytes(2, "little"))
+            other = seen.setdefault((c.message.length, state), c.name)
+            if other != c.name:
+                raise DbcError(f"{self.path}: messages {other} and {c.name} have frame IDs that E2E Profile 1 "
+                               "cannot tell apart (same CRC-8 of the data ID): change one frame ID")
 
     def __getitem__(self, name: str) -> MessageCodec:
         try:

@@ -1,0 +1,425 @@
+"""Configuration validation and the CAN wire format (DBC + AUTOSAR E2E Profile 1)."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import cantools
+import e2e
+import numpy as np
+import pytest
+
+from cdli_hil.config import DEFAULT_CONFIG, ConfigError, load_config
+from cdli_hil.drivers.codec import (
+    ALIVE_MODULO,
+    REQUIRED_MESSAGES,
+    DbcError,
+    E2EError,
+    FrameCodec,
+    alive_for,
+)
+
+CONFIG_DIR = DEFAULT_CONFIG.parent
+DEFAULT_DBC = CONFIG_DIR / "cdli.dbc"
+TOML_TEXT = DEFAULT_CONFIG.read_text()
+DBC_TEXT = DEFAULT_DBC.read_text()
+
+SAFETY_PATTERN = re.compile(r"^(BRAKE_CMD|SYNC|SETPOINT_[LR][1-8]|WINCH_[LR][1-8]_FB|FTS_[LR]_(FORCE|TORQUE)|HB_.+)$")
+
+
+@pytest.fixture(scope="module")
+def codec() -> FrameCodec:
+    return FrameCodec(DEFAULT_DBC)
+
+
+# ------------------------------------------------------------------ helpers
+
+
+def write_config(tmp_path: Path, text: str, with_dbc: bool = True) -> Path:
+    path = tmp_path / "cdli.toml"
+    path.write_text(text)
+    if with_dbc:
+        shutil.copy(DEFAULT_DBC, tmp_path / "cdli.dbc")
+    return path
+
+
+def replace_once(text: str, old: str, new: str) -> str:
+    assert text.count(old) == 1, old
+    return text.replace(old, new)
+
+
+def crc8_sae_j1850(data: bytes, init: int = 0xFF, xorout: int = 0xFF) -> int:
+    """Bitwise CRC-8, polynomial 0x1D (SAE J1850)."""
+    crc = init
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ xorout
+
+
+def profile1_crc(frame_id: int, payload: bytes) -> int:
+    """E2E Profile 1 CRC, data ID mode BOTH: CRC-8 J1850 over the data ID low
+    byte, high byte, then the payload after the CRC byte; the start value and
+    final XOR of the chained AUTOSAR calls cancel out."""
+    return crc8_sae_j1850(bytes([frame_id & 0xFF, frame_id >> 8]) + payload[1:], init=0x00, xorout=0x00)
+
+
+def signal_values(message, rng: np.random.Generator, which: str) -> dict[str, float]:
+    """Physical values on the signal's raw grid: its minimum, maximum or a
+    random grid point, excluding the E2E header signals."""
+    values = {}
+    for sig in message.signals:
+        if sig.name in (f"{message.name}_CRC", f"{message.name}_Alive"):
+            continue
+        lo, hi, scale = sig.minimum, sig.maximum, sig.scale
+        if which == "min":
+            v = lo
+        elif which == "max":
+            v = hi
+        else:
+            steps = int(round((hi - lo) / scale))
+            v = lo + int(rng.integers(0, steps + 1)) * scale
+        values[sig.name] = float(min(max(v, lo), hi))
+    return values
+
+
+# ------------------------------------------------------------------- config
+
+
+def test_default_config_loads():
+    cfg = load_config()
+    assert cfg.path == DEFAULT_CONFIG
+    assert [p.name for p in cfg.platforms] == ["left", "right"]
+    for p in cfg.platforms:
+        assert p.anchors.shape == (8, 3)
+        assert p.attachments.shape == (8, 3)
+        assert p.home.shape == (6,)
+    assert cfg.dbc_path == DEFAULT_DBC.resolve()
+    assert cfg.control.rate_hz == 100.0
+    assert cfg.control.period_s == pytest.approx(0.01)
+    assert 0 <= cfg.tension.min_n < cfg.tension.reference_n < cfg.tension.max_n
+    # The right platform mirrors the left in y.
+    left, right = cfg.platforms
+    np.testing.assert_array_equal(right.anchors * [1, -1, 1], left.anchors)
+    np.testing.assert_array_equal(right.attachments * [1, -1, 1], left.attachments)
+    assert isinstance(cfg.dkp.max_iterations, int)
+
+
+def test_default_config_loads_from_a_copy(tmp_path):
+    path = write_config(tmp_path, TOML_TEXT)
+    cfg = load_config(path)
+    assert cfg.dbc_path == (tmp_path / "cdli.dbc").resolve()
+
+
+def _assert_config_error(path: Path, key: str, reason_words: tuple[str, ...]):
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    err = info.value
+    message = str(err)
+    assert str(path) in message
+    assert err.path == str(path)
+    assert key in message
+    assert err.key == key
+    for word in reason_words:
+        assert word.lower() in message.lower(), (word, message)
+    assert err.reason and err.reason in message
+    return err
+
+
+def test_malformed_toml(tmp_path):
+    path = write_config(tmp_path, TOML_TEXT.replace("rate_hz = 100.0", "rate_hz = = 100.0", 1))
+    _assert_config_error(path, "-", ("malformed",))
+
+
+def test_tension_limits_out_of_order(tmp_path):
+    text = replace_once(TOML_TEXT, "min_n = 20.0", "min_n = 2500.0")
+    path = write_config(tmp_path, text)
+    _assert_config_error(path, "tension.max_n", ("out of order",))
+
+
+def test_missing_rate(tmp_path):
+    text = re.sub(r"(?m)^rate_hz = .*\n", "", TOML_TEXT)
+    assert "rate_hz" not in text
+    path = write_config(tmp_path, text)
+    _assert_config_error(path, "control.rate_hz", ("missing",))
+
+
+def test_rate_too_high(tmp_path):
+    text = replace_once(TOML_TEXT, "rate_hz = 100.0", "rate_hz = 5000.0")
+    path = write_config(tmp_path, text)
+    _assert_config_error(path, "control.rate_hz", ("1..1000", "5000"))
+
+
+def test_rate_in_range_accepted(tmp_path):
+    text = replace_once(TOML_TEXT, "rate_hz = 100.0", "rate_hz = 1000.0")
+    cfg = load_config(write_config(tmp_path, text))
+    assert cfg.control.rate_hz == 1000.0
+
+
+def test_anchors_wrong_shape(tmp_path):
+    # Drop cable 8's anchor row of the left platform: a (7, 3) array.
+    text = replace_once(TOML_TEXT, "    [-1.541,  0.020,  0.253],  # cable 8\n", "")
+    path = write_config(tmp_path, text)
+    _assert_config_error(path, "platform.left.anchors", ("shape", "(8, 3)", "(7, 3)"))
+
+
+def test_anchors_not_numbers(tmp_path):
+    text = replace_once(TOML_TEXT, "[ 1.501,  0.812,  2.286],  # cable 1", '[ 1.501,  "a",  2.286],  # cable 1')
+    path = write_config(tmp_path, text)
+    _assert_config_error(path, "platform.left.anchors", ("number",))
+
+
+def test_missing_dbc_file(tmp_path):
+    path = write_config(tmp_path, TOML_TEXT, with_dbc=False)
+    _assert_config_error(path, "bus.dbc", ("not found",))
+
+
+def test_missing_config_file(tmp_path):
+    path = tmp_path / "nope.toml"
+    _assert_config_error(path, "-", ("not found",))
+
+
+def test_missing_dkp_integer_key_names_key(tmp_path):
+    text = re.sub(r"(?m)^max_iterations = .*\n", "", TOML_TEXT)
+    path = write_config(tmp_path, text)
+    _assert_config_error(path, "dkp.max_iterations", ())
+
+
+def test_with_rate_checks_range():
+    cfg = load_config()
+    assert cfg.with_rate(500.0).control.rate_hz == 500.0
+    with pytest.raises(ConfigError, match=r"control\.rate_hz"):
+        cfg.with_rate(5000.0)
+
+
+def test_rate_not_dividing_physics_step_rejected(tmp_path):
+    text = replace_once(TOML_TEXT, "rate_hz = 100.0", "rate_hz = 300.0")
+    path = write_config(tmp_path, text)
+    _assert_config_error(path, "firmware.physics_dt_s", ("divide",))
+
+
+def test_with_rate_applies_the_same_checks_as_the_file():
+    cfg = load_config()
+    with pytest.raises(ConfigError, match=r"physics_dt_s"):
+        cfg.with_rate(300.0)
+
+
+# -------------------------------------------------------------------- codec
+
+
+def test_every_message_round_trips(codec):
+    rng = np.random.default_rng(200)
+    assert len(codec.db.messages) >= len(REQUIRED_MESSAGES)
+    for message in codec.db.messages:
+        mc = codec[message.name]
+        assert codec.by_id(message.frame_id) is mc
+        for k, which in enumerate(["min", "max", "rand", "rand", "rand"]):
+            values = signal_values(message, rng, which)
+            data = mc.encode(values, alive=k) if mc.protected else mc.encode(values)
+            assert len(data) == message.length
+            decoded = mc.decode(data)
+            for sig in message.signals:
+                if sig.name in values:
+                    assert abs(decoded[sig.name] - values[sig.name]) <= sig.scale / 2 + 1e-12, (
+                        message.name, sig.name, values[sig.name], decoded[sig.name])
+            if mc.protected:
+                assert mc.alive(decoded) == alive_for(k)
+                assert decoded[f"{message.name}_CRC"] == data[0]
+
+
+def test_protected_frames_carry_profile1_crc(codec):
+    """The CRC byte equals an independently computed Profile 1 CRC, and the
+    alive counter is the low nibble of byte 1."""
+    rng = np.random.default_rng(201)
+    for message in codec.db.messages:
+        mc = codec[message.name]
+        if not mc.protected:
+            continue
+        for alive in (0, 5, 14):
+            data = mc.encode(signal_values(message, rng, "rand"), alive=alive)
+            assert data[0] == profile1_crc(message.frame_id, data)
+            assert data[1] & 0x0F == alive
+
+
+def test_single_bit_flips_are_rejected(codec):
+    rng = np.random.default_rng(202)
+    checked = 0
+    for message in codec.db.messages:
+        mc = codec[message.name]
+        if not mc.protected:
+            continue
+        data = mc.encode(signal_values(message, rng, "rand"), alive=int(rng.integers(15)))
+        mc.decode(data)  # intact frame accepted
+        for bit in range(8 * len(data)):
+            corrupted = bytearray(data)
+            corrupted[bit // 8] ^= 1 << (bit % 8)
+            with pytest.raises(E2EError):
+                mc.decode(bytes(corrupted))
+            checked += 1
+    assert checked > 1000
+
+
+def test_wrong_length_rejected(codec):
+    mc = codec["SETPOINT_L1"]
+    data = mc.encode({"SETPOINT_L1_Tension": 100.0}, alive=1)
+    with pytest.raises(E2EError):
+        mc.decode(data[:-1])
+    with pytest.raises(E2EError):
+        mc.decode(data + b"\x00")
+
+
+def test_masquerading_frame_is_rejected(codec):
+    """A SETPOINT_L1 payload received as SETPOINT_L2 fails (the data ID is the
+    frame ID), for every alive value and several tensions."""
+    l1, l2 = codec["SETPOINT_L1"], codec["SETPOINT_L2"]
+    assert l1.frame_id != l2.frame_id
+    for alive in range(15):
+        for tension in (0.0, 150.0, 1999.95, 3276.75):
+            data = l1.encode({"SETPOINT_L1_Tension": tension}, alive=alive)
+            assert l1.decode(data)["SETPOINT_L1_Tension"] == pytest.approx(tension, abs=0.025)
+            with pytest.raises(E2EError):
+                l2.decode(data)
+
+
+def _cross_decodes(codec):
+    """Pairs (sender, receiver) of same-length protected messages where the
+    receiver accepts the sender's frame, with the independent prediction."""
+    rng = np.random.default_rng(203)
+    protected = [codec[m.name] for m in codec.db.messages if codec[m.name].protected]
+    accepted, predicted = set(), set()
+    for a in protected:
+        data = a.encode(signal_values(a.message, rng, "rand"), alive=3)
+        for b in protected:
+            if b is a or b.message.length != a.message.length:
+                continue
+            try:
+                b.decode(data)
+                accepted.add((a.name, b.name))
+            except E2EError:
+                pass
+            if profile1_crc(b.frame_id, data) == data[0]:
+                predicted.add((a.name, b.name))
+    return accepted, predicted
+
+
+def test_masquerading_detection_matches_profile1_crc(codec):
+    """A frame is accepted under another frame ID exactly when the Profile 1
+    CRC of the other data ID happens to be the same (CRC-8 is linear, so this
+    depends on the two IDs and the length only)."""
+    accepted, predicted = _cross_decodes(codec)
+    assert accepted == predicted
+    # Almost every pair is told apart.
+    assert len(accepted) <= 4
+
+
+def test_no_two_protected_frames_share_their_crc(codec):
+    accepted, _ = _cross_decodes(codec)
+    assert accepted == set()
+
+
+def test_alive_counter_round_trip(codec):
+    mc = codec["SYNC"]
+    assert ALIVE_MODULO == 15
+    for count in range(40):
+        data = mc.encode({"SYNC_Cycle": count}, alive=count)
+        decoded = mc.decode(data)
+        assert mc.alive(decoded) == count % 15
+        assert decoded["SYNC_Cycle"] == count
+    for a in range(15):
+        assert alive_for(a) == a
+        decoded = mc.decode(mc.encode({"SYNC_Cycle": 7}, alive=a))
+        assert mc.alive(decoded) == a
+    assert alive_for(15) == 0
+
+
+def test_crc8_check_value():
+    assert e2e.crc.calculate_crc8(b"123456789") == 0x4B
+    assert crc8_sae_j1850(b"123456789") == 0x4B
+
+
+def test_encode_is_range_checked(codec):
+    mc = codec["SETPOINT_L1"]
+    with pytest.raises(Exception):
+        mc.encode({"SETPOINT_L1_Tension": 4000.0}, alive=0)
+
+
+# ---------------------------------------------------------------- DBC checks
+
+
+def test_dbc_missing_required_message(tmp_path):
+    block = re.search(r"BO_ 144 SYNC:.*?\n\n", DBC_TEXT, flags=re.S)
+    assert block is not None
+    text = DBC_TEXT.replace(block.group(0), "")
+    # Drop the attributes and comments that refer to frame 144 (0x090) too.
+    text = "\n".join(line for line in text.splitlines() if not re.search(r"\b(BO_|SG_) 144 ", line)) + "\n"
+    path = tmp_path / "cdli.dbc"
+    path.write_text(text)
+    with pytest.raises(DbcError) as info:
+        FrameCodec(path)
+    message = str(info.value)
+    assert str(path) in message
+    assert "SYNC" in message
+    assert "missing" in message
+
+
+def test_dbc_required_nonexistent_message():
+    with pytest.raises(DbcError) as info:
+        FrameCodec(DEFAULT_DBC, required=list(REQUIRED_MESSAGES) + ["NO_SUCH_MSG"])
+    assert str(DEFAULT_DBC) in str(info.value)
+    assert "NO_SUCH_MSG" in str(info.value)
+
+
+def test_dbc_missing_file(tmp_path):
+    with pytest.raises(DbcError) as info:
+        FrameCodec(tmp_path / "absent.dbc")
+    assert "absent.dbc" in str(info.value)
+
+
+def test_dbc_bad_e2e_layout(tmp_path):
+    text = DBC_TEXT.replace(
+        " SG_ SYNC_Alive : 8|4@1+ (1,0) [0|14]", " SG_ SYNC_Alive : 12|4@1+ (1,0) [0|14]", 1
+    )
+    assert text != DBC_TEXT
+    path = tmp_path / "cdli.dbc"
+    path.write_text(text)
+    with pytest.raises(DbcError) as info:
+        FrameCodec(path)
+    assert "SYNC" in str(info.value) and str(path) in str(info.value)
+
+
+def test_unknown_message_lookup(codec):
+    with pytest.raises(DbcError):
+        codec["NO_SUCH_MSG"]
+    assert codec.get("NO_SUCH_MSG") is None
+    assert codec.by_id(0x7FF) is None
+
+
+def test_every_message_has_cycle_time_and_safety_messages_are_protected(codec):
+    db = cantools.database.load_file(str(DEFAULT_DBC))
+    names = {m.name for m in db.messages}
+    for name in REQUIRED_MESSAGES:
+        assert name in names
+    safety = 0
+    for m in db.messages:
+        assert m.cycle_time is not None and m.cycle_time > 0, m.name
+        if SAFETY_PATTERN.match(m.name):
+            safety += 1
+            assert codec[m.name].protected, m.name
+            sigs = {s.name: s for s in m.signals}
+            crc, alive = sigs[f"{m.name}_CRC"], sigs[f"{m.name}_Alive"]
+            assert (crc.start, crc.length, alive.start, alive.length) == (0, 8, 8, 4)
+            assert alive.maximum == 14
+    # 1 brake + 1 sync + 16 setpoints + 16 feedbacks + 4 FTS + 19 heartbeats.
+    assert safety == 1 + 1 + 16 + 16 + 4 + 19
+    # Control-cycle frames run at the 100 Hz control rate.
+    for m in db.messages:
+        if m.name.startswith(("SETPOINT_", "WINCH_", "FTS_", "SYNC", "BRAKE_CMD")):
+            assert m.cycle_time == 10, m.name
+
+
+def test_brake_inverse_is_not_protected(codec):
+    assert not codec["BRAKE_CMD_INV"].protected
+    assert codec["BRAKE_CMD"].protected
