@@ -10,7 +10,7 @@ missed instead of catching up.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -64,7 +64,6 @@ class RunResult:
     trip_detail: str | None
     overruns: int = 0
     brakes_confirmed_cycle: int | None = None
-    extra: dict = field(default_factory=dict)
 
 
 class Scheduler:

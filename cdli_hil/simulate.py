@@ -8,7 +8,6 @@ real firmware would be.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -94,7 +93,3 @@ def format_summary(summary: dict) -> str:
     lines.append(f"{'safety state':<28}{summary['safety_state']}" + (f" ({summary['trip']})" if summary["trip"] else ""))
     lines.append(f"{'log sha256':<28}{summary['log_sha256'][:16]}...")
     return "\n".join(lines)
-
-
-def dump(summary: dict) -> str:
-    return json.dumps(summary, indent=2)
