@@ -86,10 +86,6 @@ class CanPort:
             self._log(msg)
         return msg
 
-    def flush_log(self) -> None:
-        if self._log is not None:
-            self._log.file.flush()
-
     def close(self) -> None:
         if self._log is not None:
             self._log.stop()
