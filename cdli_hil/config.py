@@ -7,7 +7,7 @@ inconsistent configuration stops the stack before anything moves.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -198,18 +198,12 @@ class Config:
     def with_rate(self, rate_hz: float) -> "Config":
         rate_hz = _check_rate(self.path, rate_hz)
         _check_physics_step(self.path, 1.0 / rate_hz, self.firmware.physics_dt_s)
-        return _replace(self, control=_replace(self.control, rate_hz=rate_hz))
+        return replace(self, control=replace(self.control, rate_hz=rate_hz))
 
     def with_duration(self, duration_s: float) -> "Config":
         if not duration_s > 0:
             raise ConfigError(self.path, "trial.duration_s", f"must be > 0, got {duration_s}")
-        return _replace(self, trial=TrialConfig(duration_s))
-
-
-def _replace(obj, **changes):
-    values = {f.name: getattr(obj, f.name) for f in fields(obj)}
-    values.update(changes)
-    return type(obj)(**values)
+        return replace(self, trial=TrialConfig(duration_s))
 
 
 def _check_rate(path: Path, rate_hz: float) -> float:

@@ -2,7 +2,7 @@
 
 For each platform: DKP (pose from cable lengths), estimation (pose and its
 derivatives), [interference and IETA: to come], Cartesian impedance control
-(commanded wrench), the wrench matrix at the measured pose and OTD (tension
+(commanded wrench) and OTD with the wrench matrix at the measured pose (tension
 setpoints). Pure computation: no CAN, no clock.
 """
 
@@ -52,6 +52,7 @@ class PlatformController:
         self.distributor = TensionDistributor(len(self.anchors), config.tension.min_n, config.tension.max_n)
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
         self.last_pose = platform.home.copy()
+        self.last_wrench_matrix = wrench_matrix(*cable_vectors(platform.home, self.anchors, self.attachments)[::2])
         self.last_setpoints = self.reference.copy()
 
     def update(self, t: float, lengths: np.ndarray, foot_wrench_sensor: np.ndarray) -> PlatformCycle:
@@ -60,14 +61,14 @@ class PlatformController:
                         dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
         if dkp.converged:
             self.last_pose = dkp.pose
+            self.last_wrench_matrix = dkp.wrench_matrix
         estimate = self.estimator.step(dkp.pose if dkp.converged else None)
         desired = self.trajectory.derivatives(t, order=3)
         rot = rotation_matrix(estimate[0, 3:])
         foot_world = np.concatenate((rot @ foot_wrench_sensor[:3], rot @ foot_wrench_sensor[3:]))
         body = self.config.body
         wrench = impedance_wrench(estimate, desired, foot_world, body.mass_kg, body.inertia_kg_m2, self.config.impedance)
-        r, _, units = cable_vectors(self.last_pose, self.anchors, self.attachments)
-        otd = self.distributor.solve(wrench_matrix(r, units), wrench, self.reference)
+        otd = self.distributor.solve(self.last_wrench_matrix, wrench, self.reference)
         if otd.solved:
             self.last_setpoints = np.clip(otd.tensions, self.config.tension.min_n, self.config.tension.max_n)
         return PlatformCycle(dkp, estimate, desired, wrench, otd, self.last_setpoints.copy())

@@ -18,9 +18,11 @@ from .kinematics import cable_geometry, rotation_matrix, rotation_vector, wrench
 
 @dataclass(frozen=True)
 class DkpResult:
-    """A DKP solve. ``pose`` is only to be used when ``converged`` is True."""
+    """A DKP solve. ``pose`` is only to be used when ``converged`` is True;
+    ``wrench_matrix`` is W at that pose, computed on the way."""
 
     pose: np.ndarray
+    wrench_matrix: np.ndarray
     converged: bool
     iterations: int
     residual_rms_m: float
@@ -73,4 +75,4 @@ def solve_dkp(
     rms = float(np.sqrt(cost / len(lengths)))
     converged = float(np.max(np.abs(step))) < step_tolerance and rms < residual_limit_m
     pose = np.concatenate((position, rotation_vector(rot)))
-    return DkpResult(pose, converged, iteration, rms)
+    return DkpResult(pose, wrench_matrix(r, units), converged, iteration, rms)

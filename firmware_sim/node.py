@@ -57,7 +57,7 @@ class FirmwareNodes:
             return
         if frame_id in self._setpoint_ids:
             p, i = self._setpoint_ids[frame_id]
-            self.prototype.apply_setpoints(p, i, values[f"{codec.name}_Tension"])
+            self.prototype.apply_setpoint(p, i, values[f"{codec.name}_Tension"])
         elif frame_id == self._sync_id:
             self._on_sync()
         elif frame_id == self._brake_id and values["BRAKE_CMD_Engage"] == 1:

@@ -80,7 +80,7 @@ class Prototype:
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
 
-    def apply_setpoints(self, platform: int, cable: int, tension: float) -> None:
+    def apply_setpoint(self, platform: int, cable: int, tension: float) -> None:
         if not self.pretensioned[platform, cable]:
             self.tension[platform, cable] = tension
             self.pretensioned[platform, cable] = True

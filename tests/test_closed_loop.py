@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -89,7 +90,7 @@ def test_silent_firmware_trips_the_watchdog(tmp_path):
     original = sim.start_firmware
     sim.start_firmware = lambda *a, **k: Dead()
     try:
-        fast = config.__class__(**{**config.__dict__, "control": config.control.__class__(100.0, 0.8, 0.05)})
+        fast = replace(config, control=replace(config.control, lockstep_timeout_s=0.05))
         outcome = simulate(fast, tmp_path, show_progress=False)
     finally:
         sim.start_firmware = original
