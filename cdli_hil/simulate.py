@@ -2,7 +2,7 @@
 
 The firmware backend is found by name in the ``cdli_hil.firmware`` entry-point
 group (the simulator registers ``sim``), started with plain values (config path,
-bus interface and channel) and reached only through CAN frames, exactly as the
+bus interface and channel, control rate) and reached only through CAN frames, exactly as the
 real firmware would be.
 """
 
@@ -33,7 +33,7 @@ def start_firmware(name: str, config: Config, options: BusOptions, lockstep: boo
         raise RuntimeError(f"no firmware backend '{name}' installed (entry-point group cdli_hil.firmware); "
                            "install the project with pip install -e .")
     start = next(iter(found)).load()
-    return start(str(config.path), options.interface, options.channel, lockstep)
+    return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz)
 
 
 @dataclass(frozen=True)

@@ -22,10 +22,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="rig configuration (default: %(default)s)")
     parser.add_argument("--log", help="CAN log of the frames this node saw (suffix picks the format)")
     parser.add_argument("--lockstep", action="store_true", help="stamp frames with simulated time")
+    parser.add_argument("--rate", type=float, help="the controller's SYNC rate in Hz (default: from config)")
     can.cli.add_bus_arguments(parser)
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)
+        if args.rate is not None:
+            config = config.with_rate(args.rate)
         bus = can.cli.create_bus_from_namespace(args)
     except ConfigError as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)

@@ -134,14 +134,15 @@ class FirmwareNodes:
         self.port.close()
 
 
-def start_in_process(config_path: str, interface: str, channel: str, lockstep: bool) -> FirmwareNodes:
+def start_in_process(config_path: str, interface: str, channel: str, lockstep: bool, rate_hz: float) -> FirmwareNodes:
     """Entry point ``cdli_hil.firmware:sim``: the prototype's nodes in a thread of
     this process, on their own bus. Takes plain values only, so the caller needs
-    nothing of this package but the CAN frames."""
+    nothing of this package but the CAN frames. ``rate_hz`` is the controller's
+    SYNC rate: each SYNC advances the prototype by one period of it."""
     from cdli_hil.config import load_config
     from cdli_hil.drivers.bus import BusOptions, open_bus
 
-    config = load_config(config_path)
+    config = load_config(config_path).with_rate(rate_hz)
     bus = open_bus(BusOptions(interface=interface, channel=channel), lockstep=lockstep)
     nodes = FirmwareNodes(config, CanPort(bus), lockstep=lockstep)
     nodes.start()

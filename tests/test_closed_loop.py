@@ -116,3 +116,13 @@ def _imports(package: Path) -> set[str]:
 
 def test_controller_imports_nothing_from_the_simulator():
     assert not any(n == "firmware_sim" or n.startswith("firmware_sim.") for n in _imports(ROOT / "cdli_hil"))
+
+
+def test_faster_rate_reaches_the_simulator_and_tracks(tmp_path):
+    """At 500 Hz the prototype must advance 2 ms per SYNC, not the file's 10 ms:
+    with the periods mismatched the loop diverges within tens of cycles."""
+    outcome = simulate(load_config().with_rate(500.0).with_duration(1.0), tmp_path, show_progress=False)
+    s = outcome.summary
+    assert s["safety_state"] == "ok" and s["cycles"] == 500
+    for name in ("left", "right"):
+        assert s["platforms"][name]["tracking_error_mm"]["rms"] < 5.0
