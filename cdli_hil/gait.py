@@ -22,6 +22,8 @@ from math import comb
 import numpy as np
 from numpy.polynomial import Polynomial
 
+from .kinematics import cross3
+
 GRAVITY = 9.81
 _SAMPLES = 2000  # grid of one stride for the Fourier fit
 _RAMP = Polynomial([0, 0, 0, 0, 35, -84, 70, -20])  # 0 -> 1 with zero derivatives up to jerk at both ends
@@ -168,4 +170,4 @@ class GaitTrajectory:
         ])
         force = rotation.T @ (-ramp * grf)
         cop = np.array([p.cop_heel_m + (p.cop_toe_m - p.cop_heel_m) * s, 0.0, p.sole_height_m])
-        return np.concatenate((force, np.cross(cop, force)))
+        return np.concatenate((force, cross3(cop, force)))

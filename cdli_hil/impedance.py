@@ -19,7 +19,7 @@ import numpy as np
 
 from .gait import GRAVITY
 from .config import ImpedanceConfig
-from .kinematics import angular_velocity_map, rotation_matrix, rotation_vector
+from .kinematics import angular_velocity_map, cross3, rotation_matrix, rotation_vector
 
 
 def impedance_wrench(
@@ -54,7 +54,7 @@ def impedance_wrench(
             + w_r**2 * rotation_vector(rot_d @ rot.T)
             + 2 * gains.rotation_damping_ratio * w_r * (jac_d @ vel_d[3:] - omega)
         )
-        + np.cross(omega, inertia @ omega)
+        + cross3(omega, inertia @ omega)
         - foot_wrench_world[3:]
     )
     return np.concatenate((force, moment))

@@ -13,6 +13,8 @@ from itertools import combinations, product
 
 import numpy as np
 
+from .kinematics import cross_rows
+
 _PARALLEL = 1e-12  # |n_c2 x n_c1|^2 below this: no unique common perpendicular
 
 
@@ -41,7 +43,7 @@ def pair_distances(
     n2 = pf2 - pm2
     n2 = n2 / np.linalg.norm(n2, axis=1, keepdims=True)
     d = pm2 - pm1
-    cross = np.cross(n2, n1)
+    cross = cross_rows(n2, n1)
     cross_sq = np.einsum("ij,ij->i", cross, cross)
     b = np.einsum("ij,ij->i", n1, n2)
     d1 = np.einsum("ij,ij->i", d, n1)

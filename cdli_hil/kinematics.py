@@ -38,6 +38,11 @@ def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
     ])
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~15 us a call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of two (m, 3) arrays (np.cross is slow on small arrays)."""
     out = np.empty_like(a)

@@ -8,6 +8,7 @@ real firmware would be.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -25,6 +26,7 @@ from .safety.watchdog import Watchdog
 from .scheduler import LockStepClock, RealTimeClock, Scheduler
 
 SIM_CHANNEL = "cdli-sim"
+REALTIME_SWITCH_INTERVAL_S = 0.0005
 
 
 def start_firmware(name: str, config: Config, options: BusOptions, lockstep: bool):
@@ -58,10 +60,16 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
              else RealTimeClock(period, config.control.deadline_fraction))
     scheduler = Scheduler(config, RigIO(codec, port, period, lockstep), Controller(config), Watchdog(config), log, clock)
     wall0 = time.perf_counter()
+    switch_interval = sys.getswitchinterval()
+    if not lockstep:
+        # Controller and simulator threads share one interpreter: hand it over
+        # every 0.5 ms instead of 5 ms, or frames miss a 10 ms period's deadline.
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     try:
         with tqdm(total=cycles, unit="cycle", disable=not show_progress, leave=False) as bar:
             result = scheduler.run(cycles, progress=lambda n: bar.update(1))
     finally:
+        sys.setswitchinterval(switch_interval)
         log.close()
         port.close()
         firmware_nodes.stop()

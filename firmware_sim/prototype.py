@@ -17,7 +17,7 @@ import numpy as np
 
 from cdli_hil.config import Config
 from cdli_hil.gait import GRAVITY, GaitTrajectory
-from cdli_hil.kinematics import cable_vectors, cross_rows, rotation_matrix, rotation_vector
+from cdli_hil.kinematics import cable_geometry, cross3, cross_rows, rotation_matrix, rotation_vector
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
@@ -56,6 +56,7 @@ class Prototype:
         self.dt = fw.physics_dt_s
         self.mass = config.body.mass_kg
         self.inertia = config.body.inertia_kg_m2
+        self.inertia_inv = np.linalg.inv(self.inertia)
         self.anchors = [p.anchors for p in config.platforms]
         self.attachments = [p.attachments for p in config.platforms]
         self.states = [
@@ -89,7 +90,7 @@ class Prototype:
     def engage_brakes(self, mask: np.ndarray | None = None) -> None:
         mask = np.ones((2, 8), bool) if mask is None else mask
         for p in range(2):
-            lengths = cable_vectors(self.states[p].pose, self.anchors[p], self.attachments[p])[1]
+            lengths = cable_geometry(self.states[p].position, self.states[p].rotation, self.anchors[p], self.attachments[p])[1]
             newly = mask[p] & ~self.brake[p]
             self.locked_length[p, newly] = lengths[newly]
         self.brake |= mask
@@ -113,7 +114,7 @@ class Prototype:
         self.tension = np.clip(self.tension, 0.0, fw.winch_max_tension_n)
         self.tension_rate[clipped] = 0.0
         for p, state in enumerate(self.states):
-            r, lengths, units = cable_vectors(state.pose, self.anchors[p], self.attachments[p])
+            r, lengths, units = cable_geometry(state.position, state.rotation, self.anchors[p], self.attachments[p])
             if self.brake[p].any():
                 speed = -(units @ state.velocity + np.einsum("ij,ij->i", cross_rows(r, units), np.broadcast_to(state.omega, r.shape)))
                 spring = CABLE_STIFFNESS_N_M * (lengths - self.locked_length[p]) + CABLE_DAMPING_NS_M * speed
@@ -121,8 +122,9 @@ class Prototype:
             foot = self.walker[p].foot_wrench(self.time, state.rotation)
             force = units.T @ self.tension[p] + np.array([0.0, 0.0, -self.mass * GRAVITY]) + state.rotation @ foot[:3]
             moment = cross_rows(r, units).T @ self.tension[p] + state.rotation @ foot[3:]
-            inertia = state.rotation @ self.inertia @ state.rotation.T
-            alpha = np.linalg.solve(inertia, moment - np.cross(state.omega, inertia @ state.omega))
+            rot = state.rotation
+            gyroscopic = cross3(state.omega, rot @ (self.inertia @ (rot.T @ state.omega)))
+            alpha = rot @ (self.inertia_inv @ (rot.T @ (moment - gyroscopic)))
             state.velocity = state.velocity + force / self.mass * self.dt
             state.position = state.position + state.velocity * self.dt
             state.omega = state.omega + alpha * self.dt
@@ -135,7 +137,7 @@ class Prototype:
         wrench = np.empty((2, 6))
         saturated = np.zeros(2, bool)
         for p, state in enumerate(self.states):
-            true_lengths = cable_vectors(state.pose, self.anchors[p], self.attachments[p])[1]
+            true_lengths = cable_geometry(state.position, state.rotation, self.anchors[p], self.attachments[p])[1]
             lengths[p] = np.round(true_lengths / res) * res
             reading = self.walker[p].foot_wrench(self.time, state.rotation) + self._rng.normal(0.0, 1.0, 6) * self._noise
             saturated[p] = bool(np.any(np.abs(reading) >= self._range))
