@@ -5,7 +5,8 @@ Winch tension loop: a second-order response of natural frequency ``wn`` and
 damping ratio ``zeta`` to the setpoint delayed by the drive latency, saturated
 to [0, max]. A winch is pretensioned to its first setpoint (the commissioning
 step before a trial), so the loop starts from equilibrium. An engaged reel brake
-locks the cable length: the cable then acts as a stiff spring.
+locks the drum: the cable then acts as a stiff spring, starting at the
+tension it had.
 """
 
 from __future__ import annotations
@@ -92,7 +93,8 @@ class Prototype:
         for p in range(2):
             lengths = cable_geometry(self.states[p].position, self.states[p].rotation, self.anchors[p], self.attachments[p])[1]
             newly = mask[p] & ~self.brake[p]
-            self.locked_length[p, newly] = lengths[newly]
+            # The drum locks with the cable's stretch in it: tension carries on unchanged.
+            self.locked_length[p, newly] = lengths[newly] - self.tension[p, newly] / CABLE_STIFFNESS_N_M
         self.brake |= mask
 
     def advance(self, duration: float) -> None:

@@ -1,0 +1,97 @@
+"""The simulated prototype as a CAN node: it reacts to DBC frames only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdli_hil.config import load_config
+from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
+from cdli_hil.drivers.codec import FrameCodec
+from firmware_sim.node import FirmwareNodes
+
+CONFIG = load_config()
+CODEC = FrameCodec(CONFIG.dbc_path)
+
+
+@pytest.fixture
+def rig(request):
+    channel = f"fw-test-{request.node.name}"
+    nodes = FirmwareNodes(CONFIG, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)))
+    controller = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
+    yield nodes, controller
+    nodes.port.close()
+    controller.close()
+
+
+def _frame(name, values, alive):
+    codec = CODEC[name]
+    return codec.frame_id, codec.encode(values, alive)
+
+
+def _cycle(nodes, controller, k, tension=150.0):
+    """One lock-step exchange by hand: setpoints for k-1, then SYNC(k); returns
+    the decoded feedback of winch L1..L8 and the brake flags."""
+    if tension is not None:
+        for side in "LR":
+            for i in range(1, 9):
+                nodes.handle(*_frame(f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": tension}, k))
+    nodes.handle(*_frame("SYNC", {"SYNC_Cycle": k}, k))
+    lengths, brakes = {}, {}
+    while (msg := controller.recv(timeout=0.5)) is not None:
+        codec = CODEC.by_id(msg.arbitration_id)
+        if codec.name.startswith("WINCH_L") and codec.name.endswith("_FB"):
+            values = codec.decode(bytes(msg.data))
+            lengths[codec.name] = values[f"{codec.name}_CableLength"]
+            brakes[codec.name] = values[f"{codec.name}_BrakeEngaged"]
+        if codec.name == "FTS_R_TORQUE":
+            break  # the last frame of the answer
+    return np.array([lengths[f"WINCH_L{i}_FB"] for i in range(1, 9)]), np.array([brakes[f"WINCH_L{i}_FB"] for i in range(1, 9)])
+
+
+def test_encoder_lengths_are_quantised(rig):
+    nodes, controller = rig
+    lengths, _ = _cycle(nodes, controller, 0)
+    counts = lengths / CONFIG.firmware.encoder_resolution_m
+    np.testing.assert_allclose(counts, np.round(counts), atol=0.21)  # DBC resolution is 1 um
+
+
+def test_brake_command_locks_every_cable(rig):
+    """After BRAKE_CMD every winch reports its brake and the platform hangs on the
+    locked lengths even with no tension setpoint driving it: the lengths stay put
+    (within the stretch of stiff cables); the next test shows the same 20 N
+    setpoints without brakes let the platform fall."""
+    nodes, controller = rig
+    for k in range(3):
+        _cycle(nodes, controller, k)
+    nodes.handle(*_frame("BRAKE_CMD", {"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": 1}, 0))
+    before, _ = _cycle(nodes, controller, 3, tension=None)
+    history = [_cycle(nodes, controller, k, tension=20.0) for k in range(4, 30)]
+    assert all(brakes.all() for _, brakes in history)
+    # The locked cables only stretch under the platform's weight and the walker's
+    # growing load (under a millimetre here; locking with the stretch lost gave 2.4 mm).
+    drift = max(np.max(np.abs(lengths - before)) for lengths, _ in history)
+    assert drift < 1.5e-3
+
+
+def test_without_brakes_low_setpoints_let_the_platform_move(rig):
+    """The counterpart of the brake test: the same 20 N setpoints without a brake
+    command cannot hold 15 kg, so cable lengths change by far more."""
+    nodes, controller = rig
+    for k in range(3):
+        _cycle(nodes, controller, k)
+    before, _ = _cycle(nodes, controller, 3, tension=20.0)
+    for k in range(4, 30):
+        lengths, brakes = _cycle(nodes, controller, k, tension=20.0)
+    assert not brakes.any()
+    assert np.max(np.abs(lengths - before)) > 5e-3
+
+
+def test_corrupted_setpoint_is_ignored(rig):
+    nodes, _ = rig
+    frame_id, data = _frame("SETPOINT_L1", {"SETPOINT_L1_Tension": 150.0}, 0)
+    nodes.handle(frame_id, data)
+    frame_id, data = _frame("SETPOINT_L1", {"SETPOINT_L1_Tension": 1900.0}, 1)
+    corrupted = bytes([data[0], data[1], data[2] ^ 0x04, data[3]])
+    nodes.handle(frame_id, corrupted)
+    assert nodes.prototype.setpoint[0, 0] == pytest.approx(150.0)
