@@ -1,0 +1,109 @@
+"""IETA predictors (eqs 6-11) against brute-force searches over time."""
+
+from __future__ import annotations
+
+from math import factorial
+
+import numpy as np
+import pytest
+
+from cdli_hil.ieta import ieta_coplanar, ieta_distance
+from cdli_hil.interference import inside_segments, pair_distances
+
+FE = 100.0
+
+
+def _taylor(derivs, t):
+    return sum(np.asarray(d) * t**j / factorial(j) for j, d in enumerate(derivs))
+
+
+def _first_sign_change(ts, values, valid=None):
+    """Brute force: the first grid time at which ``values`` changes sign."""
+    valid = np.ones(len(ts), bool) if valid is None else valid
+    change = (values[:-1] * values[1:] <= 0.0) & (values[:-1] != 0.0) & valid[1:]
+    hits = np.flatnonzero(change)
+    return ts[hits[0] + 1] if len(hits) else None
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_distance_root_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 5))
+    derivs = rng.normal(0.0, 1.0, n) * np.array([0.02, 0.5, 5.0, 50.0])[:n]
+    horizon, steps = 1.0, 200000
+    ts = np.linspace(0.0, horizon, steps + 1)
+    brute = _first_sign_change(ts, _taylor(derivs, ts))
+    got = ieta_distance(derivs, FE)
+    if brute is None:
+        assert got is None or got / FE > horizon - horizon / steps
+    else:
+        assert got is not None
+        assert abs(got / FE - brute) <= 2 * horizon / steps
+
+
+def test_distance_known_quadratic():
+    # L(t) = 0.01 - 0.5 t + 0 t^2 / 2 -> t = 0.02 s, 2 steps at 100 Hz.
+    assert ieta_distance([0.01, -0.5, 0.0], FE) == pytest.approx(2.0)
+    assert ieta_distance([0.01, 0.5, 0.0], FE) is None  # moving apart
+    assert ieta_distance([0.0, 0.0, 0.0], FE) is None  # degenerate
+
+
+def _random_pair(rng, order):
+    """Two cables that pass near a common point, with random polynomial motion
+    of their platform ends (anchors fixed): row j of g_i is the j-th derivative
+    of the cable vector."""
+    meet = rng.uniform(-0.5, 0.5, 3)
+    pm1, pm2 = rng.uniform(-1.5, 1.5, 3), rng.uniform(-1.5, 1.5, 3)
+    scale = np.array([[0.4], [4.0], [40.0]])[:order]
+    g1 = np.vstack((2 * (meet + rng.normal(0, 0.03, 3) - pm1), rng.normal(0, 1, (order, 3)) * scale))
+    g2 = np.vstack((2 * (meet + rng.normal(0, 0.03, 3) - pm2), rng.normal(0, 1, (order, 3)) * scale))
+    return pm1, g1, pm2, g2
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_coplanar_matches_brute_force(order):
+    """Brute force: the signed minimal distance (eq. 2) of the extrapolated cables
+    on a fine time grid, its first sign change with both feet on the segments."""
+    rng = np.random.default_rng(100 + order)
+    horizon, steps = 0.1, 20000
+    ts = np.linspace(0.0, horizon, steps + 1)
+    found = 0
+    for _ in range(60):
+        pm1, g1, pm2, g2 = _random_pair(rng, order)
+        v1 = _taylor(g1, ts[:, None])
+        v2 = _taylor(g2, ts[:, None])
+        p1, p2 = np.broadcast_to(pm1, v1.shape), np.broadcast_to(pm2, v2.shape)
+        l1, l2, lmd = pair_distances(p1, p1 + v1, p2, p2 + v2)
+        inside = inside_segments(l1, l2, np.linalg.norm(v1, axis=1), np.linalg.norm(v2, axis=1))
+        brute = _first_sign_change(ts, lmd, inside)
+        got = ieta_coplanar(pm1, g1, pm2, g2, FE)
+        if brute is None:
+            assert got is None or got / FE > horizon - 2 * horizon / steps, (got, pm1, g1, pm2, g2)
+        else:
+            found += 1
+            assert got is not None, (pm1, g1, pm2, g2)
+            assert abs(got / FE - brute) <= 2 * horizon / steps
+    assert found >= 5  # the random cases do contain meetings
+
+
+def test_coplanar_known_meeting():
+    """Cable 1 along x at z = 0; cable 2 along y, descending at 1 m/s from z = 0.1:
+    they meet at the middle of both after 0.1 s, 10 steps at 100 Hz."""
+    pm1, g1 = np.array([-1.0, 0.0, 0.0]), np.array([[2.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    pm2, g2 = np.array([0.0, -1.0, 0.1]), np.array([[0.0, 2.0, 0.0], [0.0, 0.0, -2.0], [0.0, 0.0, 0.0]])
+    # The platform end of cable 2 falls at 2 m/s and its anchor is fixed, so its
+    # midpoint falls at 1 m/s: it reaches z = 0 at t = 0.1 s.
+    assert ieta_coplanar(pm1, g1, pm2, g2, FE) == pytest.approx(10.0)
+    # Moved sideways so the meeting point leaves cable 1's segment: no meeting.
+    assert ieta_coplanar(pm1 + [3.0, 0.0, 0.0], g1, pm2, g2, FE) is None
+
+
+def test_coplanar_degenerate_cases_do_not_fail():
+    pm1 = np.zeros(3)
+    g = np.array([[1.0, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.0]])
+    # Parallel cables translating together: identically coplanar or never meeting.
+    assert ieta_coplanar(pm1, g, pm1 + [0.0, 0.0, 0.1], g, FE) is None
+    # The same cable twice (identically coplanar).
+    assert ieta_coplanar(pm1, g, pm1, g, FE) is None
+    # Zero-length derivatives.
+    assert ieta_coplanar(pm1, np.zeros((3, 3)), pm1 + 1.0, np.zeros((3, 3)), FE) is None
