@@ -95,3 +95,86 @@ class CablePairs:
 def inside_segments(l_c1: np.ndarray, l_c2: np.ndarray, len1: np.ndarray, len2: np.ndarray) -> np.ndarray:
     """Condition (4): both feet of the perpendicular lie on the cables."""
     return (l_c1 > 0.0) & (l_c1 < len1) & (l_c2 > 0.0) & (l_c2 < len2)
+
+
+FREE, RELEASED, SUPPORT = 0, 1, 2  # the cable states S of the paper's Fig. 7
+
+
+@dataclass(frozen=True)
+class Contact:
+    """An interference in progress: ``released`` slides on ``support``."""
+
+    pair: int
+    released: int
+    support: int
+    begin_cycle: int
+    side: float  # sign of L_md before the cables touched
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What one cycle's distances mean for the interferences.
+
+    ``touching``: pairs that came within eps_e on their segments (eqs 4, 5) and
+    are not yet an interference: each needs a cable selected and :meth:`begin`.
+    ``ended``: contacts whose cables separated again on their original side or
+    whose meeting point left a segment. ``a_posteriori``: pairs whose L_md
+    changed sign since the last cycle without a release (eq. 3), a safety fault.
+    ``uid``: new contacts between two released or two support cables (UID).
+    """
+
+    touching: tuple[int, ...]
+    ended: tuple[Contact, ...]
+    a_posteriori: tuple[int, ...]
+    uid: tuple[int, ...]
+
+
+class InterferenceMonitor:
+    """Tracks L_md of every pair from cycle to cycle and the contacts in progress;
+    the cable states S are derived from the contacts."""
+
+    def __init__(self, pairs: CablePairs, cables: int, eps_e: float):
+        self.pairs = pairs
+        self.cables = cables
+        self.eps_e = eps_e
+        self.contacts: dict[int, Contact] = {}
+        self._previous: np.ndarray | None = None
+
+    @property
+    def states(self) -> np.ndarray:
+        """S per cable: 0 free, 1 released, 2 support (released wins if both)."""
+        s = np.full(self.cables, FREE)
+        for c in self.contacts.values():
+            s[c.support] = SUPPORT
+        for c in self.contacts.values():
+            s[c.released] = RELEASED
+        return s
+
+    def observe(self, l_md: np.ndarray, inside: np.ndarray) -> Observation:
+        ended = []
+        for pair, contact in list(self.contacts.items()):
+            if not inside[pair] or contact.side * l_md[pair] > self.eps_e:
+                ended.append(self.contacts.pop(pair))
+        in_contact = np.zeros(len(self.pairs), bool)
+        in_contact[list(self.contacts)] = True
+        crossed = np.zeros(len(self.pairs), bool)
+        if self._previous is not None:
+            crossed = inside & (self._previous * l_md <= 0.0) & ~in_contact
+        self._previous = l_md.copy()
+        touching = np.flatnonzero(inside & (np.abs(l_md) <= self.eps_e) & ~in_contact & ~crossed)
+        states = self.states
+        uid = [p for p in touching
+               if states[self.pairs.first[p]] == states[self.pairs.second[p]] != FREE]
+        return Observation(tuple(int(p) for p in touching if p not in uid), tuple(ended),
+                           tuple(int(p) for p in np.flatnonzero(crossed)), tuple(int(p) for p in uid))
+
+    def begin(self, cycle: int, pair: int, released: int) -> Contact:
+        """Start an interference on ``pair`` (just observed touching) with
+        ``released`` sliding on the other cable."""
+        first, second = int(self.pairs.first[pair]), int(self.pairs.second[pair])
+        if released not in (first, second):
+            raise ValueError(f"cable {released} is not in pair {pair} ({first}, {second})")
+        side = float(np.sign(self._previous[pair])) or 1.0
+        contact = Contact(pair, released, second if released == first else first, cycle, side)
+        self.contacts[pair] = contact
+        return contact

@@ -1,0 +1,133 @@
+"""Cable states, contacts, a-posteriori crossings, UID (section III) and the
+cable selection of Fig. 3."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdli_hil.interference import FREE, RELEASED, SUPPORT, CablePairs, InterferenceMonitor
+from cdli_hil.selection import Candidate, Case, select_release
+
+EPS = 0.005
+
+
+def _monitor():
+    # Four cables of one platform with distinct anchors: 6 pairs.
+    anchors = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0]])
+    pairs = CablePairs.build(anchors, np.zeros(4, int))
+    return pairs, InterferenceMonitor(pairs, 4, EPS)
+
+
+def _pair(pairs, a, b):
+    return next(p for p in range(len(pairs)) if {pairs.first[p], pairs.second[p]} == {a, b})
+
+
+def _distances(pairs, values):
+    l_md = np.full(len(pairs), 0.1)
+    for (a, b), v in values.items():
+        l_md[_pair(pairs, a, b)] = v
+    return l_md
+
+
+def test_states_follow_a_contact_from_beginning_to_end():
+    pairs, mon = _monitor()
+    inside = np.ones(len(pairs), bool)
+    p01 = _pair(pairs, 0, 1)
+    obs = mon.observe(_distances(pairs, {(0, 1): 0.02}), inside)
+    assert obs.touching == () and (mon.states == FREE).all()
+    obs = mon.observe(_distances(pairs, {(0, 1): 0.004}), inside)
+    assert obs.touching == (p01,)
+    mon.begin(10, p01, released=1)
+    assert list(mon.states) == [SUPPORT, RELEASED, FREE, FREE]
+    # Crossing through zero while released is the released cable bending: no fault.
+    obs = mon.observe(_distances(pairs, {(0, 1): -0.003}), inside)
+    assert obs.a_posteriori == () and obs.ended == ()
+    obs = mon.observe(_distances(pairs, {(0, 1): 0.003}), inside)
+    assert obs.ended == ()
+    # Clear of each other again on the side they came from: the interference ends.
+    obs = mon.observe(_distances(pairs, {(0, 1): 0.006}), inside)
+    assert [c.pair for c in obs.ended] == [p01] and obs.ended[0].begin_cycle == 10
+    assert (mon.states == FREE).all()
+
+
+def test_contact_ends_when_the_meeting_point_leaves_a_segment():
+    pairs, mon = _monitor()
+    inside = np.ones(len(pairs), bool)
+    p23 = _pair(pairs, 2, 3)
+    mon.observe(_distances(pairs, {(2, 3): 0.004}), inside)
+    mon.begin(0, p23, released=3)
+    inside[p23] = False
+    obs = mon.observe(_distances(pairs, {(2, 3): -0.02}), inside)
+    assert [c.pair for c in obs.ended] == [p23]
+
+
+def test_sign_change_without_release_is_a_posteriori():
+    pairs, mon = _monitor()
+    inside = np.ones(len(pairs), bool)
+    mon.observe(_distances(pairs, {(0, 2): 0.008}), inside)
+    obs = mon.observe(_distances(pairs, {(0, 2): -0.008}), inside)
+    assert obs.a_posteriori == (_pair(pairs, 0, 2),)
+    assert obs.touching == ()  # a crossing is a fault, not a new contact
+
+
+def test_sign_change_outside_the_segments_is_not_an_interference():
+    pairs, mon = _monitor()
+    inside = np.zeros(len(pairs), bool)
+    mon.observe(_distances(pairs, {(0, 2): 0.008}), inside)
+    obs = mon.observe(_distances(pairs, {(0, 2): -0.008}), inside)
+    assert obs.a_posteriori == () and obs.touching == ()
+
+
+@pytest.mark.parametrize("kind", ["released-released", "support-support"])
+def test_contact_between_two_released_or_two_support_cables_is_uid(kind):
+    pairs, mon = _monitor()
+    inside = np.ones(len(pairs), bool)
+    mon.observe(_distances(pairs, {(0, 1): 0.004, (2, 3): 0.004}), inside)
+    if kind == "released-released":
+        mon.begin(0, _pair(pairs, 0, 1), released=1)
+        mon.begin(0, _pair(pairs, 2, 3), released=2)
+        newly = (1, 2)
+    else:
+        mon.begin(0, _pair(pairs, 0, 1), released=1)
+        mon.begin(0, _pair(pairs, 2, 3), released=3)
+        newly = (0, 2)
+    obs = mon.observe(_distances(pairs, {(0, 1): 0.004, (2, 3): 0.004, newly: 0.004}), inside)
+    assert obs.uid == (_pair(pairs, *newly),)
+    assert _pair(pairs, *newly) not in obs.touching
+
+
+def test_begin_refuses_a_cable_outside_the_pair():
+    pairs, mon = _monitor()
+    mon.observe(_distances(pairs, {(0, 1): 0.004}), np.ones(len(pairs), bool))
+    with pytest.raises(ValueError):
+        mon.begin(0, _pair(pairs, 0, 1), released=3)
+
+
+# ---- Fig. 3 ---------------------------------------------------------------------
+
+def test_case_1_prefers_the_platform_with_fewer_released_cables():
+    a = Candidate(cable=1, keeps_workspace=True, released_on_platform=1, tension_n=50.0)
+    b = Candidate(cable=13, keeps_workspace=True, released_on_platform=0, tension_n=900.0)
+    assert select_release(a, b) == select_release(b, a)
+    assert select_release(a, b).case == Case.BOTH_FEASIBLE and select_release(a, b).released == 13
+
+
+def test_case_1_then_picks_the_lower_tension():
+    a = Candidate(cable=1, keeps_workspace=True, released_on_platform=0, tension_n=400.0)
+    b = Candidate(cable=5, keeps_workspace=True, released_on_platform=0, tension_n=120.0)
+    assert select_release(a, b).released == 5
+    assert select_release(b, a).released == 5
+
+
+def test_cases_2_and_3_release_the_cable_that_keeps_the_workspace():
+    a = Candidate(cable=1, keeps_workspace=True, released_on_platform=0, tension_n=900.0)
+    b = Candidate(cable=5, keeps_workspace=False, released_on_platform=0, tension_n=20.0)
+    assert select_release(a, b).case == Case.FIRST_ONLY and select_release(a, b).released == 1
+    assert select_release(b, a).case == Case.SECOND_ONLY and select_release(b, a).released == 1
+
+
+def test_case_4_is_the_uid():
+    a = Candidate(cable=1, keeps_workspace=False, released_on_platform=0, tension_n=100.0)
+    b = Candidate(cable=5, keeps_workspace=False, released_on_platform=0, tension_n=100.0)
+    assert select_release(a, b).case == Case.UID and select_release(a, b).released is None
