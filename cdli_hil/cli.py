@@ -55,6 +55,15 @@ def cmd_bench(args) -> int:
     return EXIT_OK
 
 
+def cmd_experiment(args) -> int:
+    from .experiment import format_report, run_ieta_experiment
+
+    report = run_ieta_experiment(_config(args), Path(args.out))
+    print(format_report(report))
+    print(f"figures and ieta_report.json in {args.out}")
+    return EXIT_OK if all(r["safety_state"] == "ok" for r in report["runs"].values()) else EXIT_SAFE_STATE
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -77,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--top", type=int, default=8, help="closest pairs to list")
     p.add_argument("--json", help="also write the report as JSON")
     p.set_defaults(func=cmd_workspace)
+
+    p = sub.add_parser("experiment", help="reproduce the paper's results (section V)")
+    p.add_argument("name", choices=["ieta"], help="the experiment: ieta = releases without and with IETA")
+    common(p)
+    p.add_argument("--out", default="runs/experiment-ieta", help="output folder (default: %(default)s)")
+    p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("bench", help="per-stage timings of the controller cycle and the simulation speed")
     common(p)

@@ -150,6 +150,16 @@ class InterferenceConfig:
     eps_e_m: float  # effective cable radius, eq. (5)
     eps_r_m: float  # distance below which IETA is computed
     horizon_steps: int  # IETA acted on below this many steps
+    ieta_enabled: bool  # predict releases and smooth tensions (section IV)
+    ieta_method: str  # "distance" (eq. 6, n = 2), "quartic" or "sextic" (eq. 11, n = 2 or 3)
+    max_tension_rate_n_s: float  # the relative maximum tension variation, per second
+    elastic_penalty: float  # weight of the equilibrium slack |s|^2 against |t - t_ref|^2
+    slack_tolerance_n: float  # equilibrium slack above which a release ramp yields
+    release_margin_force_n: float  # a release must leave this much wrench capacity each way (Fig. 3, step 1)
+    release_margin_moment_nm: float
+
+
+IETA_METHODS = ("distance", "quartic", "sextic")
 
 
 @dataclass(frozen=True)
@@ -290,11 +300,28 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
         dkp=_plain(root.table("dkp"), DkpConfig),
         estimator=_plain(root.table("estimator"), EstimatorConfig),
         impedance=_plain(root.table("impedance"), ImpedanceConfig),
-        interference=_plain(root.table("interference"), InterferenceConfig),
+        interference=_interference(root.table("interference")),
         safety=_plain(root.table("safety"), SafetyConfig),
         firmware=firmware,
         gait=_gait(root.table("walker")),
         trial=_plain(root.table("trial"), TrialConfig),
+    )
+
+
+def _interference(t: _Table) -> InterferenceConfig:
+    enabled = t.data.get("ieta_enabled")
+    if not isinstance(enabled, bool):
+        raise t.error("ieta_enabled", f"must be true or false, got {enabled!r}")
+    method = t.data.get("ieta_method")
+    if method not in IETA_METHODS:
+        raise t.error("ieta_method", f"must be one of {', '.join(IETA_METHODS)}, got {method!r}")
+    return InterferenceConfig(
+        eps_e_m=t.number("eps_e_m", low=0.0), eps_r_m=t.number("eps_r_m", low=0.0),
+        horizon_steps=t.integer("horizon_steps", low=1), ieta_enabled=enabled, ieta_method=method,
+        max_tension_rate_n_s=t.number("max_tension_rate_n_s", low=0.0), elastic_penalty=t.number("elastic_penalty", low=0.0),
+        slack_tolerance_n=t.number("slack_tolerance_n", low=0.0),
+        release_margin_force_n=t.number("release_margin_force_n", low=0.0),
+        release_margin_moment_nm=t.number("release_margin_moment_nm", low=0.0),
     )
 
 

@@ -19,6 +19,7 @@ from .estimation import PoseEstimator
 from .gait import GaitTrajectory
 from .impedance import impedance_wrench
 from .kinematics import cable_vectors, rotation_matrix, wrench_matrix
+from .management import InterferenceManager, ManagementResult, PlatformView
 from .otd import OtdResult, TensionDistributor
 
 
@@ -32,6 +33,15 @@ class PlatformCycle:
     wrench: np.ndarray  # (6,) commanded cable wrench
     otd: OtdResult
     setpoints: np.ndarray  # (8,)
+    ramp_yielded: bool = False  # a predicted release's ramp gave way to equilibrium
+
+
+@dataclass(frozen=True)
+class _Sensed:
+    dkp: DkpResult
+    estimate: np.ndarray
+    desired: np.ndarray
+    wrench: np.ndarray
 
 
 class PlatformController:
@@ -49,13 +59,16 @@ class PlatformController:
         )
         self.trajectory = GaitTrajectory(config.gait, platform.home, phase_offset=0.5 * index,
                                          lateral_sign=1.0 if platform.name == "left" else -1.0)
-        self.distributor = TensionDistributor(len(self.anchors), config.tension.min_n, config.tension.max_n)
+        self.distributor = TensionDistributor(
+            len(self.anchors), config.tension.min_n, config.tension.max_n,
+            elastic_penalty=config.interference.elastic_penalty if config.interference.ieta_enabled else None,
+        )
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix(*cable_vectors(platform.home, self.anchors, self.attachments)[::2])
         self.last_setpoints = self.reference.copy()
 
-    def update(self, t: float, lengths: np.ndarray, foot_wrench_sensor: np.ndarray) -> PlatformCycle:
+    def sense(self, t: float, lengths: np.ndarray, foot_wrench_sensor: np.ndarray) -> _Sensed:
         dkp_cfg = self.config.dkp
         dkp = solve_dkp(lengths, self.anchors, self.attachments, self.last_pose,
                         dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
@@ -68,10 +81,29 @@ class PlatformController:
         foot_world = np.concatenate((rot @ foot_wrench_sensor[:3], rot @ foot_wrench_sensor[3:]))
         body = self.config.body
         wrench = impedance_wrench(estimate, desired, foot_world, body.mass_kg, body.inertia_kg_m2, self.config.impedance)
-        otd = self.distributor.solve(self.last_wrench_matrix, wrench, self.reference)
+        return _Sensed(dkp, estimate, desired, wrench)
+
+    def view(self, sensed: _Sensed) -> PlatformView:
+        return PlatformView(self.last_pose, sensed.estimate, sensed.wrench, self.last_wrench_matrix, self.last_setpoints)
+
+    def distribute(self, sensed: _Sensed, lower: np.ndarray, upper: np.ndarray, upper_without_ramps: np.ndarray) -> PlatformCycle:
+        """OTD within the cycle's bounds; a release ramp that would cost
+        equilibrium yields (one more solve without it)."""
+        otd = self.distributor.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
+        ramp_yielded = False
+        if otd.slack > self.config.interference.slack_tolerance_n and np.any(upper != upper_without_ramps):
+            upper, ramp_yielded = upper_without_ramps, True
+            otd = self.distributor.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
         if otd.solved:
-            self.last_setpoints = np.clip(otd.tensions, self.config.tension.min_n, self.config.tension.max_n)
-        return PlatformCycle(dkp, estimate, desired, wrench, otd, self.last_setpoints.copy())
+            self.last_setpoints = np.clip(otd.tensions, lower, upper)
+        return PlatformCycle(sensed.dkp, sensed.estimate, sensed.desired, sensed.wrench, otd,
+                             self.last_setpoints.copy(), ramp_yielded)
+
+
+@dataclass(frozen=True)
+class CycleUpdate:
+    platforms: list[PlatformCycle]
+    management: ManagementResult
 
 
 class Controller:
@@ -79,6 +111,11 @@ class Controller:
 
     def __init__(self, config: Config):
         self.platforms = [PlatformController(config, i) for i in range(len(config.platforms))]
+        self.management = InterferenceManager(config)
 
-    def update(self, t: float, inputs: CycleInputs) -> list[PlatformCycle]:
-        return [pc.update(t, inputs.lengths[p], inputs.foot_wrench[p]) for p, pc in enumerate(self.platforms)]
+    def update(self, t: float, inputs: CycleInputs) -> CycleUpdate:
+        sensed = [pc.sense(t, inputs.lengths[p], inputs.foot_wrench[p]) for p, pc in enumerate(self.platforms)]
+        managed = self.management.update(inputs.cycle, [pc.view(s) for pc, s in zip(self.platforms, sensed)])
+        records = [pc.distribute(s, managed.lower[p], managed.upper[p], managed.upper_without_ramps[p])
+                   for p, (pc, s) in enumerate(zip(self.platforms, sensed))]
+        return CycleUpdate(records, managed)

@@ -39,8 +39,9 @@ def solve_dkp(
 ) -> DkpResult:
     """Pose whose cable lengths match ``lengths``, warm-started from ``start``.
 
-    Converged means the last step was below ``step_tolerance`` (m and rad) and
-    the RMS length residual is below ``residual_limit_m``; anything else is
+    Converged means the last step was below ``step_tolerance`` (m and rad), or
+    the lengths are matched exactly, and the RMS length residual is below
+    ``residual_limit_m``; anything else is
     reported as not converged, with the last iterate for diagnosis only.
     """
     position = np.array(start[:3], dtype=float)
@@ -73,6 +74,6 @@ def solve_dkp(
             if damping > 1e6:
                 break
     rms = float(np.sqrt(cost / len(lengths)))
-    converged = float(np.max(np.abs(step))) < step_tolerance and rms < residual_limit_m
+    converged = (float(np.max(np.abs(step))) < step_tolerance or cost == 0.0) and rms < residual_limit_m
     pose = np.concatenate((position, rotation_vector(rot)))
     return DkpResult(pose, wrench_matrix(r, units), converged, iteration, rms)

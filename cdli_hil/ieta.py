@@ -19,6 +19,8 @@ from math import factorial
 import numpy as np
 from numpy.polynomial import polynomial as P
 
+from .kinematics import cross3
+
 _IMAG_TOL = 1e-9  # relative size of an imaginary part still taken as a real root
 _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
 
@@ -60,7 +62,7 @@ def ieta_distance(derivs, fe: float) -> float | None:
     return float(fe * roots[0]) if len(roots) else None
 
 
-def ieta_coplanar(pm1, g1, pm2, g2, fe: float) -> float | None:
+def ieta_coplanar(pm1, g1, pm2, g2, fe: float, *, contact_distance: float = 0.0) -> float | None:
     """Method 2 (eqs 7-11): ``g_i`` is an (n+1, 3) array, row j the j-th time
     derivative of the cable vector P_pfi - P_mi now (eq. 9).
 
@@ -68,22 +70,34 @@ def ieta_coplanar(pm1, g1, pm2, g2, fe: float) -> float | None:
     cables meet inside both segments (0 < u_i < 1), or None. Cables that stay
     coplanar (eq. 11 vanishes identically) or that are parallel at a root give
     no meeting time there.
+
+    ``contact_distance`` > 0 asks instead when their distance L_md first drops
+    to that value (the contact at eps_e, eq. 5): eq. (11) is L_md times
+    |g1 x g2|, so the right-hand side becomes that distance times |g1 x g2| now,
+    which keeps the polynomial's degree (|g1 x g2| changes little over the
+    horizon); the feet of the perpendicular must then lie on both segments.
     """
     pm1, pm2 = np.asarray(pm1, dtype=float), np.asarray(pm2, dtype=float)
     c1, c2 = _taylor(np.asarray(g1, dtype=float)), _taylor(np.asarray(g2, dtype=float))
     delta = pm2 - pm1  # eq. 12
-    # Eq. 11: (g1 x g2) . delta, each component a polynomial product in t.
-    det = np.zeros(1)
-    for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-        cross_a = P.polysub(P.polymul(c1[:, b], c2[:, c]), P.polymul(c1[:, c], c2[:, b]))
-        det = P.polyadd(det, delta[a] * cross_a)
+    # Eq. 11: (g1 x g2) . delta, each cross component a product of polynomials.
+    cross = [np.convolve(c1[:, b], c2[:, c]) - np.convolve(c1[:, c], c2[:, b]) for b, c in ((1, 2), (2, 0), (0, 1))]
+    det = delta[0] * cross[0] + delta[1] * cross[1] + delta[2] * cross[2]
+    if contact_distance > 0.0:
+        normal = float(np.linalg.norm(cross3(c1[0], c2[0])))
+        det = det.copy()
+        det[0] -= np.sign(det[0]) * contact_distance * normal
     for t in _positive_real_roots(det):
         v1 = (t ** np.arange(len(c1))) @ c1
         v2 = (t ** np.arange(len(c2))) @ c2
-        system = np.column_stack((v1, -v2))  # eq. 7: u1 g1 - u2 g2 = delta
-        if np.linalg.matrix_rank(system, tol=1e-12 * max(1.0, float(np.abs(system).max()))) < 2:
+        n = cross3(v1, v2)
+        n_sq = float(n @ n)
+        if n_sq <= 1e-24 * float(v1 @ v1) * float(v2 @ v2):
             continue  # parallel cables at t: no single meeting point
-        (u1, u2), *_ = np.linalg.lstsq(system, delta, rcond=None)
+        # Eq. 7, u1 g1 - u2 g2 = delta, solved along g1 x g2 (the closest points
+        # when the cables are contact_distance apart).
+        u1 = float(cross3(delta, v2) @ n) / n_sq
+        u2 = float(cross3(delta, v1) @ n) / n_sq
         if 0.0 < u1 < 1.0 and 0.0 < u2 < 1.0:  # eq. 8
             return float(fe * t)
     return None

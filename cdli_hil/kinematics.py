@@ -115,3 +115,23 @@ def wrench_matrix(r: np.ndarray, units: np.ndarray) -> np.ndarray:
     w[:3] = units.T
     w[3:] = cross_rows(r, units).T
     return w
+
+
+def attachment_derivatives(pose_derivatives: np.ndarray, attachments: np.ndarray, step_s: float = 1e-3) -> np.ndarray:
+    """Time derivatives of the platform attachment points P_pf (eq. 9's inputs).
+
+    ``pose_derivatives`` rows are the pose and its derivatives (orders 0..n) of
+    the rotation-vector coordinates. P_pf(tau) = p(tau) + R(r(tau)) b is
+    evaluated exactly along the Taylor extrapolation of the pose at 2n+1 instants
+    within +-n*step_s and fitted by a degree-n polynomial, whose coefficients give
+    the derivatives (the rotation makes closed forms long; the fit error is of
+    order step_s^2 times the higher derivatives). Returns (n+1, m, 3).
+    """
+    order = len(pose_derivatives) - 1
+    taus = step_s * np.arange(-order, order + 1)
+    factorials = np.array([math.factorial(j) for j in range(order + 1)])
+    powers = taus[:, None] ** np.arange(order + 1)  # (nodes, n+1)
+    poses = (powers / factorials) @ pose_derivatives  # (nodes, 6)
+    points = np.stack([attachment_points(p, attachments) for p in poses])  # (nodes, m, 3)
+    coef, *_ = np.linalg.lstsq(powers, points.reshape(len(taus), -1), rcond=None)
+    return (coef * factorials[:, None]).reshape(order + 1, len(attachments), 3)

@@ -1,11 +1,17 @@
 """Optimal tension distribution (Fig. 1, OTD) as a quadratic programme solved by OSQP.
 
-    minimise  |t - t_ref|^2   subject to   W t = w,   t_min <= t <= t_max
+    minimise  |t - t_ref|^2   subject to   W t = w,   lower <= t <= upper
 
 The problem is set up once per platform with the dense sparsity pattern of W,
 then each cycle only the values of W, the reference and the bounds are updated
 in place and OSQP re-solves warm from the previous solution. Solution polishing
 gives an active-set-accurate answer, so equilibrium holds to round-off.
+
+With ``elastic_penalty`` the equilibrium becomes elastic (section IV: continuity
+may win over the optimum): W t + s = w with the cost rho |s|^2 added. When the
+bounds allow equilibrium the slack is only the tension gradient over 2 rho
+(below 1e-2 N for rho = 1e6); otherwise it measures by how much equilibrium gave
+way to the bounds. (An exact L1 penalty made ADMM stall at its iteration limit.)
 """
 
 from __future__ import annotations
@@ -21,35 +27,42 @@ _SOLVED = (osqp.SolverStatus.OSQP_SOLVED,)
 
 @dataclass(frozen=True)
 class OtdResult:
-    """Tensions (valid only when ``solved``), the solver status and the
-    equilibrium residual |W t - w|."""
+    """Tensions (valid only when ``solved``), the solver status, the equilibrium
+    residual |W t - w| and, for an elastic problem, the slack |s|."""
 
     tensions: np.ndarray
     solved: bool
     status: str
     residual: float
     iterations: int
+    slack: float = 0.0
 
 
 class TensionDistributor:
     """One OSQP problem for one platform with ``cables`` cables and 6 DOF."""
 
-    def __init__(self, cables: int, t_min: float, t_max: float, eps: float = 1e-7, max_iter: int = 10000):
-        self.cables = cables
-        self.t_min = np.full(cables, float(t_min))
-        self.t_max = np.full(cables, float(t_max))
-        n = cables
-        # A = [W; I] in CSC with every W entry stored, so updates keep the pattern.
-        rows = np.concatenate([np.r_[np.arange(6), 6 + j] for j in range(n)])
-        indptr = np.arange(0, 7 * n + 1, 7)
-        self._ax = np.ones(7 * n)
-        a = sp.csc_matrix((self._ax.copy(), rows, indptr), shape=(6 + n, n))
+    def __init__(self, cables: int, t_min: float, t_max: float, eps: float = 1e-7, max_iter: int = 10000,
+                 elastic_penalty: float | None = None):
+        self.cables = n = cables
+        self.t_min = np.full(n, float(t_min))
+        self.t_max = np.full(n, float(t_max))
+        self.elastic = elastic_penalty is not None
+        slack = 6 if self.elastic else 0
+        # A = [W, I6; I_n, 0] in CSC with every W entry stored, so updates keep
+        # the pattern; the W values sit first in each of t's columns.
+        columns = [np.r_[np.arange(6), 6 + j] for j in range(n)] + [np.array([i]) for i in range(slack)]
+        rows = np.concatenate(columns)
+        indptr = np.concatenate(([0], np.cumsum([len(c) for c in columns])))
+        a = sp.csc_matrix((np.ones(len(rows)), rows, indptr), shape=(6 + n, n + slack))
+        self._ax = a.data.copy()
         self._w_slots = np.concatenate([np.arange(7 * j, 7 * j + 6) for j in range(n)])
         self._lower = np.concatenate((np.zeros(6), self.t_min))
         self._upper = np.concatenate((np.zeros(6), self.t_max))
+        self._q = np.concatenate((-np.full(n, (t_min + t_max) / 2), np.zeros(slack)))
+        p = sp.diags(np.r_[np.ones(n), np.full(slack, elastic_penalty or 0.0)], format="csc")
         self._solver = osqp.OSQP()
         self._solver.setup(
-            sp.identity(n, format="csc"), -np.full(n, (t_min + t_max) / 2), a, self._lower, self._upper,
+            p, self._q.copy(), a, self._lower, self._upper,
             eps_abs=eps, eps_rel=eps, polishing=True, polish_refine_iter=5, max_iter=max_iter,
             warm_starting=True, verbose=False,
         )
@@ -67,15 +80,25 @@ class TensionDistributor:
         ``lower``/``upper`` narrow the tension bounds per cable for this cycle
         (defaults: the configured limits).
         """
+        n = self.cables
         self._ax[self._w_slots] = wrench_matrix.T.ravel()
         self._lower[:6] = wrench
         self._upper[:6] = wrench
-        self._lower[6:] = self.t_min if lower is None else lower
-        self._upper[6:] = self.t_max if upper is None else upper
-        self._solver.update(q=-np.asarray(reference, float), l=self._lower, u=self._upper, Ax=self._ax)
+        self._lower[6:6 + n] = self.t_min if lower is None else lower
+        self._upper[6:6 + n] = self.t_max if upper is None else upper
+        self._q[:n] = -np.asarray(reference, float)
+        self._solver.update(q=self._q, l=self._lower, u=self._upper, Ax=self._ax)
         res = self._solver.solve(raise_error=False)
         status = osqp.SolverStatus(res.info.status_val)
-        tensions = np.array(res.x, dtype=float)
-        solved = status in _SOLVED and bool(np.all(np.isfinite(tensions)))
+        x = np.array(res.x, dtype=float)
+        tensions = x[:n]
+        solved = bool(np.all(np.isfinite(x))) and (
+            status in _SOLVED
+            # An elastic problem is always feasible: an inaccurate answer that
+            # keeps the bounds is still usable, its slack tells the rest.
+            or (self.elastic and status == osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+                and bool(np.all(tensions >= self._lower[6:6 + n] - 1e-3) and np.all(tensions <= self._upper[6:6 + n] + 1e-3)))
+        )
         residual = float(np.linalg.norm(wrench_matrix @ tensions - wrench)) if solved else float("inf")
-        return OtdResult(tensions, solved, status.name, residual, int(res.info.iter))
+        slack = float(np.linalg.norm(x[n:])) if solved and self.elastic else 0.0
+        return OtdResult(tensions, solved, status.name, residual, int(res.info.iter), slack)

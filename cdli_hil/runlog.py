@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import PlatformCycle
+from .controller import CycleUpdate
+from .management import METHODS
 from .drivers.nodes import SIDES, CycleInputs
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
@@ -29,12 +30,14 @@ def _columns() -> list[str]:
         cols += [f"dkp_iter_{s}", f"dkp_res_{s}", f"otd_iter_{s}", f"wres_{s}"]
         cols += [f"wrench_{s}_{a}" for a in WRENCH]
         cols += [f"sp_{s}{i}" for i in range(1, 9)] + [f"meas_{s}{i}" for i in range(1, 9)]
+        cols += [f"state_{s}{i}" for i in range(1, 9)] + [f"slack_{s}", f"step_limited_{s}", f"ramp_yielded_{s}"]
+        cols += [f"ieta_{m}_{s}" for m in METHODS]
     cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us"]
     return cols
 
 
 class CycleLog:
-    """Writer of ``cycles.csv``."""
+    """Writer of ``cycles.csv`` and of ``events.csv`` (interference events)."""
 
     def __init__(self, path: Path):
         self.path = path
@@ -42,26 +45,39 @@ class CycleLog:
         self._file = open(path, "w", newline="")
         self._file.write(",".join(self.columns) + "\n")
         self._file.flush()
+        self._events = open(path.with_name("events.csv"), "w", newline="")
+        self._events.write("cycle,kind,pair,cable,steps\n")
 
-    def record(self, t: float, inputs: CycleInputs, records: list[PlatformCycle] | None,
+    def record(self, t: float, inputs: CycleInputs, update: CycleUpdate | None,
                safety_code: int, wall_cycle_us: float, wall_update_us: float) -> None:
         row: list[float] = [inputs.cycle, t]
         for p in range(2):
             row += list(inputs.true_poses[p])
-            if records is None:
+            if update is None:
                 row += [np.nan] * (6 + 6 + 4 + 6 + 8)
             else:
-                rec = records[p]
+                rec = update.platforms[p]
                 row += list(rec.estimate[0]) + list(rec.desired[0])
                 row += [rec.dkp.iterations, rec.dkp.residual_rms_m, rec.otd.iterations, rec.otd.residual]
                 row += list(rec.wrench) + list(rec.setpoints)
             row += list(inputs.tensions[p])
+            if update is None:
+                row += [np.nan] * (8 + 3 + len(METHODS))
+            else:
+                managed = update.management
+                row += [int(s) for s in managed.states[8 * p:8 * (p + 1)]]
+                row += [update.platforms[p].otd.slack, int(managed.step_limited[p]), int(update.platforms[p].ramp_yielded)] + list(managed.ieta[p])
         row += [len(inputs.missing), inputs.rejected, safety_code, wall_cycle_us, wall_update_us]
         self._file.write(",".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in row) + "\n")
         self._file.flush()
+        if update is not None and update.management.events:
+            for e in update.management.events:
+                self._events.write(f"{inputs.cycle},{e.kind},{e.pair},{e.cable},{e.steps!r}\n")
+            self._events.flush()
 
     def close(self) -> None:
         self._file.close()
+        self._events.close()
 
 
 def load_log(path: Path) -> dict[str, np.ndarray]:

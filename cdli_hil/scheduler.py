@@ -81,19 +81,19 @@ class Scheduler:
             t, deadline = self.clock.start_cycle(k)
             wall0 = time.perf_counter()
             inputs = self.io.read(k, deadline)                       # read
-            records = None
+            update = None
             update_us = 0.0
             trip = self.watchdog.judge_inputs(inputs)
             if trip is None:
                 u0 = time.perf_counter()
-                records = self.controller.update(t, inputs)          # update
+                update = self.controller.update(t, inputs)           # update
                 update_us = (time.perf_counter() - u0) * 1e6
-                trip = self.watchdog.judge_update(k, records)
+                trip = self.watchdog.judge_update(k, update)
             if trip is None:
-                self.io.write(k, np.array([r.setpoints for r in records]))  # write
+                self.io.write(k, np.array([r.setpoints for r in update.platforms]))  # write
             else:
                 self.io.brake(k, int(trip.reason))
-            self.log.record(t, inputs, records, 0 if trip is None else int(trip.reason),
+            self.log.record(t, inputs, update, 0 if trip is None else int(trip.reason),
                             (time.perf_counter() - wall0) * 1e6, update_us)
             done += 1
             if progress is not None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.optimize import linprog
 
 
@@ -67,6 +68,23 @@ def wrench_feasible(
         A_eq=w,
         b_eq=target,
         bounds=[(t_min, t_max)] * w.shape[1],
+        method="highs",
+    )
+    return res.status == 0
+
+
+def wrench_set_feasible(
+    wrench: np.ndarray, targets: np.ndarray, t_min: float, t_max: float, active: np.ndarray | None = None
+) -> bool:
+    """Whether every wrench of ``targets`` (k, 6) is feasible: one LP over k
+    independent tension vectors (block-diagonal), cheaper than k LPs."""
+    w = wrench if active is None else wrench[:, active]
+    k, m = len(targets), w.shape[1]
+    res = linprog(
+        np.zeros(k * m),
+        A_eq=sp.block_diag([w] * k, format="csc"),
+        b_eq=np.asarray(targets, float).ravel(),
+        bounds=[(t_min, t_max)] * (k * m),
         method="highs",
     )
     return res.status == 0

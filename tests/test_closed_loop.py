@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import json
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -32,16 +33,43 @@ def test_default_trial_tracks_the_gait_within_5_mm(default_run):
     for name in ("left", "right"):
         te = s["platforms"][name]["tracking_error_mm"]
         assert te["rms"] < 5.0, te
-        assert s["platforms"][name]["wrench_residual_n"]["max"] < 1e-3
 
 
-def test_every_setpoint_inside_the_tension_limits(default_run):
+def test_every_setpoint_inside_the_tension_limits_and_the_step_limit(default_run):
     config = load_config()
     log = load_log(default_run.out / "cycles.csv")
     sp = np.column_stack([log[f"sp_{s}{i}"] for s in "LR" for i in range(1, 9)])
     assert np.all(sp >= config.tension.min_n - 1e-6) and np.all(sp <= config.tension.max_n + 1e-6)
-    # The commanded wrench is met: OTD equilibrium every cycle, not only on average.
-    assert np.all(log["wres_L"] < 1e-6) and np.all(log["wres_R"] < 1e-6)
+    step = config.interference.max_tension_rate_n_s * config.control.period_s
+    assert np.abs(np.diff(sp, axis=0)).max() <= step + 1e-6  # releases and re-engagements included
+
+
+def test_equilibrium_gives_way_only_where_the_step_limit_binds(default_run):
+    """OTD meets W t = w to 1e-3 |w| in every cycle where no cable is at its
+    step limit; where one is, the residual stays below the stated 25 N."""
+    config = load_config()
+    step = config.interference.max_tension_rate_n_s * config.control.period_s
+    log = load_log(default_run.out / "cycles.csv")
+    for s in "LR":
+        sp = np.column_stack([log[f"sp_{s}{i}"] for i in range(1, 9)])
+        w = np.linalg.norm(np.column_stack([log[f"wrench_{s}_{a}"] for a in ("fx", "fy", "fz", "mx", "my", "mz")]), axis=1)
+        at_limit = np.r_[False, np.abs(np.diff(sp, axis=0)).max(axis=1) >= step - 1e-6]
+        residual = log[f"wres_{s}"]
+        assert np.all(residual[~at_limit] <= 1e-3 * w[~at_limit])
+        assert residual.max() < 25.0
+
+
+def test_cables_2_and_6_interfere_and_are_managed(default_run):
+    """The paper's case: cables 2 and 6 of a platform interfere at least twice;
+    every contact is predicted, none is found a posteriori."""
+    import csv
+
+    with open(default_run.out / "events.csv", newline="") as f:
+        events = list(csv.DictReader(f))
+    begins = [e for e in events if e["kind"] == "begin"]
+    assert sum(e["pair"] in ("L2-L6", "R2-R6") for e in begins) >= 2
+    assert all(e["steps"] != "nan" for e in begins[1:])  # predicted by IETA (the first may fall in the ramp)
+    assert default_run.summary["safety_state"] == "ok"
 
 
 def test_run_folder_is_complete_and_readable(default_run):
@@ -101,6 +129,34 @@ def test_silent_firmware_trips_the_watchdog(tmp_path):
     frames = list(can.LogReader(str(tmp_path / "can.log")))
     assert not any(0x100 <= f.arbitration_id < 0x110 for f in frames)
     assert any(f.arbitration_id == 0x010 for f in frames)
+
+
+def _variant(tmp_path, **interference):
+    """The default config with [interference] keys replaced."""
+    text = (ROOT / "config" / "cdli.toml").read_text()
+    for key, value in interference.items():
+        text = re.sub(rf"^{key} = .*$", f"{key} = {value}", text, flags=re.M)
+    (tmp_path / "cdli.dbc").write_text((ROOT / "config" / "cdli.dbc").read_text())
+    path = tmp_path / "cdli.toml"
+    path.write_text(text)
+    return load_config(path).with_duration(1.0)
+
+
+def test_a_crossing_without_release_is_a_safety_fault(tmp_path):
+    """With a zero effective radius no contact is ever seen in time, so the first
+    crossing of cables 2 and 6 is found a posteriori (eq. 3) and brakes the rig."""
+    outcome = simulate(_variant(tmp_path, eps_e_m="0.0"), tmp_path / "run", show_progress=False)
+    assert outcome.exit_code == 2
+    assert outcome.summary["safety_state"] == "a_posteriori_interference"
+    assert "2-" in outcome.summary["trip"] and "6" in outcome.summary["trip"]
+
+
+def test_uid_requests_the_safe_state(tmp_path):
+    """When no release can keep the platform in its workspace (Fig. 3 case 4),
+    the UID brakes the rig."""
+    outcome = simulate(_variant(tmp_path, release_margin_force_n="1.0e5"), tmp_path / "run", show_progress=False)
+    assert outcome.exit_code == 2
+    assert outcome.summary["safety_state"] == "uid"
 
 
 def _imports(package: Path) -> set[str]:

@@ -159,15 +159,24 @@ def test_rate_in_range_accepted(tmp_path):
     assert cfg.control.rate_hz == 1000.0
 
 
+def left_anchor_line(cable: int) -> str:
+    """The line of ``cable``'s anchor in the left platform's table."""
+    block = TOML_TEXT[TOML_TEXT.index("[platform.left]"):]
+    block = block[block.index("anchors = ["):]
+    return next(line for line in block.splitlines() if line.endswith(f"# cable {cable}"))
+
+
 def test_anchors_wrong_shape(tmp_path):
     # Drop cable 8's anchor row of the left platform: a (7, 3) array.
-    text = replace_once(TOML_TEXT, "    [-1.541,  0.020,  0.253],  # cable 8\n", "")
+    text = replace_once(TOML_TEXT, left_anchor_line(8) + "\n", "")
     path = write_config(tmp_path, text)
     _assert_config_error(path, "platform.left.anchors", ("shape", "(8, 3)", "(7, 3)"))
 
 
 def test_anchors_not_numbers(tmp_path):
-    text = replace_once(TOML_TEXT, "[ 1.501,  0.812,  2.286],  # cable 1", '[ 1.501,  "a",  2.286],  # cable 1')
+    line = left_anchor_line(1)
+    text = replace_once(TOML_TEXT, line,
+                        line[:line.index("[") + 1] + '"a", ' + line[line.index(",") + 1:])
     path = write_config(tmp_path, text)
     _assert_config_error(path, "platform.left.anchors", ("number",))
 

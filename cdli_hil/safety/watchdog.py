@@ -25,6 +25,8 @@ class Reason(IntEnum):
     NON_FINITE_INPUT = 4
     WRENCH_SATURATED = 5
     WINCH_FAULT = 6
+    UID = 7
+    A_POSTERIORI_INTERFERENCE = 8
 
 
 @dataclass(frozen=True)
@@ -66,11 +68,16 @@ class Watchdog:
             self.trip = Trip(k, Reason.WINCH_FAULT, f"winch fault flags {np.argwhere(inputs.winch_faults).tolist()}")
         return self.trip
 
-    def judge_update(self, k: int, records) -> Trip | None:
+    def judge_update(self, k: int, update) -> Trip | None:
         """Judge the controller's computation for this cycle; latch and return a trip."""
         if self.trip is not None:
             return self.trip
-        for p, rec in enumerate(records):
+        managed = update.management
+        if managed.fault_kind is not None:
+            reason = Reason.UID if managed.fault_kind == "uid" else Reason.A_POSTERIORI_INTERFERENCE
+            self.trip = Trip(k, reason, managed.fault)
+            return self.trip
+        for p, rec in enumerate(update.platforms):
             if not rec.dkp.converged:
                 self.trip = Trip(k, Reason.DKP_NOT_CONVERGED, f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
             elif not rec.otd.solved:
