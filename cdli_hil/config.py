@@ -166,6 +166,7 @@ IETA_METHODS = ("distance", "quartic", "sextic")
 class SafetyConfig:
     missing_frames_trip: int  # consecutive cycles without a node's frame
     brake_confirm_cycles: int  # after a trip, cycles to wait for all brakes to report engaged
+    otd_failures_trip: int  # consecutive cycles without a tension solution (setpoints held meanwhile)
 
 
 @dataclass(frozen=True)

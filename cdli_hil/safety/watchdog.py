@@ -41,6 +41,7 @@ class Watchdog:
     config: Config
     trip: Trip | None = None
     _missing_runs: dict[str, int] = field(default_factory=dict)
+    _otd_failures: dict[int, int] = field(default_factory=dict)
 
     @property
     def state(self) -> str:
@@ -80,8 +81,14 @@ class Watchdog:
         for p, rec in enumerate(update.platforms):
             if not rec.dkp.converged:
                 self.trip = Trip(k, Reason.DKP_NOT_CONVERGED, f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
-            elif not rec.otd.solved:
-                self.trip = Trip(k, Reason.OTD_INFEASIBLE, f"platform {p}: OSQP {rec.otd.status}")
+            elif rec.otd.solved:
+                self._otd_failures[p] = 0
+            else:
+                # The controller holds the last setpoints: one failed solve is bridged.
+                self._otd_failures[p] = self._otd_failures.get(p, 0) + 1
+                if self._otd_failures[p] >= self.config.safety.otd_failures_trip:
+                    self.trip = Trip(k, Reason.OTD_INFEASIBLE,
+                                     f"platform {p}: OSQP {rec.otd.status} {self._otd_failures[p]} cycles in a row")
             if self.trip is not None:
                 break
         return self.trip

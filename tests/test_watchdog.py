@@ -1,0 +1,36 @@
+"""The watchdog's judgement of the controller's computation."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from cdli_hil.config import load_config
+from cdli_hil.safety.watchdog import Reason, Watchdog
+
+
+def _update(otd_solved=(True, True), fault_kind=None):
+    platforms = [SimpleNamespace(dkp=SimpleNamespace(converged=True, iterations=2, residual_rms_m=0.0),
+                                 otd=SimpleNamespace(solved=s, status="OSQP_SOLVED" if s else "OSQP_MAX_ITER_REACHED"))
+                 for s in otd_solved]
+    management = SimpleNamespace(fault_kind=fault_kind, fault=None if fault_kind is None else "L2-L6")
+    return SimpleNamespace(platforms=platforms, management=management)
+
+
+def test_a_failed_tension_solve_is_bridged_and_a_run_of_them_trips():
+    dog = Watchdog(load_config())
+    limit = dog.config.safety.otd_failures_trip
+    for k in range(limit - 1):
+        assert dog.judge_update(k, _update((True, False))) is None
+    assert dog.judge_update(limit, _update((True, True))) is None  # a success resets the count
+    for k in range(limit - 1):
+        assert dog.judge_update(10 + k, _update((True, False))) is None
+    trip = dog.judge_update(20, _update((True, False)))
+    assert trip is not None and trip.reason == Reason.OTD_INFEASIBLE and "platform 1" in trip.detail
+    assert dog.judge_update(21, _update()) is trip  # latched
+
+
+def test_uid_and_a_posteriori_trip_at_once():
+    for kind, reason in (("uid", Reason.UID), ("a_posteriori", Reason.A_POSTERIORI_INTERFERENCE)):
+        dog = Watchdog(load_config())
+        trip = dog.judge_update(5, _update(fault_kind=kind))
+        assert trip.reason == reason and trip.cycle == 5
