@@ -2,9 +2,9 @@
 
 Runs the trial twice, IETA off (a cable is released at contact, Fig. 6) and on
 (predicted releases ramp down, Fig. 8), and compares, per interference event:
-the largest one-step tension change, and each predictor's error (quadratic
-eq. 6, quartic and sextic eq. 11) against the contact that then happened, over
-the prediction horizon. Figures like the paper's Figs 5-8 and ``ieta_report.json``.
+the largest one-step tension change, each predictor's error (quadratic eq. 6,
+quartic and sextic eq. 11) against the contact that then happened, and the error
+of the predicted end of the interference (eq. 6), over the prediction horizon. Figures like the paper's Figs 5-8 and ``ieta_report.json``.
 """
 
 from __future__ import annotations
@@ -66,6 +66,15 @@ def _prediction_errors(log: dict, side: str, begin: int, horizon: int) -> dict[s
     return out
 
 
+def _end_prediction_error(log: dict, side: str, end: int | None, horizon: int) -> float | None:
+    """The same for the end of the interference (eq. 6)."""
+    if end is None:
+        return None
+    errors = [abs(log[f"ieta_end_{side}"][k] - (end - k)) for k in range(max(end - horizon, 0), end)
+              if np.isfinite(log[f"ieta_end_{side}"][k]) and log[f"ieta_end_{side}"][k] < horizon]
+    return float(max(errors)) if errors else None
+
+
 def run_ieta_experiment(config: Config, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     runs = {}
@@ -87,6 +96,7 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
                 logs["ieta_off"], side, twin["begin"], twin["end"] or twin["begin"]),
             "max_step_with_ieta_n": _largest_step(logs["ieta_on"], side, event["begin"], end),
             "prediction_error_steps": _prediction_errors(logs["ieta_on"], side, event["begin"], horizon),
+            "end_prediction_error_steps": _end_prediction_error(logs["ieta_on"], side, event["end"], horizon),
         })
     max_step = config.interference.max_tension_rate_n_s * config.control.period_s
     on = logs["ieta_on"]
@@ -169,10 +179,12 @@ def format_report(report: dict) -> str:
                  f"R {report['wrench_residual_with_ieta_n']['R']:.2f} N; step limit won in "
                  f"{report['cycles_step_limit_won']} cycles; ramps yielded in {report['cycles_ramp_yielded']} cycles")
     lines.append(f"{'pair':<7}{'begin':>6}{'end':>6}{'rel':>5}{'step off':>10}{'step on':>9}"
-                 + "".join(f"{'err ' + m[:5]:>12}" for m in METHODS))
+                 + "".join(f"{'err ' + m[:5]:>12}" for m in METHODS) + f"{'err end':>9}")
     for e in report["events"]:
         off = "-" if e["max_step_without_ieta_n"] is None else f"{e['max_step_without_ieta_n']:.1f}"
         errs = "".join(f"{'-' if v is None else f'{v:.2f}':>12}" for v in e["prediction_error_steps"].values())
+        end_err = e["end_prediction_error_steps"]
+        errs += f"{'-' if end_err is None else f'{end_err:.2f}':>9}"
         lines.append(f"{e['pair']:<7}{e['begin']:>6}{e['end'] if e['end'] is not None else '-':>6}{e['released']:>5}"
                      f"{off:>10}{e['max_step_with_ieta_n']:>9.1f}{errs}")
     return "\n".join(lines)

@@ -10,6 +10,7 @@ Each cycle, from both platforms' DKP poses and estimates:
    IETA predicted the contact;
 3. IETA for the pairs closer than eps_r (eqs 6-11): below the horizon, the
    cable to release is selected at the pose predicted for the contact (eq. 14);
+   the end of each interference in progress is predicted the same way (eq. 6);
 4. the OTD bounds of the cycle. With IETA, every cable's change per step stays
    within the maximum tension variation, a cable about to be released ramps down
    monotonically to the minimum tension by the predicted time, and a released
@@ -66,6 +67,7 @@ class ManagementResult:
     upper_without_ramps: np.ndarray  # for when a ramp must yield to equilibrium
     states: np.ndarray  # (16,) S per cable
     ieta: np.ndarray  # (2, 3) per platform: steps to the contact of its closest pair within eps_r, per method (NaN: none)
+    end_steps: np.ndarray  # (2,) per platform: predicted steps until its interference ends (NaN: none)
     step_limited: np.ndarray  # (2,) bool: the step limit overrode a release ramp
     events: tuple[Event, ...]
     fault: str | None  # UID or a-posteriori interference: request the safe state
@@ -142,18 +144,19 @@ class InterferenceManager:
         return None if selection.case == Case.UID else selection.released
 
     # -- IETA ----------------------------------------------------------------------
-    def _predictions(self, pair: int, derivs: list[np.ndarray]) -> np.ndarray:
-        """Steps to the contact (|L_md| = eps_e) by each of the three methods,
-        NaN where none: eq. (6) on L_md - eps_e, eq. (11) with n = 2 and n = 3."""
-        i, j = int(self.pairs.first[pair]), int(self.pairs.second[pair])
+    def _cable_derivatives(self, pair: int, derivs: list[np.ndarray]) -> list[np.ndarray]:
+        """Rows j: the j-th time derivative of each cable vector P_pf - P_m (eq. 9)."""
         g = []
-        for cable in (i, j):
-            d = derivs[self.platform_of[cable]][:, cable % CABLES].copy()  # (4, 3) of P_pf
-            d[0] -= self.anchors[cable]  # cable vector P_pf - P_m; the anchor is fixed
+        for cable in (int(self.pairs.first[pair]), int(self.pairs.second[pair])):
+            d = derivs[self.platform_of[cable]][:, cable % CABLES].copy()
+            d[0] -= self.anchors[cable]  # the anchor is fixed
             g.append(d)
-        pm1, pm2 = self.anchors[i], self.anchors[j]
-        eps_e = self.config.interference.eps_e_m
-        # Derivatives of L_md along the extrapolated cables, for eq. (6).
+        return g
+
+    def _distance_derivatives(self, pair: int, g: list[np.ndarray]) -> np.ndarray:
+        """L_md and its first two time derivatives along the extrapolated cables
+        (eq. 6's inputs), from a fit over +-2 ms."""
+        pm1, pm2 = self.anchors[self.pairs.first[pair]], self.anchors[self.pairs.second[pair]]
         taus = 1e-3 * np.arange(-2, 3)
         powers = taus[:, None] ** np.arange(3)
         facts = np.array([1.0, 1.0, 2.0])
@@ -161,7 +164,15 @@ class InterferenceManager:
         v2 = (powers / facts) @ g[1][:3]
         p1, p2 = np.broadcast_to(pm1, v1.shape), np.broadcast_to(pm2, v2.shape)
         l_md = pair_distances(p1, p1 + v1, p2, p2 + v2)[2]
-        coef = np.linalg.lstsq(powers, l_md, rcond=None)[0] * facts
+        return np.linalg.lstsq(powers, l_md, rcond=None)[0] * facts
+
+    def _predictions(self, pair: int, derivs: list[np.ndarray]) -> np.ndarray:
+        """Steps to the contact (|L_md| = eps_e) by each of the three methods,
+        NaN where none: eq. (6) on L_md - eps_e, eq. (11) with n = 2 and n = 3."""
+        g = self._cable_derivatives(pair, derivs)
+        pm1, pm2 = self.anchors[self.pairs.first[pair]], self.anchors[self.pairs.second[pair]]
+        eps_e = self.config.interference.eps_e_m
+        coef = self._distance_derivatives(pair, g)
         coef[0] -= np.sign(coef[0]) * eps_e
         values = (
             ieta_distance(coef, self.fe),
@@ -169,6 +180,15 @@ class InterferenceManager:
             ieta_coplanar(pm1, g[0], pm2, g[1], self.fe, contact_distance=eps_e),
         )
         return np.array([np.nan if v is None else v for v in values])
+
+    def _end_prediction(self, pair: int, derivs: list[np.ndarray]) -> float:
+        """Steps until an interference ends, predicted the same way (eq. 6):
+        the cables clear by eps_e on the side they came from."""
+        contact = self.monitor.contacts[pair]
+        coef = contact.side * self._distance_derivatives(pair, self._cable_derivatives(pair, derivs))
+        coef[0] -= self.config.interference.eps_e_m
+        steps = ieta_distance(coef, self.fe)
+        return np.nan if steps is None else steps
 
     # -- one cycle -------------------------------------------------------------------
     def update(self, cycle: int, views: list[PlatformView]) -> ManagementResult:
@@ -205,7 +225,15 @@ class InterferenceManager:
         ieta = np.full((len(views), 3), np.nan)
         near = np.flatnonzero(inside & (np.abs(l_md) < cfg.interference.eps_r_m))
         near = [p for p in near if p not in self.monitor.contacts]
-        derivs = [attachment_derivatives(v.estimate, att) for v, att in zip(views, self.attachments)] if near else []
+        need_derivs = bool(near) or bool(self.monitor.contacts)
+        derivs = [attachment_derivatives(v.estimate, att) for v, att in zip(views, self.attachments)] if need_derivs else []
+        ends = np.full(len(views), np.nan)
+        for pair in self.monitor.contacts:
+            p = self.platform_of[i[pair]]
+            if self.platform_of[j[pair]] == p:
+                steps = self._end_prediction(pair, derivs)
+                if np.isfinite(steps) and not steps >= ends[p]:
+                    ends[p] = steps
         chosen = METHODS.index(cfg.interference.ieta_method)
         closest = {}
         for pair in near:
@@ -231,7 +259,7 @@ class InterferenceManager:
                 del self.pending[pair]
 
         lower, upper, plain, limited = self._bounds(cycle, views, states)
-        return ManagementResult(lower, upper, plain, states, ieta, limited, tuple(events), fault, kind)
+        return ManagementResult(lower, upper, plain, states, ieta, ends, limited, tuple(events), fault, kind)
 
     def _select_at(self, pair: int, steps: float, views, states, tensions) -> int | None:
         """Fig. 3 at the poses predicted for the contact (eq. 14)."""

@@ -31,7 +31,7 @@ def _columns() -> list[str]:
         cols += [f"wrench_{s}_{a}" for a in WRENCH]
         cols += [f"sp_{s}{i}" for i in range(1, 9)] + [f"meas_{s}{i}" for i in range(1, 9)]
         cols += [f"state_{s}{i}" for i in range(1, 9)] + [f"slack_{s}", f"step_limited_{s}", f"ramp_yielded_{s}"]
-        cols += [f"ieta_{m}_{s}" for m in METHODS]
+        cols += [f"ieta_{m}_{s}" for m in METHODS] + [f"ieta_end_{s}"]
     cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us"]
     return cols
 
@@ -62,11 +62,11 @@ class CycleLog:
                 row += list(rec.wrench) + list(rec.setpoints)
             row += list(inputs.tensions[p])
             if update is None:
-                row += [np.nan] * (8 + 3 + len(METHODS))
+                row += [np.nan] * (8 + 3 + len(METHODS) + 1)
             else:
                 managed = update.management
                 row += [int(s) for s in managed.states[8 * p:8 * (p + 1)]]
-                row += [update.platforms[p].otd.slack, int(managed.step_limited[p]), int(update.platforms[p].ramp_yielded)] + list(managed.ieta[p])
+                row += [update.platforms[p].otd.slack, int(managed.step_limited[p]), int(update.platforms[p].ramp_yielded)] + list(managed.ieta[p]) + [managed.end_steps[p]]
         row += [len(inputs.missing), inputs.rejected, safety_code, wall_cycle_us, wall_update_us]
         self._file.write(",".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in row) + "\n")
         self._file.flush()

@@ -45,3 +45,9 @@ def test_quadratic_and_quartic_predictions_agree(report):
     close = [abs(d - q) < 0.1 for d, q in pairs]
     assert sum(close) >= 0.8 * len(pairs)
     assert max(q for _, q in pairs) < 4.0
+
+
+def test_the_end_of_each_interference_is_predicted(report):
+    ended = [e for e in report["events"] if e["end"] is not None]
+    assert ended and all(e["end_prediction_error_steps"] is not None for e in ended)
+    assert max(e["end_prediction_error_steps"] for e in ended) < 3.0
