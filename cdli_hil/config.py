@@ -172,6 +172,7 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class FirmwareConfig:
     physics_dt_s: float
+    setpoint_timeout_s: float  # a winch brakes when no valid setpoint came for this long
     winch_natural_hz: float
     winch_damping_ratio: float
     winch_latency_s: float

@@ -5,11 +5,17 @@ prototype run one control period under the setpoints they hold (none before the
 first SYNC), then sample and answer with frames stamped for k. Setpoints and
 brake commands are applied as they arrive. Every node sends its heartbeat every
 ``HEARTBEAT_S`` of simulated time. Frames failing their E2E check are ignored.
+
+Each winch engages its own brake when no valid setpoint has reached it for
+``firmware.setpoint_timeout_s`` (the controller crashed or hung): measured in
+simulated time at each SYNC in lock-step, and on the wall clock otherwise, so a
+controller that dies altogether is caught too.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -35,7 +41,10 @@ class FirmwareNodes:
         self.prototype = Prototype(config)
         self.period = config.control.period_s
         self.cycles_seen = 0
-        self._alive = 0
+        self.timeout = config.firmware.setpoint_timeout_s
+        # Per winch: when its last valid setpoint came (cycle in lock-step, wall
+        # clock otherwise); NaN until the first one, before which nothing moves.
+        self._last_setpoint = np.full((2, 8), np.nan)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: Exception | None = None
@@ -58,12 +67,20 @@ class FirmwareNodes:
         if frame_id in self._setpoint_ids:
             p, i = self._setpoint_ids[frame_id]
             self.prototype.apply_setpoint(p, i, values[f"{codec.name}_Tension"])
+            self._last_setpoint[p, i] = self.cycles_seen if self.lockstep else time.monotonic()
         elif frame_id == self._sync_id:
             self._on_sync()
         elif frame_id == self._brake_id and values["BRAKE_CMD_Engage"] == 1:
             self.prototype.engage_brakes()
 
+    def _brake_stale_winches(self, elapsed: np.ndarray) -> None:
+        stale = elapsed > self.timeout  # NaN (no setpoint yet) compares False
+        if np.any(stale & ~self.prototype.brake):
+            self.prototype.engage_brakes(stale)
+
     def _on_sync(self) -> None:
+        if self.lockstep:
+            self._brake_stale_winches((self.cycles_seen - self._last_setpoint) * self.period)
         if self.cycles_seen > 0:
             self.prototype.advance(self.period)
         k = self.cycles_seen
@@ -116,10 +133,13 @@ class FirmwareNodes:
         nodes (they fall silent, as crashed firmware would) and is kept in
         ``self.error``."""
         try:
+            poll_s = min(poll_s, self.timeout / 4)
             while not self._stop.is_set():
                 msg = self.port.recv(timeout=poll_s)
                 if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
                     self.handle(msg.arbitration_id, bytes(msg.data))
+                if not self.lockstep:
+                    self._brake_stale_winches(time.monotonic() - self._last_setpoint)
         except Exception as exc:  # noqa: BLE001 - reported by stop()
             self.error = exc
 

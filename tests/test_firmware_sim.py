@@ -95,3 +95,44 @@ def test_corrupted_setpoint_is_ignored(rig):
     corrupted = bytes([data[0], data[1], data[2] ^ 0x04, data[3]])
     nodes.handle(frame_id, corrupted)
     assert nodes.prototype.setpoint[0, 0] == pytest.approx(150.0)
+
+
+def test_winches_brake_when_setpoints_stop_in_lockstep(rig):
+    """A controller that keeps sending SYNC but no setpoints (hung computation):
+    every winch brakes once the timeout has passed in simulated time."""
+    nodes, controller = rig
+    for k in range(3):
+        _cycle(nodes, controller, k)
+    limit = int(np.ceil(CONFIG.firmware.setpoint_timeout_s / CONFIG.control.period_s))
+    for k in range(3, 3 + limit):
+        _, brakes = _cycle(nodes, controller, k, tension=None)
+        assert not brakes.any()
+    # The SYNC after the timeout engages the brakes; its answer reports them.
+    _, brakes = _cycle(nodes, controller, 3 + limit, tension=None)
+    _, brakes = _cycle(nodes, controller, 4 + limit, tension=None)
+    assert brakes.all()
+
+
+def test_winches_brake_on_their_own_when_the_controller_dies():
+    """Real time: after the last setpoint the nodes brake within their timeout
+    plus one control period, with no frame from the controller at all."""
+    import time
+
+    channel = "fw-test-dead-controller"
+    nodes = FirmwareNodes(CONFIG, CanPort(open_bus(BusOptions(channel=channel))), lockstep=False)
+    controller = CanPort(open_bus(BusOptions(channel=channel)))
+    nodes.start()
+    try:
+        for side in "LR":
+            for i in range(1, 9):
+                controller.send(*_frame(f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": 150.0}, 0))
+        last = time.monotonic()
+        budget = CONFIG.firmware.setpoint_timeout_s + CONFIG.control.period_s
+        while not nodes.prototype.brake.all() and time.monotonic() - last < 10 * budget:
+            time.sleep(0.001)
+        braked_after = time.monotonic() - last
+        assert nodes.prototype.brake.all()
+        assert braked_after <= budget + 0.02  # thread wake-up slack on a loaded machine
+    finally:
+        nodes.stop()
+        controller.close()
