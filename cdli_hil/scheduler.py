@@ -19,7 +19,7 @@ from .config import Config
 from .controller import Controller
 from .drivers.nodes import RigIO
 from .runlog import CycleLog
-from .safety.watchdog import Watchdog
+from .safety.watchdog import Reason, Watchdog
 
 
 class LockStepClock:
@@ -72,6 +72,11 @@ class Scheduler:
     def __init__(self, config: Config, io: RigIO, controller: Controller, watchdog: Watchdog,
                  log: CycleLog, clock: LockStepClock | RealTimeClock):
         self.config, self.io, self.controller, self.watchdog, self.log, self.clock = config, io, controller, watchdog, log, clock
+        self.stop_reason: str | None = None
+
+    def request_stop(self, reason: str) -> None:
+        """Ask for the safe state from outside the cycle (a signal handler)."""
+        self.stop_reason = reason
 
     def run(self, cycles: int, progress: Callable[[int], None] | None = None) -> RunResult:
         k = 0
@@ -80,15 +85,21 @@ class Scheduler:
         while k < cycles:
             t, deadline = self.clock.start_cycle(k)
             wall0 = time.perf_counter()
+            if self.stop_reason is not None:
+                self.watchdog.latch(k, Reason.INTERRUPTED, self.stop_reason)
             inputs = self.io.read(k, deadline)                       # read
             update = None
             update_us = 0.0
             trip = self.watchdog.judge_inputs(inputs)
             if trip is None:
                 u0 = time.perf_counter()
-                update = self.controller.update(t, inputs)           # update
+                try:
+                    update = self.controller.update(t, inputs)       # update
+                except Exception as exc:  # noqa: BLE001 - the rig must still reach its safe state
+                    trip = self.watchdog.latch(k, Reason.CONTROLLER_ERROR, f"{type(exc).__name__}: {exc}")
                 update_us = (time.perf_counter() - u0) * 1e6
-                trip = self.watchdog.judge_update(k, update)
+                if trip is None:
+                    trip = self.watchdog.judge_update(k, update)
             if trip is None:
                 self.io.write(k, np.array([r.setpoints for r in update.platforms]))  # write
             else:

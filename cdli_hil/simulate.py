@@ -8,7 +8,9 @@ real firmware would be.
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -60,6 +62,12 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
              else RealTimeClock(period, config.control.deadline_fraction))
     scheduler = Scheduler(config, RigIO(codec, port, period, lockstep), Controller(config), Watchdog(config), log, clock)
     wall0 = time.perf_counter()
+    def on_signal(signum, frame):
+        scheduler.request_stop(signal.Signals(signum).name)
+
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     switch_interval = sys.getswitchinterval()
     if not lockstep:
         # Controller and simulator threads share one interpreter: hand it over
@@ -69,6 +77,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
         with tqdm(total=cycles, unit="cycle", disable=not show_progress, leave=False) as bar:
             result = scheduler.run(cycles, progress=lambda n: bar.update(1))
     finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
         sys.setswitchinterval(switch_interval)
         log.close()
         port.close()
@@ -83,7 +93,15 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     })
     write_summary(out, summary)
     plot_run(out, out / "cycles.csv")
-    return SimulationOutcome(summary, 0 if result.safety_state == "ok" else 2, out)
+    return SimulationOutcome(summary, exit_code(result.safety_state, scheduler.stop_reason), out)
+
+
+def exit_code(safety_state: str, stop_reason: str | None) -> int:
+    """0 for a normal end, 2 for the safe state, 128 + the signal's number for
+    a run interrupted by SIGINT or SIGTERM (the shell's convention)."""
+    if stop_reason is not None and safety_state == "interrupted":
+        return 128 + int(signal.Signals[stop_reason])
+    return 0 if safety_state == "ok" else 2
 
 
 def format_summary(summary: dict) -> str:

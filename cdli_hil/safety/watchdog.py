@@ -27,6 +27,8 @@ class Reason(IntEnum):
     WINCH_FAULT = 6
     UID = 7
     A_POSTERIORI_INTERFERENCE = 8
+    INTERRUPTED = 9
+    CONTROLLER_ERROR = 10
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,13 @@ class Watchdog:
     @property
     def state(self) -> str:
         return "ok" if self.trip is None else self.trip.reason.name.lower()
+
+    def latch(self, k: int, reason: Reason, detail: str) -> Trip:
+        """Trip for a cause found outside the judgements (a signal, an error);
+        an earlier trip stands."""
+        if self.trip is None:
+            self.trip = Trip(k, reason, detail)
+        return self.trip
 
     def judge_inputs(self, inputs: CycleInputs) -> Trip | None:
         """Judge what the rig reported for this cycle; latch and return a trip."""

@@ -1,0 +1,68 @@
+"""Every way a run ends leaves a complete run folder, the reason and the rig braked."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from cdli_hil.config import load_config
+from cdli_hil.drivers.codec import FrameCodec
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "simulate", "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "cycles.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 50):
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + sig, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["safety_state"] == "interrupted" and sig.name in summary["trip"]
+    assert 50 <= summary["cycles"] < 1000
+    with open(log, newline="") as f:
+        rows = list(csv.reader(f))
+    assert all(len(r) == len(rows[0]) for r in rows)  # no torn row
+    codec = FrameCodec(load_config().dbc_path)
+    frames = list(can.LogReader(str(out / "can.log")))
+    brake_id = codec["BRAKE_CMD"].frame_id
+    assert any(f.arbitration_id == brake_id for f in frames)
+    # The run ended on every winch reporting its brake engaged.
+    last_feedback = {}
+    for f in frames:
+        c = codec.by_id(f.arbitration_id)
+        if c is not None and c.name.endswith("_FB"):
+            last_feedback[c.name] = c.decode(bytes(f.data))[f"{c.name}_BrakeEngaged"]
+    assert len(last_feedback) == 16 and all(v == 1 for v in last_feedback.values())
+    assert "interrupted" in stdout
+
+
+def test_an_exception_in_the_controller_brakes_the_rig(tmp_path, monkeypatch):
+    import cdli_hil.controller as controller
+    from cdli_hil.simulate import simulate
+
+    calls = {"n": 0}
+    original = controller.Controller.update
+
+    def failing(self, t, inputs):
+        calls["n"] += 1
+        if calls["n"] > 20:
+            raise FloatingPointError("injected")
+        return original(self, t, inputs)
+
+    monkeypatch.setattr(controller.Controller, "update", failing)
+    outcome = simulate(load_config().with_duration(1.0), tmp_path, show_progress=False)
+    assert outcome.exit_code == 2
+    assert outcome.summary["safety_state"] == "controller_error"
+    assert "FloatingPointError: injected" in outcome.summary["trip"]
