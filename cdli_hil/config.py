@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 
 from .gait import GaitParams
+from .kinematics import cable_vectors, wrench_matrix
+from .workspace import closure_margin
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "cdli.toml"
@@ -257,12 +259,18 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     platforms = []
     for name in PLATFORM_NAMES:
         t = root.table("platform").table(name)
-        platforms.append(PlatformConfig(
+        platform = PlatformConfig(
             name=name,
             anchors=t.array("anchors", (CABLES_PER_PLATFORM, 3)),
             attachments=t.array("attachments", (CABLES_PER_PLATFORM, 3)),
             home=t.array("home", (6,)),
-        ))
+        )
+        r, _, units = cable_vectors(platform.home, platform.anchors, platform.attachments)
+        closure = closure_margin(wrench_matrix(r, units))
+        if not closure.closed:
+            raise t.error("anchors", f"no wrench closure at the home pose (margin {closure.margin:.3g}, "
+                                     f"smallest singular value {closure.sigma_min:.3g}): the cables cannot hold the platform")
+        platforms.append(platform)
 
     body_t = root.table("body")
     body = BodyConfig(body_t.number("mass_kg", low=0.1), body_t.array("inertia_kg_m2", (3, 3)))
