@@ -169,6 +169,13 @@ class SafetyConfig:
     missing_frames_trip: int  # consecutive cycles without a node's frame
     brake_confirm_cycles: int  # after a trip, cycles to wait for all brakes to report engaged
     otd_failures_trip: int  # consecutive cycles without a tension solution (setpoints held meanwhile)
+    tension_deviation_n: float  # measured tension this far from its setpoint ...
+    tension_deviation_cycles: int  # ... this many cycles in a row: cable break, slack or winch fault
+    heartbeat_timeout_s: float  # a node silent this long is lost
+    max_speed_m_s: float  # DKP poses moving faster than this jumped
+    max_angular_speed_rad_s: float
+    safe_box_low: np.ndarray  # (6,) pose offsets from home the platform must stay above
+    safe_box_high: np.ndarray  # (6,)
 
 
 @dataclass(frozen=True)
@@ -311,11 +318,18 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
         estimator=_plain(root.table("estimator"), EstimatorConfig),
         impedance=_plain(root.table("impedance"), ImpedanceConfig),
         interference=_interference(root.table("interference")),
-        safety=_plain(root.table("safety"), SafetyConfig),
+        safety=_safety(root.table("safety")),
         firmware=firmware,
         gait=_gait(root.table("walker")),
         trial=_plain(root.table("trial"), TrialConfig),
     )
+
+
+def _safety(t: _Table) -> SafetyConfig:
+    box = {"safe_box_low": t.array("safe_box_low", (6,)), "safe_box_high": t.array("safe_box_high", (6,))}
+    if not np.all(box["safe_box_low"] < 0) or not np.all(box["safe_box_high"] > 0):
+        raise t.error("safe_box_low", "the safe box must contain the home pose (low < 0 < high on every axis)")
+    return _plain(t, SafetyConfig, **box)
 
 
 def _interference(t: _Table) -> InterferenceConfig:

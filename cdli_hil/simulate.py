@@ -60,7 +60,7 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     log = CycleLog(out / "cycles.csv")
     clock = (LockStepClock(period, config.control.lockstep_timeout_s) if lockstep
              else RealTimeClock(period, config.control.deadline_fraction))
-    scheduler = Scheduler(config, RigIO(codec, port, period, lockstep), Controller(config), Watchdog(config), log, clock)
+    scheduler = Scheduler(config, RigIO(codec, port, period, lockstep, config.safety.heartbeat_timeout_s), Controller(config), Watchdog(config), log, clock)
     wall0 = time.perf_counter()
     def on_signal(signum, frame):
         scheduler.request_stop(signal.Signals(signum).name)

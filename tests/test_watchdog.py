@@ -4,14 +4,18 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import numpy as np
+
 from cdli_hil.config import load_config
 from cdli_hil.safety.watchdog import Reason, Watchdog
 
 
 def _update(otd_solved=(True, True), fault_kind=None):
-    platforms = [SimpleNamespace(dkp=SimpleNamespace(converged=True, iterations=2, residual_rms_m=0.0),
-                                 otd=SimpleNamespace(solved=s, status="OSQP_SOLVED" if s else "OSQP_MAX_ITER_REACHED"))
-                 for s in otd_solved]
+    config = load_config()
+    platforms = [SimpleNamespace(dkp=SimpleNamespace(converged=True, iterations=2, residual_rms_m=0.0, pose=pc.home),
+                                 otd=SimpleNamespace(solved=s, status="OSQP_SOLVED" if s else "OSQP_MAX_ITER_REACHED"),
+                                 setpoints=np.full(8, 100.0))
+                 for s, pc in zip(otd_solved, config.platforms)]
     management = SimpleNamespace(fault_kind=fault_kind, fault=None if fault_kind is None else "L2-L6")
     return SimpleNamespace(platforms=platforms, management=management)
 

@@ -34,12 +34,14 @@ class CycleInputs:
     true_poses: np.ndarray  # (2, 6), NaN unless a simulator reports them
     missing: tuple[str, ...]  # required messages not received for this cycle
     rejected: int  # frames that failed their E2E check or were stale
+    silent_nodes: tuple[str, ...] = ()  # nodes whose heartbeat is overdue
 
 
 class RigIO:
     """Cycle-level reads and writes over one CAN port, all through the DBC."""
 
-    def __init__(self, codec: FrameCodec, port: CanPort, period_s: float, lockstep: bool):
+    def __init__(self, codec: FrameCodec, port: CanPort, period_s: float, lockstep: bool,
+                 heartbeat_timeout_s: float = 3.5 * HEARTBEAT_S):
         self.codec = codec
         self.port = port
         self.period = period_s
@@ -65,6 +67,14 @@ class RigIO:
                 if codec.get(f"SIM_TRUTH_{side}_{kind}") is not None:
                     self._register(f"SIM_TRUTH_{side}_{kind}", self._truth_handler(p, offset, axes), required=False)
         self.required = tuple(self._required)
+        self._cycle_frames = set(self.required)  # stamped for the cycle they answer
+        # Heartbeats of the rig's nodes: the cycle each was last heard in.
+        self._nodes = [f"WINCH_{side}{i + 1}" for side in SIDES for i in range(8)] + [f"FTS_{side}" for side in SIDES]
+        self._heard = {node: 0 for node in self._nodes}
+        self._heartbeat_limit = int(np.ceil(heartbeat_timeout_s / period_s))
+        self._cycle = 0
+        for node in self._nodes:
+            self._register(f"HB_{node}", self._heartbeat_handler(node), required=False)
         self._setpoints = [[codec[f"SETPOINT_{side}{i + 1}"] for i in range(8)] for side in SIDES]
 
     def _register(self, name: str, handler, required: bool) -> None:
@@ -91,6 +101,11 @@ class RigIO:
             self._saturated[p] = values[f"{name}_Saturated"] == 1
         return handle
 
+    def _heartbeat_handler(self, node: str):
+        def handle(values: dict) -> None:
+            self._heard[node] = self._cycle
+        return handle
+
     def _truth_handler(self, p: int, offset: int, axes):
         name = f"SIM_TRUTH_{SIDES[p]}_{'POS' if offset == 0 else 'ROT'}"
 
@@ -111,6 +126,7 @@ class RigIO:
         self._send("SYNC", {"SYNC_Cycle": k & 0xFFFF}, k, k)
         if k % self._heartbeat_every == 0:
             self._send("HB_CTRL", {"HB_CTRL_State": 1}, k // self._heartbeat_every, k)
+        self._cycle = k
         pending = set(self.required)
         rejected = 0
         while pending:
@@ -130,7 +146,7 @@ class RigIO:
             except E2EError:
                 rejected += 1
                 continue
-            if codec.protected and codec.alive(values) != alive_for(k):
+            if name in self._cycle_frames and codec.alive(values) != alive_for(k):
                 rejected += 1  # stale or early: not a frame for cycle k
                 continue
             handler(values)
@@ -146,6 +162,7 @@ class RigIO:
             true_poses=self._truth.copy(),
             missing=tuple(sorted(pending)),
             rejected=rejected,
+            silent_nodes=tuple(n for n in self._nodes if k - self._heard[n] > self._heartbeat_limit),
         )
 
     def write(self, k: int, setpoints: np.ndarray) -> None:

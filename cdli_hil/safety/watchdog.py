@@ -29,6 +29,10 @@ class Reason(IntEnum):
     A_POSTERIORI_INTERFERENCE = 8
     INTERRUPTED = 9
     CONTROLLER_ERROR = 10
+    TENSION_DEVIATION = 11
+    HEARTBEAT_LOSS = 12
+    DKP_JUMP = 13
+    POSE_OUT_OF_BOX = 14
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,9 @@ class Watchdog:
     trip: Trip | None = None
     _missing_runs: dict[str, int] = field(default_factory=dict)
     _otd_failures: dict[int, int] = field(default_factory=dict)
+    _last_setpoints: np.ndarray | None = None
+    _deviation_runs: np.ndarray = field(default_factory=lambda: np.zeros((2, 8), int))
+    _last_poses: np.ndarray | None = None
 
     @property
     def state(self) -> str:
@@ -76,6 +83,18 @@ class Watchdog:
             self.trip = Trip(k, Reason.WRENCH_SATURATED, f"wrench sensor saturated on platform(s) {np.flatnonzero(inputs.wrench_saturated).tolist()}")
         elif inputs.winch_faults.any():
             self.trip = Trip(k, Reason.WINCH_FAULT, f"winch fault flags {np.argwhere(inputs.winch_faults).tolist()}")
+        elif inputs.silent_nodes:
+            self.trip = Trip(k, Reason.HEARTBEAT_LOSS, f"no heartbeat from {', '.join(inputs.silent_nodes[:4])}")
+        elif self._last_setpoints is not None:
+            # Measured tension against what was asked the cycle before.
+            far = np.abs(inputs.tensions - self._last_setpoints) > self.config.safety.tension_deviation_n
+            self._deviation_runs = np.where(far, self._deviation_runs + 1, 0)
+            bad = self._deviation_runs >= self.config.safety.tension_deviation_cycles
+            if bad.any():
+                p, i = np.argwhere(bad)[0]
+                self.trip = Trip(k, Reason.TENSION_DEVIATION,
+                                 f"cable {'LR'[p]}{i + 1}: measured {inputs.tensions[p, i]:.0f} N, "
+                                 f"setpoint {self._last_setpoints[p, i]:.0f} N")
         return self.trip
 
     def judge_update(self, k: int, update) -> Trip | None:
@@ -87,6 +106,22 @@ class Watchdog:
             reason = Reason.UID if managed.fault_kind == "uid" else Reason.A_POSTERIORI_INTERFERENCE
             self.trip = Trip(k, reason, managed.fault)
             return self.trip
+        safety = self.config.safety
+        period = self.config.control.period_s
+        for p, rec in enumerate(update.platforms):
+            if not rec.dkp.converged:
+                continue  # judged below
+            pose = rec.dkp.pose
+            offset = pose - self.config.platforms[p].home
+            if np.any(offset < safety.safe_box_low) or np.any(offset > safety.safe_box_high):
+                self.trip = Trip(k, Reason.POSE_OUT_OF_BOX, f"platform {p}: pose offset {np.round(offset, 3).tolist()}")
+                return self.trip
+            if self._last_poses is not None:
+                step = np.abs(pose - self._last_poses[p])
+                if np.linalg.norm(step[:3]) > safety.max_speed_m_s * period or np.linalg.norm(step[3:]) > safety.max_angular_speed_rad_s * period:
+                    self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} in one cycle")
+                    return self.trip
+        self._last_poses = np.array([r.dkp.pose for r in update.platforms])
         for p, rec in enumerate(update.platforms):
             if not rec.dkp.converged:
                 self.trip = Trip(k, Reason.DKP_NOT_CONVERGED, f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
@@ -100,4 +135,5 @@ class Watchdog:
                                      f"platform {p}: OSQP {rec.otd.status} {self._otd_failures[p]} cycles in a row")
             if self.trip is not None:
                 break
+        self._last_setpoints = np.array([r.setpoints for r in update.platforms])
         return self.trip
