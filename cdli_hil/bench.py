@@ -85,7 +85,7 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
     stages["can_encode_cycle"] = _timed(lambda k: [c.encode(v, k) for c, v in sp_values], range(cycles))
 
     controller = Controller(config)
-    inputs = [CycleInputs(k, lengths[k], np.zeros((2, 8)), np.zeros((2, 8), bool), np.zeros((2, 8), bool),
+    inputs = [CycleInputs(k, lengths[k], np.ones((2, 8), bool), np.zeros((2, 8)), np.zeros((2, 8), bool), np.zeros((2, 8), bool),
                           foot[k], np.zeros(2, bool), np.full((2, 6), np.nan), (), 0) for k in range(cycles)]
 
     def whole_cycle(k):

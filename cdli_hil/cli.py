@@ -23,9 +23,17 @@ def _config(args) -> object:
 
 
 def cmd_simulate(args) -> int:
+    from .scenarios import load_scenario
     from .simulate import format_summary, simulate
 
-    outcome = simulate(_config(args), Path(args.out), lockstep=not args.realtime, show_progress=not args.quiet)
+    config = _config(args)
+    faults = ()
+    if args.scenario:
+        scenario = load_scenario(args.scenario)
+        faults = scenario.faults
+        if args.duration is None:
+            config = config.with_duration(scenario.duration_s)
+    outcome = simulate(config, Path(args.out), lockstep=not args.realtime, show_progress=not args.quiet, faults=faults)
     print(format_summary(outcome.summary))
     print(f"run folder: {outcome.out}")
     return outcome.exit_code
@@ -64,6 +72,18 @@ def cmd_experiment(args) -> int:
     return EXIT_OK if all(r["safety_state"] == "ok" for r in report["runs"].values()) else EXIT_SAFE_STATE
 
 
+def cmd_faults(args) -> int:
+    import json
+
+    from .faultmatrix import format_matrix, run_fault_matrix
+
+    rows = run_fault_matrix(_config(args), Path(args.out))
+    print(format_matrix(rows))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    return EXIT_OK if all(r["passed"] for r in rows) else EXIT_ERROR
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -78,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, help="control rate in Hz, 1..1000 (default: from config)")
     p.add_argument("--realtime", action="store_true", help="wall-clock scheduling instead of lock-step")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--scenario", help="inject the faults of config/scenarios/NAME.toml (or a path)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("workspace", help="wrench-closure margin and closest cable pairs along the default gait")
@@ -92,6 +113,12 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--out", default="runs/experiment-ieta", help="output folder (default: %(default)s)")
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser("faults", help="run every fault scenario and print the fault matrix")
+    common(p)
+    p.add_argument("--out", default="runs/faults", help="run folders (default: %(default)s)")
+    p.add_argument("--json", help="also write the matrix as JSON")
+    p.set_defaults(func=cmd_faults)
 
     p = sub.add_parser("bench", help="per-stage timings of the controller cycle and the simulation speed")
     common(p)

@@ -68,13 +68,16 @@ class PlatformController:
         self.last_wrench_matrix = wrench_matrix(*cable_vectors(platform.home, self.anchors, self.attachments)[::2])
         self.last_setpoints = self.reference.copy()
 
-    def sense(self, t: float, lengths: np.ndarray, foot_wrench_sensor: np.ndarray) -> _Sensed:
+    def sense(self, t: float, lengths: np.ndarray, fresh: np.ndarray, foot_wrench_sensor: np.ndarray) -> _Sensed:
+        """``fresh`` marks the lengths that came in this cycle: DKP uses only those
+        (a lost frame is bridged by the other seven cables, not by a stale length)."""
         dkp_cfg = self.config.dkp
-        dkp = solve_dkp(lengths, self.anchors, self.attachments, self.last_pose,
+        dkp = solve_dkp(lengths[fresh], self.anchors[fresh], self.attachments[fresh], self.last_pose,
                         dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
         if dkp.converged:
             self.last_pose = dkp.pose
-            self.last_wrench_matrix = dkp.wrench_matrix
+            self.last_wrench_matrix = (dkp.wrench_matrix if fresh.all() else
+                                       wrench_matrix(*cable_vectors(dkp.pose, self.anchors, self.attachments)[::2]))
         estimate = self.estimator.step(dkp.pose if dkp.converged else None)
         desired = self.trajectory.derivatives(t, order=3)
         rot = rotation_matrix(estimate[0, 3:])
@@ -114,7 +117,8 @@ class Controller:
         self.management = InterferenceManager(config)
 
     def update(self, t: float, inputs: CycleInputs) -> CycleUpdate:
-        sensed = [pc.sense(t, inputs.lengths[p], inputs.foot_wrench[p]) for p, pc in enumerate(self.platforms)]
+        sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p])
+                  for p, pc in enumerate(self.platforms)]
         managed = self.management.update(inputs.cycle, [pc.view(s) for pc, s in zip(self.platforms, sensed)])
         records = [pc.distribute(s, managed.lower[p], managed.upper[p], managed.upper_without_ramps[p])
                    for p, (pc, s) in enumerate(zip(self.platforms, sensed))]

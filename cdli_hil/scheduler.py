@@ -110,7 +110,9 @@ class Scheduler:
             if progress is not None:
                 progress(done)
             if trip is not None:
-                if inputs.brakes.all():
+                # Every winch that reported this cycle has its brake on (a silent
+                # node cannot confirm; its own setpoint timeout brakes it).
+                if inputs.lengths_fresh.any() and inputs.brakes[inputs.lengths_fresh].all():
                     brakes_confirmed = k
                     break
                 if k - trip.cycle >= self.config.safety.brake_confirm_cycles:

@@ -31,13 +31,13 @@ SIM_CHANNEL = "cdli-sim"
 REALTIME_SWITCH_INTERVAL_S = 0.0005
 
 
-def start_firmware(name: str, config: Config, options: BusOptions, lockstep: bool):
+def start_firmware(name: str, config: Config, options: BusOptions, lockstep: bool, faults: tuple[dict, ...] = ()):
     found = entry_points(group="cdli_hil.firmware", name=name)
     if not found:
         raise RuntimeError(f"no firmware backend '{name}' installed (entry-point group cdli_hil.firmware); "
                            "install the project with pip install -e .")
     start = next(iter(found)).load()
-    return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz)
+    return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz, list(faults))
 
 
 @dataclass(frozen=True)
@@ -48,14 +48,15 @@ class SimulationOutcome:
 
 
 def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bool = True,
-             firmware: str = "sim") -> SimulationOutcome:
-    """Run one trial and write the run folder ``out``."""
+             firmware: str = "sim", faults: tuple[dict, ...] = ()) -> SimulationOutcome:
+    """Run one trial and write the run folder ``out``; ``faults`` (a scenario's)
+    are handed to the firmware backend."""
     out.mkdir(parents=True, exist_ok=True)
     codec = FrameCodec(config.dbc_path)
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     period = config.control.period_s
     cycles = int(round(config.trial.duration_s / period))
-    firmware_nodes = start_firmware(firmware, config, options, lockstep)
+    firmware_nodes = start_firmware(firmware, config, options, lockstep, faults)
     port = CanPort(open_bus(options, lockstep=lockstep), out / "can.log")
     log = CycleLog(out / "cycles.csv")
     clock = (LockStepClock(period, config.control.lockstep_timeout_s) if lockstep
@@ -88,6 +89,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
         "mode": "lock-step" if lockstep else "real-time",
         "trip": result.trip_detail,
         "overruns": result.overruns,
+        "trip_cycle": None if scheduler.watchdog.trip is None else scheduler.watchdog.trip.cycle,
+        "brakes_engaged_cycle": result.brakes_confirmed_cycle,
         "sim_speed_x_realtime": result.cycles * period / wall,
         "config": str(config.path),
     })

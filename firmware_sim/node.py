@@ -23,6 +23,7 @@ from cdli_hil.config import Config
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import E2EError, FrameCodec
 
+from .faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
 from .prototype import Prototype
 
 HEARTBEAT_S = 0.1
@@ -33,7 +34,7 @@ SIDES = "LR"
 class FirmwareNodes:
     """All firmware nodes of the prototype behind one CAN port."""
 
-    def __init__(self, config: Config, port: CanPort, lockstep: bool = True):
+    def __init__(self, config: Config, port: CanPort, lockstep: bool = True, faults: list[Fault] = ()):
         self.config = config
         self.port = port
         self.lockstep = lockstep
@@ -41,6 +42,8 @@ class FirmwareNodes:
         self.prototype = Prototype(config)
         self.period = config.control.period_s
         self.cycles_seen = 0
+        self.faults = SimulatorFaults(list(faults))
+        self._frozen: dict[tuple[int, int], float] = {}
         self.timeout = config.firmware.setpoint_timeout_s
         # Per winch: when its last valid setpoint came (cycle in lock-step, wall
         # clock otherwise); NaN until the first one, before which nothing moves.
@@ -84,8 +87,11 @@ class FirmwareNodes:
         if self.cycles_seen > 0:
             self.prototype.advance(self.period)
         k = self.cycles_seen
-        stamp = k * self.period if self.lockstep else None
+        t = k * self.period
+        stamp = t if self.lockstep else None
+        self._apply_physics_faults(t)
         sample = self.prototype.sample()
+        self._apply_sensor_faults(t, sample)
         alive = k
         for p, side in enumerate(SIDES):
             self._send_truth(side, sample.true_poses[p], stamp)
@@ -94,7 +100,7 @@ class FirmwareNodes:
                 name = f"WINCH_{side}{i + 1}_FB"
                 self._send(name, {
                     f"{name}_BrakeEngaged": int(sample.brakes[p, i]),
-                    f"{name}_Fault": 0,
+                    f"{name}_Fault": int(self.faults.active("winch_fault_flag", f"WINCH_{side}{i + 1}", t) is not None),
                     f"{name}_CableLength": float(sample.lengths[p, i]),
                     f"{name}_Tension": float(np.clip(sample.tensions[p, i], 0.0, 3276.75)),
                 }, alive, stamp)
@@ -108,6 +114,26 @@ class FirmwareNodes:
         if k % self._heartbeat_every == 0:
             self._send_heartbeats(k // self._heartbeat_every, stamp)
         self.cycles_seen += 1
+
+    def _apply_physics_faults(self, t: float) -> None:
+        for p, side in enumerate(SIDES):
+            for i in range(8):
+                node = f"WINCH_{side}{i + 1}"
+                self.prototype.broken[p, i] |= self.faults.active("cable_break", node, t) is not None
+                self.prototype.stuck[p, i] = self.faults.active("winch_stuck", node, t) is not None
+
+    def _apply_sensor_faults(self, t: float, sample) -> None:
+        for p, side in enumerate(SIDES):
+            for i in range(8):
+                node = f"WINCH_{side}{i + 1}"
+                if self.faults.active("encoder_freeze", node, t):
+                    sample.lengths[p, i] = self._frozen.setdefault((p, i), sample.lengths[p, i])
+                jump = self.faults.active("encoder_jump", node, t)
+                if jump:
+                    sample.lengths[p, i] += jump.value
+            if self.faults.active("wrench_saturation", f"FTS_{side}", t):
+                sample.foot_wrench[p, 2] = -self.config.firmware.force_range_n
+                sample.saturated[p] = True
 
     def _send_truth(self, side: str, pose: np.ndarray, stamp: float | None) -> None:
         for kind, values, axes in (("POS", pose[:3], "XYZ"), ("ROT", pose[3:], ("Rx", "Ry", "Rz"))):
@@ -124,6 +150,13 @@ class FirmwareNodes:
             self._send(f"HB_FTS_{side}", {f"HB_FTS_{side}_State": STATE_OPERATIONAL}, count, stamp)
 
     def _send(self, name: str, values: dict, alive: int | None, stamp: float | None) -> None:
+        t = self.cycles_seen * self.period
+        heartbeat = name.startswith("HB_")
+        node = name[3:] if heartbeat else "_".join(name.split("_")[:2])
+        if self.faults.silenced(node, heartbeat, t):
+            return
+        if not heartbeat and alive is not None and self.faults.active("node_stale", node, t):
+            alive -= 1  # a slow node: its answer belongs to the previous cycle
         codec = self.codec[name]
         self.port.send(codec.frame_id, codec.encode(values, alive), stamp)
 
@@ -154,16 +187,25 @@ class FirmwareNodes:
         self.port.close()
 
 
-def start_in_process(config_path: str, interface: str, channel: str, lockstep: bool, rate_hz: float) -> FirmwareNodes:
+def start_in_process(config_path: str, interface: str, channel: str, lockstep: bool, rate_hz: float,
+                     faults: list[dict] = ()) -> FirmwareNodes:
     """Entry point ``cdli_hil.firmware:sim``: the prototype's nodes in a thread of
     this process, on their own bus. Takes plain values only, so the caller needs
     nothing of this package but the CAN frames. ``rate_hz`` is the controller's
-    SYNC rate: each SYNC advances the prototype by one period of it."""
+    SYNC rate: each SYNC advances the prototype by one period of it. ``faults``
+    are a scenario's faults as plain dicts (:mod:`firmware_sim.faults`)."""
     from cdli_hil.config import load_config
     from cdli_hil.drivers.bus import BusOptions, open_bus
 
     config = load_config(config_path).with_rate(rate_hz)
     bus = open_bus(BusOptions(interface=interface, channel=channel), lockstep=lockstep)
-    nodes = FirmwareNodes(config, CanPort(bus), lockstep=lockstep)
+    parsed = [Fault.from_dict(f) for f in faults]
+    faulty = None
+    if any(f.kind in BUS_KINDS for f in parsed):
+        frame_ids = {m.name: m.frame_id for m in FrameCodec(config.dbc_path).db.messages}
+        bus = faulty = FaultyBus(bus, parsed, frame_ids, now=lambda: 0.0)
+    nodes = FirmwareNodes(config, CanPort(bus), lockstep=lockstep, faults=parsed)
+    if faulty is not None:
+        faulty.now = lambda: nodes.cycles_seen * nodes.period  # the time of the frames being sent
     nodes.start()
     return nodes

@@ -75,6 +75,8 @@ class Prototype:
         self.pretensioned = np.zeros(shape, bool)
         self.setpoint = np.zeros(shape)
         self.brake = np.zeros(shape, bool)
+        self.broken = np.zeros(shape, bool)  # injected faults: a cable that snapped ...
+        self.stuck = np.zeros(shape, bool)  # ... a winch that stopped following its setpoint
         self.locked_length = np.zeros(shape)
         self._latency = deque([None] * max(int(round(fw.winch_latency_s / self.dt)), 0))
         self._wn = 2 * np.pi * fw.winch_natural_hz
@@ -109,12 +111,13 @@ class Prototype:
         if command is None:
             command = self.setpoint
         accel = self._wn**2 * (command - self.tension) - 2 * fw.winch_damping_ratio * self._wn * self.tension_rate
-        driven = self.pretensioned & ~self.brake
+        driven = self.pretensioned & ~self.brake & ~self.stuck
         self.tension_rate = np.where(driven, self.tension_rate + accel * self.dt, 0.0)
         self.tension = np.where(driven, self.tension + self.tension_rate * self.dt, self.tension)
         clipped = (self.tension < 0) | (self.tension > fw.winch_max_tension_n)
         self.tension = np.clip(self.tension, 0.0, fw.winch_max_tension_n)
         self.tension_rate[clipped] = 0.0
+        self.tension[self.broken] = 0.0
         for p, state in enumerate(self.states):
             r, lengths, units = cable_geometry(state.position, state.rotation, self.anchors[p], self.attachments[p])
             if self.brake[p].any():

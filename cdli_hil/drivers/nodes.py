@@ -26,6 +26,7 @@ class CycleInputs:
 
     cycle: int
     lengths: np.ndarray  # (2, 8) m
+    lengths_fresh: np.ndarray  # (2, 8) bool: the length came in this cycle (else it is the last one held)
     tensions: np.ndarray  # (2, 8) N
     brakes: np.ndarray  # (2, 8) bool
     winch_faults: np.ndarray  # (2, 8) bool
@@ -151,9 +152,11 @@ class RigIO:
                 continue
             handler(values)
             pending.discard(name)
+        fresh = np.array([[f"WINCH_{side}{i + 1}_FB" not in pending for i in range(8)] for side in SIDES])
         return CycleInputs(
             cycle=k,
             lengths=self._lengths.copy(),
+            lengths_fresh=fresh,
             tensions=self._tensions.copy(),
             brakes=self._brakes.copy(),
             winch_faults=self._faults.copy(),

@@ -1,0 +1,53 @@
+"""``cdli-hil faults``: run every fault scenario and judge the reaction.
+
+For each scenario: the fault's onset cycle, the cycle the watchdog tripped
+(detected at, in cycles after onset), the cycle every winch reported its brake
+(in cycles after the trip), against the scenario's budgets. A scenario whose
+expected reaction is ``ok`` passes when the fault was bridged without a trip.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .config import Config
+from .scenarios import Scenario, all_scenarios
+from .simulate import simulate
+
+
+def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
+    cfg = config.with_duration(scenario.duration_s)
+    outcome = simulate(cfg, out / scenario.name, show_progress=False, faults=scenario.faults)
+    s = outcome.summary
+    onset = round(scenario.onset_s * cfg.control.rate_hz)
+    detected = None if s["trip_cycle"] is None else s["trip_cycle"] - onset
+    braked = None if s["brakes_engaged_cycle"] is None or s["trip_cycle"] is None else s["brakes_engaged_cycle"] - s["trip_cycle"]
+    if scenario.expected == "ok":
+        passed = s["safety_state"] == "ok"
+    else:
+        passed = (s["safety_state"] == scenario.expected and detected is not None
+                  and 0 <= detected <= scenario.detect_within_cycles
+                  and braked is not None and braked <= scenario.brake_within_cycles)
+    return {
+        "scenario": scenario.name, "fault": scenario.description, "expected": scenario.expected,
+        "state": s["safety_state"], "detected_after_cycles": detected, "brakes_after_cycles": braked,
+        "detect_budget": scenario.detect_within_cycles, "brake_budget": scenario.brake_within_cycles,
+        "frames_missing": s["frames_missing"], "frames_rejected": s["frames_rejected"], "passed": bool(passed),
+        "trip": s["trip"],
+    }
+
+
+def run_fault_matrix(config: Config, out: Path) -> list[dict]:
+    return [run_scenario(config, scenario, out) for scenario in all_scenarios()]
+
+
+def format_matrix(rows: list[dict]) -> str:
+    lines = [f"{'fault':<48}{'expected':<20}{'detected at':>12}{'braked at':>10}{'':>3}result"]
+    for r in rows:
+        det = "-" if r["detected_after_cycles"] is None else f"+{r['detected_after_cycles']} (<={r['detect_budget']})"
+        brk = "-" if r["brakes_after_cycles"] is None else f"+{r['brakes_after_cycles']} (<={r['brake_budget']})"
+        note = "" if r["expected"] != "ok" else f"  bridged: {r['frames_missing']} missing, {r['frames_rejected']} rejected"
+        lines.append(f"{r['fault'][:47]:<48}{r['expected']:<20}{det:>12}{brk:>10}   {'PASS' if r['passed'] else 'FAIL: ' + r['state']}{note}")
+    passed = sum(r["passed"] for r in rows)
+    lines.append(f"{passed} passed, {len(rows) - passed} failed")
+    return "\n".join(lines)

@@ -1,0 +1,126 @@
+"""Fault injection: faults inside the simulated prototype and faults on the bus.
+
+A fault is plain data (from a scenario file in ``config/scenarios/``):
+``kind``, ``target`` (a node such as ``WINCH_L3`` or ``FTS_R`` for simulator
+faults, a DBC message name for bus faults), ``start_s`` and ``end_s`` in
+simulated time, and a ``value`` where the kind needs one.
+
+Simulator faults: ``encoder_freeze``, ``encoder_jump`` (value: m),
+``cable_break``, ``winch_stuck``, ``wrench_saturation``, ``node_dead``,
+``node_stale`` (answers carry the previous cycle's stamp: a slow node),
+``heartbeat_stop``, ``winch_fault_flag``.
+
+Bus faults, applied by :class:`FaultyBus` between the nodes and the bus to the
+frames they send: ``drop``, ``duplicate``, ``corrupt`` (a flipped payload bit),
+``delay`` (held back one cycle), ``inject`` (a forged frame with the same ID
+before each genuine one) and ``babble`` (value frames per cycle on the
+highest-priority ID 0x000, as a node gone mad).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import can
+
+SIM_KINDS = ("encoder_freeze", "encoder_jump", "cable_break", "winch_stuck", "wrench_saturation",
+             "node_dead", "node_stale", "heartbeat_stop", "winch_fault_flag")
+BUS_KINDS = ("drop", "duplicate", "corrupt", "delay", "inject", "babble")
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    target: str
+    start_s: float
+    end_s: float = math.inf
+    value: float = 0.0
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Fault":
+        kind = data.get("kind")
+        if kind not in SIM_KINDS + BUS_KINDS:
+            raise ValueError(f"unknown fault kind {kind!r}; known: {', '.join(SIM_KINDS + BUS_KINDS)}")
+        return cls(kind, str(data.get("target", "")), float(data.get("start_s", 0.0)),
+                   float(data.get("end_s", math.inf)), float(data.get("value", 0.0)))
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.end_s
+
+
+class SimulatorFaults:
+    """The simulator faults of a scenario, asked by the nodes what to do."""
+
+    def __init__(self, faults: list[Fault]):
+        self.faults = [f for f in faults if f.kind in SIM_KINDS]
+
+    def active(self, kind: str, target: str, t: float) -> Fault | None:
+        return next((f for f in self.faults if f.kind == kind and f.target == target and f.active(t)), None)
+
+    def silenced(self, node: str, heartbeat: bool, t: float) -> bool:
+        if self.active("node_dead", node, t):
+            return True
+        return heartbeat and self.active("heartbeat_stop", node, t) is not None
+
+
+class FaultyBus(can.BusABC):
+    """A python-can bus wrapper that applies bus faults to the frames sent
+    through it; ``now`` gives the simulated time of the frame being sent and
+    ``frame_ids`` maps message names to frame IDs."""
+
+    def __init__(self, bus: can.BusABC, faults: list[Fault], frame_ids: dict[str, int], now: Callable[[], float]):
+        self.bus = bus
+        self.now = now
+        unknown = [f.target for f in faults if f.kind in BUS_KINDS and f.kind != "babble" and f.target not in frame_ids]
+        if unknown:
+            raise ValueError(f"bus fault on unknown message(s): {', '.join(unknown)}")
+        self.faults = [(f, frame_ids.get(f.target)) for f in faults if f.kind in BUS_KINDS]
+        self._held: list[can.Message] = []
+        self._held_cycle: float | None = None
+        self._babbled_at: float | None = None
+        self.channel_info = f"faulty({bus.channel_info})"
+        super().__init__(channel=None)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        t = self.now()
+        if self._held and self._held_cycle != t:
+            for held in self._held:  # a cycle late: now stale
+                self.bus.send(held, timeout)
+            self._held = []
+        for fault, frame_id in self.faults:
+            if not fault.active(t):
+                continue
+            if fault.kind == "babble" and self._babbled_at != t:
+                self._babbled_at = t
+                for _ in range(int(fault.value)):
+                    self.bus.send(can.Message(arbitration_id=0x000, data=b"\xff" * 8, is_extended_id=False,
+                                              timestamp=msg.timestamp), timeout)
+            if frame_id != msg.arbitration_id:
+                continue
+            if fault.kind == "drop":
+                return
+            if fault.kind == "delay":
+                self._held.append(msg)
+                self._held_cycle = t
+                return
+            if fault.kind == "corrupt":
+                data = bytearray(msg.data)
+                data[min(2, len(data) - 1)] ^= 0x10
+                msg = can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False,
+                                  timestamp=msg.timestamp)
+            if fault.kind == "inject":
+                forged = bytes(b ^ 0x5A for b in msg.data)
+                self.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=forged, is_extended_id=False,
+                                          timestamp=msg.timestamp), timeout)
+            if fault.kind == "duplicate":
+                self.bus.send(msg, timeout)
+        self.bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None):
+        return self.bus.recv(timeout), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self.bus.shutdown()
