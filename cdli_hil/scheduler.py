@@ -66,6 +66,25 @@ class RunResult:
     brakes_confirmed_cycle: int | None = None
 
 
+def _trip_record(trip, inputs, update) -> dict:
+    """What tripped, when, and the inputs (and computation) of that cycle."""
+    record = {
+        "cycle": trip.cycle, "reason": trip.reason.name.lower(), "detail": trip.detail,
+        "inputs": {
+            "lengths_m": inputs.lengths.tolist(), "lengths_fresh": inputs.lengths_fresh.tolist(),
+            "tensions_n": inputs.tensions.tolist(), "brakes": inputs.brakes.tolist(),
+            "winch_faults": inputs.winch_faults.tolist(), "foot_wrench": inputs.foot_wrench.tolist(),
+            "wrench_saturated": inputs.wrench_saturated.tolist(), "missing": list(inputs.missing),
+            "rejected": inputs.rejected, "silent_nodes": list(inputs.silent_nodes),
+        },
+    }
+    if update is not None:
+        record["update"] = [{"dkp_converged": r.dkp.converged, "dkp_residual_m": r.dkp.residual_rms_m,
+                             "dkp_pose": r.dkp.pose.tolist(), "otd_status": r.otd.status,
+                             "setpoints_n": r.setpoints.tolist()} for r in update.platforms]
+    return record
+
+
 class Scheduler:
     """Runs cycles of read (RigIO), update (Controller), judge (Watchdog), write."""
 
@@ -73,6 +92,7 @@ class Scheduler:
                  log: CycleLog, clock: LockStepClock | RealTimeClock):
         self.config, self.io, self.controller, self.watchdog, self.log, self.clock = config, io, controller, watchdog, log, clock
         self.stop_reason: str | None = None
+        self.trip_record: dict | None = None  # the trip and what the rig reported in its cycle
 
     def request_stop(self, reason: str) -> None:
         """Ask for the safe state from outside the cycle (a signal handler)."""
@@ -100,12 +120,15 @@ class Scheduler:
                 update_us = (time.perf_counter() - u0) * 1e6
                 if trip is None:
                     trip = self.watchdog.judge_update(k, update)
+            if trip is not None and self.trip_record is None:
+                self.trip_record = _trip_record(trip, inputs, update)
             if trip is None:
                 self.io.write(k, np.array([r.setpoints for r in update.platforms]))  # write
             else:
                 self.io.brake(k, int(trip.reason))
             self.log.record(t, inputs, update, 0 if trip is None else int(trip.reason),
                             (time.perf_counter() - wall0) * 1e6, update_us)
+            self.io.port.flush_log()
             done += 1
             if progress is not None:
                 progress(done)

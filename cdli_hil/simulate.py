@@ -8,6 +8,7 @@ real firmware would be.
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import threading
@@ -95,6 +96,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
         "config": str(config.path),
     })
     write_summary(out, summary)
+    if scheduler.trip_record is not None:
+        (out / "trip.json").write_text(json.dumps(scheduler.trip_record, indent=2, default=float) + "\n")
     plot_run(out, out / "cycles.csv")
     return SimulationOutcome(summary, exit_code(result.safety_state, scheduler.stop_reason), out)
 

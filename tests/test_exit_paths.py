@@ -46,6 +46,9 @@ def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
             last_feedback[c.name] = c.decode(bytes(f.data))[f"{c.name}_BrakeEngaged"]
     assert len(last_feedback) == 16 and all(v == 1 for v in last_feedback.values())
     assert "interrupted" in stdout
+    trip = json.loads((out / "trip.json").read_text())
+    assert trip["reason"] == "interrupted" and trip["cycle"] == summary["trip_cycle"]
+    assert len(trip["inputs"]["lengths_m"]) == 2
 
 
 def test_an_exception_in_the_controller_brakes_the_rig(tmp_path, monkeypatch):
@@ -66,3 +69,24 @@ def test_an_exception_in_the_controller_brakes_the_rig(tmp_path, monkeypatch):
     assert outcome.exit_code == 2
     assert outcome.summary["safety_state"] == "controller_error"
     assert "FloatingPointError: injected" in outcome.summary["trip"]
+
+
+def test_a_killed_run_loses_at_most_the_cycle_in_progress(tmp_path):
+    """SIGKILL leaves no chance to clean up: the per-cycle log and the CAN log
+    must already hold every completed cycle."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "simulate", "--out", str(out), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = out / "cycles.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 100):
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait(timeout=30)
+    lines = log.read_text().splitlines()
+    complete = [line for line in lines[1:] if line.count(",") == lines[0].count(",")]
+    assert len(complete) >= len(lines) - 2  # at most a torn last row
+    last_cycle = int(complete[-1].split(",")[0])
+    sync_id = FrameCodec(load_config().dbc_path)["SYNC"].frame_id
+    syncs = [f for f in can.LogReader(str(out / "can.log")) if f.arbitration_id == sync_id]
+    assert len(syncs) >= last_cycle + 1  # every logged cycle's SYNC is in the CAN log

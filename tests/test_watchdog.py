@@ -5,6 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from cdli_hil.config import load_config
 from cdli_hil.safety.watchdog import Reason, Watchdog
@@ -38,3 +39,27 @@ def test_uid_and_a_posteriori_trip_at_once():
         dog = Watchdog(load_config())
         trip = dog.judge_update(5, _update(fault_kind=kind))
         assert trip.reason == reason and trip.cycle == 5
+
+
+def _inputs(saturated=False):
+    from cdli_hil.drivers.nodes import CycleInputs
+
+    return CycleInputs(cycle=7, lengths=np.ones((2, 8)), lengths_fresh=np.ones((2, 8), bool),
+                       tensions=np.full((2, 8), 100.0), brakes=np.zeros((2, 8), bool),
+                       winch_faults=np.zeros((2, 8), bool), foot_wrench=np.zeros((2, 6)),
+                       wrench_saturated=np.array([saturated, False]), true_poses=np.full((2, 6), np.nan),
+                       missing=(), rejected=0)
+
+
+def test_the_safe_state_is_latched_until_a_reset_that_is_refused_while_the_cause_persists():
+    from cdli_hil.safety.watchdog import ResetRefused
+
+    dog = Watchdog(load_config())
+    trip = dog.judge_inputs(_inputs(saturated=True))
+    assert trip.reason == Reason.WRENCH_SATURATED
+    assert dog.judge_inputs(_inputs()) is trip  # latched: a good cycle does not clear it
+    with pytest.raises(ResetRefused, match="wrench_saturated"):
+        dog.reset(_inputs(saturated=True))
+    assert dog.trip is trip
+    dog.reset(_inputs())
+    assert dog.trip is None and dog.state == "ok"

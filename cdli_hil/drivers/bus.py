@@ -86,6 +86,12 @@ class CanPort:
             self._log(msg)
         return msg
 
+    def flush_log(self) -> None:
+        """Push the CAN log to the file: the scheduler does it once per cycle,
+        so a crash loses at most the cycle in progress."""
+        if self._log is not None:
+            self._log.file.flush()
+
     def close(self) -> None:
         if self._log is not None:
             self._log.stop()

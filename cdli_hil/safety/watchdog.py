@@ -35,6 +35,10 @@ class Reason(IntEnum):
     POSE_OUT_OF_BOX = 14
 
 
+class ResetRefused(RuntimeError):
+    """A reset asked while the cause of the trip persists."""
+
+
 @dataclass(frozen=True)
 class Trip:
     cycle: int
@@ -55,6 +59,22 @@ class Watchdog:
     @property
     def state(self) -> str:
         return "ok" if self.trip is None else self.trip.reason.name.lower()
+
+    def reset(self, inputs: CycleInputs, update=None) -> None:
+        """Leave the safe state on an operator's request: judged afresh on this
+        cycle's inputs (and computation), refused while anything still trips."""
+        probe = Watchdog(self.config)
+        trip = probe.judge_inputs(inputs)
+        if trip is None and update is not None:
+            trip = probe.judge_update(inputs.cycle, update)
+        if trip is not None:
+            raise ResetRefused(f"reset refused, the cause persists: {trip.reason.name.lower()}: {trip.detail}")
+        self.trip = None
+        self._missing_runs.clear()
+        self._otd_failures.clear()
+        self._deviation_runs[:] = 0
+        self._last_setpoints = None
+        self._last_poses = None
 
     def latch(self, k: int, reason: Reason, detail: str) -> Trip:
         """Trip for a cause found outside the judgements (a signal, an error);
