@@ -6,7 +6,8 @@ first SYNC), then sample and answer with frames stamped for k. Setpoints and
 brake commands are applied as they arrive. Every node sends its heartbeat every
 ``HEARTBEAT_S`` of simulated time. Frames failing their E2E check are ignored.
 
-Each winch engages its own brake when no valid setpoint has reached it for
+Each winch engages its own brake on its own faults (its fault flag, over-tension)
+and when no valid setpoint has reached it for
 ``firmware.setpoint_timeout_s`` (the controller crashed or hung): measured in
 simulated time at each SYNC in lock-step, and on the wall clock otherwise, so a
 controller that dies altogether is caught too.
@@ -92,6 +93,7 @@ class FirmwareNodes:
         self._apply_physics_faults(t)
         sample = self.prototype.sample()
         self._apply_sensor_faults(t, sample)
+        self._brake_faulty_winches(t, sample)
         alive = k
         for p, side in enumerate(SIDES):
             self._send_truth(side, sample.true_poses[p], stamp)
@@ -114,6 +116,14 @@ class FirmwareNodes:
         if k % self._heartbeat_every == 0:
             self._send_heartbeats(k // self._heartbeat_every, stamp)
         self.cycles_seen += 1
+
+    def _brake_faulty_winches(self, t: float, sample) -> None:
+        """A winch brakes on its own faults: its fault flag, or over-tension."""
+        faulty = np.array([[self.faults.active("winch_fault_flag", f"WINCH_{side}{i + 1}", t) is not None
+                            for i in range(8)] for side in SIDES])
+        faulty |= sample.tensions >= self.config.firmware.winch_max_tension_n
+        if np.any(faulty & ~self.prototype.brake):
+            self.prototype.engage_brakes(faulty)
 
     def _apply_physics_faults(self, t: float) -> None:
         for p, side in enumerate(SIDES):

@@ -136,3 +136,21 @@ def test_winches_brake_on_their_own_when_the_controller_dies():
     finally:
         nodes.stop()
         controller.close()
+
+
+def test_a_faulty_winch_brakes_itself():
+    """A winch that raises its fault flag engages its own brake and reports it,
+    whatever the controller does."""
+    from firmware_sim.faults import Fault
+
+    channel = "fw-test-fault-flag"
+    nodes = FirmwareNodes(CONFIG, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)),
+                          faults=[Fault("winch_fault_flag", "WINCH_L3", start_s=0.02)])
+    controller = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
+    try:
+        for k in range(5):
+            _, brakes = _cycle(nodes, controller, k)
+        assert brakes[2] and brakes.sum() == 1  # only L3, and it says so
+    finally:
+        nodes.port.close()
+        controller.close()
