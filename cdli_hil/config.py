@@ -169,6 +169,7 @@ class SafetyConfig:
     missing_frames_trip: int  # consecutive cycles without a node's frame
     brake_confirm_cycles: int  # after a trip, cycles to wait for all brakes to report engaged
     otd_failures_trip: int  # consecutive cycles without a tension solution (setpoints held meanwhile)
+    overrun_cycles_trip: int  # real time: one cycle overrunning this many periods trips
     tension_deviation_n: float  # measured tension this far from its setpoint ...
     tension_deviation_cycles: int  # ... this many cycles in a row: cable break, slack or winch fault
     heartbeat_timeout_s: float  # a node silent this long is lost

@@ -23,6 +23,10 @@ from .management import InterferenceManager, ManagementResult, PlatformView
 from .otd import OtdResult, TensionDistributor
 
 
+# DKP with one redundant length, so that a wrong one still shows in the residual.
+MIN_LENGTHS_FOR_DKP = 7
+
+
 @dataclass(frozen=True)
 class PlatformCycle:
     """What one platform's update computed in one cycle."""
@@ -67,18 +71,24 @@ class PlatformController:
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix(*cable_vectors(platform.home, self.anchors, self.attachments)[::2])
         self.last_setpoints = self.reference.copy()
+        self.last_t: float | None = None
 
     def sense(self, t: float, lengths: np.ndarray, fresh: np.ndarray, foot_wrench_sensor: np.ndarray) -> _Sensed:
         """``fresh`` marks the lengths that came in this cycle: DKP uses only those
         (a lost frame is bridged by the other seven cables, not by a stale length)."""
         dkp_cfg = self.config.dkp
-        dkp = solve_dkp(lengths[fresh], self.anchors[fresh], self.attachments[fresh], self.last_pose,
-                        dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
+        if fresh.sum() < MIN_LENGTHS_FOR_DKP:
+            dkp = DkpResult(self.last_pose, self.last_wrench_matrix, False, 0, float("nan"), skipped=True)
+        else:
+            dkp = solve_dkp(lengths[fresh], self.anchors[fresh], self.attachments[fresh], self.last_pose,
+                            dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
         if dkp.converged:
             self.last_pose = dkp.pose
             self.last_wrench_matrix = (dkp.wrench_matrix if fresh.all() else
                                        wrench_matrix(*cable_vectors(dkp.pose, self.anchors, self.attachments)[::2]))
-        estimate = self.estimator.step(dkp.pose if dkp.converged else None)
+        periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / self.config.control.period_s))
+        self.last_t = t
+        estimate = self.estimator.step(dkp.pose if dkp.converged else None, periods)
         desired = self.trajectory.derivatives(t, order=3)
         rot = rotation_matrix(estimate[0, 3:])
         foot_world = np.concatenate((rot @ foot_wrench_sensor[:3], rot @ foot_wrench_sensor[3:]))

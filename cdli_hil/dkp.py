@@ -19,13 +19,15 @@ from .kinematics import cable_geometry, rotation_matrix, rotation_vector, wrench
 @dataclass(frozen=True)
 class DkpResult:
     """A DKP solve. ``pose`` is only to be used when ``converged`` is True;
-    ``wrench_matrix`` is W at that pose, computed on the way."""
+    ``wrench_matrix`` is W at that pose, computed on the way. ``skipped``: too
+    few lengths came in this cycle to solve at all."""
 
     pose: np.ndarray
     wrench_matrix: np.ndarray
     converged: bool
     iterations: int
     residual_rms_m: float
+    skipped: bool = False
 
 
 def solve_dkp(

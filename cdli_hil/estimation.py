@@ -41,12 +41,14 @@ class PoseEstimator:
         self._kf = kf
         self._order = n
 
-    def step(self, measured_pose: np.ndarray | None) -> np.ndarray:
-        """Advance one period and fuse a DKP pose (None: predict only).
+    def step(self, measured_pose: np.ndarray | None, periods: int = 1) -> np.ndarray:
+        """Advance ``periods`` periods (more than one after skipped cycles) and
+        fuse a DKP pose (None: predict only).
 
         Returns the estimate as rows: pose, velocity, acceleration, jerk (4, 6).
         """
-        self._kf.predict()
+        for _ in range(periods):
+            self._kf.predict()
         if measured_pose is not None:
             self._kf.update(measured_pose)
         return self.derivatives

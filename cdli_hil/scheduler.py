@@ -140,7 +140,10 @@ class Scheduler:
                     break
                 if k - trip.cycle >= self.config.safety.brake_confirm_cycles:
                     break  # brakes never confirmed: reported as such
-            k = self.clock.next_cycle(k)
+            nxt = self.clock.next_cycle(k)
+            if nxt - k - 1 >= self.config.safety.overrun_cycles_trip:
+                self.watchdog.latch(nxt, Reason.CYCLE_OVERRUN, f"cycle {k} took {nxt - k} periods")
+            k = nxt
         trip = self.watchdog.trip
         return RunResult(
             cycles=done,

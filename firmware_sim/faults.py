@@ -14,7 +14,8 @@ Bus faults, applied by :class:`FaultyBus` between the nodes and the bus to the
 frames they send: ``drop``, ``duplicate``, ``corrupt`` (a flipped payload bit),
 ``delay`` (held back one cycle), ``inject`` (a forged frame with the same ID
 before each genuine one) and ``babble`` (value frames per cycle on the
-highest-priority ID 0x000, as a node gone mad).
+highest-priority ID 0x000, as a node gone mad), ``bus_off`` (an error frame
+with the bus-off class, as SocketCAN delivers it).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import can
 
 SIM_KINDS = ("encoder_freeze", "encoder_jump", "cable_break", "winch_stuck", "wrench_saturation",
              "node_dead", "node_stale", "heartbeat_stop", "winch_fault_flag")
-BUS_KINDS = ("drop", "duplicate", "corrupt", "delay", "inject", "babble")
+BUS_KINDS = ("drop", "duplicate", "corrupt", "delay", "inject", "babble", "bus_off")
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,8 @@ class FaultyBus(can.BusABC):
     def __init__(self, bus: can.BusABC, faults: list[Fault], frame_ids: dict[str, int], now: Callable[[], float]):
         self.bus = bus
         self.now = now
-        unknown = [f.target for f in faults if f.kind in BUS_KINDS and f.kind != "babble" and f.target not in frame_ids]
+        unknown = [f.target for f in faults if f.kind in BUS_KINDS and f.kind not in ("babble", "bus_off")
+                   and f.target not in frame_ids]
         if unknown:
             raise ValueError(f"bus fault on unknown message(s): {', '.join(unknown)}")
         self.faults = [(f, frame_ids.get(f.target)) for f in faults if f.kind in BUS_KINDS]
@@ -91,6 +93,10 @@ class FaultyBus(can.BusABC):
             self._held = []
         for fault, frame_id in self.faults:
             if not fault.active(t):
+                continue
+            if fault.kind == "bus_off":
+                self.bus.send(can.Message(arbitration_id=0x40, is_error_frame=True, data=b"\x00" * 8,
+                                          is_extended_id=False, timestamp=msg.timestamp), timeout)
                 continue
             if fault.kind == "babble" and self._babbled_at != t:
                 self._babbled_at = t

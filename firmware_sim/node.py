@@ -42,7 +42,7 @@ class FirmwareNodes:
         self.codec = FrameCodec(config.dbc_path)
         self.prototype = Prototype(config)
         self.period = config.control.period_s
-        self.cycles_seen = 0
+        self.cycle: int | None = None  # the last SYNC's cycle number (unwrapped), None before the first
         self.faults = SimulatorFaults(list(faults))
         self._frozen: dict[tuple[int, int], float] = {}
         self.timeout = config.firmware.setpoint_timeout_s
@@ -50,9 +50,11 @@ class FirmwareNodes:
         # clock otherwise); NaN until the first one, before which nothing moves.
         self._last_setpoint = np.full((2, 8), np.nan)
         self._stop = threading.Event()
+        self._serving = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: Exception | None = None
         self._heartbeat_every = max(1, int(round(HEARTBEAT_S / self.period)))
+        self._heartbeat_slot: int | None = None
         self._setpoint_ids = {
             self.codec[f"SETPOINT_{side}{i + 1}"].frame_id: (p, i) for p, side in enumerate(SIDES) for i in range(8)
         }
@@ -71,23 +73,29 @@ class FirmwareNodes:
         if frame_id in self._setpoint_ids:
             p, i = self._setpoint_ids[frame_id]
             self.prototype.apply_setpoint(p, i, values[f"{codec.name}_Tension"])
-            self._last_setpoint[p, i] = self.cycles_seen if self.lockstep else time.monotonic()
+            self._last_setpoint[p, i] = self.cycle if self.lockstep else time.monotonic()
         elif frame_id == self._sync_id:
-            self._on_sync()
+            self._on_sync(int(values["SYNC_Cycle"]))
         elif frame_id == self._brake_id and values["BRAKE_CMD_Engage"] == 1:
             self.prototype.engage_brakes()
 
-    def _brake_stale_winches(self, elapsed: np.ndarray) -> None:
-        stale = elapsed > self.timeout  # NaN (no setpoint yet) compares False
+    def _brake_stale_winches(self, elapsed: np.ndarray, limit: float) -> None:
+        stale = elapsed > limit  # NaN (no setpoint yet) compares False
         if np.any(stale & ~self.prototype.brake):
             self.prototype.engage_brakes(stale)
 
-    def _on_sync(self) -> None:
+    def _on_sync(self, sync_cycle: int) -> None:
+        """SYNC(k): run the periods since the last SYNC (more than one when the
+        controller skipped overrun cycles), then answer stamped for k."""
+        if self.cycle is None:
+            k = sync_cycle
+        else:
+            k = self.cycle + ((sync_cycle - self.cycle) & 0xFFFF)  # the counter wraps at 16 bits
+            self.prototype.advance((k - self.cycle) * self.period)
+        self.cycle = k
         if self.lockstep:
-            self._brake_stale_winches((self.cycles_seen - self._last_setpoint) * self.period)
-        if self.cycles_seen > 0:
-            self.prototype.advance(self.period)
-        k = self.cycles_seen
+            # Counted in whole cycles, so the limit does not hang on round-off.
+            self._brake_stale_winches(k - self._last_setpoint, round(self.timeout / self.period))
         t = k * self.period
         stamp = t if self.lockstep else None
         self._apply_physics_faults(t)
@@ -113,9 +121,10 @@ class FirmwareNodes:
             self._send(name, {f"{name}_Saturated": sat, **{f"{name}_F{a}": float(v) for a, v in zip("xyz", f)}}, alive, stamp)
             name = f"FTS_{side}_TORQUE"
             self._send(name, {f"{name}_Saturated": sat, **{f"{name}_M{a}": float(v) for a, v in zip("xyz", m)}}, alive, stamp)
-        if k % self._heartbeat_every == 0:
-            self._send_heartbeats(k // self._heartbeat_every, stamp)
-        self.cycles_seen += 1
+        slot = k // self._heartbeat_every
+        if slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
+            self._heartbeat_slot = slot
+            self._send_heartbeats(slot, stamp)
 
     def _brake_faulty_winches(self, t: float, sample) -> None:
         """A winch brakes on its own faults: its fault flag, or over-tension."""
@@ -160,7 +169,7 @@ class FirmwareNodes:
             self._send(f"HB_FTS_{side}", {f"HB_FTS_{side}_State": STATE_OPERATIONAL}, count, stamp)
 
     def _send(self, name: str, values: dict, alive: int | None, stamp: float | None) -> None:
-        t = self.cycles_seen * self.period
+        t = self.cycle * self.period
         heartbeat = name.startswith("HB_")
         node = name[3:] if heartbeat else "_".join(name.split("_")[:2])
         if self.faults.silenced(node, heartbeat, t):
@@ -177,18 +186,21 @@ class FirmwareNodes:
         ``self.error``."""
         try:
             poll_s = min(poll_s, self.timeout / 4)
+            self._serving.set()
             while not self._stop.is_set():
                 msg = self.port.recv(timeout=poll_s)
                 if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
                     self.handle(msg.arbitration_id, bytes(msg.data))
                 if not self.lockstep:
-                    self._brake_stale_winches(time.monotonic() - self._last_setpoint)
+                    self._brake_stale_winches(time.monotonic() - self._last_setpoint, self.timeout)
         except Exception as exc:  # noqa: BLE001 - reported by stop()
             self.error = exc
 
     def start(self) -> None:
+        """Serve in a thread; returns once the nodes listen (no SYNC is lost)."""
         self._thread = threading.Thread(target=self.serve, name="firmware-sim", daemon=True)
         self._thread.start()
+        self._serving.wait(timeout=5.0)
 
     def stop(self) -> None:
         self._stop.set()
@@ -216,6 +228,6 @@ def start_in_process(config_path: str, interface: str, channel: str, lockstep: b
         bus = faulty = FaultyBus(bus, parsed, frame_ids, now=lambda: 0.0)
     nodes = FirmwareNodes(config, CanPort(bus), lockstep=lockstep, faults=parsed)
     if faulty is not None:
-        faulty.now = lambda: nodes.cycles_seen * nodes.period  # the time of the frames being sent
+        faulty.now = lambda: (nodes.cycle or 0) * nodes.period  # the time of the frames being sent
     nodes.start()
     return nodes

@@ -90,3 +90,20 @@ def test_a_killed_run_loses_at_most_the_cycle_in_progress(tmp_path):
     sync_id = FrameCodec(load_config().dbc_path)["SYNC"].frame_id
     syncs = [f for f in can.LogReader(str(out / "can.log")) if f.arbitration_id == sync_id]
     assert len(syncs) >= last_cycle + 1  # every logged cycle's SYNC is in the CAN log
+
+
+def test_a_cycle_overrunning_several_periods_trips_in_real_time(tmp_path, monkeypatch):
+    import cdli_hil.controller as controller
+    from cdli_hil.simulate import simulate
+
+    original = controller.Controller.update
+
+    def slow(self, t, inputs):
+        if inputs.cycle == 20:
+            time.sleep(0.06)  # six periods at 100 Hz
+        return original(self, t, inputs)
+
+    monkeypatch.setattr(controller.Controller, "update", slow)
+    outcome = simulate(load_config().with_duration(1.0), tmp_path, lockstep=False, show_progress=False)
+    assert outcome.summary["safety_state"] == "cycle_overrun"
+    assert outcome.summary["trip"].startswith("cycle 2") and "took" in outcome.summary["trip"]

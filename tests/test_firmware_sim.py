@@ -99,17 +99,16 @@ def test_corrupted_setpoint_is_ignored(rig):
 
 def test_winches_brake_when_setpoints_stop_in_lockstep(rig):
     """A controller that keeps sending SYNC but no setpoints (hung computation):
-    every winch brakes once the timeout has passed in simulated time."""
+    every winch brakes at the first SYNC more than the timeout after the cycle
+    its last setpoint belonged to, in simulated time."""
     nodes, controller = rig
     for k in range(3):
-        _cycle(nodes, controller, k)
-    limit = int(np.ceil(CONFIG.firmware.setpoint_timeout_s / CONFIG.control.period_s))
-    for k in range(3, 3 + limit):
+        _cycle(nodes, controller, k)  # the last setpoints, sent before SYNC(2), belong to cycle 1
+    limit = round(CONFIG.firmware.setpoint_timeout_s / CONFIG.control.period_s)
+    for k in range(3, 2 + limit):
         _, brakes = _cycle(nodes, controller, k, tension=None)
-        assert not brakes.any()
-    # The SYNC after the timeout engages the brakes; its answer reports them.
-    _, brakes = _cycle(nodes, controller, 3 + limit, tension=None)
-    _, brakes = _cycle(nodes, controller, 4 + limit, tension=None)
+        assert not brakes.any(), k
+    _, brakes = _cycle(nodes, controller, 2 + limit, tension=None)
     assert brakes.all()
 
 

@@ -18,6 +18,7 @@ from .codec import E2EError, FrameCodec, alive_for
 
 SIDES = "LR"  # platform 0 is the left foot, 1 the right
 HEARTBEAT_S = 0.1
+CAN_ERR_BUSOFF = 0x40  # linux/can/error.h
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class CycleInputs:
     missing: tuple[str, ...]  # required messages not received for this cycle
     rejected: int  # frames that failed their E2E check or were stale
     silent_nodes: tuple[str, ...] = ()  # nodes whose heartbeat is overdue
+    bus_off: bool = False  # an error frame reported the controller's bus off
 
 
 class RigIO:
@@ -55,6 +57,7 @@ class RigIO:
         self._saturated = np.zeros(2, bool)
         self._truth = np.full((2, 6), np.nan)
         self._heartbeat_every = max(1, int(round(HEARTBEAT_S / period_s)))
+        self._heartbeat_slot: int | None = None
         self._brake_alive = 0
         # frame id -> (message name, handler)
         self._handlers: dict[int, tuple[str, object]] = {}
@@ -125,17 +128,24 @@ class RigIO:
     def read(self, k: int, deadline: float) -> CycleInputs:
         """Send SYNC(k) and gather the frames for k until ``deadline`` (perf_counter)."""
         self._send("SYNC", {"SYNC_Cycle": k & 0xFFFF}, k, k)
-        if k % self._heartbeat_every == 0:
-            self._send("HB_CTRL", {"HB_CTRL_State": 1}, k // self._heartbeat_every, k)
+        slot = k // self._heartbeat_every
+        if slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
+            self._heartbeat_slot = slot
+            self._send("HB_CTRL", {"HB_CTRL_State": 1}, slot, k)
         self._cycle = k
         pending = set(self.required)
         rejected = 0
+        bus_off = False
         while pending:
             remaining = deadline - time.perf_counter()
             if remaining <= 0:
                 break
             msg = self.port.recv(timeout=remaining)
-            if msg is None or msg.is_error_frame or msg.is_remote_frame:
+            if msg is None or msg.is_remote_frame:
+                continue
+            if msg.is_error_frame:
+                # SocketCAN error frames carry their class in the ID (CAN_ERR_BUSOFF).
+                bus_off = bus_off or bool(msg.arbitration_id & CAN_ERR_BUSOFF)
                 continue
             entry = self._handlers.get(msg.arbitration_id)
             if entry is None:
@@ -166,6 +176,7 @@ class RigIO:
             missing=tuple(sorted(pending)),
             rejected=rejected,
             silent_nodes=tuple(n for n in self._nodes if k - self._heard[n] > self._heartbeat_limit),
+            bus_off=bus_off,
         )
 
     def write(self, k: int, setpoints: np.ndarray) -> None:

@@ -33,6 +33,8 @@ class Reason(IntEnum):
     HEARTBEAT_LOSS = 12
     DKP_JUMP = 13
     POSE_OUT_OF_BOX = 14
+    BUS_OFF = 15
+    CYCLE_OVERRUN = 16
 
 
 class ResetRefused(RuntimeError):
@@ -55,6 +57,7 @@ class Watchdog:
     _last_setpoints: np.ndarray | None = None
     _deviation_runs: np.ndarray = field(default_factory=lambda: np.zeros((2, 8), int))
     _last_poses: np.ndarray | None = None
+    _last_pose_cycle: int = 0
 
     @property
     def state(self) -> str:
@@ -95,7 +98,9 @@ class Watchdog:
             self._missing_runs[name] = self._missing_runs.get(name, 0) + 1
         limit = self.config.safety.missing_frames_trip
         late = sorted(n for n, run in self._missing_runs.items() if run >= limit)
-        if late:
+        if inputs.bus_off:
+            self.trip = Trip(k, Reason.BUS_OFF, "the CAN controller reported bus-off")
+        elif late:
             self.trip = Trip(k, Reason.MISSING_FRAMES, f"{len(late)} message(s) missing {limit} cycles in a row: {', '.join(late[:4])}")
         elif not (np.all(np.isfinite(inputs.lengths)) and np.all(np.isfinite(inputs.foot_wrench))):
             self.trip = Trip(k, Reason.NON_FINITE_INPUT, "non-finite or never received cable length or wrench reading")
@@ -138,12 +143,17 @@ class Watchdog:
                 return self.trip
             if self._last_poses is not None:
                 step = np.abs(pose - self._last_poses[p])
-                if np.linalg.norm(step[:3]) > safety.max_speed_m_s * period or np.linalg.norm(step[3:]) > safety.max_angular_speed_rad_s * period:
+                elapsed = (k - self._last_pose_cycle) * period  # several periods after skipped cycles
+                if (np.linalg.norm(step[:3]) > safety.max_speed_m_s * elapsed
+                        or np.linalg.norm(step[3:]) > safety.max_angular_speed_rad_s * elapsed):
                     self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} in one cycle")
                     return self.trip
         self._last_poses = np.array([r.dkp.pose for r in update.platforms])
+        self._last_pose_cycle = k
         for p, rec in enumerate(update.platforms):
-            if not rec.dkp.converged:
+            if rec.dkp.skipped:
+                pass  # too few lengths this cycle: the missing frames are judged (and bridged) as such
+            elif not rec.dkp.converged:
                 self.trip = Trip(k, Reason.DKP_NOT_CONVERGED, f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
             elif rec.otd.solved:
                 self._otd_failures[p] = 0
