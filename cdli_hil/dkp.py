@@ -5,6 +5,10 @@ analytic Jacobian. A small rotation ``d_theta`` (frame axes) and a translation
 ``d_p`` change cable i's length by ``-u_i . d_p - (r_i x u_i) . d_theta``, so the
 Jacobian with respect to that twist is ``-W^T`` (W the wrench matrix), and the
 orientation is updated multiplicatively, R <- exp(d_theta) R.
+
+The iteration is one compiled kernel (numba): for eight cables each numpy call
+would cost more than its arithmetic, and the cycle solves two platforms every
+millisecond at 1 kHz.
 """
 
 from __future__ import annotations
@@ -12,8 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from .kinematics import cable_geometry, rotation_matrix, rotation_vector, wrench_matrix
+from .kinematics import geometry_into, rodrigues_into, rotation_matrix, rotation_vector
 
 
 @dataclass(frozen=True)
@@ -28,6 +33,103 @@ class DkpResult:
     iterations: int
     residual_rms_m: float
     skipped: bool = False
+
+
+@njit(cache=True)
+def _cholesky_solve(a, b, x):
+    """x = a^-1 b for a symmetric positive definite ``a`` (6 x 6 here), by
+    Cholesky; ``a`` is overwritten by its factor."""
+    n = len(b)
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= a[j, k] * a[j, k]
+        d = np.sqrt(d)
+        a[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / d
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= a[i, k] * x[k]
+        x[i] = s / a[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= a[k, i] * x[k]
+        x[i] = s / a[i, i]
+
+
+@njit(cache=True)
+def _levenberg_marquardt(lengths, anchors, attachments, position, rot, max_iterations, step_tolerance, w):
+    """LM from (``position``, ``rot``), both updated in place to the last accepted
+    iterate; ``w`` receives W there. Returns (iterations, cost, last step size)."""
+    m = len(lengths)
+    model = np.empty(m)
+    new_model = np.empty(m)
+    new_w = np.empty((6, m))
+    step_rot = np.empty((3, 3))
+    new_rot = np.empty((3, 3))
+    new_position = np.empty(3)
+    normal = np.empty((6, 6))
+    gradient = np.empty(6)
+    step = np.empty(6)
+    geometry_into(position, rot, anchors, attachments, model, w)
+    cost = 0.0
+    for i in range(m):
+        cost += (lengths[i] - model[i]) ** 2
+    damping = 1e-9
+    step_size = np.inf
+    iteration = 0
+    while iteration < max_iterations:
+        iteration += 1
+        # Normal equations, J = -W^T: (W W^T) step = -W (lengths - model), damped on the diagonal.
+        for a in range(6):
+            g = 0.0
+            for i in range(m):
+                g -= w[a, i] * (lengths[i] - model[i])
+            gradient[a] = g
+            for b in range(a, 6):
+                s = 0.0
+                for i in range(m):
+                    s += w[a, i] * w[b, i]
+                normal[a, b] = s
+                normal[b, a] = s
+        for a in range(6):
+            normal[a, a] += damping * normal[a, a]
+        _cholesky_solve(normal, gradient, step)
+        step_size = 0.0
+        for a in range(6):
+            step_size = max(step_size, abs(step[a]))
+        for a in range(3):
+            new_position[a] = position[a] + step[a]
+        rodrigues_into(step[3], step[4], step[5], step_rot)
+        for a in range(3):
+            for b in range(3):
+                new_rot[a, b] = step_rot[a, 0] * rot[0, b] + step_rot[a, 1] * rot[1, b] + step_rot[a, 2] * rot[2, b]
+        geometry_into(new_position, new_rot, anchors, attachments, new_model, new_w)
+        new_cost = 0.0
+        for i in range(m):
+            new_cost += (lengths[i] - new_model[i]) ** 2
+        if new_cost <= cost:
+            position[:] = new_position
+            rot[:, :] = new_rot
+            model[:] = new_model
+            w[:, :] = new_w
+            cost = new_cost
+            damping = max(damping * 0.1, 1e-12)
+            if step_size < step_tolerance or cost == 0.0:
+                break
+        elif step_size < step_tolerance:
+            break  # at the round-off floor: the last accepted iterate stands
+        else:
+            damping *= 10.0
+            if damping > 1e6:
+                break
+    return iteration, cost, step_size
 
 
 def solve_dkp(
@@ -48,36 +150,11 @@ def solve_dkp(
     """
     position = np.array(start[:3], dtype=float)
     rot = rotation_matrix(np.asarray(start[3:], dtype=float))
-    damping = 1e-9
-    step_size = np.inf
-    iteration = 0
-    r, model, units = cable_geometry(position, rot, anchors, attachments)
-    residual = lengths - model
-    cost = float(residual @ residual)
-    for iteration in range(1, max_iterations + 1):
-        jac_t = -wrench_matrix(r, units)  # J^T, 6 x m
-        normal = jac_t @ jac_t.T
-        gradient = jac_t @ residual
-        normal.flat[::7] += damping * normal.flat[::7]  # + damping diag(normal)
-        step = np.linalg.solve(normal, gradient)
-        step_size = float(np.abs(step).max())
-        new_position = position + step[:3]
-        new_rot = rotation_matrix(step[3:]) @ rot
-        r_new, model_new, units_new = cable_geometry(new_position, new_rot, anchors, attachments)
-        new_residual = lengths - model_new
-        new_cost = float(new_residual @ new_residual)
-        if new_cost <= cost:
-            position, rot, r, units, residual, cost = new_position, new_rot, r_new, units_new, new_residual, new_cost
-            damping = max(damping * 0.1, 1e-12)
-            if step_size < step_tolerance or cost == 0.0:
-                break
-        elif step_size < step_tolerance:
-            break  # at the round-off floor: the last accepted iterate stands
-        else:
-            damping *= 10.0
-            if damping > 1e6:
-                break
+    w = np.empty((6, len(lengths)))
+    iteration, cost, step_size = _levenberg_marquardt(
+        np.ascontiguousarray(lengths, dtype=float), np.ascontiguousarray(anchors, dtype=float),
+        np.ascontiguousarray(attachments, dtype=float), position, rot, int(max_iterations), float(step_tolerance), w)
     rms = float(np.sqrt(cost / len(lengths)))
     converged = (step_size < step_tolerance or cost == 0.0) and rms < residual_limit_m
     pose = np.concatenate((position, rotation_vector(rot)))
-    return DkpResult(pose, wrench_matrix(r, units), converged, iteration, rms)
+    return DkpResult(pose, w, converged, iteration, rms)

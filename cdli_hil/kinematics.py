@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -191,3 +192,47 @@ def attachment_derivatives(pose_derivatives: np.ndarray, attachments: np.ndarray
     rotations = rotation_matrices(poses[..., 3:].reshape(-1, 3)).reshape(poses.shape[:-1] + (3, 3))
     points = poses[..., None, :3] + np.einsum("...mb,...sab->...sma", attachments, rotations)  # (..., nodes, m, 3)
     return np.einsum("js,...sma->...jma", fit.fit, points)
+
+
+# -- compiled counterparts, for the kernels of the cycle (numba) ------------------------
+
+
+@njit(cache=True)
+def rodrigues_into(x, y, z, out):
+    """:func:`rotation_matrix` of the rotation vector (x, y, z), written into ``out``."""
+    angle_sq = x * x + y * y + z * z
+    if angle_sq < 1e-16:
+        a, b = 1.0 - angle_sq / 6.0, 0.5 - angle_sq / 24.0
+    else:
+        angle = np.sqrt(angle_sq)
+        a, b = np.sin(angle) / angle, (1.0 - np.cos(angle)) / angle_sq
+    out[0, 0] = 1.0 - b * (y * y + z * z)
+    out[0, 1] = b * x * y - a * z
+    out[0, 2] = b * x * z + a * y
+    out[1, 0] = b * x * y + a * z
+    out[1, 1] = 1.0 - b * (x * x + z * z)
+    out[1, 2] = b * y * z - a * x
+    out[2, 0] = b * x * z - a * y
+    out[2, 1] = b * y * z + a * x
+    out[2, 2] = 1.0 - b * (x * x + y * y)
+
+
+@njit(cache=True)
+def geometry_into(position, rot, anchors, attachments, lengths, w):
+    """:func:`cable_geometry` and :func:`wrench_matrix` in one pass: cable
+    lengths and W (whose first three rows are the pulling directions) at
+    (``position``, ``rot``), into the given arrays."""
+    for i in range(len(anchors)):
+        r0 = rot[0, 0] * attachments[i, 0] + rot[0, 1] * attachments[i, 1] + rot[0, 2] * attachments[i, 2]
+        r1 = rot[1, 0] * attachments[i, 0] + rot[1, 1] * attachments[i, 1] + rot[1, 2] * attachments[i, 2]
+        r2 = rot[2, 0] * attachments[i, 0] + rot[2, 1] * attachments[i, 1] + rot[2, 2] * attachments[i, 2]
+        v0 = anchors[i, 0] - (position[0] + r0)
+        v1 = anchors[i, 1] - (position[1] + r1)
+        v2 = anchors[i, 2] - (position[2] + r2)
+        length = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        u0, u1, u2 = v0 / length, v1 / length, v2 / length
+        lengths[i] = length
+        w[0, i], w[1, i], w[2, i] = u0, u1, u2
+        w[3, i] = r1 * u2 - r2 * u1
+        w[4, i] = r2 * u0 - r0 * u2
+        w[5, i] = r0 * u1 - r1 * u0
