@@ -12,7 +12,7 @@ control steps before two cables meet:
   point inside both segments, 0 < u_i < 1 (eqs 7, 8).
 
 Each has a batch form over k cable pairs (``*_batch``, NaN for no meeting), which
-the cycle uses: one eigenvalue call for all the pairs' polynomials.
+the cycle uses: one compiled loop over all the pairs.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from __future__ import annotations
 from math import factorial
 
 import numpy as np
+from numba import njit
 
-from .kinematics import cross_few
 
 _IMAG_TOL = 1e-9  # relative size of an imaginary part still taken as a real root
 _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
@@ -40,29 +40,62 @@ def _positive_real_roots(coefficients: np.ndarray) -> np.ndarray:
 
     Per polynomial, leading coefficients that are round-off compared with the
     largest one are dropped first, so a degenerate polynomial gives no spurious
-    huge roots; an identically zero one has none. The roots are the eigenvalues
-    of the companion matrix numpy's ``polyroots`` uses, one batched call per
-    degree that occurs.
+    huge roots; an identically zero one has none. Linear and quadratic ones are
+    solved in closed form, higher degrees as the eigenvalues of the companion
+    matrix numpy's ``polyroots`` uses.
     """
-    k, d = coefficients.shape[0], coefficients.shape[1] - 1
-    roots = np.full((k, d), np.nan)
-    size = np.abs(coefficients)
-    top = size.max(axis=1, initial=0.0)
-    degree = d - np.argmax(size[:, ::-1] > _COEF_TOL * top[:, None], axis=1)
-    degree[~(np.isfinite(top) & (top > 0.0))] = 0
-    for e in set(degree.tolist()) - {0}:
-        rows = degree == e
-        c = coefficients[rows, : e + 1]
-        if e == 1:
-            z = -c[:, :1] / c[:, 1:]
-        else:
-            companion = np.zeros((len(c), e, e))
-            companion[:, np.arange(1, e), np.arange(e - 1)] = 1.0
-            companion[:, :, -1] -= c[:, :-1] / c[:, -1:]
-            z = np.linalg.eigvals(companion)
-        real = (np.abs(z.imag) <= _IMAG_TOL * (1.0 + np.abs(z.real))) & (z.real > 0.0)
-        roots[rows, :e] = np.where(real, z.real, np.nan)
+    roots = np.full((coefficients.shape[0], coefficients.shape[1] - 1), np.nan)
+    _roots_into(np.ascontiguousarray(coefficients, dtype=float), roots)
     return roots
+
+
+@njit(cache=True)
+def _keep_real_positive(re, im, roots, col):
+    if abs(im) <= _IMAG_TOL * (1.0 + abs(re)) and re > 0.0:
+        roots[col] = re
+
+
+@njit(cache=True)
+def _real_positive_roots_of(c, roots):
+    """The real positive roots of one polynomial ``c`` (lowest coefficient
+    first) into ``roots`` (NaN-filled, length len(c) - 1)."""
+    d = len(c) - 1
+    top = 0.0
+    for j in range(d + 1):
+        top = max(top, abs(c[j]))
+    if not (np.isfinite(top) and top > 0.0):
+        return
+    e = d
+    while e > 0 and not abs(c[e]) > _COEF_TOL * top:
+        e -= 1
+    if e == 1:
+        _keep_real_positive(-c[0] / c[1], 0.0, roots, 0)
+    elif e == 2:
+        disc = c[1] * c[1] - 4.0 * c[2] * c[0]
+        if disc < 0.0:
+            _keep_real_positive(-c[1] / (2.0 * c[2]), np.sqrt(-disc) / (2.0 * abs(c[2])), roots, 0)
+        else:
+            # Without cancellation: q = -(b + sign(b) sqrt(disc)) / 2, roots q/a and c/q.
+            q = -0.5 * (c[1] + np.sqrt(disc) if c[1] >= 0.0 else c[1] - np.sqrt(disc))
+            _keep_real_positive(q / c[2], 0.0, roots, 0)
+            if q != 0.0:
+                _keep_real_positive(c[0] / q, 0.0, roots, 1)
+    elif e > 2:
+        companion = np.zeros((e, e), dtype=np.complex128)  # numba's real eigvals refuses complex results
+        for i in range(1, e):
+            companion[i, i - 1] = 1.0
+        for i in range(e):
+            companion[i, e - 1] = -c[i] / c[e]
+        z = np.linalg.eigvals(companion)
+        for i in range(e):
+            _keep_real_positive(z[i].real, z[i].imag, roots, i)
+
+
+@njit(cache=True)
+def _roots_into(coefficients, roots):
+    """:func:`_positive_real_roots`, one compiled loop over the polynomials."""
+    for row in range(coefficients.shape[0]):
+        _real_positive_roots_of(coefficients[row], roots[row])
 
 
 def _first(times: np.ndarray, valid: np.ndarray, fe: float) -> np.ndarray:
@@ -100,27 +133,66 @@ def ieta_coplanar_batch(pm1, g1, pm2, g2, fe: float, *, contact_distance: float 
     which keeps the polynomial's degree (|g1 x g2| changes little over the
     horizon); the feet of the perpendicular must then lie on both segments.
     """
-    delta = np.asarray(pm2, dtype=float) - np.asarray(pm1, dtype=float)  # eq. 12
+    delta = np.ascontiguousarray(np.asarray(pm2, dtype=float) - np.asarray(pm1, dtype=float))  # eq. 12
     c = _taylor(np.stack((np.asarray(g1, dtype=float), np.asarray(g2, dtype=float)), axis=2))  # (k, n+1, 2, 3)
+    out = np.full(len(delta), np.nan)
+    _coplanar_into(delta, np.ascontiguousarray(c), float(contact_distance), float(fe), out)
+    return out
+
+
+@njit(cache=True)
+def _coplanar_into(delta, c, contact_distance, fe, out):
+    """:func:`ieta_coplanar_batch` per pair, compiled: ``c`` (k, n+1, 2, 3) the
+    Taylor coefficients of both cable vectors."""
     n = c.shape[1]
-    # Eq. 11: (g1 x g2) . delta = sum over i + j = d of c1_i . (c2_j x delta) t^d.
-    by_degree = np.equal.outer(np.add.outer(np.arange(n), np.arange(n)), np.arange(2 * n - 1)).astype(float)
-    det = np.einsum("kia,kja,ijd->kd", c[:, :, 0], cross_few(c[:, :, 1], delta[:, None]), by_degree)
-    if contact_distance > 0.0:
-        now = cross_few(c[:, 0, 0], c[:, 0, 1])
-        det[:, 0] -= np.sign(det[:, 0]) * contact_distance * np.sqrt(np.einsum("ka,ka->k", now, now))
-    roots = _positive_real_roots(det)  # (k, r)
-    t = np.nan_to_num(roots)
-    v = np.einsum("krj,kjsa->krsa", t[..., None] ** np.arange(n), c)  # both cables at each root
-    normal = cross_few(v[:, :, 0], v[:, :, 1])
-    n_sq = np.einsum("kra,kra->kr", normal, normal)
-    skew = n_sq > _PARALLEL * np.prod(np.einsum("krsa,krsa->krs", v, v), axis=2)
-    # Eq. 7, u1 g1 - u2 g2 = delta, solved along g1 x g2 (the closest points
-    # when the cables are contact_distance apart): u1, u2 = (delta x g2, delta x g1) . n / |n|^2.
-    u = (np.einsum("krsa,kra->krs", cross_few(delta[:, None, None], v[:, :, ::-1]), normal)
-         / np.where(skew, n_sq, 1.0)[..., None])
-    inside = np.all((0.0 < u) & (u < 1.0), axis=2)  # eq. 8
-    return _first(t, ~np.isnan(roots) & skew & inside, fe)
+    det = np.empty(2 * n - 1)
+    roots = np.empty(2 * n - 2)
+    v = np.empty((2, 3))
+    for k in range(len(delta)):
+        d0, d1, d2 = delta[k, 0], delta[k, 1], delta[k, 2]
+        # Eq. 11: (g1 x g2) . delta = sum over i + j = d of c1_i . (c2_j x delta) t^d.
+        det[:] = 0.0
+        for j in range(n):
+            x0 = c[k, j, 1, 1] * d2 - c[k, j, 1, 2] * d1
+            x1 = c[k, j, 1, 2] * d0 - c[k, j, 1, 0] * d2
+            x2 = c[k, j, 1, 0] * d1 - c[k, j, 1, 1] * d0
+            for i in range(n):
+                det[i + j] += c[k, i, 0, 0] * x0 + c[k, i, 0, 1] * x1 + c[k, i, 0, 2] * x2
+        if contact_distance > 0.0:
+            a, b = c[k, 0, 0], c[k, 0, 1]
+            m0, m1, m2 = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+            det[0] -= np.sign(det[0]) * contact_distance * np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        roots[:] = np.nan
+        _real_positive_roots_of(det, roots)
+        first = np.inf
+        for r in range(len(roots)):
+            t = roots[r]
+            if not t < first:  # NaN or later than a meeting already found
+                continue
+            for s in range(2):  # both cables at t
+                for a in range(3):
+                    acc, power = 0.0, 1.0
+                    for j in range(n):
+                        acc += c[k, j, s, a] * power
+                        power *= t
+                    v[s, a] = acc
+            n0 = v[0, 1] * v[1, 2] - v[0, 2] * v[1, 1]
+            n1 = v[0, 2] * v[1, 0] - v[0, 0] * v[1, 2]
+            n2 = v[0, 0] * v[1, 1] - v[0, 1] * v[1, 0]
+            n_sq = n0 * n0 + n1 * n1 + n2 * n2
+            len_sq = (v[0, 0] ** 2 + v[0, 1] ** 2 + v[0, 2] ** 2) * (v[1, 0] ** 2 + v[1, 1] ** 2 + v[1, 2] ** 2)
+            if not n_sq > _PARALLEL * len_sq:
+                continue  # parallel at t: no single meeting point
+            # Eq. 7, u1 g1 - u2 g2 = delta, solved along g1 x g2 (the closest points
+            # when the cables are contact_distance apart): u1, u2 = (delta x g2, delta x g1) . n / |n|^2.
+            u1 = ((d1 * v[1, 2] - d2 * v[1, 1]) * n0 + (d2 * v[1, 0] - d0 * v[1, 2]) * n1
+                  + (d0 * v[1, 1] - d1 * v[1, 0]) * n2) / n_sq
+            u2 = ((d1 * v[0, 2] - d2 * v[0, 1]) * n0 + (d2 * v[0, 0] - d0 * v[0, 2]) * n1
+                  + (d0 * v[0, 1] - d1 * v[0, 0]) * n2) / n_sq
+            if 0.0 < u1 < 1.0 and 0.0 < u2 < 1.0:  # eq. 8
+                first = t
+        if np.isfinite(first):
+            out[k] = fe * first
 
 
 def ieta_coplanar(pm1, g1, pm2, g2, fe: float, *, contact_distance: float = 0.0) -> float | None:

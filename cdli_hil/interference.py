@@ -12,8 +12,7 @@ from dataclasses import dataclass
 from itertools import combinations, product
 
 import numpy as np
-
-from .kinematics import cross_rows
+from numba import njit
 
 _PARALLEL = 1e-12  # |n_c2 x n_c1|^2 below this: no unique common perpendicular
 
@@ -37,28 +36,38 @@ def common_perpendicular(
 def pair_distances(
     pm1: np.ndarray, pf1: np.ndarray, pm2: np.ndarray, pf2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised eqs (1)-(2) over P cable pairs; inputs are (P, 3) arrays."""
-    # |v| as sqrt((v * v).sum()): np.linalg.norm's own arithmetic, without its overhead.
-    n1 = pf1 - pm1
-    n1 = n1 / np.sqrt((n1 * n1).sum(axis=1))[:, None]
-    n2 = pf2 - pm2
-    n2 = n2 / np.sqrt((n2 * n2).sum(axis=1))[:, None]
-    d = pm2 - pm1
-    cross = cross_rows(n2, n1)
-    cross_sq = np.einsum("ij,ij->i", cross, cross)
-    b = np.einsum("ij,ij->i", n1, n2)
-    d1 = np.einsum("ij,ij->i", d, n1)
-    d2 = np.einsum("ij,ij->i", d, n2)
-    parallel = cross_sq < _PARALLEL
-    safe = np.where(parallel, 1.0, cross_sq)
-    l_c1 = np.where(parallel, 0.0, (d1 - b * d2) / safe)
-    l_c2 = np.where(parallel, -d2, (b * d1 - d2) / safe)
-    n_md = cross / np.sqrt(safe)[:, None]
-    l_md = np.einsum("ij,ij->i", d, n_md)
-    if parallel.any():  # rare: the distance of the lines, >= 0
-        off = d[parallel] - d2[parallel, None] * n2[parallel]
-        l_md[parallel] = np.sqrt((off * off).sum(axis=1))
-    return l_c1, l_c2, l_md
+    """Eqs (1)-(2) over P cable pairs; inputs are (P, 3) arrays."""
+    pm1, pf1, pm2, pf2 = (np.ascontiguousarray(a, dtype=float) for a in (pm1, pf1, pm2, pf2))
+    out = np.empty((3, len(pm1)))
+    _pair_distances(pm1, pf1, pm2, pf2, out)
+    return out[0], out[1], out[2]
+
+
+@njit(cache=True)
+def _pair_distances(pm1, pf1, pm2, pf2, out):
+    """The common perpendicular of each pair, one compiled loop over the pairs
+    (a cycle checks 120 of them): ``out`` rows L_c1, L_c2, L_md."""
+    for p in range(len(pm1)):
+        a0, a1, a2 = pf1[p, 0] - pm1[p, 0], pf1[p, 1] - pm1[p, 1], pf1[p, 2] - pm1[p, 2]
+        norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm  # n_c1
+        b0, b1, b2 = pf2[p, 0] - pm2[p, 0], pf2[p, 1] - pm2[p, 1], pf2[p, 2] - pm2[p, 2]
+        norm = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+        b0, b1, b2 = b0 / norm, b1 / norm, b2 / norm  # n_c2
+        d0, d1, d2 = pm2[p, 0] - pm1[p, 0], pm2[p, 1] - pm1[p, 1], pm2[p, 2] - pm1[p, 2]
+        c0, c1, c2 = b1 * a2 - b2 * a1, b2 * a0 - b0 * a2, b0 * a1 - b1 * a0  # n_c2 x n_c1
+        cross_sq = c0 * c0 + c1 * c1 + c2 * c2
+        b = a0 * b0 + a1 * b1 + a2 * b2
+        dn1 = d0 * a0 + d1 * a1 + d2 * a2
+        dn2 = d0 * b0 + d1 * b1 + d2 * b2
+        if cross_sq < _PARALLEL:
+            # No unique perpendicular: the one through pm1, the distance of the lines (>= 0).
+            o0, o1, o2 = d0 - dn2 * b0, d1 - dn2 * b1, d2 - dn2 * b2
+            out[0, p], out[1, p], out[2, p] = 0.0, -dn2, np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+        else:
+            out[0, p] = (dn1 - b * dn2) / cross_sq
+            out[1, p] = (b * dn1 - dn2) / cross_sq
+            out[2, p] = (d0 * c0 + d1 * c1 + d2 * c2) / np.sqrt(cross_sq)
 
 
 @dataclass(frozen=True)
