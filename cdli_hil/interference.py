@@ -39,12 +39,12 @@ def pair_distances(
     """Eqs (1)-(2) over P cable pairs; inputs are (P, 3) arrays."""
     pm1, pf1, pm2, pf2 = (np.ascontiguousarray(a, dtype=float) for a in (pm1, pf1, pm2, pf2))
     out = np.empty((3, len(pm1)))
-    _pair_distances(pm1, pf1, pm2, pf2, out)
+    pair_distances_into(pm1, pf1, pm2, pf2, out)
     return out[0], out[1], out[2]
 
 
 @njit(cache=True)
-def _pair_distances(pm1, pf1, pm2, pf2, out):
+def pair_distances_into(pm1, pf1, pm2, pf2, out):
     """The common perpendicular of each pair, one compiled loop over the pairs
     (a cycle checks 120 of them): ``out`` rows L_c1, L_c2, L_md."""
     for p in range(len(pm1)):

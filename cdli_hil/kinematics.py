@@ -183,15 +183,40 @@ def attachment_derivatives(pose_derivatives: np.ndarray, attachments: np.ndarray
     within +-n*step_s and fitted by a degree-n polynomial, whose coefficients give
     the derivatives (the rotation makes closed forms long; the fit error is of
     order step_s^2 times the higher derivatives). ``fit``: that fit built once
-    (``TaylorFit.build(n, step_s)``). Returns (n+1, m, 3); with leading axes on
-    both arguments, e.g. (P, n+1, 6) and (P, m, 3) for P platforms, (P, n+1, m, 3).
+    (``TaylorFit.build(n, step_s)``). Returns (n+1, m, 3); for P platforms,
+    (P, n+1, 6) and (P, m, 3) give (P, n+1, m, 3).
     """
     if fit is None:
         fit = TaylorFit.build(pose_derivatives.shape[-2] - 1, step_s)
-    poses = np.einsum("sj,...jc->...sc", fit.extrapolate, pose_derivatives)  # (..., nodes, 6)
-    rotations = rotation_matrices(poses[..., 3:].reshape(-1, 3)).reshape(poses.shape[:-1] + (3, 3))
-    points = poses[..., None, :3] + np.einsum("...mb,...sab->...sma", attachments, rotations)  # (..., nodes, m, 3)
-    return np.einsum("js,...sma->...jma", fit.fit, points)
+    single = pose_derivatives.ndim == 2
+    derivs = np.ascontiguousarray(pose_derivatives, dtype=float).reshape((-1,) + pose_derivatives.shape[-2:])
+    points = np.asarray(attachments, dtype=float).reshape((-1,) + attachments.shape[-2:])
+    points = np.ascontiguousarray(np.broadcast_to(points, (len(derivs),) + points.shape[1:]))
+    out = np.empty((len(derivs), derivs.shape[1], points.shape[1], 3))
+    _attachment_derivatives_into(derivs, points, fit.extrapolate, fit.fit, out)
+    return out[0] if single else out
+
+
+@njit(cache=True)
+def _attachment_derivatives_into(derivs, attachments, extrapolate, fit, out):
+    """:func:`attachment_derivatives` for P platforms, compiled."""
+    rot = np.empty((3, 3))
+    pose = np.empty(6)
+    out[:] = 0.0
+    for p in range(derivs.shape[0]):
+        for s in range(extrapolate.shape[0]):
+            for c in range(6):
+                acc = 0.0
+                for j in range(derivs.shape[1]):
+                    acc += extrapolate[s, j] * derivs[p, j, c]
+                pose[c] = acc
+            rodrigues_into(pose[3], pose[4], pose[5], rot)
+            for m in range(attachments.shape[1]):
+                b = attachments[p, m]
+                for a in range(3):
+                    point = pose[a] + rot[a, 0] * b[0] + rot[a, 1] * b[1] + rot[a, 2] * b[2]
+                    for j in range(fit.shape[0]):
+                        out[p, j, m, a] += fit[j, s] * point
 
 
 # -- compiled counterparts, for the kernels of the cycle (numba) ------------------------

@@ -27,11 +27,12 @@ from dataclasses import dataclass
 from math import factorial
 
 import numpy as np
+from numba import njit
 
 from .config import Config
 from .estimation import ORDER
 from .ieta import ieta_coplanar_batch, ieta_distance_batch
-from .interference import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, inside_segments, pair_distances
+from .interference import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, inside_segments, pair_distances, pair_distances_into
 from .kinematics import TaylorFit, attachment_derivatives, attachment_points, cable_vectors, wrench_matrix
 from .selection import Candidate, Case, select_release
 from .workspace import wrench_set_feasible
@@ -91,6 +92,34 @@ class Pending:
 
 def _label(cable: int) -> str:
     return f"{'LR'[cable // CABLES]}{cable % CABLES + 1}"
+
+
+@njit(cache=True)
+def _distance_derivatives(pm1, g1, pm2, g2, extrapolate, fit):
+    """L_md and its first derivatives for k pairs (k, len(fit)): the distance
+    of the cables extrapolated from their vectors' derivatives ``g_i`` (k, n+1, 3)
+    at the fit's instants, fitted by a polynomial."""
+    k, nodes = len(pm1), extrapolate.shape[0]
+    p1, p2 = np.empty((k * nodes, 3)), np.empty((k * nodes, 3))
+    f1, f2 = np.empty((k * nodes, 3)), np.empty((k * nodes, 3))
+    for pair in range(k):
+        for s in range(nodes):
+            row = pair * nodes + s
+            for a in range(3):
+                v1, v2 = 0.0, 0.0
+                for j in range(g1.shape[1]):
+                    v1 += extrapolate[s, j] * g1[pair, j, a]
+                    v2 += extrapolate[s, j] * g2[pair, j, a]
+                p1[row, a], p2[row, a] = pm1[pair, a], pm2[pair, a]
+                f1[row, a], f2[row, a] = pm1[pair, a] + v1, pm2[pair, a] + v2
+    distances = np.empty((3, k * nodes))
+    pair_distances_into(p1, f1, p2, f2, distances)
+    out = np.zeros((k, fit.shape[0]))
+    for pair in range(k):
+        for j in range(fit.shape[0]):
+            for s in range(nodes):
+                out[pair, j] += fit[j, s] * distances[2, pair * nodes + s]
+    return out
 
 
 class InterferenceManager:
@@ -169,14 +198,10 @@ class InterferenceManager:
         by eps_e on that side. NaN where none."""
         if not len(pairs):
             return np.empty(0)
-        fit = self.distance_fit
-        nodes = len(fit.taus)
-        v1 = np.einsum("sj,kja->ksa", fit.extrapolate, g[self.pairs.first[pairs], :3]).reshape(-1, 3)
-        v2 = np.einsum("sj,kja->ksa", fit.extrapolate, g[self.pairs.second[pairs], :3]).reshape(-1, 3)
-        p1 = np.repeat(self.anchor_first[pairs], nodes, axis=0)
-        p2 = np.repeat(self.anchor_second[pairs], nodes, axis=0)
-        l_md = pair_distances(p1, p1 + v1, p2, p2 + v2)[2].reshape(len(pairs), nodes)
-        coef = l_md @ fit.fit.T
+        first, second = self.pairs.first[pairs], self.pairs.second[pairs]
+        coef = _distance_derivatives(self.anchor_first[pairs], np.ascontiguousarray(g[first, :3]),
+                                     self.anchor_second[pairs], np.ascontiguousarray(g[second, :3]),
+                                     self.distance_fit.extrapolate, self.distance_fit.fit)
         approach = sides == 0.0
         coef = np.where(approach[:, None], coef, sides[:, None] * coef)
         coef[:, 0] -= np.where(approach, np.sign(coef[:, 0]), 1.0) * self.config.interference.eps_e_m
