@@ -42,7 +42,7 @@ class OtdResult:
 class TensionDistributor:
     """One OSQP problem for one platform with ``cables`` cables and 6 DOF."""
 
-    def __init__(self, cables: int, t_min: float, t_max: float, eps: float = 1e-7, max_iter: int = 10000,
+    def __init__(self, cables: int, t_min: float, t_max: float, eps: float = 1e-4, max_iter: int = 10000,
                  elastic_penalty: float | None = None):
         self.cables = n = cables
         self.t_min = np.full(n, float(t_min))
@@ -61,16 +61,23 @@ class TensionDistributor:
         self._upper = np.concatenate((np.zeros(6), self.t_max))
         self._q = np.concatenate((-np.full(n, (t_min + t_max) / 2), np.zeros(slack)))
         p = sp.diags(np.r_[np.ones(n), np.full(slack, elastic_penalty or 0.0)], format="csc")
-        self._solver = osqp.OSQP()
+        solver = osqp.OSQP()
+        # eps 1e-4: polishing then solves the active set ADMM found exactly; on
+        # the gait trial's poses the tensions equal those at eps 1e-7 to the bit,
+        # in a third fewer iterations at p99 (step-limited cycles: 950 -> 525).
         # adaptive_rho_tolerance 1.5 (default 5): rho follows the residuals more
         # closely. When the step limit makes equilibrium give way (slack > 0) ADMM
         # crawls; this halves the iterations there (trial p99 2800 -> 1400, max
         # 10000 -> 4000) and the polished tensions are the same.
-        self._solver.setup(
+        solver.setup(
             p, self._q.copy(), a, self._lower, self._upper,
             eps_abs=eps, eps_rel=eps, polishing=True, polish_refine_iter=5, max_iter=max_iter,
             warm_starting=True, verbose=False, adaptive_rho_tolerance=1.5,
         )
+        # The extension's solver itself: the Python wrapper's update copies every
+        # vector into a cache for derivatives and its solve gathers all the info
+        # fields into a namespace, which costs as much as a warm solve here.
+        self._solver = solver._solver
 
     def solve(
         self,
@@ -92,10 +99,12 @@ class TensionDistributor:
         self._lower[6:6 + n] = self.t_min if lower is None else lower
         self._upper[6:6 + n] = self.t_max if upper is None else upper
         self._q[:n] = -np.asarray(reference, float)
-        self._solver.update(q=self._q, l=self._lower, u=self._upper, Ax=self._ax)
-        res = self._solver.solve(raise_error=False)
-        status = osqp.SolverStatus(res.info.status_val)
-        x = np.array(res.x, dtype=float)
+        self._solver.update_data_vec(q=self._q, l=self._lower, u=self._upper)
+        self._solver.update_data_mat(P_x=None, P_i=None, A_x=self._ax, A_i=None)
+        self._solver.solve()
+        info = self._solver.info
+        status = osqp.SolverStatus(info.status_val)
+        x = np.array(self._solver.solution.x, dtype=float)
         tensions = x[:n]
         solved = bool(np.all(np.isfinite(x))) and (
             status in _SOLVED
@@ -108,4 +117,4 @@ class TensionDistributor:
         error = wrench_matrix @ tensions - wrench
         residual = math.sqrt(error @ error) if solved else float("inf")
         slack = math.sqrt(x[n:] @ x[n:]) if solved and self.elastic else 0.0
-        return OtdResult(tensions, solved, status.name, residual, int(res.info.iter), slack)
+        return OtdResult(tensions, solved, status.name, residual, int(info.iter), slack)
