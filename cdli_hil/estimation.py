@@ -4,6 +4,12 @@ One filterpy Kalman filter over the six pose coordinates, each a constant-jerk
 model (state q, q', q'', q''') driven by white noise on the jerk's derivative.
 The derivatives feed the impedance controller (velocity) and, in IETA, the
 Taylor extrapolations of eqs (6) and (9) (acceleration for n = 2, jerk for n = 3).
+
+The model is time-invariant, so with a DKP pose every period the covariance
+converges to the Riccati fixed point and the gain with it. Once the gain has
+stopped changing, the filter runs filterpy's steady-state steps (the state
+alone); a period without a pose, or skipped periods, return it to the full
+equations from the covariance it had, until the gain settles again.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.linalg import block_diag
 
 ORDER = 3  # highest derivative estimated (jerk)
+GAIN_SETTLED_RTOL = 1e-12  # relative change of the gain below which it counts as converged
 
 
 class PoseEstimator:
@@ -40,6 +47,8 @@ class PoseEstimator:
         kf.P = np.diag(np.tile([1e-6, 1e-4, 1e-2, 1.0], 6))
         self._kf = kf
         self._order = n
+        self._steady = False
+        self._last_gain: np.ndarray | None = None
 
     def step(self, measured_pose: np.ndarray | None, periods: int = 1) -> np.ndarray:
         """Advance ``periods`` periods (more than one after skipped cycles) and
@@ -47,10 +56,20 @@ class PoseEstimator:
 
         Returns the estimate as rows: pose, velocity, acceleration, jerk (4, 6).
         """
+        kf = self._kf
+        if self._steady and periods == 1 and measured_pose is not None:
+            kf.predict_steadystate()
+            kf.update_steadystate(measured_pose)
+            return self.derivatives
+        self._steady = False
         for _ in range(periods):
-            self._kf.predict()
-        if measured_pose is not None:
-            self._kf.update(measured_pose)
+            kf.predict()
+        if measured_pose is None:
+            self._last_gain = None  # the covariance grew: the gain must settle anew
+        else:
+            kf.update(measured_pose)
+            last, self._last_gain = self._last_gain, kf.K.copy()
+            self._steady = last is not None and np.allclose(kf.K, last, rtol=GAIN_SETTLED_RTOL, atol=0.0)
         return self.derivatives
 
     @property

@@ -1,0 +1,50 @@
+"""The pose estimator: its steady-state shortcut must not change the estimate."""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from cdli_hil.config import load_config
+from cdli_hil.estimation import PoseEstimator
+
+CFG = load_config()
+HOME = CFG.platforms[0].home
+
+
+def _estimator() -> PoseEstimator:
+    e = CFG.estimator
+    return PoseEstimator(CFG.control.period_s, HOME, e.jerk_noise_translation, e.jerk_noise_rotation,
+                         e.measurement_std_m, e.measurement_std_rad)
+
+
+def _full_equations(est: PoseEstimator, pose, periods: int) -> np.ndarray:
+    """The same filter stepped by filterpy's full predict/update only."""
+    kf: KalmanFilter = est._kf
+    for _ in range(periods):
+        kf.predict()
+    if pose is not None:
+        kf.update(pose)
+    return est.derivatives
+
+
+def test_steady_state_steps_match_the_full_equations():
+    """A walking pose with noise, a lost pose at 300 and two skipped periods at
+    500: the shortcut takes over after the gain settles and gives it up at the
+    gaps, and the estimate stays that of the full Kalman equations."""
+    rng = np.random.default_rng(3)
+    fast, full = _estimator(), _estimator()
+    steady_cycles = 0
+    for k in range(800):
+        t = k * CFG.control.period_s
+        pose = HOME + np.array([0.1 * np.sin(2 * t), 0.02 * np.cos(3 * t), 0.05 * np.sin(t), 0.05 * np.sin(t), 0.0, 0.0])
+        pose = None if k == 300 else pose + rng.normal(0.0, 1e-5, 6)
+        periods = 3 if k == 500 else 1
+        steady_cycles += fast._steady
+        got = fast.step(pose, periods)
+        want = _full_equations(full, pose, periods)
+        scale = np.abs(want).max(axis=1, keepdims=True)
+        assert np.all(np.abs(got - want) <= 1e-9 * scale), f"cycle {k}: {np.abs(got - want).max():.3e}"
+        if k in (301, 501):
+            assert not fast._steady, f"cycle {k}: the gap must return the filter to the full equations"
+    assert steady_cycles > 700  # the shortcut did run
