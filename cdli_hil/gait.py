@@ -164,16 +164,38 @@ class GaitTrajectory:
         s = self.stance_phase(t)
         if s is None:
             return np.zeros(6)
-        bw = p.walker_mass_kg * GRAVITY
         ramp = self._ramp(t, 0)[0]
+        grf, cop_x = self._ground_reaction(s)
+        force = rotation.T @ (-ramp * np.array(grf))
+        cop = np.array([cop_x, 0.0, p.sole_height_m])
+        return np.concatenate((force, cross3(cop, force)))
+
+    def foot_load(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The foot's load at many ``times`` (n,) at once, as a simulated
+        platform takes it: the force on the platform in the world frame and its
+        point of application, the centre of pressure, in the platform frame;
+        (n, 3) each, no force in swing. :meth:`foot_wrench` is this load
+        expressed in the platform frame (which needs the platform's rotation)."""
+        p = self.params
+        phase = (times / p.stride_s + self.phase_offset) % 1.0
+        stance = phase < p.stance_fraction
+        grf, cop_x = self._ground_reaction(np.where(stance, phase / p.stance_fraction, 0.0))
+        ramp = _RAMP(np.clip(times / p.ramp_s, 0.0, 1.0))  # as _ramp: 0 before the trial, 1 after the ramp
+        force = np.where(stance[:, None], -ramp[:, None] * np.stack(grf, axis=-1), 0.0)
+        return force, np.stack((cop_x, np.zeros_like(cop_x), np.full_like(cop_x, p.sole_height_m)), axis=-1)
+
+    def _ground_reaction(self, s: float | np.ndarray) -> tuple[tuple, float | np.ndarray]:
+        """The ground reaction's components at full amplitude (world frame) and
+        the centre of pressure's x (platform frame) at stance progress ``s``
+        (a float or an array)."""
+        p = self.params
+        bw = p.walker_mass_kg * GRAVITY
         # Double hump a1 sin(pi s) + a3 sin(3 pi s): peak near s=0.25, valley at s=0.5.
         a3 = (np.sqrt(2) * p.vertical_peak_bw - p.vertical_valley_bw) / 2
         a1 = p.vertical_valley_bw + a3
-        grf = bw * np.array([
-            -p.anteroposterior_peak_bw * np.sin(2 * np.pi * s),
-            -self.lateral_sign * p.mediolateral_peak_bw * np.sin(np.pi * s),
-            a1 * np.sin(np.pi * s) + a3 * np.sin(3 * np.pi * s),
-        ])
-        force = rotation.T @ (-ramp * grf)
-        cop = np.array([p.cop_heel_m + (p.cop_toe_m - p.cop_heel_m) * s, 0.0, p.sole_height_m])
-        return np.concatenate((force, cross3(cop, force)))
+        grf = (
+            bw * (-p.anteroposterior_peak_bw * np.sin(2 * np.pi * s)),
+            bw * (-self.lateral_sign * p.mediolateral_peak_bw * np.sin(np.pi * s)),
+            bw * (a1 * np.sin(np.pi * s) + a3 * np.sin(3 * np.pi * s)),
+        )
+        return grf, p.cop_heel_m + (p.cop_toe_m - p.cop_heel_m) * s

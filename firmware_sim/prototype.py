@@ -7,33 +7,68 @@ to [0, max]. A winch is pretensioned to its first setpoint (the commissioning
 step before a trial), so the loop starts from equilibrium. An engaged reel brake
 locks the drum: the cable then acts as a stiff spring, starting at the
 tension it had.
+
+The steps run in the compiled kernel of :mod:`firmware_sim.physics`; the
+walker's load, a function of time alone, is tabulated ahead for it in blocks.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from cdli_hil.config import Config
 from cdli_hil.gait import GRAVITY, GaitTrajectory
-from cdli_hil.kinematics import cable_geometry, cross3, cross_rows, rotation_matrix, rotation_vector
+from cdli_hil.kinematics import rotation_matrix, rotation_vector
+
+from .physics import cable_lengths_into, foot_wrench_into, integrate
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
+LOAD_BLOCK_STEPS = 1024  # the walker's load is tabulated this many physics steps ahead
 
 
 @dataclass
-class PlatformState:
-    position: np.ndarray
-    velocity: np.ndarray
-    rotation: np.ndarray  # 3 x 3
-    omega: np.ndarray  # frame axes
+class PlatformStates:
+    """Rigid-body state of both platforms, stacked (row p is platform p)."""
+
+    position: np.ndarray  # (2, 3) world frame
+    velocity: np.ndarray  # (2, 3)
+    rotation: np.ndarray  # (2, 3, 3)
+    omega: np.ndarray  # (2, 3) world axes
 
     @property
-    def pose(self) -> np.ndarray:
-        return np.concatenate((self.position, rotation_vector(self.rotation)))
+    def poses(self) -> np.ndarray:
+        """(2, 6): position and rotation vector."""
+        return np.array([np.concatenate((x, rotation_vector(r))) for x, r in zip(self.position, self.rotation)])
+
+
+@dataclass
+class WinchStates:
+    """The 16 winches, (2, 8) each, and the setpoints in flight to them."""
+
+    tension: np.ndarray
+    tension_rate: np.ndarray
+    setpoint: np.ndarray
+    pretensioned: np.ndarray  # bool
+    brake: np.ndarray  # bool
+    broken: np.ndarray  # bool, injected: a cable that snapped ...
+    stuck: np.ndarray  # bool, ... a winch that stopped following its setpoint
+    locked_length: np.ndarray  # a braked drum's cable length without stretch
+    in_flight: np.ndarray  # (latency steps, 2, 8): ring buffer indexed by step number
+
+
+@dataclass(frozen=True)
+class FootLoad:
+    """The walker's load of both feet over physics steps ``first`` .. ``first + len - 1``."""
+
+    first: int
+    force: np.ndarray  # (n, 2, 3) on the platform, world frame
+    cop: np.ndarray  # (n, 2, 3) centre of pressure, platform frame
+
+    def covers(self, first: int, count: int) -> bool:
+        return self.first <= first and first + count <= self.first + len(self.force)
 
 
 @dataclass(frozen=True)
@@ -56,102 +91,124 @@ class Prototype:
         self.config = config
         self.dt = fw.physics_dt_s
         self.mass = config.body.mass_kg
-        self.inertia = config.body.inertia_kg_m2
+        self.inertia = np.ascontiguousarray(config.body.inertia_kg_m2, float)
         self.inertia_inv = np.linalg.inv(self.inertia)
-        self.anchors = [p.anchors for p in config.platforms]
-        self.attachments = [p.attachments for p in config.platforms]
-        self.states = [
-            PlatformState(p.home[:3].copy(), np.zeros(3), rotation_matrix(p.home[3:]), np.zeros(3))
-            for p in config.platforms
-        ]
+        self.anchors = np.array([p.anchors for p in config.platforms], float)
+        self.attachments = np.array([p.attachments for p in config.platforms], float)
+        self.states = PlatformStates(
+            position=np.array([p.home[:3] for p in config.platforms], float),
+            velocity=np.zeros((2, 3)),
+            rotation=np.array([rotation_matrix(p.home[3:]) for p in config.platforms]),
+            omega=np.zeros((2, 3)),
+        )
         self.walker = [
             GaitTrajectory(config.gait, p.home, phase_offset=0.5 * i, lateral_sign=1.0 if p.name == "left" else -1.0)
             for i, p in enumerate(config.platforms)
         ]
-        self.time = 0.0
+        self.steps = 0  # physics steps taken: the time is steps * dt
         shape = (2, 8)
-        self.tension = np.zeros(shape)
-        self.tension_rate = np.zeros(shape)
-        self.pretensioned = np.zeros(shape, bool)
-        self.setpoint = np.zeros(shape)
-        self.brake = np.zeros(shape, bool)
-        self.broken = np.zeros(shape, bool)  # injected faults: a cable that snapped ...
-        self.stuck = np.zeros(shape, bool)  # ... a winch that stopped following its setpoint
-        self.locked_length = np.zeros(shape)
-        self._latency = deque([None] * max(int(round(fw.winch_latency_s / self.dt)), 0))
+        self.winches = WinchStates(
+            tension=np.zeros(shape), tension_rate=np.zeros(shape), setpoint=np.zeros(shape),
+            pretensioned=np.zeros(shape, bool), brake=np.zeros(shape, bool), broken=np.zeros(shape, bool),
+            stuck=np.zeros(shape, bool), locked_length=np.zeros(shape),
+            in_flight=np.zeros((max(int(round(fw.winch_latency_s / self.dt)), 0), *shape)),
+        )
         self._wn = 2 * np.pi * fw.winch_natural_hz
+        self._load = self._tabulate_load(0, LOAD_BLOCK_STEPS)
         self._rng = np.random.default_rng(fw.seed)
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
+        self._load_kernels()
+
+    # The winch arrays the nodes read and set (in place).
+    @property
+    def tension(self) -> np.ndarray:
+        return self.winches.tension
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        return self.winches.setpoint
+
+    @property
+    def brake(self) -> np.ndarray:
+        return self.winches.brake
+
+    @property
+    def broken(self) -> np.ndarray:
+        return self.winches.broken
+
+    @property
+    def stuck(self) -> np.ndarray:
+        return self.winches.stuck
 
     def apply_setpoint(self, platform: int, cable: int, tension: float) -> None:
-        if not self.pretensioned[platform, cable]:
-            self.tension[platform, cable] = tension
-            self.pretensioned[platform, cable] = True
-        self.setpoint[platform, cable] = tension
+        w = self.winches
+        if not w.pretensioned[platform, cable]:
+            w.tension[platform, cable] = tension
+            w.pretensioned[platform, cable] = True
+        w.setpoint[platform, cable] = tension
 
     def engage_brakes(self, mask: np.ndarray | None = None) -> None:
+        w = self.winches
         mask = np.ones((2, 8), bool) if mask is None else mask
-        for p in range(2):
-            lengths = cable_geometry(self.states[p].position, self.states[p].rotation, self.anchors[p], self.attachments[p])[1]
-            newly = mask[p] & ~self.brake[p]
-            # The drum locks with the cable's stretch in it: tension carries on unchanged.
-            self.locked_length[p, newly] = lengths[newly] - self.tension[p, newly] / CABLE_STIFFNESS_N_M
-        self.brake |= mask
+        newly = mask & ~w.brake
+        # The drum locks with the cable's stretch in it: tension carries on unchanged.
+        w.locked_length[newly] = self._true_lengths()[newly] - w.tension[newly] / CABLE_STIFFNESS_N_M
+        w.brake |= mask
 
     def advance(self, duration: float) -> None:
         """Integrate ``duration`` seconds (a whole number of physics steps)."""
-        for _ in range(int(round(duration / self.dt))):
-            self._step()
-
-    def _step(self) -> None:
-        fw = self.config.firmware
-        self._latency.append(self.setpoint.copy())
-        command = self._latency.popleft()
-        if command is None:
-            command = self.setpoint
-        accel = self._wn**2 * (command - self.tension) - 2 * fw.winch_damping_ratio * self._wn * self.tension_rate
-        driven = self.pretensioned & ~self.brake & ~self.stuck
-        self.tension_rate = np.where(driven, self.tension_rate + accel * self.dt, 0.0)
-        self.tension = np.where(driven, self.tension + self.tension_rate * self.dt, self.tension)
-        clipped = (self.tension < 0) | (self.tension > fw.winch_max_tension_n)
-        self.tension = np.clip(self.tension, 0.0, fw.winch_max_tension_n)
-        self.tension_rate[clipped] = 0.0
-        self.tension[self.broken] = 0.0
-        for p, state in enumerate(self.states):
-            r, lengths, units = cable_geometry(state.position, state.rotation, self.anchors[p], self.attachments[p])
-            if self.brake[p].any():
-                speed = -(units @ state.velocity + np.einsum("ij,ij->i", cross_rows(r, units), np.broadcast_to(state.omega, r.shape)))
-                spring = CABLE_STIFFNESS_N_M * (lengths - self.locked_length[p]) + CABLE_DAMPING_NS_M * speed
-                self.tension[p] = np.where(self.brake[p], np.maximum(spring, 0.0), self.tension[p])
-            foot = self.walker[p].foot_wrench(self.time, state.rotation)
-            force = units.T @ self.tension[p] + np.array([0.0, 0.0, -self.mass * GRAVITY]) + state.rotation @ foot[:3]
-            moment = cross_rows(r, units).T @ self.tension[p] + state.rotation @ foot[3:]
-            rot = state.rotation
-            gyroscopic = cross3(state.omega, rot @ (self.inertia @ (rot.T @ state.omega)))
-            alpha = rot @ (self.inertia_inv @ (rot.T @ (moment - gyroscopic)))
-            state.velocity = state.velocity + force / self.mass * self.dt
-            state.position = state.position + state.velocity * self.dt
-            state.omega = state.omega + alpha * self.dt
-            state.rotation = rotation_matrix(state.omega * self.dt) @ state.rotation
-        self.time += self.dt
+        steps = int(round(duration / self.dt))
+        force, cop = self._foot_load(self.steps, steps)
+        fw, s, w = self.config.firmware, self.states, self.winches
+        integrate(steps, self.steps, self.dt, self._wn, fw.winch_damping_ratio, fw.winch_max_tension_n,
+                  CABLE_STIFFNESS_N_M, CABLE_DAMPING_NS_M, self.mass, GRAVITY, self.inertia, self.inertia_inv,
+                  self.anchors, self.attachments, force, cop,
+                  s.position, s.velocity, s.rotation, s.omega,
+                  w.tension, w.tension_rate, w.setpoint, w.pretensioned, w.brake, w.stuck, w.broken,
+                  w.locked_length, w.in_flight)
+        self.steps += steps
 
     def sample(self) -> Sample:
         res = self.config.firmware.encoder_resolution_m
-        lengths = np.empty((2, 8))
+        s = self.states
+        force, cop = self._foot_load(self.steps, 1)
         wrench = np.empty((2, 6))
-        saturated = np.zeros(2, bool)
-        for p, state in enumerate(self.states):
-            true_lengths = cable_geometry(state.position, state.rotation, self.anchors[p], self.attachments[p])[1]
-            lengths[p] = np.round(true_lengths / res) * res
-            reading = self.walker[p].foot_wrench(self.time, state.rotation) + self._rng.normal(0.0, 1.0, 6) * self._noise
-            saturated[p] = bool(np.any(np.abs(reading) >= self._range))
-            wrench[p] = np.clip(reading, -self._range, self._range)
+        foot_wrench_into(s.rotation, force[0], cop[0], wrench)
+        reading = wrench + self._rng.normal(0.0, 1.0, (2, 6)) * self._noise
         return Sample(
-            lengths=lengths,
-            tensions=self.tension.copy(),
-            brakes=self.brake.copy(),
-            foot_wrench=wrench,
-            saturated=saturated,
-            true_poses=np.array([s.pose for s in self.states]),
+            lengths=np.round(self._true_lengths() / res) * res,
+            tensions=self.winches.tension.copy(),
+            brakes=self.winches.brake.copy(),
+            foot_wrench=np.clip(reading, -self._range, self._range),
+            saturated=np.any(np.abs(reading) >= self._range, axis=1),
+            true_poses=s.poses,
         )
+
+    def _load_kernels(self) -> None:
+        """Compile the kernels, or load them from numba's cache, before the first
+        SYNC: a cold compile takes seconds, far past the controller's deadline for
+        the answer. Calls that change nothing (zero steps, scratch outputs)."""
+        self.advance(0.0)
+        self._true_lengths()
+        force, cop = self._foot_load(0, 1)
+        foot_wrench_into(self.states.rotation, force[0], cop[0], np.empty((2, 6)))
+
+    def _true_lengths(self) -> np.ndarray:
+        lengths = np.empty((2, 8))
+        cable_lengths_into(self.states.position, self.states.rotation, self.anchors, self.attachments, lengths)
+        return lengths
+
+    def _foot_load(self, first: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The walker's load at steps ``first`` .. ``first + count - 1``, (count, 2, 3) each."""
+        if not self._load.covers(first, count):
+            self._load = self._tabulate_load(first, max(count, LOAD_BLOCK_STEPS))
+        i = first - self._load.first
+        return self._load.force[i:i + count], self._load.cop[i:i + count]
+
+    def _tabulate_load(self, first: int, count: int) -> FootLoad:
+        times = (first + np.arange(count)) * self.dt
+        force, cop = np.empty((count, 2, 3)), np.empty((count, 2, 3))
+        for p, walker in enumerate(self.walker):
+            force[:, p], cop[:, p] = walker.foot_load(times)
+        return FootLoad(first, force, cop)

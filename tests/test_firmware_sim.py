@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from cdli_hil.config import load_config
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
 from cdli_hil.drivers.codec import FrameCodec
 from firmware_sim.node import FirmwareNodes
+from firmware_sim.prototype import LOAD_BLOCK_STEPS, Prototype
 
 CONFIG = load_config()
 CODEC = FrameCodec(CONFIG.dbc_path)
@@ -153,3 +156,58 @@ def test_a_faulty_winch_brakes_itself():
     finally:
         nodes.port.close()
         controller.close()
+
+
+def _hung(proto, tension=300.0):
+    for p in range(2):
+        for i in range(8):
+            proto.apply_setpoint(p, i, tension)
+    return proto
+
+
+def test_physics_does_not_depend_on_how_its_steps_are_grouped():
+    """advance(n dt) is n physics steps however the calls split them (the
+    setpoints in flight, the walker's load table and the step count carry
+    across calls): lock-step runs at any rate rest on the same physics."""
+    whole, split = _hung(Prototype(CONFIG)), _hung(Prototype(CONFIG))
+    dt = whole.dt
+    for k in range(LOAD_BLOCK_STEPS // 10 + 20):  # past the first block of the load table
+        for proto in (whole, split):
+            proto.apply_setpoint(0, k % 8, 300.0 + 5.0 * (k % 3))
+        whole.advance(10 * dt)
+        for _ in range(10):
+            split.advance(dt)
+    for name in ("position", "velocity", "rotation", "omega"):
+        np.testing.assert_array_equal(getattr(whole.states, name), getattr(split.states, name), err_msg=name)
+    np.testing.assert_array_equal(whole.tension, split.tension)
+
+
+def test_winch_answers_a_setpoint_after_the_drive_latency():
+    """A new setpoint reaches the tension loop ``winch_latency_s`` later: until
+    then a winch at rest holds its tension exactly."""
+    proto = _hung(Prototype(CONFIG))
+    proto.advance(proto.dt)
+    proto.apply_setpoint(0, 0, 400.0)
+    for _ in range(round(CONFIG.firmware.winch_latency_s / proto.dt)):
+        proto.advance(proto.dt)
+        assert proto.tension[0, 0] == 300.0
+    proto.advance(proto.dt)
+    assert proto.tension[0, 0] > 300.0
+
+
+def test_the_foot_load_the_platform_takes_is_the_sensors_reading():
+    """The physics takes the walker's load tabulated in the world frame; the
+    noise-free sensor reading is the gait's foot wrench at the platform's
+    rotation then (mid-stance of the left foot, after the ramp)."""
+    quiet = dataclasses.replace(CONFIG, firmware=dataclasses.replace(CONFIG.firmware, force_noise_n=0.0,
+                                                                     torque_noise_nm=0.0))
+    proto = _hung(Prototype(quiet))
+    proto.engage_brakes()
+    walker = proto.walker[0]
+    steps = round((CONFIG.gait.ramp_s + CONFIG.gait.stride_s) / proto.dt)
+    while walker.stance_phase(steps * proto.dt) is None or walker.stance_phase(steps * proto.dt) < 0.3:
+        steps += 1
+    proto.advance(steps * proto.dt)
+    expected = walker.foot_wrench(steps * proto.dt, proto.states.rotation[0])
+    assert np.linalg.norm(expected[:3]) > 500.0
+    np.testing.assert_allclose(proto.sample().foot_wrench[0], expected, rtol=1e-12, atol=1e-9)
