@@ -11,15 +11,19 @@ compensated:
 e_r = log(R_d R^T) is the orientation error and w = J(r) r' the angular velocity
 of the rotation-vector coordinates r (J the left Jacobian of SO(3)). The angular
 acceleration feed-forward uses J(r_d) r_d'' (the J' term is neglected).
+
+The law is compiled (numba): a few dozen 3-vector operations, which as numpy
+calls cost more than their arithmetic.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from .gait import GRAVITY
 from .config import ImpedanceConfig
-from .kinematics import angular_velocity_map, cross3, rotation_matrix, rotation_vector
+from .gait import GRAVITY
+from .kinematics import angular_velocity_map_into, rodrigues_into, rotation_vector_into
 
 
 def impedance_wrench(
@@ -34,27 +38,40 @@ def impedance_wrench(
 
     ``estimate`` and ``desired`` hold rows pose, velocity, acceleration (at least 3).
     """
+    out = np.empty(6)
+    _impedance_into(
+        np.ascontiguousarray(estimate[:3], dtype=float), np.ascontiguousarray(desired[:3], dtype=float),
+        np.ascontiguousarray(foot_wrench_world, dtype=float), float(mass_kg),
+        np.ascontiguousarray(inertia_body, dtype=float),
+        2 * np.pi * gains.translation_natural_hz, gains.translation_damping_ratio,
+        2 * np.pi * gains.rotation_natural_hz, gains.rotation_damping_ratio, out)
+    return out
+
+
+@njit(cache=True)
+def _impedance_into(estimate, desired, foot, mass, inertia_body, w_p, z_p, w_r, z_r, out):
     pose, vel = estimate[0], estimate[1]
     pose_d, vel_d, acc_d = desired[0], desired[1], desired[2]
-    w_p = 2 * np.pi * gains.translation_natural_hz
-    w_r = 2 * np.pi * gains.rotation_natural_hz
-    force = (
-        mass_kg * (acc_d[:3] + w_p**2 * (pose_d[:3] - pose[:3]) + 2 * gains.translation_damping_ratio * w_p * (vel_d[:3] - vel[:3]))
-        - mass_kg * np.array([0.0, 0.0, -GRAVITY])
-        - foot_wrench_world[:3]
-    )
-    rot = rotation_matrix(pose[3:])
-    rot_d = rotation_matrix(pose_d[3:])
-    omega = angular_velocity_map(pose[3:]) @ vel[3:]
-    jac_d = angular_velocity_map(pose_d[3:])
+    for a in range(3):
+        out[a] = (mass * (acc_d[a] + w_p**2 * (pose_d[a] - pose[a]) + 2 * z_p * w_p * (vel_d[a] - vel[a]))
+                  - foot[a])
+    out[2] += mass * GRAVITY  # - m g, g pointing down
+    rot, rot_d = np.empty((3, 3)), np.empty((3, 3))
+    rodrigues_into(pose[3], pose[4], pose[5], rot)
+    rodrigues_into(pose_d[3], pose_d[4], pose_d[5], rot_d)
+    jac, jac_d = np.empty((3, 3)), np.empty((3, 3))
+    angular_velocity_map_into(pose[3:], jac)
+    angular_velocity_map_into(pose_d[3:], jac_d)
+    omega = jac @ np.ascontiguousarray(vel[3:])
+    error = np.empty(3)
+    rotation_vector_into(rot_d @ rot.T, error)
     inertia = rot @ inertia_body @ rot.T
-    moment = (
-        inertia @ (
-            jac_d @ acc_d[3:]
-            + w_r**2 * rotation_vector(rot_d @ rot.T)
-            + 2 * gains.rotation_damping_ratio * w_r * (jac_d @ vel_d[3:] - omega)
-        )
-        + cross3(omega, inertia @ omega)
-        - foot_wrench_world[3:]
-    )
-    return np.concatenate((force, moment))
+    accel = (jac_d @ np.ascontiguousarray(acc_d[3:]) + w_r**2 * error
+             + 2 * z_r * w_r * (jac_d @ np.ascontiguousarray(vel_d[3:]) - omega))
+    moment = inertia @ accel
+    spin = inertia @ omega
+    moment[0] += omega[1] * spin[2] - omega[2] * spin[1]  # + w x (I_w w)
+    moment[1] += omega[2] * spin[0] - omega[0] * spin[2]
+    moment[2] += omega[0] * spin[1] - omega[1] * spin[0]
+    for a in range(3):
+        out[3 + a] = moment[a] - foot[3 + a]

@@ -261,3 +261,36 @@ def geometry_into(position, rot, anchors, attachments, lengths, w):
         w[3, i] = r1 * u2 - r2 * u1
         w[4, i] = r2 * u0 - r0 * u2
         w[5, i] = r0 * u1 - r1 * u0
+
+
+@njit(cache=True)
+def rotation_vector_into(rot, out):
+    """:func:`rotation_vector` of ``rot``, written into ``out`` (3,)."""
+    cos_angle = min(max((rot[0, 0] + rot[1, 1] + rot[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    angle = np.arccos(cos_angle)
+    scale = 0.5 if angle < 1e-8 else 0.5 * angle / np.sin(angle)
+    out[0] = scale * (rot[2, 1] - rot[1, 2])
+    out[1] = scale * (rot[0, 2] - rot[2, 0])
+    out[2] = scale * (rot[1, 0] - rot[0, 1])
+
+
+@njit(cache=True)
+def angular_velocity_map_into(r, out):
+    """:func:`angular_velocity_map` of the rotation vector ``r``, into ``out`` (3, 3)."""
+    angle = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    if angle < 1e-6:
+        a, b = 0.5, 1.0 / 6.0
+    else:
+        a, b = (1.0 - np.cos(angle)) / angle**2, (angle - np.sin(angle)) / angle**3
+    # I + a K + b K^2, K = skew(r): K^2 = r r^T - |r|^2 I
+    sq = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = b * r[i] * r[j]
+        out[i, i] += 1.0 - b * sq
+    out[0, 1] -= a * r[2]
+    out[0, 2] += a * r[1]
+    out[1, 0] += a * r[2]
+    out[1, 2] -= a * r[0]
+    out[2, 0] -= a * r[1]
+    out[2, 1] += a * r[0]
