@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from math import comb
 
 import numpy as np
+from numba import njit
 from numpy.polynomial import Polynomial
 
 from .kinematics import cross3
@@ -81,6 +82,23 @@ def _stride_profile(p: GaitParams, phase: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _fourier_into(omega, cos_coef, sin_coef, t, out):
+    """sum_k a_k cos(w_k t) + b_k sin(w_k t) and its time derivatives 0..len(out)-1:
+    d^j/dt^j cos(w t) = w^j cos(w t + j pi/2), likewise for sin."""
+    out[:] = 0.0
+    for k in range(len(omega)):
+        c, s = np.cos(omega[k] * t), np.sin(omega[k] * t)
+        power = 1.0
+        for j in range(out.shape[0]):
+            turn = j % 4
+            cj = c if turn == 0 else -s if turn == 1 else -c if turn == 2 else s
+            sj = s if turn == 0 else c if turn == 1 else -s if turn == 2 else -c
+            for axis in range(6):
+                out[j, axis] += power * (cj * cos_coef[k, axis] + sj * sin_coef[k, axis])
+            power *= omega[k]
+
+
 class GaitTrajectory:
     """Desired platform pose and its derivatives for one foot.
 
@@ -107,15 +125,8 @@ class GaitTrajectory:
 
     def _periodic(self, t: float, order: int) -> np.ndarray:
         """Zero-mean Fourier series and its derivatives 0..order, shape (order+1, 6)."""
-        theta = self._omega * (t + self.phase_offset * self.params.stride_s)
-        c, s = np.cos(theta), np.sin(theta)
-        # d^j/dt^j cos(theta) = w^j cos(theta + j pi/2), likewise for sin.
-        turns = ((c, s), (-s, c), (-c, -s), (s, -c))
         out = np.empty((order + 1, 6))
-        for j in range(order + 1):
-            w = self._omega**j
-            cj, sj = turns[j % 4]
-            out[j] = (w * cj) @ self._cos + (w * sj) @ self._sin
+        _fourier_into(self._omega, self._cos, self._sin, t + self.phase_offset * self.params.stride_s, out)
         return out
 
     def _ramp(self, t: float, order: int) -> np.ndarray:
