@@ -23,7 +23,6 @@ import numpy as np
 from numba import njit
 
 
-_IMAG_TOL = 1e-9  # relative size of an imaginary part still taken as a real root
 _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
 _PARALLEL = 1e-24  # |g1 x g2|^2 / (|g1|^2 |g2|^2) below this: parallel cables, no single meeting point
 
@@ -40,9 +39,9 @@ def _positive_real_roots(coefficients: np.ndarray) -> np.ndarray:
 
     Per polynomial, leading coefficients that are round-off compared with the
     largest one are dropped first, so a degenerate polynomial gives no spurious
-    huge roots; an identically zero one has none. Linear and quadratic ones are
-    solved in closed form, higher degrees as the eigenvalues of the companion
-    matrix numpy's ``polyroots`` uses.
+    huge roots; an identically zero one has none. A root is where the
+    polynomial changes sign (or is exactly zero): a tangency that round-off
+    lifts off the axis is not one.
     """
     roots = np.full((coefficients.shape[0], coefficients.shape[1] - 1), np.nan)
     _roots_into(np.ascontiguousarray(coefficients, dtype=float), roots)
@@ -50,15 +49,49 @@ def _positive_real_roots(coefficients: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _keep_real_positive(re, im, roots, col):
-    if abs(im) <= _IMAG_TOL * (1.0 + abs(re)) and re > 0.0:
-        roots[col] = re
+def _horner(c, degree, t):
+    value = c[degree]
+    for i in range(degree - 1, -1, -1):
+        value = value * t + c[i]
+    return value
+
+
+@njit(cache=True)
+def _bracketed_root(c, dc, degree, lo, hi, f_lo):
+    """The root of ``c`` (derivative ``dc``) in (lo, hi), where it changes
+    sign once and is monotone: Newton's steps, bisection when a step would
+    leave the bracket, to the last bit."""
+    t = 0.5 * (lo + hi)
+    for _ in range(200):
+        f = _horner(c, degree, t)
+        if f == 0.0:
+            return t
+        if (f < 0.0) == (f_lo < 0.0):
+            lo, f_lo = t, f
+        else:
+            hi = t
+        slope = _horner(dc, degree - 1, t)
+        newton = t - f / slope if slope != 0.0 else lo
+        nxt = newton if lo < newton < hi else 0.5 * (lo + hi)
+        if nxt == t or not lo < nxt < hi:
+            return t
+        t = nxt
+    return t
 
 
 @njit(cache=True)
 def _real_positive_roots_of(c, roots):
     """The real positive roots of one polynomial ``c`` (lowest coefficient
-    first) into ``roots`` (NaN-filled, length len(c) - 1)."""
+    first) into ``roots`` (NaN-filled, length len(c) - 1), ascending.
+
+    Linear and quadratic: closed form. Higher degrees: through the derivatives,
+    from the linear one up. Between consecutive roots of p' the polynomial p is
+    monotone, so each such interval of (0, B) holds at most one root of p, found
+    by safeguarded Newton; B is Cauchy's bound on the roots' size, which by
+    Gauss-Lucas bounds every derivative's roots too. For degree 6 this is a few
+    hundred flops, where an eigenvalue call on the companion matrix costs tens
+    of microseconds.
+    """
     d = len(c) - 1
     top = 0.0
     for j in range(d + 1):
@@ -68,27 +101,62 @@ def _real_positive_roots_of(c, roots):
     e = d
     while e > 0 and not abs(c[e]) > _COEF_TOL * top:
         e -= 1
+    if e == 0:
+        return
     if e == 1:
-        _keep_real_positive(-c[0] / c[1], 0.0, roots, 0)
-    elif e == 2:
+        if -c[0] / c[1] > 0.0:
+            roots[0] = -c[0] / c[1]
+        return
+    if e == 2:
         disc = c[1] * c[1] - 4.0 * c[2] * c[0]
         if disc < 0.0:
-            _keep_real_positive(-c[1] / (2.0 * c[2]), np.sqrt(-disc) / (2.0 * abs(c[2])), roots, 0)
-        else:
-            # Without cancellation: q = -(b + sign(b) sqrt(disc)) / 2, roots q/a and c/q.
-            q = -0.5 * (c[1] + np.sqrt(disc) if c[1] >= 0.0 else c[1] - np.sqrt(disc))
-            _keep_real_positive(q / c[2], 0.0, roots, 0)
-            if q != 0.0:
-                _keep_real_positive(c[0] / q, 0.0, roots, 1)
-    elif e > 2:
-        companion = np.zeros((e, e), dtype=np.complex128)  # numba's real eigvals refuses complex results
-        for i in range(1, e):
-            companion[i, i - 1] = 1.0
-        for i in range(e):
-            companion[i, e - 1] = -c[i] / c[e]
-        z = np.linalg.eigvals(companion)
-        for i in range(e):
-            _keep_real_positive(z[i].real, z[i].imag, roots, i)
+            return
+        # Without cancellation: q = -(b + sign(b) sqrt(disc)) / 2, roots q/a and c/q.
+        q = -0.5 * (c[1] + np.sqrt(disc) if c[1] >= 0.0 else c[1] - np.sqrt(disc))
+        r1 = q / c[2]
+        r2 = c[0] / q if q != 0.0 else r1
+        n = 0
+        for r in (min(r1, r2), max(r1, r2)):
+            if r > 0.0:
+                roots[n] = r
+                n += 1
+        return
+    bound = 0.0
+    for i in range(e):
+        bound = max(bound, abs(c[i] / c[e]))
+    bound += 1.0
+    # Row l: the coefficients of the l-th derivative, of degree e - l.
+    derivs = np.zeros((e, e + 1))
+    for l in range(e):
+        for i in range(e - l + 1):
+            falling = 1.0
+            for q in range(i + 1, i + l + 1):
+                falling *= q
+            derivs[l, i] = c[i + l] * falling
+    points = np.empty(e)  # the roots in (0, B) of the derivative one level up, ascending
+    count = 0
+    linear = -derivs[e - 1, 0] / derivs[e - 1, 1]
+    if 0.0 < linear < bound:
+        points[0] = linear
+        count = 1
+    found = np.empty(e)
+    for l in range(e - 2, -1, -1):
+        degree = e - l
+        n = 0
+        lo, f_lo = 0.0, _horner(derivs[l], degree, 0.0)
+        for s in range(count + 1):
+            hi = points[s] if s < count else bound
+            f_hi = _horner(derivs[l], degree, hi)
+            if f_hi == 0.0 and s < count:
+                found[n] = hi
+                n += 1
+            elif f_lo != 0.0 and f_hi != 0.0 and (f_lo < 0.0) != (f_hi < 0.0):
+                found[n] = _bracketed_root(derivs[l], derivs[l + 1], degree, lo, hi, f_lo)
+                n += 1
+            lo, f_lo = hi, f_hi
+        points[:n] = found[:n]
+        count = n
+    roots[:count] = points[:count]
 
 
 @njit(cache=True)
