@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.optimize import linprog
 
 # Tension slack (N) still counted as within the bounds: HiGHS's default primal
@@ -94,22 +95,46 @@ def wrench_set_feasible(
     other W (rank-deficient, or more than one redundant cable) falls back to one
     LP per target.
     """
-    w = wrench if active is None else wrench[:, active]
+    w = np.ascontiguousarray(wrench if active is None else wrench[:, active], dtype=float)
+    targets = np.ascontiguousarray(targets, dtype=float)
+    if 6 <= w.shape[1] <= 7:
+        verdict = _closed_form_feasible(w, targets, float(t_min), float(t_max))
+        if verdict >= 0:
+            return bool(verdict)
+    return all(wrench_feasible(w, target, t_min, t_max) for target in targets)
+
+
+@njit(cache=True)
+def _closed_form_feasible(w, targets, t_min, t_max):
+    """:func:`wrench_set_feasible` for 6 or 7 columns, compiled: 1 feasible,
+    0 not, -1 rank-deficient (undecided)."""
     m = w.shape[1]
-    targets = np.asarray(targets, float)
-    if 6 <= m <= 7:
-        u, sigma, vt = np.linalg.svd(w)
-        if sigma[-1] > _RANK_TOL * sigma[0]:
-            particular = vt[:6].T @ ((u.T @ targets.T) / sigma[:, None])  # (m, k): W^+ w per target
+    u, sigma, vt = np.linalg.svd(w)
+    if not sigma[5] > _RANK_TOL * sigma[0]:
+        return -1
+    for k in range(len(targets)):
+        # W^+ w = V_6 diag(1/sigma) U^T w: the particular solution.
+        coords = np.empty(6)
+        for r in range(6):
+            acc = 0.0
+            for a in range(6):
+                acc += u[a, r] * targets[k, a]
+            coords[r] = acc / sigma[r]
+        lo, hi = -np.inf, np.inf
+        for i in range(m):
+            particular = 0.0
+            for r in range(6):
+                particular += vt[r, i] * coords[r]
             below = t_min - FEASIBILITY_TOL_N - particular  # room below and above each bound
             above = t_max + FEASIBILITY_TOL_N - particular
-            if m == 6:
-                return bool(np.all(below <= 0.0) and np.all(above >= 0.0))
-            null = vt[6][:, None]
-            fixed = null == 0.0  # a cable the null direction does not move: its own bounds decide
-            with np.errstate(divide="ignore", invalid="ignore"):
-                a, b = below / null, above / null
-            lo = np.where(fixed, np.where((below <= 0.0) & (above >= 0.0), -np.inf, np.inf), np.where(null > 0.0, a, b))
-            hi = np.where(fixed, np.inf, np.where(null > 0.0, b, a))
-            return bool(np.all(lo.max(axis=0) <= hi.min(axis=0)))
-    return all(wrench_feasible(w, target, t_min, t_max) for target in targets)
+            null = vt[6, i] if m == 7 else 0.0
+            if null == 0.0:  # no null direction, or one that does not move this cable: its own bounds decide
+                if below > 0.0 or above < 0.0:
+                    return 0
+            elif null > 0.0:
+                lo, hi = max(lo, below / null), min(hi, above / null)
+            else:
+                lo, hi = max(lo, above / null), min(hi, below / null)
+        if not lo <= hi:
+            return 0
+    return 1
