@@ -57,9 +57,14 @@ class SimulatorFaults:
 
     def __init__(self, faults: list[Fault]):
         self.faults = [f for f in faults if f.kind in SIM_KINDS]
+        self.kinds = frozenset(f.kind for f in self.faults)  # the nodes skip the checks of kinds absent
+        self._by_target: dict[tuple[str, str], list[Fault]] = {}
+        for f in self.faults:
+            self._by_target.setdefault((f.kind, f.target), []).append(f)
 
     def active(self, kind: str, target: str, t: float) -> Fault | None:
-        return next((f for f in self.faults if f.kind == kind and f.target == target and f.active(t)), None)
+        """The first fault (in scenario order) of ``kind`` on ``target`` active at ``t``."""
+        return next((f for f in self._by_target.get((kind, target), ()) if f.active(t)), None)
 
     def silenced(self, node: str, heartbeat: bool, t: float) -> bool:
         if self.active("node_dead", node, t):

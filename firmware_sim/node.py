@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 
 from cdli_hil.config import Config
 from cdli_hil.drivers.bus import CanPort
-from cdli_hil.drivers.codec import E2EError, FrameCodec
+from cdli_hil.drivers.codec import E2EError, FrameCodec, MessageCodec
 
 from .faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
 from .prototype import Prototype
@@ -32,6 +34,25 @@ HEARTBEAT_S = 0.1
 MAX_SKIPPED_CYCLES = 1000  # a longer SYNC gap is a restarted controller
 STATE_OPERATIONAL, STATE_BRAKED = 1, 2
 SIDES = "LR"
+WINCH_FB_SIGNALS = ("BrakeEngaged", "Fault", "CableLength", "Tension")
+TENSION_FB_MAX_N = 3276.75  # the feedback signal's range
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """A message the nodes send, looked up once: its codec, the node sending it
+    (as faults name it) and its signals' full names in the order values come."""
+
+    codec: MessageCodec
+    node: str
+    heartbeat: bool
+    signals: tuple[str, ...]
+
+    @classmethod
+    def of(cls, codec: FrameCodec, name: str, signals: Iterable[str]) -> "Outgoing":
+        heartbeat = name.startswith("HB_")
+        node = name[3:] if heartbeat else "_".join(name.split("_")[:2])
+        return cls(codec[name], node, heartbeat, tuple(f"{name}_{s}" for s in signals))
 
 
 class FirmwareNodes:
@@ -62,8 +83,24 @@ class FirmwareNodes:
         # node's counter steps by one per heartbeat, periodic or not.
         self._heartbeats_sent = np.zeros((2, 9), int)
         self._setpoint_ids = {
-            self.codec[f"SETPOINT_{side}{i + 1}"].frame_id: (p, i) for p, side in enumerate(SIDES) for i in range(8)
+            self.codec[f"SETPOINT_{side}{i + 1}"].frame_id: (p, i, f"SETPOINT_{side}{i + 1}_Tension")
+            for p, side in enumerate(SIDES) for i in range(8)
         }
+        # What each SYNC's answer and the heartbeats need, named once.
+        self._winches = [(p, i, f"WINCH_{side}{i + 1}") for p, side in enumerate(SIDES) for i in range(8)]
+        self._sensors = [f"FTS_{side}" for side in SIDES]
+        self._truth = [
+            [(Outgoing.of(self.codec, f"SIM_TRUTH_{side}_{kind}", axes), first)
+             for kind, axes, first in (("POS", "XYZ", 0), ("ROT", ("Rx", "Ry", "Rz"), 3))
+             if self.codec.get(f"SIM_TRUTH_{side}_{kind}") is not None]  # simulator frames, where the DBC has them
+            for side in SIDES
+        ]
+        self._feedback = [Outgoing.of(self.codec, f"{node}_FB", WINCH_FB_SIGNALS) for _, _, node in self._winches]
+        self._wrench = [(Outgoing.of(self.codec, f"FTS_{side}_FORCE", ("Saturated", "Fx", "Fy", "Fz")),
+                         Outgoing.of(self.codec, f"FTS_{side}_TORQUE", ("Saturated", "Mx", "My", "Mz")))
+                        for side in SIDES]
+        self._heartbeats = [[Outgoing.of(self.codec, f"HB_WINCH_{side}{i + 1}", ("State",)) for i in range(8)]
+                            + [Outgoing.of(self.codec, f"HB_FTS_{side}", ("State",))] for side in SIDES]
         self._sync_id = self.codec["SYNC"].frame_id
         self._brake_id = self.codec["BRAKE_CMD"].frame_id
         # Only what the nodes listen to: other traffic (and, on interfaces that
@@ -81,8 +118,8 @@ class FirmwareNodes:
         except E2EError:
             return
         if frame_id in self._setpoint_ids:
-            p, i = self._setpoint_ids[frame_id]
-            self.prototype.apply_setpoint(p, i, values[f"{codec.name}_Tension"])
+            p, i, tension = self._setpoint_ids[frame_id]
+            self.prototype.apply_setpoint(p, i, values[tension])
             self._last_setpoint[p, i] = self.elapsed if self.lockstep else time.monotonic()
         elif frame_id == self._sync_id:
             self._on_sync(int(values["SYNC_Cycle"]))
@@ -123,92 +160,89 @@ class FirmwareNodes:
         self._apply_physics_faults(t)
         sample = self.prototype.sample()
         self._apply_sensor_faults(t, sample)
-        self._brake_faulty_winches(t, sample)
+        flagged = self._fault_flags(t)
+        self._brake_faulty_winches(flagged, sample)
         alive = k
-        for p, side in enumerate(SIDES):
-            self._send_truth(side, sample.true_poses[p], stamp)
-        for p, side in enumerate(SIDES):
-            for i in range(8):
-                name = f"WINCH_{side}{i + 1}_FB"
-                self._send(name, {
-                    f"{name}_BrakeEngaged": int(sample.brakes[p, i]),
-                    f"{name}_Fault": int(self.faults.active("winch_fault_flag", f"WINCH_{side}{i + 1}", t) is not None),
-                    f"{name}_CableLength": float(sample.lengths[p, i]),
-                    f"{name}_Tension": float(np.clip(sample.tensions[p, i], 0.0, 3276.75)),
-                }, alive, stamp)
-        for p, side in enumerate(SIDES):
-            f, m = sample.foot_wrench[p, :3], sample.foot_wrench[p, 3:]
-            sat = int(sample.saturated[p])
-            name = f"FTS_{side}_FORCE"
-            self._send(name, {f"{name}_Saturated": sat, **{f"{name}_F{a}": float(v) for a, v in zip("xyz", f)}}, alive, stamp)
-            name = f"FTS_{side}_TORQUE"
-            self._send(name, {f"{name}_Saturated": sat, **{f"{name}_M{a}": float(v) for a, v in zip("xyz", m)}}, alive, stamp)
+        # Plain Python numbers for the codec, converted a whole array at a time.
+        for frames, pose in zip(self._truth, sample.true_poses.tolist()):
+            for frame, first in frames:
+                self._send(frame, pose[first:first + 3], None, stamp)
+        for frame, *values in zip(self._feedback, sample.brakes.astype(int).ravel().tolist(),
+                                  flagged.astype(int).ravel().tolist(), sample.lengths.ravel().tolist(),
+                                  np.clip(sample.tensions, 0.0, TENSION_FB_MAX_N).ravel().tolist()):
+            self._send(frame, values, alive, stamp)
+        for (force, torque), wrench, saturated in zip(self._wrench, sample.foot_wrench.tolist(), sample.saturated.tolist()):
+            self._send(force, [int(saturated), *wrench[:3]], alive, stamp)
+            self._send(torque, [int(saturated), *wrench[3:]], alive, stamp)
         slot = k // self._heartbeat_every
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
 
-    def _brake_faulty_winches(self, t: float, sample) -> None:
+    def _fault_flags(self, t: float) -> np.ndarray:
+        """The winches whose fault flag is up (an injected ``winch_fault_flag``), (2, 8)."""
+        flagged = np.zeros((2, 8), bool)
+        if "winch_fault_flag" in self.faults.kinds:
+            for p, i, node in self._winches:
+                flagged[p, i] = self.faults.active("winch_fault_flag", node, t) is not None
+        return flagged
+
+    def _brake_faulty_winches(self, flagged: np.ndarray, sample) -> None:
         """A winch brakes on its own faults: its fault flag, or over-tension."""
-        faulty = np.array([[self.faults.active("winch_fault_flag", f"WINCH_{side}{i + 1}", t) is not None
-                            for i in range(8)] for side in SIDES])
-        faulty |= sample.tensions >= self.config.firmware.winch_max_tension_n
+        faulty = flagged | (sample.tensions >= self.config.firmware.winch_max_tension_n)
         if np.any(faulty & ~self.prototype.brake):
             self.prototype.engage_brakes(faulty)
 
     def _apply_physics_faults(self, t: float) -> None:
-        if self.faults.active("estop", "RIG", t) and not self.prototype.brake.all():
+        faults = self.faults
+        if "estop" in faults.kinds and faults.active("estop", "RIG", t) and not self.prototype.brake.all():
             self.prototype.engage_brakes()
-        for p, side in enumerate(SIDES):
-            for i in range(8):
-                node = f"WINCH_{side}{i + 1}"
-                self.prototype.broken[p, i] |= self.faults.active("cable_break", node, t) is not None
-                self.prototype.stuck[p, i] = self.faults.active("winch_stuck", node, t) is not None
+        if "cable_break" in faults.kinds:
+            for p, i, node in self._winches:
+                self.prototype.broken[p, i] |= faults.active("cable_break", node, t) is not None
+        if "winch_stuck" in faults.kinds:
+            for p, i, node in self._winches:
+                self.prototype.stuck[p, i] = faults.active("winch_stuck", node, t) is not None
 
     def _apply_sensor_faults(self, t: float, sample) -> None:
-        for p, side in enumerate(SIDES):
-            for i in range(8):
-                node = f"WINCH_{side}{i + 1}"
-                if self.faults.active("encoder_freeze", node, t):
+        faults = self.faults
+        if not faults.kinds.isdisjoint(("encoder_freeze", "encoder_jump")):
+            for p, i, node in self._winches:
+                if faults.active("encoder_freeze", node, t):
                     sample.lengths[p, i] = self._frozen.setdefault((p, i), sample.lengths[p, i])
-                jump = self.faults.active("encoder_jump", node, t)
+                jump = faults.active("encoder_jump", node, t)
                 if jump:
                     sample.lengths[p, i] += jump.value
-            if self.faults.active("wrench_saturation", f"FTS_{side}", t):
-                sample.foot_wrench[p, 2] = -self.config.firmware.force_range_n
-                sample.saturated[p] = True
-
-    def _send_truth(self, side: str, pose: np.ndarray, stamp: float | None) -> None:
-        for kind, values, axes in (("POS", pose[:3], "XYZ"), ("ROT", pose[3:], ("Rx", "Ry", "Rz"))):
-            name = f"SIM_TRUTH_{side}_{kind}"
-            codec = self.codec.get(name)
-            if codec is not None:
-                self._send(name, {f"{name}_{a}": float(v) for a, v in zip(axes, values)}, None, stamp)
+        if "wrench_saturation" in faults.kinds:
+            for p, node in enumerate(self._sensors):
+                if faults.active("wrench_saturation", node, t):
+                    sample.foot_wrench[p, 2] = -self.config.firmware.force_range_n
+                    sample.saturated[p] = True
 
     def _send_heartbeats(self, stamp: float | None, winches: np.ndarray | None = None) -> None:
         """Every node's heartbeat, or only those of ``winches`` (a (2, 8) mask)."""
-        for p, side in enumerate(SIDES):
+        for p in range(len(SIDES)):
             for i in range(8):
                 if winches is None or winches[p, i]:
-                    state = STATE_BRAKED if self.prototype.brake[p, i] else STATE_OPERATIONAL
-                    self._send_heartbeat(p, i, f"HB_WINCH_{side}{i + 1}", state, stamp)
+                    self._send_heartbeat(p, i, STATE_BRAKED if self.prototype.brake[p, i] else STATE_OPERATIONAL, stamp)
             if winches is None:
-                self._send_heartbeat(p, 8, f"HB_FTS_{side}", STATE_OPERATIONAL, stamp)
+                self._send_heartbeat(p, 8, STATE_OPERATIONAL, stamp)
 
-    def _send_heartbeat(self, p: int, node: int, name: str, state: int, stamp: float | None) -> None:
-        self._send(name, {f"{name}_State": state}, int(self._heartbeats_sent[p, node]), stamp)
+    def _send_heartbeat(self, p: int, node: int, state: int, stamp: float | None) -> None:
+        self._send(self._heartbeats[p][node], [state], int(self._heartbeats_sent[p, node]), stamp)
         self._heartbeats_sent[p, node] += 1
 
-    def _send(self, name: str, values: dict, alive: int | None, stamp: float | None) -> None:
-        t = self.elapsed * self.period
-        heartbeat = name.startswith("HB_")
-        node = name[3:] if heartbeat else "_".join(name.split("_")[:2])
-        if self.faults.silenced(node, heartbeat, t):
-            return
-        if not heartbeat and alive is not None and self.faults.active("node_stale", node, t):
-            alive -= 1  # a slow node: its answer belongs to the previous cycle
-        codec = self.codec[name]
-        self.port.send(codec.frame_id, codec.encode(values, alive), stamp)
+    def _send(self, frame: Outgoing, values: list, alive: int | None, stamp: float | None) -> None:
+        """Send ``values`` (plain numbers in the order of ``frame.signals``)."""
+        faults = self.faults
+        if faults.kinds:
+            t = self.elapsed * self.period
+            if faults.silenced(frame.node, frame.heartbeat, t):
+                return
+            if not frame.heartbeat and alive is not None and faults.active("node_stale", frame.node, t):
+                alive -= 1  # a slow node: its answer belongs to the previous cycle
+        codec = frame.codec
+        self.port.send(codec.frame_id, codec.encode(dict(zip(frame.signals, values)), alive), stamp)
 
     # -- the node's own loop -----------------------------------------------------
     def serve(self, poll_s: float = 0.05) -> None:
