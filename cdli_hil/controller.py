@@ -19,7 +19,7 @@ from .drivers.nodes import CycleInputs
 from .estimation import PoseEstimator
 from .gait import GaitTrajectory
 from .impedance import impedance_wrench
-from .kinematics import cable_vectors, rotation_matrix, wrench_matrix
+from .kinematics import rotation_matrix, wrench_matrix_at
 from .management import InterferenceManager, ManagementResult, PlatformView
 from .otd import OtdResult, TensionDistributor
 
@@ -70,7 +70,7 @@ class PlatformController:
         )
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
         self.last_pose = platform.home.copy()
-        self.last_wrench_matrix = wrench_matrix(*cable_vectors(platform.home, self.anchors, self.attachments)[::2])
+        self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)
         self.last_setpoints = self.reference.copy()
         self.last_t: float | None = None
 
@@ -88,7 +88,7 @@ class PlatformController:
         if dkp.converged:
             self.last_pose = dkp.pose
             self.last_wrench_matrix = (dkp.wrench_matrix if every else
-                                       wrench_matrix(*cable_vectors(dkp.pose, self.anchors, self.attachments)[::2]))
+                                       wrench_matrix_at(dkp.pose, self.anchors, self.attachments))
         periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / self.config.control.period_s))
         self.last_t = t
         estimate = self.estimator.step(dkp.pose if dkp.converged else None, periods)

@@ -155,6 +155,15 @@ def wrench_matrix(r: np.ndarray, units: np.ndarray) -> np.ndarray:
     return w
 
 
+def wrench_matrix_at(pose: np.ndarray, anchors: np.ndarray, attachments: np.ndarray) -> np.ndarray:
+    """W at ``pose`` in one compiled pass (:func:`geometry_into`)."""
+    rot = np.empty((3, 3))
+    rodrigues_into(float(pose[3]), float(pose[4]), float(pose[5]), rot)
+    w = np.empty((6, len(anchors)))
+    geometry_into(np.ascontiguousarray(pose[:3], dtype=float), rot, anchors, attachments, np.empty(len(anchors)), w)
+    return w
+
+
 @dataclass(frozen=True)
 class TaylorFit:
     """Time derivatives 0..n at tau = 0 of a signal sampled at the 2n+1 instants

@@ -33,7 +33,7 @@ from .config import Config
 from .estimation import ORDER
 from .ieta import ieta_coplanar_batch, ieta_distance_batch
 from .interference import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, inside_segments, pair_distances, pair_distances_into
-from .kinematics import TaylorFit, attachment_derivatives, attachment_points, cable_vectors, wrench_matrix
+from .kinematics import TaylorFit, attachment_derivatives, attachment_points, wrench_matrix_at
 from .selection import Candidate, Case, select_release
 from .workspace import wrench_set_feasible
 
@@ -142,7 +142,9 @@ class InterferenceManager:
         self.step = config.interference.max_tension_rate_n_s * config.control.period_s
         self.fe = config.control.rate_hz
         i = config.interference
-        self.margin = np.array([i.release_margin_force_n] * 3 + [i.release_margin_moment_nm] * 3)
+        margin = np.array([i.release_margin_force_n] * 3 + [i.release_margin_moment_nm] * 3)
+        self.margin_wrenches = np.vstack((np.diag(margin), -np.diag(margin)))  # Fig. 3 step 1's 12 offsets
+        self._factorials = np.array([factorial(k) for k in range(ORDER + 1)], dtype=float)
 
     def _pair_name(self, pair: int) -> str:
         return f"{_label(self.pairs.first[pair])}-{_label(self.pairs.second[pair])}"
@@ -161,7 +163,7 @@ class InterferenceManager:
         released = states[p * CABLES:(p + 1) * CABLES] == RELEASED
         released[cable % CABLES] = True
         target = wrench - wrench_matrix[:, released].sum(axis=1) * t.min_n
-        targets = target + np.vstack((np.diag(self.margin), -np.diag(self.margin)))
+        targets = target + self.margin_wrenches
         return wrench_set_feasible(wrench_matrix, targets, t.min_n, t.max_n, ~released)
 
     def _select(self, pair: int, matrices, wrenches, states: np.ndarray, tensions: np.ndarray) -> int | None:
@@ -328,12 +330,9 @@ class InterferenceManager:
         """The wrench matrices at the poses predicted ``steps`` ahead (eq. 14),
         where Fig. 3 judges a release."""
         t_hat = steps / self.fe
-        matrices = []
-        for v, platform in zip(views, self.config.platforms):
-            pose = sum(v.estimate[k] * t_hat**k / factorial(k) for k in range(len(v.estimate)))
-            r, _, units = cable_vectors(pose, platform.anchors, platform.attachments)
-            matrices.append(wrench_matrix(r, units))
-        return matrices
+        powers = t_hat ** np.arange(ORDER + 1) / self._factorials  # Taylor weights t^k / k!
+        return [wrench_matrix_at(powers @ v.estimate, platform.anchors, platform.attachments)
+                for v, platform in zip(views, self.config.platforms)]
 
     def _bounds(self, cycle: int, views, states):
         """Lower bounds, upper bounds with the release ramps, upper bounds
