@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 from pathlib import Path
@@ -10,6 +11,8 @@ import cantools
 import e2e
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cdli_hil.config import DEFAULT_CONFIG, ConfigError, load_config
 from cdli_hil.drivers.codec import (
@@ -18,6 +21,7 @@ from cdli_hil.drivers.codec import (
     DbcError,
     E2EError,
     FrameCodec,
+    MessageCodec,
     alive_for,
 )
 
@@ -432,3 +436,190 @@ def test_every_message_has_cycle_time_and_safety_messages_are_protected(codec):
 def test_brake_inverse_is_not_protected(codec):
     assert not codec["BRAKE_CMD_INV"].protected
     assert codec["BRAKE_CMD"].protected
+
+
+# ------------------------------------------- fast path against plain cantools
+
+# Layouts the stack's DBCs do not use: offsets, integer scales, scaled value
+# tables (one with a float scale, which cantools decodes to ints), 64 bits
+# (beyond a float's integers), a range wider than the signal's bits,
+# big-endian and float signals.
+ODD_DBC = """VERSION ""
+
+BS_:
+
+BU_: CTRL
+
+BO_ 32 WIDE_RANGE: 2 CTRL
+ SG_ WIDE_RANGE_Value : 0|8@1+ (1,0) [0|300] "" Vector__XXX
+
+BO_ 33 MOTOROLA: 4 CTRL
+ SG_ MOTOROLA_Value : 7|16@0- (0.5,1) [-1000|1000] "" Vector__XXX
+
+BO_ 34 FLOATING: 4 CTRL
+ SG_ FLOATING_Value : 0|32@1- (1,0) [-1e6|1e6] "" Vector__XXX
+
+BO_ 35 SCALED: 8 CTRL
+ SG_ SCALED_Temp : 0|12@1- (0.25,-40) [-500|470] "" Vector__XXX
+ SG_ SCALED_Count : 12|16@1+ (2,10) [10|131080] "" Vector__XXX
+ SG_ SCALED_Mode : 28|8@1+ (2,0) [0|100] "" Vector__XXX
+ SG_ SCALED_Level : 36|8@1+ (0.5,0) [0|100] "" Vector__XXX
+
+BO_ 36 BIG: 8 CTRL
+ SG_ BIG_Value : 0|64@1+ (1,0) [0|18446744073709551615] "" Vector__XXX
+
+BO_ 37 FLOAT_SCALE: 1 CTRL
+ SG_ FLOAT_SCALE_Mode : 0|8@1+ (2.0,0.0) [0|500] "" Vector__XXX
+
+VAL_ 35 SCALED_Mode 0 "OFF" 3 "ON" ;
+VAL_ 37 FLOAT_SCALE_Mode 0 "OFF" 3 "ON" ;
+VAL_ 35 SCALED_Level 1 "LOW" 200 "HIGH" ;
+SIG_VALTYPE_ 34 FLOATING_Value : 1;
+"""
+DBC_CODECS = [FrameCodec(DEFAULT_DBC), FrameCodec(CONFIG_DIR / "cdli_fd.dbc", required=())]
+ODD_CODECS = [MessageCodec(m, protected=False) for m in cantools.database.load_string(ODD_DBC, strict=True).messages]
+MESSAGES = [c[m.name] for c in DBC_CODECS for m in c.db.messages] + ODD_CODECS
+
+
+def test_odd_layouts_take_both_paths():
+    fast = {mc.name for mc in ODD_CODECS if mc._pack_fields is not None}
+    assert fast == {"WIDE_RANGE", "SCALED", "BIG", "FLOAT_SCALE"}
+
+
+def cantools_encode(mc, values: dict, alive: int) -> bytes:
+    """The reference: cantools strict encode, then Profile 1 protection."""
+    if mc.protected:
+        values = {**values, f"{mc.name}_Alive": alive_for(alive), f"{mc.name}_CRC": 0}
+    data = bytearray(mc.message.encode(values, strict=True))
+    if mc.protected:
+        e2e.p01.e2e_p01_protect(data, mc.frame_id, increment_counter=False)
+    return bytes(data)
+
+
+def outcome(encode, *args):
+    """The bytes, or the error as (type, message)."""
+    try:
+        return encode(*args)
+    except Exception as exc:  # noqa: BLE001 - compared with the reference's
+        return type(exc), str(exc)
+
+
+def payload_signals(message):
+    return [s for s in message.signals if s.name not in (f"{message.name}_CRC", f"{message.name}_Alive")]
+
+
+def in_range_value(sig):
+    """Physical values within the DBC's range: grid points (as int where the
+    grid is integral), arbitrary floats in [min, max], the bounds and a little
+    beyond them (cantools allows a millionth of the scale), value table names."""
+    lo, hi = sig.minimum, sig.maximum
+    slack = abs(sig.scale) * 1e-6
+    raw_lo, raw_hi = round((lo - sig.offset) / sig.scale), round((hi - sig.offset) / sig.scale)
+    grid = st.integers(raw_lo, raw_hi).map(lambda r: r * sig.scale + sig.offset)
+    if float(sig.scale).is_integer() and float(sig.offset).is_integer():
+        grid = st.one_of(grid, grid.map(int))
+    grid = grid.filter(lambda v: lo <= v <= hi)
+    values = st.one_of(grid, st.floats(float(lo), float(hi)), st.sampled_from([lo, hi, lo - slack / 2, hi + slack / 2]))
+    if sig.choices:
+        values = st.one_of(values, st.sampled_from([str(c) for c in sig.choices.values()]))
+    return values
+
+
+@st.composite
+def message_values(draw):
+    mc = draw(st.sampled_from(MESSAGES))
+    values = {s.name: draw(in_range_value(s)) for s in payload_signals(mc.message)}
+    return mc, values, draw(st.integers(0, 100))
+
+
+def assert_same_values(got: dict, expected: dict):
+    """Same keys in the same order, same values (NaN as NaN) of the same types."""
+    assert list(got) == list(expected)
+    for key, value in expected.items():
+        same = got[key] == value or (value != value and got[key] != got[key])
+        assert same and type(got[key]) is type(value), (key, got[key], value)
+
+
+@settings(max_examples=800, deadline=None)
+@given(message_values())
+def test_fast_encode_is_cantools_strict(case):
+    """Byte for byte what cantools strict encodes (and E2E protects), for every
+    message of the DBCs; and decoded back to what cantools decodes."""
+    mc, values, alive = case
+    data = outcome(mc.encode, values, alive)
+    assert data == outcome(cantools_encode, mc, values, alive)
+    if mc not in ODD_CODECS:
+        assert isinstance(data, bytes)
+    if isinstance(data, bytes):
+        assert_same_values(mc.decode(data), mc.message.decode(data, decode_choices=False))
+        if mc.protected:
+            assert mc.alive(mc.decode(data)) == alive_for(alive)
+
+
+@settings(max_examples=800, deadline=None)
+@given(st.sampled_from(MESSAGES), st.data())
+def test_fast_decode_is_cantools_decode(mc, data):
+    """Any payload (every raw value, in the DBC's range or not) decodes to what
+    cantools decodes; a protected one once its CRC is right."""
+    frame = bytearray(data.draw(st.binary(min_size=mc.message.length, max_size=mc.message.length)))
+    if mc.protected:
+        frame[1] = frame[1] & 0xF0 | (frame[1] & 0x0F) % ALIVE_MODULO  # 15 is no alive counter
+        e2e.p01.e2e_p01_protect(frame, mc.frame_id, increment_counter=False)
+    expected = mc.message.decode(bytes(frame), decode_choices=False)
+    assert_same_values(mc.decode(bytes(frame)), expected)
+    assert_same_values(mc.decode(frame), expected)
+
+
+def out_of_range_value(sig):
+    slack = abs(sig.scale) * 1e-6
+    return st.one_of(
+        st.floats(sig.maximum + 2 * slack, sig.maximum + 1e6 * abs(sig.scale)),
+        st.floats(sig.minimum - 1e6 * abs(sig.scale), sig.minimum - 2 * slack),
+        st.sampled_from([sig.maximum + 2 * slack, sig.minimum - 2 * slack, math.inf, -math.inf]),
+        st.integers(int(sig.maximum) + 1, int(sig.maximum) + 1000),
+    )
+
+
+@settings(max_examples=400, deadline=None)
+@given(message_values(), st.data())
+def test_fast_encode_refuses_what_cantools_refuses(case, data):
+    """Out of range, NaN, missing or extra signals: the same error as cantools
+    strict, an EncodeError naming message, signal and value where a finite
+    value is out of range (and no value table entry, which cantools lets pass)."""
+    mc, values, alive = case
+    sigs = payload_signals(mc.message)
+    bad = dict(values)
+    how = data.draw(st.sampled_from(["range", "nan", "missing", "extra"]))
+    if how in ("range", "nan"):
+        sig = data.draw(st.sampled_from(sigs))
+        bad[sig.name] = math.nan if how == "nan" else data.draw(out_of_range_value(sig))
+    elif how == "missing":
+        del bad[data.draw(st.sampled_from(sorted(bad)))]
+    else:
+        bad[f"{mc.name}_Typo"] = 1.0
+    expected = outcome(cantools_encode, mc, bad, alive)
+    assert outcome(mc.encode, bad, alive) == expected
+    if mc in ODD_CODECS:
+        return  # cantools' own quirks there (bit overflow, NaN floats): compared above
+    if how == "range" and math.isfinite(bad[sig.name]) and not sig.choices:  # cantools cannot round an infinity
+        assert expected[0] is cantools.database.errors.EncodeError
+        assert mc.name in expected[1] and sig.name in expected[1] and str(bad[sig.name]) in expected[1]
+    elif how != "range":
+        assert isinstance(expected, tuple)
+
+
+def test_encode_accepts_what_cantools_accepts_beyond_the_fast_path(codec):
+    """Choice names, numpy scalars and a float alive counter go the cantools way."""
+    brake = codec["BRAKE_CMD"]
+    for values, alive in (({"BRAKE_CMD_Engage": "ENGAGE", "BRAKE_CMD_Reason": 3}, 2),
+                          ({"BRAKE_CMD_Engage": np.float64(1.0), "BRAKE_CMD_Reason": True}, 2),
+                          ({"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": 3}, 2.0)):
+        assert brake.encode(values, alive) == cantools_encode(brake, values, alive)
+
+
+def test_integers_beyond_a_float_stay_exact():
+    big = next(mc for mc in ODD_CODECS if mc.name == "BIG")
+    for value in (2**53 + 1, 2**64 - 1):
+        data = big.encode({"BIG_Value": value})
+        assert data == cantools_encode(big, {"BIG_Value": value}, 0)
+        assert big.decode(data) == {"BIG_Value": value}

@@ -11,11 +11,12 @@ against that when it is loaded.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
 from pathlib import Path
 
 import cantools
 import e2e
+from cantools.database.conversion import IdentityConversion, LinearConversion, LinearIntegerConversion
 
 REQUIRED_MESSAGES = (
     ["BRAKE_CMD", "BRAKE_CMD_INV", "SYNC"]
@@ -42,28 +43,62 @@ class E2EError(ValueError):
     """A received frame failed its end-to-end check."""
 
 
-@dataclass(frozen=True)
 class MessageCodec:
-    """Encoder/decoder of one DBC message."""
+    """Encoder/decoder of one DBC message.
 
-    message: cantools.database.can.Message
-    protected: bool
+    cantools' strict encode spends most of its ~10 us per frame on generic
+    validation, and its decode on generic unpacking. Both are compiled here
+    once, from the cantools signals, for the layouts this stack uses (plain,
+    little-endian integer signals): a frame is then one integer, each signal
+    a shift and a mask, scaled by the signal's own cantools conversion, and
+    range checked against the same limits cantools strict applies. Anything
+    else (a value the fast path does not vouch for: out of range, NaN, not a
+    plain int or float, a missing or extra signal; a layout it does not
+    handle) takes cantools' own strict path, so results and errors are
+    cantools' by construction.
+    """
 
-    @property
-    def name(self) -> str:
-        return self.message.name
+    __slots__ = ("message", "protected", "name", "frame_id", "_length", "_alive_name", "_crc_name",
+                 "_pack_fields", "_alive_start", "_unpack_fields")
 
-    @property
-    def frame_id(self) -> int:
-        return self.message.frame_id
+    def __init__(self, message: cantools.database.can.Message, protected: bool):
+        self.message = message
+        self.protected = protected
+        self.name = message.name
+        self.frame_id = message.frame_id
+        self._length = message.length
+        self._alive_name = f"{self.name}_Alive"
+        self._crc_name = f"{self.name}_CRC"
+        compiled = _compile(message, protected)
+        # None: encode and decode through cantools alone.
+        self._pack_fields, self._alive_start, self._unpack_fields = compiled or (None, None, None)
 
     def encode(self, values: dict[str, float], alive: int | None = None) -> bytes:
-        """Encode physical values (strictly range-checked by cantools).
+        """Encode physical values (strictly range-checked, as cantools strict).
 
         Protected messages take the alive counter and get their CRC here.
         """
+        fields = self._pack_fields
+        word = None
+        if fields is not None and type(values) is dict and len(values) == len(fields):
+            try:
+                word = _pack(fields, values)
+            except KeyError:
+                pass  # cantools names the missing signal
+        if word is None:
+            return self._encode_strict(values, alive)
+        if not self.protected:
+            return word.to_bytes(self._length, "little")
+        counter = alive_for(alive)
+        if type(counter) is not int:
+            return self._encode_strict(values, alive)
+        data = bytearray((word | counter << self._alive_start).to_bytes(self._length, "little"))
+        e2e.p01.e2e_p01_protect(data, self.frame_id, increment_counter=False)
+        return bytes(data)
+
+    def _encode_strict(self, values: dict[str, float], alive: int | None) -> bytes:
         if self.protected:
-            values = {**values, f"{self.name}_Alive": alive_for(alive), f"{self.name}_CRC": 0}
+            values = {**values, self._alive_name: alive_for(alive), self._crc_name: 0}
         data = bytearray(self.message.encode(values, strict=True))
         if self.protected:
             e2e.p01.e2e_p01_protect(data, self.frame_id, increment_counter=False)
@@ -72,14 +107,76 @@ class MessageCodec:
     def decode(self, data: bytes) -> dict[str, float]:
         """Decode to physical values; raises :class:`E2EError` on a CRC mismatch
         or a wrong length (the alive counter is judged by the receiver)."""
-        if len(data) != self.message.length:
-            raise E2EError(f"{self.name}: length {len(data)}, DBC says {self.message.length}")
+        if len(data) != self._length:
+            raise E2EError(f"{self.name}: length {len(data)}, DBC says {self._length}")
         if self.protected and not e2e.p01.e2e_p01_check(bytearray(data), self.frame_id):
             raise E2EError(f"{self.name}: CRC mismatch")
-        return self.message.decode(data, decode_choices=False)
+        fields = self._unpack_fields
+        if fields is None:
+            return self.message.decode(data, decode_choices=False)
+        word = int.from_bytes(data, "little")
+        values = {}
+        for name, start, mask, sign, scale, offset, to_scaled in fields:
+            raw = (word >> start) & mask
+            if raw & sign:
+                raw -= sign << 1
+            values[name] = raw * scale + offset if to_scaled is None else to_scaled(raw, False)
+        return values
 
     def alive(self, values: dict[str, float]) -> int:
-        return int(values[f"{self.name}_Alive"])
+        return int(values[self._alive_name])
+
+
+def _pack(fields: tuple, values: dict[str, float]) -> int | None:
+    """The payload as a little-endian integer, or None where cantools must judge."""
+    word = 0
+    for name, lo, hi, scale, offset, to_raw, raw_lo, raw_hi, start, mask in fields:
+        value = values[name]
+        if type(value) not in (float, int) or not lo <= value <= hi:
+            return None
+        raw = round((value - offset) / scale) if to_raw is None else to_raw(value)
+        if not raw_lo <= raw <= raw_hi:
+            return None  # does not fit its bits
+        word |= (raw & mask) << start
+    return word
+
+
+def _compile(message: cantools.database.can.Message, protected: bool) -> tuple | None:
+    """Per-signal tables for :func:`_pack` and :meth:`MessageCodec.decode`,
+    from the cantools signals; None for a layout they do not cover (container,
+    multiplexed, big-endian or floating-point signals, or an E2E header that
+    is not plain 0..14 / 0)."""
+    signals = message.signals
+    if message.is_container or message.is_multiplexed() or any(
+            s.byte_order != "little_endian" or s.is_float for s in signals):
+        return None
+    alive_name, crc_name = f"{message.name}_Alive", f"{message.name}_CRC"
+    header = (alive_name, crc_name) if protected else ()
+    pack, unpack, alive_start = [], [], 0
+    for s in signals:
+        conv = s.conversion
+        tolerance = abs(conv.scale) * 1e-6  # the slack cantools strict allows
+        lo = -math.inf if s.minimum is None else s.minimum - tolerance
+        hi = math.inf if s.maximum is None else s.maximum + tolerance
+        mask = (1 << s.length) - 1
+        raw_lo, raw_hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, mask)
+        # cantools' conversions, inlined where they are plain arithmetic (a
+        # method call per signal would cost as much as the rest of the frame).
+        to_scaled = None if type(conv) in (IdentityConversion, LinearIntegerConversion, LinearConversion) \
+            else conv.raw_to_scaled
+        to_raw = {LinearConversion: None, IdentityConversion: round}.get(type(conv), conv.numeric_scaled_to_raw)
+        sign = 1 << (s.length - 1) if s.is_signed else 0
+        unpack.append((s.name, s.start, mask, sign, conv.scale, conv.offset, to_scaled))
+        if s.name not in header:
+            pack.append((s.name, lo, hi, conv.scale, conv.offset, to_raw, raw_lo, raw_hi, s.start, mask))
+            continue
+        # encode fills the header in raw: alive_for(alive), and a CRC of 0 until protected.
+        top = ALIVE_MODULO - 1 if s.name == alive_name else 0
+        if (conv.scale, conv.offset, s.is_signed) != (1, 0, False) or not (lo <= 0 and top <= min(hi, raw_hi)):
+            return None
+        if s.name == alive_name:
+            alive_start = s.start
+    return tuple(pack), alive_start, tuple(unpack)
 
 
 class FrameCodec:
