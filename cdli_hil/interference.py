@@ -14,6 +14,8 @@ from itertools import combinations, product
 import numpy as np
 from numba import njit
 
+from .kinematics import rodrigues_into
+
 _PARALLEL = 1e-12  # |n_c2 x n_c1|^2 below this: no unique common perpendicular
 
 
@@ -45,29 +47,65 @@ def pair_distances(
 
 @njit(cache=True)
 def pair_distances_into(pm1, pf1, pm2, pf2, out):
-    """The common perpendicular of each pair, one compiled loop over the pairs
-    (a cycle checks 120 of them): ``out`` rows L_c1, L_c2, L_md."""
+    """:func:`pair_distances` as one compiled loop over the pairs (a cycle
+    checks 120 of them): ``out`` rows L_c1, L_c2, L_md."""
     for p in range(len(pm1)):
-        a0, a1, a2 = pf1[p, 0] - pm1[p, 0], pf1[p, 1] - pm1[p, 1], pf1[p, 2] - pm1[p, 2]
-        norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-        a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm  # n_c1
-        b0, b1, b2 = pf2[p, 0] - pm2[p, 0], pf2[p, 1] - pm2[p, 1], pf2[p, 2] - pm2[p, 2]
-        norm = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-        b0, b1, b2 = b0 / norm, b1 / norm, b2 / norm  # n_c2
-        d0, d1, d2 = pm2[p, 0] - pm1[p, 0], pm2[p, 1] - pm1[p, 1], pm2[p, 2] - pm1[p, 2]
-        c0, c1, c2 = b1 * a2 - b2 * a1, b2 * a0 - b0 * a2, b0 * a1 - b1 * a0  # n_c2 x n_c1
-        cross_sq = c0 * c0 + c1 * c1 + c2 * c2
-        b = a0 * b0 + a1 * b1 + a2 * b2
-        dn1 = d0 * a0 + d1 * a1 + d2 * a2
-        dn2 = d0 * b0 + d1 * b1 + d2 * b2
-        if cross_sq < _PARALLEL:
-            # No unique perpendicular: the one through pm1, the distance of the lines (>= 0).
-            o0, o1, o2 = d0 - dn2 * b0, d1 - dn2 * b1, d2 - dn2 * b2
-            out[0, p], out[1, p], out[2, p] = 0.0, -dn2, np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
-        else:
-            out[0, p] = (dn1 - b * dn2) / cross_sq
-            out[1, p] = (b * dn1 - dn2) / cross_sq
-            out[2, p] = (d0 * c0 + d1 * c1 + d2 * c2) / np.sqrt(cross_sq)
+        out[0, p], out[1, p], out[2, p] = _perpendicular(pm1[p], pf1[p], pm2[p], pf2[p])
+
+
+@njit(cache=True)
+def _perpendicular(pm1, pf1, pm2, pf2):
+    """Eq. (2) for one pair of 3-vectors: (L_c1, L_c2, L_md)."""
+    a0, a1, a2 = pf1[0] - pm1[0], pf1[1] - pm1[1], pf1[2] - pm1[2]
+    norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm  # n_c1
+    b0, b1, b2 = pf2[0] - pm2[0], pf2[1] - pm2[1], pf2[2] - pm2[2]
+    norm = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    b0, b1, b2 = b0 / norm, b1 / norm, b2 / norm  # n_c2
+    d0, d1, d2 = pm2[0] - pm1[0], pm2[1] - pm1[1], pm2[2] - pm1[2]
+    c0, c1, c2 = b1 * a2 - b2 * a1, b2 * a0 - b0 * a2, b0 * a1 - b1 * a0  # n_c2 x n_c1
+    cross_sq = c0 * c0 + c1 * c1 + c2 * c2
+    b = a0 * b0 + a1 * b1 + a2 * b2
+    dn1 = d0 * a0 + d1 * a1 + d2 * a2
+    dn2 = d0 * b0 + d1 * b1 + d2 * b2
+    if cross_sq < _PARALLEL:
+        # No unique perpendicular: the one through pm1, the distance of the lines (>= 0).
+        o0, o1, o2 = d0 - dn2 * b0, d1 - dn2 * b1, d2 - dn2 * b2
+        return 0.0, -dn2, np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+    return ((dn1 - b * dn2) / cross_sq, (b * dn1 - dn2) / cross_sq,
+            (d0 * c0 + d1 * c1 + d2 * c2) / np.sqrt(cross_sq))
+
+
+def pair_check(poses: np.ndarray, attachments: np.ndarray, anchors: np.ndarray, first: np.ndarray,
+               second: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cycle's check of the pairs (``first``, ``second``) of the stacked
+    cables of P platforms at ``poses`` (P, 6), with ``attachments`` (P, m, 3)
+    and ``anchors`` (P m, 3): L_md (eq. 2) and condition (4), both feet of the
+    perpendicular on the cables, in one compiled pass."""
+    l_md, inside = np.empty(len(first)), np.empty(len(first), dtype=np.bool_)
+    _pair_check_into(np.ascontiguousarray(poses, dtype=float), attachments, anchors, first, second, l_md, inside)
+    return l_md, inside
+
+
+@njit(cache=True)
+def _pair_check_into(poses, attachments, anchors, first, second, l_md, inside):
+    m = attachments.shape[1]
+    points = np.empty((len(anchors), 3))
+    lengths = np.empty(len(anchors))
+    rot = np.empty((3, 3))
+    for p in range(len(poses)):
+        rodrigues_into(poses[p, 3], poses[p, 4], poses[p, 5], rot)
+        for i in range(m):
+            c = p * m + i
+            for a in range(3):
+                points[c, a] = poses[p, a] + rot[a, 0] * attachments[p, i, 0] + rot[a, 1] * attachments[p, i, 1] \
+                    + rot[a, 2] * attachments[p, i, 2]
+            v0, v1, v2 = points[c, 0] - anchors[c, 0], points[c, 1] - anchors[c, 1], points[c, 2] - anchors[c, 2]
+            lengths[c] = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    for q in range(len(first)):
+        i, j = first[q], second[q]
+        l_c1, l_c2, l_md[q] = _perpendicular(anchors[i], points[i], anchors[j], points[j])
+        inside[q] = 0.0 < l_c1 < lengths[i] and 0.0 < l_c2 < lengths[j]
 
 
 @dataclass(frozen=True)

@@ -32,8 +32,8 @@ from numba import njit
 from .config import Config
 from .estimation import ORDER
 from .ieta import ieta_coplanar_batch, ieta_distance_batch
-from .interference import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, inside_segments, pair_distances, pair_distances_into
-from .kinematics import TaylorFit, attachment_derivatives, attachment_points, wrench_matrix_at
+from .interference import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
+from .kinematics import TaylorFit, attachment_derivatives, wrench_matrix_at
 from .selection import Candidate, Case, select_release
 from .workspace import wrench_set_feasible
 
@@ -262,12 +262,8 @@ class InterferenceManager:
     # -- one cycle -------------------------------------------------------------------
     def update(self, cycle: int, views: list[PlatformView]) -> ManagementResult:
         cfg = self.config
-        points = np.vstack([attachment_points(v.pose, att) for v, att in zip(views, self.attachments)])
-        cables = points - self.anchors
-        lengths = np.sqrt((cables * cables).sum(axis=1))  # np.linalg.norm's arithmetic
-        i, j = self.pairs.first, self.pairs.second
-        l_c1, l_c2, l_md = pair_distances(self.anchor_first, points[i], self.anchor_second, points[j])
-        inside = inside_segments(l_c1, l_c2, lengths[i], lengths[j])
+        l_md, inside = pair_check(np.array([v.pose for v in views]), self.attachments, self.anchors,
+                                  self.pairs.first, self.pairs.second)
         obs = self.monitor.observe(l_md, inside)
         events, fault, kind = [], None, None
         if obs.a_posteriori:
