@@ -7,6 +7,14 @@ then each cycle only the values of W, the reference and the bounds are updated
 in place and OSQP re-solves warm from the previous solution. Solution polishing
 gives an active-set-accurate answer, so equilibrium holds to round-off.
 
+Each solve first stops ADMM early (eps 1e-2) and polishes. A polished answer
+that meets the optimality conditions (bounds kept, equilibrium to 1e-6 N, every
+bound's multiplier of the sign its active side needs) is the optimum of this
+convex problem; only when that certificate fails does ADMM go on to eps 1e-7
+(polishing can fail: the answer is then as accurate as ADMM's own). On the
+gait trial the tensions are those of eps 1e-7 alone, bit for bit, at about half
+the time per solve.
+
 With ``elastic_penalty`` the equilibrium becomes elastic (section IV: continuity
 may win over the optimum): W t + s = w with the cost rho |s|^2 added. When the
 bounds allow equilibrium the slack is only the tension gradient over 2 rho
@@ -24,6 +32,7 @@ import osqp
 import scipy.sparse as sp
 
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED,)
+CERTIFICATE_TOL_N = 1e-6  # N (and N m): bound and equilibrium tolerance of an accepted first answer
 
 
 @dataclass(frozen=True)
@@ -42,8 +51,8 @@ class OtdResult:
 class TensionDistributor:
     """One OSQP problem for one platform with ``cables`` cables and 6 DOF."""
 
-    def __init__(self, cables: int, t_min: float, t_max: float, eps: float = 1e-4, max_iter: int = 10000,
-                 elastic_penalty: float | None = None):
+    def __init__(self, cables: int, t_min: float, t_max: float, eps: float = 1e-7, max_iter: int = 10000,
+                 elastic_penalty: float | None = None, eps_first: float = 1e-2):
         self.cables = n = cables
         self.t_min = np.full(n, float(t_min))
         self.t_max = np.full(n, float(t_max))
@@ -62,21 +71,20 @@ class TensionDistributor:
         self._q = np.concatenate((-np.full(n, (t_min + t_max) / 2), np.zeros(slack)))
         p = sp.diags(np.r_[np.ones(n), np.full(slack, elastic_penalty or 0.0)], format="csc")
         solver = osqp.OSQP()
-        # eps 1e-4: polishing then solves the active set ADMM found exactly; on
-        # the gait trial's poses the tensions equal those at eps 1e-7 to the bit,
-        # in a third fewer iterations at p99 (step-limited cycles: 950 -> 525).
         # adaptive_rho_tolerance 1.5 (default 5): rho follows the residuals more
         # closely. When the step limit makes equilibrium give way (slack > 0) ADMM
         # crawls; this halves the iterations there (trial p99 2800 -> 1400, max
         # 10000 -> 4000) and the polished tensions are the same.
+        self._eps, self._eps_first = eps, eps_first
         solver.setup(
             p, self._q.copy(), a, self._lower, self._upper,
-            eps_abs=eps, eps_rel=eps, polishing=True, polish_refine_iter=5, max_iter=max_iter,
+            eps_abs=eps_first, eps_rel=eps_first, polishing=True, polish_refine_iter=5, max_iter=max_iter,
             warm_starting=True, verbose=False, adaptive_rho_tolerance=1.5,
         )
         # The extension's solver itself: the Python wrapper's update copies every
         # vector into a cache for derivatives and its solve gathers all the info
         # fields into a namespace, which costs as much as a warm solve here.
+        self._settings = solver  # the wrapper, for the rare change of eps
         self._solver = solver._solver
 
     def solve(
@@ -102,6 +110,12 @@ class TensionDistributor:
         self._solver.update_data_vec(q=self._q, l=self._lower, u=self._upper)
         self._solver.update_data_mat(P_x=None, P_i=None, A_x=self._ax, A_i=None)
         self._solver.solve()
+        iterations = self._solver.info.iter
+        if not self._certified(wrench_matrix, wrench):
+            self._settings.update_settings(eps_abs=self._eps, eps_rel=self._eps)
+            self._solver.solve()  # warm from the first answer
+            iterations += self._solver.info.iter
+            self._settings.update_settings(eps_abs=self._eps_first, eps_rel=self._eps_first)
         info = self._solver.info
         status = osqp.SolverStatus(info.status_val)
         x = np.array(self._solver.solution.x, dtype=float)
@@ -117,4 +131,23 @@ class TensionDistributor:
         error = wrench_matrix @ tensions - wrench
         residual = math.sqrt(error @ error) if solved else float("inf")
         slack = math.sqrt(x[n:] @ x[n:]) if solved and self.elastic else 0.0
-        return OtdResult(tensions, solved, status.name, residual, int(info.iter), slack)
+        return OtdResult(tensions, solved, status.name, residual, int(iterations), slack)
+
+    def _certified(self, wrench_matrix: np.ndarray, wrench: np.ndarray) -> bool:
+        """The KKT conditions of the polished answer: bounds kept and
+        equilibrium (with the slack, if elastic) to 1e-6 N; a bound's
+        multiplier positive only at its upper bound, negative only at its lower."""
+        if self._solver.info.status_polish != 1:
+            return False
+        n = self.cables
+        x, y = self._solver.solution.x, self._solver.solution.y
+        t, dual = x[:n], y[6:6 + n]
+        lower, upper = self._lower[6:6 + n], self._upper[6:6 + n]
+        error = wrench_matrix @ t - wrench
+        if self.elastic:
+            error += x[n:]
+        tiny = 1e-9 * max(float(np.abs(dual).max()), 1.0)
+        return bool(np.all(t >= lower - CERTIFICATE_TOL_N) and np.all(t <= upper + CERTIFICATE_TOL_N)
+                    and np.all(np.abs(error) <= CERTIFICATE_TOL_N)
+                    and np.all((dual <= tiny) | (t >= upper - CERTIFICATE_TOL_N))
+                    and np.all((dual >= -tiny) | (t <= lower + CERTIFICATE_TOL_N)))

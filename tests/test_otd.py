@@ -278,3 +278,33 @@ def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged():
     b = TensionDistributor(8, T_MIN, T_MAX).solve(big @ w_mat, big @ wrench, ref)
     assert a.solved and b.solved
     np.testing.assert_allclose(a.tensions, b.tensions, atol=1e-3)
+
+
+def test_early_stopped_answers_are_the_exact_optimum():
+    """The first, loosely converged solve is kept only with an optimality
+    certificate: in narrow, step-limited boxes (many active bounds) the answer
+    is the exact optimum to 1e-6 N, and an elastic distributor's answer is
+    that of a tightly converged one."""
+    rng = np.random.default_rng(7)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
+    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=1e6)
+    tight = TensionDistributor(8, T_MIN, T_MAX, eps=1e-8, eps_first=1e-8, elastic_penalty=1e6)
+    ref = np.full(8, T_REF)
+    active = 0
+    for _ in range(60):
+        w_mat = w_at(random_pose(rng))
+        centre = rng.uniform(200, 1400, size=8)
+        wrench = w_mat @ (centre + rng.uniform(-10.0, 10.0, size=8))
+        lo, hi = centre - 15.0, centre + 15.0
+        res = otd.solve(w_mat, wrench, ref, lo, hi)
+        exact = exact_qp(w_mat, wrench, ref, lo, hi)
+        assert res.solved and exact is not None
+        np.testing.assert_allclose(res.tensions, exact, atol=1e-6)
+        active += int(np.sum(np.isclose(exact, lo, atol=1e-6) | np.isclose(exact, hi, atol=1e-6)))
+        # Off equilibrium: the box cannot balance this wrench, the slack takes the rest.
+        off = wrench + rng.normal(0.0, 40.0, size=6)
+        got, want = elastic.solve(w_mat, off, ref, lo, hi), tight.solve(w_mat, off, ref, lo, hi)
+        assert got.solved and want.solved
+        np.testing.assert_allclose(got.tensions, want.tensions, atol=1e-4)
+        assert got.slack == pytest.approx(want.slack, rel=1e-6, abs=1e-6)
+    assert active >= 60  # on average at least one active bound per case
