@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bus import CanPort
-from .codec import E2EError, FrameCodec, alive_for
+from .codec import E2EError, FrameCodec, MessageCodec, alive_for
 
 SIDES = "LR"  # platform 0 is the left foot, 1 the right
 HEARTBEAT_S = 0.1
@@ -65,8 +65,8 @@ class RigIO:
         self._brake_alive = 0
         self._rejected = 0  # frames failing their check in the cycle being read
         self._next_sync: int | None = None  # listen-only: a SYNC seen while reading the cycle before
-        # frame id -> (message name, handler)
-        self._handlers: dict[int, tuple[str, object]] = {}
+        # frame id -> (message name, codec, handler, stamped for the cycle it answers)
+        self._handlers: dict[int, tuple[str, MessageCodec, object, bool]] = {}
         self._required: list[str] = []
         for p, side in enumerate(SIDES):
             for i in range(8):
@@ -77,7 +77,6 @@ class RigIO:
                 if codec.get(f"SIM_TRUTH_{side}_{kind}") is not None:
                     self._register(f"SIM_TRUTH_{side}_{kind}", self._truth_handler(p, offset, axes), required=False)
         self.required = tuple(self._required)
-        self._cycle_frames = set(self.required)  # stamped for the cycle they answer
         # Heartbeats of the rig's nodes: the cycle each was last heard in.
         self._nodes = [f"WINCH_{side}{i + 1}" for side in SIDES for i in range(8)] + [f"FTS_{side}" for side in SIDES]
         self._heard = {node: 0 for node in self._nodes}
@@ -87,31 +86,42 @@ class RigIO:
         self._cycle = 0
         for node in self._nodes:
             self._register(f"HB_{node}", self._heartbeat_handler(node), required=False)
-        self._setpoints = [[codec[f"SETPOINT_{side}{i + 1}"] for i in range(8)] for side in SIDES]
+        self._winch_frames = [[f"WINCH_{side}{i + 1}_FB" for i in range(8)] for side in SIDES]
+        # Per setpoint, in the order sent: its codec and its signal's name.
+        setpoints = [[codec[f"SETPOINT_{side}{i + 1}"] for i in range(8)] for side in SIDES]
+        self._setpoints = [[(c, f"{c.name}_Tension") for c in row] for row in setpoints]
         self._sync = codec["SYNC"]
+        self._hb_ctrl = codec["HB_CTRL"]
+        self._brake_cmd = codec["BRAKE_CMD"]
+        self._brake_inv = codec["BRAKE_CMD_INV"]
 
     def _register(self, name: str, handler, required: bool) -> None:
-        self._handlers[self.codec[name].frame_id] = (name, handler)
+        codec = self.codec[name]
+        # Required frames are stamped for the cycle they answer.
+        self._handlers[codec.frame_id] = (name, codec, handler, required)
         if required:
             self._required.append(name)
 
     def _winch_handler(self, p: int, i: int):
         prefix = f"WINCH_{SIDES[p]}{i + 1}_FB"
+        length, tension, brake, fault = (f"{prefix}_{s}" for s in ("CableLength", "Tension", "BrakeEngaged", "Fault"))
 
         def handle(values: dict) -> None:
-            self._lengths[p, i] = values[f"{prefix}_CableLength"]
-            self._tensions[p, i] = values[f"{prefix}_Tension"]
-            self._brakes[p, i] = values[f"{prefix}_BrakeEngaged"] == 1
-            self._faults[p, i] = values[f"{prefix}_Fault"] == 1
+            self._lengths[p, i] = values[length]
+            self._tensions[p, i] = values[tension]
+            self._brakes[p, i] = values[brake] == 1
+            self._faults[p, i] = values[fault] == 1
         return handle
 
     def _wrench_handler(self, p: int, offset: int, letter: str):
         name = f"FTS_{SIDES[p]}_{'FORCE' if letter == 'F' else 'TORQUE'}"
+        axes = [f"{name}_{letter}{axis}" for axis in "xyz"]
+        saturated = f"{name}_Saturated"
 
         def handle(values: dict) -> None:
-            for j, axis in enumerate("xyz"):
-                self._wrench[p, offset + j] = values[f"{name}_{letter}{axis}"]
-            self._saturated[p] = values[f"{name}_Saturated"] == 1
+            wrench = self._wrench[p]
+            wrench[offset], wrench[offset + 1], wrench[offset + 2] = [values[a] for a in axes]
+            self._saturated[p] = values[saturated] == 1
         return handle
 
     def _heartbeat_handler(self, node: str):
@@ -132,17 +142,17 @@ class RigIO:
 
     def _truth_handler(self, p: int, offset: int, axes):
         name = f"SIM_TRUTH_{SIDES[p]}_{'POS' if offset == 0 else 'ROT'}"
+        signals = [f"{name}_{axis}" for axis in axes]
 
         def handle(values: dict) -> None:
-            for j, axis in enumerate(axes):
-                self._truth[p, offset + j] = values[f"{name}_{axis}"]
+            truth = self._truth[p]
+            truth[offset], truth[offset + 1], truth[offset + 2] = [values[s] for s in signals]
         return handle
 
     def _stamp(self, k: int) -> float | None:
         return k * self.period if self.lockstep else None
 
-    def _send(self, name: str, values: dict, alive: int | None, k: int) -> None:
-        codec = self.codec[name]
+    def _send(self, codec: MessageCodec, values: dict, alive: int | None, k: int) -> None:
         self.port.send(codec.frame_id, codec.encode(values, alive), self._stamp(k))
 
     def await_sync(self, deadline: float) -> int | None:
@@ -176,14 +186,13 @@ class RigIO:
         entry = self._handlers.get(msg.arbitration_id)
         if entry is None:
             return None  # frames of other nodes
-        name, handler = entry
-        codec = self.codec[name]
+        name, codec, handler, stamped = entry
         try:
             values = codec.decode(bytes(msg.data))
         except E2EError:
             self._rejected += 1
             return None
-        if name in self._cycle_frames and (k is None or codec.alive(values) != alive_for(k)):
+        if stamped and (k is None or codec.alive(values) != alive_for(k)):
             self._rejected += 1  # stale or early: not a frame for cycle k
             return None
         if handler(values) is False:  # heartbeats judge their own alive counter
@@ -195,34 +204,36 @@ class RigIO:
         """Send SYNC(k) (unless listening only) and gather the frames for k until
         ``deadline`` (perf_counter)."""
         if not self.listen_only:
-            self._send("SYNC", {"SYNC_Cycle": k & 0xFFFF}, k, k)
+            self._send(self._sync, {"SYNC_Cycle": k & 0xFFFF}, k, k)
             slot = k // self._heartbeat_every
             if slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
                 self._heartbeat_slot = slot
-                self._send("HB_CTRL", {"HB_CTRL_State": 1}, slot, k)
+                self._send(self._hb_ctrl, {"HB_CTRL_State": 1}, slot, k)
         self._cycle = k
         pending = set(self.required)
         self._rejected = 0
         self._heartbeat_gaps = 0
         bus_off = False
+        recv, accept, clock = self.port.recv, self._accept, time.perf_counter
+        sync_id = self._sync.frame_id if self.listen_only else None
         while pending:
-            remaining = deadline - time.perf_counter()
+            remaining = deadline - clock()
             if remaining <= 0:
                 break
-            msg = self.port.recv(timeout=remaining)
+            msg = recv(timeout=remaining)
             if msg is None or msg.is_remote_frame:
                 continue
             if msg.is_error_frame:
                 # SocketCAN error frames carry their class in the ID (CAN_ERR_BUSOFF).
                 bus_off = bus_off or bool(msg.arbitration_id & CAN_ERR_BUSOFF)
                 continue
-            if self.listen_only and msg.arbitration_id == self._sync.frame_id:
+            if msg.arbitration_id == sync_id:  # listen-only
                 self._next_sync = self._sync_counter(msg)
                 if self._next_sync is not None:
                     break  # the next cycle began: this one's frames are all in
                 continue
-            pending.discard(self._accept(msg, k))
-        fresh = np.array([[f"WINCH_{side}{i + 1}_FB" not in pending for i in range(8)] for side in SIDES])
+            pending.discard(accept(msg, k))
+        fresh = np.array([[name not in pending for name in row] for row in self._winch_frames])
         return CycleInputs(
             cycle=k,
             lengths=self._lengths.copy(),
@@ -244,18 +255,20 @@ class RigIO:
         """Send the 16 tension setpoints for cycle k (listen-only: nothing)."""
         if self.listen_only:
             return
-        for p in range(2):
-            for i, codec in enumerate(self._setpoints[p]):
-                self.port.send(codec.frame_id, codec.encode({f"{codec.name}_Tension": float(setpoints[p, i])}, k), self._stamp(k))
+        send, stamp = self.port.send, self._stamp(k)
+        # tolist: plain floats, as float() of each element would give.
+        for row, values in zip(self._setpoints, np.asarray(setpoints, dtype=float).tolist(), strict=True):
+            for (codec, signal), value in zip(row, values, strict=True):
+                send(codec.frame_id, codec.encode({signal: value}, k), stamp)
 
     def brake(self, k: int, reason_code: int) -> None:
         """Send the brake command and its bit-inverted copy (SRDO style);
         listen-only sends nothing, the watchdog's verdict is only logged."""
         if self.listen_only:
             return
-        brake = self.codec["BRAKE_CMD"]
+        brake = self._brake_cmd
         data = brake.encode({"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": reason_code}, self._brake_alive)
         self._brake_alive += 1
         self.port.send(brake.frame_id, data, self._stamp(k))
         inverted = int.from_bytes(data, "little") ^ 0xFFFFFFFF
-        self._send("BRAKE_CMD_INV", {"BRAKE_CMD_INV_Payload": inverted}, None, k)
+        self._send(self._brake_inv, {"BRAKE_CMD_INV_Payload": inverted}, None, k)
