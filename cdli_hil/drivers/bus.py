@@ -63,30 +63,49 @@ def bus_failure(interface: str | None, channel: str | None, exc: BaseException) 
     return f"cannot open CAN interface '{interface}' channel '{channel}': {exc}{hint}"
 
 
+class _Frame(can.Message):
+    """A sent frame. python-can's virtual bus hands each receiver a deep copy;
+    ``copy.deepcopy`` of the data bytearray, through the generic reduce
+    protocol, was two thirds of a frame's cost there. The copy is built
+    directly instead (as deep: the data is copied, the rest is immutable)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict | None) -> can.Message:
+        return can.Message(
+            timestamp=self.timestamp, arbitration_id=self.arbitration_id, is_extended_id=self.is_extended_id,
+            is_remote_frame=self.is_remote_frame, is_error_frame=self.is_error_frame, channel=self.channel,
+            dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+            bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator,
+        )
+
+
 class CanPort:
     """A bus plus the CAN log of everything that crossed it here."""
 
     def __init__(self, bus: can.BusABC, log_path: Path | None = None):
         self.bus = bus
         self._log = can.Logger(str(log_path)) if log_path is not None else None
+        # The writer's own method: no Listener.__call__ in between, per frame.
+        self._write = self._log.on_message_received if self._log is not None else None
         # Named in the log beside each sent frame (received ones carry their own).
         channel = getattr(bus, "channel", None)  # the virtual bus keeps its peers there
         self.channel = channel if isinstance(channel, (str, int)) else getattr(bus, "channel_id", None)
 
     def send(self, frame_id: int, data: bytes, timestamp: float | None = None) -> can.Message:
-        msg = can.Message(
+        msg = _Frame(
             arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, channel=self.channel,
             timestamp=time.time() if timestamp is None else timestamp,
         )
         self.bus.send(msg)
-        if self._log is not None:
-            self._log(msg)
+        if self._write is not None:
+            self._write(msg)
         return msg
 
     def recv(self, timeout: float) -> can.Message | None:
         msg = self.bus.recv(timeout=max(timeout, 0.0))
-        if msg is not None and self._log is not None:
-            self._log(msg)
+        if msg is not None and self._write is not None:
+            self._write(msg)
         return msg
 
     def flush_log(self) -> None:
@@ -98,5 +117,5 @@ class CanPort:
     def close(self) -> None:
         if self._log is not None:
             self._log.stop()
-            self._log = None
+            self._log = self._write = None
         self.bus.shutdown()
