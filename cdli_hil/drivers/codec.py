@@ -1,4 +1,4 @@
-"""The wire format: every frame is encoded and decoded through cantools with the
+"""The wire format: every frame is encoded and decoded as cantools does with the
 one DBC file, and end-to-end protected where the DBC says so.
 
 A message is E2E protected when it has the signals ``<NAME>_CRC`` and
@@ -47,15 +47,16 @@ class MessageCodec:
     """Encoder/decoder of one DBC message.
 
     cantools' strict encode spends most of its ~10 us per frame on generic
-    validation, and its decode on generic unpacking. Both are compiled here
-    once, from the cantools signals, for the layouts this stack uses (plain,
-    little-endian integer signals): a frame is then one integer, each signal
-    a shift and a mask, scaled by the signal's own cantools conversion, and
-    range checked against the same limits cantools strict applies. Anything
-    else (a value the fast path does not vouch for: out of range, NaN, not a
-    plain int or float, a missing or extra signal; a layout it does not
-    handle) takes cantools' own strict path, so results and errors are
-    cantools' by construction.
+    validation, and its decode (~3.5 us) on generic unpacking; cantools has
+    no cheaper strict path (``strict=False`` drops the range checks and still
+    costs ~2.7 us). So both are compiled here once, from the cantools
+    signals, for the layouts this stack uses (little-endian integer
+    signals): a frame is one integer, each signal a shift and a mask, scaled
+    as its cantools conversion scales, range checked against the limits
+    cantools strict applies. Whatever the tables do not vouch for (a value
+    out of range, NaN, not a plain int or float, a missing or extra signal;
+    another layout) goes through cantools strict itself, so bytes, values
+    and errors are cantools' throughout.
     """
 
     __slots__ = ("message", "protected", "name", "frame_id", "_length", "_alive_name", "_crc_name",
@@ -161,7 +162,7 @@ def _compile(message: cantools.database.can.Message, protected: bool) -> tuple |
         mask = (1 << s.length) - 1
         raw_lo, raw_hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, mask)
         # cantools' conversions, inlined where they are plain arithmetic (a
-        # method call per signal would cost as much as the rest of the frame).
+        # method call per signal costs about what the rest of its work does).
         to_scaled = None if type(conv) in (IdentityConversion, LinearIntegerConversion, LinearConversion) \
             else conv.raw_to_scaled
         to_raw = {LinearConversion: None, IdentityConversion: round}.get(type(conv), conv.numeric_scaled_to_raw)
