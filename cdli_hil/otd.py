@@ -7,13 +7,15 @@ then each cycle only the values of W, the reference and the bounds are updated
 in place and OSQP re-solves warm from the previous solution. Solution polishing
 gives an active-set-accurate answer, so equilibrium holds to round-off.
 
-Each solve first stops ADMM early (eps 1e-2) and polishes. A polished answer
-that meets the optimality conditions (bounds kept, equilibrium to 1e-6 N, every
-bound's multiplier of the sign its active side needs) is the optimum of this
-convex problem; only when that certificate fails does ADMM go on to eps 1e-7
-(polishing can fail: the answer is then as accurate as ADMM's own). On the
-gait trial the tensions are those of eps 1e-7 alone, bit for bit, at about half
-the time per solve.
+ADMM runs up a ladder of tolerances, eps 1e-3, 1e-4, 1e-5 and 1e-7, warm from
+one rung to the next, and polishes at each. A polished answer that meets the
+optimality conditions (bounds kept, equilibrium to 1e-6 N, every bound's
+multiplier of the sign its active side needs) is the optimum of this convex
+problem, so the first rung that gives one ends the solve; at the last rung the
+answer stands as it is (polishing can fail; it is then as accurate as ADMM's
+own). On the gait trial 99 % of the solves end on the first rung, with the
+tensions of eps 1e-7 alone to 1e-12 N; the termination test skips OSQP's
+duality-gap check, which the certificate makes redundant.
 
 With ``elastic_penalty`` the equilibrium becomes elastic (section IV: continuity
 may win over the optimum): W t + s = w with the cost rho |s|^2 added. When the
@@ -29,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
+from numba import njit
 import scipy.sparse as sp
 
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED,)
@@ -51,8 +54,8 @@ class OtdResult:
 class TensionDistributor:
     """One OSQP problem for one platform with ``cables`` cables and 6 DOF."""
 
-    def __init__(self, cables: int, t_min: float, t_max: float, eps: float = 1e-7, max_iter: int = 10000,
-                 elastic_penalty: float | None = None, eps_first: float = 1e-2):
+    def __init__(self, cables: int, t_min: float, t_max: float, eps_ladder: tuple[float, ...] = (1e-3, 1e-4, 1e-5, 1e-7),
+                 max_iter: int = 10000, elastic_penalty: float | None = None):
         self.cables = n = cables
         self.t_min = np.full(n, float(t_min))
         self.t_max = np.full(n, float(t_max))
@@ -75,11 +78,11 @@ class TensionDistributor:
         # closely. When the step limit makes equilibrium give way (slack > 0) ADMM
         # crawls; this halves the iterations there (trial p99 2800 -> 1400, max
         # 10000 -> 4000) and the polished tensions are the same.
-        self._eps, self._eps_first = eps, eps_first
+        self._ladder = eps_ladder
         solver.setup(
             p, self._q.copy(), a, self._lower, self._upper,
-            eps_abs=eps_first, eps_rel=eps_first, polishing=True, polish_refine_iter=5, max_iter=max_iter,
-            warm_starting=True, verbose=False, adaptive_rho_tolerance=1.5,
+            eps_abs=eps_ladder[0], eps_rel=eps_ladder[0], polishing=True, polish_refine_iter=5, max_iter=max_iter,
+            warm_starting=True, verbose=False, adaptive_rho_tolerance=1.5, check_dualgap=False,
         )
         # The extension's solver itself: the Python wrapper's update copies every
         # vector into a cache for derivatives and its solve gathers all the info
@@ -111,11 +114,14 @@ class TensionDistributor:
         self._solver.update_data_mat(P_x=None, P_i=None, A_x=self._ax, A_i=None)
         self._solver.solve()
         iterations = self._solver.info.iter
-        if not self._certified(wrench_matrix, wrench):
-            self._settings.update_settings(eps_abs=self._eps, eps_rel=self._eps)
-            self._solver.solve()  # warm from the first answer
+        rung = 0
+        while rung + 1 < len(self._ladder) and not self._certified(wrench_matrix, wrench):
+            rung += 1
+            self._settings.update_settings(eps_abs=self._ladder[rung], eps_rel=self._ladder[rung])
+            self._solver.solve()  # warm from the rung below
             iterations += self._solver.info.iter
-            self._settings.update_settings(eps_abs=self._eps_first, eps_rel=self._eps_first)
+        if rung:
+            self._settings.update_settings(eps_abs=self._ladder[0], eps_rel=self._ladder[0])
         info = self._solver.info
         status = osqp.SolverStatus(info.status_val)
         x = np.array(self._solver.solution.x, dtype=float)
@@ -134,20 +140,33 @@ class TensionDistributor:
         return OtdResult(tensions, solved, status.name, residual, int(iterations), slack)
 
     def _certified(self, wrench_matrix: np.ndarray, wrench: np.ndarray) -> bool:
-        """The KKT conditions of the polished answer: bounds kept and
-        equilibrium (with the slack, if elastic) to 1e-6 N; a bound's
-        multiplier positive only at its upper bound, negative only at its lower."""
-        if self._solver.info.status_polish != 1:
+        """The optimality conditions of the polished answer (:func:`_kkt_holds`)."""
+        return self._solver.info.status_polish == 1 and _kkt_holds(
+            self._solver.solution.x, self._solver.solution.y, np.ascontiguousarray(wrench_matrix, dtype=float),
+            np.ascontiguousarray(wrench, dtype=float), self._lower, self._upper, self.elastic)
+
+
+@njit(cache=True)
+def _kkt_holds(x, y, wrench_matrix, wrench, lower, upper, elastic):
+    """Bounds kept and equilibrium (with the slack, if elastic) to
+    CERTIFICATE_TOL_N; a bound's multiplier positive only at its upper bound,
+    negative only at its lower (OSQP's sign convention). With the stationarity
+    that polishing solves for, these are the KKT conditions of the QP."""
+    n = wrench_matrix.shape[1]
+    tiny = 1.0
+    for i in range(n):
+        tiny = max(tiny, abs(y[6 + i]))
+    tiny *= 1e-9
+    for i in range(n):
+        t, lo, hi, dual = x[i], lower[6 + i], upper[6 + i], y[6 + i]
+        if t < lo - CERTIFICATE_TOL_N or t > hi + CERTIFICATE_TOL_N:
             return False
-        n = self.cables
-        x, y = self._solver.solution.x, self._solver.solution.y
-        t, dual = x[:n], y[6:6 + n]
-        lower, upper = self._lower[6:6 + n], self._upper[6:6 + n]
-        error = wrench_matrix @ t - wrench
-        if self.elastic:
-            error += x[n:]
-        tiny = 1e-9 * max(float(np.abs(dual).max()), 1.0)
-        return bool(np.all(t >= lower - CERTIFICATE_TOL_N) and np.all(t <= upper + CERTIFICATE_TOL_N)
-                    and np.all(np.abs(error) <= CERTIFICATE_TOL_N)
-                    and np.all((dual <= tiny) | (t >= upper - CERTIFICATE_TOL_N))
-                    and np.all((dual >= -tiny) | (t <= lower + CERTIFICATE_TOL_N)))
+        if (dual > tiny and t < hi - CERTIFICATE_TOL_N) or (dual < -tiny and t > lo + CERTIFICATE_TOL_N):
+            return False
+    for a in range(6):
+        error = -wrench[a] + (x[n + a] if elastic else 0.0)
+        for i in range(n):
+            error += wrench_matrix[a, i] * x[i]
+        if abs(error) > CERTIFICATE_TOL_N:
+            return False
+    return True

@@ -288,7 +288,7 @@ def test_early_stopped_answers_are_the_exact_optimum():
     rng = np.random.default_rng(7)
     otd = TensionDistributor(8, T_MIN, T_MAX)
     elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=1e6)
-    tight = TensionDistributor(8, T_MIN, T_MAX, eps=1e-8, eps_first=1e-8, elastic_penalty=1e6)
+    tight = TensionDistributor(8, T_MIN, T_MAX, eps_ladder=(1e-8,), elastic_penalty=1e6)
     ref = np.full(8, T_REF)
     active = 0
     for _ in range(60):
