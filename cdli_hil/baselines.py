@@ -17,7 +17,7 @@ solvers are measured against. Not used by the controller.
   ``scipy.optimize.least_squares`` on the pose [p, rotation vector] with the
   analytic Jacobian.
 - :func:`pair_check_loop`: eqs (1)-(2) for the cable pairs one pair at a time
-  with :func:`~cdli_hil.interference.common_perpendicular`.
+  with numpy's vector operations.
 
 Pott's objective differs from the OTD's unless t_ref = f_m: the two solve
 different problems on the same W, wrench and bounds.
@@ -30,7 +30,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import Bounds, least_squares, minimize
 
-from .interference import common_perpendicular
 from .kinematics import angular_velocity_map, cable_vectors, wrench_matrix
 from .otd import OtdResult
 
@@ -176,8 +175,15 @@ def pair_check_loop(
     anchors: np.ndarray, points: np.ndarray, first: np.ndarray, second: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(L_c1, L_c2, L_md)`` of each pair (first[k], second[k]) of cables from
-    ``anchors`` to ``points``, one :func:`common_perpendicular` call per pair."""
+    ``anchors`` to ``points``: eq. (2) pair by pair with numpy's vector
+    operations, as one would write it plainly (parallel pairs aside)."""
     out = np.empty((len(first), 3))
     for k, (i, j) in enumerate(zip(first, second)):
-        out[k] = common_perpendicular(anchors[i], points[i], anchors[j], points[j])
+        n1 = (points[i] - anchors[i]) / np.linalg.norm(points[i] - anchors[i])
+        n2 = (points[j] - anchors[j]) / np.linalg.norm(points[j] - anchors[j])
+        d = anchors[j] - anchors[i]
+        cross = np.cross(n2, n1)
+        cross_sq = np.dot(cross, cross)
+        b, d1, d2 = np.dot(n1, n2), np.dot(d, n1), np.dot(d, n2)
+        out[k] = ((d1 - b * d2) / cross_sq, (b * d1 - d2) / cross_sq, np.dot(d, cross) / np.sqrt(cross_sq))
     return out[:, 0], out[:, 1], out[:, 2]

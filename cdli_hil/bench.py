@@ -42,10 +42,10 @@ from .drivers.codec import FrameCodec
 from .drivers.nodes import SIDES, CycleInputs
 from .estimation import PoseEstimator
 from .gait import GaitTrajectory
-from .ieta import ieta_coplanar, ieta_distance
-from .interference import CablePairs, pair_distances
-from .kinematics import (attachment_derivatives, attachment_points, cable_vectors, rotation_matrix,
+from .interference import CablePairs, pair_check, pair_distances
+from .kinematics import (attachment_points, cable_vectors, rotation_matrix,
                          rotation_vector, wrench_matrix)
+from .management import InterferenceManager
 from .otd import TensionDistributor
 from .workspace import closure_margin
 
@@ -315,44 +315,21 @@ def pair_check_baselines(config: Config, rec: Recorded) -> dict:
             "max_difference_m": worst}
 
 
-def _l_md_taylor(pm1, g1, pm2, g2) -> np.ndarray:
-    """L_md and its first two time derivatives along the extrapolated cables,
-    from a fit over +-2 ms, as the cycle feeds eq. (6)."""
-    taus = 1e-3 * np.arange(-2, 3)
-    powers = taus[:, None] ** np.arange(3)
-    facts = np.array([1.0, 1.0, 2.0])
-    v1, v2 = (powers / facts) @ g1[:3], (powers / facts) @ g2[:3]
-    p1, p2 = np.broadcast_to(pm1, v1.shape), np.broadcast_to(pm2, v2.shape)
-    return np.linalg.lstsq(powers, pair_distances(p1, p1 + v1, p2, p2 + v2)[2], rcond=None)[0] * facts
-
-
 def ieta_scaling(config: Config, rec: Recorded) -> dict:
-    """The pair check followed by IETA on the ``n`` closest pairs: eq. (6) and
-    eq. (11) quartic and sextic, as the cycle computes for a pair within eps_r."""
-    anchors = np.vstack([p.anchors for p in config.platforms])
-    attachments = [p.attachments for p in config.platforms]
-    pairs = _pairs([p.anchors for p in config.platforms])
-    i, j = pairs.first, pairs.second
-    fe = config.control.rate_hz
-    eps = config.interference.eps_e_m
+    """The pair check followed by IETA on the ``n`` closest pairs, through the
+    cycle's own code: eq. (6) on each pair and eq. (11) as quartic and sextic."""
+    manager = InterferenceManager(config)
+    first, second = manager.pairs.first, manager.pairs.second
     cycles = range(min(len(rec.dkp_poses), LOOP_CYCLES))
 
     def one(n: int, k: int) -> None:
-        points = _stacked_points(config, rec.dkp_poses[k])
-        l_md = pair_distances(anchors[i], points[i], anchors[j], points[j])[2]
+        l_md, _ = pair_check(rec.dkp_poses[k], manager.attachments, manager.anchors, first, second)
         if n == 0:
             return
-        derivs = np.concatenate([attachment_derivatives(est, att) for est, att in zip(rec.estimates[k], attachments)],
-                                axis=1)  # (4, 16, 3)
-        for pair in np.argsort(np.abs(l_md))[:n]:
-            g1, g2 = derivs[:, i[pair]].copy(), derivs[:, j[pair]].copy()
-            g1[0] -= anchors[i[pair]]
-            g2[0] -= anchors[j[pair]]
-            coef = _l_md_taylor(anchors[i[pair]], g1, anchors[j[pair]], g2)
-            coef[0] -= np.sign(coef[0]) * eps
-            ieta_distance(coef, fe)
-            ieta_coplanar(anchors[i[pair]], g1[:3], anchors[j[pair]], g2[:3], fe, contact_distance=eps)
-            ieta_coplanar(anchors[i[pair]], g1, anchors[j[pair]], g2, fe, contact_distance=eps)
+        g = manager._cable_derivatives(rec.estimates[k])
+        pairs = np.argsort(np.abs(l_md))[:n]
+        manager._distance_steps(pairs, np.zeros(n), g)
+        manager._coplanar_steps(np.concatenate((pairs, pairs)), np.repeat([2, 3], n), g)
 
     return {str(n): _timed(lambda k, n=n: one(n, k), cycles) for n in IETA_PAIRS}
 

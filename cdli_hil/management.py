@@ -184,10 +184,10 @@ class InterferenceManager:
         return None if selection.case == Case.UID else selection.released
 
     # -- IETA ----------------------------------------------------------------------
-    def _cable_derivatives(self, views: list[PlatformView]) -> np.ndarray:
-        """(16, n+1, 3), row j of cable c: the j-th time derivative of its cable
-        vector P_pf - P_m (eq. 9)."""
-        d = attachment_derivatives(np.array([v.estimate for v in views]), self.attachments, fit=self.pose_fit)
+    def _cable_derivatives(self, estimates: np.ndarray) -> np.ndarray:
+        """(16, n+1, 3) from the platforms' estimates (P, n+1, 6), row j of
+        cable c: the j-th time derivative of its cable vector P_pf - P_m (eq. 9)."""
+        d = attachment_derivatives(estimates, self.attachments, fit=self.pose_fit)
         g = d.transpose(0, 2, 1, 3).reshape(len(self.anchors), d.shape[1], 3)
         g[:, 0] -= self.anchors  # the anchor is fixed
         return g
@@ -297,7 +297,7 @@ class InterferenceManager:
         horizon = cfg.interference.horizon_steps
         ieta, ends = np.full((n, len(METHODS)), np.nan), np.full(n, np.nan)
         if len(near) or self.monitor.contacts:
-            steps, ieta, ends = self._ieta(near, l_md, self._cable_derivatives(views), n)
+            steps, ieta, ends = self._ieta(near, l_md, self._cable_derivatives(np.array([v.estimate for v in views])), n)
             soon = steps < horizon if cfg.interference.ieta_enabled else np.zeros(len(near), bool)
             for pair, to_contact in zip(near[soon].tolist(), steps[soon].tolist()):
                 predicted = self._predicted_matrices(to_contact, views)

@@ -180,7 +180,7 @@ def test_bench_json_has_the_baselines(tmp_path, capsys):
     assert set(b["cables"]) == {str(n) for n in CABLE_COUNTS}
     assert set(b["ieta"]) == {str(n) for n in IETA_PAIRS}
     assert set(b["cycle"]) == {"100", "1000"}
-    assert b["interference"]["pairs"] == 120 and b["interference"]["max_difference_m"] < 1e-12
+    assert b["interference"]["pairs"] == 120 and b["interference"]["max_difference_m"] < 1e-9  # round-off of two arithmetics
     assert b["ratios"] and all(r[k] > 0 and np.isfinite(r[k]) for r in b["ratios"].values() for k in ("p50", "p99"))
     for name in ("slsqp_over_osqp", "pott_over_osqp"):
         assert f"otd_{name}" in b["ratios"]
