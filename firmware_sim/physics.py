@@ -37,15 +37,15 @@ def cable_lengths_into(position, rotation, anchors, attachments, lengths):
 
 
 @njit(cache=True)
-def _rotate(m, v, out):
-    """``out = m @ v`` for 3 x 3 ``m``."""
+def _mat_vec(m, v, out):
+    """``out = m @ v`` for a 3 x 3 ``m``."""
     for a in range(3):
         out[a] = m[a, 0] * v[0] + m[a, 1] * v[1] + m[a, 2] * v[2]
 
 
 @njit(cache=True)
-def _rotate_back(m, v, out):
-    """``out = m.T @ v`` for 3 x 3 ``m``."""
+def _mat_t_vec(m, v, out):
+    """``out = m.T @ v`` for a 3 x 3 ``m``."""
     for a in range(3):
         out[a] = m[0, a] * v[0] + m[1, a] * v[1] + m[2, a] * v[2]
 
@@ -56,7 +56,7 @@ def foot_wrench_into(rotation, force, cop, wrench):
     ``[f, m]`` (2, 6): ``f = R^T force``, ``m = cop x f``."""
     for p in range(rotation.shape[0]):
         f = wrench[p, :3]
-        _rotate_back(rotation[p], force[p], f)
+        _mat_t_vec(rotation[p], force[p], f)
         c = cop[p]
         wrench[p, 3] = c[1] * f[2] - c[2] * f[1]
         wrench[p, 4] = c[2] * f[0] - c[0] * f[2]
@@ -64,17 +64,17 @@ def foot_wrench_into(rotation, force, cop, wrench):
 
 
 @njit(cache=True)
-def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, queue):
+def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, in_flight):
     """The winch loops of one step (before the braked drums' springs)."""
-    delay = queue.shape[0]
+    delay = in_flight.shape[0]
     slot = step % delay if delay > 0 else 0
     for p in range(tension.shape[0]):
         for i in range(tension.shape[1]):
             command = setpoint[p, i]
             if delay > 0:
                 if step >= delay:
-                    command = queue[slot, p, i]
-                queue[slot, p, i] = setpoint[p, i]
+                    command = in_flight[slot, p, i]
+                in_flight[slot, p, i] = setpoint[p, i]
             if driven[p, i]:
                 accel = wn * wn * (command - tension[p, i]) - 2.0 * zeta * wn * tension_rate[p, i]
                 tension_rate[p, i] += accel * dt
@@ -92,23 +92,22 @@ def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint
 def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass, gravity, inertia, inertia_inv,
               anchors, attachments, load_force, load_cop,
               position, velocity, rotation, omega,
-              tension, tension_rate, setpoint, pretensioned, brake, stuck, broken, locked_length, queue):
+              tension, tension_rate, setpoint, pretensioned, brake, stuck, broken, locked_length, in_flight):
     """Integrate ``steps`` physics steps from global step number ``first``.
 
     ``load_force``/``load_cop`` (steps, 2, 3): the walker's load at each step.
-    ``queue`` (latency, 2, 8): the setpoints in flight, a ring buffer indexed by
-    step number. Platform and winch arrays are updated in place.
+    ``in_flight`` (latency steps, 2, 8): the setpoints on their way to the
+    drives, a ring buffer indexed by step number. Platform and winch arrays are updated in place.
     """
     n_platforms, n_cables = tension.shape
     driven = pretensioned & ~brake & ~stuck
     lengths = np.empty(n_cables)
     w = np.empty((6, n_cables))
-    wrench = np.empty(6)
-    cop = np.empty(3)
-    body, spin, torque, alpha = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    wrench, cop = np.empty(6), np.empty(3)
+    momentum, torque, alpha, body, body_out = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     rot_step, rot_new = np.empty((3, 3)), np.empty((3, 3))
     for s in range(steps):
-        _winch_step(first + s, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, queue)
+        _winch_step(first + s, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, in_flight)
         for p in range(n_platforms):
             pos, vel, rot, om = position[p], velocity[p], rotation[p], omega[p]
             geometry_into(pos, rot, anchors[p], attachments[p], lengths, w)
@@ -122,7 +121,7 @@ def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass,
                 for i in range(n_cables):
                     wrench[a] += w[a, i] * tension[p, i]
             f = load_force[s, p]
-            _rotate(rot, load_cop[s, p], cop)  # the centre of pressure in world axes
+            _mat_vec(rot, load_cop[s, p], cop)  # the centre of pressure in world axes
             wrench[0] += f[0]
             wrench[1] += f[1]
             wrench[2] += f[2] - mass * gravity
@@ -130,15 +129,15 @@ def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass,
             wrench[4] += cop[2] * f[0] - cop[0] * f[2]
             wrench[5] += cop[0] * f[1] - cop[1] * f[0]
             # World axes: I_w alpha = moment - omega x (I_w omega), I_w = R I R^T.
-            _rotate_back(rot, om, body)
-            _rotate(inertia, body, torque)
-            _rotate(rot, torque, spin)
-            torque[0] = wrench[3] - (om[1] * spin[2] - om[2] * spin[1])
-            torque[1] = wrench[4] - (om[2] * spin[0] - om[0] * spin[2])
-            torque[2] = wrench[5] - (om[0] * spin[1] - om[1] * spin[0])
-            _rotate_back(rot, torque, body)
-            _rotate(inertia_inv, body, spin)
-            _rotate(rot, spin, alpha)
+            _mat_t_vec(rot, om, body)
+            _mat_vec(inertia, body, body_out)
+            _mat_vec(rot, body_out, momentum)
+            torque[0] = wrench[3] - (om[1] * momentum[2] - om[2] * momentum[1])
+            torque[1] = wrench[4] - (om[2] * momentum[0] - om[0] * momentum[2])
+            torque[2] = wrench[5] - (om[0] * momentum[1] - om[1] * momentum[0])
+            _mat_t_vec(rot, torque, body)
+            _mat_vec(inertia_inv, body, body_out)
+            _mat_vec(rot, body_out, alpha)
             for a in range(3):
                 vel[a] += wrench[a] / mass * dt
                 pos[a] += vel[a] * dt
