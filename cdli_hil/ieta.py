@@ -27,12 +27,6 @@ _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
 _PARALLEL = 1e-24  # |g1 x g2|^2 / (|g1|^2 |g2|^2) below this: parallel cables, no single meeting point
 
 
-def _taylor(derivs: np.ndarray) -> np.ndarray:
-    """Coefficients (lowest first) of sum_j d_j t^j / j!, along axis 1 of (k, n+1, ...)."""
-    scale = np.array([1.0 / factorial(j) for j in range(derivs.shape[1])])
-    return derivs * scale.reshape((1, -1) + (1,) * (derivs.ndim - 2))
-
-
 def _positive_real_roots(coefficients: np.ndarray) -> np.ndarray:
     """Real roots t > 0 of k polynomials (k, d+1), lowest coefficient first:
     (k, d), NaN where a root is complex, not positive or absent.
@@ -166,18 +160,31 @@ def _roots_into(coefficients, roots):
         _real_positive_roots_of(coefficients[row], roots[row])
 
 
-def _first(times: np.ndarray, valid: np.ndarray, fe: float) -> np.ndarray:
-    """Fe times the smallest valid time per row, NaN where none."""
-    first = np.min(np.where(valid, times, np.inf), axis=1, initial=np.inf)
-    return np.where(np.isfinite(first), fe * first, np.nan)
-
-
 def ieta_distance_batch(derivs: np.ndarray, fe: float) -> np.ndarray:
     """Method 1 (eq. 6) for k pairs: ``derivs[p, j]`` is the j-th time
     derivative of pair p's L_md now. Returns (k,) Fe * t_hat for the smallest
     real t_hat > 0 with sum_j derivs[p, j] t^j / j! = 0, NaN where there is none."""
-    roots = _positive_real_roots(_taylor(np.asarray(derivs, dtype=float)))
-    return _first(roots, ~np.isnan(roots), fe)
+    derivs = np.ascontiguousarray(derivs, dtype=float)
+    out = np.full(len(derivs), np.nan)
+    _distance_into(derivs, _inverse_factorials(derivs.shape[1]), float(fe), out)
+    return out
+
+
+def _inverse_factorials(count: int) -> np.ndarray:
+    return np.array([1.0 / factorial(j) for j in range(count)])
+
+
+@njit(cache=True)
+def _distance_into(derivs, inverse_factorials, fe, out):
+    coefficients = np.empty(derivs.shape[1])
+    roots = np.empty(derivs.shape[1] - 1)
+    for k in range(len(derivs)):
+        for j in range(len(coefficients)):
+            coefficients[j] = derivs[k, j] * inverse_factorials[j]
+        roots[:] = np.nan
+        _real_positive_roots_of(coefficients, roots)
+        if len(roots) and roots[0] == roots[0]:  # the roots come ascending: the first is the smallest
+            out[k] = fe * roots[0]
 
 
 def ieta_distance(derivs, fe: float) -> float | None:
@@ -186,9 +193,12 @@ def ieta_distance(derivs, fe: float) -> float | None:
     return None if np.isnan(steps) else float(steps)
 
 
-def ieta_coplanar_batch(pm1, g1, pm2, g2, fe: float, *, contact_distance: float = 0.0) -> np.ndarray:
+def ieta_coplanar_batch(pm1, g1, pm2, g2, fe: float, *, contact_distance: float = 0.0,
+                        orders: np.ndarray | None = None) -> np.ndarray:
     """Method 2 (eqs 7-11) for k pairs: ``pm_i`` (k, 3) anchors, ``g_i`` (k, n+1, 3),
     row j the j-th time derivative of the cable vector P_pfi - P_mi now (eq. 9).
+    ``orders`` (k,): a Taylor order per pair up to n (a quartic is the sextic
+    without the jerk rows); default n for all.
 
     Returns (k,) Fe * t_hat for the smallest real t_hat > 0 at which the
     extrapolated cables meet inside both segments (0 < u_i < 1), NaN where they
@@ -202,32 +212,39 @@ def ieta_coplanar_batch(pm1, g1, pm2, g2, fe: float, *, contact_distance: float 
     horizon); the feet of the perpendicular must then lie on both segments.
     """
     delta = np.ascontiguousarray(np.asarray(pm2, dtype=float) - np.asarray(pm1, dtype=float))  # eq. 12
-    c = _taylor(np.stack((np.asarray(g1, dtype=float), np.asarray(g2, dtype=float)), axis=2))  # (k, n+1, 2, 3)
+    g1, g2 = np.ascontiguousarray(g1, dtype=float), np.ascontiguousarray(g2, dtype=float)
+    n = g1.shape[1] - 1
+    orders = np.full(len(delta), n) if orders is None else np.minimum(np.asarray(orders, dtype=np.int64), n)
     out = np.full(len(delta), np.nan)
-    _coplanar_into(delta, np.ascontiguousarray(c), float(contact_distance), float(fe), out)
+    _coplanar_into(delta, g1, g2, orders, _inverse_factorials(n + 1), float(contact_distance), float(fe), out)
     return out
 
 
 @njit(cache=True)
-def _coplanar_into(delta, c, contact_distance, fe, out):
-    """:func:`ieta_coplanar_batch` per pair, compiled: ``c`` (k, n+1, 2, 3) the
-    Taylor coefficients of both cable vectors."""
-    n = c.shape[1]
+def _coplanar_into(delta, g1, g2, orders, inverse_factorials, contact_distance, fe, out):
+    """:func:`ieta_coplanar_batch` per pair, compiled."""
+    n = g1.shape[1]
+    c = np.empty((n, 2, 3))  # the pair's Taylor coefficients, both cables
     det = np.empty(2 * n - 1)
     roots = np.empty(2 * n - 2)
     v = np.empty((2, 3))
     for k in range(len(delta)):
+        for j in range(n):
+            scale = inverse_factorials[j] if j <= orders[k] else 0.0
+            for a in range(3):
+                c[j, 0, a] = g1[k, j, a] * scale
+                c[j, 1, a] = g2[k, j, a] * scale
         d0, d1, d2 = delta[k, 0], delta[k, 1], delta[k, 2]
         # Eq. 11: (g1 x g2) . delta = sum over i + j = d of c1_i . (c2_j x delta) t^d.
         det[:] = 0.0
         for j in range(n):
-            x0 = c[k, j, 1, 1] * d2 - c[k, j, 1, 2] * d1
-            x1 = c[k, j, 1, 2] * d0 - c[k, j, 1, 0] * d2
-            x2 = c[k, j, 1, 0] * d1 - c[k, j, 1, 1] * d0
+            x0 = c[j, 1, 1] * d2 - c[j, 1, 2] * d1
+            x1 = c[j, 1, 2] * d0 - c[j, 1, 0] * d2
+            x2 = c[j, 1, 0] * d1 - c[j, 1, 1] * d0
             for i in range(n):
-                det[i + j] += c[k, i, 0, 0] * x0 + c[k, i, 0, 1] * x1 + c[k, i, 0, 2] * x2
+                det[i + j] += c[i, 0, 0] * x0 + c[i, 0, 1] * x1 + c[i, 0, 2] * x2
         if contact_distance > 0.0:
-            a, b = c[k, 0, 0], c[k, 0, 1]
+            a, b = c[0, 0], c[0, 1]
             m0, m1, m2 = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
             det[0] -= np.sign(det[0]) * contact_distance * np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
         roots[:] = np.nan
@@ -241,7 +258,7 @@ def _coplanar_into(delta, c, contact_distance, fe, out):
                 for a in range(3):
                     acc, power = 0.0, 1.0
                     for j in range(n):
-                        acc += c[k, j, s, a] * power
+                        acc += c[j, s, a] * power
                         power *= t
                     v[s, a] = acc
             n0 = v[0, 1] * v[1, 2] - v[0, 2] * v[1, 1]

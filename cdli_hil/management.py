@@ -95,23 +95,26 @@ def _label(cable: int) -> str:
 
 
 @njit(cache=True)
-def _distance_derivatives(pm1, g1, pm2, g2, extrapolate, fit):
-    """L_md and its first derivatives for k pairs (k, len(fit)): the distance
-    of the cables extrapolated from their vectors' derivatives ``g_i`` (k, n+1, 3)
-    at the fit's instants, fitted by a polynomial."""
-    k, nodes = len(pm1), extrapolate.shape[0]
+def _distance_coefficients(anchors, g, first, second, sides, eps_e, extrapolate, fit):
+    """Eq. (6)'s Taylor coefficients for k pairs (k, len(fit)): L_md and its
+    first derivatives, fitted to the distance of the cables extrapolated from
+    their vectors' derivatives ``g`` (cables, n+1, 3) at the fit's instants, then
+    shifted so that the root is the contact at eps_e (side 0: approaching, the
+    sign of L_md now) or the cables clearing by eps_e on ``side`` (+-1)."""
+    k, nodes = len(first), extrapolate.shape[0]
     p1, p2 = np.empty((k * nodes, 3)), np.empty((k * nodes, 3))
     f1, f2 = np.empty((k * nodes, 3)), np.empty((k * nodes, 3))
     for pair in range(k):
+        i, j = first[pair], second[pair]
         for s in range(nodes):
             row = pair * nodes + s
             for a in range(3):
                 v1, v2 = 0.0, 0.0
-                for j in range(g1.shape[1]):
-                    v1 += extrapolate[s, j] * g1[pair, j, a]
-                    v2 += extrapolate[s, j] * g2[pair, j, a]
-                p1[row, a], p2[row, a] = pm1[pair, a], pm2[pair, a]
-                f1[row, a], f2[row, a] = pm1[pair, a] + v1, pm2[pair, a] + v2
+                for order in range(extrapolate.shape[1]):  # the fit's orders: g's first rows
+                    v1 += extrapolate[s, order] * g[i, order, a]
+                    v2 += extrapolate[s, order] * g[j, order, a]
+                p1[row, a], p2[row, a] = anchors[i, a], anchors[j, a]
+                f1[row, a], f2[row, a] = anchors[i, a] + v1, anchors[j, a] + v2
     distances = np.empty((3, k * nodes))
     pair_distances_into(p1, f1, p2, f2, distances)
     out = np.zeros((k, fit.shape[0]))
@@ -119,6 +122,12 @@ def _distance_derivatives(pm1, g1, pm2, g2, extrapolate, fit):
         for j in range(fit.shape[0]):
             for s in range(nodes):
                 out[pair, j] += fit[j, s] * distances[2, pair * nodes + s]
+        if sides[pair] == 0.0:
+            out[pair, 0] -= np.sign(out[pair, 0]) * eps_e
+        else:
+            for j in range(fit.shape[0]):
+                out[pair, j] *= sides[pair]
+            out[pair, 0] -= eps_e
     return out
 
 
@@ -200,25 +209,18 @@ class InterferenceManager:
         by eps_e on that side. NaN where none."""
         if not len(pairs):
             return np.empty(0)
-        first, second = self.pairs.first[pairs], self.pairs.second[pairs]
-        coef = _distance_derivatives(self.anchor_first[pairs], np.ascontiguousarray(g[first, :3]),
-                                     self.anchor_second[pairs], np.ascontiguousarray(g[second, :3]),
-                                     self.distance_fit.extrapolate, self.distance_fit.fit)
-        approach = sides == 0.0
-        coef = np.where(approach[:, None], coef, sides[:, None] * coef)
-        coef[:, 0] -= np.where(approach, np.sign(coef[:, 0]), 1.0) * self.config.interference.eps_e_m
+        coef = _distance_coefficients(self.anchors, g, self.pairs.first[pairs], self.pairs.second[pairs], sides,
+                                      self.config.interference.eps_e_m, self.distance_fit.extrapolate,
+                                      self.distance_fit.fit)
         return ieta_distance_batch(coef, self.fe)
 
     def _coplanar_steps(self, pairs: np.ndarray, orders: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Eq. (11) with n = ``orders`` per pair, up to the contact at eps_e, in
         one batch: a lower order is the same polynomial with the higher
         derivatives zeroed (a quartic is a sextic without jerk)."""
-        beyond = np.arange(g.shape[1])[None, :] > orders[:, None]
-        g1, g2 = g[self.pairs.first[pairs]], g[self.pairs.second[pairs]]
-        g1[beyond] = 0.0
-        g2[beyond] = 0.0
-        return ieta_coplanar_batch(self.anchor_first[pairs], g1, self.anchor_second[pairs], g2, self.fe,
-                                   contact_distance=self.config.interference.eps_e_m)
+        return ieta_coplanar_batch(self.anchor_first[pairs], g[self.pairs.first[pairs]], self.anchor_second[pairs],
+                                   g[self.pairs.second[pairs]], self.fe,
+                                   contact_distance=self.config.interference.eps_e_m, orders=orders)
 
     def _ieta(self, near: np.ndarray, l_md: np.ndarray, g: np.ndarray, platforms: int):
         """IETA of the cycle: the configured method's steps to the contact for
