@@ -64,10 +64,13 @@ class PlatformController:
         )
         self.trajectory = GaitTrajectory(config.gait, platform.home, phase_offset=0.5 * index,
                                          lateral_sign=1.0 if platform.name == "left" else -1.0)
-        self.distributor = TensionDistributor(
+        # One OSQP problem with the release ramps' bounds, one without them for
+        # when a ramp yields: each re-solves warm from its own last answer,
+        # whose active set is the one it will most likely have again.
+        self.distributor, self.distributor_without_ramps = (TensionDistributor(
             len(self.anchors), config.tension.min_n, config.tension.max_n,
             elastic_penalty=config.interference.elastic_penalty if config.interference.ieta_enabled else None,
-        )
+        ) for _ in range(2))
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)
@@ -109,7 +112,7 @@ class PlatformController:
         ramp_yielded = False
         if otd.slack > self.config.interference.slack_tolerance_n and np.any(upper != upper_without_ramps):
             upper, ramp_yielded = upper_without_ramps, True
-            otd = self.distributor.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
+            otd = self.distributor_without_ramps.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
         if otd.solved:
             self.last_setpoints = np.clip(otd.tensions, lower, upper)
         return PlatformCycle(sensed.dkp, sensed.estimate, sensed.desired, sensed.wrench, otd,
