@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .kinematics import geometry_into, rodrigues_into, rotation_matrix, rotation_vector
+from .kinematics import geometry_into, rodrigues_into, rotation_vector_into
 
 
 @dataclass(frozen=True)
@@ -64,10 +64,13 @@ def _cholesky_solve(a, b, x):
 
 
 @njit(cache=True)
-def _levenberg_marquardt(lengths, anchors, attachments, position, rot, max_iterations, step_tolerance, w):
-    """LM from (``position``, ``rot``), both updated in place to the last accepted
-    iterate; ``w`` receives W there. Returns (iterations, cost, last step size)."""
+def _levenberg_marquardt(lengths, anchors, attachments, start, max_iterations, step_tolerance, pose, w):
+    """LM from the pose ``start``; ``pose`` receives the last accepted iterate
+    and ``w`` W there. Returns (iterations, cost, last step size)."""
     m = len(lengths)
+    position = start[:3].copy()
+    rot = np.empty((3, 3))
+    rodrigues_into(start[3], start[4], start[5], rot)
     model = np.empty(m)
     new_model = np.empty(m)
     new_w = np.empty((6, m))
@@ -129,6 +132,8 @@ def _levenberg_marquardt(lengths, anchors, attachments, position, rot, max_itera
             damping *= 10.0
             if damping > 1e6:
                 break
+    pose[:3] = position
+    rotation_vector_into(rot, pose[3:])
     return iteration, cost, step_size
 
 
@@ -148,13 +153,11 @@ def solve_dkp(
     ``residual_limit_m``; anything else is
     reported as not converged, with the last iterate for diagnosis only.
     """
-    position = np.array(start[:3], dtype=float)
-    rot = rotation_matrix(np.asarray(start[3:], dtype=float))
-    w = np.empty((6, len(lengths)))
+    pose, w = np.empty(6), np.empty((6, len(lengths)))
     iteration, cost, step_size = _levenberg_marquardt(
         np.ascontiguousarray(lengths, dtype=float), np.ascontiguousarray(anchors, dtype=float),
-        np.ascontiguousarray(attachments, dtype=float), position, rot, int(max_iterations), float(step_tolerance), w)
+        np.ascontiguousarray(attachments, dtype=float), np.ascontiguousarray(start, dtype=float),
+        int(max_iterations), float(step_tolerance), pose, w)
     rms = float(np.sqrt(cost / len(lengths)))
     converged = (step_size < step_tolerance or cost == 0.0) and rms < residual_limit_m
-    pose = np.concatenate((position, rotation_vector(rot)))
     return DkpResult(pose, w, converged, iteration, rms)
