@@ -115,10 +115,11 @@ class GaitTrajectory:
         target = _stride_profile(params, phase)
         target[:, [1, 3, 5]] *= lateral_sign
         k = np.arange(1, params.harmonics + 1)
-        basis = np.hstack((np.ones((_SAMPLES, 1)), np.cos(2 * np.pi * np.outer(phase, k)), np.sin(2 * np.pi * np.outer(phase, k))))
-        coef, *_ = np.linalg.lstsq(basis, target, rcond=None)
-        self._cos = coef[1 : 1 + len(k)]
-        self._sin = coef[1 + len(k) :]
+        # The least-squares truncated Fourier series on a uniform grid of one
+        # period is the DFT's (the basis is orthogonal there): X_k = N/2 (a_k - i b_k).
+        spectrum = np.fft.rfft(target, axis=0)[k] * (2.0 / _SAMPLES)
+        self._cos = np.ascontiguousarray(spectrum.real)
+        self._sin = np.ascontiguousarray(-spectrum.imag)
         self._omega = 2 * np.pi * k / params.stride_s
         # The ramp's derivatives, built once; the last one (zero) stands for all higher ones.
         self._ramp_derivatives = [_RAMP.deriv(j) for j in range(_RAMP.degree() + 2)]
