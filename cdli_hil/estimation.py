@@ -7,9 +7,12 @@ Taylor extrapolations of eqs (6) and (9) (acceleration for n = 2, jerk for n = 3
 
 The model is time-invariant, so with a DKP pose every period the covariance
 converges to the Riccati fixed point and the gain with it. Once the gain has
-stopped changing, the filter runs filterpy's steady-state steps (the state
-alone); a period without a pose, or skipped periods, return it to the full
-equations from the covariance it had, until the gain settles again.
+stopped changing, a step is the state alone: x <- (I - K H) F x + K z, one
+product with a matrix built when the gain settled (filterpy's own
+``predict_steadystate``/``update_steadystate`` do the same products but copy the
+24 x 24 covariance twice a step, and cost four times as much). A period without
+a pose, or skipped periods, return the filter to filterpy's full equations from
+the covariance it had, until the gain settles again.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ class PoseEstimator:
         kf.P = np.diag(np.tile([1e-6, 1e-4, 1e-2, 1.0], 6))
         self._kf = kf
         self._order = n
-        self._steady = False
+        self._steady: tuple[np.ndarray, np.ndarray] | None = None  # ((I - K H) F, K) once the gain settled
         self._last_gain: np.ndarray | None = None
 
     def step(self, measured_pose: np.ndarray | None, periods: int = 1) -> np.ndarray:
@@ -57,11 +60,11 @@ class PoseEstimator:
         Returns the estimate as rows: pose, velocity, acceleration, jerk (4, 6).
         """
         kf = self._kf
-        if self._steady and periods == 1 and measured_pose is not None:
-            kf.predict_steadystate()
-            kf.update_steadystate(measured_pose)
+        if self._steady is not None and periods == 1 and measured_pose is not None:
+            transition, gain = self._steady
+            kf.x = transition @ kf.x + gain @ np.asarray(measured_pose, dtype=float).reshape(6, 1)
             return self.derivatives
-        self._steady = False
+        self._steady = None
         for _ in range(periods):
             kf.predict()
         if measured_pose is None:
@@ -69,7 +72,8 @@ class PoseEstimator:
         else:
             kf.update(measured_pose)
             last, self._last_gain = self._last_gain, kf.K.copy()
-            self._steady = last is not None and np.allclose(kf.K, last, rtol=GAIN_SETTLED_RTOL, atol=0.0)
+            if last is not None and np.allclose(kf.K, last, rtol=GAIN_SETTLED_RTOL, atol=0.0):
+                self._steady = ((np.eye(len(kf.x)) - kf.K @ kf.H) @ kf.F, kf.K.copy())
         return self.derivatives
 
     @property
