@@ -110,7 +110,7 @@ class PlatformController:
         equilibrium yields (one more solve without it)."""
         otd = self.distributor.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
         ramp_yielded = False
-        if otd.slack > self.config.interference.slack_tolerance_n and np.any(upper != upper_without_ramps):
+        if otd.slack > self.config.interference.slack_tolerance_n and (upper != upper_without_ramps).any():
             upper, ramp_yielded = upper_without_ramps, True
             otd = self.distributor_without_ramps.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
         if otd.solved:

@@ -211,12 +211,13 @@ class InterferenceMonitor:
         if self._previous is not None:
             crossed = inside & (self._previous * l_md <= 0.0) & ~in_contact
         self._previous = l_md.copy()
-        touching = np.flatnonzero(inside & (np.abs(l_md) <= self.eps_e) & ~in_contact & ~crossed)
-        states = self.states
-        uid = [p for p in touching
-               if states[self.pairs.first[p]] == states[self.pairs.second[p]] != FREE]
-        return Observation(tuple(int(p) for p in touching if p not in uid), tuple(ended),
-                           tuple(int(p) for p in np.flatnonzero(crossed)), tuple(int(p) for p in uid))
+        touching = np.flatnonzero(inside & (np.abs(l_md) <= self.eps_e) & ~in_contact & ~crossed).tolist()
+        uid = []
+        if touching:
+            states = self.states
+            uid = [p for p in touching if states[self.pairs.first[p]] == states[self.pairs.second[p]] != FREE]
+        return Observation(tuple(p for p in touching if p not in uid), tuple(ended),
+                           tuple(np.flatnonzero(crossed).tolist()), tuple(uid))
 
     def begin(self, cycle: int, pair: int, released: int) -> Contact:
         """Start an interference on ``pair`` (just observed touching) with

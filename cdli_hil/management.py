@@ -295,7 +295,8 @@ class InterferenceManager:
 
         n = len(views)
         near = np.flatnonzero(inside & (np.abs(l_md) < cfg.interference.eps_r_m))
-        near = np.array([p for p in near if p not in self.monitor.contacts], dtype=int)
+        if self.monitor.contacts:
+            near = np.array([p for p in near.tolist() if p not in self.monitor.contacts], dtype=int)
         horizon = cfg.interference.horizon_steps
         ieta, ends = np.full((n, len(METHODS)), np.nan), np.full(n, np.nan)
         if len(near) or self.monitor.contacts:
@@ -352,5 +353,5 @@ class InterferenceManager:
         lower = np.maximum(t.min_n, previous - self.step)
         wanted_plain = np.where(released, t.min_n, np.minimum(t.max_n, previous + self.step))
         wanted = np.minimum(wanted_plain, ramp)
-        limited = np.any(wanted < lower - 1e-9, axis=1)
+        limited = (wanted < lower - 1e-9).any(axis=1)
         return lower, np.maximum(wanted, lower), np.maximum(wanted_plain, lower), limited

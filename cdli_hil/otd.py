@@ -126,7 +126,7 @@ class TensionDistributor:
         status = osqp.SolverStatus(info.status_val)
         x = np.array(self._solver.solution.x, dtype=float)
         tensions = x[:n]
-        solved = bool(np.all(np.isfinite(x))) and (
+        solved = bool(np.isfinite(x).all()) and (
             status in _SOLVED
             # An elastic problem is always feasible: an inaccurate answer that
             # keeps the bounds is still usable, its slack tells the rest.
