@@ -2,4 +2,38 @@
 
 The controller meets the (simulated or real) prototype only through the CAN
 frames of ``config/cdli.dbc``; it imports nothing from ``firmware_sim``.
+
+The cycle's kernels are compiled by numba and cached on disk. Numba invalidates
+a cached kernel only when its own file changes, not when a kernel it calls in
+another file does, so the cache lives in a directory named after a digest of
+all this package's sources (unless ``NUMBA_CACHE_DIR`` is set): any edit here
+starts a fresh cache. This must run before numba is first imported.
 """
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+_KEPT_CACHES = 3  # source versions whose compiled kernels stay on disk
+
+
+def _use_versioned_kernel_cache() -> None:
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return
+    sources = sorted(Path(__file__).parent.rglob("*.py"))
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()[:16]
+    root = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cdli-hil" / "numba"
+    try:
+        (root / digest).mkdir(parents=True, exist_ok=True)
+        (root / digest).touch()
+        for old in sorted(root.iterdir(), key=lambda p: p.stat().st_mtime, reverse=True)[_KEPT_CACHES:]:
+            shutil.rmtree(old, ignore_errors=True)
+    except OSError:
+        return  # not writable: numba's own cache beside the sources
+    os.environ["NUMBA_CACHE_DIR"] = str(root / digest)
+
+
+_use_versioned_kernel_cache()
