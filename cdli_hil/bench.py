@@ -15,7 +15,7 @@ records the controller's own states, on which the baselines are replayed:
   t_m the middle of the bounds (Pott 2014): each is judged on what it solves.
 - DKP: :func:`~cdli_hil.dkp.solve_dkp` against ``least_squares`` ("lm", "trf"),
   from the previous cycle's DKP pose.
-- interference: the vectorised pair check against a per-pair loop.
+- interference: the project's compiled pair check against a per-pair numpy loop.
 - scaling: DKP + OTD + pair check with 8, 12 and 16 cables per platform, and
   the pair check with IETA (eqs 6-11) on 0, 2, 8 and 32 pairs.
 
@@ -311,7 +311,7 @@ def pair_check_baselines(config: Config, rec: Recorded) -> dict:
         slow, dt = _clocked(pair_check_loop, anchors, points, i, j)
         loop.append(dt)
         worst = max(worst, float(np.max(np.abs(np.array(fast) - np.array(slow)))))
-    return {"pairs": len(pairs), "cycles": len(vector), "vectorised": _percentiles(vector), "loop": _percentiles(loop),
+    return {"pairs": len(pairs), "cycles": len(vector), "project": _percentiles(vector), "loop": _percentiles(loop),
             "max_difference_m": worst}
 
 
@@ -417,7 +417,7 @@ def _ratios(b: dict, cycles: dict) -> dict[str, dict[str, float]]:
         "otd_pott_over_osqp": _ratio(otd["pott"], otd["osqp"]),
         "dkp_lm_over_project": _ratio(dkp["lm"], dkp["project"]),
         "dkp_trf_over_project": _ratio(dkp["trf"], dkp["project"]),
-        "pairs_loop_over_vectorised": _ratio(b["interference"]["loop"], b["interference"]["vectorised"]),
+        "pairs_loop_over_project": _ratio(b["interference"]["loop"], b["interference"]["project"]),
     }
     fewest = b["cables"][str(CABLE_COUNTS[0])]["total"]
     for n in CABLE_COUNTS[1:]:
@@ -496,16 +496,15 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
     }
 
 
-def simulation_speed(config: Config, seconds_at_100_hz: float) -> dict[str, float]:
+def simulation_speed(config: Config, seconds: float) -> dict[str, float]:
     """Lock-step simulation, firmware physics and CAN included, as a multiple
-    of real time at each bench rate (a tenth of the trial at 1 kHz)."""
+    of real time at each bench rate, over ``seconds`` of the trial each."""
     from .simulate import simulate
 
     speeds = {}
     for rate in RATES_HZ:
         with tempfile.TemporaryDirectory() as tmp:
-            duration = seconds_at_100_hz * RATES_HZ[0] / rate
-            outcome = simulate(config.with_rate(rate).with_duration(duration), Path(tmp), show_progress=False)
+            outcome = simulate(config.with_rate(rate).with_duration(seconds), Path(tmp), show_progress=False)
         speeds[str(int(rate))] = outcome.summary["sim_speed_x_realtime"]
     return speeds
 
@@ -583,7 +582,7 @@ def format_bench(result: dict) -> str:
 
     pc = b["interference"]
     lines += ["", f"pair check, {pc['pairs']} pairs ({pc['cycles']} cycles; agree to {pc['max_difference_m']:.1e} m)",
-              _row("vectorised pair_distances", pc["vectorised"]), _row("loop of common_perpendicular", pc["loop"])]
+              _row("project pair check (compiled)", pc["project"]), _row("per-pair numpy loop", pc["loop"])]
 
     lines += ["", "cables per platform: DKP + OTD per platform, pair check; per cycle, 2 platforms",
               f"{'cables (pairs)':<34}{'p50 us':>10}{'p99 us':>10}{'dkp p50':>17}{'otd p50':>17}{'pairs p50':>17}"]
