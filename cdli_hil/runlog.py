@@ -50,25 +50,29 @@ class CycleLog:
 
     def record(self, t: float, inputs: CycleInputs, update: CycleUpdate | None,
                safety_code: int, wall_cycle_us: float, wall_update_us: float, wall_late_us: float) -> None:
+        # Python floats and ints (``tolist``), written by str: the shortest
+        # round-trip form, as repr, without a conversion per value.
         row: list[float] = [inputs.cycle, t]
         for p in range(2):
-            row += list(inputs.true_poses[p])
+            row += inputs.true_poses[p].tolist()
             if update is None:
                 row += [np.nan] * (6 + 6 + 4 + 6 + 8)
             else:
                 rec = update.platforms[p]
-                row += list(rec.estimate[0]) + list(rec.desired[0])
-                row += [rec.dkp.iterations, rec.dkp.residual_rms_m, rec.otd.iterations, rec.otd.residual]
-                row += list(rec.wrench) + list(rec.setpoints)
-            row += list(inputs.tensions[p])
+                row += rec.estimate[0].tolist() + rec.desired[0].tolist()
+                row += [rec.dkp.iterations, float(rec.dkp.residual_rms_m), rec.otd.iterations, float(rec.otd.residual)]
+                row += rec.wrench.tolist() + rec.setpoints.tolist()
+            row += inputs.tensions[p].tolist()
             if update is None:
                 row += [np.nan] * (8 + 3 + len(METHODS) + 1)
             else:
                 managed = update.management
-                row += [int(s) for s in managed.states[8 * p:8 * (p + 1)]]
-                row += [update.platforms[p].otd.slack, int(managed.step_limited[p]), int(update.platforms[p].ramp_yielded)] + list(managed.ieta[p]) + [managed.end_steps[p]]
-        row += [len(inputs.missing), inputs.rejected, safety_code, wall_cycle_us, wall_update_us, wall_late_us]
-        self._file.write(",".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in row) + "\n")
+                row += managed.states[8 * p:8 * (p + 1)].astype(int).tolist()
+                row += [float(update.platforms[p].otd.slack), int(managed.step_limited[p]),
+                        int(update.platforms[p].ramp_yielded)] + managed.ieta[p].tolist() + [float(managed.end_steps[p])]
+        row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
+                float(wall_late_us)]
+        self._file.write(",".join(map(str, row)) + "\n")
         self._file.flush()
         if update is not None and update.management.events:
             for e in update.management.events:
