@@ -35,7 +35,7 @@ from .ieta import ieta_coplanar_batch, ieta_distance_batch
 from .interference import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
 from .kinematics import TaylorFit, attachment_derivatives, wrench_matrix_at
 from .selection import Candidate, Case, select_release
-from .workspace import wrench_set_feasible
+from .workspace import closed_form_feasible, wrench_set_feasible
 
 CABLES = 8
 METHODS = ("distance", "quartic", "sextic")
@@ -131,6 +131,26 @@ def _distance_coefficients(anchors, g, first, second, sides, eps_e, extrapolate,
     return out
 
 
+@njit(cache=True)
+def _release_feasible(wrench_matrix, wrench, released, margin_wrenches, t_min, t_max):
+    """Fig. 3 step 1 in closed form (:func:`~cdli_hil.workspace.closed_form_feasible`):
+    1 or 0, or -1 where only an LP can tell (rank-deficient, or 8 active cables)."""
+    active = np.flatnonzero(~released)
+    if not 6 <= len(active) <= 7:
+        return -1
+    w = np.empty((6, len(active)))
+    target = wrench.copy()
+    for i in range(wrench_matrix.shape[1]):
+        if released[i]:
+            target -= wrench_matrix[:, i] * t_min  # released cables still pull with the minimum
+    for k in range(len(active)):
+        w[:, k] = wrench_matrix[:, active[k]]
+    targets = np.empty(margin_wrenches.shape)
+    for r in range(len(targets)):
+        targets[r] = target + margin_wrenches[r]
+    return closed_form_feasible(w, targets, t_min, t_max)
+
+
 class InterferenceManager:
     def __init__(self, config: Config):
         self.config = config
@@ -171,9 +191,12 @@ class InterferenceManager:
         t = self.config.tension
         released = states[p * CABLES:(p + 1) * CABLES] == RELEASED
         released[cable % CABLES] = True
-        target = wrench - wrench_matrix[:, released].sum(axis=1) * t.min_n
-        targets = target + self.margin_wrenches
-        return wrench_set_feasible(wrench_matrix, targets, t.min_n, t.max_n, ~released)
+        verdict = _release_feasible(np.ascontiguousarray(wrench_matrix), np.ascontiguousarray(wrench), released,
+                                    self.margin_wrenches, t.min_n, t.max_n)
+        if verdict >= 0:
+            return bool(verdict)
+        target = wrench - wrench_matrix[:, released].sum(axis=1) * t.min_n  # rank-deficient or 8 active: the LP
+        return wrench_set_feasible(wrench_matrix, target + self.margin_wrenches, t.min_n, t.max_n, ~released)
 
     def _select(self, pair: int, matrices, wrenches, states: np.ndarray, tensions: np.ndarray) -> int | None:
         first, second = int(self.pairs.first[pair]), int(self.pairs.second[pair])

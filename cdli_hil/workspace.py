@@ -98,16 +98,16 @@ def wrench_set_feasible(
     w = np.ascontiguousarray(wrench if active is None else wrench[:, active], dtype=float)
     targets = np.ascontiguousarray(targets, dtype=float)
     if 6 <= w.shape[1] <= 7:
-        verdict = _closed_form_feasible(w, targets, float(t_min), float(t_max))
+        verdict = closed_form_feasible(w, targets, float(t_min), float(t_max))
         if verdict >= 0:
             return bool(verdict)
     return all(wrench_feasible(w, target, t_min, t_max) for target in targets)
 
 
 @njit(cache=True)
-def _closed_form_feasible(w, targets, t_min, t_max):
-    """:func:`wrench_set_feasible` for 6 or 7 columns, compiled: 1 feasible,
-    0 not, -1 rank-deficient (undecided)."""
+def closed_form_feasible(w, targets, t_min, t_max):
+    """:func:`wrench_set_feasible` for 6 or 7 columns, compiled (callable from
+    other kernels): 1 feasible, 0 not, -1 undecided (rank-deficient W)."""
     m = w.shape[1]
     u, sigma, vt = np.linalg.svd(w)
     if not sigma[5] > _RANK_TOL * sigma[0]:
