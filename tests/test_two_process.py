@@ -85,6 +85,9 @@ def _config_with(tmp_path: Path, **replacements: str) -> Path:
     return path
 
 
+IN_FLIGHT_S = 0.1  # multicast delivery to the observer's thread, on a loaded machine
+
+
 def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_period(tmp_path):
     """SIGKILL gives the controller no chance to brake: each winch must brake on
     its own wall-clock setpoint timeout (docs/safety.md), seen on the bus by a
@@ -127,7 +130,8 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
         _stop(firmware)
     assert not any(m.arbitration_id in brake_ids for _, m in frames), "the controller braked before it was killed"
     last_setpoint = {w: max(t for t, m in frames if setpoint_ids.get(m.arbitration_id) == w) for w in setpoint_ids.values()}
-    assert all(t <= killed_at for t in last_setpoint.values())
+    # A frame sent just before the kill may still be on its way to the observer.
+    assert all(t <= killed_at + IN_FLIGHT_S for t in last_setpoint.values())
     braked = {}
     for t, m in frames:
         winch = heartbeat_ids.get(m.arbitration_id)
