@@ -27,21 +27,6 @@ _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
 _PARALLEL = 1e-24  # |g1 x g2|^2 / (|g1|^2 |g2|^2) below this: parallel cables, no single meeting point
 
 
-def _positive_real_roots(coefficients: np.ndarray) -> np.ndarray:
-    """Real roots t > 0 of k polynomials (k, d+1), lowest coefficient first:
-    (k, d), NaN where a root is complex, not positive or absent.
-
-    Per polynomial, leading coefficients that are round-off compared with the
-    largest one are dropped first, so a degenerate polynomial gives no spurious
-    huge roots; an identically zero one has none. A root is where the
-    polynomial changes sign (or is exactly zero): a tangency that round-off
-    lifts off the axis is not one.
-    """
-    roots = np.full((coefficients.shape[0], coefficients.shape[1] - 1), np.nan)
-    _roots_into(np.ascontiguousarray(coefficients, dtype=float), roots)
-    return roots
-
-
 @njit(cache=True)
 def _horner(c, degree, t):
     value = c[degree]
@@ -78,6 +63,10 @@ def _real_positive_roots_of(c, roots):
     """The real positive roots of one polynomial ``c`` (lowest coefficient
     first) into ``roots`` (NaN-filled, length len(c) - 1), ascending.
 
+    Leading coefficients that are round-off next to the largest one are dropped
+    first, so a degenerate polynomial gives no spurious huge roots; an
+    identically zero one has none. A root is where the polynomial changes sign
+    (or is exactly zero): a tangency that round-off lifts off the axis is not one.
     Linear and quadratic: closed form. Higher degrees: through the derivatives,
     from the linear one up. Between consecutive roots of p' the polynomial p is
     monotone, so each such interval of (0, B) holds at most one root of p, found
@@ -151,13 +140,6 @@ def _real_positive_roots_of(c, roots):
         points[:n] = found[:n]
         count = n
     roots[:count] = points[:count]
-
-
-@njit(cache=True)
-def _roots_into(coefficients, roots):
-    """:func:`_positive_real_roots`, one compiled loop over the polynomials."""
-    for row in range(coefficients.shape[0]):
-        _real_positive_roots_of(coefficients[row], roots[row])
 
 
 def ieta_distance_batch(derivs: np.ndarray, fe: float) -> np.ndarray:

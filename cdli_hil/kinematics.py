@@ -40,28 +40,6 @@ def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
     ])
 
 
-def rotation_matrices(rotvecs: np.ndarray) -> np.ndarray:
-    """:func:`rotation_matrix` for k rotation vectors at once: (k, 3) -> (k, 3, 3)."""
-    x, y, z = rotvecs[:, 0], rotvecs[:, 1], rotvecs[:, 2]
-    angle_sq = x * x + y * y + z * z
-    small = angle_sq < 1e-16
-    safe_sq = np.where(small, 1.0, angle_sq)
-    angle = np.sqrt(safe_sq)
-    a = np.where(small, 1.0 - angle_sq / 6.0, np.sin(angle) / angle)
-    b = np.where(small, 0.5 - angle_sq / 24.0, (1.0 - np.cos(angle)) / safe_sq)
-    out = np.empty((len(rotvecs), 3, 3))
-    out[:, 0, 0] = 1.0 - b * (y * y + z * z)
-    out[:, 0, 1] = b * x * y - a * z
-    out[:, 0, 2] = b * x * z + a * y
-    out[:, 1, 0] = b * x * y + a * z
-    out[:, 1, 1] = 1.0 - b * (x * x + z * z)
-    out[:, 1, 2] = b * y * z - a * x
-    out[:, 2, 0] = b * x * z - a * y
-    out[:, 2, 1] = b * y * z + a * x
-    out[:, 2, 2] = 1.0 - b * (x * x + y * y)
-    return out
-
-
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (np.cross costs ~15 us a call)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
@@ -71,22 +49,6 @@ _LEVI_CIVITA = np.zeros((3, 3, 3))
 _LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]] = 1.0
 _LEVI_CIVITA[[0, 2, 1], [2, 1, 0], [1, 0, 2]] = -1.0
 _LEVI_CIVITA.flags.writeable = False
-
-
-def cross_few(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross products along the last axis of (..., 3) arrays, broadcast, as one
-    einsum with the Levi-Civita symbol: for a few dozen vectors faster than
-    :func:`cross_rows`, and the same numbers (two non-zero terms per component)."""
-    return np.einsum("ijk,...j,...k->...i", _LEVI_CIVITA, a, b)
-
-
-def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of two (m, 3) arrays (np.cross is slow on small arrays)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
 
 
 def rotation_vector(rot: np.ndarray) -> np.ndarray:
@@ -151,7 +113,7 @@ def wrench_matrix(r: np.ndarray, units: np.ndarray) -> np.ndarray:
     """The 6 x m wrench matrix W: ``W @ t`` is the cables' wrench on the platform."""
     w = np.empty((6, len(r)))
     w[:3] = units.T
-    w[3:] = np.einsum("ijk,mj,mk->im", _LEVI_CIVITA, r, units)  # (r_i x u_i) as columns: cross_few, transposed
+    w[3:] = np.einsum("ijk,mj,mk->im", _LEVI_CIVITA, r, units)  # (r_i x u_i) as columns
     return w
 
 

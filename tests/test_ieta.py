@@ -129,3 +129,24 @@ def test_batches_match_one_pair_at_a_time():
     derivs[9] = 0.0  # identically zero
     single = [ieta_distance(d, FE) for d in derivs]
     np.testing.assert_array_equal(ieta_distance_batch(derivs, FE), [np.nan if s is None else s for s in single])
+
+
+def test_first_root_matches_numpy_roots_up_to_degree_six():
+    """The compiled root finder against the companion-matrix eigenvalues of
+    np.roots: the smallest real positive root of random polynomials of degree
+    1 to 6 (sizes spread over decades), as eq. (6) takes it."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for degree in range(1, 7):
+        coef = rng.normal(0.0, 1.0, (3000, degree + 1)) * 10.0 ** rng.uniform(-2, 2, (3000, degree + 1))
+        derivs = coef * np.array([factorial(j) for j in range(degree + 1)])
+        got = ieta_distance_batch(derivs, 1.0)
+        for c, g in zip(coef, got):
+            r = np.roots(c[::-1])
+            r = r[(np.abs(r.imag) <= 1e-9 * (1 + np.abs(r.real))) & (r.real > 0)].real
+            if len(r) == 0:
+                assert np.isnan(g)
+                continue
+            assert g == pytest.approx(r.min(), rel=1e-7)
+            checked += 1
+    assert checked > 5000
