@@ -21,7 +21,7 @@ from .gait import GaitTrajectory
 from .impedance import impedance_wrench
 from .kinematics import cable_lengths, rotation_matrix, wrench_matrix_at
 from .management import InterferenceManager, ManagementResult, PlatformView
-from .otd import OtdResult, TensionDistributor
+from .otd import OtdResult, TensionDistributor, slack_lower_bound
 
 
 # DKP with one redundant length, so that a wrong one still shows in the residual.
@@ -72,6 +72,7 @@ class PlatformController:
             elastic_penalty=config.interference.elastic_penalty if config.interference.ieta_enabled else None,
         ) for _ in range(2))
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
+        self._yield_direction: np.ndarray | None = None  # residual of the last solve whose ramp yielded
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)
         self.last_setpoints = self.reference.copy()
@@ -107,12 +108,24 @@ class PlatformController:
 
     def distribute(self, sensed: _Sensed, lower: np.ndarray, upper: np.ndarray, upper_without_ramps: np.ndarray) -> PlatformCycle:
         """OTD within the cycle's bounds; a release ramp that would cost
-        equilibrium yields (one more solve without it)."""
-        otd = self.distributor.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
-        ramp_yielded = False
-        if otd.slack > self.config.interference.slack_tolerance_n and (upper != upper_without_ramps).any():
-            upper, ramp_yielded = upper_without_ramps, True
-            otd = self.distributor_without_ramps.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
+        equilibrium yields (one more solve without it).
+
+        While a ramp keeps yielding, the residual of its last solve gives a lower
+        bound on this cycle's slack with the ramp (:func:`~cdli_hil.otd.slack_lower_bound`);
+        above the tolerance the ramp yields without that solve, a slow one for
+        ADMM (equilibrium out of reach)."""
+        tolerance = self.config.interference.slack_tolerance_n
+        ramps = bool((upper != upper_without_ramps).any())
+        w_mat, wrench = self.last_wrench_matrix, sensed.wrench
+        ramp_yielded = ramps and self._yield_direction is not None and \
+            slack_lower_bound(w_mat, wrench, lower, upper, self._yield_direction) > tolerance
+        if not ramp_yielded:
+            otd = self.distributor.solve(w_mat, wrench, self.reference, lower, upper)
+            ramp_yielded = ramps and otd.slack > tolerance
+            self._yield_direction = wrench - w_mat @ otd.tensions if ramp_yielded else None
+        if ramp_yielded:
+            upper = upper_without_ramps
+            otd = self.distributor_without_ramps.solve(w_mat, wrench, self.reference, lower, upper)
         if otd.solved:
             self.last_setpoints = np.clip(otd.tensions, lower, upper)
         return PlatformCycle(sensed.dkp, sensed.estimate, sensed.desired, sensed.wrench, otd,

@@ -51,6 +51,17 @@ class OtdResult:
     slack: float = 0.0
 
 
+def slack_lower_bound(wrench_matrix: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                      direction: np.ndarray) -> float:
+    """A lower bound on |w - W t| over the box lower <= t <= upper, hence on the
+    slack of any elastic OTD within it: for a unit ``direction`` d,
+    |w - W t| >= d . (w - W t) >= d . w - sum_i max(c_i lower_i, c_i upper_i)
+    with c = W^T d. Exact when d is the direction of the smallest residual."""
+    d = direction / math.sqrt(direction @ direction)
+    c = wrench_matrix.T @ d
+    return float(d @ wrench - np.maximum(c * lower, c * upper).sum())
+
+
 class TensionDistributor:
     """One OSQP problem for one platform with ``cables`` cables and 6 DOF."""
 

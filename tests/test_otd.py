@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from cdli_hil.config import load_config
 from cdli_hil.kinematics import cable_vectors, wrench_matrix
-from cdli_hil.otd import TensionDistributor
+from cdli_hil.otd import TensionDistributor, slack_lower_bound
 
 CFG = load_config()
 LEFT = CFG.platforms[0]
@@ -308,3 +308,24 @@ def test_early_stopped_answers_are_the_exact_optimum():
         np.testing.assert_allclose(got.tensions, want.tensions, atol=1e-4)
         assert got.slack == pytest.approx(want.slack, rel=1e-6, abs=1e-6)
     assert active >= 60  # on average at least one active bound per case
+
+
+def test_slack_lower_bound_never_exceeds_the_elastic_slack():
+    """The bound that lets a yielding ramp skip its solve: below the slack of
+    the elastic OTD for any direction, and close to it along the OTD's own
+    residual (the smallest residual's direction, up to the tension cost)."""
+    rng = np.random.default_rng(5)
+    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=1e6)
+    ref = np.full(8, T_REF)
+    for _ in range(40):
+        w_mat = w_at(random_pose(rng))
+        centre = rng.uniform(200, 1400, size=8)
+        lo, hi = centre - 15.0, centre + 15.0
+        wrench = w_mat @ centre + rng.normal(0.0, 60.0, size=6)  # out of the box's reach
+        res = elastic.solve(w_mat, wrench, ref, lo, hi)
+        assert res.solved and res.slack > 0.5
+        round_off = 1e-9 * res.slack
+        for _ in range(20):
+            assert slack_lower_bound(w_mat, wrench, lo, hi, rng.normal(size=6)) <= res.slack + round_off
+        along = slack_lower_bound(w_mat, wrench, lo, hi, wrench - w_mat @ res.tensions)
+        assert res.slack - 1e-2 <= along <= res.slack + round_off
