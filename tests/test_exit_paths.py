@@ -19,8 +19,10 @@ from cdli_hil.drivers.codec import FrameCodec
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "simulate", "--out", str(out), "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A minute of trial (6000 cycles): the lock-step run is several times faster than real
+    # time, and the signal must land in the middle of it even on a loaded machine.
+    proc = subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "simulate", "--out", str(out), "--quiet",
+                             "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "cycles.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 50):
@@ -30,7 +32,7 @@ def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
     assert proc.returncode == 128 + sig, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["safety_state"] == "interrupted" and sig.name in summary["trip"]
-    assert 50 <= summary["cycles"] < 1000
+    assert 50 <= summary["cycles"] < 6000
     with open(log, newline="") as f:
         rows = list(csv.reader(f))
     assert all(len(r) == len(rows[0]) for r in rows)  # no torn row
