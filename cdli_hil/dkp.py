@@ -36,34 +36,6 @@ class DkpResult:
 
 
 @njit(cache=True)
-def _cholesky_solve(a, b, x):
-    """x = a^-1 b for a symmetric positive definite ``a`` (6 x 6 here), by
-    Cholesky; ``a`` is overwritten by its factor."""
-    n = len(b)
-    for j in range(n):
-        d = a[j, j]
-        for k in range(j):
-            d -= a[j, k] * a[j, k]
-        d = np.sqrt(d)
-        a[j, j] = d
-        for i in range(j + 1, n):
-            s = a[i, j]
-            for k in range(j):
-                s -= a[i, k] * a[j, k]
-            a[i, j] = s / d
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= a[i, k] * x[k]
-        x[i] = s / a[i, i]
-    for i in range(n - 1, -1, -1):
-        s = x[i]
-        for k in range(i + 1, n):
-            s -= a[k, i] * x[k]
-        x[i] = s / a[i, i]
-
-
-@njit(cache=True)
 def _levenberg_marquardt(lengths, anchors, attachments, start, max_iterations, step_tolerance, pose, w):
     """LM from the pose ``start``; ``pose`` receives the last accepted iterate
     and ``w`` W there. Returns (iterations, cost, last step size)."""
@@ -79,7 +51,6 @@ def _levenberg_marquardt(lengths, anchors, attachments, start, max_iterations, s
     new_position = np.empty(3)
     normal = np.empty((6, 6))
     gradient = np.empty(6)
-    step = np.empty(6)
     geometry_into(position, rot, anchors, attachments, model, w)
     cost = 0.0
     for i in range(m):
@@ -103,7 +74,7 @@ def _levenberg_marquardt(lengths, anchors, attachments, start, max_iterations, s
                 normal[b, a] = s
         for a in range(6):
             normal[a, a] += damping * normal[a, a]
-        _cholesky_solve(normal, gradient, step)
+        step = np.linalg.solve(normal, gradient)
         step_size = 0.0
         for a in range(6):
             step_size = max(step_size, abs(step[a]))

@@ -24,6 +24,8 @@ from numba import njit
 
 
 _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
+_INVERSE_FACTORIALS = np.array([1.0 / factorial(j) for j in range(21)])  # Taylor weights 1/j!, orders to 20
+_INVERSE_FACTORIALS.flags.writeable = False
 _PARALLEL = 1e-24  # |g1 x g2|^2 / (|g1|^2 |g2|^2) below this: parallel cables, no single meeting point
 
 
@@ -148,12 +150,9 @@ def ieta_distance_batch(derivs: np.ndarray, fe: float) -> np.ndarray:
     real t_hat > 0 with sum_j derivs[p, j] t^j / j! = 0, NaN where there is none."""
     derivs = np.ascontiguousarray(derivs, dtype=float)
     out = np.full(len(derivs), np.nan)
-    _distance_into(derivs, _inverse_factorials(derivs.shape[1]), float(fe), out)
+    _distance_into(derivs, _INVERSE_FACTORIALS[:derivs.shape[1]], float(fe), out)
     return out
 
-
-def _inverse_factorials(count: int) -> np.ndarray:
-    return np.array([1.0 / factorial(j) for j in range(count)])
 
 
 @njit(cache=True)
@@ -198,7 +197,7 @@ def ieta_coplanar_batch(pm1, g1, pm2, g2, fe: float, *, contact_distance: float 
     n = g1.shape[1] - 1
     orders = np.full(len(delta), n) if orders is None else np.minimum(np.asarray(orders, dtype=np.int64), n)
     out = np.full(len(delta), np.nan)
-    _coplanar_into(delta, g1, g2, orders, _inverse_factorials(n + 1), float(contact_distance), float(fe), out)
+    _coplanar_into(delta, g1, g2, orders, _INVERSE_FACTORIALS[:n + 1], float(contact_distance), float(fe), out)
     return out
 
 
