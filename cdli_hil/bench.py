@@ -58,6 +58,7 @@ LOOP_CYCLES = 250  # cap on the cycles of the per-pair loops (pair loop, IETA), 
 CYCLE_TARGET_US = 500.0
 OTD_TARGET_X = 3.0
 DKP_TARGET_X = 10.0
+SIM_TARGET_X = {100.0: 10.0, 1000.0: 1.0}  # lock-step simulation, x real time
 # Extra cables of the scaled geometries: a default cable's anchor and attachment
 # moved by up to these amounts (m), kept within the default's bounding boxes.
 ANCHOR_SPREAD = np.array([0.05, 0.15, 0.30])
@@ -492,21 +493,49 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
         "stages": stages,
         "cycle": cycle_timings[str(int(RATES_HZ[0]))]["whole_cycle"],
         "baselines": baselines,
-        "sim_speed_x_realtime": simulation_speed(config, sim_seconds),
+        "simulation": simulation_speed(config, sim_seconds),
     }
 
 
-def simulation_speed(config: Config, seconds: float) -> dict[str, float]:
-    """Lock-step simulation, firmware physics and CAN included, as a multiple
-    of real time at each bench rate, over ``seconds`` of the trial each."""
+def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, float]]:
+    """Lock-step simulation, firmware physics and CAN included, at each bench
+    rate over ``seconds`` of the trial: the multiple of real time, and where a
+    cycle's wall time goes. The simulator runs in a thread of this process and
+    the interpreter lock lets one thread run at a time, so the wall time is the
+    controller thread's own CPU time (its update, CAN I/O, watchdog and logs)
+    plus the simulator thread's; the update is the logged ``wall_update_us``."""
     from .simulate import simulate
 
-    speeds = {}
+    result = {}
     for rate in RATES_HZ:
+        cfg = config.with_rate(rate).with_duration(seconds)
+        cycles = int(round(seconds * rate))
+        first = max(1, cycles // 10)  # past the first cycles' one-off costs
+        marks: dict[str, tuple[int, float, float]] = {}
+
+        def mark(done: int) -> None:
+            now = (done, time.perf_counter(), time.thread_time())
+            if done == first:
+                marks["start"] = now
+            marks["end"] = now  # the last cycle run, also of a trial that tripped
+
         with tempfile.TemporaryDirectory() as tmp:
-            outcome = simulate(config.with_rate(rate).with_duration(seconds), Path(tmp), show_progress=False)
-        speeds[str(int(rate))] = outcome.summary["sim_speed_x_realtime"]
-    return speeds
+            outcome = simulate(cfg, Path(tmp), show_progress=False, on_cycle=mark)
+            with open(Path(tmp) / "cycles.csv") as log:
+                column = log.readline().rstrip("\n").split(",").index("wall_update_us")
+                update = [float(row.split(",")[column]) for row in log.readlines()[first:]]
+        (done0, wall0, cpu0), (done1, wall1, cpu1) = marks.get("start", marks["end"]), marks["end"]
+        timed = max(done1 - done0, 1)
+        wall = 1e6 * (wall1 - wall0) / timed
+        controller = 1e6 * (cpu1 - cpu0) / timed
+        result[str(int(rate))] = {
+            "x_realtime": outcome.summary["sim_speed_x_realtime"], "wall_us_per_cycle": wall,
+            "target_x": SIM_TARGET_X[rate], "met": bool(outcome.summary["sim_speed_x_realtime"] >= SIM_TARGET_X[rate]),
+            "budget_us_per_cycle": 1e6 / (rate * SIM_TARGET_X[rate]),
+            "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if update else float("nan"),
+            "simulator_and_handover_us": wall - controller,
+        }
+    return result
 
 
 def _resident_mib() -> float:
@@ -607,7 +636,12 @@ def format_bench(result: dict) -> str:
               f"{tg['dkp_10x_least_squares']['against']}, same final error: "
               f"{'yes' if tg['dkp_10x_least_squares']['same_final_error'] else 'no'}",
               f"  {'whole cycle p99 us, worst rate':<32}{verdict['cycle_p99_under_500us']}"]
-    lines.append("lock-step simulation, firmware physics included: "
-                 + ", ".join(f"{x:.2f} x real time at {rate} Hz" for rate, x in result["sim_speed_x_realtime"].items())
-                 + " (targets: 10 x at 100 Hz, 1 x at 1000 Hz)")
+    sim = result["simulation"]
+    lines += ["", "lock-step simulation, firmware physics included; us per cycle, mean (one thread runs at a time)",
+              f"{'rate':<10}{'x real time':>12}{'target':>8}{'wall':>8}{'budget':>8}{'controller thread':>19}"
+              f"{'of it update':>14}{'simulator, hand-over':>22}"]
+    for rate, r in sim.items():
+        lines.append(f"{rate + ' Hz':<10}{r['x_realtime']:>12.2f}{r['target_x']:>8g}{r['wall_us_per_cycle']:>8.0f}"
+                     f"{r['budget_us_per_cycle']:>8.0f}{r['controller_thread_us']:>19.0f}{r['controller_update_us']:>14.0f}"
+                     f"{r['simulator_and_handover_us']:>22.0f}   {'met' if r['met'] else 'NOT met'}")
     return "\n".join(lines)
