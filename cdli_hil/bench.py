@@ -501,9 +501,10 @@ def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, floa
     """Lock-step simulation, firmware physics and CAN included, at each bench
     rate over ``seconds`` of the trial: the multiple of real time, and where a
     cycle's wall time goes. The simulator runs in a thread of this process and
-    the interpreter lock lets one thread run at a time, so the wall time is the
-    controller thread's own CPU time (its update, CAN I/O, watchdog and logs)
-    plus the simulator thread's; the update is the logged ``wall_update_us``."""
+    the interpreter lock lets one thread run at a time, so the wall time beyond
+    the controller thread's own CPU time (its update, CAN I/O, watchdog and
+    logs) is the simulator thread's and the hand-overs between the two; the
+    update is the logged ``wall_update_us``."""
     from .simulate import simulate
 
     result = {}
