@@ -128,7 +128,7 @@ class FirmwareNodes:
 
     def _brake_stale_winches(self, elapsed: np.ndarray, limit: float) -> None:
         stale = elapsed > limit  # NaN (no setpoint yet) compares False
-        newly = stale & ~self.prototype.brake
+        newly = stale & ~self.prototype.winches.brake
         if np.any(newly):
             self.prototype.engage_brakes(stale)
             if not self.lockstep:
@@ -190,19 +190,19 @@ class FirmwareNodes:
     def _brake_faulty_winches(self, flagged: np.ndarray, sample) -> None:
         """A winch brakes on its own faults: its fault flag, or over-tension."""
         faulty = flagged | (sample.tensions >= self.config.firmware.winch_max_tension_n)
-        if np.any(faulty & ~self.prototype.brake):
+        if np.any(faulty & ~self.prototype.winches.brake):
             self.prototype.engage_brakes(faulty)
 
     def _apply_physics_faults(self, t: float) -> None:
         faults = self.faults
-        if "estop" in faults.kinds and faults.active("estop", "RIG", t) and not self.prototype.brake.all():
+        if "estop" in faults.kinds and faults.active("estop", "RIG", t) and not self.prototype.winches.brake.all():
             self.prototype.engage_brakes()
         if "cable_break" in faults.kinds:
             for p, i, node in self._winches:
-                self.prototype.broken[p, i] |= faults.active("cable_break", node, t) is not None
+                self.prototype.winches.broken[p, i] |= faults.active("cable_break", node, t) is not None
         if "winch_stuck" in faults.kinds:
             for p, i, node in self._winches:
-                self.prototype.stuck[p, i] = faults.active("winch_stuck", node, t) is not None
+                self.prototype.winches.stuck[p, i] = faults.active("winch_stuck", node, t) is not None
 
     def _apply_sensor_faults(self, t: float, sample) -> None:
         faults = self.faults
@@ -224,7 +224,7 @@ class FirmwareNodes:
         for p in range(len(SIDES)):
             for i in range(8):
                 if winches is None or winches[p, i]:
-                    self._send_heartbeat(p, i, STATE_BRAKED if self.prototype.brake[p, i] else STATE_OPERATIONAL, stamp)
+                    self._send_heartbeat(p, i, STATE_BRAKED if self.prototype.winches.brake[p, i] else STATE_OPERATIONAL, stamp)
             if winches is None:
                 self._send_heartbeat(p, 8, STATE_OPERATIONAL, stamp)
 

@@ -120,27 +120,6 @@ class Prototype:
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
         self._load_kernels()
 
-    # The winch arrays the nodes read and set (in place).
-    @property
-    def tension(self) -> np.ndarray:
-        return self.winches.tension
-
-    @property
-    def setpoint(self) -> np.ndarray:
-        return self.winches.setpoint
-
-    @property
-    def brake(self) -> np.ndarray:
-        return self.winches.brake
-
-    @property
-    def broken(self) -> np.ndarray:
-        return self.winches.broken
-
-    @property
-    def stuck(self) -> np.ndarray:
-        return self.winches.stuck
-
     def apply_setpoint(self, platform: int, cable: int, tension: float) -> None:
         w = self.winches
         if not w.pretensioned[platform, cable]:

@@ -97,7 +97,7 @@ def test_corrupted_setpoint_is_ignored(rig):
     frame_id, data = _frame("SETPOINT_L1", {"SETPOINT_L1_Tension": 1900.0}, 1)
     corrupted = bytes([data[0], data[1], data[2] ^ 0x04, data[3]])
     nodes.handle(frame_id, corrupted)
-    assert nodes.prototype.setpoint[0, 0] == pytest.approx(150.0)
+    assert nodes.prototype.winches.setpoint[0, 0] == pytest.approx(150.0)
 
 
 def test_winches_brake_when_setpoints_stop_in_lockstep(rig):
@@ -130,10 +130,10 @@ def test_winches_brake_on_their_own_when_the_controller_dies():
                 controller.send(*_frame(f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": 150.0}, 0))
         last = time.monotonic()
         budget = CONFIG.firmware.setpoint_timeout_s + CONFIG.control.period_s
-        while not nodes.prototype.brake.all() and time.monotonic() - last < 10 * budget:
+        while not nodes.prototype.winches.brake.all() and time.monotonic() - last < 10 * budget:
             time.sleep(0.001)
         braked_after = time.monotonic() - last
-        assert nodes.prototype.brake.all()
+        assert nodes.prototype.winches.brake.all()
         assert braked_after <= budget + 0.02  # thread wake-up slack on a loaded machine
     finally:
         nodes.stop()
@@ -179,7 +179,7 @@ def test_physics_does_not_depend_on_how_its_steps_are_grouped():
             split.advance(dt)
     for name in ("position", "velocity", "rotation", "omega"):
         np.testing.assert_array_equal(getattr(whole.states, name), getattr(split.states, name), err_msg=name)
-    np.testing.assert_array_equal(whole.tension, split.tension)
+    np.testing.assert_array_equal(whole.winches.tension, split.winches.tension)
 
 
 def test_winch_answers_a_setpoint_after_the_drive_latency():
@@ -190,9 +190,9 @@ def test_winch_answers_a_setpoint_after_the_drive_latency():
     proto.apply_setpoint(0, 0, 400.0)
     for _ in range(round(CONFIG.firmware.winch_latency_s / proto.dt)):
         proto.advance(proto.dt)
-        assert proto.tension[0, 0] == 300.0
+        assert proto.winches.tension[0, 0] == 300.0
     proto.advance(proto.dt)
-    assert proto.tension[0, 0] > 300.0
+    assert proto.winches.tension[0, 0] > 300.0
 
 
 def test_the_foot_load_the_platform_takes_is_the_sensors_reading():
