@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from .gait import GaitParams
-from .kinematics import cable_vectors, wrench_matrix
-from .workspace import closure_margin
+from .control.gait import GaitParams
+from .kinematics.geometry import cable_vectors, wrench_matrix
+from .kinematics.workspace import closure_margin
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "cdli.toml"

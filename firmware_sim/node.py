@@ -27,8 +27,8 @@ from cdli_hil.config import Config
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import E2EError, FrameCodec, MessageCodec
 
-from .faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
-from .prototype import Prototype
+from firmware_sim.faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
+from firmware_sim.prototype import Prototype
 
 HEARTBEAT_S = 0.1
 MAX_SKIPPED_CYCLES = 1000  # a longer SYNC gap is a restarted controller

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from cdli_hil.kinematics import geometry_into, rodrigues_into
+from cdli_hil.kinematics.geometry import geometry_into, rodrigues_into
 
 
 @njit(cache=True)

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdli_hil.config import Config
-from cdli_hil.gait import GRAVITY, GaitTrajectory
-from cdli_hil.kinematics import rotation_matrix, rotation_vector
+from cdli_hil.control.gait import GRAVITY, GaitTrajectory
+from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector
 
-from .physics import cable_lengths_into, foot_wrench_into, integrate
+from firmware_sim.physics import cable_lengths_into, foot_wrench_into, integrate
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3

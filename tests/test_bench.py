@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 from scipy.optimize import approx_fprime
 
-from cdli_hil.baselines import SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
-from cdli_hil.bench import CABLE_COUNTS, IETA_PAIRS, scaled_geometry
+from cdli_hil.harness.baselines import SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
+from cdli_hil.harness.bench import CABLE_COUNTS, IETA_PAIRS, scaled_geometry
 from cdli_hil.cli import main
 from cdli_hil.config import load_config
-from cdli_hil.dkp import solve_dkp
-from cdli_hil.interference import CablePairs, pair_distances
-from cdli_hil.kinematics import angular_velocity_map, attachment_points, cable_vectors, wrench_matrix
-from cdli_hil.otd import TensionDistributor
-from cdli_hil.workspace import closure_margin
+from cdli_hil.kinematics.dkp import solve_dkp
+from cdli_hil.interference.distances import CablePairs, pair_distances
+from cdli_hil.kinematics.geometry import angular_velocity_map, attachment_points, cable_vectors, wrench_matrix
+from cdli_hil.control.otd import TensionDistributor
+from cdli_hil.kinematics.workspace import closure_margin
 
 CFG = load_config()
 LEFT = CFG.platforms[0]
@@ -198,7 +198,7 @@ def test_bench_json_has_the_baselines(tmp_path, capsys):
 
 
 def test_soak_samples_the_resident_size_along_the_run():
-    from cdli_hil.bench import format_soak, soak
+    from cdli_hil.harness.bench import format_soak, soak
 
     result = soak(load_config(), 0.02, samples=4)
     assert result["cycles"] == 120 and result["safety_state"] == "ok"

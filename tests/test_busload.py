@@ -10,7 +10,7 @@ from dataclasses import replace
 import cantools
 import pytest
 
-from cdli_hil.busload import (
+from cdli_hil.drivers.busload import (
     FD_LENGTHS,
     BusLoadError,
     FrameBits,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import can
 
-from cdli_hil.checkbus import check_bus, format_check
+from cdli_hil.drivers.checkbus import check_bus, format_check
 from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
 from cdli_hil.drivers.codec import FrameCodec

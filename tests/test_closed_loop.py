@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from cdli_hil.config import load_config
-from cdli_hil.runlog import load_log, log_sha256
-from cdli_hil.simulate import simulate
+from cdli_hil.runtime.runlog import load_log, log_sha256
+from cdli_hil.harness.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -109,7 +109,7 @@ def test_silent_firmware_trips_the_watchdog(tmp_path):
     """With no firmware answering, the frames go missing and the rig goes to its
     safe state within the configured number of cycles (exit code 2)."""
     config = load_config().with_duration(0.5)
-    import cdli_hil.simulate as sim
+    import cdli_hil.harness.simulate as sim
 
     class Dead:
         def stop(self):

@@ -6,7 +6,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from cdli_hil.config import load_config
-from cdli_hil.estimation import PoseEstimator
+from cdli_hil.control.estimation import PoseEstimator
 
 CFG = load_config()
 HOME = CFG.platforms[0].home

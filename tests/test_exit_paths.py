@@ -54,8 +54,8 @@ def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
 
 
 def test_an_exception_in_the_controller_brakes_the_rig(tmp_path, monkeypatch):
-    import cdli_hil.controller as controller
-    from cdli_hil.simulate import simulate
+    import cdli_hil.cycle.controller as controller
+    from cdli_hil.harness.simulate import simulate
 
     calls = {"n": 0}
     original = controller.Controller.update
@@ -95,8 +95,8 @@ def test_a_killed_run_loses_at_most_the_cycle_in_progress(tmp_path):
 
 
 def test_a_cycle_overrunning_several_periods_trips_in_real_time(tmp_path, monkeypatch):
-    import cdli_hil.controller as controller
-    from cdli_hil.simulate import simulate
+    import cdli_hil.cycle.controller as controller
+    from cdli_hil.harness.simulate import simulate
 
     original = controller.Controller.update
 

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from cdli_hil.config import load_config
-from cdli_hil.experiment import run_ieta_experiment
+from cdli_hil.harness.experiment import run_ieta_experiment
 
 
 @pytest.fixture(scope="module")

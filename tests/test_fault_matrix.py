@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 
 from cdli_hil.config import load_config
-from cdli_hil.faultmatrix import run_scenario
-from cdli_hil.scenarios import all_scenarios
+from cdli_hil.harness.faultmatrix import run_scenario
+from cdli_hil.harness.scenarios import all_scenarios
 
 SCENARIOS = all_scenarios()
 

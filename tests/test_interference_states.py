@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cdli_hil.interference import FREE, RELEASED, SUPPORT, CablePairs, InterferenceMonitor
-from cdli_hil.selection import Candidate, Case, select_release
+from cdli_hil.interference.distances import FREE, RELEASED, SUPPORT, CablePairs, InterferenceMonitor
+from cdli_hil.interference.selection import Candidate, Case, select_release
 
 EPS = 0.005
 
@@ -142,8 +142,8 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
     import csv
 
     from cdli_hil.config import DEFAULT_CONFIG, load_config
-    from cdli_hil.management import InterferenceManager, Pending
-    from cdli_hil.simulate import simulate
+    from cdli_hil.interference.manager import InterferenceManager, Pending
+    from cdli_hil.harness.simulate import simulate
 
     original_update, original_keeps = InterferenceManager.update, InterferenceManager._keeps_workspace
     l6 = 5  # cable 6 of the left platform

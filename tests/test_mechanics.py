@@ -13,17 +13,17 @@ from scipy.optimize import lsq_linear, minimize
 from scipy.spatial.transform import Rotation
 
 from cdli_hil.config import load_config
-from cdli_hil.dkp import solve_dkp
-from cdli_hil.gait import GaitTrajectory
-from cdli_hil.interference import CablePairs, common_perpendicular, pair_distances
-from cdli_hil.kinematics import (
+from cdli_hil.kinematics.dkp import solve_dkp
+from cdli_hil.control.gait import GaitTrajectory
+from cdli_hil.interference.distances import CablePairs, common_perpendicular, pair_distances
+from cdli_hil.kinematics.geometry import (
     cable_lengths,
     cable_vectors,
     rotation_matrix,
     rotation_vector,
     wrench_matrix,
 )
-from cdli_hil.workspace import closure_margin, wrench_feasible
+from cdli_hil.kinematics.workspace import closure_margin, wrench_feasible
 
 CFG = load_config()
 LEFT = CFG.platforms[0]

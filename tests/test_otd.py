@@ -17,8 +17,8 @@ from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
 from cdli_hil.config import load_config
-from cdli_hil.kinematics import cable_vectors, wrench_matrix
-from cdli_hil.otd import TensionDistributor, slack_lower_bound
+from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
+from cdli_hil.control.otd import TensionDistributor, slack_lower_bound
 
 CFG = load_config()
 LEFT = CFG.platforms[0]

@@ -13,8 +13,8 @@ import pytest
 from cdli_hil.cli import main
 from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.drivers.codec import FrameCodec
-from cdli_hil.replay import EXIT_DIVERGED, replay, replay_config
-from cdli_hil.simulate import simulate
+from cdli_hil.harness.replay import EXIT_DIVERGED, replay, replay_config
+from cdli_hil.harness.simulate import simulate
 
 CYCLES = 100  # one second at the default 100 Hz
 

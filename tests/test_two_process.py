@@ -23,9 +23,9 @@ import pytest
 from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.drivers.bus import BusOptions
-from cdli_hil.run import run
-from cdli_hil.runlog import load_log
-from cdli_hil.simulate import SIM_CHANNEL, simulate
+from cdli_hil.runtime.run import run
+from cdli_hil.runtime.runlog import load_log
+from cdli_hil.harness.simulate import SIM_CHANNEL, simulate
 
 pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
 
@@ -189,7 +189,7 @@ def test_run_on_an_absent_socketcan_channel_names_it_and_sends_nothing(tmp_path,
 def test_realtime_tuning_is_granted_or_refused_with_a_reason_and_undone():
     import gc
 
-    from cdli_hil.realtime import realtime
+    from cdli_hil.runtime.realtime import realtime
 
     policy = os.sched_getscheduler(0)
     with realtime(10) as grant:

@@ -25,7 +25,7 @@ import pytest
 
 from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.drivers.codec import FrameCodec
-from cdli_hil.simulate import simulate
+from cdli_hil.harness.simulate import simulate
 
 CHANNEL = os.environ.get("CDLI_VCAN", "vcan0")
 

@@ -9,8 +9,8 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from cdli_hil.config import load_config
-from cdli_hil.kinematics import cable_vectors, wrench_matrix
-from cdli_hil.workspace import wrench_set_feasible
+from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
+from cdli_hil.kinematics.workspace import wrench_set_feasible
 
 CFG = load_config()
 T_MIN, T_MAX = CFG.tension.min_n, CFG.tension.max_n

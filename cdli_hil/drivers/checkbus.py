@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import can
 
-from .drivers.codec import E2EError, FrameCodec
-from .drivers.nodes import CAN_ERR_BUSOFF
+from .codec import E2EError, FrameCodec
+from .nodes import CAN_ERR_BUSOFF
 
 HEARTBEAT_PREFIX = "HB_"
 

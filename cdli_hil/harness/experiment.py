@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config
-from .management import METHODS
-from .runlog import load_log
+from ..config import Config
+from ..interference.manager import METHODS
+from ..runtime.runlog import load_log
 from .simulate import simulate
 
 WINDOW = 10  # cycles around an event searched for its tension steps

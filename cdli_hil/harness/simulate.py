@@ -13,10 +13,10 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Callable
 
-from .config import Config
-from .drivers.bus import BusOptions, CanPort, open_bus
-from .drivers.codec import FrameCodec
-from .trial import TrialOutcome, run_trial
+from ..config import Config
+from ..drivers.bus import BusOptions, CanPort, open_bus
+from ..drivers.codec import FrameCodec
+from ..runtime.trial import TrialOutcome, run_trial
 
 SIM_CHANNEL = "cdli-sim"
 REALTIME_SWITCH_INTERVAL_S = 0.0005

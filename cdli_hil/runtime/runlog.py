@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import CycleUpdate
-from .management import METHODS
-from .drivers.nodes import SIDES, CycleInputs
+from ..cycle.controller import CycleUpdate
+from ..interference.manager import METHODS
+from ..drivers.nodes import SIDES, CycleInputs
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")

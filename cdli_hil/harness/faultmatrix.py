@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .config import Config
+from ..config import Config
 from .scenarios import Scenario, all_scenarios
 from .simulate import simulate
 

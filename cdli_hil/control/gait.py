@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 from numpy.polynomial import Polynomial
 
-from .kinematics import cross3
+from ..kinematics.geometry import cross3
 
 GRAVITY = 9.81
 _SAMPLES = 2000  # grid of one stride for the Fourier fit

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import Config
-from .gait import GaitTrajectory
-from .interference import CablePairs, inside_segments, pair_distances
-from .kinematics import cable_vectors, wrench_matrix
-from .workspace import closure_margin
+from ..config import Config
+from ..control.gait import GaitTrajectory
+from ..interference.distances import CablePairs, inside_segments, pair_distances
+from ..kinematics.geometry import cable_vectors, wrench_matrix
+from ..kinematics.workspace import closure_margin
 
 
 def _label(index: int) -> str:

@@ -53,8 +53,8 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from .config import MAX_DATA_BITRATE, NOMINAL_BITRATE_RANGE, BusConfig, Config, ConfigError
-from .drivers.codec import DbcError, FrameCodec
+from ..config import MAX_DATA_BITRATE, NOMINAL_BITRATE_RANGE, BusConfig, Config, ConfigError
+from .codec import DbcError, FrameCodec
 
 CLASSIC_MAX_BYTES = 8
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)  # the 16 DLC codes

@@ -16,12 +16,12 @@ from typing import Callable
 
 import numpy as np
 
-from .config import Config
-from .controller import Controller
-from .drivers.bus import BusError
-from .drivers.nodes import RigIO
+from ..config import Config
+from ..cycle.controller import Controller
+from ..drivers.bus import BusError
+from ..drivers.nodes import RigIO
 from .runlog import CycleLog
-from .safety.watchdog import Reason, Watchdog
+from ..safety.watchdog import Reason, Watchdog
 
 
 class LockStepClock:

@@ -17,13 +17,13 @@ from typing import Callable
 
 from tqdm import tqdm
 
-from .config import Config
-from .controller import Controller
-from .drivers.bus import CanPort
-from .drivers.codec import FrameCodec
-from .drivers.nodes import RigIO
+from ..config import Config
+from ..cycle.controller import Controller
+from ..drivers.bus import CanPort
+from ..drivers.codec import FrameCodec
+from ..drivers.nodes import RigIO
 from .runlog import CycleLog, plot_run, summarise, write_summary
-from .safety.watchdog import Watchdog
+from ..safety.watchdog import Watchdog
 from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, Scheduler
 
 # Listen-only: how long without another controller's SYNC before a cycle is

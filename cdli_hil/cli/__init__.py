@@ -8,11 +8,11 @@ from pathlib import Path
 
 import can.cli
 
-from .config import DEFAULT_CONFIG, ConfigError, load_config
-from .drivers.bus import BusError, BusOptions
-from .drivers.codec import DbcError
-from .safety.latch import Latched
-from .safety.watchdog import ResetRefused
+from ..config import DEFAULT_CONFIG, ConfigError, load_config
+from ..drivers.bus import BusError, BusOptions
+from ..drivers.codec import DbcError
+from ..safety.latch import Latched
+from ..safety.watchdog import ResetRefused
 
 EXIT_OK, EXIT_ERROR, EXIT_SAFE_STATE = 0, 1, 2
 CAN_LOG_HELP = "the CAN log's name in the run folder; its suffix picks the python-can format (.log candump, .blf, .asc, .csv)"
@@ -28,8 +28,8 @@ def _config(args) -> object:
 
 
 def cmd_simulate(args) -> int:
-    from .scenarios import load_scenario
-    from .simulate import format_summary, simulate
+    from ..harness.scenarios import load_scenario
+    from ..harness.simulate import format_summary, simulate
 
     config = _config(args)
     faults = ()
@@ -56,8 +56,8 @@ def bus_options(args, ignore_config: bool) -> BusOptions:
 
 
 def cmd_run(args) -> int:
-    from .run import run
-    from .simulate import format_summary
+    from ..runtime.run import run
+    from ..harness.simulate import format_summary
 
     mode = "listen-only" if args.listen_only else "lock-step" if args.lockstep else "real-time"
     outcome = run(_config(args), Path(args.out), bus_options(args, args.ignore_config), mode,
@@ -69,8 +69,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_reset(args) -> int:
-    from .run import reset
-    from .safety.latch import LATCH_NAME, Latch
+    from ..runtime.run import reset
+    from ..safety.latch import LATCH_NAME, Latch
 
     latch = Latch(Path(args.runs) / LATCH_NAME)
     cycles = max(1, int(round(args.seconds * _config(args).control.rate_hz)))
@@ -87,9 +87,9 @@ def cmd_reset(args) -> int:
 
 
 def cmd_check_bus(args) -> int:
-    from .checkbus import check_bus, format_check
-    from .drivers.bus import open_bus
-    from .drivers.codec import FrameCodec
+    from ..drivers.checkbus import check_bus, format_check
+    from ..drivers.bus import open_bus
+    from ..drivers.codec import FrameCodec
 
     codec = FrameCodec(_config(args).dbc_path)
     bus = open_bus(bus_options(args, args.ignore_config))
@@ -102,7 +102,7 @@ def cmd_check_bus(args) -> int:
 
 
 def cmd_workspace(args) -> int:
-    from .workspace_report import format_report, workspace_report
+    from ..harness.workspace_report import format_report, workspace_report
 
     report = workspace_report(_config(args), step_s=args.step)
     print(format_report(report, top=args.top))
@@ -114,7 +114,7 @@ def cmd_workspace(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import format_bench, format_soak, run_bench, soak
+    from ..harness.bench import format_bench, format_soak, run_bench, soak
 
     result = run_bench(_config(args), cycles=args.cycles)
     print(format_bench(result))
@@ -129,7 +129,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_experiment(args) -> int:
-    from .experiment import format_report, run_ieta_experiment
+    from ..harness.experiment import format_report, run_ieta_experiment
 
     report = run_ieta_experiment(_config(args), Path(args.out))
     print(format_report(report))
@@ -140,7 +140,7 @@ def cmd_experiment(args) -> int:
 def cmd_faults(args) -> int:
     import json
 
-    from .faultmatrix import format_matrix, run_fault_matrix
+    from ..harness.faultmatrix import format_matrix, run_fault_matrix
 
     rows = run_fault_matrix(_config(args), Path(args.out))
     print(format_matrix(rows))
@@ -265,7 +265,7 @@ def _rate_list(text: str) -> list[float]:
 
 
 def cmd_bus_load(args) -> int:
-    from .busload import bus_with, format_bus_load, load_schedule
+    from ..drivers.busload import bus_with, format_bus_load, load_schedule
 
     config = load_config(args.config)
     bus = bus_with(config, args.bitrate, args.fd, args.data_bitrate)
@@ -280,7 +280,7 @@ def cmd_bus_load(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from .replay import ReplayError, format_replay, replay, replay_config
+    from ..harness.replay import ReplayError, format_replay, replay, replay_config
 
     try:
         config = replay_config(Path(args.log), args.config, args.rate)
@@ -303,6 +303,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cdli-hil: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -14,7 +14,7 @@ from itertools import combinations, product
 import numpy as np
 from numba import njit
 
-from .kinematics import rodrigues_into
+from ..kinematics.geometry import rodrigues_into
 
 _PARALLEL = 1e-12  # |n_c2 x n_c1|^2 below this: no unique common perpendicular
 

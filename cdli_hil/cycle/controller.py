@@ -13,15 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Config
-from .dkp import DkpResult, solve_dkp
-from .drivers.nodes import CycleInputs
-from .estimation import PoseEstimator
-from .gait import GaitTrajectory
-from .impedance import impedance_wrench
-from .kinematics import cable_lengths, rotation_matrix, wrench_matrix_at
-from .management import InterferenceManager, ManagementResult, PlatformView
-from .otd import OtdResult, TensionDistributor, slack_lower_bound
+from ..config import Config
+from ..kinematics.dkp import DkpResult, solve_dkp
+from ..drivers.nodes import CycleInputs
+from ..control.estimation import PoseEstimator
+from ..control.gait import GaitTrajectory
+from ..control.impedance import impedance_wrench
+from ..kinematics.geometry import cable_lengths, rotation_matrix, wrench_matrix_at
+from ..interference.manager import InterferenceManager, ManagementResult, PlatformView
+from ..control.otd import OtdResult, TensionDistributor, slack_lower_bound
 
 
 # DKP with one redundant length, so that a wrong one still shows in the residual.

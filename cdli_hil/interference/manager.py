@@ -29,13 +29,13 @@ from math import factorial
 import numpy as np
 from numba import njit
 
-from .config import Config
-from .estimation import ORDER
+from ..config import Config
+from ..control.estimation import ORDER
 from .ieta import ieta_coplanar_batch, ieta_distance_batch
-from .interference import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
-from .kinematics import TaylorFit, attachment_derivatives, wrench_matrix_at
+from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
+from ..kinematics.geometry import TaylorFit, attachment_derivatives, wrench_matrix_at
 from .selection import Candidate, Case, select_release
-from .workspace import closed_form_feasible, wrench_set_feasible
+from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
 
 CABLES = 8
 METHODS = ("distance", "quartic", "sextic")

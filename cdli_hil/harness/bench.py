@@ -35,19 +35,19 @@ from pathlib import Path
 import numpy as np
 
 from .baselines import BOUND_TOLERANCE_N, SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
-from .config import Config, PlatformConfig
-from .controller import Controller
-from .dkp import solve_dkp
-from .drivers.codec import FrameCodec
-from .drivers.nodes import SIDES, CycleInputs
-from .estimation import PoseEstimator
-from .gait import GaitTrajectory
-from .interference import CablePairs, pair_check, pair_distances
-from .kinematics import (attachment_points, cable_vectors, rotation_matrix,
+from ..config import Config, PlatformConfig
+from ..cycle.controller import Controller
+from ..kinematics.dkp import solve_dkp
+from ..drivers.codec import FrameCodec
+from ..drivers.nodes import SIDES, CycleInputs
+from ..control.estimation import PoseEstimator
+from ..control.gait import GaitTrajectory
+from ..interference.distances import CablePairs, pair_check, pair_distances
+from ..kinematics.geometry import (attachment_points, cable_vectors, rotation_matrix,
                          rotation_vector, wrench_matrix)
-from .management import InterferenceManager
-from .otd import TensionDistributor
-from .workspace import closure_margin
+from ..interference.manager import InterferenceManager
+from ..control.otd import TensionDistributor
+from ..kinematics.workspace import closure_margin
 
 RATES_HZ = (100.0, 1000.0)
 CABLE_COUNTS = (8, 12, 16)

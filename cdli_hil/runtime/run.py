@@ -13,14 +13,14 @@ from contextlib import nullcontext
 from dataclasses import asdict
 from pathlib import Path
 
-from .busload import check_bus_load
-from .config import Config
-from .drivers.bus import BusOptions, CanPort, open_bus
-from .drivers.codec import FrameCodec
-from .drivers.nodes import RigIO
+from ..drivers.busload import check_bus_load
+from ..config import Config
+from ..drivers.bus import BusOptions, CanPort, open_bus
+from ..drivers.codec import FrameCodec
+from ..drivers.nodes import RigIO
 from .realtime import realtime
-from .safety.latch import Latch, judge_rig
-from .safety.watchdog import Watchdog
+from ..safety.latch import Latch, judge_rig
+from ..safety.watchdog import Watchdog
 from .trial import TrialOutcome, run_trial
 
 

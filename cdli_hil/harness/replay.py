@@ -36,12 +36,12 @@ from pathlib import Path
 
 import can
 
-from .config import DEFAULT_CONFIG, Config, load_config
-from .drivers.bus import BusOptions, CanPort, open_bus
-from .drivers.codec import E2EError, FrameCodec
-from .runlog import write_summary
-from .safety.watchdog import Reason
-from .trial import run_trial
+from ..config import DEFAULT_CONFIG, Config, load_config
+from ..drivers.bus import BusOptions, CanPort, open_bus
+from ..drivers.codec import E2EError, FrameCodec
+from ..runtime.runlog import write_summary
+from ..safety.watchdog import Reason
+from ..runtime.trial import run_trial
 
 REPLAY_CHANNEL = "cdli-replay"
 EXIT_MATCH, EXIT_DIVERGED = 0, 3  # cli's EXIT_ERROR (1) is an unreadable log or config

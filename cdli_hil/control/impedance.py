@@ -21,9 +21,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .config import ImpedanceConfig
+from ..config import ImpedanceConfig
 from .gait import GRAVITY
-from .kinematics import angular_velocity_map_into, rodrigues_into, rotation_vector_into
+from ..kinematics.geometry import angular_velocity_map_into, rodrigues_into, rotation_vector_into
 
 
 def impedance_wrench(

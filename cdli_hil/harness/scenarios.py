@@ -18,7 +18,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .config import CONFIG_DIR, ConfigError
+from ..config import CONFIG_DIR, ConfigError
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 

@@ -1,0 +1,1 @@
+"""Control of one platform: desired gait, estimation, impedance law, OTD."""

@@ -1,0 +1,1 @@
+"""One control cycle of Fig. 1: the update that composes the algorithms."""

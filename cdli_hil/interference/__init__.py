@@ -1,0 +1,8 @@
+"""Cable-cable interference: distances and the monitor of cable states
+(``distances``, eqs 1-5), IETA (``ieta``, eqs 6-11), the cable selection of Fig. 3
+(``selection``) and one cycle of interference management (``manager``).
+
+``cdli_hil.interference`` itself offers the distances, as it did as a module.
+"""
+
+from .distances import *  # noqa: F401,F403

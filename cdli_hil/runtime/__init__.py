@@ -1,0 +1,1 @@
+"""The period and the trial: clocks and scheduler, the trial loop, real-time set-up, the run log."""
