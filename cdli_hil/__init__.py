@@ -7,7 +7,8 @@ The cycle's kernels are compiled by numba and cached on disk. Numba invalidates
 a cached kernel only when its own file changes, not when a kernel it calls in
 another file does, so the cache lives in a directory named after a digest of
 all this package's sources (unless ``NUMBA_CACHE_DIR`` is set): any edit here
-starts a fresh cache. This must run before numba is first imported.
+starts a fresh cache. The newest few versions' caches stay, older ones go once
+unused for a day. This must run before numba is first imported.
 """
 
 from __future__ import annotations
@@ -15,9 +16,13 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import time
 from pathlib import Path
 
 _KEPT_CACHES = 3  # source versions whose compiled kernels stay on disk
+# Older ones go only once unused this long: two checkouts of different versions
+# running at once must not delete each other's kernels mid-compile.
+_UNUSED_FOR_S = 24 * 3600.0
 
 
 def _use_versioned_kernel_cache() -> None:
@@ -29,8 +34,10 @@ def _use_versioned_kernel_cache() -> None:
     try:
         (root / digest).mkdir(parents=True, exist_ok=True)
         (root / digest).touch()
+        now = time.time()
         for old in sorted(root.iterdir(), key=lambda p: p.stat().st_mtime, reverse=True)[_KEPT_CACHES:]:
-            shutil.rmtree(old, ignore_errors=True)
+            if now - old.stat().st_mtime > _UNUSED_FOR_S:
+                shutil.rmtree(old, ignore_errors=True)
     except OSError:
         return  # not writable: numba's own cache beside the sources
     os.environ["NUMBA_CACHE_DIR"] = str(root / digest)

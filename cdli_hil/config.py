@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import dataclass, fields, replace
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .control.gait import GaitParams
 from .kinematics.geometry import cable_vectors, wrench_matrix
 from .kinematics.workspace import closure_margin
 
@@ -210,6 +210,36 @@ class FirmwareConfig:
 
 
 @dataclass(frozen=True)
+class GaitParams:
+    walker_mass_kg: float
+    cadence_steps_per_min: float
+    speed_m_s: float
+    stance_fraction: float
+    swing_height_m: float
+    heel_strike_pitch_rad: float
+    toe_off_pitch_rad: float
+    lateral_sway_m: float
+    harmonics: int
+    ramp_s: float
+    vertical_peak_bw: float
+    vertical_valley_bw: float
+    anteroposterior_peak_bw: float
+    mediolateral_peak_bw: float
+    cop_heel_m: float
+    cop_toe_m: float
+    sole_height_m: float
+
+    @property
+    def stride_s(self) -> float:
+        return 120.0 / self.cadence_steps_per_min
+
+    @property
+    def stance_excursion_m(self) -> float:
+        """Distance the platform carries the foot backwards during stance."""
+        return self.speed_m_s * self.stance_fraction * self.stride_s
+
+
+@dataclass(frozen=True)
 class TrialConfig:
     duration_s: float
 
@@ -231,6 +261,7 @@ class Config:
     firmware: FirmwareConfig
     gait: GaitParams
     trial: TrialConfig
+    rig_driver: str = "dbc"  # the rig implementation, by its name in the cdli_hil.rig entry points
 
     def with_rate(self, rate_hz: float) -> "Config":
         rate_hz = _check_rate(self.path, rate_hz)
@@ -341,6 +372,7 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
         firmware=firmware,
         gait=_gait(root.table("walker")),
         trial=_plain(root.table("trial"), TrialConfig),
+        rig_driver=_rig_driver(root),
     )
 
 
@@ -385,3 +417,19 @@ def _gait(t: _Table) -> GaitParams:
     if not 0.3 <= values["stance_fraction"] <= 0.8:
         raise t.error("stance_fraction", "must be within 0.3..0.8")
     return GaitParams(**values)
+
+
+def _rig_driver(root: _Table) -> str:
+    """``[rig] driver``: the name of an installed rig implementation (the
+    ``cdli_hil.rig`` entry points; ``dbc`` when the table is absent)."""
+    table = root.data.get("rig", {})
+    if not isinstance(table, dict):
+        raise root.error("rig", "must be a table")
+    name = table.get("driver", "dbc")
+    if not isinstance(name, str):
+        raise root.error("rig.driver", f"must be a name, got {name!r}")
+    installed = {e.name for e in entry_points(group="cdli_hil.rig")}
+    if name not in installed:
+        raise root.error("rig.driver", f"no rig driver '{name}' installed (entry-point group cdli_hil.rig; "
+                                       f"installed: {', '.join(sorted(installed)) or 'none'})")
+    return name

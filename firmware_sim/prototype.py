@@ -20,6 +20,7 @@ import numpy as np
 
 from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
+from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector
 
 from firmware_sim.physics import cable_lengths_into, foot_wrench_into, integrate
@@ -101,10 +102,7 @@ class Prototype:
             rotation=np.array([rotation_matrix(p.home[3:]) for p in config.platforms]),
             omega=np.zeros((2, 3)),
         )
-        self.walker = [
-            GaitTrajectory(config.gait, p.home, phase_offset=0.5 * i, lateral_sign=1.0 if p.name == "left" else -1.0)
-            for i, p in enumerate(config.platforms)
-        ]
+        self.walker = [Walker(GaitTrajectory.of_platform(config, i)) for i in range(len(config.platforms))]
         self.steps = 0  # physics steps taken: the time is steps * dt
         shape = (2, 8)
         self.winches = WinchStates(

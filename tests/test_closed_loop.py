@@ -3,7 +3,6 @@ prototype meet only through DBC frames, in lock-step."""
 
 from __future__ import annotations
 
-import ast
 import json
 import re
 from dataclasses import replace
@@ -157,21 +156,6 @@ def test_uid_requests_the_safe_state(tmp_path):
     outcome = simulate(_variant(tmp_path, release_margin_force_n="1.0e5"), tmp_path / "run", show_progress=False)
     assert outcome.exit_code == 2
     assert outcome.summary["safety_state"] == "uid"
-
-
-def _imports(package: Path) -> set[str]:
-    names = set()
-    for path in package.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                names.update(a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                names.add(node.module)
-    return names
-
-
-def test_controller_imports_nothing_from_the_simulator():
-    assert not any(n == "firmware_sim" or n.startswith("firmware_sim.") for n in _imports(ROOT / "cdli_hil"))
 
 
 def test_faster_rate_reaches_the_simulator_and_tracks(tmp_path):

@@ -24,7 +24,7 @@ def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
     proc = subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "simulate", "--out", str(out), "--quiet",
                              "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "cycles.csv"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 300  # a cold start compiles the kernels first: slow on a loaded machine
     while time.monotonic() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 50):
         time.sleep(0.05)
     proc.send_signal(sig)

@@ -42,7 +42,7 @@ def test_uid_and_a_posteriori_trip_at_once():
 
 
 def _inputs(saturated=False):
-    from cdli_hil.drivers.nodes import CycleInputs
+    from cdli_hil.cycle.data import CycleInputs
 
     return CycleInputs(cycle=7, lengths=np.ones((2, 8)), lengths_fresh=np.ones((2, 8), bool),
                        tensions=np.full((2, 8), 100.0), brakes=np.zeros((2, 8), bool),

@@ -1,63 +1,28 @@
-"""Normal-gait foot trajectory and foot wrench for a walker held in place.
+"""Normal-gait foot trajectory for a walker held in place: the desired pose.
 
 On a locomotion interface the walker stays put: in stance the platform carries
 the foot backwards at walking speed, in swing it brings it forward again, lifted
 and pitched. The target profile of one stride is built from published normal-gait
 parameters (cadence, speed, stance share; see ``config/cdli.toml``), then replaced
 by its truncated Fourier series so that position, velocity, acceleration and jerk
-are smooth, periodic and exact. A amplitude ramp, smooth up to the jerk, starts the trial from the
-home pose at rest.
-
-The foot wrench is the reaction of the vertical double-hump ground-reaction force
-(peaks near 1.15 body weight), the antero-posterior braking/propulsion force and
-a small medio-lateral force, applied at a centre of pressure that rolls from heel
-to toe, expressed in the platform (sensor) frame.
+are smooth, periodic and exact. An amplitude ramp, smooth up to the jerk, starts the trial from the
+home pose at rest. The walker's load on the platform is the simulator's
+business (:mod:`cdli_hil.harness.walker`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from math import comb
 
 import numpy as np
 from numba import njit
 from numpy.polynomial import Polynomial
 
-from ..kinematics.geometry import cross3
+from ..config import Config, GaitParams
 
 GRAVITY = 9.81
 _SAMPLES = 2000  # grid of one stride for the Fourier fit
 _RAMP = Polynomial([0, 0, 0, 0, 35, -84, 70, -20])  # 0 -> 1 with zero derivatives up to jerk at both ends
-
-
-@dataclass(frozen=True)
-class GaitParams:
-    walker_mass_kg: float
-    cadence_steps_per_min: float
-    speed_m_s: float
-    stance_fraction: float
-    swing_height_m: float
-    heel_strike_pitch_rad: float
-    toe_off_pitch_rad: float
-    lateral_sway_m: float
-    harmonics: int
-    ramp_s: float
-    vertical_peak_bw: float
-    vertical_valley_bw: float
-    anteroposterior_peak_bw: float
-    mediolateral_peak_bw: float
-    cop_heel_m: float
-    cop_toe_m: float
-    sole_height_m: float
-
-    @property
-    def stride_s(self) -> float:
-        return 120.0 / self.cadence_steps_per_min
-
-    @property
-    def stance_excursion_m(self) -> float:
-        """Distance the platform carries the foot backwards during stance."""
-        return self.speed_m_s * self.stance_fraction * self.stride_s
 
 
 def _min_jerk(s: np.ndarray) -> np.ndarray:
@@ -124,11 +89,24 @@ class GaitTrajectory:
         # The ramp's derivatives, built once; the last one (zero) stands for all higher ones.
         self._ramp_derivatives = [_RAMP.deriv(j) for j in range(_RAMP.degree() + 2)]
 
+    @classmethod
+    def of_platform(cls, config: Config, index: int) -> "GaitTrajectory":
+        """The gait of platform ``index``: the feet half a stride apart, the
+        right foot's sideways quantities mirrored."""
+        platform = config.platforms[index]
+        return cls(config.gait, platform.home, phase_offset=0.5 * index,
+                   lateral_sign=1.0 if platform.name == "left" else -1.0)
+
     def _periodic(self, t: float, order: int) -> np.ndarray:
         """Zero-mean Fourier series and its derivatives 0..order, shape (order+1, 6)."""
         out = np.empty((order + 1, 6))
         _fourier_into(self._omega, self._cos, self._sin, t + self.phase_offset * self.params.stride_s, out)
         return out
+
+    def amplitude(self, t: float | np.ndarray) -> float | np.ndarray:
+        """The amplitude ramp's value at ``t`` (a float or an array): 0 before
+        the trial, 1 after ``ramp_s``."""
+        return _RAMP(np.clip(t / self.params.ramp_s, 0.0, 1.0))
 
     def _ramp(self, t: float, order: int) -> np.ndarray:
         """0 -> 1 amplitude ramp over ``ramp_s`` (degree 7, smooth to the jerk) and its derivatives."""
@@ -158,56 +136,3 @@ class GaitTrajectory:
                 out[j] += comb(j, i) * b[i] * g[j - i]  # Leibniz rule
         out[0] += self.home
         return out
-
-    def stance_phase(self, t: float) -> float | None:
-        """Progress through stance in [0, 1), or None in swing."""
-        phase = (t / self.params.stride_s + self.phase_offset) % 1.0
-        if phase < self.params.stance_fraction:
-            return phase / self.params.stance_fraction
-        return None
-
-    def foot_wrench(self, t: float, rotation: np.ndarray) -> np.ndarray:
-        """Wrench of the foot on the platform in the platform frame ``[f, m]``.
-
-        ``rotation`` is the platform's orientation, used to express the
-        world-frame ground reaction in the platform frame.
-        """
-        p = self.params
-        s = self.stance_phase(t)
-        if s is None:
-            return np.zeros(6)
-        ramp = self._ramp(t, 0)[0]
-        grf, cop_x = self._ground_reaction(s)
-        force = rotation.T @ (-ramp * np.array(grf))
-        cop = np.array([cop_x, 0.0, p.sole_height_m])
-        return np.concatenate((force, cross3(cop, force)))
-
-    def foot_load(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The foot's load at many ``times`` (n,) at once, as a simulated
-        platform takes it: the force on the platform in the world frame and its
-        point of application, the centre of pressure, in the platform frame;
-        (n, 3) each, no force in swing. :meth:`foot_wrench` is this load
-        expressed in the platform frame (which needs the platform's rotation)."""
-        p = self.params
-        phase = (times / p.stride_s + self.phase_offset) % 1.0
-        stance = phase < p.stance_fraction
-        grf, cop_x = self._ground_reaction(np.where(stance, phase / p.stance_fraction, 0.0))
-        ramp = _RAMP(np.clip(times / p.ramp_s, 0.0, 1.0))  # as _ramp: 0 before the trial, 1 after the ramp
-        force = np.where(stance[:, None], -ramp[:, None] * np.stack(grf, axis=-1), 0.0)
-        return force, np.stack((cop_x, np.zeros_like(cop_x), np.full_like(cop_x, p.sole_height_m)), axis=-1)
-
-    def _ground_reaction(self, s: float | np.ndarray) -> tuple[tuple, float | np.ndarray]:
-        """The ground reaction's components at full amplitude (world frame) and
-        the centre of pressure's x (platform frame) at stance progress ``s``
-        (a float or an array)."""
-        p = self.params
-        bw = p.walker_mass_kg * GRAVITY
-        # Double hump a1 sin(pi s) + a3 sin(3 pi s): peak near s=0.25, valley at s=0.5.
-        a3 = (np.sqrt(2) * p.vertical_peak_bw - p.vertical_valley_bw) / 2
-        a1 = p.vertical_valley_bw + a3
-        grf = (
-            bw * (-p.anteroposterior_peak_bw * np.sin(2 * np.pi * s)),
-            bw * (-self.lateral_sign * p.mediolateral_peak_bw * np.sin(np.pi * s)),
-            bw * (a1 * np.sin(np.pi * s) + a3 * np.sin(3 * np.pi * s)),
-        )
-        return grf, p.cop_heel_m + (p.cop_toe_m - p.cop_heel_m) * s

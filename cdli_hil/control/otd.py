@@ -34,6 +34,8 @@ import osqp
 from numba import njit
 import scipy.sparse as sp
 
+__all__ = ["CERTIFICATE_TOL_N", "OtdResult", "TensionDistributor", "slack_lower_bound"]
+
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED,)
 CERTIFICATE_TOL_N = 1e-6  # N (and N m): bound and equilibrium tolerance of an accepted first answer
 

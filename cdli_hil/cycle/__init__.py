@@ -1,1 +1,3 @@
 """One control cycle of Fig. 1: the update that composes the algorithms."""
+
+__all__ = ["controller", "data", "rig"]

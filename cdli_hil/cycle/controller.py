@@ -15,30 +15,17 @@ import numpy as np
 
 from ..config import Config
 from ..kinematics.dkp import DkpResult, solve_dkp
-from ..drivers.nodes import CycleInputs
-from ..control.estimation import PoseEstimator
+from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
 from ..control.impedance import impedance_wrench
 from ..kinematics.geometry import cable_lengths, rotation_matrix, wrench_matrix_at
-from ..interference.manager import InterferenceManager, ManagementResult, PlatformView
-from ..control.otd import OtdResult, TensionDistributor, slack_lower_bound
+from ..interference.manager import InterferenceManager, PlatformView
+from ..control.otd import TensionDistributor, slack_lower_bound
+from .data import CycleInputs, CycleUpdate, PlatformCycle
 
 
 # DKP with one redundant length, so that a wrong one still shows in the residual.
 MIN_LENGTHS_FOR_DKP = 7
-
-
-@dataclass(frozen=True)
-class PlatformCycle:
-    """What one platform's update computed in one cycle."""
-
-    dkp: DkpResult
-    estimate: np.ndarray  # (4, 6) pose, velocity, acceleration, jerk
-    desired: np.ndarray  # (4, 6)
-    wrench: np.ndarray  # (6,) commanded cable wrench
-    otd: OtdResult
-    setpoints: np.ndarray  # (8,)
-    ramp_yielded: bool = False  # a predicted release's ramp gave way to equilibrium
 
 
 @dataclass(frozen=True)
@@ -62,8 +49,7 @@ class PlatformController:
             config.control.period_s, platform.home, est.jerk_noise_translation, est.jerk_noise_rotation,
             est.measurement_std_m, est.measurement_std_rad,
         )
-        self.trajectory = GaitTrajectory(config.gait, platform.home, phase_offset=0.5 * index,
-                                         lateral_sign=1.0 if platform.name == "left" else -1.0)
+        self.trajectory = GaitTrajectory.of_platform(config, index)
         # One OSQP problem with the release ramps' bounds, one without them for
         # when a ramp yields: each re-solves warm from its own last answer,
         # whose active set is the one it will most likely have again.
@@ -132,18 +118,12 @@ class PlatformController:
                              self.last_setpoints.copy(), ramp_yielded)
 
 
-@dataclass(frozen=True)
-class CycleUpdate:
-    platforms: list[PlatformCycle]
-    management: ManagementResult
-
-
 class Controller:
     """Both platforms' update step."""
 
     def __init__(self, config: Config, load_kernels: bool = True):
         self.platforms = [PlatformController(config, i) for i in range(len(config.platforms))]
-        self.management = InterferenceManager(config)
+        self.management = InterferenceManager(config, ORDER)
         if load_kernels:
             _load_kernels(config)
 

@@ -11,11 +11,14 @@ frames pace the cycles (:meth:`RigIO.await_sync`).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from .bus import CanPort
+from ..cycle.data import CycleInputs
+from ..cycle.rig import Rig
+from ..config import Config
+from .bus import BusOptions, CanPort, open_bus
 from .codec import E2EError, FrameCodec, MessageCodec, alive_for
 
 SIDES = "LR"  # platform 0 is the left foot, 1 the right
@@ -23,28 +26,9 @@ HEARTBEAT_S = 0.1
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h
 
 
-@dataclass(frozen=True)
-class CycleInputs:
-    """Everything the rig reported for cycle k (last values where a frame was missing)."""
-
-    cycle: int
-    lengths: np.ndarray  # (2, 8) m
-    lengths_fresh: np.ndarray  # (2, 8) bool: the length came in this cycle (else it is the last one held)
-    tensions: np.ndarray  # (2, 8) N
-    brakes: np.ndarray  # (2, 8) bool
-    winch_faults: np.ndarray  # (2, 8) bool
-    foot_wrench: np.ndarray  # (2, 6) sensor frame [f, m]
-    wrench_saturated: np.ndarray  # (2,) bool
-    true_poses: np.ndarray  # (2, 6), NaN unless a simulator reports them
-    missing: tuple[str, ...]  # required messages not received for this cycle
-    rejected: int  # frames that failed their E2E check or were stale
-    silent_nodes: tuple[str, ...] = ()  # nodes whose heartbeat is overdue
-    bus_off: bool = False  # an error frame reported the controller's bus off
-    heartbeat_gaps: int = 0  # heartbeats that repeated or skipped alive counters
-
-
-class RigIO:
-    """Cycle-level reads and writes over one CAN port, all through the DBC."""
+class RigIO(Rig):
+    """The rig over one CAN port, all through the DBC: the :class:`Rig` of the
+    prototype's firmware and of ``firmware_sim``."""
 
     def __init__(self, codec: FrameCodec, port: CanPort, period_s: float, lockstep: bool,
                  heartbeat_timeout_s: float = 3.5 * HEARTBEAT_S, listen_only: bool = False):
@@ -173,6 +157,14 @@ class RigIO:
             self._accept(msg, None)
         return None
 
+    def await_cycle(self, after: int | None, deadline: float) -> int | None:
+        """Listen-only: the cycle of another controller's next SYNC, its 16-bit
+        counter unwrapped from ``after``."""
+        counter = self.await_sync(deadline)
+        if counter is None or after is None:
+            return counter
+        return after + ((counter - after) & 0xFFFF)
+
     def _sync_counter(self, msg) -> int | None:
         """The cycle counter of another controller's SYNC; None if it fails its check."""
         try:
@@ -272,3 +264,18 @@ class RigIO:
         self.port.send(brake.frame_id, data, self._stamp(k))
         inverted = int.from_bytes(data, "little") ^ 0xFFFFFFFF
         self._send(self._brake_inv, {"BRAKE_CMD_INV_Payload": inverted}, None, k)
+
+    def flush(self) -> None:
+        self.port.flush_log()
+
+    def close(self) -> None:
+        self.port.close()
+
+
+def open_dbc_rig(config: Config, bus: BusOptions, mode: str, can_log: Path | None) -> RigIO:
+    """Entry point ``cdli_hil.rig:dbc``: the rig of ``config``'s DBC on the bus
+    ``bus`` names, every frame logged to ``can_log`` (None: no log)."""
+    codec = FrameCodec(config.dbc_path)  # a DBC lacking a message fails here, before the bus opens
+    port = CanPort(open_bus(bus, lockstep=mode == "lock-step"), can_log)
+    return RigIO(codec, port, config.control.period_s, mode == "lock-step", config.safety.heartbeat_timeout_s,
+                 listen_only=mode == "listen-only")

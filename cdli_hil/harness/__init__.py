@@ -1,1 +1,3 @@
 """What runs the controller against the simulator or a log: simulate, replay, scenarios, fault matrix, experiments, bench."""
+
+__all__ = ["baselines", "bench", "experiment", "faultmatrix", "replay", "scenarios", "simulate", "walker", "workspace_report"]

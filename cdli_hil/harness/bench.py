@@ -39,9 +39,11 @@ from ..config import Config, PlatformConfig
 from ..cycle.controller import Controller
 from ..kinematics.dkp import solve_dkp
 from ..drivers.codec import FrameCodec
-from ..drivers.nodes import SIDES, CycleInputs
-from ..control.estimation import PoseEstimator
+from ..cycle.data import CycleInputs
+from ..drivers.nodes import SIDES
+from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
+from .walker import Walker
 from ..interference.distances import CablePairs, pair_check, pair_distances
 from ..kinematics.geometry import (attachment_points, cable_vectors, rotation_matrix,
                          rotation_vector, wrench_matrix)
@@ -123,13 +125,13 @@ def _mid_values(c) -> dict[str, float]:
 def _gait_inputs(config: Config, count: int):
     """Times, exact gait poses (k, 2, 6), quantised lengths and foot wrenches."""
     times = np.arange(count) * config.control.period_s
-    trajectories = [GaitTrajectory(config.gait, p.home, 0.5 * i, 1.0 if p.name == "left" else -1.0)
-                    for i, p in enumerate(config.platforms)]
+    trajectories = [GaitTrajectory.of_platform(config, i) for i in range(len(config.platforms))]
+    walkers = [Walker(tr) for tr in trajectories]
     poses = np.array([[tr.derivatives(t, 0)[0] for tr in trajectories] for t in times])
     resolution = config.firmware.encoder_resolution_m  # as firmware_sim's encoders
     lengths = np.array([[np.round(cable_vectors(poses[k, p], pl.anchors, pl.attachments)[1] / resolution) * resolution
                          for p, pl in enumerate(config.platforms)] for k in range(count)])
-    foot = np.array([[tr.foot_wrench(t, rotation_matrix(poses[k, p, 3:])) for p, tr in enumerate(trajectories)]
+    foot = np.array([[walker.foot_wrench(t, rotation_matrix(poses[k, p, 3:])) for p, walker in enumerate(walkers)]
                      for k, t in enumerate(times)])
     return times, poses, lengths, foot
 
@@ -319,7 +321,7 @@ def pair_check_baselines(config: Config, rec: Recorded) -> dict:
 def ieta_scaling(config: Config, rec: Recorded) -> dict:
     """The pair check followed by IETA on the ``n`` closest pairs, through the
     cycle's own code: eq. (6) on each pair and eq. (11) as quartic and sextic."""
-    manager = InterferenceManager(config)
+    manager = InterferenceManager(config, ORDER)
     first, second = manager.pairs.first, manager.pairs.second
     cycles = range(min(len(rec.dkp_poses), LOOP_CYCLES))
 

@@ -7,7 +7,7 @@ E2E protection, alive counters, corrupted, stale and foreign frames reach the
 controller exactly as they did. It captures what the controller sends in cycle
 k (setpoints, brake commands, heartbeat) and compares it byte for byte with
 what the recorded controller sent in that cycle. The controller runs in
-``simulate``'s trial loop (:func:`cdli_hil.trial.run_trial`, lock-step: Scheduler,
+``simulate``'s trial loop (:func:`cdli_hil.runtime.trial.run_trial`, lock-step: Scheduler,
 RigIO, Controller, Watchdog); nothing but CAN frames crosses between it and
 the replay node.
 
@@ -37,7 +37,8 @@ from pathlib import Path
 import can
 
 from ..config import DEFAULT_CONFIG, Config, load_config
-from ..drivers.bus import BusOptions, CanPort, open_bus
+from ..drivers.bus import BusOptions, open_bus
+from ..drivers.nodes import open_dbc_rig
 from ..drivers.codec import E2EError, FrameCodec
 from ..runtime.runlog import write_summary
 from ..safety.watchdog import Reason
@@ -304,11 +305,11 @@ def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> 
     options = BusOptions(interface="virtual", channel=REPLAY_CHANNEL)
     # Both buses exist before the first SYNC, so the node's queue holds it.
     node = ReplayNode(recording, codec, open_bus(options, lockstep=True))
-    port = CanPort(open_bus(options, lockstep=True), out / "can.log")
+    rig = open_dbc_rig(config, options, "lock-step", out / "can.log")
     node.start()
     try:
-        # simulate's trial loop, as long as the recording (it closes the port).
-        trial = run_trial(config.with_duration(len(recording) * config.control.period_s), out, codec, port,
+        # simulate's trial loop, as long as the recording (it closes the rig).
+        trial = run_trial(config.with_duration(len(recording) * config.control.period_s), out, rig,
                           "lock-step", show_progress)
     finally:
         node.stop()

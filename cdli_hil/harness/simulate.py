@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Callable
 
 from ..config import Config
-from ..drivers.bus import BusOptions, CanPort, open_bus
-from ..drivers.codec import FrameCodec
+from ..drivers.bus import BusOptions
+from ..drivers.nodes import open_dbc_rig
 from ..runtime.trial import TrialOutcome, run_trial
 
 SIM_CHANNEL = "cdli-sim"
@@ -38,18 +38,21 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     are handed to the firmware backend; ``on_cycle`` as for :func:`run_trial`;
     ``can_log``'s suffix picks the CAN log's python-can format (.log, .blf, .asc...)."""
     out.mkdir(parents=True, exist_ok=True)
-    codec = FrameCodec(config.dbc_path)  # a DBC lacking a message fails here, before anything starts
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
-    firmware_nodes = start_firmware(firmware, config, options, lockstep, faults)
+    mode = "lock-step" if lockstep else "real-time"
+    rig = open_dbc_rig(config, options, mode, out / can_log)  # a DBC lacking a message fails here, before anything starts
+    try:
+        firmware_nodes = start_firmware(firmware, config, options, lockstep, faults)
+    except BaseException:
+        rig.close()
+        raise
     switch_interval = sys.getswitchinterval()
     if not lockstep:
         # Controller and simulator threads share one interpreter: hand it over
         # every 0.5 ms instead of 5 ms, or frames miss a 10 ms period's deadline.
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     try:
-        port = CanPort(open_bus(options, lockstep=lockstep), out / can_log)
-        return run_trial(config, out, codec, port, "lock-step" if lockstep else "real-time", show_progress,
-                         on_cycle=on_cycle)
+        return run_trial(config, out, rig, mode, show_progress, on_cycle=on_cycle)
     finally:
         sys.setswitchinterval(switch_interval)
         firmware_nodes.stop()

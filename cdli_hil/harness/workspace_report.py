@@ -25,8 +25,7 @@ def _label(index: int) -> str:
 
 def workspace_report(config: Config, step_s: float = 0.01) -> dict:
     platforms = config.platforms
-    trajectories = [GaitTrajectory(config.gait, p.home, 0.5 * i, 1.0 if p.name == "left" else -1.0)
-                    for i, p in enumerate(platforms)]
+    trajectories = [GaitTrajectory.of_platform(config, i) for i in range(len(platforms))]
     anchors = np.vstack([p.anchors for p in platforms])
     pairs = CablePairs.build(anchors, np.repeat(np.arange(len(platforms)), 8))
     times = np.arange(0.0, config.trial.duration_s, step_s)

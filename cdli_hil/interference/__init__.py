@@ -6,3 +6,4 @@
 """
 
 from .distances import *  # noqa: F401,F403
+from .distances import __all__  # noqa: F401

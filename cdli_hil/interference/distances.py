@@ -16,6 +16,12 @@ from numba import njit
 
 from ..kinematics.geometry import rodrigues_into
 
+__all__ = [
+    "CablePairs", "Contact", "FREE", "InterferenceMonitor", "Observation", "RELEASED", "SUPPORT",
+    "common_perpendicular", "inside_segments", "pair_check", "pair_distances",
+    "pair_distances_into",
+]
+
 _PARALLEL = 1e-12  # |n_c2 x n_c1|^2 below this: no unique common perpendicular
 
 

@@ -22,6 +22,8 @@ from math import factorial
 import numpy as np
 from numba import njit
 
+__all__ = ["ieta_coplanar", "ieta_coplanar_batch", "ieta_distance", "ieta_distance_batch"]
+
 
 _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
 _INVERSE_FACTORIALS = np.array([1.0 / factorial(j) for j in range(21)])  # Taylor weights 1/j!, orders to 20

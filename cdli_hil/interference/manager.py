@@ -30,7 +30,6 @@ import numpy as np
 from numba import njit
 
 from ..config import Config
-from ..control.estimation import ORDER
 from .ieta import ieta_coplanar_batch, ieta_distance_batch
 from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
 from ..kinematics.geometry import TaylorFit, attachment_derivatives, wrench_matrix_at
@@ -152,7 +151,7 @@ def _release_feasible(wrench_matrix, wrench, released, margin_wrenches, t_min, t
 
 
 class InterferenceManager:
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, estimate_order: int):
         self.config = config
         self.attachments = np.array([p.attachments for p in config.platforms])
         self.anchors = np.vstack([p.anchors for p in config.platforms])
@@ -163,7 +162,7 @@ class InterferenceManager:
         self.anchor_first, self.anchor_second = self.anchors[first], self.anchors[second]
         # The platform of a pair of its own cables, -1 for a pair across platforms.
         self.pair_platform = np.where(platform_of[first] == platform_of[second], platform_of[first], -1)
-        self.pose_fit = TaylorFit.build(ORDER)  # the estimate's derivatives -> attachment points' (eq. 9)
+        self.pose_fit = TaylorFit.build(estimate_order)  # the estimate's derivatives -> attachment points' (eq. 9)
         self.distance_fit = TaylorFit.build(2)  # L_md over +-2 ms -> its first two derivatives (eq. 6)
         self.chosen = METHODS.index(config.interference.ieta_method)
         self.monitor = InterferenceMonitor(self.pairs, len(self.anchors), config.interference.eps_e_m)
@@ -173,7 +172,7 @@ class InterferenceManager:
         i = config.interference
         margin = np.array([i.release_margin_force_n] * 3 + [i.release_margin_moment_nm] * 3)
         self.margin_wrenches = np.vstack((np.diag(margin), -np.diag(margin)))  # Fig. 3 step 1's 12 offsets
-        self._factorials = np.array([factorial(k) for k in range(ORDER + 1)], dtype=float)
+        self._factorials = np.array([factorial(k) for k in range(estimate_order + 1)], dtype=float)
 
     def _pair_name(self, pair: int) -> str:
         return f"{_label(self.pairs.first[pair])}-{_label(self.pairs.second[pair])}"
@@ -352,7 +351,7 @@ class InterferenceManager:
         """The wrench matrices at the poses predicted ``steps`` ahead (eq. 14),
         where Fig. 3 judges a release."""
         t_hat = steps / self.fe
-        powers = t_hat ** np.arange(ORDER + 1) / self._factorials  # Taylor weights t^k / k!
+        powers = t_hat ** np.arange(len(self._factorials)) / self._factorials  # Taylor weights t^k / k!
         return [wrench_matrix_at(powers @ v.estimate, platform.anchors, platform.attachments)
                 for v, platform in zip(views, self.config.platforms)]
 

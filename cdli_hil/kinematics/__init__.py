@@ -5,3 +5,4 @@ the direct kinematic problem (``dkp``), the wrench-closure workspace (``workspac
 """
 
 from .geometry import *  # noqa: F401,F403
+from .geometry import __all__  # noqa: F401

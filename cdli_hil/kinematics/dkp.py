@@ -20,6 +20,8 @@ from numba import njit
 
 from .geometry import geometry_into, rodrigues_into, rotation_vector_into
 
+__all__ = ["DkpResult", "solve_dkp"]
+
 
 @dataclass(frozen=True)
 class DkpResult:

@@ -18,6 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+__all__ = [
+    "TaylorFit", "angular_velocity_map", "angular_velocity_map_into", "attachment_derivatives",
+    "attachment_points", "cable_geometry", "cable_lengths", "cable_vectors", "cross3",
+    "geometry_into", "rodrigues_into", "rotation_matrix", "rotation_vector", "rotation_vector_into",
+    "skew", "wrench_matrix", "wrench_matrix_at",
+]
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix: ``skew(a) @ b == a x b``."""

@@ -19,6 +19,11 @@ import numpy as np
 from numba import njit
 from scipy.optimize import linprog
 
+__all__ = [
+    "ClosureResult", "FEASIBILITY_TOL_N", "closed_form_feasible", "closure_margin",
+    "wrench_feasible", "wrench_set_feasible",
+]
+
 # Tension slack (N) still counted as within the bounds: HiGHS's default primal
 # feasibility tolerance, so the closed form answers as the LP does.
 FEASIBILITY_TOL_N = 1e-7

@@ -1,7 +1,8 @@
 """``cdli-hil run``: the controller as its own program on any python-can bus.
 
 The rig (the real firmware, or ``python -m firmware_sim`` in another process)
-is reached through the bus alone. Cycles run on the wall clock with the period
+is reached through the bus alone, by the rig driver the config names
+(:mod:`cdli_hil.cycle.rig`; the DBC's by default). Cycles run on the wall clock with the period
 from the config. Listen-only is the commissioning mode: it follows another
 controller's SYNC frames, decodes, estimates and computes, and sends nothing.
 A run that ends in the safe state latches the rig until :func:`reset`.
@@ -15,9 +16,8 @@ from pathlib import Path
 
 from ..drivers.busload import check_bus_load
 from ..config import Config
-from ..drivers.bus import BusOptions, CanPort, open_bus
-from ..drivers.codec import FrameCodec
-from ..drivers.nodes import RigIO
+from ..cycle.rig import rig_factory
+from ..drivers.bus import BusOptions
 from .realtime import realtime
 from ..safety.latch import Latch, judge_rig
 from ..safety.watchdog import Watchdog
@@ -37,8 +37,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
         # The schedule must fit the bus before the first frame goes out.
         check_bus_load(config, bitrate=options.bitrate, fd=options.fd or None, data_bitrate=options.data_bitrate)
     out.mkdir(parents=True, exist_ok=True)
-    codec = FrameCodec(config.dbc_path)
-    port = CanPort(open_bus(options, lockstep=mode == "lock-step"), out / can_log)
+    rig = rig_factory(config.rig_driver)(config, options, mode, out / can_log)
     tuning = realtime(realtime_priority) if realtime_priority is not None else nullcontext(None)
     with tuning as grant:
         if grant is not None:
@@ -49,7 +48,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
                     "fd": options.fd, "data_bitrate": options.data_bitrate},
             "realtime": None if grant is None else asdict(grant),
         }
-        outcome = run_trial(config, out, codec, port, mode, show_progress, extra_summary=extra)
+        outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra)
     if mode != "listen-only" and outcome.summary["safety_state"] not in ("ok", "interrupted"):
         latch.engage(out, outcome.summary["safety_state"], outcome.summary["trip"])
     return outcome
@@ -61,11 +60,9 @@ def reset(config: Config, options: BusOptions, latch: Latch, cycles: int) -> dic
     latched. Raises ResetRefused while a cause persists."""
     if latch.read() is None:
         return None
-    port = CanPort(open_bus(options))
+    rig = rig_factory(config.rig_driver)(config, options, "real-time", None)
     try:
-        io = RigIO(FrameCodec(config.dbc_path), port, config.control.period_s, lockstep=False,
-                   heartbeat_timeout_s=config.safety.heartbeat_timeout_s)
-        judge_rig(io, Watchdog(config), cycles)
+        judge_rig(rig, Watchdog(config), cycles)
     finally:
-        port.close()
+        rig.close()
     return latch.release(cycles)

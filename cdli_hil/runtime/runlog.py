@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cycle.controller import CycleUpdate
+from ..cycle.data import CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
-from ..drivers.nodes import SIDES, CycleInputs
+from ..drivers.nodes import SIDES
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")

@@ -19,7 +19,7 @@ import numpy as np
 from ..config import Config
 from ..cycle.controller import Controller
 from ..drivers.bus import BusError
-from ..drivers.nodes import RigIO
+from ..cycle.rig import Rig
 from .runlog import CycleLog
 from ..safety.watchdog import Reason, Watchdog
 
@@ -77,17 +77,15 @@ class ObservedClock:
     late = 0.0
     overruns = 0
 
-    def __init__(self, io: RigIO, period_s: float, timeout_s: float, first_timeout_s: float):
-        self.io, self.period, self.timeout = io, period_s, timeout_s
+    def __init__(self, rig: Rig, period_s: float, timeout_s: float, first_timeout_s: float):
+        self.rig, self.period, self.timeout = rig, period_s, timeout_s
         self.first_timeout = first_timeout_s
         self._seen_at = time.perf_counter()
 
     def _await(self, after: int | None, timeout: float) -> int | None:
-        counter = self.io.await_sync(time.perf_counter() + timeout)
+        cycle = self.rig.await_cycle(after, time.perf_counter() + timeout)
         self._seen_at = time.perf_counter()
-        if counter is None:
-            return None
-        return counter if after is None else after + ((counter - after) & 0xFFFF)  # 16-bit counter
+        return cycle
 
     def first_cycle(self) -> int:
         first = self._await(None, self.first_timeout)
@@ -97,7 +95,7 @@ class ObservedClock:
         return first
 
     def start_cycle(self, k: int) -> tuple[float, float]:
-        # The cycle's frames are all in when the next SYNC comes (RigIO.read
+        # The cycle's frames are all in when the next SYNC comes (the rig's read
         # stops there), or at the silence limit.
         return k * self.period, self._seen_at + self.timeout
 
@@ -137,11 +135,11 @@ def _trip_record(trip, inputs, update) -> dict:
 
 
 class Scheduler:
-    """Runs cycles of read (RigIO), update (Controller), judge (Watchdog), write."""
+    """Runs cycles of read (Rig), update (Controller), judge (Watchdog), write (Rig)."""
 
-    def __init__(self, config: Config, io: RigIO, controller: Controller, watchdog: Watchdog,
+    def __init__(self, config: Config, rig: Rig, controller: Controller, watchdog: Watchdog,
                  log: CycleLog, clock: LockStepClock | RealTimeClock | ObservedClock):
-        self.config, self.io, self.controller, self.watchdog, self.log, self.clock = config, io, controller, watchdog, log, clock
+        self.config, self.rig, self.controller, self.watchdog, self.log, self.clock = config, rig, controller, watchdog, log, clock
         self.stop_reason: str | None = None
         self.trip_record: dict | None = None  # the trip and what the rig reported in its cycle
 
@@ -159,7 +157,7 @@ class Scheduler:
             wall0 = time.perf_counter()
             if self.stop_reason is not None:
                 self.watchdog.latch(k, Reason.INTERRUPTED, self.stop_reason)
-            inputs = self.io.read(k, deadline)                       # read
+            inputs = self.rig.read(k, deadline)                       # read
             update = None
             update_us = 0.0
             trip = self.watchdog.judge_inputs(inputs)
@@ -175,12 +173,12 @@ class Scheduler:
             if trip is not None and self.trip_record is None:
                 self.trip_record = _trip_record(trip, inputs, update)
             if trip is None:
-                self.io.write(k, np.array([r.setpoints for r in update.platforms]))  # write
+                self.rig.write(k, np.array([r.setpoints for r in update.platforms]))  # write
             else:
-                self.io.brake(k, int(trip.reason))
+                self.rig.brake(k, int(trip.reason))
             self.log.record(t, inputs, update, 0 if trip is None else int(trip.reason),
                             (time.perf_counter() - wall0) * 1e6, update_us, self.clock.late * 1e6)
-            self.io.port.flush_log()
+            self.rig.flush()
             done += 1
             if progress is not None:
                 progress(done)

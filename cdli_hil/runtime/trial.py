@@ -1,7 +1,7 @@
 """One trial of the controller on an open CAN port, written to a run folder.
 
-Shared by ``simulate`` (the simulator on the virtual bus) and ``run`` (any
-python-can bus): the scheduler's loop with SIGINT/SIGTERM turned into a safe
+Shared by ``simulate`` (the simulator on the virtual bus), ``replay`` and
+``run`` (any rig): the scheduler's loop with SIGINT/SIGTERM turned into a safe
 stop, every file closed on every exit path, then ``summary.json``, ``trip.json``
 (when tripped) and the plots.
 """
@@ -19,9 +19,7 @@ from tqdm import tqdm
 
 from ..config import Config
 from ..cycle.controller import Controller
-from ..drivers.bus import CanPort
-from ..drivers.codec import FrameCodec
-from ..drivers.nodes import RigIO
+from ..cycle.rig import Rig
 from .runlog import CycleLog, plot_run, summarise, write_summary
 from ..safety.watchdog import Watchdog
 from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, Scheduler
@@ -39,37 +37,43 @@ class TrialOutcome:
     out: Path
 
 
-def make_clock(config: Config, mode: str, io: RigIO):
+def make_clock(config: Config, mode: str, rig: Rig):
     period = config.control.period_s
     if mode == "lock-step":
         return LockStepClock(period, config.control.lockstep_timeout_s)
     if mode == "real-time":
         return RealTimeClock(period, config.control.deadline_fraction)
-    return ObservedClock(io, period, SYNC_SILENCE_PERIODS * period, FIRST_SYNC_TIMEOUT_S)
+    return ObservedClock(rig, period, SYNC_SILENCE_PERIODS * period, FIRST_SYNC_TIMEOUT_S)
 
 
-def run_trial(config: Config, out: Path, codec: FrameCodec, port: CanPort, mode: str, show_progress: bool = True,
+def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: bool = True,
               extra_summary: dict | None = None, on_cycle: Callable[[int], None] | None = None) -> TrialOutcome:
-    """Run ``config``'s trial over ``port`` (closed by the time this returns).
+    """Run ``config``'s trial on ``rig`` (closed by the time this returns).
 
     ``mode`` is ``lock-step``, ``real-time`` or ``listen-only``. ``on_cycle`` is
     called after every cycle with the number done (progress, tests).
     """
-    lockstep = mode == "lock-step"
     period = config.control.period_s
     cycles = int(round(config.trial.duration_s / period))
-    io = RigIO(codec, port, period, lockstep, config.safety.heartbeat_timeout_s,
-               listen_only=mode == "listen-only")
-    log = CycleLog(out / "cycles.csv")
-    scheduler = Scheduler(config, io, Controller(config), Watchdog(config), log, make_clock(config, mode, io))
+    requested: list[str] = []  # signals, from before the scheduler exists on
+    scheduler: Scheduler | None = None
 
     def on_signal(signum, frame):
-        scheduler.request_stop(signal.Signals(signum).name)
+        requested.append(signal.Signals(signum).name)
+        if scheduler is not None:
+            scheduler.request_stop(requested[0])
 
     handlers = {}
     if threading.current_thread() is threading.main_thread():
         handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    log = None
     try:
+        log = CycleLog(out / "cycles.csv")
+        # Building the controller loads (or compiles) its kernels: a signal meanwhile
+        # stops the trial at its first cycle, through the safe state like any other.
+        scheduler = Scheduler(config, rig, Controller(config), Watchdog(config), log, make_clock(config, mode, rig))
+        if requested:
+            scheduler.request_stop(requested[0])
         with tqdm(total=cycles, unit="cycle", disable=not show_progress, leave=False) as bar:
             def progress(done: int) -> None:
                 bar.update(1)
@@ -79,8 +83,9 @@ def run_trial(config: Config, out: Path, codec: FrameCodec, port: CanPort, mode:
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
-        log.close()
-        port.close()
+        if log is not None:
+            log.close()
+        rig.close()
     summary = summarise(out / "cycles.csv", config.control.rate_hz, result.safety_state, {
         "mode": mode,
         "trip": result.trip_detail,

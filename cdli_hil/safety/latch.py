@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..drivers.nodes import RigIO
+from ..cycle.rig import Rig
 from .watchdog import ResetRefused, Watchdog
 
 LATCH_NAME = "latch.json"
@@ -58,7 +58,7 @@ class Latch:
         return record
 
 
-def judge_rig(io: RigIO, watchdog: Watchdog, cycles: int) -> None:
+def judge_rig(rig: Rig, watchdog: Watchdog, cycles: int) -> None:
     """Read the rig for ``cycles`` periods (SYNC and answers only, no setpoint),
     judging every cycle from the first complete one as a running controller
     would (the brakes aside: they are the safe state), then
@@ -74,7 +74,7 @@ def judge_rig(io: RigIO, watchdog: Watchdog, cycles: int) -> None:
         if delay > 0:
             time.sleep(delay)
         # Not a control cycle: the answers may take up to the lock-step limit.
-        inputs = io.read(k, time.perf_counter() + control.lockstep_timeout_s)
+        inputs = rig.read(k, time.perf_counter() + control.lockstep_timeout_s)
         if last is None and inputs.missing:
             continue  # not every node heard yet
         trip = probe.judge_inputs(replace(inputs, brakes=np.zeros_like(inputs.brakes)))

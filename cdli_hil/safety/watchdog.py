@@ -13,7 +13,7 @@ from enum import IntEnum
 import numpy as np
 
 from ..config import Config
-from ..drivers.nodes import CycleInputs
+from ..cycle.data import CycleInputs
 
 
 class Reason(IntEnum):

@@ -1,0 +1,60 @@
+"""The data of one control cycle, as they pass between the rig and the update.
+
+Neutral ground: a :class:`~cdli_hil.cycle.rig.Rig` produces
+:class:`CycleInputs` and consumes the setpoints of a :class:`CycleUpdate`; the
+controller turns the one into the other; the watchdog, the run log and the
+harness read both. Nothing here knows CAN or a clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.otd import OtdResult
+from ..interference.manager import ManagementResult
+from ..kinematics.dkp import DkpResult
+
+__all__ = ["CycleInputs", "CycleUpdate", "PlatformCycle"]
+
+
+@dataclass(frozen=True)
+class CycleInputs:
+    """Everything the rig reported for cycle k (last values where a frame was missing)."""
+
+    cycle: int
+    lengths: np.ndarray  # (2, 8) m
+    lengths_fresh: np.ndarray  # (2, 8) bool: the length came in this cycle (else it is the last one held)
+    tensions: np.ndarray  # (2, 8) N
+    brakes: np.ndarray  # (2, 8) bool
+    winch_faults: np.ndarray  # (2, 8) bool
+    foot_wrench: np.ndarray  # (2, 6) sensor frame [f, m]
+    wrench_saturated: np.ndarray  # (2,) bool
+    true_poses: np.ndarray  # (2, 6), NaN unless a simulator reports them
+    missing: tuple[str, ...]  # required messages not received for this cycle
+    rejected: int  # frames that failed their E2E check or were stale
+    silent_nodes: tuple[str, ...] = ()  # nodes whose heartbeat is overdue
+    bus_off: bool = False  # an error frame reported the controller's bus off
+    heartbeat_gaps: int = 0  # heartbeats that repeated or skipped alive counters
+
+
+@dataclass(frozen=True)
+class PlatformCycle:
+    """What one platform's update computed in one cycle."""
+
+    dkp: DkpResult
+    estimate: np.ndarray  # (4, 6) pose, velocity, acceleration, jerk
+    desired: np.ndarray  # (4, 6)
+    wrench: np.ndarray  # (6,) commanded cable wrench
+    otd: OtdResult
+    setpoints: np.ndarray  # (8,)
+    ramp_yielded: bool = False  # a predicted release's ramp gave way to equilibrium
+
+
+@dataclass(frozen=True)
+class CycleUpdate:
+    """What the update of both platforms computed in one cycle."""
+
+    platforms: list[PlatformCycle]
+    management: ManagementResult
