@@ -97,7 +97,7 @@ class PlatformController:
         equilibrium yields (one more solve without it).
 
         While a ramp keeps yielding, the residual of its last solve gives a lower
-        bound on this cycle's slack with the ramp (:func:`~cdli_hil.otd.slack_lower_bound`);
+        bound on this cycle's slack with the ramp (:func:`~cdli_hil.control.otd.slack_lower_bound`);
         above the tolerance the ramp yields without that solve, a slow one for
         ADMM (equilibrium out of reach)."""
         tolerance = self.config.interference.slack_tolerance_n

@@ -10,10 +10,10 @@ solvers are measured against. Not used by the controller.
   closest to f_m. Pott's improved variant fixes the cable that violates its
   bounds most at that bound and recomputes with the remaining cables, until the
   tensions are feasible or fewer than 6 cables are left.
-- :class:`SlsqpDistributor`: the OTD QP of :mod:`cdli_hil.otd`
+- :class:`SlsqpDistributor`: the OTD QP of :mod:`cdli_hil.control.otd`
   (min |t - t_ref|^2, W t = w, bounds) by scipy's SLSQP, warm-started from its
   previous solution, as one would write it with scipy alone.
-- :func:`dkp_least_squares`: the DKP of :mod:`cdli_hil.dkp` by
+- :func:`dkp_least_squares`: the DKP of :mod:`cdli_hil.kinematics.dkp` by
   ``scipy.optimize.least_squares`` on the pose [p, rotation vector] with the
   analytic Jacobian.
 - :func:`pair_check_loop`: eqs (1)-(2) for the cable pairs one pair at a time
@@ -149,7 +149,7 @@ def dkp_least_squares(
 ) -> LeastSquaresDkp:
     """The DKP by ``scipy.optimize.least_squares`` (``method`` "lm" or "trf").
 
-    Residuals rho(x) - lengths; the Jacobian is -W^T (:mod:`cdli_hil.dkp`)
+    Residuals rho(x) - lengths; the Jacobian is -W^T (:mod:`cdli_hil.kinematics.dkp`)
     with the rotation columns mapped from the spatial small rotation to the
     rotation vector by the left Jacobian of SO(3), d_theta = J_l(r) d_r.
     ``tolerance`` (ftol, xtol, gtol; scipy's default) reaches the same

@@ -8,12 +8,12 @@ prototype's, the gait's foot wrench), first through the gait's start-up ramp
 untimed, then ``cycles`` timed cycles at 100 Hz and at 1 kHz. The 100 Hz run
 records the controller's own states, on which the baselines are replayed:
 
-- OTD: the project's OSQP :class:`~cdli_hil.otd.TensionDistributor` (strict
+- OTD: the project's OSQP :class:`~cdli_hil.control.otd.TensionDistributor` (strict
   equilibrium, warm, updated in place) against SLSQP and Pott's improved closed
-  form (:mod:`cdli_hil.baselines`), on the W, commanded wrench and tension bounds
+  form (:mod:`cdli_hil.harness.baselines`), on the W, commanded wrench and tension bounds
   of each cycle. OSQP and SLSQP minimise |t - t_ref|^2, Pott |t - t_m|^2 with
   t_m the middle of the bounds (Pott 2014): each is judged on what it solves.
-- DKP: :func:`~cdli_hil.dkp.solve_dkp` against ``least_squares`` ("lm", "trf"),
+- DKP: :func:`~cdli_hil.kinematics.dkp.solve_dkp` against ``least_squares`` ("lm", "trf"),
   from the previous cycle's DKP pose.
 - interference: the project's compiled pair check against a per-pair numpy loop.
 - scaling: DKP + OTD + pair check with 8, 12 and 16 cables per platform, and
@@ -355,7 +355,7 @@ def scaled_geometry(platform: PlatformConfig, cables: int, rng: np.random.Genera
 
 def _closed_geometry(config: Config, cables: int, poses: np.ndarray, seed: int):
     """Geometries for both platforms (right mirrors left) with wrench closure
-    at every sampled pose (:func:`~cdli_hil.workspace.closure_margin`)."""
+    at every sampled pose (:func:`~cdli_hil.kinematics.workspace.closure_margin`)."""
     rng = np.random.default_rng(seed)
     left = config.platforms[0]
     mirror = np.array([1.0, -1.0, 1.0])

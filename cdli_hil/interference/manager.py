@@ -4,7 +4,7 @@ interference, WCW and IETA boxes, Fig. 3's selection).
 Each cycle, from both platforms' DKP poses and estimates:
 
 1. minimal distances of all 120 cable pairs (eqs 1-5) and their meaning
-   (:class:`~cdli_hil.interference.InterferenceMonitor`): new contacts, ended
+   (:class:`~cdli_hil.interference.distances.InterferenceMonitor`): new contacts, ended
    ones, a-posteriori crossings (eq. 3) and UID, the last two safety faults;
 2. a new contact releases the cable chosen by Fig. 3, chosen beforehand when
    IETA predicted the contact;
@@ -132,7 +132,7 @@ def _distance_coefficients(anchors, g, first, second, sides, eps_e, extrapolate,
 
 @njit(cache=True)
 def _release_feasible(wrench_matrix, wrench, released, margin_wrenches, t_min, t_max):
-    """Fig. 3 step 1 in closed form (:func:`~cdli_hil.workspace.closed_form_feasible`):
+    """Fig. 3 step 1 in closed form (:func:`~cdli_hil.kinematics.workspace.closed_form_feasible`):
     1 or 0, or -1 where only an LP can tell (rank-deficient, or 8 active cables)."""
     active = np.flatnonzero(~released)
     if not 6 <= len(active) <= 7:
