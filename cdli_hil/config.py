@@ -176,6 +176,12 @@ class InterferenceConfig:
 
 
 IETA_METHODS = ("distance", "quartic", "sextic")
+OTD_SOLVERS = ("daqp", "osqp")  # the QP solvers cdli_hil.control.otd sets up
+
+
+@dataclass(frozen=True)
+class OtdConfig:
+    solver: str = "daqp"  # the OTD's QP solver: DAQP's exact active set, or OSQP's ADMM (the former default)
 
 
 @dataclass(frozen=True)
@@ -262,6 +268,7 @@ class Config:
     gait: GaitParams
     trial: TrialConfig
     rig_driver: str = "dbc"  # the rig implementation, by its name in the cdli_hil.rig entry points
+    otd: OtdConfig = OtdConfig()
 
     def with_rate(self, rate_hz: float) -> "Config":
         rate_hz = _check_rate(self.path, rate_hz)
@@ -373,6 +380,7 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
         gait=_gait(root.table("walker")),
         trial=_plain(root.table("trial"), TrialConfig),
         rig_driver=_rig_driver(root),
+        otd=_otd(root),
     )
 
 
@@ -417,6 +425,17 @@ def _gait(t: _Table) -> GaitParams:
     if not 0.3 <= values["stance_fraction"] <= 0.8:
         raise t.error("stance_fraction", "must be within 0.3..0.8")
     return GaitParams(**values)
+
+
+def _otd(root: _Table) -> OtdConfig:
+    """``[otd] solver``; DAQP when the table is absent."""
+    table = root.data.get("otd", {})
+    if not isinstance(table, dict):
+        raise root.error("otd", "must be a table")
+    solver = table.get("solver", OtdConfig.solver)
+    if solver not in OTD_SOLVERS:
+        raise root.error("otd.solver", f"must be one of {', '.join(OTD_SOLVERS)}, got {solver!r}")
+    return OtdConfig(solver)
 
 
 def _rig_driver(root: _Table) -> str:

@@ -1,32 +1,43 @@
-"""Optimal tension distribution (OSQP) against independent QP solutions.
+"""Optimal tension distribution against an exact reference, for both solvers.
 
-The QP  min |t - t_ref|^2  s.t.  W t = w,  lo <= t <= hi  has 8 unknowns and 6
-equalities, so its feasible set is a 2-D polytope in W's null space. The exact
-optimum is found here by enumerating active sets (at most 2 active bounds in
-2-D, KKT solve for each, keep the best feasible one) and cross-checked with
-scipy's SLSQP.
+The strict QP  min |t - t_ref|^2  s.t.  W t = w,  lo <= t <= hi  has 8 unknowns
+and 6 equalities: its feasible set is a polygon in W's null space. Its exact
+optimum is found here by brute force over active sets: at the optimum some set
+of at most 2 bounds (besides pinned cables) carries multipliers with [W; E_S]
+independent (Caratheodory), so for each such set the equality-constrained QP
+is solved in closed form, and the lowest-cost feasible candidate is the optimum;
+the candidates whose KKT multipliers have the right signs must agree with it.
+The elastic QP  min |t - t_ref|^2 + rho |W t - w|^2  on the box is enumerated
+over all 3^8 assignments (free, at its lower or its upper bound) of the cables.
 """
 
 from __future__ import annotations
 
-from itertools import combinations
+from dataclasses import replace
+from itertools import combinations, product
 
 import numpy as np
 import pytest
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from cdli_hil.config import load_config
+import cdli_hil.control.otd as otd_module
+from cdli_hil.config import ConfigError, load_config
+from cdli_hil.control.otd import (CERTIFICATE_TOL_N, SOLVERS, TensionDistributor, certify,
+                                  slack_lower_bound)
+from cdli_hil.cycle.controller import PlatformController
 from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
-from cdli_hil.control.otd import TensionDistributor, slack_lower_bound
 
 CFG = load_config()
 LEFT = CFG.platforms[0]
 T_MIN, T_MAX = CFG.tension.min_n, CFG.tension.max_n
 T_REF = CFG.tension.reference_n
+RHO = CFG.interference.elastic_penalty
+EXACT_N = 1e-6  # the certificate's tolerance: answers within it of the exact optimum
+ELASTIC_N = 2e-5  # the elastic Hessian's condition (~6e6) times round-off on 2000 N
 
 
-# --------------------------------------------------------------------- helpers
+# --------------------------------------------------------------------- references
 
 
 def random_pose(rng: np.random.Generator) -> np.ndarray:
@@ -39,47 +50,74 @@ def w_at(pose: np.ndarray) -> np.ndarray:
     return wrench_matrix(r, units)
 
 
-def exact_qp(w_mat, wrench, ref, lo, hi, tol=1e-7):
-    """Exact minimiser of |t - ref|^2 on {W t = w, lo <= t <= hi} by active-set
-    enumeration, or None when infeasible."""
-    m = w_mat.shape[1]
-    lo = np.broadcast_to(np.asarray(lo, float), (m,))
-    hi = np.broadcast_to(np.asarray(hi, float), (m,))
-    best, best_obj = None, np.inf
-    bounds = [(i, lo[i]) for i in range(m)] + [(i, hi[i]) for i in range(m)]
-    candidates = [()] + [(b,) for b in bounds] + list(combinations(bounds, 2))
-    for active in candidates:
-        if len({i for i, _ in active}) < len(active):
-            continue
-        rows = [w_mat] + [np.eye(m)[[i]] for i, _ in active]
-        a = np.vstack(rows)
-        b = np.concatenate([wrench, [v for _, v in active]])
-        k = a.shape[0]
-        kkt = np.block([[np.eye(m), a.T], [a, np.zeros((k, k))]])
-        try:
-            sol = np.linalg.solve(kkt, np.concatenate([ref, b]))
-        except np.linalg.LinAlgError:
-            continue
-        t = sol[:m]
-        if np.any(t < lo - tol) or np.any(t > hi + tol):
-            continue
-        if np.linalg.norm(w_mat @ t - wrench) > 1e-6 * max(1.0, np.linalg.norm(wrench)):
-            continue
-        obj = float(np.sum((t - ref) ** 2))
-        if obj < best_obj:
-            best, best_obj = t, obj
+def _box(lo, hi, m=8):
+    return np.broadcast_to(np.asarray(lo, float), (m,)).copy(), np.broadcast_to(np.asarray(hi, float), (m,)).copy()
+
+
+def exact_strict(w_mat, wrench, ref, lo, hi, tol=1e-7):
+    """The exact minimiser of |t - ref|^2 on {W t = w, lo <= t <= hi}, or None
+    when that set is empty (brute force over active sets, see the module)."""
+    n = w_mat.shape[1]
+    lo, hi = _box(lo, hi, n)
+    pinned = lo == hi
+    scale = max(1.0, float(np.abs(wrench).max()))
+    best, best_cost, kkt_points = None, np.inf, []
+    for k in range(n - 6 + 1):
+        for cables in combinations(np.flatnonzero(~pinned), k):
+            for sides in product((0, 1), repeat=k):
+                fixed, value = pinned.copy(), np.where(pinned, lo, 0.0)
+                for c, side in zip(cables, sides):
+                    fixed[c], value[c] = True, hi[c] if side else lo[c]
+                free = ~fixed
+                w_free = w_mat[:, free]
+                rhs = wrench - w_mat[:, fixed] @ value[fixed]
+                t = value.copy()
+                t[free] = ref[free] + np.linalg.pinv(w_free) @ (rhs - w_free @ ref[free])
+                if np.abs(w_mat @ t - wrench).max() > 1e-9 * scale or np.any(t < lo - tol) or np.any(t > hi + tol):
+                    continue
+                cost = float((t - ref) @ (t - ref))
+                if cost < best_cost:
+                    best, best_cost = t, cost
+                # multipliers: (t - ref) + W^T lam + nu = 0, nu only on the fixed cables
+                a = np.hstack([w_mat.T, np.eye(n)[:, fixed]])
+                sol = np.linalg.lstsq(a, -(t - ref), rcond=None)[0]
+                nu = np.zeros(n)
+                nu[fixed] = sol[6:]
+                stationary = np.linalg.norm(a @ sol + (t - ref)) <= 1e-7 * max(1.0, np.abs(t - ref).max())
+                signs = np.all((nu <= 1e-7) | (t >= hi - tol)) and np.all((nu >= -1e-7) | (t <= lo + tol))
+                if stationary and signs:
+                    kkt_points.append(t)
+    if best is not None:
+        assert kkt_points, "no KKT point among the candidates"
+        for t in kkt_points:  # the optimum is unique: every KKT point is it
+            np.testing.assert_allclose(t, best, atol=1e-6)
     return best
 
 
+def exact_elastic(w_mat, wrench, ref, lo, hi, rho=RHO):
+    """The exact minimiser of |t - ref|^2 + rho |W t - w|^2 on the box, by
+    solving the stationarity system of every assignment of the cables to
+    free / lower / upper and keeping the cheapest feasible point."""
+    n = w_mat.shape[1]
+    lo, hi = _box(lo, hi, n)
+    h = np.eye(n) + rho * w_mat.T @ w_mat
+    f = -(ref + rho * w_mat.T @ wrench)
+    states = np.array(list(product((0, 1, 2), repeat=n)))
+    states[:, lo == hi] = 1
+    fixed = states > 0
+    value = np.where(states == 1, lo, hi)
+    systems = np.where(fixed[:, :, None], np.eye(n)[None], h[None])
+    rhs = np.where(fixed, value, -f)
+    t = np.linalg.solve(systems, rhs[..., None])[..., 0]
+    ok = np.all((t >= lo - 1e-7) & (t <= hi + 1e-7), axis=1)
+    cost = 0.5 * np.einsum("ki,ij,kj->k", t, h, t) + t @ f
+    return t[ok][np.argmin(cost[ok])]
+
+
 def slsqp_qp(w_mat, wrench, ref, lo, hi, x0):
-    m = w_mat.shape[1]
-    lo = np.broadcast_to(np.asarray(lo, float), (m,))
-    hi = np.broadcast_to(np.asarray(hi, float), (m,))
+    lo, hi = _box(lo, hi)
     res = minimize(
-        lambda t: float(np.sum(((t - ref) / 1000.0) ** 2)),  # scaled for SLSQP
-        x0,
-        jac=lambda t: 2 * (t - ref) / 1e6,
-        method="SLSQP",
+        lambda t: float(np.sum(((t - ref) / 1000.0) ** 2)), x0, jac=lambda t: 2 * (t - ref) / 1e6, method="SLSQP",
         bounds=list(zip(lo, hi)),
         constraints=[{"type": "eq", "fun": lambda t: (w_mat @ t - wrench) / 1000.0, "jac": lambda t: w_mat / 1000.0}],
         options={"ftol": 1e-15, "maxiter": 500},
@@ -88,54 +126,289 @@ def slsqp_qp(w_mat, wrench, ref, lo, hi, x0):
     return res.x
 
 
-def check_solution(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
-    assert res.solved, res.status
-    assert res.status == "OSQP_SOLVED" or "SOLVED" in res.status
-    t = res.tensions
-    assert t.shape == (8,)
-    assert np.linalg.norm(w_mat @ t - wrench) <= 1e-3 * np.linalg.norm(wrench) + 1e-9
-    assert res.residual == pytest.approx(np.linalg.norm(w_mat @ t - wrench), rel=1e-9, abs=1e-12)
-    lo_a = np.broadcast_to(lo, (8,))
-    hi_a = np.broadcast_to(hi, (8,))
-    assert np.all(t >= lo_a - 1e-6), t
-    assert np.all(t <= hi_a + 1e-6), t
-    exact = exact_qp(w_mat, wrench, ref, lo_a, hi_a)
+def check_exact(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
+    """Solved, certified, at the exact optimum; returns the optimum."""
+    lo, hi = _box(lo, hi)
+    exact = exact_strict(w_mat, wrench, ref, lo, hi)
     assert exact is not None
-    obj = float(np.sum((t - ref) ** 2))
-    obj_exact = float(np.sum((exact - ref) ** 2))
-    assert obj == pytest.approx(obj_exact, rel=1e-3, abs=1e-6)
-    np.testing.assert_allclose(t, exact, atol=1e-2)
+    assert res.solved and res.status == "optimal", res.status
+    t = res.tensions
+    assert np.all(t >= lo - EXACT_N) and np.all(t <= hi + EXACT_N), t
+    assert res.residual == pytest.approx(np.linalg.norm(w_mat @ t - wrench), abs=1e-12) and res.residual <= EXACT_N
+    assert res.slack == 0.0
+    np.testing.assert_allclose(t, exact, atol=EXACT_N)
     return exact
+
+
+# ---------------------------------------------------------------------- problems
+
+
+def problem_pool(rng: np.random.Generator, count: int):
+    """Unrelated problems of every kind: (W, w, t_ref, lo, hi, kind)."""
+    pool = []
+    for k in range(count):
+        w_mat = w_at(random_pose(rng))
+        lo, hi = np.full(8, T_MIN), np.full(8, T_MAX)
+        ref = np.full(8, T_REF) if k % 2 else rng.uniform(0.0, 2500.0, 8)
+        kind = ("random", "pinned", "narrow", "degenerate", "infeasible", "vertex")[k % 6]
+        t0 = rng.uniform(100.0, 1500.0, 8)
+        if kind == "pinned":  # a released cable at the minimum, the others inside by 26..51 N or more
+            i = rng.integers(8)
+            lo[i] = hi[i] = t0[i] = T_MIN
+            t0 = np.where(np.arange(8) == i, T_MIN, np.maximum(t0, T_MIN + rng.uniform(26.0, 51.0)))
+        elif kind == "narrow":  # step-limited box around the previous tensions
+            centre = rng.uniform(200.0, 1400.0, 8)
+            lo, hi = centre - 75.0, centre + 75.0
+            t0 = centre + rng.uniform(-70.0, 70.0, 8)
+        elif kind == "degenerate":
+            t0, lo, hi, ref, _ = degenerate_vertex(rng, w_mat)
+        elif kind == "vertex":  # w on the boundary of the reachable set: one box corner only
+            d = rng.normal(size=6)
+            t0 = np.where(w_mat.T @ d > 0, hi, lo)
+        wrench = w_mat @ t0
+        if kind == "infeasible":
+            wrench = wrench + rng.normal(0.0, 1.0, 6) * np.array([3e3, 3e3, 3e4, 300.0, 300.0, 300.0])
+        pool.append((w_mat, wrench, ref, lo, hi, kind))
+    return pool
+
+
+def degenerate_vertex(rng: np.random.Generator, w_mat: np.ndarray):
+    """An optimum t0 with three bounds active, one with a multiplier and two
+    with none: t_ref = t0 + W^T y - mu e_a pulls cable a below its lower bound,
+    cables b (lower) and c (upper) sit on theirs without pressing. Returns
+    t0, the bounds, t_ref and the equilibrium multipliers (y)."""
+    t0 = rng.uniform(300.0, 1200.0, 8)
+    a, b, c = rng.choice(8, 3, replace=False)
+    lo, hi = np.full(8, T_MIN), np.full(8, T_MAX)
+    lo[a], lo[b], hi[c] = t0[a], t0[b], t0[c]
+    y = rng.normal(0.0, 50.0, 6)
+    ref = t0 + w_mat.T @ y
+    ref[a] -= rng.uniform(10.0, 200.0)
+    return t0, lo, hi, ref, y
 
 
 # ------------------------------------------------------------------------ tests
 
 
-def test_random_feasible_cases_match_independent_solvers():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_random_problems_are_solved_exactly(solver):
     rng = np.random.default_rng(100)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    n_active_bound = 0
+    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    active = 0
     for k in range(40):
-        pose = random_pose(rng)
-        w_mat = w_at(pose)
+        w_mat = w_at(random_pose(rng))
         wrench = w_mat @ rng.uniform(200, 1500, size=8)
         ref = np.full(8, T_REF) if k % 2 == 0 else rng.uniform(0.0, 2500.0, size=8)
         res = otd.solve(w_mat, wrench, ref)
-        exact = check_solution(res, w_mat, wrench, ref)
-        if np.any(np.isclose(exact, T_MIN, atol=1e-6)) or np.any(np.isclose(exact, T_MAX, atol=1e-6)):
-            n_active_bound += 1
-        if k < 10:
+        exact = check_exact(res, w_mat, wrench, ref)
+        active += int(np.sum(np.isclose(exact, T_MIN, atol=1e-6) | np.isclose(exact, T_MAX, atol=1e-6)))
+        if k < 5:  # and an independent solver agrees
             sl = slsqp_qp(w_mat, wrench, ref, T_MIN, T_MAX, np.full(8, (T_MIN + T_MAX) / 2))
-            assert np.sum((res.tensions - ref) ** 2) == pytest.approx(np.sum((sl - ref) ** 2), rel=1e-3)
             np.testing.assert_allclose(res.tensions, sl, atol=1e-2)
-    # The cases exercise active bounds, not only the unconstrained optimum.
-    assert n_active_bound >= 5
+    assert active >= 20  # the cases exercise active bounds, not only the unconstrained optimum
 
 
-def test_unconstrained_case_equals_kkt_projection():
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("elastic", [False, True], ids=["strict", "elastic"])
+def test_a_reused_distributor_answers_as_a_fresh_one(solver, elastic):
+    """``solve`` is a function of its arguments: one distributor going through
+    unrelated problems in random order (each twice) gives every answer a fresh
+    distributor gives, and both are the exact optimum."""
+    rng = np.random.default_rng(200 + elastic)
+    penalty = RHO if elastic else None
+    pool = problem_pool(rng, 36)
+    fresh = [TensionDistributor(8, T_MIN, T_MAX, penalty, solver).solve(*p[:5]) for p in pool]
+    shared = TensionDistributor(8, T_MIN, T_MAX, penalty, solver)
+    kinds = set()
+    for i in np.concatenate([rng.permutation(len(pool)), rng.permutation(len(pool))]):
+        w_mat, wrench, ref, lo, hi, kind = pool[i]
+        res = shared.solve(w_mat, wrench, ref, lo, hi)
+        assert (res.solved, res.status) == (fresh[i].solved, fresh[i].status), kind
+        exact = exact_strict(w_mat, wrench, ref, lo, hi)
+        if exact is not None:
+            assert res.status == "optimal", (kind, res.status)
+            np.testing.assert_allclose(res.tensions, exact, atol=EXACT_N)
+            np.testing.assert_allclose(res.tensions, fresh[i].tensions, atol=EXACT_N)
+        elif elastic:
+            assert res.status == "elastic", (kind, res.status)
+            np.testing.assert_allclose(res.tensions, exact_elastic(w_mat, wrench, ref, lo, hi), atol=ELASTIC_N)
+            np.testing.assert_allclose(res.tensions, fresh[i].tensions, atol=ELASTIC_N)
+        else:
+            assert not res.solved and res.residual == np.inf
+        kinds.add((kind, exact is None))
+    assert {("pinned", False), ("narrow", False), ("degenerate", False), ("vertex", False),
+            ("infeasible", True)} <= kinds
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_pinned_cables_are_solved(solver):
+    """A released cable (lower == upper == t_min) with equilibrium reachable by
+    a clear margin: solved, the cable at its pin, the rest exact."""
+    rng = np.random.default_rng(107)
+    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    for _ in range(15):
+        w_mat = w_at(random_pose(rng))
+        i = rng.integers(8)
+        t0 = T_MIN + rng.uniform(26.0, 51.0, 8) + rng.uniform(0.0, 1000.0, 8)
+        t0[i] = T_MIN
+        lower, upper = np.full(8, T_MIN), np.full(8, T_MAX)
+        upper[i] = T_MIN
+        res = otd.solve(w_mat, w_mat @ t0, np.full(8, T_REF), lower, upper)
+        check_exact(res, w_mat, w_mat @ t0, np.full(8, T_REF), lower, upper)
+        assert res.tensions[i] == pytest.approx(T_MIN, abs=EXACT_N)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_degenerate_vertices_are_exact(solver):
+    """Three bounds active at the optimum, two of them with zero multipliers."""
+    rng = np.random.default_rng(9)
+    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    for _ in range(20):
+        w_mat = w_at(random_pose(rng))
+        t0, lo, hi, ref, _ = degenerate_vertex(rng, w_mat)
+        res = otd.solve(w_mat, w_mat @ t0, ref, lo, hi)
+        np.testing.assert_allclose(check_exact(res, w_mat, w_mat @ t0, ref, lo, hi), t0, atol=1e-6)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("wrench", [[0.0, 0.0, 1e6, 0.0, 0.0, 0.0], [0.0, 0.0, -1e6, 0.0, 0.0, 0.0],
+                                    [1e6, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 1e5]],
+                         ids=["+z", "-z", "+x", "+mz"])
+def test_infeasible_wrenches_are_unsolved_or_elastic(solver, wrench):
+    """Strict: not solved (and the same instance then solves a feasible one);
+    elastic: solved with the slack reported, the elastic optimum, and its
+    residual direction proves that no equilibrium exists."""
+    rng = np.random.default_rng(103)
+    w_mat, wrench, ref = w_at(random_pose(rng)), np.array(wrench), np.full(8, T_REF)
+    strict = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    res = strict.solve(w_mat, wrench, ref)
+    assert not res.solved and res.residual == np.inf and res.status != "optimal"
+    good = w_mat @ rng.uniform(200, 1500, size=8)
+    check_exact(strict.solve(w_mat, good, ref), w_mat, good, ref)
+    elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver).solve(w_mat, wrench, ref)
+    assert elastic.solved and elastic.status == "elastic"
+    assert elastic.slack == pytest.approx(np.linalg.norm(w_mat @ elastic.tensions - wrench), rel=1e-12)
+    assert slack_lower_bound(w_mat, wrench, np.full(8, T_MIN), np.full(8, T_MAX), wrench - w_mat @ elastic.tensions) > 0
+    np.testing.assert_allclose(elastic.tensions, exact_elastic(w_mat, wrench, ref, T_MIN, T_MAX), atol=ELASTIC_N)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_barely_infeasible_wrenches_give_way_by_their_distance(solver):
+    """A wrench 0.5 N beyond the reachable set's face: the strict problem is
+    infeasible, the elastic slack is that small, never 'solved' silently."""
+    rng = np.random.default_rng(11)
+    strict = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
+    ref = np.full(8, T_REF)
+    for _ in range(10):
+        w_mat = w_at(random_pose(rng))
+        d = rng.normal(size=6)
+        d /= np.linalg.norm(d)
+        corner = np.where(w_mat.T @ d > 0, T_MAX, T_MIN)  # the support point along d
+        wrench = w_mat @ corner + 0.5 * d
+        assert slack_lower_bound(w_mat, wrench, np.full(8, T_MIN), np.full(8, T_MAX), d) == pytest.approx(0.5)
+        assert not strict.solve(w_mat, wrench, ref).solved
+        res = elastic.solve(w_mat, wrench, ref)
+        assert res.solved and res.status == "elastic" and 0.5 - 1e-5 <= res.slack <= 0.51  # bounds kept to 1e-6 N
+        # and exactly on the face: solved strictly, at the corner
+        on_face = strict.solve(w_mat, w_mat @ corner, ref)
+        assert on_face.solved and on_face.status == "optimal"
+        np.testing.assert_allclose(on_face.tensions, corner, atol=EXACT_N)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_the_elastic_slack_is_zero_whenever_equilibrium_is_reachable(solver):
+    """Equilibrium gives way only when the bounds leave none: in narrow,
+    step-limited boxes an elastic distributor's answer is the strict optimum
+    with no slack; pushed off equilibrium, the elastic optimum."""
+    rng = np.random.default_rng(7)
+    elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
+    ref = np.full(8, T_REF)
+    given_way = 0
+    for _ in range(30):
+        w_mat = w_at(random_pose(rng))
+        centre = rng.uniform(200, 1400, size=8)
+        lo, hi = centre - 15.0, centre + 15.0
+        wrench = w_mat @ (centre + rng.uniform(-10.0, 10.0, size=8))
+        res = elastic.solve(w_mat, wrench, ref, lo, hi)
+        assert res.slack == 0.0
+        check_exact(res, w_mat, wrench, ref, lo, hi)
+        off = wrench + rng.normal(0.0, 40.0, size=6)
+        res = elastic.solve(w_mat, off, ref, lo, hi)
+        if exact_strict(w_mat, off, ref, lo, hi) is None:
+            given_way += 1
+            assert res.status == "elastic" and res.slack > 0.0
+            np.testing.assert_allclose(res.tensions, exact_elastic(w_mat, off, ref, lo, hi), atol=ELASTIC_N)
+        else:
+            assert res.status == "optimal" and res.slack == 0.0
+    assert given_way >= 20
+
+
+def _optimum_with_multipliers(rng):
+    """A problem with active bounds, its exact optimum and equilibrium multipliers."""
+    w_mat = w_at(random_pose(rng))
+    t0, lo, hi, ref, lam = degenerate_vertex(rng, w_mat)
+    wrench = w_mat @ t0
+    np.testing.assert_allclose(exact_strict(w_mat, wrench, ref, lo, hi), t0, atol=1e-9)
+    return w_mat, wrench, ref, lo, hi, t0, lam
+
+
+def test_the_certificate_refuses_perturbed_answers():
+    rng = np.random.default_rng(12)
+    w_mat, wrench, ref, lo, hi, t, lam = _optimum_with_multipliers(rng)
+    good = certify(t, w_mat, wrench, ref, lo, hi, lam)
+    assert good.certified and good.error_n <= CERTIFICATE_TOL_N and good.residual_n <= 1e-9
+    null = np.linalg.svd(w_mat)[2][-1]  # a direction that keeps equilibrium
+    free = (t > lo + 1e-3) & (t < hi - 1e-3)
+    inside = t + 1e-3 * null * free  # stays in the box, moves off the optimum
+    inside = np.where(free, inside, t)
+    cases = {
+        "off the optimum along W's null space": t + 1e-4 * null,
+        "off the optimum by 1e-3 N on the free cables": inside,
+        "a bound broken by 1e-5 N": np.where(np.arange(8) == int(np.argmin(t - lo)), lo - 1e-5, t),
+        "equilibrium broken by 1e-5 N": t + 1e-5 * w_mat.T @ np.linalg.solve(w_mat @ w_mat.T, np.eye(6)[0]),
+    }
+    for name, bad in cases.items():
+        assert not certify(bad, w_mat, wrench, ref, lo, hi, lam).certified, name
+    assert not certify(t, w_mat, wrench, ref, lo, hi, lam + 1e-3).certified, "wrong multipliers"
+    assert not certify(np.full(8, np.nan), w_mat, wrench, ref, lo, hi, lam).certified
+    # the elastic form: the optimum certified, a nudged one not
+    off = wrench + rng.normal(0.0, 300.0, 6)
+    te = exact_elastic(w_mat, off, ref, lo, hi)
+    assert certify(te, w_mat, off, ref, lo, hi, elastic_penalty=RHO).certified
+    assert not certify(te + 1e-3 * null, w_mat, off, ref, lo, hi, elastic_penalty=RHO).certified
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_an_answer_that_fails_its_certificate_is_never_solved(solver, monkeypatch):
+    """A solver whose every answer is 1 mN off the optimum: the distributor
+    retries from cold and then reports it unsolved, whatever the solver said."""
+    rng = np.random.default_rng(13)
+    w_mat, wrench, ref, lo, hi, t, _ = _optimum_with_multipliers(rng)
+    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    check_exact(otd.solve(w_mat, wrench, ref, lo, hi), w_mat, wrench, ref, lo, hi)  # now warm
+    form = otd._strict.form
+    honest = type(form).solve
+    calls = []
+
+    def off_by_a_millinewton(self, *args, cold):
+        calls.append(cold)
+        answer = honest(self, *args, cold=cold)
+        return replace(answer, tensions=answer.tensions + 1e-3 * np.linalg.svd(w_mat)[2][-1])
+
+    monkeypatch.setattr(type(form), "solve", off_by_a_millinewton)
+    res = otd.solve(w_mat, wrench, ref, lo, hi)
+    assert not res.solved and res.status.startswith("uncertified") and res.residual == np.inf
+    assert calls == [False, True]  # warm, then from cold
+    monkeypatch.setattr(type(form), "solve", honest)
+    check_exact(otd.solve(w_mat, wrench, ref, lo, hi), w_mat, wrench, ref, lo, hi)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_unconstrained_case_equals_kkt_projection(solver):
     """No bound active: t = ref + W^T (W W^T)^-1 (w - W ref)."""
     rng = np.random.default_rng(101)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
+    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
     for _ in range(10):
         w_mat = w_at(random_pose(rng))
         ref = rng.uniform(700, 900, size=8)
@@ -144,130 +417,25 @@ def test_unconstrained_case_equals_kkt_projection():
         assert np.all((t_kkt > T_MIN) & (t_kkt < T_MAX))
         res = otd.solve(w_mat, wrench, ref)
         assert res.solved
-        np.testing.assert_allclose(res.tensions, t_kkt, atol=1e-3)
+        np.testing.assert_allclose(res.tensions, t_kkt, atol=EXACT_N)
 
 
-def test_zero_wrench_reference_in_null_space_is_returned():
-    """If the reference already balances the wrench it is the optimum."""
-    rng = np.random.default_rng(102)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    w_mat = w_at(random_pose(rng))
-    ref = rng.uniform(300, 1200, size=8)
-    res = otd.solve(w_mat, w_mat @ ref, ref)
-    assert res.solved
-    np.testing.assert_allclose(res.tensions, ref, atol=1e-4)
-
-
-@pytest.mark.parametrize(
-    "wrench",
-    [
-        [0.0, 0.0, 1e6, 0.0, 0.0, 0.0],
-        [0.0, 0.0, -1e6, 0.0, 0.0, 0.0],
-        [1e6, 0.0, 0.0, 0.0, 0.0, 0.0],
-        [0.0, 0.0, 0.0, 0.0, 0.0, 1e5],
-    ],
-    ids=["+z", "-z", "+x", "+mz"],
-)
-def test_infeasible_wrench_is_not_solved(wrench):
-    rng = np.random.default_rng(103)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    w_mat = w_at(random_pose(rng))
-    wrench = np.array(wrench)
-    res = otd.solve(w_mat, wrench, np.full(8, T_REF))
-    assert not res.solved
-    assert "INFEASIBLE" in res.status or "SOLVED" not in res.status
-    assert res.residual == float("inf")
-    # After an infeasible cycle the same instance solves a feasible one correctly.
-    good = w_mat @ rng.uniform(200, 1500, size=8)
-    check_solution(otd.solve(w_mat, good, np.full(8, T_REF)), w_mat, good, np.full(8, T_REF))
-
-
-def test_warm_resolve_along_slow_trajectory():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_warm_resolve_along_slow_trajectory(solver):
     """One instance, 60 cycles of slowly changing pose, wrench and reference."""
     rng = np.random.default_rng(104)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
+    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
     p0, p1 = random_pose(rng), random_pose(rng)
     t0, t1 = rng.uniform(200, 1500, size=8), rng.uniform(200, 1500, size=8)
-    for k, s in enumerate(np.linspace(0.0, 1.0, 60)):
-        pose = (1 - s) * p0 + s * p1
-        w_mat = w_at(pose)
+    for s in np.linspace(0.0, 1.0, 60):
+        w_mat = w_at((1 - s) * p0 + s * p1)
         wrench = w_mat @ ((1 - s) * t0 + s * t1)
         ref = np.full(8, T_REF) + 100.0 * np.sin(2 * np.pi * s + np.arange(8))
-        res = otd.solve(w_mat, wrench, ref)
-        check_solution(res, w_mat, wrench, ref)
-
-
-def test_alternating_problems_do_not_leak_state():
-    """Two unrelated problems alternated on one instance give the same answers
-    as fresh instances."""
-    rng = np.random.default_rng(105)
-    problems = []
-    for _ in range(2):
-        w_mat = w_at(random_pose(rng))
-        problems.append((w_mat, w_mat @ rng.uniform(200, 1500, size=8), rng.uniform(50, 1500, size=8)))
-    fresh = [TensionDistributor(8, T_MIN, T_MAX).solve(*p).tensions for p in problems]
-    shared = TensionDistributor(8, T_MIN, T_MAX)
-    for k in range(6):
-        i = k % 2
-        res = shared.solve(*problems[i])
-        assert res.solved
-        np.testing.assert_allclose(res.tensions, fresh[i], atol=1e-3)
-
-
-def test_narrowed_bounds_are_honoured_and_then_released():
-    rng = np.random.default_rng(106)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    found = 0
-    for _ in range(30):
-        w_mat = w_at(random_pose(rng))
-        wrench = w_mat @ rng.uniform(200, 1500, size=8)
-        ref = np.full(8, T_REF)
-        base = otd.solve(w_mat, wrench, ref)
-        assert base.solved
-        # Force cable i above its free value and cable j below its free value.
-        i, j = rng.choice(8, size=2, replace=False)
-        lower = np.full(8, T_MIN)
-        upper = np.full(8, T_MAX)
-        lower[i] = base.tensions[i] + 100.0
-        upper[j] = max(T_MIN + 1.0, base.tensions[j] - 50.0)
-        if exact_qp(w_mat, wrench, ref, lower, upper) is None:
-            res = otd.solve(w_mat, wrench, ref, lower=lower, upper=upper)
-            assert not res.solved
-            continue
-        found += 1
-        res = otd.solve(w_mat, wrench, ref, lower=lower, upper=upper)
-        check_solution(res, w_mat, wrench, ref, lower, upper)
-        assert res.tensions[i] >= lower[i] - 1e-6
-        assert res.tensions[j] <= upper[j] + 1e-6
-        # The next cycle without narrowed bounds returns to the free optimum.
-        again = otd.solve(w_mat, wrench, ref)
-        np.testing.assert_allclose(again.tensions, base.tensions, atol=1e-3)
-    assert found >= 10
-
-
-def test_released_cable_bounds_for_interference():
-    """A cable held at its minimum (the paper's release during a crossing)."""
-    rng = np.random.default_rng(107)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    checked = 0
-    for _ in range(20):
-        w_mat = w_at(random_pose(rng))
-        wrench = w_mat @ rng.uniform(200, 1500, size=8)
-        ref = np.full(8, T_REF)
-        upper = np.full(8, T_MAX)
-        upper[5] = T_MIN  # cable 6 released
-        if exact_qp(w_mat, wrench, ref, T_MIN, upper) is None:
-            continue
-        checked += 1
-        res = otd.solve(w_mat, wrench, ref, upper=upper)
-        check_solution(res, w_mat, wrench, ref, T_MIN, upper)
-        assert res.tensions[5] == pytest.approx(T_MIN, abs=1e-6)
-    assert checked >= 3
+        check_exact(otd.solve(w_mat, wrench, ref), w_mat, wrench, ref)
 
 
 def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged():
-    """Physics sanity: the tensions depend only on the wrench expressed with
-    the same W; rotating frame and wrench together leaves t unchanged."""
+    """Physics sanity: rotating frame and wrench together leaves t unchanged."""
     rng = np.random.default_rng(108)
     w_mat = w_at(random_pose(rng))
     wrench = w_mat @ rng.uniform(200, 1500, size=8)
@@ -277,37 +445,7 @@ def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged():
     a = TensionDistributor(8, T_MIN, T_MAX).solve(w_mat, wrench, ref)
     b = TensionDistributor(8, T_MIN, T_MAX).solve(big @ w_mat, big @ wrench, ref)
     assert a.solved and b.solved
-    np.testing.assert_allclose(a.tensions, b.tensions, atol=1e-3)
-
-
-def test_early_stopped_answers_are_the_exact_optimum():
-    """The first, loosely converged solve is kept only with an optimality
-    certificate: in narrow, step-limited boxes (many active bounds) the answer
-    is the exact optimum to 1e-6 N, and an elastic distributor's answer is
-    that of a tightly converged one."""
-    rng = np.random.default_rng(7)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=1e6)
-    tight = TensionDistributor(8, T_MIN, T_MAX, eps_ladder=(1e-8,), elastic_penalty=1e6)
-    ref = np.full(8, T_REF)
-    active = 0
-    for _ in range(60):
-        w_mat = w_at(random_pose(rng))
-        centre = rng.uniform(200, 1400, size=8)
-        wrench = w_mat @ (centre + rng.uniform(-10.0, 10.0, size=8))
-        lo, hi = centre - 15.0, centre + 15.0
-        res = otd.solve(w_mat, wrench, ref, lo, hi)
-        exact = exact_qp(w_mat, wrench, ref, lo, hi)
-        assert res.solved and exact is not None
-        np.testing.assert_allclose(res.tensions, exact, atol=1e-6)
-        active += int(np.sum(np.isclose(exact, lo, atol=1e-6) | np.isclose(exact, hi, atol=1e-6)))
-        # Off equilibrium: the box cannot balance this wrench, the slack takes the rest.
-        off = wrench + rng.normal(0.0, 40.0, size=6)
-        got, want = elastic.solve(w_mat, off, ref, lo, hi), tight.solve(w_mat, off, ref, lo, hi)
-        assert got.solved and want.solved
-        np.testing.assert_allclose(got.tensions, want.tensions, atol=1e-4)
-        assert got.slack == pytest.approx(want.slack, rel=1e-6, abs=1e-6)
-    assert active >= 60  # on average at least one active bound per case
+    np.testing.assert_allclose(a.tensions, b.tensions, atol=1e-6)
 
 
 def test_slack_lower_bound_never_exceeds_the_elastic_slack():
@@ -315,7 +453,7 @@ def test_slack_lower_bound_never_exceeds_the_elastic_slack():
     the elastic OTD for any direction, and close to it along the OTD's own
     residual (the smallest residual's direction, up to the tension cost)."""
     rng = np.random.default_rng(5)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=1e6)
+    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=RHO)
     ref = np.full(8, T_REF)
     for _ in range(40):
         w_mat = w_at(random_pose(rng))
@@ -329,3 +467,43 @@ def test_slack_lower_bound_never_exceeds_the_elastic_slack():
             assert slack_lower_bound(w_mat, wrench, lo, hi, rng.normal(size=6)) <= res.slack + round_off
         along = slack_lower_bound(w_mat, wrench, lo, hi, wrench - w_mat @ res.tensions)
         assert res.slack - 1e-2 <= along <= res.slack + round_off
+
+
+def test_the_controller_holds_its_setpoints_when_no_answer_is_certified(monkeypatch):
+    """An unsolved OTD never reaches the setpoints, clipped or not; a solved
+    one does, as it is."""
+    pc = PlatformController(CFG, 0)
+    sensed = type("Sensed", (), {"dkp": None, "estimate": None, "desired": None,
+                                 "wrench": pc.last_wrench_matrix @ np.full(8, 400.0)})()
+    lower, upper = np.full(8, T_MIN), np.full(8, T_MAX)
+    held = pc.last_setpoints.copy()
+    unsolved = otd_module.OtdResult(np.full(8, 5000.0), False, "uncertified: test", np.inf, 0)
+    monkeypatch.setattr(pc.distributor, "solve", lambda *a: unsolved)
+    record = pc.distribute(sensed, lower, upper, upper)
+    np.testing.assert_array_equal(record.setpoints, held)
+    monkeypatch.undo()
+    record = pc.distribute(sensed, lower, upper, upper)
+    assert record.otd.solved
+    np.testing.assert_array_equal(record.setpoints, record.otd.tensions)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_the_configured_solver_is_the_controllers(solver, tmp_path):
+    text = CFG.path.read_text().replace('solver = "daqp"', f'solver = "{solver}"')
+    (tmp_path / "cdli.dbc").write_text(CFG.dbc_path.read_text())
+    (tmp_path / "cdli.toml").write_text(text)
+    config = load_config(tmp_path / "cdli.toml")
+    assert config.otd.solver == solver
+    assert PlatformController(config, 0).distributor.solver == solver
+
+
+def test_an_unknown_solver_is_a_config_error(tmp_path):
+    (tmp_path / "cdli.dbc").write_text(CFG.dbc_path.read_text())
+    path = tmp_path / "cdli.toml"
+    path.write_text(CFG.path.read_text().replace('solver = "daqp"', 'solver = "cvxopt"'))
+    with pytest.raises(ConfigError, match=r"\[otd\.solver\] must be one of daqp, osqp, got 'cvxopt'"):
+        load_config(path)
+    path.write_text(CFG.path.read_text().replace('[otd]\n', '[otd_unused]\n'))
+    assert load_config(path).otd.solver == "daqp"  # no [otd] table: the default
+    with pytest.raises(ValueError, match="unknown OTD solver"):
+        TensionDistributor(8, T_MIN, T_MAX, solver="cvxopt")

@@ -1,49 +1,71 @@
-"""Optimal tension distribution (Fig. 1, OTD) as a quadratic programme solved by OSQP.
+"""Optimal tension distribution (Fig. 1, OTD): the tensions of one platform's
+cables, solved exactly by an active-set method and certified.
 
-    minimise  |t - t_ref|^2   subject to   W t = w,   lower <= t <= upper
+    strict:   minimise |t - t_ref|^2                   s.t.  W t = w,  lower <= t <= upper
+    elastic:  minimise |t - t_ref|^2 + rho |W t - w|^2  s.t.  lower <= t <= upper
 
-The problem is set up once per platform with the dense sparsity pattern of W,
-then each cycle only the values of W, the reference and the bounds are updated
-in place and OSQP re-solves warm from the previous solution. Solution polishing
-gives an active-set-accurate answer, so equilibrium holds to round-off.
+W is the 6 x n wrench matrix at the measured pose, w the commanded wrench, and
+the bounds are the cycle's: tension limits, the step limit of section IV, a
+release ramp, a released cable pinned at the minimum. With 8 cables and 6
+equalities the feasible set is a polygon in W's null space, and an active-set
+method finds the exact vertex or edge point in a few pivots, where ADMM takes
+hundreds of iterations and polishing can still miss it. DAQP (a dual active-set
+solver) is the default, warm-started from the previous cycle's active set;
+OSQP (ADMM with polishing) is the alternative (``[otd] solver``).
 
-ADMM runs up a ladder of tolerances, eps 1e-3, 1e-4, 1e-5 and 1e-7, warm from
-one rung to the next, and polishes at each. A polished answer that meets the
-optimality conditions (bounds kept, equilibrium to 1e-6 N, every bound's
-multiplier of the sign its active side needs) is the optimum of this convex
-problem, so the first rung that gives one ends the solve; at the last rung the
-answer stands as it is (polishing can fail; it is then as accurate as ADMM's
-own). On the gait trial 99 % of the solves end on the first rung, with the
-tensions of eps 1e-7 alone to 1e-12 N; the termination test skips OSQP's
-duality-gap check, which the certificate makes redundant.
+The three conditions of section IV (wrench closure, continuity, optimality)
+cannot always hold together. With ``elastic_penalty`` rho, equilibrium gives way
+only when the bounds leave no equilibrium at all: the strict problem is solved
+first, and the elastic one only when it is infeasible. So the slack is exactly
+zero whenever equilibrium is reachable, which is what an exact L1 penalty would
+give (and what stalled ADMM), without needing a weight above the unknown
+multipliers. Infeasibility is itself certified: the elastic answer's residual
+direction d gives ``slack_lower_bound(d) > 0``, a Farkas certificate.
 
-With ``elastic_penalty`` the equilibrium becomes elastic (section IV: continuity
-may win over the optimum): W t + s = w with the cost rho |s|^2 added. When the
-bounds allow equilibrium the slack is only the tension gradient over 2 rho
-(below 1e-2 N for rho = 1e6); otherwise it measures by how much equilibrium gave
-way to the bounds. (An exact L1 penalty made ADMM stall at its iteration limit.)
+Every answer, from either solver, counts as solved only when its
+:func:`certify` certificate holds (bounds kept, equilibrium for the strict
+form, KKT stationarity). The answer is the same whatever the distributor
+solved before: the problems are strictly convex, so the optimum is unique. A
+warm start only changes how fast it is found, and an answer that fails its
+certificate after a warm start is solved again from cold.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
+import daqp
 import numpy as np
 import osqp
-from numba import njit
 import scipy.sparse as sp
+from numba import njit
 
-__all__ = ["CERTIFICATE_TOL_N", "OtdResult", "TensionDistributor", "slack_lower_bound"]
+from ..config import OTD_SOLVERS as SOLVERS
 
-_SOLVED = (osqp.SolverStatus.OSQP_SOLVED,)
-CERTIFICATE_TOL_N = 1e-6  # N (and N m): bound and equilibrium tolerance of an accepted first answer
+__all__ = ["CERTIFICATE_TOL_N", "SOLVERS", "Certificate", "OtdResult", "TensionDistributor", "certify",
+           "slack_lower_bound"]
+
+CERTIFICATE_TOL_N = 1e-6  # N: bound, equilibrium and optimality tolerance of a certified answer
+DOF = 6
+# The elastic gradient (t - t_ref) + rho W^T (W t - w) cannot be evaluated
+# better than rho |W|^2 times the round-off of t's n-term sums: for the default
+# rig (rho |W|_F^2 = 8e6) about 1e-4 N in the certificate's metric, where 1e-6 N
+# would refuse exact answers. The elastic tolerance adds this floor.
+_ROUND_OFF = 4 * np.finfo(float).eps
+_DAQP_STATUS = {flag: f"DAQP {name}" for flag, name in (
+    (1, "optimal"), (2, "soft optimal"), (-1, "infeasible"), (-2, "cycling"), (-3, "unbounded"),
+    (-4, "iteration limit"), (-5, "nonconvex"), (-6, "overdetermined working set"), (-7, "time limit"),
+    (-8, "unsupported"))}
 
 
 @dataclass(frozen=True)
 class OtdResult:
-    """Tensions (valid only when ``solved``), the solver status, the equilibrium
-    residual |W t - w| and, for an elastic problem, the slack |s|."""
+    """Tensions (valid only when ``solved``), the status ("optimal", "elastic",
+    "infeasible" or "uncertified: <solver status>"), the equilibrium residual
+    |W t - w| (inf unless solved), the solver iterations and, for an elastic
+    answer, the slack |W t - w| by which equilibrium gave way."""
 
     tensions: np.ndarray
     solved: bool
@@ -53,133 +75,407 @@ class OtdResult:
     slack: float = 0.0
 
 
-def slack_lower_bound(wrench_matrix: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                      direction: np.ndarray) -> float:
-    """A lower bound on |w - W t| over the box lower <= t <= upper, hence on the
-    slack of any elastic OTD within it: for a unit ``direction`` d,
-    |w - W t| >= d . (w - W t) >= d . w - sum_i max(c_i lower_i, c_i upper_i)
-    with c = W^T d. Exact when d is the direction of the smallest residual."""
-    d = direction / math.sqrt(direction @ direction)
-    c = wrench_matrix.T @ d
-    return float(d @ wrench - np.maximum(c * lower, c * upper).sum())
+@dataclass(frozen=True)
+class Certificate:
+    """The optimality conditions of one answer: ``error_n`` is the largest of
+    the bound violation, the equilibrium error (strict form) and the bound
+    |r|_{H^-1} on the distance to the exact optimum implied by the KKT
+    residual r; certified when it is within ``tolerance_n``."""
 
-
-class TensionDistributor:
-    """One OSQP problem for one platform with ``cables`` cables and 6 DOF."""
-
-    def __init__(self, cables: int, t_min: float, t_max: float, eps_ladder: tuple[float, ...] = (1e-3, 1e-4, 1e-5, 1e-7),
-                 max_iter: int = 10000, elastic_penalty: float | None = None):
-        self.cables = n = cables
-        self.t_min = np.full(n, float(t_min))
-        self.t_max = np.full(n, float(t_max))
-        self.elastic = elastic_penalty is not None
-        slack = 6 if self.elastic else 0
-        # A = [W, I6; I_n, 0] in CSC with every W entry stored, so updates keep
-        # the pattern; the W values sit first in each of t's columns.
-        columns = [np.r_[np.arange(6), 6 + j] for j in range(n)] + [np.array([i]) for i in range(slack)]
-        rows = np.concatenate(columns)
-        indptr = np.concatenate(([0], np.cumsum([len(c) for c in columns])))
-        a = sp.csc_matrix((np.ones(len(rows)), rows, indptr), shape=(6 + n, n + slack))
-        self._ax = a.data.copy()
-        self._w_slots = np.concatenate([np.arange(7 * j, 7 * j + 6) for j in range(n)])
-        self._lower = np.concatenate((np.zeros(6), self.t_min))
-        self._upper = np.concatenate((np.zeros(6), self.t_max))
-        self._q = np.concatenate((-np.full(n, (t_min + t_max) / 2), np.zeros(slack)))
-        p = sp.diags(np.r_[np.ones(n), np.full(slack, elastic_penalty or 0.0)], format="csc")
-        solver = osqp.OSQP()
-        # adaptive_rho_tolerance 1.5 (default 5): rho follows the residuals more
-        # closely. When the step limit makes equilibrium give way (slack > 0) ADMM
-        # crawls; this halves the iterations there (trial p99 2800 -> 1400, max
-        # 10000 -> 4000) and the polished tensions are the same.
-        self._ladder = eps_ladder
-        solver.setup(
-            p, self._q.copy(), a, self._lower, self._upper,
-            eps_abs=eps_ladder[0], eps_rel=eps_ladder[0], polishing=True, polish_refine_iter=5, max_iter=max_iter,
-            warm_starting=True, verbose=False, adaptive_rho_tolerance=1.5, check_dualgap=False,
-        )
-        # The extension's solver itself: the Python wrapper's update copies every
-        # vector into a cache for derivatives and its solve gathers all the info
-        # fields into a namespace, which costs as much as a warm solve here.
-        self._settings = solver  # the wrapper, for the rare change of eps
-        self._solver = solver._solver
-
-    def solve(
-        self,
-        wrench_matrix: np.ndarray,
-        wrench: np.ndarray,
-        reference: np.ndarray,
-        lower: np.ndarray | None = None,
-        upper: np.ndarray | None = None,
-    ) -> OtdResult:
-        """Tensions with ``W t = wrench`` closest to ``reference``.
-
-        ``lower``/``upper`` narrow the tension bounds per cable for this cycle
-        (defaults: the configured limits).
-        """
-        n = self.cables
-        self._ax[self._w_slots] = wrench_matrix.T.ravel()
-        self._lower[:6] = wrench
-        self._upper[:6] = wrench
-        self._lower[6:6 + n] = self.t_min if lower is None else lower
-        self._upper[6:6 + n] = self.t_max if upper is None else upper
-        self._q[:n] = -np.asarray(reference, float)
-        self._solver.update_data_vec(q=self._q, l=self._lower, u=self._upper)
-        self._solver.update_data_mat(P_x=None, P_i=None, A_x=self._ax, A_i=None)
-        self._solver.solve()
-        iterations = self._solver.info.iter
-        rung = 0
-        while rung + 1 < len(self._ladder) and not self._certified(wrench_matrix, wrench):
-            rung += 1
-            self._settings.update_settings(eps_abs=self._ladder[rung], eps_rel=self._ladder[rung])
-            self._solver.solve()  # warm from the rung below
-            iterations += self._solver.info.iter
-        if rung:
-            self._settings.update_settings(eps_abs=self._ladder[0], eps_rel=self._ladder[0])
-        info = self._solver.info
-        status = osqp.SolverStatus(info.status_val)
-        x = np.array(self._solver.solution.x, dtype=float)
-        tensions = x[:n]
-        solved = bool(np.isfinite(x).all()) and (
-            status in _SOLVED
-            # An elastic problem is always feasible: an inaccurate answer that
-            # keeps the bounds is still usable, its slack tells the rest.
-            or (self.elastic and status == osqp.SolverStatus.OSQP_SOLVED_INACCURATE
-                and bool(np.all(tensions >= self._lower[6:6 + n] - 1e-3) and np.all(tensions <= self._upper[6:6 + n] + 1e-3)))
-        )
-        # |.| as sqrt(v . v), as np.linalg.norm computes it, without its overhead.
-        error = wrench_matrix @ tensions - wrench
-        residual = math.sqrt(error @ error) if solved else float("inf")
-        slack = math.sqrt(x[n:] @ x[n:]) if solved and self.elastic else 0.0
-        return OtdResult(tensions, solved, status.name, residual, int(iterations), slack)
-
-    def _certified(self, wrench_matrix: np.ndarray, wrench: np.ndarray) -> bool:
-        """The optimality conditions of the polished answer (:func:`_kkt_holds`)."""
-        return self._solver.info.status_polish == 1 and _kkt_holds(
-            self._solver.solution.x, self._solver.solution.y, np.ascontiguousarray(wrench_matrix, dtype=float),
-            np.ascontiguousarray(wrench, dtype=float), self._lower, self._upper, self.elastic)
+    certified: bool
+    error_n: float
+    tolerance_n: float
+    residual_n: float  # |W t - w|
 
 
 @njit(cache=True)
-def _kkt_holds(x, y, wrench_matrix, wrench, lower, upper, elastic):
-    """Bounds kept and equilibrium (with the slack, if elastic) to
-    CERTIFICATE_TOL_N; a bound's multiplier positive only at its upper bound,
-    negative only at its lower (OSQP's sign convention). With the stationarity
-    that polishing solves for, these are the KKT conditions of the QP."""
-    n = wrench_matrix.shape[1]
-    tiny = 1.0
+def slack_lower_bound(wrench_matrix, wrench, lower, upper, direction):
+    """A lower bound on |w - W t| over the box lower <= t <= upper, hence on the
+    slack of any elastic OTD within it: for a unit ``direction`` d,
+    |w - W t| >= d . (w - W t) >= d . w - sum_i max(c_i lower_i, c_i upper_i)
+    with c = W^T d. Exact when d is the direction of the smallest residual;
+    positive, it proves the strict problem infeasible (Farkas)."""
+    rows, n = wrench_matrix.shape
+    norm = 0.0
+    for a in range(rows):
+        norm += direction[a] * direction[a]
+    norm = math.sqrt(norm)
+    bound = 0.0
+    for a in range(rows):
+        bound += direction[a] * wrench[a]
     for i in range(n):
-        tiny = max(tiny, abs(y[6 + i]))
-    tiny *= 1e-9
+        c = 0.0
+        for a in range(rows):
+            c += wrench_matrix[a, i] * direction[a]
+        bound -= max(c * lower[i], c * upper[i])
+    return bound / norm
+
+
+@njit(cache=True)
+def _certificate(t, multipliers, wrench_matrix, wrench, reference, lower, upper, rho):
+    """(error, tolerance, |W t - w|) of :func:`certify`, in one pass.
+
+    The projected gradient of the Lagrangian, r_i = q_i for a free cable,
+    min(q_i, 0) at the lower bound, max(q_i, 0) at the upper and 0 for a pinned
+    one, with q = (t - t_ref) + W^T lambda; lambda is the solver's equilibrium
+    multiplier (strict, rho == 0) or rho (W t - w) (elastic). t is then the
+    exact optimum for the linear term shifted by r, and the optimum moves by at
+    most |r|_{H^-1} (projections are non-expansive in the Hessian's metric,
+    H = I or I + rho W^T W)."""
+    rows, n = wrench_matrix.shape
+    tol = CERTIFICATE_TOL_N
+    error = 0.0
+    scale = 1.0
     for i in range(n):
-        t, lo, hi, dual = x[i], lower[6 + i], upper[6 + i], y[6 + i]
-        if t < lo - CERTIFICATE_TOL_N or t > hi + CERTIFICATE_TOL_N:
-            return False
-        if (dual > tiny and t < hi - CERTIFICATE_TOL_N) or (dual < -tiny and t > lo + CERTIFICATE_TOL_N):
-            return False
-    for a in range(6):
-        error = -wrench[a] + (x[n + a] if elastic else 0.0)
+        if not math.isfinite(t[i]):
+            return math.inf, tol, math.inf
+        error = max(error, lower[i] - t[i], t[i] - upper[i])
+        scale = max(scale, abs(t[i]))
+    s = np.empty(rows)
+    residual = 0.0
+    for a in range(rows):
+        v = -wrench[a]
         for i in range(n):
-            error += wrench_matrix[a, i] * x[i]
-        if abs(error) > CERTIFICATE_TOL_N:
-            return False
-    return True
+            v += wrench_matrix[a, i] * t[i]
+        s[a] = v
+        residual += v * v
+    residual = math.sqrt(residual)
+    if rho == 0.0:
+        error = max(error, residual)
+        lam = multipliers
+    else:
+        lam = rho * s
+    r = np.empty(n)
+    for i in range(n):
+        q = t[i] - reference[i]
+        for a in range(rows):
+            q += wrench_matrix[a, i] * lam[a]
+        at_lower, at_upper = t[i] <= lower[i] + tol, t[i] >= upper[i] - tol
+        r[i] = 0.0 if at_lower and at_upper else min(q, 0.0) if at_lower else max(q, 0.0) if at_upper else q
+    if rho == 0.0:
+        return max(error, math.sqrt(r @ r)), tol, residual
+    hessian, linear = np.empty((n, n)), np.empty(n)
+    _elastic_data(wrench_matrix, wrench, reference, rho, hessian, linear)
+    frobenius = 0.0
+    for i in range(n):
+        frobenius += hessian[i, i] - 1.0
+    floor = _ROUND_OFF * n * (1.0 + frobenius) * scale
+    return max(error, _inverse_norm(hessian, r)), tol + floor, residual
+
+
+@njit(cache=True)
+def _elastic_data(wrench_matrix, wrench, reference, rho, hessian, linear):
+    """The elastic form's H = I + rho W^T W and f = -(t_ref + rho W^T w), into
+    ``hessian`` and ``linear``."""
+    rows, n = wrench_matrix.shape
+    for i in range(n):
+        f = reference[i]
+        for a in range(rows):
+            f += rho * wrench_matrix[a, i] * wrench[a]
+        linear[i] = -f
+        for j in range(i + 1):
+            h = 0.0
+            for a in range(rows):
+                h += wrench_matrix[a, i] * wrench_matrix[a, j]
+            hessian[i, j] = hessian[j, i] = rho * h + (1.0 if i == j else 0.0)
+
+
+@njit(cache=True)
+def _inverse_norm(hessian, r):
+    """sqrt(r^T H^-1 r) = |L^-1 r| with H = L L^T, factorised in place (H's
+    lower triangle is overwritten). By hand: numba's LAPACK wrappers allocate
+    and cost more than the 8 x 8 factorisation itself."""
+    n = len(r)
+    total = 0.0
+    for j in range(n):
+        d = hessian[j, j]
+        z = r[j]
+        for k in range(j):
+            d -= hessian[j, k] * hessian[j, k]
+        d = math.sqrt(d)
+        for i in range(j + 1, n):
+            v = hessian[i, j]
+            for k in range(j):
+                v -= hessian[i, k] * hessian[j, k]
+            hessian[i, j] = v / d
+        for k in range(j):
+            z -= hessian[j, k] * r[k]
+        r[j] = z / d  # forward substitution, L z = r, alongside
+        total += r[j] * r[j]
+    return math.sqrt(total)
+
+
+def certify(tensions: np.ndarray, wrench_matrix: np.ndarray, wrench: np.ndarray, reference: np.ndarray,
+            lower: np.ndarray, upper: np.ndarray, multipliers: np.ndarray | None = None,
+            elastic_penalty: float | None = None) -> Certificate:
+    """The KKT certificate of ``tensions`` for the strict problem (with the
+    solver's equilibrium ``multipliers`` lambda, H t + f + W^T lambda + nu = 0)
+    or, with ``elastic_penalty``, for the elastic one (which needs none).
+
+    Certified means: every bound kept and, strict, |W t - w| within
+    CERTIFICATE_TOL_N; and the answer within the tolerance of the exact
+    optimum of the problem with t_ref moved by at most that much and the
+    bounds by CERTIFICATE_TOL_N (a cable that close to a bound counts as on
+    it). The elastic tolerance adds the round-off floor of its Hessian."""
+    rho = 0.0 if elastic_penalty is None else float(elastic_penalty)
+    if rho == 0.0 and multipliers is None:
+        raise ValueError("the strict certificate needs the equilibrium multipliers")
+    lam = np.zeros(DOF) if multipliers is None else multipliers
+    error, tol, residual = _certificate(*_floats(tensions, lam, wrench_matrix, wrench, reference, lower, upper), rho)
+    return Certificate(bool(error <= tol), float(error), float(tol), float(residual))
+
+
+def _floats(*arrays) -> tuple[np.ndarray, ...]:
+    """Contiguous float64 arrays, the one layout the kernels are compiled for."""
+    return tuple([np.ascontiguousarray(a, dtype=float) for a in arrays])
+
+
+# -- the solvers' forms ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """One solver run: tensions, equilibrium multipliers (strict form), the
+    solver's own status and whether it found the problem infeasible."""
+
+    tensions: np.ndarray
+    multipliers: np.ndarray
+    iterations: int
+    status: str
+    infeasible: bool
+
+
+class _Form(Protocol):
+    """One of the two problems above, set up once, solved warm or from cold."""
+
+    def solve(self, wrench_matrix: np.ndarray, wrench: np.ndarray, reference: np.ndarray, lower: np.ndarray,
+              upper: np.ndarray, cold: bool) -> _Answer: ...
+
+
+class _DaqpStrict:
+    """H = I, f = -t_ref; the cables' bounds as DAQP's simple bounds and W t = w
+    as 6 equality rows (sense 5: active and immutable). ``Model.update`` keeps
+    the working set of the last solve: the warm start."""
+
+    def __init__(self, cables: int):
+        n = cables
+        self._upper, self._lower = np.zeros(n + DOF), np.zeros(n + DOF)
+        self._base = np.r_[np.zeros(n), np.full(DOF, 5)].astype(np.intc)
+        self._model = daqp.Model()
+        self._model.setup(np.eye(n), np.zeros(n), np.eye(DOF, n), self._upper, self._lower, self._base.copy())
+        self._n = n
+
+    def solve(self, wrench_matrix, wrench, reference, lower, upper, cold):
+        n = self._n
+        self._upper[:n], self._upper[n:] = upper, wrench
+        self._lower[:n], self._lower[n:] = lower, wrench
+        self._model.update(f=-reference, A=wrench_matrix, bupper=self._upper, blower=self._lower,
+                           sense=self._base if cold else None)
+        x, _, flag, info = self._model.solve()
+        return _Answer(x, info["lam"][n:], info["iterations"], _DAQP_STATUS.get(flag, f"DAQP {flag}"), flag == -1)
+
+
+class _DaqpElastic:
+    """H = I + rho W^T W, f = -(t_ref + rho W^T w): a box-constrained QP on the
+    cables' simple bounds alone."""
+
+    def __init__(self, cables: int, rho: float):
+        n = cables
+        self._rho = rho
+        self._base = np.zeros(n, dtype=np.intc)
+        self._hessian, self._linear = np.eye(n), np.zeros(n)
+        self._model = daqp.Model()
+        self._model.setup(self._hessian, self._linear, np.zeros((0, n)), np.ones(n), -np.ones(n), self._base.copy())
+        self._none = np.zeros(DOF)
+
+    def solve(self, wrench_matrix, wrench, reference, lower, upper, cold):
+        _elastic_data(wrench_matrix, wrench, reference, self._rho, self._hessian, self._linear)
+        self._model.update(H=self._hessian, f=self._linear, bupper=upper, blower=lower,
+                           sense=self._base if cold else None)
+        x, _, flag, info = self._model.solve()
+        return _Answer(x, self._none, info["iterations"], _DAQP_STATUS.get(flag, f"DAQP {flag}"), flag == -1)
+
+
+class _OsqpForm:
+    """OSQP on A = [W, I6 (elastic only); I_n, 0]: the rows W t (+ s) = w, then
+    the cables' bounds; P = diag(1, ..., rho, ...). Set up once with every W
+    entry stored, so updates keep the sparsity pattern.
+
+    ADMM runs up a ladder of tolerances, warm from rung to rung and polished at
+    each; the first rung whose answer is certified ends it. Above the first
+    rung the tolerance is absolute (eps_rel 0), as the certificate's is: scaled
+    by norms of 1e3..1e4, a relative one stops ADMM with multipliers still
+    1e-3 off, which is what polishing cannot repair on a degenerate vertex. The certificate,
+    not OSQP's status, decides: OSQP 1.1.3 resets its status only when the data
+    change, so a re-solve after ``update_settings`` can report the last rung's.
+    A pinned cable (lower == upper) is moved to the right-hand side (its W
+    column zeroed): coupled through W, its two-sided row kept ADMM at the
+    iteration limit on clearly feasible problems."""
+
+    def __init__(self, cables: int, rho: float | None, eps_ladder: tuple[float, ...] = (1e-3, 1e-5, 1e-7, 1e-9),
+                 max_iter: int = 10000):
+        self._n = n = cables
+        slack = 0 if rho is None else DOF
+        columns = [np.r_[np.arange(DOF), DOF + j] for j in range(n)] + [np.array([i]) for i in range(slack)]
+        rows = np.concatenate(columns)
+        indptr = np.concatenate(([0], np.cumsum([len(c) for c in columns])))
+        a = sp.csc_matrix((np.ones(len(rows)), rows, indptr), shape=(DOF + n, n + slack))
+        self._ax = a.data.copy()
+        self._w_slots = np.concatenate([np.arange(7 * j, 7 * j + DOF) for j in range(n)])
+        self._lower = np.concatenate((np.zeros(DOF), np.full(n, -1.0)))
+        self._upper = np.concatenate((np.zeros(DOF), np.ones(n)))
+        self._q = np.zeros(n + slack)
+        self._cold = (np.zeros(n + slack), np.zeros(DOF + n))
+        p = sp.diags(np.r_[np.ones(n), np.full(slack, rho or 0.0)], format="csc")
+        self._ladder = eps_ladder
+        self._wrapper = osqp.OSQP()
+        # adaptive_rho_tolerance 1.5 (default 5): rho follows the residuals more
+        # closely, which halves the iterations where equilibrium gives way.
+        self._wrapper.setup(p, self._q.copy(), a, self._lower, self._upper, eps_abs=eps_ladder[0],
+                            eps_rel=eps_ladder[0], polishing=True, polish_refine_iter=5, max_iter=max_iter,
+                            warm_starting=True, verbose=False, adaptive_rho_tolerance=1.5, check_dualgap=False)
+        # The extension's solver itself: the wrapper's update copies every vector
+        # into a cache for derivatives, as costly as a warm solve here.
+        self._solver = self._wrapper._solver
+        self._rho = rho or 0.0
+
+    def solve(self, wrench_matrix, wrench, reference, lower, upper, cold):
+        n = self._n
+        pinned = lower == upper
+        moved = wrench_matrix.T.copy()
+        moved[pinned] = 0.0
+        self._ax[self._w_slots] = moved.ravel()
+        self._lower[:DOF] = self._upper[:DOF] = wrench - wrench_matrix[:, pinned] @ lower[pinned]
+        self._lower[DOF:], self._upper[DOF:] = lower, upper
+        self._q[:n] = -reference
+        self._solver.update_data_vec(q=self._q, l=self._lower, u=self._upper)
+        self._solver.update_data_mat(P_x=None, P_i=None, A_x=self._ax, A_i=None)
+        if cold:
+            self._solver.warm_start(*self._cold)
+        iterations, answer = 0, None
+        for rung, eps in enumerate(self._ladder):
+            if rung:
+                self._wrapper.update_settings(eps_abs=eps, eps_rel=0.0)
+            self._solver.solve()  # warm from the rung below
+            iterations += self._solver.info.iter
+            answer = self._answer(iterations)
+            if answer.infeasible or _is_certified(answer, (wrench_matrix, wrench, reference, lower, upper), self._rho):
+                break  # OSQP's infeasibility test is a certificate of its own; no tighter rung changes it
+        if rung:
+            self._wrapper.update_settings(eps_abs=self._ladder[0], eps_rel=self._ladder[0])
+        return answer
+
+    def _answer(self, iterations: int) -> _Answer:
+        n = self._n
+        x, y = np.array(self._solver.solution.x[:n]), np.array(self._solver.solution.y[:DOF])
+        status = osqp.SolverStatus(self._solver.info.status_val)
+        # A pinned cable's multiplier is free: moving it out of W leaves lambda as it is.
+        return _Answer(x, y, int(iterations), status.name, status == osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE)
+
+
+# -- the distributor -------------------------------------------------------------------
+
+
+def _is_certified(answer: _Answer, problem: tuple, rho: float) -> bool:
+    error, tol, _ = _certificate(answer.tensions, answer.multipliers, *problem, rho)
+    return error <= tol
+
+
+@dataclass(frozen=True)
+class _Checked:
+    """An answer with its certificate: ``residual`` |W t - w| if certified, else None."""
+
+    answer: _Answer
+    residual: float | None
+    cold: bool  # solved from cold
+
+
+class _Certified:
+    """A form with its certificate; its last answer warm-starts the next solve
+    only if it was certified (a failed solve leaves no useful active set)."""
+
+    def __init__(self, form: _Form, rho: float):
+        self.form, self.rho = form, rho
+        self._warm = False
+
+    def attempt(self, problem: tuple, cold: bool = False) -> _Checked:
+        cold = cold or not self._warm
+        answer = self.form.solve(*problem, cold=cold)
+        error, tol, residual = _certificate(answer.tensions, answer.multipliers, *problem, self.rho)
+        self._warm = error <= tol
+        return _Checked(answer, residual if self._warm else None, cold)
+
+
+class TensionDistributor:
+    """The OTD of one platform with ``cables`` cables and 6 DOF, by ``solver``
+    ("daqp" or "osqp"); elastic with ``elastic_penalty`` rho (weight of |W t - w|^2
+    against |t - t_ref|^2)."""
+
+    def __init__(self, cables: int, t_min: float, t_max: float, elastic_penalty: float | None = None,
+                 solver: str = "daqp"):
+        if solver not in SOLVERS:
+            raise ValueError(f"unknown OTD solver {solver!r}: one of {', '.join(SOLVERS)}")
+        self.cables = cables
+        self.solver = solver
+        self.t_min = np.full(cables, float(t_min))
+        self.t_max = np.full(cables, float(t_max))
+        self.elastic_penalty = elastic_penalty
+        daqp_solver = solver == "daqp"
+        self._strict = _Certified(_DaqpStrict(cables) if daqp_solver else _OsqpForm(cables, None), 0.0)
+        self._elastic = None if elastic_penalty is None else _Certified(
+            _DaqpElastic(cables, elastic_penalty) if daqp_solver else _OsqpForm(cables, elastic_penalty),
+            float(elastic_penalty))
+        self._direction: np.ndarray | None = None  # residual of the last elastic answer
+        # Compile or load the kernels now (milliseconds), not in the first infeasible cycle.
+        zeros, six = np.zeros((DOF, cables)), np.ones(DOF)
+        slack_lower_bound(zeros, six, self.t_min, self.t_max, six)
+        _certificate(self.t_min, six, zeros, six, self.t_min, self.t_min, self.t_max, 1.0)
+        _elastic_data(zeros, six, self.t_min, 1.0, np.eye(cables), np.zeros(cables))
+
+    def solve(self, wrench_matrix: np.ndarray, wrench: np.ndarray, reference: np.ndarray,
+              lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> OtdResult:
+        """Tensions with ``W t = wrench`` closest to ``reference`` within
+        ``lower``/``upper`` (defaults: the configured limits); if none exists and
+        the distributor is elastic, the elastic optimum with its slack."""
+        problem = _floats(wrench_matrix, wrench, reference, self.t_min if lower is None else lower,
+                          self.t_max if upper is None else upper)
+        w_mat, wrench, _, lower, upper = problem
+        # The last elastic answer's direction may still prove this problem infeasible.
+        known = self._elastic is not None and self._direction is not None and \
+            slack_lower_bound(w_mat, wrench, lower, upper, self._direction) > 0.0
+        iterations, strict_cold = 0, True
+        if not known:
+            strict = self._strict.attempt(problem)
+            iterations, strict_cold = strict.answer.iterations, strict.cold
+            if strict.residual is None and not strict.cold and self._elastic is None:
+                strict = self._strict.attempt(problem, cold=True)
+                iterations += strict.answer.iterations
+            if strict.residual is not None or self._elastic is None:
+                self._direction = None
+                return _result(strict, iterations, elastic=False)
+        elastic = self._elastic.attempt(problem)
+        iterations += elastic.answer.iterations
+        if elastic.residual is None and not elastic.cold:
+            elastic = self._elastic.attempt(problem, cold=True)
+            iterations += elastic.answer.iterations
+        direction = wrench - w_mat @ elastic.answer.tensions
+        self._direction = None
+        if elastic.residual is not None and (known or slack_lower_bound(w_mat, wrench, lower, upper, direction) > 0.0):
+            self._direction = direction
+        elif not strict_cold:
+            # Infeasibility not proven: the warm strict attempt may have failed
+            # on a feasible problem; from cold it decides.
+            strict = self._strict.attempt(problem, cold=True)
+            iterations += strict.answer.iterations
+            if strict.residual is not None:
+                return _result(strict, iterations, elastic=False)
+        return _result(elastic, iterations, elastic=True)
+
+
+def _result(checked: _Checked, iterations: int, elastic: bool) -> OtdResult:
+    answer, residual = checked.answer, checked.residual
+    if residual is None:
+        status = "infeasible" if answer.infeasible else f"uncertified: {answer.status}"
+        return OtdResult(answer.tensions, False, status, math.inf, iterations)
+    return OtdResult(answer.tensions, True, "elastic" if elastic else "optimal", residual, iterations,
+                     residual if elastic else 0.0)

@@ -50,12 +50,13 @@ class PlatformController:
             est.measurement_std_m, est.measurement_std_rad,
         )
         self.trajectory = GaitTrajectory.of_platform(config, index)
-        # One OSQP problem with the release ramps' bounds, one without them for
-        # when a ramp yields: each re-solves warm from its own last answer,
-        # whose active set is the one it will most likely have again.
+        # One OTD with the release ramps' bounds, one without them for when a
+        # ramp yields: each warm-starts from its own last answer, whose active
+        # set is the one it will most likely have again.
         self.distributor, self.distributor_without_ramps = (TensionDistributor(
             len(self.anchors), config.tension.min_n, config.tension.max_n,
             elastic_penalty=config.interference.elastic_penalty if config.interference.ieta_enabled else None,
+            solver=config.otd.solver,
         ) for _ in range(2))
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
         self._yield_direction: np.ndarray | None = None  # residual of the last solve whose ramp yielded
@@ -93,13 +94,16 @@ class PlatformController:
         return PlatformView(self.last_pose, sensed.estimate, sensed.wrench, self.last_wrench_matrix, self.last_setpoints)
 
     def distribute(self, sensed: _Sensed, lower: np.ndarray, upper: np.ndarray, upper_without_ramps: np.ndarray) -> PlatformCycle:
-        """OTD within the cycle's bounds; a release ramp that would cost
-        equilibrium yields (one more solve without it).
+        """OTD within the cycle's bounds, in section IV's order: the step limit
+        is never broken; a release ramp yields first, when keeping it would
+        cost more than the slack tolerance in equilibrium (or leave no
+        certified answer): one more solve without it; equilibrium gives way
+        last (the elastic slack). Only a certified answer becomes the
+        setpoints, as it is; otherwise the last ones are held.
 
         While a ramp keeps yielding, the residual of its last solve gives a lower
         bound on this cycle's slack with the ramp (:func:`~cdli_hil.control.otd.slack_lower_bound`);
-        above the tolerance the ramp yields without that solve, a slow one for
-        ADMM (equilibrium out of reach)."""
+        above the tolerance the ramp yields without that solve."""
         tolerance = self.config.interference.slack_tolerance_n
         ramps = bool((upper != upper_without_ramps).any())
         w_mat, wrench = self.last_wrench_matrix, sensed.wrench
@@ -107,13 +111,12 @@ class PlatformController:
             slack_lower_bound(w_mat, wrench, lower, upper, self._yield_direction) > tolerance
         if not ramp_yielded:
             otd = self.distributor.solve(w_mat, wrench, self.reference, lower, upper)
-            ramp_yielded = ramps and otd.slack > tolerance
-            self._yield_direction = wrench - w_mat @ otd.tensions if ramp_yielded else None
+            ramp_yielded = ramps and (not otd.solved or otd.slack > tolerance)
+            self._yield_direction = wrench - w_mat @ otd.tensions if ramp_yielded and otd.solved else None
         if ramp_yielded:
-            upper = upper_without_ramps
-            otd = self.distributor_without_ramps.solve(w_mat, wrench, self.reference, lower, upper)
+            otd = self.distributor_without_ramps.solve(w_mat, wrench, self.reference, lower, upper_without_ramps)
         if otd.solved:
-            self.last_setpoints = np.clip(otd.tensions, lower, upper)
+            self.last_setpoints = otd.tensions
         return PlatformCycle(sensed.dkp, sensed.estimate, sensed.desired, sensed.wrench, otd,
                              self.last_setpoints.copy(), ramp_yielded)
 

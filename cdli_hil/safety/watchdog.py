@@ -169,7 +169,7 @@ class Watchdog:
                 self._otd_failures[p] = self._otd_failures.get(p, 0) + 1
                 if self._otd_failures[p] >= self.config.safety.otd_failures_trip:
                     self.trip = Trip(k, Reason.OTD_INFEASIBLE,
-                                     f"platform {p}: OSQP {rec.otd.status} {self._otd_failures[p]} cycles in a row")
+                                     f"platform {p}: OTD {rec.otd.status} {self._otd_failures[p]} cycles in a row")
             if self.trip is not None:
                 break
         self._last_setpoints = np.array([r.setpoints for r in update.platforms])
