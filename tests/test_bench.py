@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from scipy.optimize import approx_fprime
 
-from cdli_hil.harness.baselines import SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
+from cdli_hil.harness.baselines import (QuadprogDistributor, SlsqpDistributor, dkp_least_squares, pair_check_loop,
+                                        pott_closed_form)
 from cdli_hil.harness.bench import CABLE_COUNTS, IETA_PAIRS, scaled_geometry
 from cdli_hil.cli import main
 from cdli_hil.config import load_config
@@ -69,12 +70,12 @@ def test_pott_improved_fixes_cables_and_stays_feasible():
     assert improved_only >= 5
 
 
-def test_pott_agrees_with_osqp_when_the_objective_coincides():
+def test_pott_agrees_with_the_qp_when_the_objective_coincides():
     """With t_ref = t_m the QP minimises Pott's objective |t - t_m|^2: where no
     cable was fixed Pott's point is its optimum; where some were, Pott's point
     is feasible for the QP, so the QP's optimum is no worse."""
     rng = np.random.default_rng(7)
-    osqp = TensionDistributor(8, T_MIN, T_MAX)
+    otd = TensionDistributor(8, T_MIN, T_MAX)
     unfixed = fixed = 0
     for _ in range(200):
         w_mat, wrench = random_case(rng, 0.5)
@@ -82,7 +83,7 @@ def test_pott_agrees_with_osqp_when_the_objective_coincides():
         upper = np.full(8, 900.0) + rng.uniform(0, 600, 8)
         mean = 0.5 * (lower + upper)
         pott = pott_closed_form(w_mat, wrench, lower, upper)
-        qp = osqp.solve(w_mat, wrench, mean, lower, upper)
+        qp = otd.solve(w_mat, wrench, mean, lower, upper)
         if pott.solved:
             assert qp.solved  # Pott's point is feasible
         if pott.solved and pott.fixed == 0:
@@ -94,19 +95,23 @@ def test_pott_agrees_with_osqp_when_the_objective_coincides():
     assert unfixed >= 50 and fixed >= 5
 
 
-def test_slsqp_solves_the_osqp_problem():
+def test_slsqp_and_quadprog_solve_the_otd_problem():
     rng = np.random.default_rng(11)
-    osqp, slsqp = TensionDistributor(8, T_MIN, T_MAX), SlsqpDistributor(8, T_MIN, T_MAX)
+    otd, slsqp, qp = (TensionDistributor(8, T_MIN, T_MAX), SlsqpDistributor(8, T_MIN, T_MAX),
+                      QuadprogDistributor(8, T_MIN, T_MAX))
     reference = np.full(8, CFG.tension.reference_n)
     compared = 0
     for _ in range(60):
         w_mat, wrench = random_case(rng)
-        a, b = osqp.solve(w_mat, wrench, reference), slsqp.solve(w_mat, wrench, reference)
-        assert a.solved == b.solved
+        a, b, c = (solver.solve(w_mat, wrench, reference) for solver in (otd, slsqp, qp))
+        assert a.solved == b.solved == c.solved
         if a.solved:
             np.testing.assert_allclose(b.tensions, a.tensions, atol=1e-4)
-            assert b.residual < 1e-6
+            np.testing.assert_allclose(c.tensions, a.tensions, atol=1e-6)
+            assert b.residual < 1e-6 and c.residual < 1e-6
             compared += 1
+        else:
+            assert c.residual == np.inf and not np.isfinite(c.tensions).any()
     assert compared >= 30
 
 
@@ -175,16 +180,21 @@ def test_bench_json_has_the_baselines(tmp_path, capsys):
     assert "OTD on the controller's states" in printed and "targets" in printed
     result = json.loads(out.read_text())
     b = result["baselines"]
-    assert set(b["otd"]["methods"]) == {"osqp", "slsqp", "pott"}
+    assert set(b["otd"]["methods"]) == {"project", "osqp", "quadprog", "slsqp", "pott"}
+    project = b["otd"]["methods"]["project"]
+    assert {"p50_us", "p99_us", "solved_share", "worst_equilibrium_error_n"} <= set(project)
+    assert project["max_tension_difference_to_quadprog_n"] < 1e-6  # both exact
+    assert all(c["otd_per_platform"]["p50_us"] > 0 for c in b["cycle"].values())
+    assert result["cycle"]["p99_us"] > 0 and all(s["x_realtime"] > 0 for s in result["simulation"].values())
     assert set(b["dkp"]["methods"]) == {"project", "lm", "trf"}
     assert set(b["cables"]) == {str(n) for n in CABLE_COUNTS}
     assert set(b["ieta"]) == {str(n) for n in IETA_PAIRS}
     assert set(b["cycle"]) == {"100", "1000"}
     assert b["interference"]["pairs"] == 120 and b["interference"]["max_difference_m"] < 1e-9  # round-off of two arithmetics
     assert b["ratios"] and all(r[k] > 0 and np.isfinite(r[k]) for r in b["ratios"].values() for k in ("p50", "p99"))
-    for name in ("slsqp_over_osqp", "pott_over_osqp"):
+    for name in ("slsqp_over_project", "pott_over_project", "osqp_over_project", "quadprog_over_project"):
         assert f"otd_{name}" in b["ratios"]
-    assert set(b["targets"]) == {"otd_3x_slsqp", "dkp_10x_least_squares", "cycle_p99_under_500us"}
+    assert set(b["targets"]) == {"otd_10x_slsqp", "otd_p99_under_60us", "dkp_10x_least_squares", "cycle_p99_under_500us"}
     sim = result["simulation"]
     assert set(sim) == {"100", "1000"} and "simulator, hand-over" in printed
     for s in sim.values():

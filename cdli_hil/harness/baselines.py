@@ -13,6 +13,8 @@ solvers are measured against. Not used by the controller.
 - :class:`SlsqpDistributor`: the OTD QP of :mod:`cdli_hil.control.otd`
   (min |t - t_ref|^2, W t = w, bounds) by scipy's SLSQP, warm-started from its
   previous solution, as one would write it with scipy alone.
+- :class:`QuadprogDistributor`: the same QP by ``quadprog`` (Goldfarb-Idnani
+  dual active set, GPL), from cold every time: an exact reference.
 - :func:`dkp_least_squares`: the DKP of :mod:`cdli_hil.kinematics.dkp` by
   ``scipy.optimize.least_squares`` on the pose [p, rotation vector] with the
   analytic Jacobian.
@@ -28,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import quadprog
 from scipy.optimize import Bounds, least_squares, minimize
 
 from ..kinematics.geometry import angular_velocity_map, cable_vectors, wrench_matrix
@@ -129,6 +132,36 @@ class SlsqpDistributor:
             self._last = tensions  # a failed solve is no warm start
         residual = _residual(wrench_matrix, tensions, wrench) if solved else float("inf")
         return OtdResult(tensions, solved, str(res.message), residual, int(res.nit))
+
+
+class QuadprogDistributor:
+    """The OTD QP by quadprog: min 1/2 t^T t - t_ref^T t s.t. C^T t >= b with C =
+    [W^T, I, -I], b = [w, lower, -upper], the first 6 as equalities. No state:
+    each solve starts from the unconstrained minimum."""
+
+    def __init__(self, cables: int, t_min: float, t_max: float):
+        self.t_min = np.full(cables, float(t_min))
+        self.t_max = np.full(cables, float(t_max))
+        self._hessian = np.eye(cables)
+        self._bounds = np.hstack((np.eye(cables), -np.eye(cables)))
+
+    def solve(
+        self,
+        wrench_matrix: np.ndarray,
+        wrench: np.ndarray,
+        reference: np.ndarray,
+        lower: np.ndarray | None = None,
+        upper: np.ndarray | None = None,
+    ) -> OtdResult:
+        lower = self.t_min if lower is None else np.asarray(lower, float)
+        upper = self.t_max if upper is None else np.asarray(upper, float)
+        constraints = np.hstack((wrench_matrix.T, self._bounds))
+        try:
+            tensions, _, _, iterations, _, _ = quadprog.solve_qp(
+                self._hessian, np.asarray(reference, float), constraints, np.concatenate((wrench, lower, -upper)), DOF)
+        except ValueError as exc:  # "constraints are inconsistent, no solution"
+            return OtdResult(np.full(len(lower), np.nan), False, str(exc), float("inf"), 0)
+        return OtdResult(tensions, True, "optimal", _residual(wrench_matrix, tensions, wrench), int(iterations[0]))
 
 
 @dataclass(frozen=True)

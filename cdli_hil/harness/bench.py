@@ -8,11 +8,15 @@ prototype's, the gait's foot wrench), first through the gait's start-up ramp
 untimed, then ``cycles`` timed cycles at 100 Hz and at 1 kHz. The 100 Hz run
 records the controller's own states, on which the baselines are replayed:
 
-- OTD: the project's OSQP :class:`~cdli_hil.control.otd.TensionDistributor` (strict
-  equilibrium, warm, updated in place) against SLSQP and Pott's improved closed
-  form (:mod:`cdli_hil.harness.baselines`), on the W, commanded wrench and tension bounds
-  of each cycle. OSQP and SLSQP minimise |t - t_ref|^2, Pott |t - t_m|^2 with
-  t_m the middle of the bounds (Pott 2014): each is judged on what it solves.
+- OTD: the project's :class:`~cdli_hil.control.otd.TensionDistributor` with its
+  configured solver (strict equilibrium, warm, updated in place), the other
+  solver (DAQP or OSQP) through the same class, quadprog from cold (an exact
+  reference), SLSQP and Pott's improved closed form (:mod:`cdli_hil.harness.baselines`),
+  on the W, commanded wrench and tension bounds of each cycle. All but Pott
+  minimise |t - t_ref|^2, Pott |t - t_m|^2 with t_m the middle of the bounds
+  (Pott 2014): each is judged on what it solves. Besides, the controller's own
+  OTD (``PlatformController.distribute``: ramps, elastic form, both solves
+  where a ramp yields) is timed in the loop.
 - DKP: :func:`~cdli_hil.kinematics.dkp.solve_dkp` against ``least_squares`` ("lm", "trf"),
   from the previous cycle's DKP pose.
 - interference: the project's compiled pair check against a per-pair numpy loop.
@@ -34,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import BOUND_TOLERANCE_N, SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
+from .baselines import (BOUND_TOLERANCE_N, QuadprogDistributor, SlsqpDistributor, dkp_least_squares, pair_check_loop,
+                        pott_closed_form)
 from ..config import Config, PlatformConfig
 from ..cycle.controller import Controller
 from ..kinematics.dkp import solve_dkp
@@ -48,7 +53,7 @@ from ..interference.distances import CablePairs, pair_check, pair_distances
 from ..kinematics.geometry import (attachment_points, cable_vectors, rotation_matrix,
                          rotation_vector, wrench_matrix)
 from ..interference.manager import InterferenceManager
-from ..control.otd import TensionDistributor
+from ..control.otd import SOLVERS, TensionDistributor
 from ..kinematics.workspace import closure_margin
 
 RATES_HZ = (100.0, 1000.0)
@@ -58,7 +63,8 @@ EQUILIBRIUM_TOLERANCE = 1e-6  # N and N m: |W t - w| of a solved OTD pose
 SAME_RESIDUAL_M = 1e-9  # DKP RMS residuals this close count as the same final error
 LOOP_CYCLES = 250  # cap on the cycles of the per-pair loops (pair loop, IETA), a few ms each
 CYCLE_TARGET_US = 500.0
-OTD_TARGET_X = 3.0
+OTD_TARGET_X = 10.0
+OTD_TARGET_US = 60.0  # p99 per platform
 DKP_TARGET_X = 10.0
 SIM_TARGET_X = {100.0: 10.0, 1000.0: 1.0}  # lock-step simulation, x real time
 # Extra cables of the scaled geometries: a default cable's anchor and attachment
@@ -89,6 +95,15 @@ def _clocked(fn, *args):
 
 def _ratio(num: dict, den: dict) -> dict[str, float]:
     return {"p50": num["p50_us"] / den["p50_us"], "p99": num["p99_us"] / den["p99_us"]}
+
+
+def _timing(fn, samples: list):
+    """``fn``, appending the duration of each call to ``samples``."""
+    def timed(*args):
+        out, dt = _clocked(fn, *args)
+        samples.append(dt)
+        return out
+    return timed
 
 
 # -- the controller run ----------------------------------------------------------------
@@ -147,6 +162,9 @@ def run_cycles(config: Config, cycles: int, codec: FrameCodec) -> tuple[dict, Re
     sync = codec["SYNC"]
     sync_values = _mid_values(sync)
     controller = Controller(config)
+    otd: list[float] = []  # the controller's own OTD, per platform and cycle
+    for pc in controller.platforms:
+        pc.distribute = _timing(pc.distribute, otd)
     whole, update, ieta_active, faults = [], [], 0, 0
     rec = {key: [] for key in ("starts", "dkp_poses", "estimates", "matrices", "wrenches", "lower", "upper")}
     fresh = np.ones((2, 8), bool)
@@ -180,8 +198,8 @@ def run_cycles(config: Config, cycles: int, codec: FrameCodec) -> tuple[dict, Re
         rec["upper"].append([managed.upper_without_ramps[p] if pc.ramp_yielded else managed.upper[p]
                              for p, pc in enumerate(result.platforms)])
     timing = {"rate_hz": config.control.rate_hz, "cycles": cycles, "whole_cycle": _percentiles(whole),
-              "controller_update_both": _percentiles(update), "cycles_with_ieta": ieta_active,
-              "cycles_with_fault": faults}
+              "controller_update_both": _percentiles(update), "otd_per_platform": _percentiles(otd[2 * warmup:]),
+              "cycles_with_ieta": ieta_active, "cycles_with_fault": faults}
     recorded = Recorded(poses[warmup:], lengths[warmup:], **{key: np.array(v) for key, v in rec.items()},
                         reference=controller.platforms[0].reference.copy())
     return timing, recorded
@@ -201,11 +219,15 @@ def _judge_otd(w_mat, wrench, lower, upper, tensions) -> tuple[bool, float]:
 
 def otd_baselines(config: Config, rec: Recorded) -> dict:
     t = config.tension
+    project = config.otd.solver
     solvers = {
-        "osqp": [TensionDistributor(8, t.min_n, t.max_n) for _ in range(2)],
+        "project": [TensionDistributor(8, t.min_n, t.max_n, solver=project) for _ in range(2)],
+        **{other: [TensionDistributor(8, t.min_n, t.max_n, solver=other) for _ in range(2)]
+           for other in SOLVERS if other != project},
+        "quadprog": [QuadprogDistributor(8, t.min_n, t.max_n) for _ in range(2)],
         "slsqp": [SlsqpDistributor(8, t.min_n, t.max_n) for _ in range(2)],
     }
-    samples = {name: [] for name in ("osqp", "slsqp", "pott")}
+    samples = {name: [] for name in (*solvers, "pott")}
     solved = {name: [] for name in samples}
     errors = {name: [] for name in samples}
     tensions = {name: [] for name in samples}
@@ -226,18 +248,19 @@ def otd_baselines(config: Config, rec: Recorded) -> dict:
                 ok, err = _judge_otd(*args, *bounds, tensions[name][-1])
                 solved[name].append(ok)
                 errors[name].append(err)
-    out = {"poses": len(samples["osqp"]), "equilibrium_tolerance_n": EQUILIBRIUM_TOLERANCE, "methods": {}}
-    reference_t = np.array(tensions["osqp"])
+    out = {"poses": len(samples["project"]), "equilibrium_tolerance_n": EQUILIBRIUM_TOLERANCE,
+           "project_solver": project, "methods": {}}
+    exact = np.array(tensions["quadprog"])
     for name in samples:
         ok = np.array(solved[name])
         err = np.array(errors[name])
-        both = ok & np.array(solved["osqp"])
+        both = ok & np.array(solved["quadprog"])
         out["methods"][name] = {
             **_percentiles(samples[name]),
             "solved_share": float(ok.mean()),
             "worst_equilibrium_error_n": float(err[ok].max()) if ok.any() else float("inf"),
             "unsolved_where_slsqp_solved": int(np.sum(np.array(solved["slsqp"]) & ~ok)),
-            "max_tension_difference_to_osqp_n": float(np.abs(np.array(tensions[name])[both] - reference_t[both]).max())
+            "max_tension_difference_to_quadprog_n": float(np.abs(np.array(tensions[name])[both] - exact[both]).max())
             if both.any() else float("nan"),
         }
     out["methods"]["pott"]["cables_fixed_max"] = int(max(fixed))
@@ -381,7 +404,7 @@ def cable_scaling(config: Config, rec: Recorded) -> dict:
         pairs = _pairs([a for a, _ in geometry])
         anchors = np.vstack([a for a, _ in geometry])
         i, j = pairs.first, pairs.second
-        distributors = [TensionDistributor(n, t.min_n, t.max_n) for _ in geometry]
+        distributors = [TensionDistributor(n, t.min_n, t.max_n, solver=config.otd.solver) for _ in geometry]
         reference = np.full(n, t.reference_n)
         last = list(rec.starts[0])  # then each platform's previous DKP pose
         times = {"dkp": [], "otd": [], "pair_check": [], "total": []}
@@ -416,8 +439,7 @@ def cable_scaling(config: Config, rec: Recorded) -> dict:
 def _ratios(b: dict, cycles: dict) -> dict[str, dict[str, float]]:
     otd, dkp = b["otd"]["methods"], b["dkp"]["methods"]
     ratios = {
-        "otd_slsqp_over_osqp": _ratio(otd["slsqp"], otd["osqp"]),
-        "otd_pott_over_osqp": _ratio(otd["pott"], otd["osqp"]),
+        **{f"otd_{name}_over_project": _ratio(m, otd["project"]) for name, m in otd.items() if name != "project"},
         "dkp_lm_over_project": _ratio(dkp["lm"], dkp["project"]),
         "dkp_trf_over_project": _ratio(dkp["trf"], dkp["project"]),
         "pairs_loop_over_project": _ratio(b["interference"]["loop"], b["interference"]["project"]),
@@ -435,18 +457,21 @@ def _ratios(b: dict, cycles: dict) -> dict[str, dict[str, float]]:
 def _targets(b: dict, cycles: dict) -> dict[str, dict]:
     """The issue's targets, judged on this run's figures."""
     otd, dkp = b["otd"]["methods"], b["dkp"]["methods"]
-    osqp_x = b["ratios"]["otd_slsqp_over_osqp"]["p50"]
+    otd_x = b["ratios"]["otd_slsqp_over_project"]["p50"]
     lsq = min(("lm", "trf"), key=lambda m: dkp[m]["p50_us"])
     dkp_x = b["ratios"][f"dkp_{lsq}_over_project"]["p50"]
-    same_eq = otd["osqp"]["worst_equilibrium_error_n"] <= max(otd["slsqp"]["worst_equilibrium_error_n"],
-                                                              EQUILIBRIUM_TOLERANCE)
-    missed = otd["osqp"]["unsolved_where_slsqp_solved"]
+    same_eq = otd["project"]["worst_equilibrium_error_n"] <= max(otd["slsqp"]["worst_equilibrium_error_n"],
+                                                                 EQUILIBRIUM_TOLERANCE)
+    missed = otd["project"]["unsolved_where_slsqp_solved"]
+    # the slower of the replay and the controller's own OTD in the loop, at either rate
+    otd_p99 = max(otd["project"]["p99_us"], *(c["otd_per_platform"]["p99_us"] for c in cycles.values()))
     same_rms = dkp[lsq]["max_rms_difference_to_project_m"] <= SAME_RESIDUAL_M
     worst_p99 = max(c["whole_cycle"]["p99_us"] for c in cycles.values())
     return {
-        "otd_3x_slsqp": {"value": osqp_x, "target": OTD_TARGET_X, "same_equilibrium_error": bool(same_eq),
-                         "unsolved_where_slsqp_solved": missed,
-                         "met": bool(osqp_x >= OTD_TARGET_X and same_eq and missed == 0)},
+        "otd_10x_slsqp": {"value": otd_x, "target": OTD_TARGET_X, "same_equilibrium_error": bool(same_eq),
+                          "unsolved_where_slsqp_solved": missed,
+                          "met": bool(otd_x >= OTD_TARGET_X and same_eq and missed == 0)},
+        "otd_p99_under_60us": {"value": otd_p99, "target": OTD_TARGET_US, "met": bool(otd_p99 < OTD_TARGET_US)},
         "dkp_10x_least_squares": {"value": dkp_x, "against": lsq, "target": DKP_TARGET_X,
                                   "same_final_error": bool(same_rms), "met": bool(dkp_x >= DKP_TARGET_X and same_rms)},
         "cycle_p99_under_500us": {"value": worst_p99, "target": CYCLE_TARGET_US, "met": bool(worst_p99 < CYCLE_TARGET_US)},
@@ -483,7 +508,7 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
         "cycle": cycle_timings,
     }
     stages["dkp"] = {k: baselines["dkp"]["methods"]["project"][k] for k in ("p50_us", "p99_us")}
-    stages["otd"] = {k: baselines["otd"]["methods"]["osqp"][k] for k in ("p50_us", "p99_us")}
+    stages["otd"] = {k: baselines["otd"]["methods"]["project"][k] for k in ("p50_us", "p99_us")}
     stages["controller_update_both"] = cycle_timings[str(int(RATES_HZ[0]))]["controller_update_both"]
     baselines["ratios"] = _ratios(baselines, cycle_timings)
     baselines["targets"] = _targets(baselines, cycle_timings)
@@ -590,18 +615,22 @@ def format_bench(result: dict) -> str:
     for rate, c in b["cycle"].items():
         lines.append(_row(f"whole cycle, 2 platforms, {rate} Hz", c["whole_cycle"],
                           f"IETA {c['cycles_with_ieta']}/{c['cycles']}", f"faults {c['cycles_with_fault']}"))
+    for rate, c in b["cycle"].items():
+        lines.append(_row(f"OTD in the loop, per platform, {rate} Hz", c["otd_per_platform"]))
 
     otd = b["otd"]
     lines += ["", f"OTD on the controller's states ({otd['poses']} solves, solved: in bounds and "
                   f"|W t - w| <= {otd['equilibrium_tolerance_n']:g} N)",
               f"{'method':<34}{'p50 us':>10}{'p99 us':>10}{'solved':>17}{'worst |Wt-w| N':>17}"
-              f"{'max |t-t_osqp|':>17}"]
-    labels = {"osqp": "OSQP (project, warm, in place)", "slsqp": "SLSQP (scipy, warm)",
+              f"{'max |t-t_qp|':>17}"]
+    labels = {"project": f"project ({otd['project_solver'].upper()}, warm)", "daqp": "DAQP (warm, in place)",
+              "osqp": "OSQP (warm, in place)", "quadprog": "quadprog (cold, exact)", "slsqp": "SLSQP (scipy, warm)",
               "pott": "Pott 2014 improved closed form"}
     for name, m in otd["methods"].items():
         lines.append(_row(labels[name], m, f"{100 * m['solved_share']:.1f} %", f"{m['worst_equilibrium_error_n']:.1e}",
-                          f"{m['max_tension_difference_to_osqp_n']:.2e}"))
-    lines.append("  OSQP and SLSQP minimise |t - t_ref|^2; Pott |t - t_m|^2, t_m the middle of the cycle's bounds")
+                          f"{m['max_tension_difference_to_quadprog_n']:.2e}"))
+    lines.append("  all but Pott minimise |t - t_ref|^2, Pott |t - t_m|^2 (t_m the middle of the cycle's bounds); "
+                 "t_qp: quadprog's tensions")
 
     dkp = b["dkp"]
     lines += ["", f"DKP on quantised lengths ({dkp['solves']} solves, warm from the previous cycle's pose)",
@@ -632,9 +661,10 @@ def format_bench(result: dict) -> str:
     verdict = {name: f"{t['value']:>10.2f} (target {t['target']:g}): {'met' if t['met'] else 'NOT met'}"
                for name, t in tg.items()}
     lines += ["", "targets",
-              f"  {'OTD x faster than SLSQP':<32}{verdict['otd_3x_slsqp']}; equilibrium error as good: "
-              f"{'yes' if tg['otd_3x_slsqp']['same_equilibrium_error'] else 'no'}; poses SLSQP solves and OSQP not: "
-              f"{tg['otd_3x_slsqp']['unsolved_where_slsqp_solved']}",
+              f"  {'OTD x faster than SLSQP':<32}{verdict['otd_10x_slsqp']}; equilibrium error as good: "
+              f"{'yes' if tg['otd_10x_slsqp']['same_equilibrium_error'] else 'no'}; poses SLSQP solves and the "
+              f"project not: {tg['otd_10x_slsqp']['unsolved_where_slsqp_solved']}",
+              f"  {'OTD p99 us (replay, loop)':<32}{verdict['otd_p99_under_60us']}",
               f"  {'DKP x faster than least_squares':<32}{verdict['dkp_10x_least_squares']}; against "
               f"{tg['dkp_10x_least_squares']['against']}, same final error: "
               f"{'yes' if tg['dkp_10x_least_squares']['same_final_error'] else 'no'}",
