@@ -215,3 +215,20 @@ def test_soak_samples_the_resident_size_along_the_run():
     assert [c for c, _ in result["resident_mib"]] == [30, 60, 90, 120]
     assert result["start_mib"] > 0 and result["max_mib"] >= result["end_mib"]
     assert "MiB at the end" in format_soak(result)
+
+
+def test_quadprog_solves_pinned_cables():
+    """A released cable pinned at the minimum (lower == upper): quadprog's
+    reference solves it, as the project's OTD does."""
+    rng = np.random.default_rng(17)
+    otd, qp = TensionDistributor(8, T_MIN, T_MAX), QuadprogDistributor(8, T_MIN, T_MAX)
+    reference = np.full(8, CFG.tension.reference_n)
+    for _ in range(20):
+        w_mat, _ = random_case(rng)
+        t0 = rng.uniform(100.0, 1500.0, 8)
+        t0[5] = T_MIN
+        lower, upper = np.full(8, T_MIN), np.full(8, T_MAX)
+        upper[5] = T_MIN
+        a, b = otd.solve(w_mat, w_mat @ t0, reference, lower, upper), qp.solve(w_mat, w_mat @ t0, reference, lower, upper)
+        assert a.solved and b.solved
+        np.testing.assert_allclose(b.tensions, a.tensions, atol=1e-6)

@@ -135,15 +135,16 @@ class SlsqpDistributor:
 
 
 class QuadprogDistributor:
-    """The OTD QP by quadprog: min 1/2 t^T t - t_ref^T t s.t. C^T t >= b with C =
-    [W^T, I, -I], b = [w, lower, -upper], the first 6 as equalities. No state:
-    each solve starts from the unconstrained minimum."""
+    """The OTD QP by quadprog: min 1/2 t^T t - t_ref^T t s.t. C^T t >= b, the
+    first columns of C equalities: W t = w and a pinned cable's t_i = lower_i
+    (lower == upper; as two inequalities quadprog finds them inconsistent),
+    then lower <= t <= upper for the others. No state: each solve starts from
+    the unconstrained minimum."""
 
     def __init__(self, cables: int, t_min: float, t_max: float):
         self.t_min = np.full(cables, float(t_min))
         self.t_max = np.full(cables, float(t_max))
         self._hessian = np.eye(cables)
-        self._bounds = np.hstack((np.eye(cables), -np.eye(cables)))
 
     def solve(
         self,
@@ -155,10 +156,13 @@ class QuadprogDistributor:
     ) -> OtdResult:
         lower = self.t_min if lower is None else np.asarray(lower, float)
         upper = self.t_max if upper is None else np.asarray(upper, float)
-        constraints = np.hstack((wrench_matrix.T, self._bounds))
+        pinned = lower == upper
+        eye = self._hessian
+        constraints = np.hstack((wrench_matrix.T, eye[:, pinned], eye[:, ~pinned], -eye[:, ~pinned]))
+        values = np.concatenate((wrench, lower[pinned], lower[~pinned], -upper[~pinned]))
         try:
             tensions, _, _, iterations, _, _ = quadprog.solve_qp(
-                self._hessian, np.asarray(reference, float), constraints, np.concatenate((wrench, lower, -upper)), DOF)
+                self._hessian, np.asarray(reference, float), constraints, values, DOF + int(pinned.sum()))
         except ValueError as exc:  # "constraints are inconsistent, no solution"
             return OtdResult(np.full(len(lower), np.nan), False, str(exc), float("inf"), 0)
         return OtdResult(tensions, True, "optimal", _residual(wrench_matrix, tensions, wrench), int(iterations[0]))
