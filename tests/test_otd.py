@@ -13,7 +13,6 @@ over all 3^8 assignments (free, at its lower or its upper bound) of the cables.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from itertools import combinations, product
 
 import numpy as np
@@ -48,6 +47,11 @@ def random_pose(rng: np.random.Generator) -> np.ndarray:
 def w_at(pose: np.ndarray) -> np.ndarray:
     r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
     return wrench_matrix(r, units)
+
+
+def matrices(rng: np.random.Generator, count: int):
+    """W at ``count`` random poses."""
+    return (w_at(random_pose(rng)) for _ in range(count))
 
 
 def _box(lo, hi, m=8):
@@ -246,8 +250,7 @@ def test_pinned_cables_are_solved(solver):
     a clear margin: solved, the cable at its pin, the rest exact."""
     rng = np.random.default_rng(107)
     otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    for _ in range(15):
-        w_mat = w_at(random_pose(rng))
+    for w_mat in matrices(rng, 15):
         i = rng.integers(8)
         t0 = T_MIN + rng.uniform(26.0, 51.0, 8) + rng.uniform(0.0, 1000.0, 8)
         t0[i] = T_MIN
@@ -263,8 +266,7 @@ def test_degenerate_vertices_are_exact(solver):
     """Three bounds active at the optimum, two of them with zero multipliers."""
     rng = np.random.default_rng(9)
     otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    for _ in range(20):
-        w_mat = w_at(random_pose(rng))
+    for w_mat in matrices(rng, 20):
         t0, lo, hi, ref, _ = degenerate_vertex(rng, w_mat)
         res = otd.solve(w_mat, w_mat @ t0, ref, lo, hi)
         np.testing.assert_allclose(check_exact(res, w_mat, w_mat @ t0, ref, lo, hi), t0, atol=1e-6)
@@ -300,8 +302,7 @@ def test_barely_infeasible_wrenches_give_way_by_their_distance(solver):
     strict = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
     elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
     ref = np.full(8, T_REF)
-    for _ in range(10):
-        w_mat = w_at(random_pose(rng))
+    for w_mat in matrices(rng, 10):
         d = rng.normal(size=6)
         d /= np.linalg.norm(d)
         corner = np.where(w_mat.T @ d > 0, T_MAX, T_MIN)  # the support point along d
@@ -325,8 +326,7 @@ def test_the_elastic_slack_is_zero_whenever_equilibrium_is_reachable(solver):
     elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
     ref = np.full(8, T_REF)
     given_way = 0
-    for _ in range(30):
-        w_mat = w_at(random_pose(rng))
+    for w_mat in matrices(rng, 30):
         centre = rng.uniform(200, 1400, size=8)
         lo, hi = centre - 15.0, centre + 15.0
         wrench = w_mat @ (centre + rng.uniform(-10.0, 10.0, size=8))
@@ -394,7 +394,7 @@ def test_an_answer_that_fails_its_certificate_is_never_solved(solver, monkeypatc
     def off_by_a_millinewton(self, *args, cold):
         calls.append(cold)
         answer = honest(self, *args, cold=cold)
-        return replace(answer, tensions=answer.tensions + 1e-3 * np.linalg.svd(w_mat)[2][-1])
+        return answer._replace(tensions=answer.tensions + 1e-3 * np.linalg.svd(w_mat)[2][-1])
 
     monkeypatch.setattr(type(form), "solve", off_by_a_millinewton)
     res = otd.solve(w_mat, wrench, ref, lo, hi)
@@ -409,8 +409,7 @@ def test_unconstrained_case_equals_kkt_projection(solver):
     """No bound active: t = ref + W^T (W W^T)^-1 (w - W ref)."""
     rng = np.random.default_rng(101)
     otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    for _ in range(10):
-        w_mat = w_at(random_pose(rng))
+    for w_mat in matrices(rng, 10):
         ref = rng.uniform(700, 900, size=8)
         wrench = w_mat @ (ref + rng.uniform(-50, 50, size=8))
         t_kkt = ref + w_mat.T @ np.linalg.solve(w_mat @ w_mat.T, wrench - w_mat @ ref)
@@ -455,8 +454,7 @@ def test_slack_lower_bound_never_exceeds_the_elastic_slack():
     rng = np.random.default_rng(5)
     elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=RHO)
     ref = np.full(8, T_REF)
-    for _ in range(40):
-        w_mat = w_at(random_pose(rng))
+    for w_mat in matrices(rng, 40):
         centre = rng.uniform(200, 1400, size=8)
         lo, hi = centre - 15.0, centre + 15.0
         wrench = w_mat @ centre + rng.normal(0.0, 60.0, size=6)  # out of the box's reach
@@ -467,6 +465,7 @@ def test_slack_lower_bound_never_exceeds_the_elastic_slack():
             assert slack_lower_bound(w_mat, wrench, lo, hi, rng.normal(size=6)) <= res.slack + round_off
         along = slack_lower_bound(w_mat, wrench, lo, hi, wrench - w_mat @ res.tensions)
         assert res.slack - 1e-2 <= along <= res.slack + round_off
+    assert slack_lower_bound(w_mat, wrench, lo, hi, np.zeros(6)) == -np.inf  # no direction, no proof
 
 
 def test_the_controller_holds_its_setpoints_when_no_answer_is_certified(monkeypatch):

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import daqp
 import numpy as np
@@ -94,11 +94,14 @@ def slack_lower_bound(wrench_matrix, wrench, lower, upper, direction):
     slack of any elastic OTD within it: for a unit ``direction`` d,
     |w - W t| >= d . (w - W t) >= d . w - sum_i max(c_i lower_i, c_i upper_i)
     with c = W^T d. Exact when d is the direction of the smallest residual;
-    positive, it proves the strict problem infeasible (Farkas)."""
+    positive, it proves the strict problem infeasible (Farkas). A zero d
+    proves nothing: -inf."""
     rows, n = wrench_matrix.shape
     norm = 0.0
     for a in range(rows):
         norm += direction[a] * direction[a]
+    if norm == 0.0:
+        return -math.inf
     norm = math.sqrt(norm)
     bound = 0.0
     for a in range(rows):
@@ -164,6 +167,18 @@ def _certificate(t, multipliers, wrench_matrix, wrench, reference, lower, upper,
 
 
 @njit(cache=True)
+def _strict_data(wrench, reference, lower, upper, linear, lower_rows, upper_rows):
+    """DAQP's f = -t_ref and its bounds: the cables' simple bounds, then w for
+    the equality rows, in one call."""
+    n = len(reference)
+    for i in range(n):
+        linear[i] = -reference[i]
+        lower_rows[i], upper_rows[i] = lower[i], upper[i]
+    for a in range(len(wrench)):
+        lower_rows[n + a] = upper_rows[n + a] = wrench[a]
+
+
+@njit(cache=True)
 def _elastic_data(wrench_matrix, wrench, reference, rho, hessian, linear):
     """The elastic form's H = I + rho W^T W and f = -(t_ref + rho W^T w), into
     ``hessian`` and ``linear``."""
@@ -221,22 +236,19 @@ def certify(tensions: np.ndarray, wrench_matrix: np.ndarray, wrench: np.ndarray,
     if rho == 0.0 and multipliers is None:
         raise ValueError("the strict certificate needs the equilibrium multipliers")
     lam = np.zeros(DOF) if multipliers is None else multipliers
-    error, tol, residual = _certificate(*_floats(tensions, lam, wrench_matrix, wrench, reference, lower, upper), rho)
+    arrays = (tensions, lam, wrench_matrix, wrench, reference, lower, upper)
+    error, tol, residual = _certificate(*(np.ascontiguousarray(a, dtype=float) for a in arrays), rho)
     return Certificate(bool(error <= tol), float(error), float(tol), float(residual))
-
-
-def _floats(*arrays) -> tuple[np.ndarray, ...]:
-    """Contiguous float64 arrays, the one layout the kernels are compiled for."""
-    return tuple([np.ascontiguousarray(a, dtype=float) for a in arrays])
 
 
 # -- the solvers' forms ---------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Answer:
+class _Answer(NamedTuple):
     """One solver run: tensions, equilibrium multipliers (strict form), the
-    solver's own status and whether it found the problem infeasible."""
+    solver's own status and whether it found the problem infeasible. (This
+    and :class:`_Checked` are built every cycle: a NamedTuple costs half a
+    frozen dataclass.)"""
 
     tensions: np.ndarray
     multipliers: np.ndarray
@@ -259,20 +271,19 @@ class _DaqpStrict:
 
     def __init__(self, cables: int):
         n = cables
-        self._upper, self._lower = np.zeros(n + DOF), np.zeros(n + DOF)
+        self._upper, self._lower, self._linear = np.zeros(n + DOF), np.zeros(n + DOF), np.zeros(n)
         self._base = np.r_[np.zeros(n), np.full(DOF, 5)].astype(np.intc)
         self._model = daqp.Model()
-        self._model.setup(np.eye(n), np.zeros(n), np.eye(DOF, n), self._upper, self._lower, self._base.copy())
+        self._model.setup(np.eye(n), self._linear, np.eye(DOF, n), self._upper, self._lower, self._base.copy())
         self._n = n
 
     def solve(self, wrench_matrix, wrench, reference, lower, upper, cold):
-        n = self._n
-        self._upper[:n], self._upper[n:] = upper, wrench
-        self._lower[:n], self._lower[n:] = lower, wrench
-        self._model.update(f=-reference, A=wrench_matrix, bupper=self._upper, blower=self._lower,
+        _strict_data(wrench, reference, lower, upper, self._linear, self._lower, self._upper)
+        self._model.update(f=self._linear, A=wrench_matrix, bupper=self._upper, blower=self._lower,
                            sense=self._base if cold else None)
         x, _, flag, info = self._model.solve()
-        return _Answer(x, info["lam"][n:], info["iterations"], _DAQP_STATUS.get(flag, f"DAQP {flag}"), flag == -1)
+        return _Answer(x, info["lam"][self._n:], info["iterations"], _DAQP_STATUS.get(flag, f"DAQP {flag}"),
+                       flag == -1)
 
 
 class _DaqpElastic:
@@ -305,9 +316,10 @@ class _OsqpForm:
     each; the first rung whose answer is certified ends it. Above the first
     rung the tolerance is absolute (eps_rel 0), as the certificate's is: scaled
     by norms of 1e3..1e4, a relative one stops ADMM with multipliers still
-    1e-3 off, which is what polishing cannot repair on a degenerate vertex. The certificate,
-    not OSQP's status, decides: OSQP 1.1.3 resets its status only when the data
-    change, so a re-solve after ``update_settings`` can report the last rung's.
+    1e-3 off, which polishing cannot repair on a degenerate vertex. The
+    certificate, not OSQP's status, decides: OSQP 1.1.3 resets its status only
+    when the data change, so a re-solve after ``update_settings`` can report
+    the last rung's.
     A pinned cable (lower == upper) is moved to the right-hand side (its W
     column zeroed): coupled through W, its two-sided row kept ADMM at the
     iteration limit on clearly feasible problems."""
@@ -381,8 +393,7 @@ def _is_certified(answer: _Answer, problem: tuple, rho: float) -> bool:
     return error <= tol
 
 
-@dataclass(frozen=True)
-class _Checked:
+class _Checked(NamedTuple):
     """An answer with its certificate: ``residual`` |W t - w| if certified, else None."""
 
     answer: _Answer
@@ -431,15 +442,20 @@ class TensionDistributor:
         slack_lower_bound(zeros, six, self.t_min, self.t_max, six)
         _certificate(self.t_min, six, zeros, six, self.t_min, self.t_min, self.t_max, 1.0)
         _elastic_data(zeros, six, self.t_min, 1.0, np.eye(cables), np.zeros(cables))
+        _strict_data(six, self.t_min, self.t_min, self.t_max, np.zeros(cables), np.zeros(cables + DOF),
+                     np.zeros(cables + DOF))
 
     def solve(self, wrench_matrix: np.ndarray, wrench: np.ndarray, reference: np.ndarray,
               lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> OtdResult:
         """Tensions with ``W t = wrench`` closest to ``reference`` within
         ``lower``/``upper`` (defaults: the configured limits); if none exists and
         the distributor is elastic, the elastic optimum with its slack."""
-        problem = _floats(wrench_matrix, wrench, reference, self.t_min if lower is None else lower,
-                          self.t_max if upper is None else upper)
-        w_mat, wrench, _, lower, upper = problem
+        w_mat, wrench, reference = (np.ascontiguousarray(wrench_matrix, dtype=float),
+                                    np.ascontiguousarray(wrench, dtype=float),
+                                    np.ascontiguousarray(reference, dtype=float))
+        lower = self.t_min if lower is None else np.ascontiguousarray(lower, dtype=float)
+        upper = self.t_max if upper is None else np.ascontiguousarray(upper, dtype=float)
+        problem = (w_mat, wrench, reference, lower, upper)
         # The last elastic answer's direction may still prove this problem infeasible.
         known = self._elastic is not None and self._direction is not None and \
             slack_lower_bound(w_mat, wrench, lower, upper, self._direction) > 0.0

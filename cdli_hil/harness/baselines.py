@@ -27,6 +27,7 @@ different problems on the same W, wrench and bounds.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,18 +93,13 @@ def _residual(wrench_matrix: np.ndarray, tensions: np.ndarray, wrench: np.ndarra
     return float(np.linalg.norm(wrench_matrix @ tensions - wrench))
 
 
-class SlsqpDistributor:
-    """The OTD QP by SLSQP: min 1/2 |t - t_ref|^2 s.t. W t = w, lower <= t <= upper,
-    gradients given, warm-started from the previous solution. scipy's default
-    ``ftol`` already meets equilibrium to ~1e-8 N here (the constraints are
-    linear); a tighter one ends in SLSQP's line-search failure at the optimum."""
+class _Distributor(ABC):
+    """The interface of :class:`~cdli_hil.control.otd.TensionDistributor`:
+    ``solve(W, w, t_ref, lower, upper)``, the bounds defaulting to the limits."""
 
-    def __init__(self, cables: int, t_min: float, t_max: float, ftol: float = 1e-6, max_iter: int = 200):
+    def __init__(self, cables: int, t_min: float, t_max: float):
         self.t_min = np.full(cables, float(t_min))
         self.t_max = np.full(cables, float(t_max))
-        self.ftol = ftol
-        self.max_iter = max_iter
-        self._last: np.ndarray | None = None
 
     def solve(
         self,
@@ -115,7 +111,25 @@ class SlsqpDistributor:
     ) -> OtdResult:
         lower = self.t_min if lower is None else np.asarray(lower, float)
         upper = self.t_max if upper is None else np.asarray(upper, float)
-        reference = np.asarray(reference, float)
+        return self._solve(wrench_matrix, wrench, np.asarray(reference, float), lower, upper)
+
+    @abstractmethod
+    def _solve(self, wrench_matrix, wrench, reference, lower, upper) -> OtdResult: ...
+
+
+class SlsqpDistributor(_Distributor):
+    """The OTD QP by SLSQP: min 1/2 |t - t_ref|^2 s.t. W t = w, lower <= t <= upper,
+    gradients given, warm-started from the previous solution. scipy's default
+    ``ftol`` already meets equilibrium to ~1e-8 N here (the constraints are
+    linear); a tighter one ends in SLSQP's line-search failure at the optimum."""
+
+    def __init__(self, cables: int, t_min: float, t_max: float, ftol: float = 1e-6, max_iter: int = 200):
+        super().__init__(cables, t_min, t_max)
+        self.ftol = ftol
+        self.max_iter = max_iter
+        self._last: np.ndarray | None = None
+
+    def _solve(self, wrench_matrix, wrench, reference, lower, upper) -> OtdResult:
         start = np.clip(reference if self._last is None else self._last, lower, upper)
         res = minimize(
             lambda t: 0.5 * float((t - reference) @ (t - reference)),
@@ -134,35 +148,21 @@ class SlsqpDistributor:
         return OtdResult(tensions, solved, str(res.message), residual, int(res.nit))
 
 
-class QuadprogDistributor:
+class QuadprogDistributor(_Distributor):
     """The OTD QP by quadprog: min 1/2 t^T t - t_ref^T t s.t. C^T t >= b, the
     first columns of C equalities: W t = w and a pinned cable's t_i = lower_i
     (lower == upper; as two inequalities quadprog finds them inconsistent),
     then lower <= t <= upper for the others. No state: each solve starts from
     the unconstrained minimum."""
 
-    def __init__(self, cables: int, t_min: float, t_max: float):
-        self.t_min = np.full(cables, float(t_min))
-        self.t_max = np.full(cables, float(t_max))
-        self._hessian = np.eye(cables)
-
-    def solve(
-        self,
-        wrench_matrix: np.ndarray,
-        wrench: np.ndarray,
-        reference: np.ndarray,
-        lower: np.ndarray | None = None,
-        upper: np.ndarray | None = None,
-    ) -> OtdResult:
-        lower = self.t_min if lower is None else np.asarray(lower, float)
-        upper = self.t_max if upper is None else np.asarray(upper, float)
+    def _solve(self, wrench_matrix, wrench, reference, lower, upper) -> OtdResult:
         pinned = lower == upper
-        eye = self._hessian
+        eye = np.eye(len(lower))
         constraints = np.hstack((wrench_matrix.T, eye[:, pinned], eye[:, ~pinned], -eye[:, ~pinned]))
         values = np.concatenate((wrench, lower[pinned], lower[~pinned], -upper[~pinned]))
         try:
-            tensions, _, _, iterations, _, _ = quadprog.solve_qp(
-                self._hessian, np.asarray(reference, float), constraints, values, DOF + int(pinned.sum()))
+            tensions, _, _, iterations, _, _ = quadprog.solve_qp(eye, reference, constraints, values,
+                                                                 DOF + int(pinned.sum()))
         except ValueError as exc:  # "constraints are inconsistent, no solution"
             return OtdResult(np.full(len(lower), np.nan), False, str(exc), float("inf"), 0)
         return OtdResult(tensions, True, "optimal", _residual(wrench_matrix, tensions, wrench), int(iterations[0]))
