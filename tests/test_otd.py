@@ -17,7 +17,7 @@ from itertools import combinations, product
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
+from scipy.optimize import linprog, minimize
 from scipy.spatial.transform import Rotation
 
 import cdli_hil.control.otd as otd_module
@@ -342,6 +342,36 @@ def test_the_elastic_slack_is_zero_whenever_equilibrium_is_reachable(solver):
         else:
             assert res.status == "optimal" and res.slack == 0.0
     assert given_way >= 20
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_pulled_cables_are_as_low_as_equilibrium_allows(solver):
+    """``pull``, as for a yielding release ramp: the pulled cable at the least
+    tension any equilibrium in the box has (a linear programme, by HiGHS), and
+    the rest the exact optimum with that cable held there; no pull, no change;
+    infeasible, the elastic answer does not depend on the pull."""
+    rng = np.random.default_rng(14)
+    otd = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
+    ref = np.full(8, T_REF)
+    for w_mat in matrices(rng, 15):
+        centre = rng.uniform(300.0, 1200.0, 8)
+        lo, hi = np.maximum(T_MIN, centre - 150.0), centre + 150.0
+        wrench = w_mat @ (centre + rng.uniform(-100.0, 100.0, 8))
+        c = rng.integers(8)
+        least = linprog(np.eye(8)[c], A_eq=w_mat, b_eq=wrench, bounds=list(zip(lo, hi)), method="highs")
+        assert least.status == 0
+        res = otd.solve(w_mat, wrench, ref, lo, hi, pull=np.arange(8) == c)
+        assert res.solved and res.status == "optimal"
+        assert res.tensions[c] == pytest.approx(least.fun, abs=1e-6)
+        held = hi.copy()
+        held[c] = least.fun
+        np.testing.assert_allclose(res.tensions, exact_strict(w_mat, wrench, ref, lo, held), atol=1e-5)
+        np.testing.assert_allclose(otd.solve(w_mat, wrench, ref, lo, hi, pull=np.zeros(8, bool)).tensions,
+                                   otd.solve(w_mat, wrench, ref, lo, hi).tensions, atol=EXACT_N)
+        off = wrench + rng.normal(0.0, 3000.0, 6)
+        elastic = otd.solve(w_mat, off, ref, lo, hi, pull=np.arange(8) == c)
+        assert elastic.status == "elastic"
+        np.testing.assert_allclose(elastic.tensions, exact_elastic(w_mat, off, ref, lo, hi), atol=ELASTIC_N)
 
 
 def _optimum_with_multipliers(rng):

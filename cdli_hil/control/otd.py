@@ -48,6 +48,7 @@ __all__ = ["CERTIFICATE_TOL_N", "SOLVERS", "Certificate", "OtdResult", "TensionD
            "slack_lower_bound"]
 
 CERTIFICATE_TOL_N = 1e-6  # N: bound, equilibrium and optimality tolerance of a certified answer
+PULL_N = 1e5  # N: the linear price that puts pulled cables before t_ref, 50 times the tension range
 DOF = 6
 # The elastic gradient (t - t_ref) + rho W^T (W t - w) cannot be evaluated
 # better than rho |W|^2 times the round-off of t's n-term sums: for the default
@@ -118,39 +119,42 @@ def slack_lower_bound(wrench_matrix, wrench, lower, upper, direction):
 def _certificate(t, multipliers, wrench_matrix, wrench, reference, lower, upper, rho):
     """(error, tolerance, |W t - w|) of :func:`certify`, in one pass.
 
-    The projected gradient of the Lagrangian, r_i = q_i for a free cable,
-    min(q_i, 0) at the lower bound, max(q_i, 0) at the upper and 0 for a pinned
-    one, with q = (t - t_ref) + W^T lambda; lambda is the solver's equilibrium
-    multiplier (strict, rho == 0) or rho (W t - w) (elastic). t is then the
-    exact optimum for the linear term shifted by r, and the optimum moves by at
-    most |r|_{H^-1} (projections are non-expansive in the Hessian's metric,
-    H = I or I + rho W^T W)."""
+    The projected gradient of the Lagrangian at t' = t clipped to the bounds:
+    r_i = q_i for a free cable, min(q_i, 0) at the lower bound, max(q_i, 0) at
+    the upper and 0 for a pinned one, with q = (t' - t_ref) + W^T lambda;
+    lambda is the solver's equilibrium multiplier (strict, rho == 0) or
+    rho (W t' - w) (elastic). t' is then the exact optimum for the linear term
+    shifted by r, which moves the optimum by at most |r|_{H^-1} (projections
+    are non-expansive in the Hessian's metric, H = I or I + rho W^T W); t is
+    within the bound violation of t'. (The gradient is taken at t', not t: a
+    bound overshot by 1e-9 N, times the elastic Hessian's 1e6, would pass for
+    a stationarity error.)"""
     rows, n = wrench_matrix.shape
     tol = CERTIFICATE_TOL_N
     error = 0.0
     scale = 1.0
+    clipped = np.empty(n)
     for i in range(n):
         if not math.isfinite(t[i]):
             return math.inf, tol, math.inf
         error = max(error, lower[i] - t[i], t[i] - upper[i])
         scale = max(scale, abs(t[i]))
-    s = np.empty(rows)
+        clipped[i] = min(max(t[i], lower[i]), upper[i])
+    lam = np.empty(rows)
     residual = 0.0
     for a in range(rows):
-        v = -wrench[a]
+        v, v_clipped = -wrench[a], -wrench[a]
         for i in range(n):
             v += wrench_matrix[a, i] * t[i]
-        s[a] = v
+            v_clipped += wrench_matrix[a, i] * clipped[i]
+        lam[a] = multipliers[a] if rho == 0.0 else rho * v_clipped
         residual += v * v
     residual = math.sqrt(residual)
     if rho == 0.0:
         error = max(error, residual)
-        lam = multipliers
-    else:
-        lam = rho * s
     r = np.empty(n)
     for i in range(n):
-        q = t[i] - reference[i]
+        q = clipped[i] - reference[i]
         for a in range(rows):
             q += wrench_matrix[a, i] * lam[a]
         at_lower, at_upper = t[i] <= lower[i] + tol, t[i] >= upper[i] - tol
@@ -343,8 +347,11 @@ class _OsqpForm:
         self._wrapper = osqp.OSQP()
         # adaptive_rho_tolerance 1.5 (default 5): rho follows the residuals more
         # closely, which halves the iterations where equilibrium gives way.
+        # polish_refine_iter 50 (default 3): with rho 1e6 in P the polished
+        # system needs more refinement steps than 5 to reach the round-off the
+        # elastic certificate asks for.
         self._wrapper.setup(p, self._q.copy(), a, self._lower, self._upper, eps_abs=eps_ladder[0],
-                            eps_rel=eps_ladder[0], polishing=True, polish_refine_iter=5, max_iter=max_iter,
+                            eps_rel=eps_ladder[0], polishing=True, polish_refine_iter=50, max_iter=max_iter,
                             warm_starting=True, verbose=False, adaptive_rho_tolerance=1.5, check_dualgap=False)
         # The extension's solver itself: the wrapper's update copies every vector
         # into a cache for derivatives, as costly as a warm solve here.
@@ -446,25 +453,36 @@ class TensionDistributor:
                      np.zeros(cables + DOF))
 
     def solve(self, wrench_matrix: np.ndarray, wrench: np.ndarray, reference: np.ndarray,
-              lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> OtdResult:
+              lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+              pull: np.ndarray | None = None) -> OtdResult:
         """Tensions with ``W t = wrench`` closest to ``reference`` within
         ``lower``/``upper`` (defaults: the configured limits); if none exists and
-        the distributor is elastic, the elastic optimum with its slack."""
+        the distributor is elastic, the elastic optimum with its slack.
+
+        ``pull`` (a mask of cables): of the equilibria, those with these cables
+        as low as they can be come first, then t_ref (section IV: a yielding
+        release ramp keeps its cable as low as equilibrium allows). The strict
+        problem then minimises |t - t_ref|^2 + 2 PULL_N sum_pulled t_i, which is
+        that order exactly for PULL_N above a threshold set by the polygon (the
+        exact regularisation of linear programmes, Mangasarian and Meyer 1979;
+        the certificate covers the optimum of this QP, not the threshold). The
+        elastic problem ignores ``pull``: equilibrium comes first."""
         w_mat, wrench, reference = (np.ascontiguousarray(wrench_matrix, dtype=float),
                                     np.ascontiguousarray(wrench, dtype=float),
                                     np.ascontiguousarray(reference, dtype=float))
         lower = self.t_min if lower is None else np.ascontiguousarray(lower, dtype=float)
         upper = self.t_max if upper is None else np.ascontiguousarray(upper, dtype=float)
         problem = (w_mat, wrench, reference, lower, upper)
+        pulled = problem if pull is None else (w_mat, wrench, reference - PULL_N * pull, lower, upper)
         # The last elastic answer's direction may still prove this problem infeasible.
         known = self._elastic is not None and self._direction is not None and \
             slack_lower_bound(w_mat, wrench, lower, upper, self._direction) > 0.0
         iterations, strict_cold = 0, True
         if not known:
-            strict = self._strict.attempt(problem)
+            strict = self._strict.attempt(pulled)
             iterations, strict_cold = strict.answer.iterations, strict.cold
             if strict.residual is None and not strict.cold and self._elastic is None:
-                strict = self._strict.attempt(problem, cold=True)
+                strict = self._strict.attempt(pulled, cold=True)
                 iterations += strict.answer.iterations
             if strict.residual is not None or self._elastic is None:
                 self._direction = None
@@ -481,7 +499,7 @@ class TensionDistributor:
         elif not strict_cold:
             # Infeasibility not proven: the warm strict attempt may have failed
             # on a feasible problem; from cold it decides.
-            strict = self._strict.attempt(problem, cold=True)
+            strict = self._strict.attempt(pulled, cold=True)
             iterations += strict.answer.iterations
             if strict.residual is not None:
                 return _result(strict, iterations, elastic=False)

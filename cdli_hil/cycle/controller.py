@@ -97,9 +97,11 @@ class PlatformController:
         """OTD within the cycle's bounds, in section IV's order: the step limit
         is never broken; a release ramp yields first, when keeping it would
         cost more than the slack tolerance in equilibrium (or leave no
-        certified answer): one more solve without it; equilibrium gives way
-        last (the elastic slack). Only a certified answer becomes the
-        setpoints, as it is; otherwise the last ones are held.
+        certified answer): one more solve without its cap, which keeps the
+        ramped cable as low as equilibrium allows (``pull``) rather than where
+        t_ref would put it; equilibrium gives way last (the elastic slack).
+        Only a certified answer becomes the setpoints, as it is; otherwise the
+        last ones are held.
 
         While a ramp keeps yielding, the residual of its last solve gives a lower
         bound on this cycle's slack with the ramp (:func:`~cdli_hil.control.otd.slack_lower_bound`);
@@ -114,7 +116,8 @@ class PlatformController:
             ramp_yielded = ramps and (not otd.solved or otd.slack > tolerance)
             self._yield_direction = wrench - w_mat @ otd.tensions if ramp_yielded and otd.solved else None
         if ramp_yielded:
-            otd = self.distributor_without_ramps.solve(w_mat, wrench, self.reference, lower, upper_without_ramps)
+            otd = self.distributor_without_ramps.solve(w_mat, wrench, self.reference, lower, upper_without_ramps,
+                                                       pull=upper < upper_without_ramps)
         if otd.solved:
             self.last_setpoints = otd.tensions
         return PlatformCycle(sensed.dkp, sensed.estimate, sensed.desired, sensed.wrench, otd,
