@@ -137,7 +137,7 @@ def check_exact(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
     assert exact is not None
     assert res.solved and res.status == "optimal", res.status
     t = res.tensions
-    assert np.all(t >= lo - EXACT_N) and np.all(t <= hi + EXACT_N), t
+    assert np.all(t >= lo) and np.all(t <= hi), t  # exactly: round-off is clipped off a certified answer
     assert res.residual == pytest.approx(np.linalg.norm(w_mat @ t - wrench), abs=1e-12) and res.residual <= EXACT_N
     assert res.slack == 0.0
     np.testing.assert_allclose(t, exact, atol=EXACT_N)
@@ -258,7 +258,7 @@ def test_pinned_cables_are_solved(solver):
         upper[i] = T_MIN
         res = otd.solve(w_mat, w_mat @ t0, np.full(8, T_REF), lower, upper)
         check_exact(res, w_mat, w_mat @ t0, np.full(8, T_REF), lower, upper)
-        assert res.tensions[i] == pytest.approx(T_MIN, abs=EXACT_N)
+        assert res.tensions[i] == T_MIN
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

@@ -24,7 +24,10 @@ direction d gives ``slack_lower_bound(d) > 0``, a Farkas certificate.
 
 Every answer, from either solver, counts as solved only when its
 :func:`certify` certificate holds (bounds kept, equilibrium for the strict
-form, KKT stationarity). The answer is the same whatever the distributor
+form, KKT stationarity). The certificate is taken at the answer clipped to
+its bounds, which it may leave by round-off only (at most CERTIFICATE_TOL_N),
+so a solved answer is exactly within them; a failed one is never clipped
+into use. The answer is the same whatever the distributor
 solved before: the problems are strictly convex, so the optimum is unique. A
 warm start only changes how fast it is found, and an answer that fails its
 certificate after a warm start is solved again from cold.
@@ -117,37 +120,37 @@ def slack_lower_bound(wrench_matrix, wrench, lower, upper, direction):
 
 @njit(cache=True)
 def _certificate(t, multipliers, wrench_matrix, wrench, reference, lower, upper, rho):
-    """(error, tolerance, |W t - w|) of :func:`certify`, in one pass.
+    """(error, tolerance, |W t' - w|, t') of :func:`certify`, in one pass:
+    t' is the answer clipped to its bounds (by at most the bound violation,
+    which counts in the error), what a certified answer becomes.
 
-    The projected gradient of the Lagrangian at t' = t clipped to the bounds:
-    r_i = q_i for a free cable, min(q_i, 0) at the lower bound, max(q_i, 0) at
-    the upper and 0 for a pinned one, with q = (t' - t_ref) + W^T lambda;
-    lambda is the solver's equilibrium multiplier (strict, rho == 0) or
-    rho (W t' - w) (elastic). t' is then the exact optimum for the linear term
-    shifted by r, which moves the optimum by at most |r|_{H^-1} (projections
-    are non-expansive in the Hessian's metric, H = I or I + rho W^T W); t is
-    within the bound violation of t'. (The gradient is taken at t', not t: a
-    bound overshot by 1e-9 N, times the elastic Hessian's 1e6, would pass for
-    a stationarity error.)"""
+    The projected gradient of the Lagrangian at t': r_i = q_i for a free
+    cable, min(q_i, 0) at the lower bound, max(q_i, 0) at the upper and 0 for
+    a pinned one, with q = (t' - t_ref) + W^T lambda; lambda is the solver's
+    equilibrium multiplier (strict, rho == 0) or rho (W t' - w) (elastic). t'
+    is then the exact optimum for the linear term shifted by r, which moves
+    the optimum by at most |r|_{H^-1} (projections are non-expansive in the
+    Hessian's metric, H = I or I + rho W^T W). (At t, not t', a bound
+    overshot by 1e-9 N, times the elastic Hessian's 1e6, would pass for a
+    stationarity error.)"""
     rows, n = wrench_matrix.shape
     tol = CERTIFICATE_TOL_N
     error = 0.0
     scale = 1.0
     clipped = np.empty(n)
     for i in range(n):
+        clipped[i] = min(max(t[i], lower[i]), upper[i])
         if not math.isfinite(t[i]):
-            return math.inf, tol, math.inf
+            return math.inf, tol, math.inf, clipped
         error = max(error, lower[i] - t[i], t[i] - upper[i])
         scale = max(scale, abs(t[i]))
-        clipped[i] = min(max(t[i], lower[i]), upper[i])
     lam = np.empty(rows)
     residual = 0.0
     for a in range(rows):
-        v, v_clipped = -wrench[a], -wrench[a]
+        v = -wrench[a]
         for i in range(n):
-            v += wrench_matrix[a, i] * t[i]
-            v_clipped += wrench_matrix[a, i] * clipped[i]
-        lam[a] = multipliers[a] if rho == 0.0 else rho * v_clipped
+            v += wrench_matrix[a, i] * clipped[i]
+        lam[a] = multipliers[a] if rho == 0.0 else rho * v
         residual += v * v
     residual = math.sqrt(residual)
     if rho == 0.0:
@@ -160,14 +163,14 @@ def _certificate(t, multipliers, wrench_matrix, wrench, reference, lower, upper,
         at_lower, at_upper = t[i] <= lower[i] + tol, t[i] >= upper[i] - tol
         r[i] = 0.0 if at_lower and at_upper else min(q, 0.0) if at_lower else max(q, 0.0) if at_upper else q
     if rho == 0.0:
-        return max(error, math.sqrt(r @ r)), tol, residual
+        return max(error, math.sqrt(r @ r)), tol, residual, clipped
     hessian, linear = np.empty((n, n)), np.empty(n)
     _elastic_data(wrench_matrix, wrench, reference, rho, hessian, linear)
     frobenius = 0.0
     for i in range(n):
         frobenius += hessian[i, i] - 1.0
     floor = _ROUND_OFF * n * (1.0 + frobenius) * scale
-    return max(error, _inverse_norm(hessian, r)), tol + floor, residual
+    return max(error, _inverse_norm(hessian, r)), tol + floor, residual, clipped
 
 
 @njit(cache=True)
@@ -241,7 +244,7 @@ def certify(tensions: np.ndarray, wrench_matrix: np.ndarray, wrench: np.ndarray,
         raise ValueError("the strict certificate needs the equilibrium multipliers")
     lam = np.zeros(DOF) if multipliers is None else multipliers
     arrays = (tensions, lam, wrench_matrix, wrench, reference, lower, upper)
-    error, tol, residual = _certificate(*(np.ascontiguousarray(a, dtype=float) for a in arrays), rho)
+    error, tol, residual, _ = _certificate(*(np.ascontiguousarray(a, dtype=float) for a in arrays), rho)
     return Certificate(bool(error <= tol), float(error), float(tol), float(residual))
 
 
@@ -396,14 +399,17 @@ class _OsqpForm:
 
 
 def _is_certified(answer: _Answer, problem: tuple, rho: float) -> bool:
-    error, tol, _ = _certificate(answer.tensions, answer.multipliers, *problem, rho)
+    error, tol, _, _ = _certificate(answer.tensions, answer.multipliers, *problem, rho)
     return error <= tol
 
 
 class _Checked(NamedTuple):
-    """An answer with its certificate: ``residual`` |W t - w| if certified, else None."""
+    """An answer with its certificate: if certified, its ``tensions`` clipped to
+    the bounds (round-off) and their ``residual`` |W t - w|, else the solver's
+    tensions and None."""
 
     answer: _Answer
+    tensions: np.ndarray
     residual: float | None
     cold: bool  # solved from cold
 
@@ -419,9 +425,11 @@ class _Certified:
     def attempt(self, problem: tuple, cold: bool = False) -> _Checked:
         cold = cold or not self._warm
         answer = self.form.solve(*problem, cold=cold)
-        error, tol, residual = _certificate(answer.tensions, answer.multipliers, *problem, self.rho)
+        error, tol, residual, clipped = _certificate(answer.tensions, answer.multipliers, *problem, self.rho)
         self._warm = error <= tol
-        return _Checked(answer, residual if self._warm else None, cold)
+        if self._warm:
+            return _Checked(answer, clipped, residual, cold)
+        return _Checked(answer, answer.tensions, None, cold)
 
 
 class TensionDistributor:
@@ -492,7 +500,7 @@ class TensionDistributor:
         if elastic.residual is None and not elastic.cold:
             elastic = self._elastic.attempt(problem, cold=True)
             iterations += elastic.answer.iterations
-        direction = wrench - w_mat @ elastic.answer.tensions
+        direction = wrench - w_mat @ elastic.tensions
         self._direction = None
         if elastic.residual is not None and (known or slack_lower_bound(w_mat, wrench, lower, upper, direction) > 0.0):
             self._direction = direction
@@ -510,6 +518,6 @@ def _result(checked: _Checked, iterations: int, elastic: bool) -> OtdResult:
     answer, residual = checked.answer, checked.residual
     if residual is None:
         status = "infeasible" if answer.infeasible else f"uncertified: {answer.status}"
-        return OtdResult(answer.tensions, False, status, math.inf, iterations)
-    return OtdResult(answer.tensions, True, "elastic" if elastic else "optimal", residual, iterations,
+        return OtdResult(checked.tensions, False, status, math.inf, iterations)
+    return OtdResult(checked.tensions, True, "elastic" if elastic else "optimal", residual, iterations,
                      residual if elastic else 0.0)
