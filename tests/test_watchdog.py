@@ -63,3 +63,25 @@ def test_the_safe_state_is_latched_until_a_reset_that_is_refused_while_the_cause
     assert dog.trip is trip
     dog.reset(_inputs())
     assert dog.trip is None and dog.state == "ok"
+
+
+def test_a_held_tension_is_not_judged_against_a_moving_setpoint():
+    """A winch frame lost or stale: its last tension, held, is the missing
+    frames' to judge; fresh frames far from the setpoint trip after the
+    configured cycles, and a held cycle in between neither counts nor clears."""
+    from dataclasses import replace
+
+    dog = Watchdog(load_config())
+    assert dog.judge_update(0, _update()) is None  # setpoints 100 N everywhere
+    far = np.full((2, 8), 100.0)
+    far[1, 0] = 300.0
+    held = np.ones((2, 8), bool)
+    held[1, 0] = False
+    cycles = dog.config.safety.tension_deviation_cycles
+    for _ in range(cycles + 1):
+        assert dog.judge_inputs(replace(_inputs(), tensions=far, lengths_fresh=held)) is None
+    for _ in range(cycles - 1):
+        assert dog.judge_inputs(replace(_inputs(), tensions=far)) is None
+    assert dog.judge_inputs(replace(_inputs(), tensions=far, lengths_fresh=held)) is None
+    trip = dog.judge_inputs(replace(_inputs(), tensions=far))
+    assert trip is not None and trip.reason == Reason.TENSION_DEVIATION and "R1" in trip.detail

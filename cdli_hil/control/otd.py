@@ -64,7 +64,7 @@ _DAQP_STATUS = {flag: f"DAQP {name}" for flag, name in (
     (-8, "unsupported"))}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class OtdResult:
     """Tensions (valid only when ``solved``), the status ("optimal", "elastic",
     "infeasible" or "uncertified: <solver status>"), the equilibrium residual
@@ -175,14 +175,17 @@ def _certificate(t, multipliers, wrench_matrix, wrench, reference, lower, upper,
 
 @njit(cache=True)
 def _strict_data(wrench, reference, lower, upper, linear, lower_rows, upper_rows):
-    """DAQP's f = -t_ref and its bounds: the cables' simple bounds, then w for
-    the equality rows, in one call."""
+    """DAQP's bounds (the cables' simple bounds, then w for the equality rows)
+    and f = -t_ref, in one call; whether f changed (t_ref rarely does)."""
     n = len(reference)
+    changed = False
     for i in range(n):
+        changed |= linear[i] != -reference[i]
         linear[i] = -reference[i]
         lower_rows[i], upper_rows[i] = lower[i], upper[i]
     for a in range(len(wrench)):
         lower_rows[n + a] = upper_rows[n + a] = wrench[a]
+    return changed
 
 
 @njit(cache=True)
@@ -285,9 +288,9 @@ class _DaqpStrict:
         self._n = n
 
     def solve(self, wrench_matrix, wrench, reference, lower, upper, cold):
-        _strict_data(wrench, reference, lower, upper, self._linear, self._lower, self._upper)
-        self._model.update(f=self._linear, A=wrench_matrix, bupper=self._upper, blower=self._lower,
-                           sense=self._base if cold else None)
+        changed = _strict_data(wrench, reference, lower, upper, self._linear, self._lower, self._upper)
+        self._model.update(f=self._linear if changed else None, A=wrench_matrix, bupper=self._upper,
+                           blower=self._lower, sense=self._base if cold else None)
         x, _, flag, info = self._model.solve()
         return _Answer(x, info["lam"][self._n:], info["iterations"], _DAQP_STATUS.get(flag, f"DAQP {flag}"),
                        flag == -1)

@@ -118,9 +118,13 @@ class Watchdog:
         elif inputs.silent_nodes:
             self.trip = Trip(k, Reason.HEARTBEAT_LOSS, f"no heartbeat from {', '.join(inputs.silent_nodes[:4])}")
         elif self._last_setpoints is not None:
-            # Measured tension against what was asked the cycle before.
+            # Measured tension against what was asked the cycle before. A tension
+            # held from an earlier frame (lost or stale) is the missing frames'
+            # to judge: against a setpoint that moved on by up to the step limit
+            # (above the deviation limit) it would read as a cable fault.
             far = np.abs(inputs.tensions - self._last_setpoints) > self.config.safety.tension_deviation_n
-            self._deviation_runs = np.where(far, self._deviation_runs + 1, 0)
+            runs = np.where(far, self._deviation_runs + 1, 0)
+            self._deviation_runs = np.where(inputs.lengths_fresh, runs, self._deviation_runs)
             bad = self._deviation_runs >= self.config.safety.tension_deviation_cycles
             if bad.any():
                 p, i = np.argwhere(bad)[0]
