@@ -13,8 +13,9 @@ import pytest
 from cdli_hil.cli import main
 from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.drivers.codec import FrameCodec
-from cdli_hil.harness.replay import EXIT_DIVERGED, replay, replay_config
+from cdli_hil.harness.replay import replay, replay_config
 from cdli_hil.harness.simulate import simulate
+from cdli_hil.runtime.exitcode import ExitCode
 
 CYCLES = 100  # one second at the default 100 Hz
 
@@ -91,7 +92,7 @@ def test_an_edited_cable_length_diverges_in_its_cycle(recorded, codec, tmp_path,
     out = tmp_path / "replay"
     code = main(["replay", str(log), "--out", str(out), "--quiet"])
     printed = capsys.readouterr().out
-    assert code == EXIT_DIVERGED, printed
+    assert code == ExitCode.DIVERGED, printed
     assert "first divergence: cycle 50 (t = 0.500 s), SETPOINT_" in printed
     summary = json.loads((out / "summary.json").read_text())
     first = summary["replay"]["first_divergence"]
@@ -108,7 +109,7 @@ def test_an_edited_recorded_setpoint_is_named(recorded, codec, tmp_path):
                  lambda v: v.__setitem__(f"{name}_Tension", v[f"{name}_Tension"] + 0.05))
     result = replay(log, replay_config(log), tmp_path / "replay", show_progress=False)
     d = result.divergence
-    assert not result.matched and result.exit_code == EXIT_DIVERGED
+    assert not result.matched and result.exit_code == ExitCode.DIVERGED
     assert (d.cycle, d.message, d.replayed.name) == (20, name, name)
     assert d.recorded_values["Tension"] == pytest.approx(d.replayed_values["Tension"] + 0.05)
     assert d.note == "" and result.diverging_cycles == 1  # the controller itself did the same

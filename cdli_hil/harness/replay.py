@@ -39,12 +39,12 @@ import can
 from ..config import DEFAULT_CONFIG, Config, load_config
 from ..drivers.bus import BusOptions, CanPort, open_bus
 from ..drivers.codec import E2EError, FrameCodec
+from ..runtime.exitcode import ExitCode
 from ..runtime.runlog import write_summary
 from ..safety.watchdog import Reason
 from ..runtime.trial import run_trial
 
 REPLAY_CHANNEL = "cdli-replay"
-EXIT_MATCH, EXIT_DIVERGED = 0, 3  # cli's EXIT_ERROR (1) is an unreadable log or config
 SYNC_WRAP = 0x10000  # SYNC_Cycle is k modulo 65536
 POLL_S = 0.05
 
@@ -103,8 +103,8 @@ class ReplayResult:
         return self.divergence is None
 
     @property
-    def exit_code(self) -> int:
-        return EXIT_MATCH if self.matched else EXIT_DIVERGED
+    def exit_code(self) -> ExitCode:
+        return ExitCode.OK if self.matched else ExitCode.DIVERGED
 
 
 def controller_frame_ids(codec: FrameCodec) -> frozenset[int]:

@@ -1,0 +1,34 @@
+"""``cdli-hil check-bus``: listen to a bus and judge it against the DBC, sending nothing.
+
+Exits with ERROR when a rig node is not heard or a frame fails its E2E check, so
+that a commissioning script stops before ``run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import ExitCode, add_bus, add_config, bus_options, command_config
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("check-bus", help="listen: nodes heard, message rates against the DBC, E2E errors, bus state")
+    add_config(p)
+    p.add_argument("--seconds", type=float, default=3.0, help="how long to listen (default: %(default)s)")
+    add_bus(p)
+    return p
+
+
+def handle(args) -> ExitCode:
+    from ..drivers.bus import open_bus
+    from ..drivers.checkbus import check_bus, format_check
+    from ..drivers.codec import FrameCodec
+
+    codec = FrameCodec(command_config(args).dbc_path)
+    bus = open_bus(bus_options(args))
+    try:
+        check = check_bus(bus, codec, args.seconds)
+    finally:
+        bus.shutdown()
+    print(format_check(check))
+    return ExitCode.OK if check.healthy else ExitCode.ERROR
