@@ -59,7 +59,7 @@ def test_simulate_has_wall_clock_and_run_keeps_realtime(helps):
 def test_simulate_realtime_is_refused_in_one_line_naming_wall_clock(tmp_path):
     proc = _cdli_hil("simulate", "--realtime", "--quiet", "--out", str(tmp_path / "run"))
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == ExitCode.USAGE
+    assert proc.returncode == ExitCode.ERROR
     assert not out and len(err.splitlines()) == 1 and "--wall-clock" in err and "Traceback" not in err
     assert not (tmp_path / "run").exists()  # refused before anything ran
 
@@ -74,6 +74,14 @@ def _exit_calls(tree: ast.AST):
             name = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
             if name in ("exit", "_exit", "SystemExit"):
                 yield node
+
+
+@pytest.mark.parametrize("argv", [["simulate", "--no-such-option"], ["simulate", "--rate"], ["no-such-command"]])
+def test_a_bad_command_line_is_bad_input_not_a_safe_stop(argv, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == ExitCode.ERROR != ExitCode.SAFE_STATE
+    assert capsys.readouterr().err.splitlines()[-1].startswith("cdli-hil")
 
 
 def test_exit_codes_are_the_enums_alone():
@@ -94,7 +102,6 @@ def test_exit_codes_are_the_enums_alone():
         assert not re.search(r"\bEXIT_[A-Z_]+\b", path.read_text()), path
     assert [(c.name, c.value) for c in ExitCode] == [("OK", 0), ("ERROR", 1), ("SAFE_STATE", 2), ("DIVERGED", 3),
                                                      ("INTERRUPTED", 130), ("TERMINATED", 143)]
-    assert ExitCode.USAGE == ExitCode.SAFE_STATE  # argparse's 2, as before
     assert (ExitCode.INTERRUPTED, ExitCode.TERMINATED) == (128 + signal.SIGINT, 128 + signal.SIGTERM)
 
 

@@ -9,9 +9,11 @@ command ends in a traceback.
 from __future__ import annotations
 
 import argparse
+import sys
 import traceback
 
 from ..config import ConfigError
+from ..cycle.rig import RigError
 from ..drivers.bus import BusError
 from ..drivers.codec import DbcError
 from ..safety.latch import Latched
@@ -21,8 +23,17 @@ from .common import ExitCode, fail
 COMMANDS = (simulate, run, reset, check_bus, workspace, experiment, faults, bench, replay, bus_load)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a bad command line exiting as any other bad input (argparse's
+    own 2 is the safe state's code here); the subcommands' parsers inherit it."""
+
+    def error(self, message: str):
+        self.print_usage(sys.stderr)
+        self.exit(ExitCode.ERROR, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
+    parser = _Parser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
     sub = parser.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
         command.add_parser(sub).set_defaults(handle=command.handle)
@@ -35,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.handle(args)
     except Latched as exc:
         return fail(str(exc), ExitCode.SAFE_STATE)
-    except (ConfigError, DbcError, BusError) as exc:
+    except (ConfigError, DbcError, BusError, RigError) as exc:
         return fail(f"error: {exc}")
     except OSError as exc:
         return fail(f"error: {exc.filename}: {exc.strerror}" if exc.filename else f"error: {exc}")

@@ -16,7 +16,7 @@ from .common import ExitCode, add_trial, print_trial, command_config
 
 class _RenamedToWallClock(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
-        parser.exit(ExitCode.USAGE, f"{parser.prog}: error: --realtime is now --wall-clock "
+        parser.exit(ExitCode.ERROR, f"{parser.prog}: error: --realtime is now --wall-clock "
                                     "(run --realtime is SCHED_FIFO, locked memory and a frozen GC)\n")
 
 

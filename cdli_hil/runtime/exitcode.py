@@ -13,9 +13,8 @@ from enum import IntEnum
 
 class ExitCode(IntEnum):
     OK = 0
-    ERROR = 1  # a bad config, DBC, bus, file or log; a check that found a fault
+    ERROR = 1  # a bad command line, config, DBC, bus, file or log; a check that found a fault
     SAFE_STATE = 2  # the rig went to its safe state, is latched in it, or a reset was refused
-    USAGE = 2  # argparse's status for a bad command line: the safe state's number, as it always was
     DIVERGED = 3  # replay: the controller sent other frames than the recorded one
     INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
     TERMINATED = 143  # 128 + SIGTERM

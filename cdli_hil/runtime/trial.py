@@ -20,6 +20,7 @@ from tqdm import tqdm
 from ..config import Config
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
+from .exitcode import ExitCode
 from .runlog import CycleLog, plot_run, summarise, write_summary
 from ..safety.watchdog import Watchdog
 from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, Scheduler
@@ -33,7 +34,7 @@ FIRST_SYNC_TIMEOUT_S = 10.0
 @dataclass(frozen=True)
 class TrialOutcome:
     summary: dict
-    exit_code: int
+    exit_code: ExitCode
     out: Path
 
 
@@ -104,9 +105,9 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
     return TrialOutcome(summary, exit_code(result, scheduler.stop_reason), out)
 
 
-def exit_code(result: RunResult, stop_reason: str | None) -> int:
-    """0 for a normal end, 2 for the safe state, 128 + the signal's number for
-    a run interrupted by SIGINT or SIGTERM (the shell's convention)."""
+def exit_code(result: RunResult, stop_reason: str | None) -> ExitCode:
+    """A normal end, the safe state, or the signal that interrupted the run
+    (128 + its number, the shell's convention)."""
     if stop_reason is not None and result.safety_state == "interrupted":
-        return 128 + int(signal.Signals[stop_reason])
-    return 0 if result.safety_state == "ok" else 2
+        return ExitCode.TERMINATED if stop_reason == "SIGTERM" else ExitCode.INTERRUPTED
+    return ExitCode.OK if result.safety_state == "ok" else ExitCode.SAFE_STATE
