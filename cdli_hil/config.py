@@ -27,6 +27,11 @@ MAX_DATA_BITRATE = 12_000_000
 PLATFORM_NAMES = ("left", "right")
 
 
+def platform_side(name: str) -> str:
+    """The letter naming a platform in the DBC's signals and the logs' columns ("left": L)."""
+    return name[0].upper()
+
+
 class ConfigError(ValueError):
     """A configuration problem: ``file: [key] reason``."""
 
@@ -99,6 +104,10 @@ class PlatformConfig:
     anchors: np.ndarray  # (8, 3) frame anchor points P_m, m
     attachments: np.ndarray  # (8, 3) attachment points in the platform frame, m
     home: np.ndarray  # (6,) pose [x, y, z, rx, ry, rz]
+
+    @property
+    def side(self) -> str:
+        return platform_side(self.name)
 
 
 @dataclass(frozen=True)

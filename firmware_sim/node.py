@@ -3,9 +3,12 @@
 Cycle-driven like the real firmware: on SYNC(k) the nodes first let the
 prototype run one control period under the setpoints they hold (none before the
 first SYNC), then sample and answer with frames stamped for k. Setpoints and
-brake commands are applied as they arrive. Every node sends its heartbeat every
-``HEARTBEAT_S``: of simulated time in lock-step, of its own wall clock otherwise
-(then with or without SYNC). Frames failing their E2E check are ignored.
+brake commands are applied as they arrive. Every node sends its heartbeat once
+per the DBC's heartbeat period: of simulated time in lock-step, of its own wall
+clock otherwise (then with or without SYNC). Frames failing their E2E check are
+ignored. Which message and signal carry what is the DBC binding's
+(:mod:`cdli_hil.drivers.binding`), built here from the config's DBC as the
+controller builds its own: nothing but frames crosses between them.
 
 Each winch engages its own brake on its own faults (its fault flag, over-tension)
 and when no valid setpoint has reached it for
@@ -18,41 +21,19 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterable
-from dataclasses import dataclass
 
 import numpy as np
 
 from cdli_hil.config import Config
+from cdli_hil.drivers.binding import DbcBinding, MessageBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
-from cdli_hil.drivers.codec import E2EError, FrameCodec, MessageCodec
+from cdli_hil.drivers.codec import E2EError, FrameCodec
 
 from firmware_sim.faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
 from firmware_sim.prototype import Prototype
 
-HEARTBEAT_S = 0.1
 MAX_SKIPPED_CYCLES = 1000  # a longer SYNC gap is a restarted controller
 STATE_OPERATIONAL, STATE_BRAKED = 1, 2
-SIDES = "LR"
-WINCH_FB_SIGNALS = ("BrakeEngaged", "Fault", "CableLength", "Tension")
-TENSION_FB_MAX_N = 3276.75  # the feedback signal's range
-
-
-@dataclass(frozen=True)
-class Outgoing:
-    """A message the nodes send, looked up once: its codec, the node sending it
-    (as faults name it) and its signals' full names in the order values come."""
-
-    codec: MessageCodec
-    node: str
-    heartbeat: bool
-    signals: tuple[str, ...]
-
-    @classmethod
-    def of(cls, codec: FrameCodec, name: str, signals: Iterable[str]) -> "Outgoing":
-        heartbeat = name.startswith("HB_")
-        node = name[3:] if heartbeat else "_".join(name.split("_")[:2])
-        return cls(codec[name], node, heartbeat, tuple(f"{name}_{s}" for s in signals))
 
 
 class FirmwareNodes:
@@ -63,6 +44,7 @@ class FirmwareNodes:
         self.port = port
         self.lockstep = lockstep
         self.codec = FrameCodec(config.dbc_path)
+        self.binding = binding = DbcBinding.build(self.codec, config)
         self.prototype = Prototype(config)
         self.period = config.control.period_s
         self.cycle: int | None = None  # the last SYNC's cycle number (unwrapped), None before the first
@@ -72,41 +54,32 @@ class FirmwareNodes:
         self.timeout = config.firmware.setpoint_timeout_s
         # Per winch: when its last valid setpoint came (cycle in lock-step, wall
         # clock otherwise); NaN until the first one, before which nothing moves.
-        self._last_setpoint = np.full((2, 8), np.nan)
+        self._last_setpoint = np.full((len(binding.sides), binding.cables), np.nan)
         self._stop = threading.Event()
         self._serving = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: Exception | None = None
-        self._heartbeat_every = max(1, int(round(HEARTBEAT_S / self.period)))
+        self._heartbeat_every = max(1, int(round(binding.heartbeat_period_s / self.period)))
         self._heartbeat_slot: int | None = None  # the heartbeat period last served
-        # Per winch/sensor node: heartbeats sent, the alive counter's source; a
-        # node's counter steps by one per heartbeat, periodic or not.
-        self._heartbeats_sent = np.zeros((2, 9), int)
-        self._setpoint_ids = {
-            self.codec[f"SETPOINT_{side}{i + 1}"].frame_id: (p, i, f"SETPOINT_{side}{i + 1}_Tension")
-            for p, side in enumerate(SIDES) for i in range(8)
-        }
-        # What each SYNC's answer and the heartbeats need, named once.
-        self._winches = [(p, i, f"WINCH_{side}{i + 1}") for p, side in enumerate(SIDES) for i in range(8)]
-        self._sensors = [f"FTS_{side}" for side in SIDES]
-        self._truth = [
-            [(Outgoing.of(self.codec, f"SIM_TRUTH_{side}_{kind}", axes), first)
-             for kind, axes, first in (("POS", "XYZ", 0), ("ROT", ("Rx", "Ry", "Rz"), 3))
-             if self.codec.get(f"SIM_TRUTH_{side}_{kind}") is not None]  # simulator frames, where the DBC has them
-            for side in SIDES
-        ]
-        self._feedback = [Outgoing.of(self.codec, f"{node}_FB", WINCH_FB_SIGNALS) for _, _, node in self._winches]
-        self._wrench = [(Outgoing.of(self.codec, f"FTS_{side}_FORCE", ("Saturated", "Fx", "Fy", "Fz")),
-                         Outgoing.of(self.codec, f"FTS_{side}_TORQUE", ("Saturated", "Mx", "My", "Mz")))
-                        for side in SIDES]
-        self._heartbeats = [[Outgoing.of(self.codec, f"HB_WINCH_{side}{i + 1}", ("State",)) for i in range(8)]
-                            + [Outgoing.of(self.codec, f"HB_FTS_{side}", ("State",))] for side in SIDES]
-        self._sync_id = self.codec["SYNC"].frame_id
-        self._brake_id = self.codec["BRAKE_CMD"].frame_id
+        # Per heartbeat message: heartbeats sent, its alive counter's source (a
+        # node's counter steps by one per heartbeat, periodic or not), and the
+        # cells of the winches whose state it carries.
+        self._heartbeats_sent = [0] * len(binding.heartbeats)
+        self._heartbeat_cells = [[s.cell for s in m.slots if s.quantity is Quantity.WINCH_STATE]
+                                 for m in binding.heartbeats]
+        # frame id -> the setpoints it carries: (platform, cable, signal)
+        self._setpoints = {m.frame_id: tuple((s.platform, s.index, s.signal) for s in m.slots)
+                           for m in binding.setpoints}
+        # The winches and sensors as faults name them.
+        self._winches = [(p, i, name) for p, row in enumerate(binding.winches) for i, name in enumerate(row)]
+        self._sensors = binding.sensors
+        self._tension_range = binding.limits(Quantity.TENSION)  # the feedback signals'
+        self._sync_id = binding.control.sync.frame_id
+        self._brake_id = binding.control.brake.frame_id
         # Only what the nodes listen to: other traffic (and, on interfaces that
         # echo a node's own frames, its own) is filtered before any decoding.
         port.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
-                              for i in (self._sync_id, self._brake_id, *self._setpoint_ids)])
+                              for i in (self._sync_id, self._brake_id, *self._setpoints)])
 
     # -- one frame in ------------------------------------------------------------
     def handle(self, frame_id: int, data: bytes) -> None:
@@ -117,13 +90,15 @@ class FirmwareNodes:
             values = codec.decode(data)
         except E2EError:
             return
-        if frame_id in self._setpoint_ids:
-            p, i, tension = self._setpoint_ids[frame_id]
-            self.prototype.apply_setpoint(p, i, values[tension])
-            self._last_setpoint[p, i] = self.elapsed if self.lockstep else time.monotonic()
+        setpoints = self._setpoints.get(frame_id)
+        if setpoints is not None:
+            now = self.elapsed if self.lockstep else time.monotonic()
+            for p, i, tension in setpoints:
+                self.prototype.apply_setpoint(p, i, values[tension])
+                self._last_setpoint[p, i] = now
         elif frame_id == self._sync_id:
-            self._on_sync(int(values["SYNC_Cycle"]))
-        elif frame_id == self._brake_id and values["BRAKE_CMD_Engage"] == 1:
+            self._on_sync(int(values[self.binding.control.sync_cycle]))
+        elif frame_id == self._brake_id and values[self.binding.control.brake_engage] == 1:
             self.prototype.engage_brakes()
 
     def _brake_stale_winches(self, elapsed: np.ndarray, limit: float) -> None:
@@ -142,7 +117,7 @@ class FirmwareNodes:
         if self.cycle is None:
             k = self.elapsed = sync_cycle
         else:
-            gap = (sync_cycle - self.cycle) & 0xFFFF  # the counter wraps at 16 bits
+            gap = self.binding.unwrap_sync(sync_cycle, self.cycle) - self.cycle
             if gap > MAX_SKIPPED_CYCLES:
                 # A new controller counting from its own start: answer in its
                 # count, while simulated time goes on by one period.
@@ -162,26 +137,27 @@ class FirmwareNodes:
         self._apply_sensor_faults(t, sample)
         flagged = self._fault_flags(t)
         self._brake_faulty_winches(flagged, sample)
-        alive = k
         # Plain Python numbers for the codec, converted a whole array at a time.
-        for frames, pose in zip(self._truth, sample.true_poses.tolist()):
-            for frame, first in frames:
-                self._send(frame, pose[first:first + 3], None, stamp)
-        for frame, *values in zip(self._feedback, sample.brakes.astype(int).ravel().tolist(),
-                                  flagged.astype(int).ravel().tolist(), sample.lengths.ravel().tolist(),
-                                  np.clip(sample.tensions, 0.0, TENSION_FB_MAX_N).ravel().tolist()):
-            self._send(frame, values, alive, stamp)
-        for (force, torque), wrench, saturated in zip(self._wrench, sample.foot_wrench.tolist(), sample.saturated.tolist()):
-            self._send(force, [int(saturated), *wrench[:3]], alive, stamp)
-            self._send(torque, [int(saturated), *wrench[3:]], alive, stamp)
+        saturated = sample.saturated.astype(int).tolist()
+        sources = {
+            Quantity.LENGTH: sample.lengths.ravel().tolist(),
+            Quantity.TENSION: np.clip(sample.tensions, *self._tension_range).ravel().tolist(),
+            Quantity.BRAKE: sample.brakes.astype(int).ravel().tolist(),
+            Quantity.FAULT: flagged.astype(int).ravel().tolist(),
+            Quantity.WRENCH: sample.foot_wrench.ravel().tolist(),
+            Quantity.FORCE_SATURATED: saturated, Quantity.TORQUE_SATURATED: saturated,
+            Quantity.TRUTH: sample.true_poses.ravel().tolist(),
+        }
+        for message in (*self.binding.truth, *self.binding.answers):
+            self._send(message, message.fill(sources), k if message.codec.protected else None, stamp)
         slot = k // self._heartbeat_every
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
 
     def _fault_flags(self, t: float) -> np.ndarray:
-        """The winches whose fault flag is up (an injected ``winch_fault_flag``), (2, 8)."""
-        flagged = np.zeros((2, 8), bool)
+        """The winches whose fault flag is up (an injected ``winch_fault_flag``), (platforms, cables)."""
+        flagged = np.zeros(self._last_setpoint.shape, bool)
         if "winch_fault_flag" in self.faults.kinds:
             for p, i, node in self._winches:
                 flagged[p, i] = self.faults.active("winch_fault_flag", node, t) is not None
@@ -220,29 +196,28 @@ class FirmwareNodes:
                     sample.saturated[p] = True
 
     def _send_heartbeats(self, stamp: float | None, winches: np.ndarray | None = None) -> None:
-        """Every node's heartbeat, or only those of ``winches`` (a (2, 8) mask)."""
-        for p in range(len(SIDES)):
-            for i in range(8):
-                if winches is None or winches[p, i]:
-                    self._send_heartbeat(p, i, STATE_BRAKED if self.prototype.winches.brake[p, i] else STATE_OPERATIONAL, stamp)
-            if winches is None:
-                self._send_heartbeat(p, 8, STATE_OPERATIONAL, stamp)
+        """Every node's heartbeat, or only those carrying a state of ``winches``
+        (a (platforms, cables) mask)."""
+        brake = self.prototype.winches.brake
+        sources = {Quantity.WINCH_STATE: np.where(brake, STATE_BRAKED, STATE_OPERATIONAL).ravel().tolist(),
+                   Quantity.SENSOR_STATE: [STATE_OPERATIONAL] * len(self.binding.sensors)}
+        for n, (message, cells) in enumerate(zip(self.binding.heartbeats, self._heartbeat_cells)):
+            if winches is None or winches.flat[cells].any():
+                self._send(message, message.fill(sources), self._heartbeats_sent[n], stamp, heartbeat=True)
+                self._heartbeats_sent[n] += 1
 
-    def _send_heartbeat(self, p: int, node: int, state: int, stamp: float | None) -> None:
-        self._send(self._heartbeats[p][node], [state], int(self._heartbeats_sent[p, node]), stamp)
-        self._heartbeats_sent[p, node] += 1
-
-    def _send(self, frame: Outgoing, values: list, alive: int | None, stamp: float | None) -> None:
-        """Send ``values`` (plain numbers in the order of ``frame.signals``)."""
+    def _send(self, message: MessageBinding, values: dict, alive: int | None, stamp: float | None,
+              heartbeat: bool = False) -> None:
+        """Send ``message`` with ``values`` (plain numbers by signal), as the
+        simulator faults on its node let it."""
         faults = self.faults
         if faults.kinds:
             t = self.elapsed * self.period
-            if faults.silenced(frame.node, frame.heartbeat, t):
+            if faults.silenced(message.node, heartbeat, t):
                 return
-            if not frame.heartbeat and alive is not None and faults.active("node_stale", frame.node, t):
+            if not heartbeat and alive is not None and faults.active("node_stale", message.node, t):
                 alive -= 1  # a slow node: its answer belongs to the previous cycle
-        codec = frame.codec
-        self.port.send(codec.frame_id, codec.encode(dict(zip(frame.signals, values)), alive), stamp)
+        self.port.send(message.frame_id, message.codec.encode(values, alive), stamp)
 
     # -- the node's own loop -----------------------------------------------------
     def serve(self, poll_s: float = 0.05) -> None:
@@ -263,7 +238,7 @@ class FirmwareNodes:
                     self._brake_stale_winches(now - self._last_setpoint, self.timeout)
                     # Heartbeats on the node's own clock, SYNC or not, as a CANopen
                     # heartbeat producer: check-bus hears the rig before any controller runs.
-                    slot = int((now - started) / HEARTBEAT_S)
+                    slot = int((now - started) / self.binding.heartbeat_period_s)
                     if slot != self._heartbeat_slot:
                         self._heartbeat_slot = slot
                         self._send_heartbeats(None)

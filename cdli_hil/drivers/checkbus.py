@@ -14,10 +14,9 @@ from dataclasses import dataclass, field
 
 import can
 
-from .codec import E2EError, FrameCodec
+from .binding import DbcBinding
+from .codec import E2EError, FrameCodec, MessageCodec
 from .nodes import CAN_ERR_BUSOFF
-
-HEARTBEAT_PREFIX = "HB_"
 
 
 @dataclass
@@ -40,7 +39,7 @@ class BusCheck:
     listened_s: float
     messages: list[MessageSeen]
     nodes_expected: list[str]
-    nodes_heard: dict[str, str]  # node -> last heartbeat state
+    nodes_heard: dict[str, str]  # node -> its last heartbeat's states (distinct ones, in order)
     unknown_ids: Counter = field(default_factory=Counter)
     error_frames: int = 0
     bus_off: bool = False
@@ -59,16 +58,22 @@ class BusCheck:
         return not self.silent_nodes and self.e2e_errors == 0 and not self.bus_off
 
 
+def _states(message: MessageCodec, signals: list[str]) -> list[tuple[str, dict]]:
+    """A heartbeat's state signals, each with its value names (OPERATIONAL, ...)."""
+    return [(signal, message.message.get_signal_by_name(signal).choices or {}) for signal in signals]
+
+
 def check_bus(bus: can.BusABC, codec: FrameCodec, listen_s: float) -> BusCheck:
     """Listen on ``bus`` for ``listen_s`` seconds; the bus is not written to."""
+    binding = DbcBinding.build(codec)
     seen = {m.frame_id: MessageSeen(m.name, m.frame_id, m.cycle_time or 0) for m in codec.db.messages}
-    # frame id -> (node, its State signal, that signal's value names)
-    heartbeats = {m.frame_id: (m.name[len(HEARTBEAT_PREFIX):], f"{m.name}_State",
-                               m.get_signal_by_name(f"{m.name}_State").choices or {})
-                  for m in codec.db.messages if m.name.startswith(HEARTBEAT_PREFIX)}
+    control = binding.control
+    # frame id -> (node, its state signals with their value names)
+    heartbeats = {control.heartbeat.frame_id: (control.node, _states(control.heartbeat, [control.heartbeat_state]))}
+    for m in binding.heartbeats:
+        heartbeats[m.frame_id] = (m.node, _states(m.codec, [s.signal for s in m.slots]))
     # The controller's own heartbeat is not the rig's: it is heard, not expected.
-    expected = sorted(node for node, _, _ in heartbeats.values() if node != "CTRL")
-    check = BusCheck(listen_s, list(seen.values()), expected, {})
+    check = BusCheck(listen_s, list(seen.values()), sorted(binding.nodes), {})
     end = time.perf_counter() + listen_s
     while (remaining := end - time.perf_counter()) > 0:
         msg = bus.recv(timeout=remaining)
@@ -90,8 +95,9 @@ def check_bus(bus: can.BusABC, codec: FrameCodec, listen_s: float) -> BusCheck:
             continue
         heartbeat = heartbeats.get(msg.arbitration_id)
         if heartbeat is not None:
-            node, signal, choices = heartbeat
-            check.nodes_heard[node] = str(choices.get(int(values[signal]), values[signal]))
+            node, states = heartbeat
+            named = (str(choices.get(int(values[signal]), values[signal])) for signal, choices in states)
+            check.nodes_heard[node] = ", ".join(dict.fromkeys(named))
     state = getattr(bus, "state", None)
     check.bus_state = None if state is None else getattr(state, "name", str(state))
     return check

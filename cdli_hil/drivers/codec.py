@@ -18,13 +18,10 @@ import cantools
 import e2e
 from cantools.database.conversion import IdentityConversion, LinearConversion, LinearIntegerConversion
 
-REQUIRED_MESSAGES = (
-    ["BRAKE_CMD", "BRAKE_CMD_INV", "SYNC"]
-    + [f"SETPOINT_{p}{i}" for p in "LR" for i in range(1, 9)]
-    + [f"WINCH_{p}{i}_FB" for p in "LR" for i in range(1, 9)]
-    + [f"FTS_{p}_{kind}" for p in "LR" for kind in ("FORCE", "TORQUE")]
-    + ["HB_CTRL"]
-)
+# The controller's own messages, which every DBC of the stack names alike; the
+# platforms' messages are found by their signals, however a DBC packs them
+# (:mod:`cdli_hil.drivers.binding`).
+REQUIRED_MESSAGES = ("BRAKE_CMD", "BRAKE_CMD_INV", "SYNC", "HB_CTRL")
 
 
 ALIVE_MODULO = 15  # E2E Profile 1 counters run 0..14; 15 is invalid

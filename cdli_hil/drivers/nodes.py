@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .binding import DbcBinding, MessageBinding, Quantity
 from .bus import CanPort
 from .codec import E2EError, FrameCodec, MessageCodec, alive_for
 
-SIDES = "LR"  # platform 0 is the left foot, 1 the right
-HEARTBEAT_S = 0.1
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h
+HEARTBEAT_TIMEOUT_PERIODS = 3.5  # by default a node silent this many heartbeat periods is lost
 
 
 @dataclass(frozen=True)
@@ -44,88 +44,79 @@ class CycleInputs:
 
 
 class RigIO:
-    """Cycle-level reads and writes over one CAN port, all through the DBC."""
+    """Cycle-level reads and writes over one CAN port, all through the DBC's
+    binding (:mod:`.binding`): whatever messages carry the signals."""
 
     def __init__(self, codec: FrameCodec, port: CanPort, period_s: float, lockstep: bool,
-                 heartbeat_timeout_s: float = 3.5 * HEARTBEAT_S, listen_only: bool = False):
+                 heartbeat_timeout_s: float | None = None, listen_only: bool = False):
+        """``heartbeat_timeout_s`` defaults to HEARTBEAT_TIMEOUT_PERIODS of the DBC's heartbeat period."""
         self.codec = codec
+        self.binding = binding = DbcBinding.build(codec)
         self.port = port
         self.period = period_s
         self.lockstep = lockstep
         self.listen_only = listen_only
-        self._lengths = np.full((2, 8), np.nan)
-        self._tensions = np.zeros((2, 8))
-        self._brakes = np.zeros((2, 8), bool)
-        self._faults = np.zeros((2, 8), bool)
-        self._wrench = np.zeros((2, 6))
-        self._saturated = np.zeros(2, bool)
-        self._truth = np.full((2, 6), np.nan)
-        self._heartbeat_every = max(1, int(round(HEARTBEAT_S / period_s)))
+        shape = (len(binding.sides), binding.cables)
+        self._lengths = np.full(shape, np.nan)
+        self._tensions = np.zeros(shape)
+        self._brakes = np.zeros(shape, bool)
+        self._faults = np.zeros(shape, bool)
+        self._wrench = np.zeros((len(binding.sides), binding.columns(Quantity.WRENCH)))
+        self._saturated = np.zeros(len(binding.sides), bool)
+        self._truth = np.full((len(binding.sides), binding.columns(Quantity.TRUTH)), np.nan)
+        heartbeat_s = binding.heartbeat_period_s
+        self._heartbeat_every = max(1, int(round(heartbeat_s / period_s)))
         self._heartbeat_slot: int | None = None
         self._brake_alive = 0
         self._rejected = 0  # frames failing their check in the cycle being read
         self._next_sync: int | None = None  # listen-only: a SYNC seen while reading the cycle before
+        # Where each quantity's slots land: flat views of the arrays above.
+        targets = {Quantity.LENGTH: self._lengths.reshape(-1), Quantity.TENSION: self._tensions.reshape(-1),
+                   Quantity.BRAKE: self._brakes.reshape(-1), Quantity.FAULT: self._faults.reshape(-1),
+                   Quantity.WRENCH: self._wrench.reshape(-1), Quantity.FORCE_SATURATED: self._saturated,
+                   Quantity.TORQUE_SATURATED: self._saturated, Quantity.TRUTH: self._truth.reshape(-1)}
         # frame id -> (message name, codec, handler, stamped for the cycle it answers)
         self._handlers: dict[int, tuple[str, MessageCodec, object, bool]] = {}
-        self._required: list[str] = []
-        for p, side in enumerate(SIDES):
-            for i in range(8):
-                self._register(f"WINCH_{side}{i + 1}_FB", self._winch_handler(p, i), required=True)
-            self._register(f"FTS_{side}_FORCE", self._wrench_handler(p, 0, "F"), required=True)
-            self._register(f"FTS_{side}_TORQUE", self._wrench_handler(p, 3, "M"), required=True)
-            for kind, offset, axes in (("POS", 0, "XYZ"), ("ROT", 3, ("Rx", "Ry", "Rz"))):
-                if codec.get(f"SIM_TRUTH_{side}_{kind}") is not None:
-                    self._register(f"SIM_TRUTH_{side}_{kind}", self._truth_handler(p, offset, axes), required=False)
-        self.required = tuple(self._required)
+        for message in binding.answers:
+            self._register(message, self._applier(message, targets), stamped=True)
+        for message in binding.truth:  # simulator frames, where the DBC has them
+            self._register(message, self._applier(message, targets), stamped=False)
+        self.required = tuple(m.name for m in binding.answers)
+        # Per required message, the cells of the lengths it carries (fresh when it came).
+        self._length_cells = {m.name: [s.cell for s in m.slots if s.quantity is Quantity.LENGTH]
+                              for m in binding.answers}
         # Heartbeats of the rig's nodes: the cycle each was last heard in.
-        self._nodes = [f"WINCH_{side}{i + 1}" for side in SIDES for i in range(8)] + [f"FTS_{side}" for side in SIDES]
+        self._nodes = binding.nodes
         self._heard = {node: 0 for node in self._nodes}
         self._heartbeat_alive: dict[str, int] = {}
         self._heartbeat_gaps = 0  # this cycle's heartbeats that repeated or skipped alive counters
-        self._heartbeat_limit = int(np.ceil(heartbeat_timeout_s / period_s))
+        timeout = HEARTBEAT_TIMEOUT_PERIODS * heartbeat_s if heartbeat_timeout_s is None else heartbeat_timeout_s
+        self._heartbeat_limit = int(np.ceil(timeout / period_s))
         self._cycle = 0
-        for node in self._nodes:
-            self._register(f"HB_{node}", self._heartbeat_handler(node), required=False)
-        self._winch_frames = [[f"WINCH_{side}{i + 1}_FB" for i in range(8)] for side in SIDES]
-        # Per setpoint, in the order sent: its codec and its signal's name.
-        setpoints = [[codec[f"SETPOINT_{side}{i + 1}"] for i in range(8)] for side in SIDES]
-        self._setpoints = [[(c, f"{c.name}_Tension") for c in row] for row in setpoints]
-        self._sync = codec["SYNC"]
-        self._hb_ctrl = codec["HB_CTRL"]
-        self._brake_cmd = codec["BRAKE_CMD"]
-        self._brake_inv = codec["BRAKE_CMD_INV"]
+        for message in binding.heartbeats:
+            self._register(message, self._heartbeat_handler(message), stamped=False)
+        self._setpoints = binding.setpoints  # in the order sent
+        control = binding.control
+        self._sync, self._sync_cycle = control.sync, control.sync_cycle
+        self._hb_ctrl, self._hb_state = control.heartbeat, control.heartbeat_state
+        self._brake_cmd, self._brake_inv = control.brake, control.brake_inverse
 
-    def _register(self, name: str, handler, required: bool) -> None:
-        codec = self.codec[name]
-        # Required frames are stamped for the cycle they answer.
-        self._handlers[codec.frame_id] = (name, codec, handler, required)
-        if required:
-            self._required.append(name)
+    def _register(self, message: MessageBinding, handler, stamped: bool) -> None:
+        # Stamped frames are those required each cycle, for the cycle they answer.
+        self._handlers[message.frame_id] = (message.name, message.codec, handler, stamped)
 
-    def _winch_handler(self, p: int, i: int):
-        prefix = f"WINCH_{SIDES[p]}{i + 1}_FB"
-        length, tension, brake, fault = (f"{prefix}_{s}" for s in ("CableLength", "Tension", "BrakeEngaged", "Fault"))
+    @staticmethod
+    def _applier(message: MessageBinding, targets: dict[Quantity, np.ndarray]):
+        """A handler writing each of the message's values to its cell."""
+        table = tuple((s.signal, targets[s.quantity], s.cell) for s in message.slots)
 
         def handle(values: dict) -> None:
-            self._lengths[p, i] = values[length]
-            self._tensions[p, i] = values[tension]
-            self._brakes[p, i] = values[brake] == 1
-            self._faults[p, i] = values[fault] == 1
+            for signal, target, cell in table:
+                target[cell] = values[signal]
         return handle
 
-    def _wrench_handler(self, p: int, offset: int, letter: str):
-        name = f"FTS_{SIDES[p]}_{'FORCE' if letter == 'F' else 'TORQUE'}"
-        axes = [f"{name}_{letter}{axis}" for axis in "xyz"]
-        saturated = f"{name}_Saturated"
-
-        def handle(values: dict) -> None:
-            wrench = self._wrench[p]
-            wrench[offset], wrench[offset + 1], wrench[offset + 2] = [values[a] for a in axes]
-            self._saturated[p] = values[saturated] == 1
-        return handle
-
-    def _heartbeat_handler(self, node: str):
-        codec = self.codec[f"HB_{node}"]
+    def _heartbeat_handler(self, message: MessageBinding):
+        codec, node = message.codec, message.node
 
         def handle(values: dict) -> bool:
             """A heartbeat repeating its predecessor's alive counter is a stale
@@ -140,15 +131,6 @@ class RigIO:
             return True
         return handle
 
-    def _truth_handler(self, p: int, offset: int, axes):
-        name = f"SIM_TRUTH_{SIDES[p]}_{'POS' if offset == 0 else 'ROT'}"
-        signals = [f"{name}_{axis}" for axis in axes]
-
-        def handle(values: dict) -> None:
-            truth = self._truth[p]
-            truth[offset], truth[offset + 1], truth[offset + 2] = [values[s] for s in signals]
-        return handle
-
     def _stamp(self, k: int) -> float | None:
         return k * self.period if self.lockstep else None
 
@@ -156,8 +138,9 @@ class RigIO:
         self.port.send(codec.frame_id, codec.encode(values, alive), self._stamp(k))
 
     def await_sync(self, deadline: float) -> int | None:
-        """Listen-only: wait for another controller's SYNC and return its 16-bit
-        cycle counter (None at ``deadline``); heartbeats meanwhile are heard."""
+        """Listen-only: wait for another controller's SYNC and return its cycle
+        counter (k modulo the DBC's counter width; None at ``deadline``);
+        heartbeats meanwhile are heard."""
         if self._next_sync is not None:  # it ended the last read
             counter, self._next_sync = self._next_sync, None
             return counter
@@ -176,7 +159,7 @@ class RigIO:
     def _sync_counter(self, msg) -> int | None:
         """The cycle counter of another controller's SYNC; None if it fails its check."""
         try:
-            return int(self._sync.decode(bytes(msg.data))["SYNC_Cycle"])
+            return self.binding.read_sync(bytes(msg.data))
         except E2EError:
             return None
 
@@ -204,11 +187,11 @@ class RigIO:
         """Send SYNC(k) (unless listening only) and gather the frames for k until
         ``deadline`` (perf_counter)."""
         if not self.listen_only:
-            self._send(self._sync, {"SYNC_Cycle": k & 0xFFFF}, k, k)
+            self._send(self._sync, {self._sync_cycle: self.binding.sync_counter(k)}, k, k)
             slot = k // self._heartbeat_every
             if slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
                 self._heartbeat_slot = slot
-                self._send(self._hb_ctrl, {"HB_CTRL_State": 1}, slot, k)
+                self._send(self._hb_ctrl, {self._hb_state: 1}, slot, k)
         self._cycle = k
         pending = set(self.required)
         self._rejected = 0
@@ -233,7 +216,9 @@ class RigIO:
                     break  # the next cycle began: this one's frames are all in
                 continue
             pending.discard(accept(msg, k))
-        fresh = np.array([[name not in pending for name in row] for row in self._winch_frames])
+        fresh = np.ones(self._lengths.shape, bool)
+        for name in pending:
+            fresh.flat[self._length_cells[name]] = False
         return CycleInputs(
             cycle=k,
             lengths=self._lengths.copy(),
@@ -252,23 +237,23 @@ class RigIO:
         )
 
     def write(self, k: int, setpoints: np.ndarray) -> None:
-        """Send the 16 tension setpoints for cycle k (listen-only: nothing)."""
+        """Send the tension setpoints (platforms, cables) for cycle k (listen-only: nothing)."""
         if self.listen_only:
             return
         send, stamp = self.port.send, self._stamp(k)
         # tolist: plain floats, as float() of each element would give.
-        for row, values in zip(self._setpoints, np.asarray(setpoints, dtype=float).tolist(), strict=True):
-            for (codec, signal), value in zip(row, values, strict=True):
-                send(codec.frame_id, codec.encode({signal: value}, k), stamp)
+        sources = {Quantity.SETPOINT: np.asarray(setpoints, dtype=float).ravel().tolist()}
+        for message in self._setpoints:
+            send(message.frame_id, message.codec.encode(message.fill(sources), k), stamp)
 
     def brake(self, k: int, reason_code: int) -> None:
         """Send the brake command and its bit-inverted copy (SRDO style);
         listen-only sends nothing, the watchdog's verdict is only logged."""
         if self.listen_only:
             return
-        brake = self._brake_cmd
-        data = brake.encode({"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": reason_code}, self._brake_alive)
+        brake, control = self._brake_cmd, self.binding.control
+        data = brake.encode({control.brake_engage: 1, control.brake_reason: reason_code}, self._brake_alive)
         self._brake_alive += 1
         self.port.send(brake.frame_id, data, self._stamp(k))
-        inverted = int.from_bytes(data, "little") ^ 0xFFFFFFFF
-        self._send(self._brake_inv, {"BRAKE_CMD_INV_Payload": inverted}, None, k)
+        inverted = int.from_bytes(data, "little") ^ control.brake_mask
+        self._send(self._brake_inv, {control.brake_payload: inverted}, None, k)

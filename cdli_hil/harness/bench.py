@@ -38,8 +38,9 @@ from .baselines import BOUND_TOLERANCE_N, SlsqpDistributor, dkp_least_squares, p
 from ..config import Config, PlatformConfig
 from ..cycle.controller import Controller
 from ..kinematics.dkp import solve_dkp
+from ..drivers.binding import DbcBinding, Quantity
 from ..drivers.codec import FrameCodec
-from ..drivers.nodes import SIDES, CycleInputs
+from ..drivers.nodes import CycleInputs
 from ..control.estimation import PoseEstimator
 from ..control.gait import GaitTrajectory
 from ..interference.distances import CablePairs, pair_check, pair_distances
@@ -108,11 +109,10 @@ class Recorded:
     reference: np.ndarray  # (8,) t_ref
 
 
-def _feedback_frames(codec: FrameCodec) -> list:
-    """The 20 feedback frames of one cycle, encoded once (decoding is timed)."""
-    feedback = [codec[f"WINCH_{s}{i}_FB"] for s in SIDES for i in range(1, 9)] + \
-               [codec[f"FTS_{s}_{kind}"] for s in SIDES for kind in ("FORCE", "TORQUE")]
-    return [(c, c.encode(_mid_values(c), 3)) for c in feedback]
+def _feedback_frames(binding: DbcBinding) -> list:
+    """The feedback frames of one cycle (winches and wrench sensors), encoded
+    once (decoding is timed)."""
+    return [(m.codec, m.codec.encode(_mid_values(m.codec), 3)) for m in binding.answers]
 
 
 def _mid_values(c) -> dict[str, float]:
@@ -134,15 +134,14 @@ def _gait_inputs(config: Config, count: int):
     return times, poses, lengths, foot
 
 
-def run_cycles(config: Config, cycles: int, codec: FrameCodec) -> tuple[dict, Recorded]:
+def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, Recorded]:
     """The whole cycle (decode the feedback frames, ``Controller.update``, encode
     the setpoints and SYNC) timed over ``cycles`` cycles after the gait's ramp."""
     warmup = math.ceil(config.gait.ramp_s * config.control.rate_hz)
     total = warmup + cycles
     times, poses, lengths, foot = _gait_inputs(config, total)
-    frames = _feedback_frames(codec)
-    setpoint_codecs = [codec[f"SETPOINT_{s}{i}"] for s in SIDES for i in range(1, 9)]
-    sync = codec["SYNC"]
+    frames = _feedback_frames(binding)
+    sync = binding.control.sync
     sync_values = _mid_values(sync)
     controller = Controller(config)
     whole, update, ieta_active, faults = [], [], 0, 0
@@ -157,8 +156,8 @@ def run_cycles(config: Config, cycles: int, codec: FrameCodec) -> tuple[dict, Re
         t1 = time.perf_counter()
         result = controller.update(times[k], inputs)
         t2 = time.perf_counter()
-        setpoints = np.concatenate([pc.setpoints for pc in result.platforms])
-        [c.encode({f"{c.name}_Tension": float(v)}, k) for c, v in zip(setpoint_codecs, setpoints)]
+        setpoints = {Quantity.SETPOINT: np.concatenate([pc.setpoints for pc in result.platforms]).tolist()}
+        [m.codec.encode(m.fill(setpoints), k) for m in binding.setpoints]
         sync.encode(sync_values, k)
         t3 = time.perf_counter()
         if k < warmup:
@@ -452,8 +451,8 @@ def _targets(b: dict, cycles: dict) -> dict[str, dict]:
 
 
 def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> dict:
-    codec = FrameCodec(config.dbc_path)
-    runs = {str(int(rate)): run_cycles(config.with_rate(rate), cycles, codec) for rate in RATES_HZ}
+    binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
+    runs = {str(int(rate)): run_cycles(config.with_rate(rate), cycles, binding) for rate in RATES_HZ}
     cycle_timings = {rate: timing for rate, (timing, _) in runs.items()}
     rec = runs[str(int(RATES_HZ[0]))][1]  # the paper's rate: the states the baselines replay
 
@@ -466,8 +465,8 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
     estimator = PoseEstimator(config.control.period_s, platform.home, est.jerk_noise_translation, est.jerk_noise_rotation,
                               est.measurement_std_m, est.measurement_std_rad)
     stages["estimation"] = _timed(estimator.step, rec.dkp_poses[:, 0])
-    frames = _feedback_frames(codec)
-    setpoint = [codec[f"SETPOINT_{s}{i}"] for s in SIDES for i in range(1, 9)] + [codec["SYNC"]]
+    frames = _feedback_frames(binding)
+    setpoint = [m.codec for m in binding.setpoints] + [binding.control.sync]
     sp_values = [(c, _mid_values(c)) for c in setpoint]
     stages["can_decode_cycle"] = _timed(lambda _: [c.decode(d) for c, d in frames], range(cycles))
     stages["can_encode_cycle"] = _timed(lambda k: [c.encode(v, k) for c, v in sp_values], range(cycles))

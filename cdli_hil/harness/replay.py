@@ -37,6 +37,7 @@ from pathlib import Path
 import can
 
 from ..config import DEFAULT_CONFIG, Config, load_config
+from ..drivers.binding import DbcBinding
 from ..drivers.bus import BusOptions, CanPort, open_bus
 from ..drivers.codec import E2EError, FrameCodec
 from ..runtime.runlog import write_summary
@@ -45,7 +46,6 @@ from ..runtime.trial import run_trial
 
 REPLAY_CHANNEL = "cdli-replay"
 EXIT_MATCH, EXIT_DIVERGED = 0, 3  # cli's EXIT_ERROR (1) is an unreadable log or config
-SYNC_WRAP = 0x10000  # SYNC_Cycle is k modulo 65536
 POLL_S = 0.05
 
 
@@ -107,16 +107,15 @@ class ReplayResult:
         return EXIT_MATCH if self.matched else EXIT_DIVERGED
 
 
-def controller_frame_ids(codec: FrameCodec) -> frozenset[int]:
+def controller_frame_ids(binding: DbcBinding) -> frozenset[int]:
     """Frame IDs the controller sends: the DBC messages of SYNC's sender."""
-    senders = set(codec["SYNC"].message.senders)
-    return frozenset(m.frame_id for m in codec.db.messages if senders & set(m.senders))
+    return frozenset(m.frame_id for m in binding.codec.db.messages if binding.control.node in m.senders)
 
 
-def read_recording(path: Path, codec: FrameCodec) -> tuple[RecordedCycle, ...]:
+def read_recording(path: Path, binding: DbcBinding) -> tuple[RecordedCycle, ...]:
     """Split a controller's CAN log into cycles at its SYNC frames."""
-    sync = codec["SYNC"]
-    ours = controller_frame_ids(codec)
+    codec, sync = binding.codec, binding.control.sync
+    ours = controller_frame_ids(binding)
     cycles: list[tuple[int, list[can.Message], list[Frame]]] = []
     count = 0
     if not path.is_file():
@@ -127,7 +126,7 @@ def read_recording(path: Path, codec: FrameCodec) -> tuple[RecordedCycle, ...]:
                 plain = not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id)
                 if plain and msg.arbitration_id == sync.frame_id:
                     last = cycles[-1][0] if cycles else None
-                    cycles.append((_sync_cycle(path, count, sync, msg, last), [], []))
+                    cycles.append((_sync_cycle(path, count, binding, msg, last), [], []))
                 elif not cycles:
                     continue  # before the first SYNC: no cycle read it
                 elif plain and msg.arbitration_id in ours:
@@ -146,15 +145,10 @@ def read_recording(path: Path, codec: FrameCodec) -> tuple[RecordedCycle, ...]:
     return tuple(RecordedCycle(k, tuple(r), tuple(s)) for k, r, s in cycles)
 
 
-def _unwrap(counter: int, last: int | None) -> int:
-    """Cycle number of a 16-bit SYNC counter, the last cycle being ``last``."""
-    return counter if last is None else last + (counter - last) % SYNC_WRAP
-
-
-def _sync_cycle(path: Path, index: int, sync, msg: can.Message, last: int | None) -> int:
+def _sync_cycle(path: Path, index: int, binding: DbcBinding, msg: can.Message, last: int | None) -> int:
     """The cycle of a logged SYNC, which must be the next one due."""
     try:
-        k = _unwrap(int(sync.decode(bytes(msg.data))["SYNC_Cycle"]), last)
+        k = binding.unwrap_sync(binding.read_sync(bytes(msg.data)), last)
     except E2EError as exc:
         raise ReplayError(f"{path}: frame {index}: SYNC fails its check ({exc})") from None
     due = 0 if last is None else last + 1
@@ -168,10 +162,10 @@ class ReplayNode:
     """The rig's stand-in: answers SYNC(k) with cycle k's recorded frames and
     keeps what the controller sends, per cycle, in :attr:`sent`."""
 
-    def __init__(self, recording: tuple[RecordedCycle, ...], codec: FrameCodec, bus: can.BusABC):
+    def __init__(self, recording: tuple[RecordedCycle, ...], binding: DbcBinding, bus: can.BusABC):
         self.recording, self.bus = recording, bus
-        self._sync = codec["SYNC"]
-        self._codec = codec
+        self._binding = binding
+        self._sync_id = binding.control.sync.frame_id
         self.sent: dict[int, list[Frame]] = {}
         self._cycle: int | None = None
         self._stop = threading.Event()
@@ -181,15 +175,16 @@ class ReplayNode:
     def _handle(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame:
             return
-        if msg.arbitration_id == self._sync.frame_id:
-            k = self._cycle = _unwrap(int(self._sync.decode(bytes(msg.data))["SYNC_Cycle"]), self._cycle)
+        if msg.arbitration_id == self._sync_id:
+            binding = self._binding
+            k = self._cycle = binding.unwrap_sync(binding.read_sync(bytes(msg.data)), self._cycle)
             self.sent[k] = []
             if k < len(self.recording):
                 for frame in self.recording[k].received:
                     self.bus.send(frame)
         elif self._cycle is not None:
             # The controller sends DBC messages only.
-            self.sent[self._cycle].append(Frame(self._codec.by_id(msg.arbitration_id).name, bytes(msg.data)))
+            self.sent[self._cycle].append(Frame(self._binding.codec.by_id(msg.arbitration_id).name, bytes(msg.data)))
 
     def _serve(self) -> None:
         try:
@@ -299,11 +294,12 @@ def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> 
     """Replay ``log`` against the controller configured by ``config``; the
     replay's own run folder (``can.log``, ``cycles.csv``, ``summary.json``, ...) is ``out``."""
     codec = FrameCodec(config.dbc_path)
-    recording = read_recording(log, codec)
+    binding = DbcBinding.build(codec, config)
+    recording = read_recording(log, binding)
     out.mkdir(parents=True, exist_ok=True)
     options = BusOptions(interface="virtual", channel=REPLAY_CHANNEL)
     # Both buses exist before the first SYNC, so the node's queue holds it.
-    node = ReplayNode(recording, codec, open_bus(options, lockstep=True))
+    node = ReplayNode(recording, binding, open_bus(options, lockstep=True))
     port = CanPort(open_bus(options, lockstep=True), out / "can.log")
     node.start()
     try:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..config import Config
+from ..drivers.binding import DbcBinding
 from ..drivers.bus import BusOptions, CanPort, open_bus
 from ..drivers.codec import FrameCodec
 from ..runtime.trial import TrialOutcome, run_trial
@@ -38,7 +39,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     are handed to the firmware backend; ``on_cycle`` as for :func:`run_trial`;
     ``can_log``'s suffix picks the CAN log's python-can format (.log, .blf, .asc...)."""
     out.mkdir(parents=True, exist_ok=True)
-    codec = FrameCodec(config.dbc_path)  # a DBC lacking a message fails here, before anything starts
+    codec = FrameCodec(config.dbc_path)
+    DbcBinding.build(codec, config)  # a DBC lacking a signal, or not of these platforms, fails before anything starts
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     firmware_nodes = start_firmware(firmware, config, options, lockstep, faults)
     switch_interval = sys.getswitchinterval()

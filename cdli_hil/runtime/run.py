@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ..drivers.busload import check_bus_load
 from ..config import Config
+from ..drivers.binding import DbcBinding
 from ..drivers.bus import BusOptions, CanPort, open_bus
 from ..drivers.codec import FrameCodec
 from ..drivers.nodes import RigIO
@@ -38,6 +39,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
         check_bus_load(config, bitrate=options.bitrate, fd=options.fd or None, data_bitrate=options.data_bitrate)
     out.mkdir(parents=True, exist_ok=True)
     codec = FrameCodec(config.dbc_path)
+    DbcBinding.build(codec, config)  # a DBC lacking a signal, or not of these platforms, fails before the bus opens
     port = CanPort(open_bus(options, lockstep=mode == "lock-step"), out / can_log)
     tuning = realtime(realtime_priority) if realtime_priority is not None else nullcontext(None)
     with tuning as grant:

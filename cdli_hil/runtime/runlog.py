@@ -15,10 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, platform_side
 from ..cycle.controller import CycleUpdate
 from ..interference.manager import METHODS
-from ..drivers.nodes import SIDES, CycleInputs
+from ..drivers.nodes import CycleInputs
 
+SIDES = tuple(map(platform_side, PLATFORM_NAMES))  # the columns name platforms as the DBC does
+CABLES = range(1, CABLES_PER_PLATFORM + 1)  # cable numbers, from 1
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
 
@@ -29,8 +32,8 @@ def _columns() -> list[str]:
         cols += [f"true_{s}_{a}" for a in AXES] + [f"est_{s}_{a}" for a in AXES] + [f"des_{s}_{a}" for a in AXES]
         cols += [f"dkp_iter_{s}", f"dkp_res_{s}", f"otd_iter_{s}", f"wres_{s}"]
         cols += [f"wrench_{s}_{a}" for a in WRENCH]
-        cols += [f"sp_{s}{i}" for i in range(1, 9)] + [f"meas_{s}{i}" for i in range(1, 9)]
-        cols += [f"state_{s}{i}" for i in range(1, 9)] + [f"slack_{s}", f"step_limited_{s}", f"ramp_yielded_{s}"]
+        cols += [f"sp_{s}{i}" for i in CABLES] + [f"meas_{s}{i}" for i in CABLES]
+        cols += [f"state_{s}{i}" for i in CABLES] + [f"slack_{s}", f"step_limited_{s}", f"ramp_yielded_{s}"]
         cols += [f"ieta_{m}_{s}" for m in METHODS] + [f"ieta_end_{s}"]
     cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us", "wall_late_us"]
     return cols
@@ -53,10 +56,10 @@ class CycleLog:
         # Python floats and ints (``tolist``), written by str: the shortest
         # round-trip form, as repr, without a conversion per value.
         row: list[float] = [inputs.cycle, t]
-        for p in range(2):
+        for p in range(len(SIDES)):
             row += inputs.true_poses[p].tolist()
             if update is None:
-                row += [np.nan] * (6 + 6 + 4 + 6 + 8)
+                row += [np.nan] * (6 + 6 + 4 + 6 + CABLES_PER_PLATFORM)
             else:
                 rec = update.platforms[p]
                 row += rec.estimate[0].tolist() + rec.desired[0].tolist()
@@ -64,10 +67,10 @@ class CycleLog:
                 row += rec.wrench.tolist() + rec.setpoints.tolist()
             row += inputs.tensions[p].tolist()
             if update is None:
-                row += [np.nan] * (8 + 3 + len(METHODS) + 1)
+                row += [np.nan] * (CABLES_PER_PLATFORM + 3 + len(METHODS) + 1)
             else:
                 managed = update.management
-                row += managed.states[8 * p:8 * (p + 1)].astype(int).tolist()
+                row += managed.states[CABLES_PER_PLATFORM * p:CABLES_PER_PLATFORM * (p + 1)].astype(int).tolist()
                 row += [float(update.platforms[p].otd.slack), int(managed.step_limited[p]),
                         int(update.platforms[p].ramp_yielded)] + managed.ieta[p].tolist() + [float(managed.end_steps[p])]
         row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
@@ -126,7 +129,7 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
     log = load_log(path)
     platforms = {}
     setpoints, measured = [], []
-    for s, name in zip(SIDES, ("left", "right")):
+    for s, name in zip(SIDES, PLATFORM_NAMES):
         true = np.column_stack([log[f"true_{s}_{a}"] for a in AXES[:3]])
         des = np.column_stack([log[f"des_{s}_{a}"] for a in AXES[:3]])
         err_mm = 1000.0 * np.linalg.norm(true - des, axis=1)
@@ -135,12 +138,12 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
             "wrench_residual_n": _stats(log[f"wres_{s}"]),
             "dkp_iterations_max": _finite_max(log[f"dkp_iter_{s}"]),
         }
-        setpoints.append(np.column_stack([log[f"sp_{s}{i}"] for i in range(1, 9)]))
-        measured.append(np.column_stack([log[f"meas_{s}{i}"] for i in range(1, 9)]))
+        setpoints.append(np.column_stack([log[f"sp_{s}{i}"] for i in CABLES]))
+        measured.append(np.column_stack([log[f"meas_{s}{i}"] for i in CABLES]))
     sp = np.hstack(setpoints)
     valid = np.all(np.isfinite(sp), axis=1)
     sp = sp[valid]
-    steps = np.abs(np.diff(sp, axis=0)) if len(sp) > 1 else np.zeros((1, 16))
+    steps = np.abs(np.diff(sp, axis=0)) if len(sp) > 1 else np.zeros((1, len(SIDES) * CABLES_PER_PLATFORM))
     summary = {
         "cycles": int(len(log["cycle"])),
         "rate_hz": rate_hz,
@@ -176,12 +179,12 @@ def plot_run(out: Path, log_path: Path) -> list[Path]:
     t = log["t"]
     paths = []
     fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
-    for ax, s, name in zip(axes, SIDES, ("left", "right")):
-        for i in range(1, 9):
+    for ax, s, name in zip(axes, SIDES, PLATFORM_NAMES):
+        for i in CABLES:
             ax.plot(t, log[f"sp_{s}{i}"], lw=1, label=f"cable {i}")
         ax.set_ylabel(f"{name} setpoint [N]")
         ax.grid(alpha=0.3)
-    axes[0].legend(ncol=8, fontsize=7, loc="upper center")
+    axes[0].legend(ncol=CABLES_PER_PLATFORM, fontsize=7, loc="upper center")
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("Cable tension setpoints (OTD)")
     fig.tight_layout()
@@ -190,7 +193,7 @@ def plot_run(out: Path, log_path: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(10, 4))
-    for s, name in zip(SIDES, ("left", "right")):
+    for s, name in zip(SIDES, PLATFORM_NAMES):
         true = np.column_stack([log[f"true_{s}_{a}"] for a in AXES[:3]])
         des = np.column_stack([log[f"des_{s}_{a}"] for a in AXES[:3]])
         ax.plot(t, 1000 * np.linalg.norm(true - des, axis=1), lw=1, label=name)
