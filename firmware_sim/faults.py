@@ -121,11 +121,11 @@ class FaultyBus(can.BusABC):
                 data = bytearray(msg.data)
                 data[min(2, len(data) - 1)] ^= 0x10
                 msg = can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False,
-                                  timestamp=msg.timestamp)
+                                  is_fd=msg.is_fd, timestamp=msg.timestamp)
             if fault.kind == "inject":
                 forged = bytes(b ^ 0x5A for b in msg.data)
                 self.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=forged, is_extended_id=False,
-                                          timestamp=msg.timestamp), timeout)
+                                          is_fd=msg.is_fd, timestamp=msg.timestamp), timeout)
             if fault.kind == "duplicate":
                 self.bus.send(msg, timeout)
         self.bus.send(msg, timeout)

@@ -217,7 +217,8 @@ class FirmwareNodes:
                 return
             if not heartbeat and alive is not None and faults.active("node_stale", message.node, t):
                 alive -= 1  # a slow node: its answer belongs to the previous cycle
-        self.port.send(message.frame_id, message.codec.encode(values, alive), stamp)
+        codec = message.codec
+        self.port.send(message.frame_id, codec.encode(values, alive), stamp, codec.fd)
 
     # -- the node's own loop -----------------------------------------------------
     def serve(self, poll_s: float = 0.05) -> None:

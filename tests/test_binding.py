@@ -7,6 +7,7 @@ import dataclasses
 import re
 import time
 
+import can
 import numpy as np
 import pytest
 
@@ -15,6 +16,7 @@ from cdli_hil.drivers.binding import DbcBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import DbcError, FrameCodec, alive_for
 from cdli_hil.drivers.nodes import RigIO
+from cdli_hil.harness.simulate import simulate
 from firmware_sim.node import FirmwareNodes
 
 CONFIG = load_config(DEFAULT_CONFIG)
@@ -255,3 +257,23 @@ def test_a_sync_counter_that_is_not_a_plain_counter_is_refused(tmp_path):
     text = CLASSIC.read_text().replace(" SG_ SYNC_Cycle : 16|16@1+ (1,0) [0|65535]", " SG_ SYNC_Cycle : 16|16@1+ (2,0) [0|131070]")
     with pytest.raises(DbcError, match="SYNC_Cycle must be a plain unsigned counter"):
         _bind(_written(tmp_path, text))
+
+
+# -- the CAN FD packing, end to end ----------------------------------------------------------
+
+
+def test_a_lockstep_trial_on_the_can_fd_dbc_is_the_classic_ones_bit_for_bit(tmp_path):
+    """cdli_fd.dbc packs the same signals, at the same resolutions, into one
+    frame per platform: the closed loop must not notice."""
+    toml = tmp_path / "cdli_fd.toml"
+    toml.write_text(DEFAULT_CONFIG.read_text().replace('dbc = "cdli.dbc"', f'dbc = "{FD}"', 1))
+    packed_config = load_config(toml)  # the simulator reads this file too, so it binds the FD DBC itself
+    assert packed_config.dbc_path == FD
+    classic = simulate(CONFIG.with_duration(1.0), tmp_path / "classic", show_progress=False).summary
+    packed = simulate(packed_config.with_duration(1.0), tmp_path / "fd", show_progress=False).summary
+    assert packed["safety_state"] == "ok" and packed["frames_missing"] == packed["frames_rejected"] == 0
+    assert packed["log_sha256"] == classic["log_sha256"]
+    with can.LogReader(str(tmp_path / "fd" / "can.log")) as log:
+        frames = list(log)
+    assert {len(m.data) for m in frames} == {3, 4, 12, 16, 20, 32, 48}
+    assert all(m.is_fd for m in frames)  # as the DBC's VFrameFormat says, the frames over 8 bytes included

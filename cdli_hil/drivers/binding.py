@@ -133,7 +133,6 @@ class MessageBinding:
     name: str
     frame_id: int
     node: str  # the sending node (Message.senders)
-    fd: bool  # a CAN FD frame (the DBC's VFrameFormat)
     slots: tuple[Slot, ...]
 
     def fill(self, sources: Mapping[Quantity, Sequence]) -> dict[str, float]:
@@ -347,7 +346,7 @@ def _build(codec: FrameCodec, config: Config | None) -> DbcBinding:
             _check_protected(codec, message)
         carried.sort(key=_place)
         roles[served[0]].append(MessageBinding(message, name, message.frame_id, _sender(codec, message),
-                                               message.message.is_fd, tuple(carried)))
+                                               tuple(carried)))
     for messages in roles.values():
         messages.sort(key=lambda m: _place(m.slots[0]))
     control = _control(codec)

@@ -92,10 +92,11 @@ class CanPort:
         channel = getattr(bus, "channel", None)  # the virtual bus keeps its peers there
         self.channel = channel if isinstance(channel, (str, int)) else getattr(bus, "channel_id", None)
 
-    def send(self, frame_id: int, data: bytes, timestamp: float | None = None) -> can.Message:
+    def send(self, frame_id: int, data: bytes, timestamp: float | None = None, fd: bool = False) -> can.Message:
+        """Send one frame (a CAN FD one with ``fd``, as the DBC says of its message)."""
         msg = _Frame(
             arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, channel=self.channel,
-            timestamp=time.time() if timestamp is None else timestamp,
+            timestamp=time.time() if timestamp is None else timestamp, is_fd=fd,
         )
         self.bus.send(msg)
         if self._write is not None:

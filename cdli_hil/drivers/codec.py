@@ -56,7 +56,7 @@ class MessageCodec:
     and errors are cantools' throughout.
     """
 
-    __slots__ = ("message", "protected", "name", "frame_id", "_length", "_alive_name", "_crc_name",
+    __slots__ = ("message", "protected", "name", "frame_id", "fd", "_length", "_alive_name", "_crc_name",
                  "_pack_fields", "_alive_start", "_unpack_fields")
 
     def __init__(self, message: cantools.database.can.Message, protected: bool):
@@ -64,6 +64,7 @@ class MessageCodec:
         self.protected = protected
         self.name = message.name
         self.frame_id = message.frame_id
+        self.fd = message.is_fd  # a CAN FD frame (the DBC's VFrameFormat)
         self._length = message.length
         self._alive_name = f"{self.name}_Alive"
         self._crc_name = f"{self.name}_CRC"

@@ -135,7 +135,7 @@ class RigIO:
         return k * self.period if self.lockstep else None
 
     def _send(self, codec: MessageCodec, values: dict, alive: int | None, k: int) -> None:
-        self.port.send(codec.frame_id, codec.encode(values, alive), self._stamp(k))
+        self.port.send(codec.frame_id, codec.encode(values, alive), self._stamp(k), codec.fd)
 
     def await_sync(self, deadline: float) -> int | None:
         """Listen-only: wait for another controller's SYNC and return its cycle
@@ -244,7 +244,8 @@ class RigIO:
         # tolist: plain floats, as float() of each element would give.
         sources = {Quantity.SETPOINT: np.asarray(setpoints, dtype=float).ravel().tolist()}
         for message in self._setpoints:
-            send(message.frame_id, message.codec.encode(message.fill(sources), k), stamp)
+            codec = message.codec
+            send(message.frame_id, codec.encode(message.fill(sources), k), stamp, codec.fd)
 
     def brake(self, k: int, reason_code: int) -> None:
         """Send the brake command and its bit-inverted copy (SRDO style);
@@ -254,6 +255,6 @@ class RigIO:
         brake, control = self._brake_cmd, self.binding.control
         data = brake.encode({control.brake_engage: 1, control.brake_reason: reason_code}, self._brake_alive)
         self._brake_alive += 1
-        self.port.send(brake.frame_id, data, self._stamp(k))
+        self.port.send(brake.frame_id, data, self._stamp(k), brake.fd)
         inverted = int.from_bytes(data, "little") ^ control.brake_mask
         self._send(self._brake_inv, {control.brake_payload: inverted}, None, k)
