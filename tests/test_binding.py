@@ -37,23 +37,23 @@ def _written(tmp_path, text: str, name: str = "edited.dbc"):
 
 def _without_signal(text: str, signal: str) -> str:
     """The DBC text without ``signal``, its comment and value names."""
-    out = re.sub(rf"^( SG_ {signal} :|CM_ SG_ \d+ {signal} |VAL_ \d+ {signal} ).*\n", "", text, flags=re.M)
+    out = re.sub(rf"^( SG_ {signal} :|CM_ SG_ \d+ {signal} |VAL_ \d+ {signal} ).*\n", "", text, flags=re.MULTILINE)
     assert out != text
     return out
 
 
 def _without_message(text: str, name: str) -> str:
     """The DBC text without message ``name``: its block, and every line naming its ID."""
-    block = re.search(rf"^BO_ (\d+) {name}:.*?\n\n", text, flags=re.M | re.S)
+    block = re.search(rf"^BO_ (\d+) {name}:.*?\n\n", text, flags=re.MULTILINE | re.DOTALL)
     frame_id = block.group(1)
     return "\n".join(line for line in text.replace(block.group(0), "").splitlines()
                      if not re.search(rf"\b(BO_|SG_) {frame_id} ", line)) + "\n"
 
 
 def _with_cycle_time(text: str, name: str, ms: int) -> str:
-    frame_id = re.search(rf"^BO_ (\d+) {name}:", text, flags=re.M).group(1)
+    frame_id = re.search(rf"^BO_ (\d+) {name}:", text, flags=re.MULTILINE).group(1)
     out = re.sub(rf'^BA_ "GenMsgCycleTime" BO_ {frame_id} \d+;', f'BA_ "GenMsgCycleTime" BO_ {frame_id} {ms};',
-                 text, flags=re.M)
+                 text, flags=re.MULTILINE)
     assert out != text
     return out
 
@@ -65,7 +65,7 @@ def _slots(binding: DbcBinding) -> dict:
 
 
 class _Capture:
-    """A bus that keeps what is sent (and receives nothing)."""
+    """A bus that keeps what is sent (the tests drive the nodes by hand)."""
 
     channel = "capture"
 
@@ -75,13 +75,7 @@ class _Capture:
     def send(self, msg, timeout=None):
         self.sent.append(msg)
 
-    def recv(self, timeout=None):
-        return None
-
     def set_filters(self, filters):
-        pass
-
-    def shutdown(self):
         pass
 
 

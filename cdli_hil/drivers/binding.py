@@ -30,7 +30,6 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
-from pathlib import Path
 
 import numpy as np
 from cantools.database.can import Signal
@@ -45,7 +44,7 @@ POSE_AXES = ("POS_X", "POS_Y", "POS_Z", "ROT_Rx", "ROT_Ry", "ROT_Rz")
 
 
 class Quantity(Enum):
-    """What a signal carries (the value: how errors name it)."""
+    """What a signal carries (the value says it in words)."""
 
     SETPOINT = "tension setpoint"
     LENGTH = "cable length"
@@ -101,14 +100,15 @@ CONVENTIONS = (
     _Convention(Quantity.SENSOR_STATE, "HB_" + SENSOR + "_State"),
 )
 
-# What a message is for: each message serves one role (a frame has one sender).
-ROLES = {
-    "setpoints": (Quantity.SETPOINT,),
-    "feedback": (Quantity.LENGTH, Quantity.TENSION, Quantity.BRAKE, Quantity.FAULT),
-    "wrench": (Quantity.WRENCH, Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED),
-    "truth": (Quantity.TRUTH,),
-    "heartbeats": (Quantity.WINCH_STATE, Quantity.SENSOR_STATE),
-}
+# What a message is for, by the quantities it carries: each message serves one
+# role (a frame has one sender); the roles are DbcBinding's fields.
+ROLES = (
+    ("setpoints", (Quantity.SETPOINT,)),
+    ("feedback", (Quantity.LENGTH, Quantity.TENSION, Quantity.BRAKE, Quantity.FAULT)),
+    ("wrench", (Quantity.WRENCH, Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED)),
+    ("truth", (Quantity.TRUTH,)),
+    ("heartbeats", (Quantity.WINCH_STATE, Quantity.SENSOR_STATE)),
+)
 OPTIONAL = frozenset({Quantity.TRUTH})  # all of it or none: real firmware never sends it
 
 
@@ -177,14 +177,10 @@ class DbcBinding:
     heartbeat_period_s: float  # GenMsgCycleTime of every heartbeat
 
     @classmethod
-    def build(cls, codec: FrameCodec, config: Config | None = None) -> "DbcBinding":
+    def build(cls, codec: FrameCodec, config: Config | None = None) -> DbcBinding:
         """Bind ``codec``'s DBC; with ``config``, check that its platforms are
         the DBC's. Raises :class:`DbcError` naming the file and what is wrong."""
         return _build(codec, config)
-
-    @property
-    def path(self) -> Path:
-        return self.codec.path
 
     @property
     def nodes(self) -> tuple[str, ...]:
@@ -335,8 +331,8 @@ def _build(codec: FrameCodec, config: Config | None) -> DbcBinding:
         cell = p * convention.count(cables) + index
         slots.setdefault(message.name, []).append(
             Slot(signal.name, convention.quantity, p, index, cell, signal.minimum, signal.maximum))
-    role_of = {q: role for role, quantities in ROLES.items() for q in quantities}
-    roles: dict[str, list[MessageBinding]] = {role: [] for role in ROLES}
+    role_of = {q: role for role, quantities in ROLES for q in quantities}
+    roles: dict[str, list[MessageBinding]] = {role: [] for role, _ in ROLES}
     for name, carried in slots.items():
         message = codec[name]
         served = sorted({role_of[s.quantity] for s in carried})
@@ -355,7 +351,7 @@ def _build(codec: FrameCodec, config: Config | None) -> DbcBinding:
         codec=codec, sides=sides, cables=cables,
         winches=tuple(tuple(WINCH.format(side=side, cable=i + 1) for i in range(cables)) for side in sides),
         sensors=tuple(SENSOR.format(side=side) for side in sides),
-        **{role: tuple(messages) for role, messages in roles.items()},  # the fields are named as the roles
+        **{role: tuple(messages) for role, messages in roles.items()},
         control=control, heartbeat_period_s=_heartbeat_period(codec, heartbeats),
     )
 
