@@ -15,46 +15,48 @@ from scipy.optimize import approx_fprime
 from cdli_hil.harness.baselines import SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
 from cdli_hil.harness.bench import CABLE_COUNTS, IETA_PAIRS, scaled_geometry
 from cdli_hil.cli import main
-from cdli_hil.config import load_config
 from cdli_hil.kinematics.dkp import solve_dkp
 from cdli_hil.interference.distances import CablePairs, pair_distances
 from cdli_hil.kinematics.geometry import angular_velocity_map, attachment_points, cable_vectors, wrench_matrix
 from cdli_hil.control.otd import TensionDistributor
 from cdli_hil.kinematics.workspace import closure_margin
 
-CFG = load_config()
-LEFT = CFG.platforms[0]
-T_MIN, T_MAX = CFG.tension.min_n, CFG.tension.max_n
-GRAVITY = np.array([0.0, 0.0, CFG.body.mass_kg * 9.81, 0.0, 0.0, 0.0])
+
+def _weight(config) -> np.ndarray:
+    """The wrench that holds the platform up against gravity."""
+    return np.array([0.0, 0.0, config.body.mass_kg * 9.81, 0.0, 0.0, 0.0])
 
 
-def random_case(rng: np.random.Generator, spread: float = 1.0):
-    """W at a pose around home and a wrench around the platform's weight."""
-    pose = LEFT.home + rng.uniform(-1, 1, 6) * np.array([0.3, 0.05, 0.08, 0.15, 0.15, 0.15])
-    r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
-    wrench = GRAVITY + spread * rng.normal(0.0, 1.0, 6) * np.array([300.0, 100.0, 600.0, 30.0, 60.0, 20.0])
+def random_case(config, rng: np.random.Generator, spread: float = 1.0):
+    """W at a pose around the left platform's home and a wrench around its weight."""
+    left = config.platforms[0]
+    pose = left.home + rng.uniform(-1, 1, 6) * np.array([0.3, 0.05, 0.08, 0.15, 0.15, 0.15])
+    r, _, units = cable_vectors(pose, left.anchors, left.attachments)
+    wrench = _weight(config) + spread * rng.normal(0.0, 1.0, 6) * np.array([300.0, 100.0, 600.0, 30.0, 60.0, 20.0])
     return wrench_matrix(r, units), wrench
 
 
-def test_pott_closed_form_meets_equilibrium_and_bounds():
-    w_mat = wrench_matrix(*cable_vectors(LEFT.home, LEFT.anchors, LEFT.attachments)[::2])
-    lower, upper = np.full(8, T_MIN), np.full(8, T_MAX)
-    res = pott_closed_form(w_mat, GRAVITY, lower, upper)
+def test_pott_closed_form_meets_equilibrium_and_bounds(config, left):
+    gravity = _weight(config)
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    w_mat = wrench_matrix(*cable_vectors(left.home, left.anchors, left.attachments)[::2])
+    lower, upper = np.full(8, t_min), np.full(8, t_max)
+    res = pott_closed_form(w_mat, gravity, lower, upper)
     assert res.solved and res.fixed == 0
-    np.testing.assert_allclose(w_mat @ res.tensions, GRAVITY, atol=1e-9)
+    np.testing.assert_allclose(w_mat @ res.tensions, gravity, atol=1e-9)
     assert np.all(res.tensions >= lower) and np.all(res.tensions <= upper)
-    # Pott's convention A f + w = 0 with A = W and the applied wrench w = -GRAVITY
-    assert np.linalg.norm(w_mat @ res.tensions + (-GRAVITY)) < 1e-9
+    # Pott's convention A f + w = 0 with A = W and the applied wrench w = -gravity
+    assert np.linalg.norm(w_mat @ res.tensions + (-gravity)) < 1e-9
 
 
-def test_pott_improved_fixes_cables_and_stays_feasible():
+def test_pott_improved_fixes_cables_and_stays_feasible(config):
     """Narrow bounds: the plain closed form leaves them, the improved one fixes
     cables at a bound and still balances the wrench within the bounds."""
     rng = np.random.default_rng(3)
-    lower, upper = np.full(8, T_MIN), np.full(8, 400.0)
+    lower, upper = np.full(8, config.tension.min_n), np.full(8, 400.0)
     improved_only = 0
     for _ in range(300):
-        w_mat, wrench = random_case(rng, 0.3)
+        w_mat, wrench = random_case(config, rng, 0.3)
         plain = pott_closed_form(w_mat, wrench, lower, upper, improved=False)
         better = pott_closed_form(w_mat, wrench, lower, upper)
         if plain.solved:
@@ -69,16 +71,17 @@ def test_pott_improved_fixes_cables_and_stays_feasible():
     assert improved_only >= 5
 
 
-def test_pott_agrees_with_osqp_when_the_objective_coincides():
+def test_pott_agrees_with_osqp_when_the_objective_coincides(config):
     """With t_ref = t_m the QP minimises Pott's objective |t - t_m|^2: where no
     cable was fixed Pott's point is its optimum; where some were, Pott's point
     is feasible for the QP, so the QP's optimum is no worse."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
     rng = np.random.default_rng(7)
-    osqp = TensionDistributor(8, T_MIN, T_MAX)
+    osqp = TensionDistributor(8, t_min, t_max)
     unfixed = fixed = 0
     for _ in range(200):
-        w_mat, wrench = random_case(rng, 0.5)
-        lower = np.full(8, T_MIN) + rng.uniform(0, 100, 8)
+        w_mat, wrench = random_case(config, rng, 0.5)
+        lower = np.full(8, t_min) + rng.uniform(0, 100, 8)
         upper = np.full(8, 900.0) + rng.uniform(0, 600, 8)
         mean = 0.5 * (lower + upper)
         pott = pott_closed_form(w_mat, wrench, lower, upper)
@@ -94,13 +97,14 @@ def test_pott_agrees_with_osqp_when_the_objective_coincides():
     assert unfixed >= 50 and fixed >= 5
 
 
-def test_slsqp_solves_the_osqp_problem():
+def test_slsqp_solves_the_osqp_problem(config):
+    t_min, t_max = config.tension.min_n, config.tension.max_n
     rng = np.random.default_rng(11)
-    osqp, slsqp = TensionDistributor(8, T_MIN, T_MAX), SlsqpDistributor(8, T_MIN, T_MAX)
-    reference = np.full(8, CFG.tension.reference_n)
+    osqp, slsqp = TensionDistributor(8, t_min, t_max), SlsqpDistributor(8, t_min, t_max)
+    reference = np.full(8, config.tension.reference_n)
     compared = 0
     for _ in range(60):
-        w_mat, wrench = random_case(rng)
+        w_mat, wrench = random_case(config, rng)
         a, b = osqp.solve(w_mat, wrench, reference), slsqp.solve(w_mat, wrench, reference)
         assert a.solved == b.solved
         if a.solved:
@@ -110,36 +114,36 @@ def test_slsqp_solves_the_osqp_problem():
     assert compared >= 30
 
 
-def test_least_squares_jacobian_and_optimum():
+def test_least_squares_jacobian_and_optimum(config, left):
     rng = np.random.default_rng(5)
-    pose = LEFT.home + rng.uniform(-1, 1, 6) * np.array([0.2, 0.04, 0.05, 0.1, 0.1, 0.1])
-    resolution = CFG.firmware.encoder_resolution_m
-    lengths = np.round(cable_vectors(pose, LEFT.anchors, LEFT.attachments)[1] / resolution) * resolution
+    pose = left.home + rng.uniform(-1, 1, 6) * np.array([0.2, 0.04, 0.05, 0.1, 0.1, 0.1])
+    resolution = config.firmware.encoder_resolution_m
+    lengths = np.round(cable_vectors(pose, left.anchors, left.attachments)[1] / resolution) * resolution
     start = pose + rng.uniform(-1, 1, 6) * 2e-3
-    project = solve_dkp(lengths, LEFT.anchors, LEFT.attachments, start, 30, 1e-7, 1e-4)
+    project = solve_dkp(lengths, left.anchors, left.attachments, start, 30, 1e-7, 1e-4)
     assert project.converged
     for method in ("lm", "trf"):
-        res = dkp_least_squares(lengths, LEFT.anchors, LEFT.attachments, start, method)
+        res = dkp_least_squares(lengths, left.anchors, left.attachments, start, method)
         assert res.converged
         np.testing.assert_allclose(res.pose, project.pose, atol=1e-7)
         assert res.residual_rms_m == pytest.approx(project.residual_rms_m, abs=1e-10)
     # the adapter's analytic Jacobian against finite differences
-    r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
+    r, _, units = cable_vectors(pose, left.anchors, left.attachments)
     analytic = -wrench_matrix(r, units).T
     analytic[:, 3:] = analytic[:, 3:] @ angular_velocity_map(pose[3:])
-    numeric = np.array([approx_fprime(pose, lambda x, i=i: cable_vectors(x, LEFT.anchors, LEFT.attachments)[1][i], 1e-7)
+    numeric = np.array([approx_fprime(pose, lambda x, i=i: cable_vectors(x, left.anchors, left.attachments)[1][i], 1e-7)
                         for i in range(8)])
     np.testing.assert_allclose(analytic, numeric, atol=1e-5)
 
 
-def test_loop_and_vectorised_pair_checks_agree():
+def test_loop_and_vectorised_pair_checks_agree(config):
     rng = np.random.default_rng(2)
-    anchors = np.vstack([p.anchors for p in CFG.platforms])
+    anchors = np.vstack([p.anchors for p in config.platforms])
     pairs = CablePairs.build(anchors, np.repeat([0, 1], 8))
     i, j = pairs.first, pairs.second
     for _ in range(5):
-        poses = [p.home + rng.uniform(-1, 1, 6) * np.array([0.3, 0.05, 0.08, 0.15, 0.15, 0.15]) for p in CFG.platforms]
-        points = np.vstack([attachment_points(pose, p.attachments) for pose, p in zip(poses, CFG.platforms)])
+        poses = [p.home + rng.uniform(-1, 1, 6) * np.array([0.3, 0.05, 0.08, 0.15, 0.15, 0.15]) for p in config.platforms]
+        points = np.vstack([attachment_points(pose, p.attachments) for pose, p in zip(poses, config.platforms)])
         fast = pair_distances(anchors[i], points[i], anchors[j], points[j])
         slow = pair_check_loop(anchors, points, i, j)
         for a, b in zip(fast, slow):
@@ -156,9 +160,9 @@ def test_loop_and_vectorised_pair_checks_agree():
 
 
 @pytest.mark.parametrize("cables", CABLE_COUNTS)
-def test_scaled_geometries_keep_the_default_and_closure(cables):
+def test_scaled_geometries_keep_the_default_and_closure(cables, config):
     rng = np.random.default_rng(cables)
-    for platform in CFG.platforms:
+    for platform in config.platforms:
         anchors, attachments = scaled_geometry(platform, cables, rng)
         assert anchors.shape == attachments.shape == (cables, 3)
         np.testing.assert_array_equal(anchors[:8], platform.anchors)
@@ -197,10 +201,10 @@ def test_bench_json_has_the_baselines(tmp_path, capsys):
     assert all(m["max_rms_difference_to_project_m"] < 1e-9 for m in dkp.values())
 
 
-def test_soak_samples_the_resident_size_along_the_run():
+def test_soak_samples_the_resident_size_along_the_run(config):
     from cdli_hil.harness.bench import format_soak, soak
 
-    result = soak(load_config(), 0.02, samples=4)
+    result = soak(config, 0.02, samples=4)
     assert result["cycles"] == 120 and result["safety_state"] == "ok"
     assert [c for c, _ in result["resident_mib"]] == [30, 60, 90, 120]
     assert result["start_mib"] > 0 and result["max_mib"] >= result["end_mib"]

@@ -31,11 +31,6 @@ CLASSIC_1M = BusConfig(bitrate=1_000_000, fd=False, data_bitrate=1_000_000, load
 FD_1M_5M = BusConfig(bitrate=1_000_000, fd=True, data_bitrate=5_000_000, load_limit=0.70)
 
 
-@pytest.fixture(scope="module")
-def config():
-    return load_config(DEFAULT_CONFIG)
-
-
 # ------------------------------------------------------------ frame lengths
 
 

@@ -5,15 +5,11 @@ from __future__ import annotations
 import can
 
 from cdli_hil.drivers.checkbus import check_bus, format_check
-from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
-from cdli_hil.drivers.codec import FrameCodec
 from firmware_sim.node import FirmwareNodes
 
 
-def test_check_bus_hears_every_node_at_its_heartbeat_rate_and_counts_e2e_errors():
-    config = load_config(DEFAULT_CONFIG)
-    codec = FrameCodec(config.dbc_path)
+def test_check_bus_hears_every_node_at_its_heartbeat_rate_and_counts_e2e_errors(config, codec):
     options = BusOptions(interface="virtual", channel="check-bus-test")
     nodes = FirmwareNodes(config, CanPort(open_bus(options)), lockstep=False)
     nodes.start()
@@ -38,11 +34,10 @@ def test_check_bus_hears_every_node_at_its_heartbeat_rate_and_counts_e2e_errors(
     assert "NOT ready" in text and "0x5aa x1" in text and "not heard" in text
 
 
-def test_check_bus_names_a_silent_rig():
-    config = load_config(DEFAULT_CONFIG)
+def test_check_bus_names_a_silent_rig(codec):
     bus = open_bus(BusOptions(interface="virtual", channel="check-bus-empty"))
     try:
-        check = check_bus(bus, FrameCodec(config.dbc_path), 0.2)
+        check = check_bus(bus, codec, 0.2)
     finally:
         bus.shutdown()
     assert len(check.silent_nodes) == 18 and not check.healthy

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import ast
 import json
-import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,9 +20,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
-def default_run(tmp_path_factory):
+def default_run(tmp_path_factory, config):
     out = tmp_path_factory.mktemp("run")
-    return simulate(load_config(), out, show_progress=False)
+    return simulate(config, out, show_progress=False)
 
 
 def test_default_trial_tracks_the_gait_within_5_mm(default_run):
@@ -35,8 +34,7 @@ def test_default_trial_tracks_the_gait_within_5_mm(default_run):
         assert te["rms"] < 5.0, te
 
 
-def test_every_setpoint_inside_the_tension_limits_and_the_step_limit(default_run):
-    config = load_config()
+def test_every_setpoint_inside_the_tension_limits_and_the_step_limit(default_run, config):
     log = load_log(default_run.out / "cycles.csv")
     sp = np.column_stack([log[f"sp_{s}{i}"] for s in "LR" for i in range(1, 9)])
     assert np.all(sp >= config.tension.min_n - 1e-6) and np.all(sp <= config.tension.max_n + 1e-6)
@@ -44,10 +42,9 @@ def test_every_setpoint_inside_the_tension_limits_and_the_step_limit(default_run
     assert np.abs(np.diff(sp, axis=0)).max() <= step + 1e-6  # releases and re-engagements included
 
 
-def test_equilibrium_gives_way_only_where_the_step_limit_binds(default_run):
+def test_equilibrium_gives_way_only_where_the_step_limit_binds(default_run, config):
     """OTD meets W t = w to 1e-3 |w| in every cycle where no cable is at its
     step limit; where one is, the residual stays below the stated 25 N."""
-    config = load_config()
     step = config.interference.max_tension_rate_n_s * config.control.period_s
     log = load_log(default_run.out / "cycles.csv")
     for s in "LR":
@@ -89,26 +86,23 @@ def test_run_folder_is_complete_and_readable(default_run):
     assert len(setpoints) == 16 * summary["cycles"]
 
 
-def test_lockstep_runs_are_bit_identical(tmp_path, default_run):
-    again = simulate(load_config(), tmp_path, show_progress=False)
+def test_lockstep_runs_are_bit_identical(tmp_path, default_run, config):
+    again = simulate(config, tmp_path, show_progress=False)
     assert again.summary["log_sha256"] == default_run.summary["log_sha256"]
 
 
-def test_another_seed_changes_the_log(tmp_path, default_run):
+def test_another_seed_changes_the_log(tmp_path, config, config_file):
     """The hash covers the noisy sensor data, so it is not trivially constant."""
-    text = (ROOT / "config" / "cdli.toml").read_text().replace("seed = 20260101", "seed = 7")
-    cfg = tmp_path / "cdli.toml"
-    cfg.write_text(text)
-    (tmp_path / "cdli.dbc").write_text((ROOT / "config" / "cdli.dbc").read_text())
-    other = simulate(load_config(cfg).with_duration(0.5), tmp_path / "run", show_progress=False)
-    base = simulate(load_config().with_duration(0.5), tmp_path / "base", show_progress=False)
+    assert config.firmware.seed != 7
+    other = simulate(load_config(config_file(seed="7")).with_duration(0.5), tmp_path / "run", show_progress=False)
+    base = simulate(config.with_duration(0.5), tmp_path / "base", show_progress=False)
     assert other.summary["log_sha256"] != base.summary["log_sha256"]
 
 
-def test_silent_firmware_trips_the_watchdog(tmp_path):
+def test_silent_firmware_trips_the_watchdog(tmp_path, config):
     """With no firmware answering, the frames go missing and the rig goes to its
     safe state within the configured number of cycles (exit code 2)."""
-    config = load_config().with_duration(0.5)
+    config = config.with_duration(0.5)
     import cdli_hil.harness.simulate as sim
 
     class Dead:
@@ -131,30 +125,20 @@ def test_silent_firmware_trips_the_watchdog(tmp_path):
     assert any(f.arbitration_id == 0x010 for f in frames)
 
 
-def _variant(tmp_path, **interference):
-    """The default config with [interference] keys replaced."""
-    text = (ROOT / "config" / "cdli.toml").read_text()
-    for key, value in interference.items():
-        text = re.sub(rf"^{key} = .*$", f"{key} = {value}", text, flags=re.M)
-    (tmp_path / "cdli.dbc").write_text((ROOT / "config" / "cdli.dbc").read_text())
-    path = tmp_path / "cdli.toml"
-    path.write_text(text)
-    return load_config(path).with_duration(1.0)
-
-
-def test_a_crossing_without_release_is_a_safety_fault(tmp_path):
+def test_a_crossing_without_release_is_a_safety_fault(tmp_path, config_file):
     """With a zero effective radius no contact is ever seen in time, so the first
     crossing of cables 2 and 6 is found a posteriori (eq. 3) and brakes the rig."""
-    outcome = simulate(_variant(tmp_path, eps_e_m="0.0"), tmp_path / "run", show_progress=False)
+    outcome = simulate(load_config(config_file(eps_e_m="0.0")).with_duration(1.0), tmp_path / "run", show_progress=False)
     assert outcome.exit_code == 2
     assert outcome.summary["safety_state"] == "a_posteriori_interference"
     assert "2-" in outcome.summary["trip"] and "6" in outcome.summary["trip"]
 
 
-def test_uid_requests_the_safe_state(tmp_path):
+def test_uid_requests_the_safe_state(tmp_path, config_file):
     """When no release can keep the platform in its workspace (Fig. 3 case 4),
     the UID brakes the rig."""
-    outcome = simulate(_variant(tmp_path, release_margin_force_n="1.0e5"), tmp_path / "run", show_progress=False)
+    outcome = simulate(load_config(config_file(release_margin_force_n="1.0e5")).with_duration(1.0),
+                       tmp_path / "run", show_progress=False)
     assert outcome.exit_code == 2
     assert outcome.summary["safety_state"] == "uid"
 
@@ -174,10 +158,10 @@ def test_controller_imports_nothing_from_the_simulator():
     assert not any(n == "firmware_sim" or n.startswith("firmware_sim.") for n in _imports(ROOT / "cdli_hil"))
 
 
-def test_faster_rate_reaches_the_simulator_and_tracks(tmp_path):
+def test_faster_rate_reaches_the_simulator_and_tracks(tmp_path, config):
     """At 500 Hz the prototype must advance 2 ms per SYNC, not the file's 10 ms:
     with the periods mismatched the loop diverges within tens of cycles."""
-    outcome = simulate(load_config().with_rate(500.0).with_duration(1.0), tmp_path, show_progress=False)
+    outcome = simulate(config.with_rate(500.0).with_duration(1.0), tmp_path, show_progress=False)
     s = outcome.summary
     assert s["safety_state"] == "ok" and s["cycles"] == 500
     for name in ("left", "right"):

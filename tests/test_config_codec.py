@@ -33,11 +33,6 @@ DBC_TEXT = DEFAULT_DBC.read_text()
 SAFETY_PATTERN = re.compile(r"^(BRAKE_CMD|SYNC|SETPOINT_[LR][1-8]|WINCH_[LR][1-8]_FB|FTS_[LR]_(FORCE|TORQUE)|HB_.+)$")
 
 
-@pytest.fixture(scope="module")
-def codec() -> FrameCodec:
-    return FrameCodec(DEFAULT_DBC)
-
-
 # ------------------------------------------------------------------ helpers
 
 
@@ -93,23 +88,22 @@ def signal_values(message, rng: np.random.Generator, which: str) -> dict[str, fl
 # ------------------------------------------------------------------- config
 
 
-def test_default_config_loads():
-    cfg = load_config()
-    assert cfg.path == DEFAULT_CONFIG
-    assert [p.name for p in cfg.platforms] == ["left", "right"]
-    for p in cfg.platforms:
+def test_default_config_loads(config):
+    assert config.path == DEFAULT_CONFIG
+    assert [p.name for p in config.platforms] == ["left", "right"]
+    for p in config.platforms:
         assert p.anchors.shape == (8, 3)
         assert p.attachments.shape == (8, 3)
         assert p.home.shape == (6,)
-    assert cfg.dbc_path == DEFAULT_DBC.resolve()
-    assert cfg.control.rate_hz == 100.0
-    assert cfg.control.period_s == pytest.approx(0.01)
-    assert 0 <= cfg.tension.min_n < cfg.tension.reference_n < cfg.tension.max_n
+    assert config.dbc_path == DEFAULT_DBC.resolve()
+    assert config.control.rate_hz == 100.0
+    assert config.control.period_s == pytest.approx(0.01)
+    assert 0 <= config.tension.min_n < config.tension.reference_n < config.tension.max_n
     # The right platform mirrors the left in y.
-    left, right = cfg.platforms
+    left, right = config.platforms
     np.testing.assert_array_equal(right.anchors * [1, -1, 1], left.anchors)
     np.testing.assert_array_equal(right.attachments * [1, -1, 1], left.attachments)
-    assert isinstance(cfg.dkp.max_iterations, int)
+    assert isinstance(config.dkp.max_iterations, int)
 
 
 def test_default_config_loads_from_a_copy(tmp_path):
@@ -201,11 +195,10 @@ def test_missing_dkp_integer_key_names_key(tmp_path):
     _assert_config_error(path, "dkp.max_iterations", ())
 
 
-def test_with_rate_checks_range():
-    cfg = load_config()
-    assert cfg.with_rate(500.0).control.rate_hz == 500.0
+def test_with_rate_checks_range(config):
+    assert config.with_rate(500.0).control.rate_hz == 500.0
     with pytest.raises(ConfigError, match=r"control\.rate_hz"):
-        cfg.with_rate(5000.0)
+        config.with_rate(5000.0)
 
 
 def test_rate_not_dividing_physics_step_rejected(tmp_path):
@@ -214,10 +207,9 @@ def test_rate_not_dividing_physics_step_rejected(tmp_path):
     _assert_config_error(path, "firmware.physics_dt_s", ("divide",))
 
 
-def test_with_rate_applies_the_same_checks_as_the_file():
-    cfg = load_config()
+def test_with_rate_applies_the_same_checks_as_the_file(config):
     with pytest.raises(ConfigError, match=r"physics_dt_s"):
-        cfg.with_rate(300.0)
+        config.with_rate(300.0)
 
 
 # -------------------------------------------------------------------- codec

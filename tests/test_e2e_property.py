@@ -13,14 +13,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdli_hil.config import load_config
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
-from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.drivers.nodes import RigIO
 from cdli_hil.safety.watchdog import Reason, Watchdog
 
-CONFIG = load_config()
-CODEC = FrameCodec(CONFIG.dbc_path)
 WINCHES = [f"WINCH_{s}{i}_FB" for s in "LR" for i in range(1, 9)]
 FTS = [f"FTS_{s}_{k}" for s in "LR" for k in ("FORCE", "TORQUE")]
 ACTIONS = ("deliver", "deliver", "deliver", "drop", "duplicate", "corrupt", "stale")
@@ -46,31 +42,31 @@ def _poison(name: str) -> dict:
 
 @settings(max_examples=25, deadline=None)
 @given(st.lists(st.lists(st.sampled_from(ACTIONS), min_size=20, max_size=20), min_size=1, max_size=8))
-def test_no_value_that_failed_its_check_is_used(plan):
+def test_no_value_that_failed_its_check_is_used(config, codec, plan):
     channel = f"e2e-property-{next(_channels)}"
     port = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
     feeder = open_bus(BusOptions(channel=channel), lockstep=True)
-    io = RigIO(CODEC, port, CONFIG.control.period_s, lockstep=True)
-    dog = Watchdog(CONFIG)
+    io = RigIO(codec, port, config.control.period_s, lockstep=True)
+    dog = Watchdog(config)
     names = WINCHES + FTS
     accepted = {name: None for name in names}  # the last genuine value that passed
     missing_run = {name: 0 for name in names}
     try:
         for k, actions in enumerate(plan):
             for name, action in zip(names, actions):
-                codec = CODEC[name]
-                good = codec.encode(_genuine(name, k), k)
+                message = codec[name]
+                good = message.encode(_genuine(name, k), k)
                 frames = []
                 if action in ("deliver", "duplicate"):
                     frames = [good] * (2 if action == "duplicate" else 1)
                 elif action == "corrupt":
-                    bad = bytearray(codec.encode(_poison(name), k))
+                    bad = bytearray(message.encode(_poison(name), k))
                     bad[3] ^= 0x01
                     frames = [bytes(bad)]
                 elif action == "stale":
-                    frames = [codec.encode(_poison(name), k - 1)]
+                    frames = [message.encode(_poison(name), k - 1)]
                 for data in frames:
-                    feeder.send(can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False))
+                    feeder.send(can.Message(arbitration_id=message.frame_id, data=data, is_extended_id=False))
                 if action in ("deliver", "duplicate"):
                     accepted[name] = k
                     missing_run[name] = 0
@@ -89,7 +85,7 @@ def test_no_value_that_failed_its_check_is_used(plan):
                     assert abs(inputs.foot_wrench[p, 0] - _genuine(force, accepted[force])[f"{force}_Fx"]) < 1e-9
             assert set(inputs.missing) == {n for n in names if missing_run[n] > 0}
             trip = dog.judge_inputs(inputs)
-            must_trip = any(run >= CONFIG.safety.missing_frames_trip for run in missing_run.values()) or any(
+            must_trip = any(run >= config.safety.missing_frames_trip for run in missing_run.values()) or any(
                 v is None for v in accepted.values())
             if must_trip:
                 assert trip is not None and trip.reason in (Reason.MISSING_FRAMES, Reason.NON_FINITE_INPUT)

@@ -5,17 +5,13 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from cdli_hil.config import load_config
 from cdli_hil.control.estimation import PoseEstimator
 
-CFG = load_config()
-HOME = CFG.platforms[0].home
 
-
-def _estimator() -> PoseEstimator:
-    e = CFG.estimator
-    return PoseEstimator(CFG.control.period_s, HOME, e.jerk_noise_translation, e.jerk_noise_rotation,
-                         e.measurement_std_m, e.measurement_std_rad)
+def _estimator(config) -> PoseEstimator:
+    e = config.estimator
+    return PoseEstimator(config.control.period_s, config.platforms[0].home, e.jerk_noise_translation,
+                         e.jerk_noise_rotation, e.measurement_std_m, e.measurement_std_rad)
 
 
 def _full_equations(est: PoseEstimator, pose, periods: int) -> np.ndarray:
@@ -28,16 +24,17 @@ def _full_equations(est: PoseEstimator, pose, periods: int) -> np.ndarray:
     return est.derivatives
 
 
-def test_steady_state_steps_match_the_full_equations():
+def test_steady_state_steps_match_the_full_equations(config):
     """A walking pose with noise, a lost pose at 300 and two skipped periods at
     500: the shortcut takes over after the gain settles and gives it up at the
     gaps, and the estimate stays that of the full Kalman equations."""
     rng = np.random.default_rng(3)
-    fast, full = _estimator(), _estimator()
+    home = config.platforms[0].home
+    fast, full = _estimator(config), _estimator(config)
     steady_cycles = 0
     for k in range(800):
-        t = k * CFG.control.period_s
-        pose = HOME + np.array([0.1 * np.sin(2 * t), 0.02 * np.cos(3 * t), 0.05 * np.sin(t), 0.05 * np.sin(t), 0.0, 0.0])
+        t = k * config.control.period_s
+        pose = home + np.array([0.1 * np.sin(2 * t), 0.02 * np.cos(3 * t), 0.05 * np.sin(t), 0.05 * np.sin(t), 0.0, 0.0])
         pose = None if k == 300 else pose + rng.normal(0.0, 1e-5, 6)
         periods = 3 if k == 500 else 1
         steady_cycles += fast._steady is not None

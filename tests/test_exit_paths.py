@@ -12,12 +12,10 @@ import time
 import can
 import pytest
 
-from cdli_hil.config import load_config
-from cdli_hil.drivers.codec import FrameCodec
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
+def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig, codec):
     out = tmp_path / "run"
     # A minute of trial (6000 cycles): the lock-step run is several times faster than real
     # time, and the signal must land in the middle of it even on a loaded machine.
@@ -36,7 +34,6 @@ def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
     with open(log, newline="") as f:
         rows = list(csv.reader(f))
     assert all(len(r) == len(rows[0]) for r in rows)  # no torn row
-    codec = FrameCodec(load_config().dbc_path)
     frames = list(can.LogReader(str(out / "can.log")))
     brake_id = codec["BRAKE_CMD"].frame_id
     assert any(f.arbitration_id == brake_id for f in frames)
@@ -53,7 +50,7 @@ def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig):
     assert len(trip["inputs"]["lengths_m"]) == 2
 
 
-def test_an_exception_in_the_controller_brakes_the_rig(tmp_path, monkeypatch):
+def test_an_exception_in_the_controller_brakes_the_rig(tmp_path, monkeypatch, config):
     import cdli_hil.cycle.controller as controller
     from cdli_hil.harness.simulate import simulate
 
@@ -67,13 +64,13 @@ def test_an_exception_in_the_controller_brakes_the_rig(tmp_path, monkeypatch):
         return original(self, t, inputs)
 
     monkeypatch.setattr(controller.Controller, "update", failing)
-    outcome = simulate(load_config().with_duration(1.0), tmp_path, show_progress=False)
+    outcome = simulate(config.with_duration(1.0), tmp_path, show_progress=False)
     assert outcome.exit_code == 2
     assert outcome.summary["safety_state"] == "controller_error"
     assert "FloatingPointError: injected" in outcome.summary["trip"]
 
 
-def test_a_killed_run_loses_at_most_the_cycle_in_progress(tmp_path):
+def test_a_killed_run_loses_at_most_the_cycle_in_progress(tmp_path, codec):
     """SIGKILL leaves no chance to clean up: the per-cycle log and the CAN log
     must already hold every completed cycle."""
     out = tmp_path / "run"
@@ -89,12 +86,12 @@ def test_a_killed_run_loses_at_most_the_cycle_in_progress(tmp_path):
     complete = [line for line in lines[1:] if line.count(",") == lines[0].count(",")]
     assert len(complete) >= len(lines) - 2  # at most a torn last row
     last_cycle = int(complete[-1].split(",")[0])
-    sync_id = FrameCodec(load_config().dbc_path)["SYNC"].frame_id
+    sync_id = codec["SYNC"].frame_id
     syncs = [f for f in can.LogReader(str(out / "can.log")) if f.arbitration_id == sync_id]
     assert len(syncs) >= last_cycle + 1  # every logged cycle's SYNC is in the CAN log
 
 
-def test_a_cycle_overrunning_several_periods_trips_in_real_time(tmp_path, monkeypatch):
+def test_a_cycle_overrunning_several_periods_trips_in_real_time(tmp_path, monkeypatch, config):
     import cdli_hil.cycle.controller as controller
     from cdli_hil.harness.simulate import simulate
 
@@ -107,6 +104,6 @@ def test_a_cycle_overrunning_several_periods_trips_in_real_time(tmp_path, monkey
 
     monkeypatch.setattr(controller.Controller, "update", slow)
     # 50 Hz: twice the 100 Hz margin against a loaded machine's own stalls.
-    outcome = simulate(load_config().with_rate(50.0).with_duration(1.0), tmp_path, lockstep=False, show_progress=False)
+    outcome = simulate(config.with_rate(50.0).with_duration(1.0), tmp_path, lockstep=False, show_progress=False)
     assert outcome.summary["safety_state"] == "cycle_overrun", outcome.summary["trip"]
     assert "cycle 10 took" in outcome.summary["trip"]

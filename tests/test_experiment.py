@@ -7,14 +7,13 @@ import json
 
 import pytest
 
-from cdli_hil.config import load_config
 from cdli_hil.harness.experiment import run_ieta_experiment
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(tmp_path_factory, config):
     out = tmp_path_factory.mktemp("experiment")
-    result = run_ieta_experiment(load_config(), out)
+    result = run_ieta_experiment(config, out)
     assert json.loads((out / "ieta_report.json").read_text()) == result
     for name in ("fig5_ieta.png", "fig6_tensions_without_ieta.png", "fig7_states.png", "fig8_tensions_with_ieta.png"):
         assert (out / name).stat().st_size > 0

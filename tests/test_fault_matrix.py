@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import pytest
 
-from cdli_hil.config import load_config
 from cdli_hil.harness.faultmatrix import run_scenario
 from cdli_hil.harness.scenarios import all_scenarios
 
@@ -19,8 +18,8 @@ def test_the_matrix_covers_at_least_20_distinct_faults():
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS, ids=[s.name for s in SCENARIOS])
-def test_scenario(tmp_path, scenario):
-    row = run_scenario(load_config(), scenario, tmp_path)
+def test_scenario(tmp_path, scenario, config):
+    row = run_scenario(config, scenario, tmp_path)
     assert row["passed"], row
     if scenario.expected == "ok" and scenario.faults[0]["kind"] in ("drop", "corrupt", "inject", "delay"):
         assert row["frames_missing"] + row["frames_rejected"] > 0  # the fault did happen, and was bridged

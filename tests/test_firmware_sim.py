@@ -7,69 +7,63 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cdli_hil.config import load_config
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
-from cdli_hil.drivers.codec import FrameCodec
 from firmware_sim.node import FirmwareNodes
 from firmware_sim.prototype import LOAD_BLOCK_STEPS, Prototype
 
-CONFIG = load_config()
-CODEC = FrameCodec(CONFIG.dbc_path)
-
-
 @pytest.fixture
-def rig(request):
+def rig(request, config):
     channel = f"fw-test-{request.node.name}"
-    nodes = FirmwareNodes(CONFIG, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)))
+    nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)))
     controller = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
     yield nodes, controller
     nodes.port.close()
     controller.close()
 
 
-def _frame(name, values, alive):
-    codec = CODEC[name]
-    return codec.frame_id, codec.encode(values, alive)
+def _frame(codec, name, values, alive):
+    message = codec[name]
+    return message.frame_id, message.encode(values, alive)
 
 
-def _cycle(nodes, controller, k, tension=150.0):
+def _cycle(codec, nodes, controller, k, tension=150.0):
     """One lock-step exchange by hand: setpoints for k-1, then SYNC(k); returns
     the decoded feedback of winch L1..L8 and the brake flags."""
     if tension is not None:
         for side in "LR":
             for i in range(1, 9):
-                nodes.handle(*_frame(f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": tension}, k))
-    nodes.handle(*_frame("SYNC", {"SYNC_Cycle": k}, k))
+                nodes.handle(*_frame(codec, f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": tension}, k))
+    nodes.handle(*_frame(codec, "SYNC", {"SYNC_Cycle": k}, k))
     lengths, brakes = {}, {}
     while (msg := controller.recv(timeout=0.5)) is not None:
-        codec = CODEC.by_id(msg.arbitration_id)
-        if codec.name.startswith("WINCH_L") and codec.name.endswith("_FB"):
-            values = codec.decode(bytes(msg.data))
-            lengths[codec.name] = values[f"{codec.name}_CableLength"]
-            brakes[codec.name] = values[f"{codec.name}_BrakeEngaged"]
-        if codec.name == "FTS_R_TORQUE":
+        message = codec.by_id(msg.arbitration_id)
+        if message.name.startswith("WINCH_L") and message.name.endswith("_FB"):
+            values = message.decode(bytes(msg.data))
+            lengths[message.name] = values[f"{message.name}_CableLength"]
+            brakes[message.name] = values[f"{message.name}_BrakeEngaged"]
+        if message.name == "FTS_R_TORQUE":
             break  # the last frame of the answer
     return np.array([lengths[f"WINCH_L{i}_FB"] for i in range(1, 9)]), np.array([brakes[f"WINCH_L{i}_FB"] for i in range(1, 9)])
 
 
-def test_encoder_lengths_are_quantised(rig):
+def test_encoder_lengths_are_quantised(rig, config, codec):
     nodes, controller = rig
-    lengths, _ = _cycle(nodes, controller, 0)
-    counts = lengths / CONFIG.firmware.encoder_resolution_m
+    lengths, _ = _cycle(codec, nodes, controller, 0)
+    counts = lengths / config.firmware.encoder_resolution_m
     np.testing.assert_allclose(counts, np.round(counts), atol=0.21)  # DBC resolution is 1 um
 
 
-def test_brake_command_locks_every_cable(rig):
+def test_brake_command_locks_every_cable(rig, codec):
     """After BRAKE_CMD every winch reports its brake and the platform hangs on the
     locked lengths even with no tension setpoint driving it: the lengths stay put
     (within the stretch of stiff cables); the next test shows the same 20 N
     setpoints without brakes let the platform fall."""
     nodes, controller = rig
     for k in range(3):
-        _cycle(nodes, controller, k)
-    nodes.handle(*_frame("BRAKE_CMD", {"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": 1}, 0))
-    before, _ = _cycle(nodes, controller, 3, tension=None)
-    history = [_cycle(nodes, controller, k, tension=20.0) for k in range(4, 30)]
+        _cycle(codec, nodes, controller, k)
+    nodes.handle(*_frame(codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": 1}, 0))
+    before, _ = _cycle(codec, nodes, controller, 3, tension=None)
+    history = [_cycle(codec, nodes, controller, k, tension=20.0) for k in range(4, 30)]
     assert all(brakes.all() for _, brakes in history)
     # The locked cables only stretch under the platform's weight and the walker's
     # growing load (under a millimetre here; locking with the stretch lost gave 2.4 mm).
@@ -77,59 +71,59 @@ def test_brake_command_locks_every_cable(rig):
     assert drift < 1.5e-3
 
 
-def test_without_brakes_low_setpoints_let_the_platform_move(rig):
+def test_without_brakes_low_setpoints_let_the_platform_move(rig, codec):
     """The counterpart of the brake test: the same 20 N setpoints without a brake
     command cannot hold 15 kg, so cable lengths change by far more."""
     nodes, controller = rig
     for k in range(3):
-        _cycle(nodes, controller, k)
-    before, _ = _cycle(nodes, controller, 3, tension=20.0)
+        _cycle(codec, nodes, controller, k)
+    before, _ = _cycle(codec, nodes, controller, 3, tension=20.0)
     for k in range(4, 30):
-        lengths, brakes = _cycle(nodes, controller, k, tension=20.0)
+        lengths, brakes = _cycle(codec, nodes, controller, k, tension=20.0)
     assert not brakes.any()
     assert np.max(np.abs(lengths - before)) > 5e-3
 
 
-def test_corrupted_setpoint_is_ignored(rig):
+def test_corrupted_setpoint_is_ignored(rig, codec):
     nodes, _ = rig
-    frame_id, data = _frame("SETPOINT_L1", {"SETPOINT_L1_Tension": 150.0}, 0)
+    frame_id, data = _frame(codec, "SETPOINT_L1", {"SETPOINT_L1_Tension": 150.0}, 0)
     nodes.handle(frame_id, data)
-    frame_id, data = _frame("SETPOINT_L1", {"SETPOINT_L1_Tension": 1900.0}, 1)
+    frame_id, data = _frame(codec, "SETPOINT_L1", {"SETPOINT_L1_Tension": 1900.0}, 1)
     corrupted = bytes([data[0], data[1], data[2] ^ 0x04, data[3]])
     nodes.handle(frame_id, corrupted)
     assert nodes.prototype.winches.setpoint[0, 0] == pytest.approx(150.0)
 
 
-def test_winches_brake_when_setpoints_stop_in_lockstep(rig):
+def test_winches_brake_when_setpoints_stop_in_lockstep(rig, config, codec):
     """A controller that keeps sending SYNC but no setpoints (hung computation):
     every winch brakes at the first SYNC more than the timeout after the cycle
     its last setpoint belonged to, in simulated time."""
     nodes, controller = rig
     for k in range(3):
-        _cycle(nodes, controller, k)  # the last setpoints, sent before SYNC(2), belong to cycle 1
-    limit = round(CONFIG.firmware.setpoint_timeout_s / CONFIG.control.period_s)
+        _cycle(codec, nodes, controller, k)  # the last setpoints, sent before SYNC(2), belong to cycle 1
+    limit = round(config.firmware.setpoint_timeout_s / config.control.period_s)
     for k in range(3, 2 + limit):
-        _, brakes = _cycle(nodes, controller, k, tension=None)
+        _, brakes = _cycle(codec, nodes, controller, k, tension=None)
         assert not brakes.any(), k
-    _, brakes = _cycle(nodes, controller, 2 + limit, tension=None)
+    _, brakes = _cycle(codec, nodes, controller, 2 + limit, tension=None)
     assert brakes.all()
 
 
-def test_winches_brake_on_their_own_when_the_controller_dies():
+def test_winches_brake_on_their_own_when_the_controller_dies(config, codec):
     """Real time: after the last setpoint the nodes brake within their timeout
     plus one control period, with no frame from the controller at all."""
     import time
 
     channel = "fw-test-dead-controller"
-    nodes = FirmwareNodes(CONFIG, CanPort(open_bus(BusOptions(channel=channel))), lockstep=False)
+    nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel))), lockstep=False)
     controller = CanPort(open_bus(BusOptions(channel=channel)))
     nodes.start()
     try:
         for side in "LR":
             for i in range(1, 9):
-                controller.send(*_frame(f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": 150.0}, 0))
+                controller.send(*_frame(codec, f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": 150.0}, 0))
         last = time.monotonic()
-        budget = CONFIG.firmware.setpoint_timeout_s + CONFIG.control.period_s
+        budget = config.firmware.setpoint_timeout_s + config.control.period_s
         while not nodes.prototype.winches.brake.all() and time.monotonic() - last < 10 * budget:
             time.sleep(0.001)
         braked_after = time.monotonic() - last
@@ -140,18 +134,18 @@ def test_winches_brake_on_their_own_when_the_controller_dies():
         controller.close()
 
 
-def test_a_faulty_winch_brakes_itself():
+def test_a_faulty_winch_brakes_itself(config, codec):
     """A winch that raises its fault flag engages its own brake and reports it,
     whatever the controller does."""
     from firmware_sim.faults import Fault
 
     channel = "fw-test-fault-flag"
-    nodes = FirmwareNodes(CONFIG, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)),
+    nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)),
                           faults=[Fault("winch_fault_flag", "WINCH_L3", start_s=0.02)])
     controller = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
     try:
         for k in range(5):
-            _, brakes = _cycle(nodes, controller, k)
+            _, brakes = _cycle(codec, nodes, controller, k)
         assert brakes[2] and brakes.sum() == 1  # only L3, and it says so
     finally:
         nodes.port.close()
@@ -165,11 +159,11 @@ def _hung(proto, tension=300.0):
     return proto
 
 
-def test_physics_does_not_depend_on_how_its_steps_are_grouped():
+def test_physics_does_not_depend_on_how_its_steps_are_grouped(config):
     """advance(n dt) is n physics steps however the calls split them (the
     setpoints in flight, the walker's load table and the step count carry
     across calls): lock-step runs at any rate rest on the same physics."""
-    whole, split = _hung(Prototype(CONFIG)), _hung(Prototype(CONFIG))
+    whole, split = _hung(Prototype(config)), _hung(Prototype(config))
     dt = whole.dt
     for k in range(LOAD_BLOCK_STEPS // 10 + 20):  # past the first block of the load table
         for proto in (whole, split):
@@ -182,29 +176,29 @@ def test_physics_does_not_depend_on_how_its_steps_are_grouped():
     np.testing.assert_array_equal(whole.winches.tension, split.winches.tension)
 
 
-def test_winch_answers_a_setpoint_after_the_drive_latency():
+def test_winch_answers_a_setpoint_after_the_drive_latency(config):
     """A new setpoint reaches the tension loop ``winch_latency_s`` later: until
     then a winch at rest holds its tension exactly."""
-    proto = _hung(Prototype(CONFIG))
+    proto = _hung(Prototype(config))
     proto.advance(proto.dt)
     proto.apply_setpoint(0, 0, 400.0)
-    for _ in range(round(CONFIG.firmware.winch_latency_s / proto.dt)):
+    for _ in range(round(config.firmware.winch_latency_s / proto.dt)):
         proto.advance(proto.dt)
         assert proto.winches.tension[0, 0] == 300.0
     proto.advance(proto.dt)
     assert proto.winches.tension[0, 0] > 300.0
 
 
-def test_the_foot_load_the_platform_takes_is_the_sensors_reading():
+def test_the_foot_load_the_platform_takes_is_the_sensors_reading(config):
     """The physics takes the walker's load tabulated in the world frame; the
     noise-free sensor reading is the gait's foot wrench at the platform's
     rotation then (mid-stance of the left foot, after the ramp)."""
-    quiet = dataclasses.replace(CONFIG, firmware=dataclasses.replace(CONFIG.firmware, force_noise_n=0.0,
+    quiet = dataclasses.replace(config, firmware=dataclasses.replace(config.firmware, force_noise_n=0.0,
                                                                      torque_noise_nm=0.0))
     proto = _hung(Prototype(quiet))
     proto.engage_brakes()
     walker = proto.walker[0]
-    steps = round((CONFIG.gait.ramp_s + CONFIG.gait.stride_s) / proto.dt)
+    steps = round((config.gait.ramp_s + config.gait.stride_s) / proto.dt)
     while walker.stance_phase(steps * proto.dt) is None or walker.stance_phase(steps * proto.dt) < 0.3:
         steps += 1
     proto.advance(steps * proto.dt)

@@ -6,15 +6,11 @@ import time
 
 import can
 
-from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
-from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.drivers.nodes import RigIO
 
 
-def test_repeated_heartbeat_is_rejected_and_a_skip_is_counted():
-    config = load_config(DEFAULT_CONFIG)
-    codec = FrameCodec(config.dbc_path)
+def test_repeated_heartbeat_is_rejected_and_a_skip_is_counted(config, codec):
     options = BusOptions(interface="virtual", channel="heartbeat-test")
     io = RigIO(codec, CanPort(open_bus(options)), config.control.period_s, lockstep=False)
     node = open_bus(options)

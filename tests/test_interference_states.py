@@ -135,13 +135,12 @@ def test_case_4_is_the_uid():
 
 @pytest.mark.parametrize("l6_keeps_workspace, released", [(True, "L6"), (False, "L2")])
 def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_workspace(
-        tmp_path, monkeypatch, l6_keeps_workspace, released):
+        tmp_path, monkeypatch, l6_keeps_workspace, released, config):
     """A release chosen on an early prediction is judged again at each renewed
     one (the gait moves on, the tensions change): held while Fig. 3's step 1
     still holds at the newly predicted pose, chosen anew otherwise."""
     import csv
 
-    from cdli_hil.config import DEFAULT_CONFIG, load_config
     from cdli_hil.interference.manager import InterferenceManager, Pending
     from cdli_hil.harness.simulate import simulate
 
@@ -159,7 +158,7 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
 
     monkeypatch.setattr(InterferenceManager, "update", update)
     monkeypatch.setattr(InterferenceManager, "_keeps_workspace", keeps)
-    outcome = simulate(load_config(DEFAULT_CONFIG).with_duration(0.6), tmp_path, show_progress=False)
+    outcome = simulate(config.with_duration(0.6), tmp_path, show_progress=False)
     # Releasing L6 here really does lose the platform: why step 1 must be judged again.
     assert outcome.summary["safety_state"] == ("dkp_jump" if released == "L6" else "ok")
     with open(tmp_path / "events.csv", newline="") as f:

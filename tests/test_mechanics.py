@@ -12,7 +12,6 @@ import pytest
 from scipy.optimize import lsq_linear, minimize
 from scipy.spatial.transform import Rotation
 
-from cdli_hil.config import load_config
 from cdli_hil.kinematics.dkp import solve_dkp
 from cdli_hil.control.gait import GaitTrajectory
 from cdli_hil.interference.distances import CablePairs, common_perpendicular, pair_distances
@@ -25,15 +24,12 @@ from cdli_hil.kinematics.geometry import (
 )
 from cdli_hil.kinematics.workspace import closure_margin, wrench_feasible
 
-CFG = load_config()
-LEFT = CFG.platforms[0]
-RIGHT = CFG.platforms[1]
 
 
 # --------------------------------------------------------------------- helpers
 
 
-def random_pose(rng: np.random.Generator, home: np.ndarray = LEFT.home) -> np.ndarray:
+def random_pose(rng: np.random.Generator, home: np.ndarray) -> np.ndarray:
     """A workspace pose near home: +-0.3/0.05/0.08 m, angles +-0.15 rad."""
     offset = rng.uniform(
         [-0.3, -0.05, -0.08, -0.15, -0.15, -0.15], [0.3, 0.05, 0.08, 0.15, 0.15, 0.15]
@@ -69,9 +65,9 @@ def independent_wrench(pose: np.ndarray, anchors: np.ndarray, attachments: np.nd
 # ------------------------------------------------------------------ kinematics
 
 
-def test_cable_lengths_match_independent_inverse_kinematics():
+def test_cable_lengths_match_independent_inverse_kinematics(config):
     rng = np.random.default_rng(1)
-    for platform in (LEFT, RIGHT):
+    for platform in config.platforms:
         for _ in range(50):
             pose = random_pose(rng, platform.home)
             r_mat = rot(pose[3:])
@@ -83,20 +79,20 @@ def test_cable_lengths_match_independent_inverse_kinematics():
             np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
 
 
-def test_cable_lengths_at_home_pose_by_hand():
+def test_cable_lengths_at_home_pose_by_hand(left):
     # At home (no rotation) the attachment point is simply home + b.
-    expected = np.linalg.norm(LEFT.anchors - (LEFT.home[:3] + LEFT.attachments), axis=1)
-    np.testing.assert_allclose(cable_lengths(LEFT.home, LEFT.anchors, LEFT.attachments), expected, atol=1e-14)
+    expected = np.linalg.norm(left.anchors - (left.home[:3] + left.attachments), axis=1)
+    np.testing.assert_allclose(cable_lengths(left.home, left.anchors, left.attachments), expected, atol=1e-14)
 
 
-def test_cable_vectors_units_point_from_platform_to_anchor():
+def test_cable_vectors_units_point_from_platform_to_anchor(left):
     rng = np.random.default_rng(2)
-    pose = random_pose(rng)
-    r, lengths, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
+    pose = random_pose(rng, left.home)
+    r, lengths, units = cable_vectors(pose, left.anchors, left.attachments)
     attach_world = pose[:3] + r
-    np.testing.assert_allclose(attach_world + lengths[:, None] * units, LEFT.anchors, atol=1e-12)
+    np.testing.assert_allclose(attach_world + lengths[:, None] * units, left.anchors, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(units, axis=1), 1.0, atol=1e-14)
-    np.testing.assert_allclose(r, LEFT.attachments @ rot(pose[3:]).T, atol=1e-14)
+    np.testing.assert_allclose(r, left.attachments @ rot(pose[3:]).T, atol=1e-14)
 
 
 def test_rotation_matrix_matches_scipy_and_is_orthonormal():
@@ -128,11 +124,11 @@ def test_rotation_vector_of_scipy_matrix():
         np.testing.assert_allclose(rotation_vector(rot(r)), r, atol=1e-9)
 
 
-def test_wrench_matrix_equals_explicit_sum_of_forces_and_moments():
+def test_wrench_matrix_equals_explicit_sum_of_forces_and_moments(left):
     rng = np.random.default_rng(6)
     for _ in range(50):
-        pose = random_pose(rng)
-        r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
+        pose = random_pose(rng, left.home)
+        r, _, units = cable_vectors(pose, left.anchors, left.attachments)
         w_mat = wrench_matrix(r, units)
         assert w_mat.shape == (6, 8)
         t = rng.uniform(0.0, 2000.0, size=8)
@@ -140,20 +136,20 @@ def test_wrench_matrix_equals_explicit_sum_of_forces_and_moments():
         force = np.zeros(3)
         moment = np.zeros(3)
         for i in range(8):
-            rb = r_mat @ LEFT.attachments[i]
-            u = unit(LEFT.anchors[i] - (pose[:3] + rb))
+            rb = r_mat @ left.attachments[i]
+            u = unit(left.anchors[i] - (pose[:3] + rb))
             force += t[i] * u
             moment += np.cross(rb, t[i] * u)
         np.testing.assert_allclose(w_mat @ t, np.concatenate((force, moment)), rtol=0, atol=1e-9)
-        np.testing.assert_allclose(w_mat, independent_wrench(pose, LEFT.anchors, LEFT.attachments), atol=1e-12)
+        np.testing.assert_allclose(w_mat, independent_wrench(pose, left.anchors, left.attachments), atol=1e-12)
 
 
-def test_wrench_matrix_is_minus_transpose_of_length_jacobian():
+def test_wrench_matrix_is_minus_transpose_of_length_jacobian(left):
     """d(lengths) = -W^T [dp; dtheta] for a small translation and a small
     rotation applied in frame axes (R <- exp(dtheta) R)."""
     rng = np.random.default_rng(7)
-    pose = random_pose(rng)
-    r, l0, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
+    pose = random_pose(rng, left.home)
+    r, l0, units = cable_vectors(pose, left.anchors, left.attachments)
     w_mat = wrench_matrix(r, units)
     h = 1e-6
     for k in range(6):
@@ -164,7 +160,7 @@ def test_wrench_matrix_is_minus_transpose_of_length_jacobian():
         minus[:3] -= twist[:3]
         plus[3:] = Rotation.from_matrix(rot(twist[3:]) @ rot(pose[3:])).as_rotvec()
         minus[3:] = Rotation.from_matrix(rot(-twist[3:]) @ rot(pose[3:])).as_rotvec()
-        fd = (cable_lengths(plus, LEFT.anchors, LEFT.attachments) - cable_lengths(minus, LEFT.anchors, LEFT.attachments)) / (2 * h)
+        fd = (cable_lengths(plus, left.anchors, left.attachments) - cable_lengths(minus, left.anchors, left.attachments)) / (2 * h)
         np.testing.assert_allclose(fd, -w_mat[k], atol=1e-7)
 
 
@@ -178,12 +174,12 @@ def _perturbed_start(rng: np.random.Generator, pose: np.ndarray) -> np.ndarray:
     return start
 
 
-def test_dkp_recovers_pose_from_exact_lengths():
+def test_dkp_recovers_pose_from_exact_lengths(left):
     rng = np.random.default_rng(10)
     for _ in range(40):
-        true = random_pose(rng)
-        lengths = cable_lengths(true, LEFT.anchors, LEFT.attachments)
-        res = solve_dkp(lengths, LEFT.anchors, LEFT.attachments, _perturbed_start(rng, true))
+        true = random_pose(rng, left.home)
+        lengths = cable_lengths(true, left.anchors, left.attachments)
+        res = solve_dkp(lengths, left.anchors, left.attachments, _perturbed_start(rng, true))
         assert res.converged
         assert np.linalg.norm(res.pose[:3] - true[:3]) < 1e-9
         assert rotation_angle_between(rot(res.pose[3:]), rot(true[3:])) < 1e-9
@@ -191,32 +187,32 @@ def test_dkp_recovers_pose_from_exact_lengths():
         assert 1 <= res.iterations <= 20
 
 
-def test_dkp_with_config_parameters_converges():
+def test_dkp_with_config_parameters_converges(config, left):
     rng = np.random.default_rng(11)
-    d = CFG.dkp
+    d = config.dkp
     for _ in range(10):
-        true = random_pose(rng)
-        lengths = cable_lengths(true, LEFT.anchors, LEFT.attachments)
+        true = random_pose(rng, left.home)
+        lengths = cable_lengths(true, left.anchors, left.attachments)
         res = solve_dkp(
-            lengths, LEFT.anchors, LEFT.attachments, _perturbed_start(rng, true),
+            lengths, left.anchors, left.attachments, _perturbed_start(rng, true),
             max_iterations=d.max_iterations, step_tolerance=d.step_tolerance, residual_limit_m=d.residual_limit_m,
         )
         assert res.converged
         assert np.linalg.norm(res.pose[:3] - true[:3]) < 1e-9
 
 
-def test_dkp_quantised_lengths_error_within_linearised_bound():
+def test_dkp_quantised_lengths_error_within_linearised_bound(config, left):
     rng = np.random.default_rng(12)
     q = 5e-6
     for _ in range(30):
-        true = random_pose(rng)
-        exact = cable_lengths(true, LEFT.anchors, LEFT.attachments)
+        true = random_pose(rng, left.home)
+        exact = cable_lengths(true, left.anchors, left.attachments)
         lengths = np.round(exact / q) * q
-        r, _, units = cable_vectors(true, LEFT.anchors, LEFT.attachments)
+        r, _, units = cable_vectors(true, left.anchors, left.attachments)
         jac = -wrench_matrix(r, units).T  # 8 x 6: d lengths / d twist
         bound = np.linalg.norm(np.linalg.pinv(jac), 2) * np.sqrt(8) * q / 2
-        res = solve_dkp(lengths, LEFT.anchors, LEFT.attachments, _perturbed_start(rng, true),
-                        max_iterations=CFG.dkp.max_iterations, step_tolerance=CFG.dkp.step_tolerance)
+        res = solve_dkp(lengths, left.anchors, left.attachments, _perturbed_start(rng, true),
+                        max_iterations=config.dkp.max_iterations, step_tolerance=config.dkp.step_tolerance)
         assert res.converged
         pos_err = np.linalg.norm(res.pose[:3] - true[:3])
         ang_err = rotation_angle_between(rot(res.pose[3:]), rot(true[3:]))
@@ -230,45 +226,45 @@ def test_dkp_quantised_lengths_error_within_linearised_bound():
         assert res.residual_rms_m <= q / 2 + 1e-12
 
 
-def test_dkp_inconsistent_lengths_not_converged():
+def test_dkp_inconsistent_lengths_not_converged(left):
     rng = np.random.default_rng(13)
     for _ in range(5):
-        true = random_pose(rng)
-        lengths = cable_lengths(true, LEFT.anchors, LEFT.attachments)
+        true = random_pose(rng, left.home)
+        lengths = cable_lengths(true, left.anchors, left.attachments)
         k = int(rng.integers(8))
         lengths[k] -= 0.5
-        res = solve_dkp(lengths, LEFT.anchors, LEFT.attachments, _perturbed_start(rng, true), max_iterations=50)
+        res = solve_dkp(lengths, left.anchors, left.attachments, _perturbed_start(rng, true), max_iterations=50)
         assert not res.converged
         assert res.residual_rms_m > 1e-4
 
 
-def test_dkp_one_iteration_from_far_start_not_converged():
+def test_dkp_one_iteration_from_far_start_not_converged(left):
     rng = np.random.default_rng(14)
-    true = random_pose(rng)
-    lengths = cable_lengths(true, LEFT.anchors, LEFT.attachments)
+    true = random_pose(rng, left.home)
+    lengths = cable_lengths(true, left.anchors, left.attachments)
     start = true.copy()
     start[:3] += np.array([0.2, -0.1, 0.1])
     start[3:] += np.array([0.1, -0.1, 0.1])
-    res = solve_dkp(lengths, LEFT.anchors, LEFT.attachments, start, max_iterations=1)
+    res = solve_dkp(lengths, left.anchors, left.attachments, start, max_iterations=1)
     assert not res.converged
     assert res.iterations == 1
 
 
-def test_dkp_residual_limit_is_enforced():
+def test_dkp_residual_limit_is_enforced(left):
     """Noisy lengths: a least-squares pose exists but does not fit all lengths.
     Convergence follows the residual limit, whatever the step."""
     rng = np.random.default_rng(15)
-    true = random_pose(rng)
-    lengths = cable_lengths(true, LEFT.anchors, LEFT.attachments) + rng.normal(0.0, 1e-3, size=8)
+    true = random_pose(rng, left.home)
+    lengths = cable_lengths(true, left.anchors, left.attachments) + rng.normal(0.0, 1e-3, size=8)
     start = _perturbed_start(rng, true)
-    strict = solve_dkp(lengths, LEFT.anchors, LEFT.attachments, start, max_iterations=50, residual_limit_m=1e-4)
-    loose = solve_dkp(lengths, LEFT.anchors, LEFT.attachments, start, max_iterations=50, residual_limit_m=1e-2)
+    strict = solve_dkp(lengths, left.anchors, left.attachments, start, max_iterations=50, residual_limit_m=1e-4)
+    loose = solve_dkp(lengths, left.anchors, left.attachments, start, max_iterations=50, residual_limit_m=1e-2)
     assert strict.residual_rms_m > 1e-4
     assert not strict.converged
     assert loose.converged
     assert loose.residual_rms_m == pytest.approx(strict.residual_rms_m, rel=1e-9)
     # The loose result is the least-squares pose: its residual is orthogonal to J's columns.
-    r, model, units = cable_vectors(loose.pose, LEFT.anchors, LEFT.attachments)
+    r, model, units = cable_vectors(loose.pose, left.anchors, left.attachments)
     gradient = wrench_matrix(r, units) @ (lengths - model)
     assert np.linalg.norm(gradient) < 1e-10
     # And never a converged result above its limit.
@@ -286,8 +282,9 @@ def _feasible_by_lsq(w_mat: np.ndarray, target: np.ndarray, lo: float, hi: float
     return resid <= 1e-7 * max(1.0, np.linalg.norm(target)), resid
 
 
-@pytest.mark.parametrize("platform", [LEFT, RIGHT], ids=["left", "right"])
-def test_home_pose_has_wrench_closure(platform):
+@pytest.mark.parametrize("side", [0, 1], ids=["left", "right"])
+def test_home_pose_has_wrench_closure(side, config):
+    platform = config.platforms[side]
     r, _, units = cable_vectors(platform.home, platform.anchors, platform.attachments)
     w_mat = wrench_matrix(r, units)
     res = closure_margin(w_mat)
@@ -303,8 +300,8 @@ def test_home_pose_has_wrench_closure(platform):
     assert not ok and resid > 1e-6
 
 
-def test_closure_with_six_cables_is_not_closed():
-    r, _, units = cable_vectors(LEFT.home, LEFT.anchors, LEFT.attachments)
+def test_closure_with_six_cables_is_not_closed(left):
+    r, _, units = cable_vectors(left.home, left.anchors, left.attachments)
     w_mat = wrench_matrix(r, units)
     active = np.array([True] * 6 + [False] * 2)
     res = closure_margin(w_mat, active)
@@ -327,17 +324,17 @@ def test_closure_all_cables_pulling_up_is_not_closed():
     assert res.margin < 1e-6
 
 
-def test_closure_rank_deficient_is_not_closed():
+def test_closure_rank_deficient_is_not_closed(left):
     """All cables through the platform origin (r = 0): no moments, rank 3."""
-    r, _, units = cable_vectors(LEFT.home, LEFT.anchors, np.zeros((8, 3)))
+    r, _, units = cable_vectors(left.home, left.anchors, np.zeros((8, 3)))
     res = closure_margin(wrench_matrix(r, units))
     assert not res.closed
     assert res.sigma_min < 1e-9
 
 
-def test_closure_removing_one_cable_of_seven_loses_closure_mask():
+def test_closure_removing_one_cable_of_seven_loses_closure_mask(left):
     """With 7 active cables the test runs the LP; result agrees with the certificate."""
-    r, _, units = cable_vectors(LEFT.home, LEFT.anchors, LEFT.attachments)
+    r, _, units = cable_vectors(left.home, left.anchors, left.attachments)
     w_mat = wrench_matrix(r, units)
     for k in range(8):
         active = np.ones(8, bool)
@@ -353,13 +350,13 @@ def test_closure_removing_one_cable_of_seven_loses_closure_mask():
             assert not ok
 
 
-def test_wrench_feasible_agrees_with_bounded_least_squares():
+def test_wrench_feasible_agrees_with_bounded_least_squares(config, left):
     rng = np.random.default_rng(21)
-    t_min, t_max = CFG.tension.min_n, CFG.tension.max_n
+    t_min, t_max = config.tension.min_n, config.tension.max_n
     cases = []
     for _ in range(6):
-        pose = random_pose(rng)
-        r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
+        pose = random_pose(rng, left.home)
+        r, _, units = cable_vectors(pose, left.anchors, left.attachments)
         w_mat = wrench_matrix(r, units)
         cases.append((w_mat, w_mat @ rng.uniform(200, 1500, size=8), None, True))
         cases.append((w_mat, np.array([0.0, 0.0, 1e6, 0.0, 0.0, 0.0]), None, False))
@@ -454,8 +451,8 @@ def test_pair_distances_vectorised_matches_scalar():
         )
 
 
-def test_cable_pairs_on_default_config():
-    anchors = np.vstack((LEFT.anchors, RIGHT.anchors))
+def test_cable_pairs_on_default_config(config):
+    anchors = np.vstack([p.anchors for p in config.platforms])
     platform_of = np.array([0] * 8 + [1] * 8)
     pairs = CablePairs.build(anchors, platform_of)
     assert len(pairs) == 120
@@ -470,8 +467,8 @@ def test_cable_pairs_on_default_config():
     assert all(i != j for i, j in keys)
 
 
-def test_cable_pairs_skip_shared_anchor():
-    anchors = np.vstack((LEFT.anchors, RIGHT.anchors))
+def test_cable_pairs_skip_shared_anchor(config):
+    anchors = np.vstack([p.anchors for p in config.platforms])
     anchors[9] = anchors[8]  # right cables 1 and 2 share an anchor
     pairs = CablePairs.build(anchors, np.array([0] * 8 + [1] * 8))
     assert len(pairs) == 119
@@ -481,11 +478,12 @@ def test_cable_pairs_skip_shared_anchor():
 # ------------------------------------------------------------------------ gait
 
 
-@pytest.mark.parametrize("offset, sign, platform", [(0.0, 1.0, LEFT), (0.5, -1.0, RIGHT)], ids=["left", "right"])
-def test_gait_derivatives_consistent_with_finite_differences(offset, sign, platform):
-    gait = GaitTrajectory(CFG.gait, platform.home, offset, sign)
+@pytest.mark.parametrize("offset, sign, side", [(0.0, 1.0, 0), (0.5, -1.0, 1)], ids=["left", "right"])
+def test_gait_derivatives_consistent_with_finite_differences(offset, sign, side, config):
+    platform = config.platforms[side]
+    gait = GaitTrajectory(config.gait, platform.home, offset, sign)
     h = 1e-5
-    stride = CFG.gait.stride_s
+    stride = config.gait.stride_s
     times = [0.13, 0.5, 0.87, 1.3, 1.0 + 0.37 * stride, 2.71, 5.05]
     for t in times:
         d = gait.derivatives(t, 3)
@@ -498,24 +496,24 @@ def test_gait_derivatives_consistent_with_finite_differences(offset, sign, platf
             np.testing.assert_allclose(fd, d[j + 1], rtol=0, atol=1e-6 * scale, err_msg=f"t={t} row {j}")
 
 
-def test_gait_starts_at_home_at_rest_and_moves_later():
-    gait = GaitTrajectory(CFG.gait, LEFT.home, 0.0, 1.0)
+def test_gait_starts_at_home_at_rest_and_moves_later(config, left):
+    gait = GaitTrajectory(config.gait, left.home, 0.0, 1.0)
     d0 = gait.derivatives(0.0, 3)
-    np.testing.assert_allclose(d0[0], LEFT.home, atol=1e-15)
+    np.testing.assert_allclose(d0[0], left.home, atol=1e-15)
     np.testing.assert_allclose(d0[1], 0.0, atol=1e-15)
     np.testing.assert_allclose(d0[2], 0.0, atol=1e-15)
     # After the ramp the foot really walks: stance excursion ~ speed * stance time.
-    stride = CFG.gait.stride_s
-    ts = CFG.gait.ramp_s + np.linspace(0.0, stride, 400, endpoint=False)
+    stride = config.gait.stride_s
+    ts = config.gait.ramp_s + np.linspace(0.0, stride, 400, endpoint=False)
     xs = np.array([gait.derivatives(t, 0)[0, 0] for t in ts])
-    assert np.ptp(xs) == pytest.approx(CFG.gait.stance_excursion_m, rel=0.1)
+    assert np.ptp(xs) == pytest.approx(config.gait.stance_excursion_m, rel=0.1)
     # Periodic after the ramp.
-    t = CFG.gait.ramp_s + 0.3
+    t = config.gait.ramp_s + 0.3
     np.testing.assert_allclose(gait.derivatives(t, 3), gait.derivatives(t + stride, 3), atol=1e-9)
 
 
-def test_gait_jerk_continuous_at_ramp_end():
-    gait = GaitTrajectory(CFG.gait, LEFT.home, 0.0, 1.0)
-    T = CFG.gait.ramp_s
+def test_gait_jerk_continuous_at_ramp_end(config, left):
+    gait = GaitTrajectory(config.gait, left.home, 0.0, 1.0)
+    T = config.gait.ramp_s
     before, after = gait.derivatives(T - 1e-9, 3)[3], gait.derivatives(T + 1e-9, 3)[3]
     np.testing.assert_allclose(before, after, atol=1e-3 * max(1.0, float(np.max(np.abs(after)))))

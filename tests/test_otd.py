@@ -16,26 +16,19 @@ import pytest
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from cdli_hil.config import load_config
 from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
 from cdli_hil.control.otd import TensionDistributor, slack_lower_bound
-
-CFG = load_config()
-LEFT = CFG.platforms[0]
-T_MIN, T_MAX = CFG.tension.min_n, CFG.tension.max_n
-T_REF = CFG.tension.reference_n
-
 
 # --------------------------------------------------------------------- helpers
 
 
-def random_pose(rng: np.random.Generator) -> np.ndarray:
+def random_pose(rng: np.random.Generator, platform) -> np.ndarray:
     offset = rng.uniform([-0.3, -0.05, -0.08, -0.15, -0.15, -0.15], [0.3, 0.05, 0.08, 0.15, 0.15, 0.15])
-    return LEFT.home + offset
+    return platform.home + offset
 
 
-def w_at(pose: np.ndarray) -> np.ndarray:
-    r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
+def w_at(pose: np.ndarray, platform) -> np.ndarray:
+    r, _, units = cable_vectors(pose, platform.anchors, platform.attachments)
     return wrench_matrix(r, units)
 
 
@@ -88,7 +81,7 @@ def slsqp_qp(w_mat, wrench, ref, lo, hi, x0):
     return res.x
 
 
-def check_solution(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
+def check_solution(res, w_mat, wrench, ref, lo, hi):
     assert res.solved, res.status
     assert res.status == "OSQP_SOLVED" or "SOLVED" in res.status
     t = res.tensions
@@ -111,47 +104,51 @@ def check_solution(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
 # ------------------------------------------------------------------------ tests
 
 
-def test_random_feasible_cases_match_independent_solvers():
+def test_random_feasible_cases_match_independent_solvers(config, left):
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(100)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
+    otd = TensionDistributor(8, t_min, t_max)
     n_active_bound = 0
     for k in range(40):
-        pose = random_pose(rng)
-        w_mat = w_at(pose)
+        pose = random_pose(rng, left)
+        w_mat = w_at(pose, left)
         wrench = w_mat @ rng.uniform(200, 1500, size=8)
-        ref = np.full(8, T_REF) if k % 2 == 0 else rng.uniform(0.0, 2500.0, size=8)
+        ref = np.full(8, t_ref) if k % 2 == 0 else rng.uniform(0.0, 2500.0, size=8)
         res = otd.solve(w_mat, wrench, ref)
-        exact = check_solution(res, w_mat, wrench, ref)
-        if np.any(np.isclose(exact, T_MIN, atol=1e-6)) or np.any(np.isclose(exact, T_MAX, atol=1e-6)):
+        exact = check_solution(res, w_mat, wrench, ref, t_min, t_max)
+        if np.any(np.isclose(exact, t_min, atol=1e-6)) or np.any(np.isclose(exact, t_max, atol=1e-6)):
             n_active_bound += 1
         if k < 10:
-            sl = slsqp_qp(w_mat, wrench, ref, T_MIN, T_MAX, np.full(8, (T_MIN + T_MAX) / 2))
+            sl = slsqp_qp(w_mat, wrench, ref, t_min, t_max, np.full(8, (t_min + t_max) / 2))
             assert np.sum((res.tensions - ref) ** 2) == pytest.approx(np.sum((sl - ref) ** 2), rel=1e-3)
             np.testing.assert_allclose(res.tensions, sl, atol=1e-2)
     # The cases exercise active bounds, not only the unconstrained optimum.
     assert n_active_bound >= 5
 
 
-def test_unconstrained_case_equals_kkt_projection():
+def test_unconstrained_case_equals_kkt_projection(config, left):
     """No bound active: t = ref + W^T (W W^T)^-1 (w - W ref)."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
     rng = np.random.default_rng(101)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
+    otd = TensionDistributor(8, t_min, t_max)
     for _ in range(10):
-        w_mat = w_at(random_pose(rng))
+        w_mat = w_at(random_pose(rng, left), left)
         ref = rng.uniform(700, 900, size=8)
         wrench = w_mat @ (ref + rng.uniform(-50, 50, size=8))
         t_kkt = ref + w_mat.T @ np.linalg.solve(w_mat @ w_mat.T, wrench - w_mat @ ref)
-        assert np.all((t_kkt > T_MIN) & (t_kkt < T_MAX))
+        assert np.all((t_kkt > t_min) & (t_kkt < t_max))
         res = otd.solve(w_mat, wrench, ref)
         assert res.solved
         np.testing.assert_allclose(res.tensions, t_kkt, atol=1e-3)
 
 
-def test_zero_wrench_reference_in_null_space_is_returned():
+def test_zero_wrench_reference_in_null_space_is_returned(config, left):
     """If the reference already balances the wrench it is the optimum."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
     rng = np.random.default_rng(102)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    w_mat = w_at(random_pose(rng))
+    otd = TensionDistributor(8, t_min, t_max)
+    w_mat = w_at(random_pose(rng, left), left)
     ref = rng.uniform(300, 1200, size=8)
     res = otd.solve(w_mat, w_mat @ ref, ref)
     assert res.solved
@@ -168,45 +165,50 @@ def test_zero_wrench_reference_in_null_space_is_returned():
     ],
     ids=["+z", "-z", "+x", "+mz"],
 )
-def test_infeasible_wrench_is_not_solved(wrench):
+def test_infeasible_wrench_is_not_solved(wrench, config, left):
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(103)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    w_mat = w_at(random_pose(rng))
+    otd = TensionDistributor(8, t_min, t_max)
+    w_mat = w_at(random_pose(rng, left), left)
     wrench = np.array(wrench)
-    res = otd.solve(w_mat, wrench, np.full(8, T_REF))
+    res = otd.solve(w_mat, wrench, np.full(8, t_ref))
     assert not res.solved
     assert "INFEASIBLE" in res.status or "SOLVED" not in res.status
     assert res.residual == float("inf")
     # After an infeasible cycle the same instance solves a feasible one correctly.
     good = w_mat @ rng.uniform(200, 1500, size=8)
-    check_solution(otd.solve(w_mat, good, np.full(8, T_REF)), w_mat, good, np.full(8, T_REF))
+    check_solution(otd.solve(w_mat, good, np.full(8, t_ref)), w_mat, good, np.full(8, t_ref), t_min, t_max)
 
 
-def test_warm_resolve_along_slow_trajectory():
+def test_warm_resolve_along_slow_trajectory(config, left):
     """One instance, 60 cycles of slowly changing pose, wrench and reference."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(104)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    p0, p1 = random_pose(rng), random_pose(rng)
+    otd = TensionDistributor(8, t_min, t_max)
+    p0, p1 = random_pose(rng, left), random_pose(rng, left)
     t0, t1 = rng.uniform(200, 1500, size=8), rng.uniform(200, 1500, size=8)
     for k, s in enumerate(np.linspace(0.0, 1.0, 60)):
         pose = (1 - s) * p0 + s * p1
-        w_mat = w_at(pose)
+        w_mat = w_at(pose, left)
         wrench = w_mat @ ((1 - s) * t0 + s * t1)
-        ref = np.full(8, T_REF) + 100.0 * np.sin(2 * np.pi * s + np.arange(8))
+        ref = np.full(8, t_ref) + 100.0 * np.sin(2 * np.pi * s + np.arange(8))
         res = otd.solve(w_mat, wrench, ref)
-        check_solution(res, w_mat, wrench, ref)
+        check_solution(res, w_mat, wrench, ref, t_min, t_max)
 
 
-def test_alternating_problems_do_not_leak_state():
+def test_alternating_problems_do_not_leak_state(config, left):
     """Two unrelated problems alternated on one instance give the same answers
     as fresh instances."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
     rng = np.random.default_rng(105)
     problems = []
     for _ in range(2):
-        w_mat = w_at(random_pose(rng))
+        w_mat = w_at(random_pose(rng, left), left)
         problems.append((w_mat, w_mat @ rng.uniform(200, 1500, size=8), rng.uniform(50, 1500, size=8)))
-    fresh = [TensionDistributor(8, T_MIN, T_MAX).solve(*p).tensions for p in problems]
-    shared = TensionDistributor(8, T_MIN, T_MAX)
+    fresh = [TensionDistributor(8, t_min, t_max).solve(*p).tensions for p in problems]
+    shared = TensionDistributor(8, t_min, t_max)
     for k in range(6):
         i = k % 2
         res = shared.solve(*problems[i])
@@ -214,22 +216,24 @@ def test_alternating_problems_do_not_leak_state():
         np.testing.assert_allclose(res.tensions, fresh[i], atol=1e-3)
 
 
-def test_narrowed_bounds_are_honoured_and_then_released():
+def test_narrowed_bounds_are_honoured_and_then_released(config, left):
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(106)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
+    otd = TensionDistributor(8, t_min, t_max)
     found = 0
     for _ in range(30):
-        w_mat = w_at(random_pose(rng))
+        w_mat = w_at(random_pose(rng, left), left)
         wrench = w_mat @ rng.uniform(200, 1500, size=8)
-        ref = np.full(8, T_REF)
+        ref = np.full(8, t_ref)
         base = otd.solve(w_mat, wrench, ref)
         assert base.solved
         # Force cable i above its free value and cable j below its free value.
         i, j = rng.choice(8, size=2, replace=False)
-        lower = np.full(8, T_MIN)
-        upper = np.full(8, T_MAX)
+        lower = np.full(8, t_min)
+        upper = np.full(8, t_max)
         lower[i] = base.tensions[i] + 100.0
-        upper[j] = max(T_MIN + 1.0, base.tensions[j] - 50.0)
+        upper[j] = max(t_min + 1.0, base.tensions[j] - 50.0)
         if exact_qp(w_mat, wrench, ref, lower, upper) is None:
             res = otd.solve(w_mat, wrench, ref, lower=lower, upper=upper)
             assert not res.solved
@@ -245,54 +249,60 @@ def test_narrowed_bounds_are_honoured_and_then_released():
     assert found >= 10
 
 
-def test_released_cable_bounds_for_interference():
+def test_released_cable_bounds_for_interference(config, left):
     """A cable held at its minimum (the paper's release during a crossing)."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(107)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
+    otd = TensionDistributor(8, t_min, t_max)
     checked = 0
     for _ in range(20):
-        w_mat = w_at(random_pose(rng))
+        w_mat = w_at(random_pose(rng, left), left)
         wrench = w_mat @ rng.uniform(200, 1500, size=8)
-        ref = np.full(8, T_REF)
-        upper = np.full(8, T_MAX)
-        upper[5] = T_MIN  # cable 6 released
-        if exact_qp(w_mat, wrench, ref, T_MIN, upper) is None:
+        ref = np.full(8, t_ref)
+        upper = np.full(8, t_max)
+        upper[5] = t_min  # cable 6 released
+        if exact_qp(w_mat, wrench, ref, t_min, upper) is None:
             continue
         checked += 1
         res = otd.solve(w_mat, wrench, ref, upper=upper)
-        check_solution(res, w_mat, wrench, ref, T_MIN, upper)
-        assert res.tensions[5] == pytest.approx(T_MIN, abs=1e-6)
+        check_solution(res, w_mat, wrench, ref, t_min, upper)
+        assert res.tensions[5] == pytest.approx(t_min, abs=1e-6)
     assert checked >= 3
 
 
-def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged():
+def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged(config, left):
     """Physics sanity: the tensions depend only on the wrench expressed with
     the same W; rotating frame and wrench together leaves t unchanged."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(108)
-    w_mat = w_at(random_pose(rng))
+    w_mat = w_at(random_pose(rng, left), left)
     wrench = w_mat @ rng.uniform(200, 1500, size=8)
     q = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
     big = np.block([[q, np.zeros((3, 3))], [np.zeros((3, 3)), q]])
-    ref = np.full(8, T_REF)
-    a = TensionDistributor(8, T_MIN, T_MAX).solve(w_mat, wrench, ref)
-    b = TensionDistributor(8, T_MIN, T_MAX).solve(big @ w_mat, big @ wrench, ref)
+    ref = np.full(8, t_ref)
+    a = TensionDistributor(8, t_min, t_max).solve(w_mat, wrench, ref)
+    b = TensionDistributor(8, t_min, t_max).solve(big @ w_mat, big @ wrench, ref)
     assert a.solved and b.solved
     np.testing.assert_allclose(a.tensions, b.tensions, atol=1e-3)
 
 
-def test_early_stopped_answers_are_the_exact_optimum():
+def test_early_stopped_answers_are_the_exact_optimum(config, left):
     """The first, loosely converged solve is kept only with an optimality
     certificate: in narrow, step-limited boxes (many active bounds) the answer
     is the exact optimum to 1e-6 N, and an elastic distributor's answer is
     that of a tightly converged one."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(7)
-    otd = TensionDistributor(8, T_MIN, T_MAX)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=1e6)
-    tight = TensionDistributor(8, T_MIN, T_MAX, eps_ladder=(1e-8,), elastic_penalty=1e6)
-    ref = np.full(8, T_REF)
+    otd = TensionDistributor(8, t_min, t_max)
+    elastic = TensionDistributor(8, t_min, t_max, elastic_penalty=1e6)
+    tight = TensionDistributor(8, t_min, t_max, eps_ladder=(1e-8,), elastic_penalty=1e6)
+    ref = np.full(8, t_ref)
     active = 0
     for _ in range(60):
-        w_mat = w_at(random_pose(rng))
+        w_mat = w_at(random_pose(rng, left), left)
         centre = rng.uniform(200, 1400, size=8)
         wrench = w_mat @ (centre + rng.uniform(-10.0, 10.0, size=8))
         lo, hi = centre - 15.0, centre + 15.0
@@ -310,15 +320,17 @@ def test_early_stopped_answers_are_the_exact_optimum():
     assert active >= 60  # on average at least one active bound per case
 
 
-def test_slack_lower_bound_never_exceeds_the_elastic_slack():
+def test_slack_lower_bound_never_exceeds_the_elastic_slack(config, left):
     """The bound that lets a yielding ramp skip its solve: below the slack of
     the elastic OTD for any direction, and close to it along the OTD's own
     residual (the smallest residual's direction, up to the tension cost)."""
+    t_min, t_max = config.tension.min_n, config.tension.max_n
+    t_ref = config.tension.reference_n
     rng = np.random.default_rng(5)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=1e6)
-    ref = np.full(8, T_REF)
+    elastic = TensionDistributor(8, t_min, t_max, elastic_penalty=1e6)
+    ref = np.full(8, t_ref)
     for _ in range(40):
-        w_mat = w_at(random_pose(rng))
+        w_mat = w_at(random_pose(rng, left), left)
         centre = rng.uniform(200, 1400, size=8)
         lo, hi = centre - 15.0, centre + 15.0
         wrench = w_mat @ centre + rng.normal(0.0, 60.0, size=6)  # out of the box's reach

@@ -11,7 +11,7 @@ import can
 import pytest
 
 from cdli_hil.cli import main
-from cdli_hil.config import DEFAULT_CONFIG, load_config
+from cdli_hil.config import DEFAULT_CONFIG
 from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.harness.replay import EXIT_DIVERGED, replay, replay_config
 from cdli_hil.harness.simulate import simulate
@@ -20,17 +20,12 @@ CYCLES = 100  # one second at the default 100 Hz
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> Path:
+def recorded(tmp_path_factory, config) -> Path:
     """A short lock-step run's folder (can.log, summary.json)."""
     out = tmp_path_factory.mktemp("recorded")
-    outcome = simulate(load_config().with_duration(CYCLES / 100.0), out, show_progress=False)
+    outcome = simulate(config.with_duration(CYCLES / 100.0), out, show_progress=False)
     assert outcome.summary["safety_state"] == "ok" and outcome.summary["cycles"] == CYCLES
     return out
-
-
-@pytest.fixture(scope="module")
-def codec() -> FrameCodec:
-    return FrameCodec(load_config().dbc_path)
 
 
 def edited(src: Path, dst: Path, codec: FrameCodec, cycle: int, name: str, change: Callable[[dict], None]) -> Path:
@@ -151,18 +146,18 @@ def test_a_log_that_cannot_be_replayed_is_named(recorded, tmp_path, capsys, make
     assert not (tmp_path / "replay").exists()  # refused before anything ran
 
 
-def test_the_config_and_rate_come_from_the_summary_beside_the_log(tmp_path):
+def test_the_config_and_rate_come_from_the_summary_beside_the_log(tmp_path, config):
     (tmp_path / "summary.json").write_text(json.dumps({"config": str(DEFAULT_CONFIG), "rate_hz": 50.0}))
     log = tmp_path / "can.log"
     assert replay_config(log).control.rate_hz == 50.0
     assert replay_config(log, rate_hz=200.0).control.rate_hz == 200.0
-    assert replay_config(tmp_path / "elsewhere" / "can.log").control.rate_hz == load_config().control.rate_hz
+    assert replay_config(tmp_path / "elsewhere" / "can.log").control.rate_hz == config.control.rate_hz
 
 
-def test_a_run_logged_as_blf_by_its_suffix_replays(tmp_path):
+def test_a_run_logged_as_blf_by_its_suffix_replays(tmp_path, config):
     """The CAN log's format follows its name (--can-log): BLF keeps what the
     candump format cannot (the error-frame classes)."""
-    config = load_config(DEFAULT_CONFIG).with_duration(0.2)
+    config = config.with_duration(0.2)
     simulate(config, tmp_path / "rec", show_progress=False, can_log="can.blf")
     assert not (tmp_path / "rec" / "can.log").exists()
     result = replay(tmp_path / "rec" / "can.blf", config, tmp_path / "replay", show_progress=False)

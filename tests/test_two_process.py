@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -20,8 +19,7 @@ import can
 import numpy as np
 import pytest
 
-from cdli_hil.config import DEFAULT_CONFIG, load_config
-from cdli_hil.drivers.codec import FrameCodec
+from cdli_hil.config import load_config
 from cdli_hil.drivers.bus import BusOptions
 from cdli_hil.runtime.run import run
 from cdli_hil.runtime.runlog import load_log
@@ -57,7 +55,7 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.kill()
 
 
-def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path):
+def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path, config):
     """Over a bus between processes the closed loop is the same, bit for bit,
     as the in-process one: nothing but frames crosses, and nothing is lost."""
     group = _group()
@@ -69,33 +67,21 @@ def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path):
         _stop(firmware)
     assert controller.returncode == 0, output
     two = json.loads((tmp_path / "two" / "summary.json").read_text())
-    one = simulate(load_config(DEFAULT_CONFIG).with_duration(1.0), tmp_path / "one", show_progress=False).summary
+    one = simulate(config.with_duration(1.0), tmp_path / "one", show_progress=False).summary
     assert two["safety_state"] == "ok" and two["cycles"] == 100
     assert two["log_sha256"] == one["log_sha256"]
-
-
-def _config_with(tmp_path: Path, **replacements: str) -> Path:
-    """The default config file with some ``key = value`` lines replaced."""
-    text = DEFAULT_CONFIG.read_text().replace('dbc = "cdli.dbc"', f'dbc = "{DEFAULT_CONFIG.parent / "cdli.dbc"}"')
-    for key, value in replacements.items():
-        text, n = re.subn(rf"^{key} = \S+", f"{key} = {value}", text, flags=re.M)
-        assert n == 1, key
-    path = tmp_path / "cdli.toml"
-    path.write_text(text)
-    return path
 
 
 IN_FLIGHT_S = 0.1  # multicast delivery to the observer's thread, on a loaded machine
 
 
-def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_period(tmp_path):
+def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_period(tmp_path, codec, config_file):
     """SIGKILL gives the controller no chance to brake: each winch must brake on
     its own wall-clock setpoint timeout (docs/safety.md), seen on the bus by a
     third node. The controller runs lock-step and the timeout is long, so a
     loaded machine slows the controller instead of tripping it."""
-    path = _config_with(tmp_path, setpoint_timeout_s="1.0")
+    path = config_file(setpoint_timeout_s="1.0")
     config = load_config(path)
-    codec = FrameCodec(config.dbc_path)
     budget = config.firmware.setpoint_timeout_s + config.control.period_s
     setpoint_ids = {codec[f"SETPOINT_{s}{i}"].frame_id: f"{s}{i}" for s in "LR" for i in range(1, 9)}
     heartbeat_ids = {codec[f"HB_WINCH_{s}{i}"].frame_id: f"{s}{i}" for s in "LR" for i in range(1, 9)}
@@ -143,11 +129,11 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
     (tmp_path / "brake_delays.json").write_text(json.dumps(braked, indent=2))
 
 
-def test_listen_only_follows_another_controller_and_sends_nothing(tmp_path):
+def test_listen_only_follows_another_controller_and_sends_nothing(tmp_path, config):
     """Commissioning: a second controller on the same bus follows the SYNC of
     the first, estimates the poses the simulator reports, and is never heard:
     the first run's log is the same as without it."""
-    config = load_config(DEFAULT_CONFIG).with_duration(1.0)
+    config = config.with_duration(1.0)
     result = {}
     sim = threading.Thread(target=lambda: result.update(run=simulate(config, tmp_path / "sim", show_progress=False)))
     listener_config = config.with_duration(0.5)

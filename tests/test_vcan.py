@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from cdli_hil.config import DEFAULT_CONFIG, load_config
+from cdli_hil.config import DEFAULT_CONFIG, Config, load_config
 from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.harness.simulate import simulate
 
@@ -47,8 +47,6 @@ def _vcan_missing() -> str | None:
 
 pytestmark = [pytest.mark.vcan, pytest.mark.skipif(_vcan_missing() is not None, reason=str(_vcan_missing()))]
 
-CONFIG = load_config(DEFAULT_CONFIG)
-CODEC = FrameCodec(CONFIG.dbc_path)
 CANDUMP_LINE = re.compile(r"^\((?P<t>[\d.]+)\) \S+ (?P<id>[0-9A-F]{3})#(?P<data>[0-9A-F]*)")
 
 
@@ -57,12 +55,12 @@ def _outdir(tmp_path: Path) -> Path:
     return Path(os.environ.get("CDLI_VCAN_OUTDIR", tmp_path))
 
 
-def _config_file(out: Path) -> Path:
+def _config_file(out: Path, config: Config) -> Path:
     """The default config, but with a lock-step exchange allowed the seconds an
     emulated CPU takes (the default 0.5 s is for real hardware)."""
     text = DEFAULT_CONFIG.read_text()
     text = re.sub(r"^lockstep_timeout_s = [\d.]+", "lockstep_timeout_s = 10.0", text, flags=re.M)
-    text = text.replace('dbc = "cdli.dbc"', f'dbc = "{CONFIG.dbc_path}"')
+    text = text.replace('dbc = "cdli.dbc"', f'dbc = "{config.dbc_path}"')
     path = out / "cdli-vm.toml"
     path.write_text(text)
     assert load_config(path).control.lockstep_timeout_s == 10.0
@@ -72,18 +70,18 @@ def _config_file(out: Path) -> Path:
 class Rig:
     """firmware_sim, the controller and candump as three processes on vcan0."""
 
-    def __init__(self, out: Path, duration_s: float):
-        self.out = out
+    def __init__(self, out: Path, duration_s: float, config: Config, codec: FrameCodec):
+        self.out, self.codec = out, codec
         out.mkdir(parents=True, exist_ok=True)
-        config = str(_config_file(out))
+        config_path = str(_config_file(out, config))
         self.dump_path = out / "candump.log"
         self.dump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=open(self.dump_path, "w"))
         self.firmware = subprocess.Popen([sys.executable, "-m", "firmware_sim", "-i", "socketcan", "-c", CHANNEL, "--lockstep",
-                                          "--config", config], stderr=subprocess.PIPE, text=True)
+                                          "--config", config_path], stderr=subprocess.PIPE, text=True)
         assert "serving" in self.firmware.stderr.readline()
         self.controller = subprocess.Popen(
             [sys.executable, "-m", "cdli_hil.cli", "run", "-i", "socketcan", "-c", CHANNEL, "--ignore-config", "--lockstep",
-             "--config", config, "--quiet", "--duration", str(duration_s), "--out", str(out / "run")],
+             "--config", config_path, "--quiet", "--duration", str(duration_s), "--out", str(out / "run")],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def frames(self) -> list[tuple[float, int, bytes]]:
@@ -95,7 +93,7 @@ class Rig:
         return rows
 
     def wait_for_cycles(self, n: int, timeout_s: float = 600) -> None:
-        sync = CODEC["SYNC"].frame_id
+        sync = self.codec["SYNC"].frame_id
         deadline = time.monotonic() + timeout_s
         while sum(f[1] == sync for f in self.frames()) < n:
             assert time.monotonic() < deadline and self.controller.poll() is None, "the controller did not get going"
@@ -110,24 +108,24 @@ class Rig:
         return self.controller.returncode, output, json.loads((self.out / "run" / "summary.json").read_text())
 
 
-def _cansend(name: str, values: dict, alive: int | None = None, corrupt: bool = False) -> str:
-    codec = CODEC[name]
-    data = bytearray(codec.encode(values, alive))
+def _cansend(codec: FrameCodec, name: str, values: dict, alive: int | None = None, corrupt: bool = False) -> str:
+    message = codec[name]
+    data = bytearray(message.encode(values, alive))
     if corrupt:
         data[-1] ^= 0x01  # a payload bit flipped on the wire: the CRC no longer matches
-    frame = f"{codec.frame_id:03X}#{data.hex().upper()}"
+    frame = f"{message.frame_id:03X}#{data.hex().upper()}"
     subprocess.run(["cansend", CHANNEL, frame], check=True)
     return frame
 
 
-def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_path):
-    rig = Rig(_outdir(tmp_path) / "closed_loop", duration_s=1.0)
+def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_path, config, codec):
+    rig = Rig(_outdir(tmp_path) / "closed_loop", 1.0, config, codec)
     code, output, summary = rig.finish()
     assert code == 0, output
     assert summary["safety_state"] == "ok" and summary["cycles"] == 100
     assert summary["platforms"]["left"]["tracking_error_mm"]["max"] < 10.0
 
-    decoded = subprocess.run(["cantools", "decode", "--single-line", str(CONFIG.dbc_path)],
+    decoded = subprocess.run(["cantools", "decode", "--single-line", str(config.dbc_path)],
                              stdin=open(rig.dump_path), capture_output=True, text=True, check=True).stdout.splitlines()
     frames = rig.frames()
     assert len(decoded) == len(frames) > 100 * 40
@@ -136,8 +134,8 @@ def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_p
     # Rates against GenMsgCycleTime, counted per SYNC (lock-step: simulated time).
     names = Counter(line.split(" :: ")[1].split("(")[0] for line in decoded)
     cycles = names["SYNC"]
-    period_ms = CONFIG.control.period_s * 1000.0
-    for message in CODEC.db.messages:
+    period_ms = config.control.period_s * 1000.0
+    for message in codec.db.messages:
         cycle_ms = message.cycle_time or 0
         if cycle_ms == 0 or message.name.startswith("BRAKE_CMD"):
             continue  # event messages; the brake frames replace setpoints only in the safe state
@@ -149,16 +147,16 @@ def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_p
     assert alone.summary["log_sha256"] == summary["log_sha256"]
 
 
-def test_cansend_brake_and_corrupted_frame_on_vcan0(tmp_path):
+def test_cansend_brake_and_corrupted_frame_on_vcan0(tmp_path, config, codec):
     """A corrupted frame is rejected and bridged; a brake command from another
     node (an emergency stop) brakes every winch and the controller reaches its
     safe state."""
-    rig = Rig(_outdir(tmp_path) / "injection", duration_s=3.0)
+    rig = Rig(_outdir(tmp_path) / "injection", 3.0, config, codec)
     rig.wait_for_cycles(30)
-    corrupted = _cansend("WINCH_L3_FB", {"WINCH_L3_FB_BrakeEngaged": 0, "WINCH_L3_FB_Fault": 0,
+    corrupted = _cansend(codec, "WINCH_L3_FB", {"WINCH_L3_FB_BrakeEngaged": 0, "WINCH_L3_FB_Fault": 0,
                                          "WINCH_L3_FB_CableLength": 2.0, "WINCH_L3_FB_Tension": 100.0}, 0, corrupt=True)
     rig.wait_for_cycles(60)
-    brake = _cansend("BRAKE_CMD", {"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": 0}, 0)
+    brake = _cansend(codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": 0}, 0)
     code, output, summary = rig.finish()
     assert code == 2, output
     assert summary["frames_rejected"] >= 1

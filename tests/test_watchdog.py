@@ -7,12 +7,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cdli_hil.config import load_config
 from cdli_hil.safety.watchdog import Reason, Watchdog
 
 
-def _update(otd_solved=(True, True), fault_kind=None):
-    config = load_config()
+def _update(config, otd_solved=(True, True), fault_kind=None):
     platforms = [SimpleNamespace(dkp=SimpleNamespace(converged=True, skipped=False, iterations=2, residual_rms_m=0.0, pose=pc.home),
                                  otd=SimpleNamespace(solved=s, status="OSQP_SOLVED" if s else "OSQP_MAX_ITER_REACHED"),
                                  setpoints=np.full(8, 100.0))
@@ -21,23 +19,23 @@ def _update(otd_solved=(True, True), fault_kind=None):
     return SimpleNamespace(platforms=platforms, management=management)
 
 
-def test_a_failed_tension_solve_is_bridged_and_a_run_of_them_trips():
-    dog = Watchdog(load_config())
+def test_a_failed_tension_solve_is_bridged_and_a_run_of_them_trips(config):
+    dog = Watchdog(config)
     limit = dog.config.safety.otd_failures_trip
     for k in range(limit - 1):
-        assert dog.judge_update(k, _update((True, False))) is None
-    assert dog.judge_update(limit, _update((True, True))) is None  # a success resets the count
+        assert dog.judge_update(k, _update(config, (True, False))) is None
+    assert dog.judge_update(limit, _update(config, (True, True))) is None  # a success resets the count
     for k in range(limit - 1):
-        assert dog.judge_update(10 + k, _update((True, False))) is None
-    trip = dog.judge_update(20, _update((True, False)))
+        assert dog.judge_update(10 + k, _update(config, (True, False))) is None
+    trip = dog.judge_update(20, _update(config, (True, False)))
     assert trip is not None and trip.reason == Reason.OTD_INFEASIBLE and "platform 1" in trip.detail
-    assert dog.judge_update(21, _update()) is trip  # latched
+    assert dog.judge_update(21, _update(config)) is trip  # latched
 
 
-def test_uid_and_a_posteriori_trip_at_once():
+def test_uid_and_a_posteriori_trip_at_once(config):
     for kind, reason in (("uid", Reason.UID), ("a_posteriori", Reason.A_POSTERIORI_INTERFERENCE)):
-        dog = Watchdog(load_config())
-        trip = dog.judge_update(5, _update(fault_kind=kind))
+        dog = Watchdog(config)
+        trip = dog.judge_update(5, _update(config, fault_kind=kind))
         assert trip.reason == reason and trip.cycle == 5
 
 
@@ -51,10 +49,10 @@ def _inputs(saturated=False):
                        missing=(), rejected=0)
 
 
-def test_the_safe_state_is_latched_until_a_reset_that_is_refused_while_the_cause_persists():
+def test_the_safe_state_is_latched_until_a_reset_that_is_refused_while_the_cause_persists(config):
     from cdli_hil.safety.watchdog import ResetRefused
 
-    dog = Watchdog(load_config())
+    dog = Watchdog(config)
     trip = dog.judge_inputs(_inputs(saturated=True))
     assert trip.reason == Reason.WRENCH_SATURATED
     assert dog.judge_inputs(_inputs()) is trip  # latched: a good cycle does not clear it

@@ -1,0 +1,69 @@
+"""Fixtures shared by the test modules: the default configuration, its left
+platform, its codec, and copies of the configuration file with some keys changed.
+
+The configuration and the codec are built once per session. The config
+dataclasses are frozen but hold numpy arrays, which are not: the session ends
+by checking that no test wrote into the shared configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from cdli_hil.config import DEFAULT_CONFIG, Config, PlatformConfig, load_config
+from cdli_hil.drivers.codec import FrameCodec
+
+
+def _assert_same(a, b, where: str = "config") -> None:
+    if dataclasses.is_dataclass(a):
+        for f in dataclasses.fields(a):
+            _assert_same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+    elif isinstance(a, tuple):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same(x, y, f"{where}[{i}]")
+    else:
+        np.testing.assert_array_equal(a, b, err_msg=f"a test changed the shared {where} in place")
+
+
+@pytest.fixture(scope="session")
+def config() -> Config:
+    """The default configuration (``config/cdli.toml``)."""
+    shared = load_config()
+    yield shared
+    _assert_same(shared, load_config())
+
+
+@pytest.fixture(scope="session")
+def left(config: Config) -> PlatformConfig:
+    """The default configuration's left platform (cables L1-L8)."""
+    return config.platforms[0]
+
+
+@pytest.fixture(scope="session")
+def codec(config: Config) -> FrameCodec:
+    """The codec of the default configuration's DBC."""
+    return FrameCodec(config.dbc_path)
+
+
+@pytest.fixture
+def config_file(tmp_path: Path) -> Callable[..., Path]:
+    """``config_file(key=value, ...)`` writes the default configuration file to
+    ``tmp_path`` with each ``key = ...`` line (the key must occur once) set to
+    ``value``, the DBC referenced where it is, and returns the new file's path."""
+
+    def write(**replacements: str) -> Path:
+        text = DEFAULT_CONFIG.read_text().replace('dbc = "cdli.dbc"', f'dbc = "{DEFAULT_CONFIG.parent / "cdli.dbc"}"')
+        for key, value in replacements.items():
+            text, n = re.subn(rf"^{key} = .*$", f"{key} = {value}", text, flags=re.M)
+            assert n == 1, f"{key} occurs {n} times in {DEFAULT_CONFIG}"
+        path = tmp_path / "cdli.toml"
+        path.write_text(text)
+        return path
+
+    return write
