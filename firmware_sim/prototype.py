@@ -118,7 +118,7 @@ class Prototype:
         self._rng = np.random.default_rng(fw.seed)
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
-        self._load_kernels()
+        self.warm_up()
 
     def apply_setpoint(self, platform: int, cable: int, tension: float) -> None:
         w = self.winches
@@ -164,7 +164,7 @@ class Prototype:
             true_poses=s.poses,
         )
 
-    def _load_kernels(self) -> None:
+    def warm_up(self) -> None:
         """Compile the kernels, or load them from numba's cache, before the first
         SYNC: a cold compile takes seconds, far past the controller's deadline for
         the answer. Calls that change nothing (zero steps, scratch outputs)."""

@@ -474,7 +474,7 @@ MESSAGES = [c[m.name] for c in DBC_CODECS for m in c.db.messages] + ODD_CODECS
 
 
 def test_odd_layouts_take_both_paths():
-    fast = {mc.name for mc in ODD_CODECS if mc._pack_fields is not None}
+    fast = {mc.name for mc in ODD_CODECS if mc.compiled}
     assert fast == {"WIDE_RANGE", "SCALED", "BIG", "FLOAT_SCALE"}
 
 

@@ -16,7 +16,7 @@ def _estimator(config) -> PoseEstimator:
 
 def _full_equations(est: PoseEstimator, pose, periods: int) -> np.ndarray:
     """The same filter stepped by filterpy's full predict/update only."""
-    kf: KalmanFilter = est._kf
+    kf: KalmanFilter = est.kalman_filter
     for _ in range(periods):
         kf.predict()
     if pose is not None:
@@ -37,11 +37,11 @@ def test_steady_state_steps_match_the_full_equations(config):
         pose = home + np.array([0.1 * np.sin(2 * t), 0.02 * np.cos(3 * t), 0.05 * np.sin(t), 0.05 * np.sin(t), 0.0, 0.0])
         pose = None if k == 300 else pose + rng.normal(0.0, 1e-5, 6)
         periods = 3 if k == 500 else 1
-        steady_cycles += fast._steady is not None
+        steady_cycles += fast.steady_state
         got = fast.step(pose, periods)
         want = _full_equations(full, pose, periods)
         scale = np.abs(want).max(axis=1, keepdims=True)
         assert np.all(np.abs(got - want) <= 1e-9 * scale), f"cycle {k}: {np.abs(got - want).max():.3e}"
         if k in (301, 501):
-            assert fast._steady is None, f"cycle {k}: the gap must return the filter to the full equations"
+            assert not fast.steady_state, f"cycle {k}: the gap must return the filter to the full equations"
     assert steady_cycles > 700  # the shortcut did run

@@ -144,12 +144,12 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
     from cdli_hil.interference.manager import InterferenceManager, Pending
     from cdli_hil.harness.simulate import simulate
 
-    original_update, original_keeps = InterferenceManager.update, InterferenceManager._keeps_workspace
+    original_update, original_keeps = InterferenceManager.update, InterferenceManager.keeps_workspace
     l6 = 5  # cable 6 of the left platform
 
     def update(self, cycle, views):
         if cycle == 44:  # the first L2-L6 contact begins at 51: hold L6 as if chosen earlier
-            pair = next(p for p in range(len(self.pairs.first)) if self._pair_name(p) == "L2-L6")
+            pair = next(p for p in range(len(self.pairs.first)) if self.pair_name(p) == "L2-L6")
             self.pending[pair] = Pending(l6, 7.0, cycle)
         return original_update(self, cycle, views)
 
@@ -157,7 +157,7 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
         return l6_keeps_workspace if cable == l6 else original_keeps(self, cable, *args)
 
     monkeypatch.setattr(InterferenceManager, "update", update)
-    monkeypatch.setattr(InterferenceManager, "_keeps_workspace", keeps)
+    monkeypatch.setattr(InterferenceManager, "keeps_workspace", keeps)
     outcome = simulate(config.with_duration(0.6), tmp_path, show_progress=False)
     # Releasing L6 here really does lose the platform: why step 1 must be judged again.
     assert outcome.summary["safety_state"] == ("dkp_jump" if released == "L6" else "ok")

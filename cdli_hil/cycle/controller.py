@@ -142,10 +142,11 @@ class Controller:
     """Both platforms' update step."""
 
     def __init__(self, config: Config, load_kernels: bool = True):
+        self.config = config
         self.platforms = [PlatformController(config, i) for i in range(len(config.platforms))]
         self.management = InterferenceManager(config)
         if load_kernels:
-            _load_kernels(config)
+            self.warm_up()
 
     def update(self, t: float, inputs: CycleInputs) -> CycleUpdate:
         sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p])
@@ -155,24 +156,17 @@ class Controller:
                    for p, (pc, s) in enumerate(zip(self.platforms, sensed))]
         return CycleUpdate(records, managed)
 
-
-def _load_kernels(config: Config) -> None:
-    """Compile the cycle's numba kernels, or load them from numba's cache, now
-    rather than in the first cycles (a load costs tens of milliseconds, a cold
-    compile seconds: either would overrun a real-time cycle). One update of a
-    throwaway controller at the home poses, then the kernels that only run near
-    an interference, on the first pair of cables."""
-    scratch = Controller(config, load_kernels=False)
-    lengths = np.array([cable_lengths(p.home, p.anchors, p.attachments) for p in config.platforms])
-    fresh, none = np.ones(lengths.shape, bool), np.zeros(lengths.shape, bool)
-    platforms = len(lengths)
-    inputs = CycleInputs(0, lengths, fresh, np.zeros(lengths.shape), none, none, np.zeros((platforms, 6)),
-                         np.zeros(platforms, bool), np.full((platforms, 6), np.nan), (), 0)
-    update = scratch.update(0.0, inputs)
-    manager = scratch.management
-    g = manager._cable_derivatives(np.array([r.estimate for r in update.platforms]))
-    pair = np.zeros(1, dtype=np.int64)
-    manager._distance_steps(pair, np.zeros(1), g)
-    manager._coplanar_steps(pair, pair + 2, g)
-    first = update.platforms[0]
-    manager._keeps_workspace(0, first.dkp.wrench_matrix, first.wrench, update.management.states)
+    def warm_up(self) -> None:
+        """Compile the cycle's numba kernels, or load them from numba's cache, now
+        rather than in the first cycles (a load costs tens of milliseconds, a cold
+        compile seconds: either would overrun a real-time cycle). One update of a
+        throwaway controller at the home poses (this one's state stays as built),
+        then the interference manager's kernels that only run near an interference."""
+        scratch = Controller(self.config, load_kernels=False)
+        lengths = np.array([cable_lengths(p.home, p.anchors, p.attachments) for p in self.config.platforms])
+        fresh, none = np.ones(lengths.shape, bool), np.zeros(lengths.shape, bool)
+        platforms = len(lengths)
+        inputs = CycleInputs(0, lengths, fresh, np.zeros(lengths.shape), none, none, np.zeros((platforms, 6)),
+                             np.zeros(platforms, bool), np.full((platforms, 6), np.nan), (), 0)
+        scratch.update(0.0, inputs)
+        scratch.management.warm_up()

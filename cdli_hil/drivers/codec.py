@@ -74,6 +74,12 @@ class MessageCodec:
         # None: encode and decode through cantools alone.
         self._pack_fields, self._alive_start, self._unpack_fields = compiled or (None, None, None)
 
+    @property
+    def compiled(self) -> bool:
+        """True when this message's layout has the compiled tables; False: every
+        frame of it goes through cantools strict."""
+        return self._pack_fields is not None
+
     def encode(self, values: dict[str, float], alive: int | None = None) -> bytes:
         """Encode physical values (strictly range-checked, as cantools strict).
 

@@ -325,12 +325,8 @@ def ieta_scaling(config: Config, rec: Recorded) -> dict:
 
     def one(n: int, k: int) -> None:
         l_md, _ = pair_check(rec.dkp_poses[k], manager.attachments, manager.anchors, first, second)
-        if n == 0:
-            return
-        g = manager._cable_derivatives(rec.estimates[k])
-        pairs = np.argsort(np.abs(l_md))[:n]
-        manager._distance_steps(pairs, np.zeros(n), g)
-        manager._coplanar_steps(np.concatenate((pairs, pairs)), np.repeat([2, 3], n), g)
+        if n:
+            manager.ieta_all_methods(np.argsort(np.abs(l_md))[:n], rec.estimates[k])
 
     return {str(n): _timed(lambda k, n=n: one(n, k), cycles) for n in IETA_PAIRS}
 

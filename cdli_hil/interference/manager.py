@@ -175,11 +175,25 @@ class InterferenceManager:
         self.margin_wrenches = np.vstack((np.diag(margin), -np.diag(margin)))  # Fig. 3 step 1's 12 offsets
         self._factorials = np.array([factorial(k) for k in range(ORDER + 1)], dtype=float)
 
-    def _pair_name(self, pair: int) -> str:
+    def pair_name(self, pair: int) -> str:
+        """The name of pair index ``pair`` in the events and the log, e.g. "L2-L6"."""
         return f"{_label(self.pairs.first[pair])}-{_label(self.pairs.second[pair])}"
 
+    def warm_up(self) -> None:
+        """Compile the kernels that run only near an interference, or load them
+        from numba's cache, before the first cycle: IETA (eqs 6 and 11) and Fig.
+        3's step 1, once each on the first pair at the home poses, so that the
+        first approach of two cables does not wait for them. Changes no state."""
+        homes = np.array([p.home for p in self.config.platforms])
+        estimates = np.zeros((len(homes), ORDER + 1, homes.shape[1]))
+        estimates[:, 0] = homes
+        self.ieta_all_methods(np.zeros(1, dtype=np.int64), estimates)
+        left = self.config.platforms[0]
+        self.keeps_workspace(0, wrench_matrix_at(left.home, left.anchors, left.attachments),
+                             np.zeros(homes.shape[1]), self.monitor.states)
+
     # -- Fig. 3 --------------------------------------------------------------------
-    def _keeps_workspace(self, cable: int, wrench_matrix: np.ndarray, wrench: np.ndarray, states: np.ndarray) -> bool:
+    def keeps_workspace(self, cable: int, wrench_matrix: np.ndarray, wrench: np.ndarray, states: np.ndarray) -> bool:
         """Step 1: with ``cable`` released too, can the platform still balance its
         wrench changed by the control margin along each axis, both ways? The
         feasible wrenches form a convex set, so the whole cross-polytope of these
@@ -208,7 +222,7 @@ class InterferenceManager:
             p = self.platform_of[cable]
             candidates.append(Candidate(
                 cable=cable,
-                keeps_workspace=self._keeps_workspace(cable, matrices[p], wrenches[p], states),
+                keeps_workspace=self.keeps_workspace(cable, matrices[p], wrenches[p], states),
                 released_on_platform=int(np.sum(states[p * CABLES:(p + 1) * CABLES] == RELEASED)),
                 tension_n=float(tensions[cable]),
             ))
@@ -244,6 +258,22 @@ class InterferenceManager:
         return ieta_coplanar_batch(self.anchor_first[pairs], g[self.pairs.first[pairs]], self.anchor_second[pairs],
                                    g[self.pairs.second[pairs]], self.fe,
                                    contact_distance=self.config.interference.eps_e_m, orders=orders)
+
+    def ieta_all_methods(self, pairs: np.ndarray, estimates: np.ndarray) -> np.ndarray:
+        """Steps to the contact at eps_e of each of ``pairs`` by every method,
+        (len(pairs), 3) in the order of METHODS (NaN: none predicted): eq. (6),
+        and eq. (11) with n = 2 and n = 3, on the cables extrapolated from the
+        platforms' ``estimates`` (P, n+1, 6) by eq. (9). The cycle runs the
+        configured method on every pair within eps_r and all three only on the
+        logged ones; this is all three on any pairs, to compare or time them."""
+        g = self._cable_derivatives(estimates)
+        n = len(pairs)
+        steps = np.empty((n, len(METHODS)))
+        steps[:, 0] = self._distance_steps(pairs, np.zeros(n), g)
+        orders = np.repeat([_COPLANAR_ORDER["quartic"], _COPLANAR_ORDER["sextic"]], n)
+        coplanar = self._coplanar_steps(np.concatenate((pairs, pairs)), orders, g)
+        steps[:, 1], steps[:, 2] = coplanar[:n], coplanar[n:]
+        return steps
 
     def _ieta(self, near: np.ndarray, l_md: np.ndarray, g: np.ndarray, platforms: int):
         """IETA of the cycle: the configured method's steps to the contact for
@@ -293,12 +323,12 @@ class InterferenceManager:
         events, fault, kind = [], None, None
         if obs.a_posteriori:
             kind = "a_posteriori"
-            fault = f"cables crossed without a release: {', '.join(self._pair_name(p) for p in obs.a_posteriori)}"
+            fault = f"cables crossed without a release: {', '.join(self.pair_name(p) for p in obs.a_posteriori)}"
         elif obs.uid:
             kind = "uid"
-            fault = f"unstable interference domain: {', '.join(self._pair_name(p) for p in obs.uid)}"
+            fault = f"unstable interference domain: {', '.join(self.pair_name(p) for p in obs.uid)}"
         for contact in obs.ended:
-            events.append(Event("end", self._pair_name(contact.pair), _label(contact.released), np.nan))
+            events.append(Event("end", self.pair_name(contact.pair), _label(contact.released), np.nan))
         matrices = [v.wrench_matrix for v in views]
         wrenches = [v.wrench for v in views]
         tensions = np.concatenate([v.previous for v in views])
@@ -306,14 +336,14 @@ class InterferenceManager:
             states = self.monitor.states
             predicted = self.pending.pop(pair, None)
             cable = predicted.cable if predicted is not None else None
-            if cable is None or not self._keeps_workspace(cable, matrices[self.platform_of[cable]],
+            if cable is None or not self.keeps_workspace(cable, matrices[self.platform_of[cable]],
                                                           wrenches[self.platform_of[cable]], states):
                 cable = self._select(pair, matrices, wrenches, states, tensions)
             if cable is None:
-                kind, fault = "uid", f"unstable interference domain (Fig. 3 case 4): {self._pair_name(pair)}"
+                kind, fault = "uid", f"unstable interference domain (Fig. 3 case 4): {self.pair_name(pair)}"
                 continue
             self.monitor.begin(cycle, pair, cable)
-            events.append(Event("begin", self._pair_name(pair), _label(cable), np.nan if predicted is None else predicted.steps))
+            events.append(Event("begin", self.pair_name(pair), _label(cable), np.nan if predicted is None else predicted.steps))
         states = self.monitor.states
 
         n = len(views)
@@ -330,14 +360,14 @@ class InterferenceManager:
                 held = self.pending.get(pair)
                 # A renewed prediction keeps its cable while releasing it still
                 # keeps the workspace at the newly predicted pose; else Fig. 3 again.
-                if held is not None and self._keeps_workspace(held.cable, predicted[self.platform_of[held.cable]],
+                if held is not None and self.keeps_workspace(held.cable, predicted[self.platform_of[held.cable]],
                                                               views[self.platform_of[held.cable]].wrench, states):
                     self.pending[pair] = Pending(held.cable, to_contact, cycle)
                     continue
                 cable = self._select(pair, predicted, [v.wrench for v in views], states, tensions)
                 if cable is not None:
                     self.pending[pair] = Pending(cable, to_contact, cycle)
-                    events.append(Event("predict", self._pair_name(pair), _label(cable), to_contact))
+                    events.append(Event("predict", self.pair_name(pair), _label(cable), to_contact))
         still_near = set(near.tolist())
         for pair in list(self.pending):
             # A prediction that lapses for a cycle still stands, ageing, until the
