@@ -1,18 +1,22 @@
 """The controller and the simulator as two programs on one real python-can bus.
 
 python-can's ``udp_multicast`` interface joins processes of this machine without
-kernel CAN support; the same programs run on vcan0 in tests/test_vcan.py.
+kernel CAN support; the same programs run on vcan0 in tests/test_vcan.py. The
+traffic stays on this machine: see :class:`LocalBus`.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -28,21 +32,49 @@ from cdli_hil.harness.simulate import SIM_CHANNEL, simulate
 pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
 
 
-def _group() -> str:
-    """A multicast group of this test run alone."""
-    return f"239.74.{os.getpid() % 250}.{int(time.monotonic() * 1000) % 250 + 1}"
+_BUSES = itertools.count()
 
 
-def _firmware(group: str, *extra: str) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", "-i", "udp_multicast", "-c", group, *extra],
+@dataclass(frozen=True)
+class LocalBus:
+    """A ``udp_multicast`` bus of one test alone, whose frames never leave this
+    machine. The group is IPv6 interface-local (scope 1, ff11::/16): Linux loops
+    its datagrams back to the members on this machine and drops them before
+    they reach a network device, where an IPv4 group (239.x) goes out on the
+    network with TTL 1. The UDP port is the test's own too: Linux hands a
+    multicast datagram to every socket bound to its port, whichever group that
+    socket joined (IPV6_MULTICAST_ALL is on by default and python-can leaves it
+    on), so a group alone does not keep two runs at once apart."""
+
+    group: str
+    port: int
+
+    @classmethod
+    def new(cls) -> "LocalBus":
+        with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as probe:
+            probe.bind(("::", 0))  # a UDP port no socket of this machine uses now
+            port = probe.getsockname()[1]
+        pid = os.getpid()
+        return cls(f"ff11::cd11:{pid >> 16:x}:{pid & 0xFFFF:x}:{next(_BUSES):x}", port)
+
+    @property
+    def args(self) -> list[str]:
+        """The bus options of firmware_sim and cdli_hil.cli."""
+        return ["-i", "udp_multicast", "-c", self.group, "--bus-kwargs", f"port={self.port}"]
+
+    def open(self) -> can.BusABC:
+        return can.Bus(interface="udp_multicast", channel=self.group, port=self.port, ignore_config=True)
+
+
+def _firmware(bus: LocalBus, *extra: str) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", *bus.args, *extra],
                             stderr=subprocess.PIPE, text=True)
     assert "serving" in proc.stderr.readline()  # listening before the controller's first SYNC
     return proc
 
 
-def _controller(group: str, out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "run", "-i", "udp_multicast", "-c", group,
-                             "--ignore-config", "--quiet", "--out", str(out), *extra],
+def _controller(bus: LocalBus, out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "run", *bus.args, "--ignore-config", "--quiet", "--out", str(out), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -58,10 +90,10 @@ def _stop(proc: subprocess.Popen) -> None:
 def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path, config):
     """Over a bus between processes the closed loop is the same, bit for bit,
     as the in-process one: nothing but frames crosses, and nothing is lost."""
-    group = _group()
-    firmware = _firmware(group, "--lockstep")
+    bus = LocalBus.new()
+    firmware = _firmware(bus, "--lockstep")
     try:
-        controller = _controller(group, tmp_path / "two", "--lockstep", "--duration", "1")
+        controller = _controller(bus, tmp_path / "two", "--lockstep", "--duration", "1")
         output, _ = controller.communicate(timeout=300)
     finally:
         _stop(firmware)
@@ -86,8 +118,8 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
     setpoint_ids = {codec[f"SETPOINT_{s}{i}"].frame_id: f"{s}{i}" for s in "LR" for i in range(1, 9)}
     heartbeat_ids = {codec[f"HB_WINCH_{s}{i}"].frame_id: f"{s}{i}" for s in "LR" for i in range(1, 9)}
     brake_ids = {codec["BRAKE_CMD"].frame_id, codec["BRAKE_CMD_INV"].frame_id}
-    group = _group()
-    observer = can.Bus(interface="udp_multicast", channel=group, ignore_config=True)
+    bus = LocalBus.new()
+    observer = bus.open()
     frames: list[tuple[float, can.Message]] = []  # (arrival on the observer's clock, frame)
     stop = threading.Event()
 
@@ -99,9 +131,9 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
 
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
-    firmware = _firmware(group, "--config", str(path))
+    firmware = _firmware(bus, "--config", str(path))
     try:
-        controller = _controller(group, tmp_path / "run", "--config", str(path), "--lockstep", "--duration", "60")
+        controller = _controller(bus, tmp_path / "run", "--config", str(path), "--lockstep", "--duration", "60")
         deadline = time.monotonic() + 120
         while sum(m.arbitration_id in setpoint_ids for _, m in frames) < 16 * 50 and time.monotonic() < deadline:
             time.sleep(0.01)  # fifty cycles of setpoints
@@ -188,32 +220,30 @@ def test_realtime_tuning_is_granted_or_refused_with_a_reason_and_undone():
 def test_a_tripped_run_latches_the_rig_until_a_reset_that_finds_no_cause(tmp_path):
     """The safe state outlives the controller: the next run is refused, and the
     reset is refused while the winch still reports its fault."""
-    group = _group()
+    bus = LocalBus.new()
     runs = tmp_path / "runs"
-    firmware = _firmware(group, "--lockstep", "--scenario", "winch_fault_flag_R8")
+    reset = [sys.executable, "-m", "cdli_hil.cli", "reset", "--runs", str(runs), *bus.args, "--ignore-config"]
+    firmware = _firmware(bus, "--lockstep", "--scenario", "winch_fault_flag_R8")
     try:
-        tripped = _controller(group, runs / "first", "--lockstep", "--duration", "2.2")
+        tripped = _controller(bus, runs / "first", "--lockstep", "--duration", "2.2")
         output, _ = tripped.communicate(timeout=300)
         assert tripped.returncode == 2, output
         latch = json.loads((runs / "latch.json").read_text())
         assert latch["reason"] == "winch_fault" and latch["run"].endswith("first")
 
-        again = _controller(group, runs / "second", "--lockstep", "--duration", "0.1")
+        again = _controller(bus, runs / "second", "--lockstep", "--duration", "0.1")
         output, _ = again.communicate(timeout=60)
         assert again.returncode == 2 and "latched in its safe state" in output and "cdli-hil reset" in output
         assert not (runs / "second").exists()  # refused before anything was opened or sent
 
-        bus = ["-i", "udp_multicast", "-c", group, "--ignore-config"]
-        refused = subprocess.run([sys.executable, "-m", "cdli_hil.cli", "reset", "--runs", str(runs), *bus],
-                                 capture_output=True, text=True, timeout=60)
+        refused = subprocess.run(reset, capture_output=True, text=True, timeout=60)
         assert refused.returncode == 2 and "cause persists: winch_fault" in refused.stderr
         assert (runs / "latch.json").exists()
     finally:
         _stop(firmware)
-    firmware = _firmware(group)  # the faulty winch replaced
+    firmware = _firmware(bus)  # the faulty winch replaced
     try:
-        accepted = subprocess.run([sys.executable, "-m", "cdli_hil.cli", "reset", "--runs", str(runs), *bus],
-                                  capture_output=True, text=True, timeout=60)
+        accepted = subprocess.run(reset, capture_output=True, text=True, timeout=60)
     finally:
         _stop(firmware)
     assert accepted.returncode == 0, accepted.stdout + accepted.stderr
