@@ -103,12 +103,18 @@ class PlatformConfig:
 
 @dataclass(frozen=True)
 class BodyConfig:
+    """The moving platform's rigid body, which the impedance law scales its
+    gains by (section II) and the simulator integrates."""
+
     mass_kg: float
     inertia_kg_m2: np.ndarray  # (3, 3) about the platform origin, platform axes
 
 
 @dataclass(frozen=True)
 class TensionLimits:
+    """Cable tension bounds of the OTD (lower <= t <= upper) and its reference
+    t_ref (min |t - t_ref|^2); a released cable is held at the minimum."""
+
     min_n: float
     max_n: float
     reference_n: float
@@ -126,6 +132,9 @@ class BusConfig:
 
 @dataclass(frozen=True)
 class ControlConfig:
+    """The control loop's period (Fig. 1, one pass per period) and how long a
+    cycle waits for the rig's frames, in real time and in lock-step."""
+
     rate_hz: float
     deadline_fraction: float  # share of the period the controller waits for frames
     lockstep_timeout_s: float  # wall-clock limit for one lock-step exchange
@@ -137,6 +146,9 @@ class ControlConfig:
 
 @dataclass(frozen=True)
 class DkpConfig:
+    """Stopping rules of the DKP solver (Fig. 1, pose from cable lengths) and
+    the residual a pose must meet to count as measured."""
+
     max_iterations: int
     step_tolerance: float  # m or rad
     residual_limit_m: float  # RMS length residual that a valid pose must meet
@@ -144,6 +156,9 @@ class DkpConfig:
 
 @dataclass(frozen=True)
 class EstimatorConfig:
+    """Noise model of the pose estimator (constant-jerk Kalman filter), whose
+    derivatives drive the impedance law and IETA's extrapolations (eqs 6, 9)."""
+
     jerk_noise_translation: float  # white-noise jerk-rate variance, (m/s^4)^2 s
     jerk_noise_rotation: float
     measurement_std_m: float
@@ -163,6 +178,10 @@ class ImpedanceConfig:
 
 @dataclass(frozen=True)
 class InterferenceConfig:
+    """Cable interference management (sections III-IV): the contact distance
+    eps_e of eq. (5), the distance eps_r and horizon within which IETA (eqs
+    6-11) acts, the tension smoothing and Fig. 3's workspace margin."""
+
     eps_e_m: float  # effective cable radius, eq. (5)
     eps_r_m: float  # distance below which IETA is computed
     horizon_steps: int  # IETA acted on below this many steps
@@ -180,6 +199,9 @@ IETA_METHODS = ("distance", "quartic", "sextic")
 
 @dataclass(frozen=True)
 class SafetyConfig:
+    """The watchdog's limits: how many cycles of each fault trip the safe state,
+    and the pose limits (docs/safety.md)."""
+
     missing_frames_trip: int  # consecutive cycles without a node's frame
     brake_confirm_cycles: int  # after a trip, cycles to wait for all brakes to report engaged
     otd_failures_trip: int  # consecutive cycles without a tension solution (setpoints held meanwhile)
@@ -195,6 +217,9 @@ class SafetyConfig:
 
 @dataclass(frozen=True)
 class FirmwareConfig:
+    """The simulated prototype (``firmware_sim``): physics step, winch drives,
+    sensors and their noise, and the winches' own setpoint timeout."""
+
     physics_dt_s: float
     setpoint_timeout_s: float  # a winch brakes when no valid setpoint came for this long
     winch_natural_hz: float
@@ -211,11 +236,19 @@ class FirmwareConfig:
 
 @dataclass(frozen=True)
 class TrialConfig:
+    """The length of a trial (``simulate``, ``run``)."""
+
     duration_s: float
 
 
 @dataclass(frozen=True)
 class Config:
+    """The whole validated configuration: where it was read from, the DBC the
+    bus speaks, and one section per concern, each checked against the others
+    (the rate against the physics step, the DBC's presence, wrench closure at
+    both home poses). Frozen: ``with_rate`` and ``with_duration`` return
+    checked copies, for the command-line overrides."""
+
     path: Path
     dbc_path: Path
     bus: BusConfig

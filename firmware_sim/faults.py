@@ -34,6 +34,9 @@ BUS_KINDS = ("drop", "duplicate", "corrupt", "delay", "inject", "babble", "bus_o
 
 @dataclass(frozen=True)
 class Fault:
+    """One injected fault: its kind, target, active in simulated time from
+    ``start_s`` until before ``end_s``, and a value where the kind needs one."""
+
     kind: str
     target: str
     start_s: float

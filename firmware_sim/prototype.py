@@ -166,8 +166,8 @@ class Prototype:
 
     def warm_up(self) -> None:
         """Compile the kernels, or load them from numba's cache, before the first
-        SYNC: a cold compile takes seconds, far past the controller's deadline for
-        the answer. Calls that change nothing (zero steps, scratch outputs)."""
+        SYNC: a cold compile takes far longer than the controller waits for the
+        answer. Calls that change nothing (zero steps, scratch outputs)."""
         self.advance(0.0)
         self._true_lengths()
         force, cop = self._foot_load(0, 1)

@@ -10,7 +10,7 @@ converges to the Riccati fixed point and the gain with it. Once the gain has
 stopped changing, a step is the state alone: x <- (I - K H) F x + K z, one
 product with a matrix built when the gain settled (filterpy's own
 ``predict_steadystate``/``update_steadystate`` do the same products but copy the
-24 x 24 covariance twice a step, and cost four times as much). A period without
+24 x 24 covariance twice a step; docs/performance.md). A period without
 a pose, or skipped periods, return the filter to filterpy's full equations from
 the covariance it had, until the gain settles again.
 """

@@ -32,6 +32,10 @@ _RAMP = Polynomial([0, 0, 0, 0, 35, -84, 70, -20])  # 0 -> 1 with zero derivativ
 
 @dataclass(frozen=True)
 class GaitParams:
+    """Normal-gait parameters (``[walker]`` of the config): the walker, the
+    stride's timing and shape, and the ground-reaction force profile in body
+    weights."""
+
     walker_mass_kg: float
     cadence_steps_per_min: float
     speed_m_s: float

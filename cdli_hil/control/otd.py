@@ -13,9 +13,9 @@ optimality conditions (bounds kept, equilibrium to 1e-6 N, every bound's
 multiplier of the sign its active side needs) is the optimum of this convex
 problem, so the first rung that gives one ends the solve; at the last rung the
 answer stands as it is (polishing can fail; it is then as accurate as ADMM's
-own). On the gait trial 99 % of the solves end on the first rung, with the
-tensions of eps 1e-7 alone to 1e-12 N; the termination test skips OSQP's
-duality-gap check, which the certificate makes redundant.
+own). On the gait trial nearly every solve ends on the first rung, with the
+tensions of eps 1e-7 alone (docs/performance.md); the termination test skips
+OSQP's duality-gap check, which the certificate makes redundant.
 
 With ``elastic_penalty`` the equilibrium becomes elastic (section IV: continuity
 may win over the optimum): W t + s = w with the cost rho |s|^2 added. When the
@@ -87,8 +87,8 @@ class TensionDistributor:
         solver = osqp.OSQP()
         # adaptive_rho_tolerance 1.5 (default 5): rho follows the residuals more
         # closely. When the step limit makes equilibrium give way (slack > 0) ADMM
-        # crawls; this halves the iterations there (trial p99 2800 -> 1400, max
-        # 10000 -> 4000) and the polished tensions are the same.
+        # crawls; this takes far fewer iterations there (docs/performance.md)
+        # and the polished tensions are the same.
         self._ladder = eps_ladder
         solver.setup(
             p, self._q.copy(), a, self._lower, self._upper,
@@ -97,7 +97,7 @@ class TensionDistributor:
         )
         # The extension's solver itself: the Python wrapper's update copies every
         # vector into a cache for derivatives and its solve gathers all the info
-        # fields into a namespace, which costs as much as a warm solve here.
+        # fields into a namespace, work the cycle never uses.
         self._settings = solver  # the wrapper, for the rare change of eps
         self._solver = solver._solver
 

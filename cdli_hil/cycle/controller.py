@@ -134,6 +134,9 @@ class PlatformController:
 
 @dataclass(frozen=True)
 class CycleUpdate:
+    """One cycle's update (Fig. 1): each platform's computation and the
+    interference management's result, which the watchdog judges."""
+
     platforms: list[PlatformCycle]
     management: ManagementResult
 
@@ -158,8 +161,8 @@ class Controller:
 
     def warm_up(self) -> None:
         """Compile the cycle's numba kernels, or load them from numba's cache, now
-        rather than in the first cycles (a load costs tens of milliseconds, a cold
-        compile seconds: either would overrun a real-time cycle). One update of a
+        rather than in the first cycles: a load, let alone a compile, takes longer
+        than a control period and would overrun a real-time cycle. One update of a
         throwaway controller at the home poses (this one's state stays as built),
         then the interference manager's kernels that only run near an interference."""
         scratch = Controller(self.config, load_kernels=False)

@@ -66,8 +66,9 @@ def bus_failure(interface: str | None, channel: str | None, exc: BaseException) 
 class _Frame(can.Message):
     """A sent frame. python-can's virtual bus hands each receiver a deep copy;
     ``copy.deepcopy`` of the data bytearray, through the generic reduce
-    protocol, was two thirds of a frame's cost there. The copy is built
-    directly instead (as deep: the data is copied, the rest is immutable)."""
+    protocol, was most of a frame's cost there (docs/performance.md). The
+    copy is built directly instead (as deep: the data is copied, the rest is
+    immutable)."""
 
     __slots__ = ()
 

@@ -22,6 +22,9 @@ HEARTBEAT_PREFIX = "HB_"
 
 @dataclass
 class MessageSeen:
+    """One DBC message as heard on the bus: its frames and E2E errors, and its
+    DBC cycle time to compare the rate with."""
+
     name: str
     frame_id: int
     cycle_time_ms: int  # 0 for event messages
@@ -37,6 +40,10 @@ class MessageSeen:
 
 @dataclass
 class BusCheck:
+    """What ``check-bus`` heard: per message, the nodes by their heartbeats,
+    unknown IDs, error frames and the bus state. Healthy: every node heard, no
+    E2E error, not bus-off."""
+
     listened_s: float
     messages: list[MessageSeen]
     nodes_expected: list[str]

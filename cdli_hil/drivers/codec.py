@@ -46,10 +46,11 @@ class E2EError(ValueError):
 class MessageCodec:
     """Encoder/decoder of one DBC message.
 
-    cantools' strict encode spends most of its ~10 us per frame on generic
-    validation, and its decode (~3.5 us) on generic unpacking; cantools has
-    no cheaper strict path (``strict=False`` drops the range checks and still
-    costs ~2.7 us). So both are compiled here once, from the cantools
+    cantools' strict encode spends most of its time per frame on generic
+    validation, and its decode on generic unpacking; cantools has no cheaper
+    strict path (``strict=False`` drops the range checks and is still far
+    slower than the tables; figures in docs/performance.md). So both are
+    compiled here once, from the cantools
     signals, for the layouts this stack uses (little-endian integer
     signals): a frame is one integer, each signal a shift and a mask, scaled
     as its cantools conversion scales, range checked against the limits
@@ -168,7 +169,7 @@ def _compile(message: cantools.database.can.Message, protected: bool) -> tuple |
         mask = (1 << s.length) - 1
         raw_lo, raw_hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, mask)
         # cantools' conversions, inlined where they are plain arithmetic (a
-        # method call per signal costs about what the rest of its work does).
+        # method call per signal would be a large share of the frame's work).
         to_scaled = None if type(conv) in (IdentityConversion, LinearIntegerConversion, LinearConversion) \
             else conv.raw_to_scaled
         to_raw = {LinearConversion: None, IdentityConversion: round}.get(type(conv), conv.numeric_scaled_to_raw)

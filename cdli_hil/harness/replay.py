@@ -85,6 +85,10 @@ class Divergence:
 
 @dataclass(frozen=True)
 class ReplayResult:
+    """A replayed CAN log against its recording: cycles and frames compared,
+    the first divergence (None: every setpoint matched) and how the replayed
+    controller ended."""
+
     log: Path
     config: Path
     rate_hz: float

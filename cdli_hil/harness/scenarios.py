@@ -25,6 +25,10 @@ SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
 @dataclass(frozen=True)
 class Scenario:
+    """One fault scenario (``config/scenarios/NAME.toml``): its faults, the
+    safety state expected, and the budgets in cycles after the onset for
+    detecting it and for every reporting winch to brake."""
+
     name: str
     path: Path
     description: str

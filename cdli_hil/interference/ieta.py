@@ -74,8 +74,8 @@ def _real_positive_roots_of(c, roots):
     monotone, so each such interval of (0, B) holds at most one root of p, found
     by safeguarded Newton; B is Cauchy's bound on the roots' size, which by
     Gauss-Lucas bounds every derivative's roots too. For degree 6 this is a few
-    hundred flops, where an eigenvalue call on the companion matrix costs tens
-    of microseconds.
+    hundred flops, far less than an eigenvalue call on the companion matrix
+    (``np.roots``; docs/performance.md).
     """
     d = len(c) - 1
     top = 0.0

@@ -65,6 +65,11 @@ class Event:
 
 @dataclass(frozen=True)
 class ManagementResult:
+    """What the interference management gives one cycle: the OTD bounds, the
+    cable states S (Fig. 7), the IETA predictions logged, the events, and a
+    fault (UID, or an a-posteriori crossing of eq. 3) that asks for the safe
+    state."""
+
     lower: np.ndarray  # (2, 8) OTD bounds of this cycle
     upper: np.ndarray  # with the ramps of predicted releases
     upper_without_ramps: np.ndarray  # for when a ramp must yield to equilibrium
@@ -152,6 +157,18 @@ def _release_feasible(wrench_matrix, wrench, released, margin_wrenches, t_min, t
 
 
 class InterferenceManager:
+    """Cable interference management of both platforms, once per cycle
+    (sections III-IV; Fig. 1's interference, WCW and IETA stages): see the
+    module's steps 1-4.
+
+    Owns the 120 cable pairs, the :class:`InterferenceMonitor` (contacts in
+    progress and the cable states S, eqs 1-5), the releases prepared on IETA
+    predictions (``pending``) and the Taylor fits of eqs (6) and (9). Computes
+    IETA by eq. (6) and eq. (11), the poses predicted for a contact (eq. 14)
+    at which Fig. 3 chooses the cable to release, and the tension bounds
+    that the OTD of each platform then meets.
+    """
+
     def __init__(self, config: Config):
         self.config = config
         self.attachments = np.array([p.attachments for p in config.platforms])

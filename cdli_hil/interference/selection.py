@@ -19,6 +19,8 @@ from enum import IntEnum
 
 
 class Case(IntEnum):
+    """Fig. 3's cases: which of the two releases keep the workspace."""
+
     BOTH_FEASIBLE = 1
     FIRST_ONLY = 2
     SECOND_ONLY = 3
@@ -37,6 +39,8 @@ class Candidate:
 
 @dataclass(frozen=True)
 class Selection:
+    """Fig. 3's outcome for one pair: the case and the cable to release."""
+
     case: Case
     released: int | None  # the cable to release; None in case 4
 

@@ -41,7 +41,8 @@ def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross costs ~15 us a call)."""
+    """Cross product of two 3-vectors in scalars: the generic np.cross costs
+    far more than the six products (docs/performance.md)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 

@@ -21,6 +21,9 @@ MCL_CURRENT, MCL_FUTURE = 1, 2  # sys/mman.h
 
 @dataclass(frozen=True)
 class RealtimeGrant:
+    """What :func:`realtime` obtained (SCHED_FIFO and its priority, locked
+    memory, a frozen garbage collector) and what it was refused."""
+
     sched_fifo: bool
     priority: int
     memory_locked: bool

@@ -25,6 +25,10 @@ from ..safety.watchdog import Reason, Watchdog
 
 
 class LockStepClock:
+    """Simulated time: cycle k is at k periods whatever the wall clock, and its
+    frames are awaited for up to ``timeout_s`` of wall time, so that a run is
+    bit-identical however fast or loaded the machine. Never late, no overruns."""
+
     late = 0.0  # simulated time is never late
 
     def __init__(self, period_s: float, timeout_s: float):
@@ -42,6 +46,12 @@ class LockStepClock:
 
 
 class RealTimeClock:
+    """Wall-clock time: cycle k starts k periods after the first one, its frames
+    are awaited until ``deadline_fraction`` of the period, and a cycle that
+    overran skips the starts already past (counted in ``overruns``) rather
+    than catching up with shortened periods. ``late``: how late the last cycle
+    started."""
+
     def __init__(self, period_s: float, deadline_fraction: float):
         self.period, self.fraction = period_s, deadline_fraction
         self.origin: float | None = None
@@ -108,6 +118,10 @@ class ObservedClock:
 
 @dataclass
 class RunResult:
+    """How :meth:`Scheduler.run` ended: cycles run, the safety state and its
+    trip, overruns, the cycle in which every reporting winch confirmed its
+    brake, and the wall time."""
+
     cycles: int
     safety_state: str
     trip_detail: str | None

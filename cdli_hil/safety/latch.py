@@ -28,6 +28,9 @@ class Latched(RuntimeError):
 
 @dataclass(frozen=True)
 class Latch:
+    """The latch file of a folder of runs: engaged when a run ends in its safe
+    state, checked before the next run starts, released by ``cdli-hil reset``."""
+
     path: Path
 
     @classmethod

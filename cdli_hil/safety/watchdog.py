@@ -44,6 +44,9 @@ class ResetRefused(RuntimeError):
 
 @dataclass(frozen=True)
 class Trip:
+    """The cause of the safe state: its cycle, reason (sent in BRAKE_CMD_Reason)
+    and what was seen."""
+
     cycle: int
     reason: Reason
     detail: str
@@ -51,6 +54,18 @@ class Trip:
 
 @dataclass
 class Watchdog:
+    """Judges every cycle of Fig. 1's loop, and owns the safe state.
+
+    :meth:`judge_inputs` judges what the rig reported (bus-off, missing or
+    non-finite frames, saturated sensors, winch faults and brakes, heartbeats, measured
+    tension against the setpoint), :meth:`judge_update` the controller's
+    computation (the UID of Fig. 3's case 4 and a-posteriori crossings of
+    eq. 3, pose box and jumps, DKP, OTD). The first trip is latched in
+    ``trip`` until :meth:`reset` finds no cause left. Owns the counters of the
+    faults that trip only after a run of cycles (``config.safety``) and the
+    last poses and setpoints they are judged against.
+    """
+
     config: Config
     trip: Trip | None = None
     _missing_runs: dict[str, int] = field(default_factory=dict)
