@@ -62,11 +62,12 @@ class PrototypeRig(Rig):
 
 
 @pytest.fixture(scope="module")
-def config():
-    return load_config().with_duration(3.0)
+def short(config):
+    return config.with_duration(3.0)
 
 
-def test_a_rig_without_can_runs_a_trial_that_tracks_the_gait(tmp_path, config):
+def test_a_rig_without_can_runs_a_trial_that_tracks_the_gait(tmp_path, short):
+    config = short
     rig = PrototypeRig(config)
     outcome = run_trial(config, tmp_path, rig, "lock-step", show_progress=False)
     summary = outcome.summary
@@ -81,9 +82,9 @@ def test_a_rig_without_can_runs_a_trial_that_tracks_the_gait(tmp_path, config):
     assert rig.brake_calls == []
 
 
-def test_a_fault_the_rig_reports_trips_and_brakes_through_the_interface(tmp_path, config):
-    rig = PrototypeRig(config, fault_at=100)
-    outcome = run_trial(config, tmp_path, rig, "lock-step", show_progress=False)
+def test_a_fault_the_rig_reports_trips_and_brakes_through_the_interface(tmp_path, short):
+    rig = PrototypeRig(short, fault_at=100)
+    outcome = run_trial(short, tmp_path, rig, "lock-step", show_progress=False)
     assert outcome.exit_code == 2 and outcome.summary["trip_cycle"] == 100
     assert rig.brake_calls[0] == (100, int(Reason.WINCH_FAULT))
     # Braked from the trip on, until the brakes were confirmed by the next read.
@@ -92,14 +93,12 @@ def test_a_fault_the_rig_reports_trips_and_brakes_through_the_interface(tmp_path
     assert rig.prototype.winches.brake.all() and rig.closed
 
 
-def test_the_rig_driver_is_found_by_its_entry_point(tmp_path):
+def test_the_rig_driver_is_found_by_its_entry_point(config_file):
     assert rig_factory("dbc") is open_dbc_rig
     with pytest.raises(RigError, match="no rig driver 'mylab'.*installed: .*dbc"):
         rig_factory("mylab")
-    text = load_config().path.read_text().replace('driver = "dbc"', 'driver = "mylab"')
-    (tmp_path / "cdli.toml").write_text(text.replace('dbc = "cdli.dbc"', f'dbc = "{load_config().dbc_path}"'))
     with pytest.raises(ConfigError, match="rig.driver.*mylab"):
-        load_config(tmp_path / "cdli.toml")
+        load_config(config_file(driver='"mylab"'))
 
 
 def test_a_rig_that_cannot_listen_refuses_listen_only(config):

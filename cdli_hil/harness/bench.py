@@ -56,7 +56,7 @@ CABLE_COUNTS = (8, 12, 16)
 IETA_PAIRS = (0, 2, 8, 32)
 EQUILIBRIUM_TOLERANCE = 1e-6  # N and N m: |W t - w| of a solved OTD pose
 SAME_RESIDUAL_M = 1e-9  # DKP RMS residuals this close count as the same final error
-LOOP_CYCLES = 250  # cap on the cycles of the per-pair loops (pair loop, IETA), a few ms each
+LOOP_CYCLES = 250  # cap on the cycles of the slow per-pair loops (pair loop, IETA)
 CYCLE_TARGET_US = 500.0
 OTD_TARGET_X = 3.0
 DKP_TARGET_X = 10.0
@@ -325,12 +325,8 @@ def ieta_scaling(config: Config, rec: Recorded) -> dict:
 
     def one(n: int, k: int) -> None:
         l_md, _ = pair_check(rec.dkp_poses[k], manager.attachments, manager.anchors, first, second)
-        if n == 0:
-            return
-        g = manager._cable_derivatives(rec.estimates[k])
-        pairs = np.argsort(np.abs(l_md))[:n]
-        manager._distance_steps(pairs, np.zeros(n), g)
-        manager._coplanar_steps(np.concatenate((pairs, pairs)), np.repeat([2, 3], n), g)
+        if n:
+            manager.ieta_all_methods(np.argsort(np.abs(l_md))[:n], rec.estimates[k])
 
     return {str(n): _timed(lambda k, n=n: one(n, k), cycles) for n in IETA_PAIRS}
 
