@@ -32,6 +32,14 @@ def platform_side(name: str) -> str:
     return name[0].upper()
 
 
+SIDES = tuple(map(platform_side, PLATFORM_NAMES))  # the platforms' letters, in platform order
+
+
+def cable_label(index: int) -> str:
+    """The name of cable ``index`` of both platforms' cables in order (0 -> "L1", 8 -> "R1")."""
+    return f"{SIDES[index // CABLES_PER_PLATFORM]}{index % CABLES_PER_PLATFORM + 1}"
+
+
 class ConfigError(ValueError):
     """A configuration problem: ``file: [key] reason``."""
 
@@ -52,7 +60,7 @@ class _Table:
     def error(self, key: str, reason: str) -> ConfigError:
         return ConfigError(self.path, self._key(key), reason)
 
-    def table(self, key: str) -> "_Table":
+    def table(self, key: str) -> _Table:
         value = self.data.get(key)
         if not isinstance(value, dict):
             raise self.error(key, "missing table" if value is None else "must be a table")
@@ -309,12 +317,12 @@ class Config:
     trial: TrialConfig
     rig_driver: str = "dbc"  # the rig implementation, by its name in the cdli_hil.rig entry points
 
-    def with_rate(self, rate_hz: float) -> "Config":
+    def with_rate(self, rate_hz: float) -> Config:
         rate_hz = _check_rate(self.path, rate_hz)
         _check_physics_step(self.path, 1.0 / rate_hz, self.firmware.physics_dt_s)
         return replace(self, control=replace(self.control, rate_hz=rate_hz))
 
-    def with_duration(self, duration_s: float) -> "Config":
+    def with_duration(self, duration_s: float) -> Config:
         if not duration_s > 0:
             raise ConfigError(self.path, "trial.duration_s", f"must be > 0, got {duration_s}")
         return replace(self, trial=TrialConfig(duration_s))

@@ -14,7 +14,6 @@ import can.cli
 from cdli_hil.config import DEFAULT_CONFIG, ConfigError, load_config
 from cdli_hil.drivers.bus import bus_failure
 from cdli_hil.harness.scenarios import load_scenario
-
 from firmware_sim.node import nodes_on_bus
 
 

@@ -22,8 +22,8 @@ with the bus-off class, as SocketCAN delivers it).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import can
 
@@ -44,7 +44,7 @@ class Fault:
     value: float = 0.0
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Fault":
+    def from_dict(cls, data: dict) -> Fault:
         kind = data.get("kind")
         if kind not in SIM_KINDS + BUS_KINDS:
             raise ValueError(f"unknown fault kind {kind!r}; known: {', '.join(SIM_KINDS + BUS_KINDS)}")

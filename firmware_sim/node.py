@@ -28,7 +28,6 @@ from cdli_hil.config import Config
 from cdli_hil.drivers.binding import DbcBinding, MessageBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import E2EError, FrameCodec
-
 from firmware_sim.faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
 from firmware_sim.prototype import Prototype
 

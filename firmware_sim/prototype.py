@@ -22,7 +22,6 @@ from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector
-
 from firmware_sim.physics import cable_lengths_into, foot_wrench_into, integrate
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m

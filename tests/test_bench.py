@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from scipy.optimize import approx_fprime
 
+from cdli_hil.cli import main
+from cdli_hil.control.otd import TensionDistributor
 from cdli_hil.harness.baselines import SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
 from cdli_hil.harness.bench import CABLE_COUNTS, IETA_PAIRS, scaled_geometry
-from cdli_hil.cli import main
-from cdli_hil.kinematics.dkp import solve_dkp
 from cdli_hil.interference.distances import CablePairs, pair_distances
+from cdli_hil.kinematics.dkp import solve_dkp
 from cdli_hil.kinematics.geometry import angular_velocity_map, attachment_points, cable_vectors, wrench_matrix
-from cdli_hil.control.otd import TensionDistributor
 from cdli_hil.kinematics.workspace import closure_margin
 
 

@@ -248,7 +248,8 @@ def test_the_sync_counter_width_is_the_dbcs(tmp_path):
 
 
 def test_a_sync_counter_that_is_not_a_plain_counter_is_refused(tmp_path):
-    text = CLASSIC.read_text().replace(" SG_ SYNC_Cycle : 16|16@1+ (1,0) [0|65535]", " SG_ SYNC_Cycle : 16|16@1+ (2,0) [0|131070]")
+    text = CLASSIC.read_text().replace(" SG_ SYNC_Cycle : 16|16@1+ (1,0) [0|65535]",
+                                       " SG_ SYNC_Cycle : 16|16@1+ (2,0) [0|131070]")
     with pytest.raises(DbcError, match="SYNC_Cycle must be a plain unsigned counter"):
         _bind(_written(tmp_path, text))
 

@@ -10,6 +10,8 @@ from dataclasses import replace
 import cantools
 import pytest
 
+from cdli_hil.cli import main
+from cdli_hil.config import DEFAULT_CONFIG, BusConfig, ConfigError, load_config
 from cdli_hil.drivers.busload import (
     FD_LENGTHS,
     BusLoadError,
@@ -20,8 +22,6 @@ from cdli_hil.drivers.busload import (
     fd_frame_bits,
     load_schedule,
 )
-from cdli_hil.cli import main
-from cdli_hil.config import DEFAULT_CONFIG, BusConfig, ConfigError, load_config
 from cdli_hil.drivers.codec import DbcError, FrameCodec
 
 CONFIG_DIR = DEFAULT_CONFIG.parent

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import can
 
-from cdli_hil.drivers.checkbus import check_bus, format_check
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
+from cdli_hil.drivers.checkbus import check_bus, format_check
 from firmware_sim.node import FirmwareNodes
 
 

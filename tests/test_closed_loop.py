@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from cdli_hil.config import load_config
-from cdli_hil.runtime.runlog import load_log, log_sha256
 from cdli_hil.harness.simulate import simulate
+from cdli_hil.runtime.runlog import load_log, log_sha256
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -347,7 +347,7 @@ def test_crc8_check_value():
 
 def test_encode_is_range_checked(codec):
     mc = codec["SETPOINT_L1"]
-    with pytest.raises(Exception):
+    with pytest.raises(cantools.database.errors.EncodeError):
         mc.encode({"SETPOINT_L1_Tension": 4000.0}, alive=0)
 
 

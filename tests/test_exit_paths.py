@@ -13,7 +13,6 @@ import can
 import pytest
 
 
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_brakes_the_rig_and_closes_the_logs(tmp_path, sig, codec):
     out = tmp_path / "run"

@@ -11,6 +11,7 @@ from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
 from firmware_sim.node import FirmwareNodes
 from firmware_sim.prototype import LOAD_BLOCK_STEPS, Prototype
 
+
 @pytest.fixture
 def rig(request, config):
     channel = f"fw-test-{request.node.name}"

@@ -7,8 +7,8 @@ from math import factorial
 import numpy as np
 import pytest
 
-from cdli_hil.interference.ieta import ieta_coplanar, ieta_coplanar_batch, ieta_distance, ieta_distance_batch
 from cdli_hil.interference.distances import inside_segments, pair_distances
+from cdli_hil.interference.ieta import ieta_coplanar, ieta_coplanar_batch, ieta_distance, ieta_distance_batch
 
 FE = 100.0
 

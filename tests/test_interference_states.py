@@ -141,8 +141,8 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
     still holds at the newly predicted pose, chosen anew otherwise."""
     import csv
 
-    from cdli_hil.interference.manager import InterferenceManager, Pending
     from cdli_hil.harness.simulate import simulate
+    from cdli_hil.interference.manager import InterferenceManager, Pending
 
     original_update, original_keeps = InterferenceManager.update, InterferenceManager.keeps_workspace
     l6 = 5  # cable 6 of the left platform

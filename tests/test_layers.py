@@ -1,4 +1,4 @@
-"""The package's layers, read from its import statements.
+"""The package's layers, read from its import statements, and its style.
 
 Each layer imports only from the layers below it (peers on one level not from
 each other); ``cdli_hil`` never imports ``firmware_sim`` (the simulator must be
@@ -10,6 +10,8 @@ docs/architecture.md gives.
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -103,3 +105,10 @@ def test_the_layer_check_sees_a_violation():
     assert len(found) == 4
     for name in ("cdli_hil.runtime.trial", "cdli_hil.interference", "cdli_hil.otd", "firmware_sim.node"):
         assert sum(name in f for f in found) == 1, name
+
+
+def test_the_code_is_clean_under_the_projects_ruff_settings():
+    """pyproject.toml's [tool.ruff]: pycodestyle, pyflakes, import order, bugbear, pyupgrade."""
+    proc = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "--output-format", "concise", str(ROOT)],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr

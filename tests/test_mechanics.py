@@ -12,9 +12,9 @@ import pytest
 from scipy.optimize import lsq_linear, minimize
 from scipy.spatial.transform import Rotation
 
-from cdli_hil.kinematics.dkp import solve_dkp
 from cdli_hil.control.gait import GaitTrajectory
 from cdli_hil.interference.distances import CablePairs, common_perpendicular, pair_distances
+from cdli_hil.kinematics.dkp import solve_dkp
 from cdli_hil.kinematics.geometry import (
     cable_lengths,
     cable_vectors,
@@ -23,8 +23,6 @@ from cdli_hil.kinematics.geometry import (
     wrench_matrix,
 )
 from cdli_hil.kinematics.workspace import closure_margin, wrench_feasible
-
-
 
 # --------------------------------------------------------------------- helpers
 
@@ -160,7 +158,8 @@ def test_wrench_matrix_is_minus_transpose_of_length_jacobian(left):
         minus[:3] -= twist[:3]
         plus[3:] = Rotation.from_matrix(rot(twist[3:]) @ rot(pose[3:])).as_rotvec()
         minus[3:] = Rotation.from_matrix(rot(-twist[3:]) @ rot(pose[3:])).as_rotvec()
-        fd = (cable_lengths(plus, left.anchors, left.attachments) - cable_lengths(minus, left.anchors, left.attachments)) / (2 * h)
+        fd = (cable_lengths(plus, left.anchors, left.attachments)
+              - cable_lengths(minus, left.anchors, left.attachments)) / (2 * h)
         np.testing.assert_allclose(fd, -w_mat[k], atol=1e-7)
 
 

@@ -16,8 +16,8 @@ import pytest
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
 from cdli_hil.control.otd import TensionDistributor, slack_lower_bound
+from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
 
 # --------------------------------------------------------------------- helpers
 
@@ -189,7 +189,7 @@ def test_warm_resolve_along_slow_trajectory(config, left):
     otd = TensionDistributor(8, t_min, t_max)
     p0, p1 = random_pose(rng, left), random_pose(rng, left)
     t0, t1 = rng.uniform(200, 1500, size=8), rng.uniform(200, 1500, size=8)
-    for k, s in enumerate(np.linspace(0.0, 1.0, 60)):
+    for s in np.linspace(0.0, 1.0, 60):
         pose = (1 - s) * p0 + s * p1
         w_mat = w_at(pose, left)
         wrench = w_mat @ ((1 - s) * t0 + s * t1)

@@ -4,8 +4,8 @@ log edited in one frame diverges first in that frame's cycle."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import can
 import pytest
@@ -131,8 +131,8 @@ def _without_first_sync(src: Path, dst: Path) -> None:
 @pytest.mark.parametrize("make, reason", [
     (lambda src, dst: dst.write_text(""), "empty CAN log"),
     (lambda src, dst: dst.write_text("not a candump line\n"), "cannot read as a CAN log"),
-    (lambda src, dst: dst.write_text("".join(l for l in src.read_text().splitlines(keepends=True)
-                                             if " 090#" not in l)), "no SYNC frames"),
+    (lambda src, dst: dst.write_text("".join(line for line in src.read_text().splitlines(keepends=True)
+                                             if " 090#" not in line)), "no SYNC frames"),
     (_without_first_sync, "SYNC of cycle 1 where cycle 0 was due"),
     (lambda src, dst: None, "no such file"),
 ])

@@ -25,9 +25,9 @@ import pytest
 
 from cdli_hil.config import load_config
 from cdli_hil.drivers.bus import BusOptions
+from cdli_hil.harness.simulate import SIM_CHANNEL, simulate
 from cdli_hil.runtime.run import run
 from cdli_hil.runtime.runlog import load_log
-from cdli_hil.harness.simulate import SIM_CHANNEL, simulate
 
 pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
 
@@ -50,7 +50,7 @@ class LocalBus:
     port: int
 
     @classmethod
-    def new(cls) -> "LocalBus":
+    def new(cls) -> LocalBus:
         with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as probe:
             probe.bind(("::", 0))  # a UDP port no socket of this machine uses now
             port = probe.getsockname()[1]
@@ -74,7 +74,8 @@ def _firmware(bus: LocalBus, *extra: str) -> subprocess.Popen:
 
 
 def _controller(bus: LocalBus, out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "run", *bus.args, "--ignore-config", "--quiet", "--out", str(out), *extra],
+    return subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "run", *bus.args, "--ignore-config", "--quiet",
+                             "--out", str(out), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -11,7 +11,8 @@ from cdli_hil.safety.watchdog import Reason, Watchdog
 
 
 def _update(config, otd_solved=(True, True), fault_kind=None):
-    platforms = [SimpleNamespace(dkp=SimpleNamespace(converged=True, skipped=False, iterations=2, residual_rms_m=0.0, pose=pc.home),
+    platforms = [SimpleNamespace(dkp=SimpleNamespace(converged=True, skipped=False, iterations=2, residual_rms_m=0.0,
+                                                     pose=pc.home),
                                  otd=SimpleNamespace(solved=s, status="OSQP_SOLVED" if s else "OSQP_MAX_ITER_REACHED"),
                                  setpoints=np.full(8, 100.0))
                  for s, pc in zip(otd_solved, config.platforms)]

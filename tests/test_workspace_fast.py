@@ -11,6 +11,7 @@ from scipy.optimize import linprog
 from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
 from cdli_hil.kinematics.workspace import wrench_set_feasible
 
+
 def _reference(w, targets, t_min, t_max, active):
     """The former formulation, kept here only as the reference."""
     w = w[:, active]

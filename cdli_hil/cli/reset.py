@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_bus, add_config, bus_options, fail, command_config
+from .common import ExitCode, add_bus, add_config, bus_options, command_config, fail
 
 
 def add_parser(sub) -> argparse.ArgumentParser:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_bus, add_trial, bus_options, print_trial, command_config
+from .common import ExitCode, add_bus, add_trial, bus_options, command_config, print_trial
 
 
 def add_parser(sub) -> argparse.ArgumentParser:

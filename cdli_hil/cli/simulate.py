@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_trial, print_trial, command_config
+from .common import ExitCode, add_trial, command_config, print_trial
 
 
 class _RenamedToWallClock(argparse.Action):

@@ -90,7 +90,7 @@ class GaitTrajectory:
         self._ramp_derivatives = [_RAMP.deriv(j) for j in range(_RAMP.degree() + 2)]
 
     @classmethod
-    def of_platform(cls, config: Config, index: int) -> "GaitTrajectory":
+    def of_platform(cls, config: Config, index: int) -> GaitTrajectory:
         """The gait of platform ``index``: the feet half a stride apart, the
         right foot's sideways quantities mirrored."""
         platform = config.platforms[index]

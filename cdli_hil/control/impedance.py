@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 
 from ..config import ImpedanceConfig
-from .gait import GRAVITY
 from ..kinematics.geometry import angular_velocity_map_into, rodrigues_into, rotation_vector_into
+from .gait import GRAVITY
 
 
 def impedance_wrench(

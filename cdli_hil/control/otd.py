@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import osqp
-from numba import njit
 import scipy.sparse as sp
+from numba import njit
 
 __all__ = ["CERTIFICATE_TOL_N", "OtdResult", "TensionDistributor", "slack_lower_bound"]
 

@@ -14,15 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Config
-from ..kinematics.dkp import DkpResult, solve_dkp
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
 from ..control.impedance import impedance_wrench
-from ..kinematics.geometry import cable_lengths, rotation_matrix, wrench_matrix_at
-from ..interference.manager import InterferenceManager, PlatformView
 from ..control.otd import TensionDistributor, slack_lower_bound
+from ..interference.manager import InterferenceManager, PlatformView
+from ..kinematics.dkp import DkpResult, solve_dkp
+from ..kinematics.geometry import cable_lengths, rotation_matrix, wrench_matrix_at
 from .data import CycleInputs, CycleUpdate, PlatformCycle
-
 
 # DKP with one redundant length, so that a wrong one still shows in the residual.
 MIN_LENGTHS_FOR_DKP = 7
@@ -73,7 +72,8 @@ class PlatformController:
         if count < MIN_LENGTHS_FOR_DKP:
             dkp = DkpResult(self.last_pose, self.last_wrench_matrix, False, 0, float("nan"), skipped=True)
         else:
-            used = (lengths, self.anchors, self.attachments) if every else (lengths[fresh], self.anchors[fresh], self.attachments[fresh])
+            used = ((lengths, self.anchors, self.attachments) if every
+                    else (lengths[fresh], self.anchors[fresh], self.attachments[fresh]))
             dkp = solve_dkp(*used, self.last_pose, dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
         if dkp.converged:
             self.last_pose = dkp.pose

@@ -24,8 +24,8 @@ the :class:`~cdli_hil.config.Config`, the command line's bus options
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from importlib.metadata import entry_points
-from typing import Callable
 
 import numpy as np
 
@@ -60,7 +60,7 @@ class Rig(ABC):
         code (:class:`cdli_hil.safety.watchdog.Reason`). Called every cycle
         until the brakes are confirmed in ``CycleInputs.brakes``."""
 
-    def flush(self) -> None:
+    def flush(self) -> None:  # noqa: B027 - a rig that records nothing has nothing to flush
         """Make what the rig records (a frame log) durable; called after every
         cycle, so that a crash loses nothing of the cycles done."""
 

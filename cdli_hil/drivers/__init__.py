@@ -1,3 +1,4 @@
-"""CAN I/O: the bus set-up, the DBC codec and its binding, the rig over the DBC (RigIO) and the bus tools (check-bus, bus-load)."""
+"""CAN I/O: the bus set-up, the DBC codec and its binding, the rig over the DBC
+(RigIO) and the bus tools (check-bus, bus-load)."""
 
 __all__ = ["binding", "bus", "busload", "checkbus", "codec", "nodes"]

@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import Bounds, least_squares, minimize
 
-from ..kinematics.geometry import angular_velocity_map, cable_vectors, wrench_matrix
 from ..control.otd import OtdResult
+from ..kinematics.geometry import angular_velocity_map, cable_vectors, wrench_matrix
 
 DOF = 6
 BOUND_TOLERANCE_N = 1e-6  # a tension this far outside its bound is a violation

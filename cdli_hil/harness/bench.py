@@ -34,22 +34,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import BOUND_TOLERANCE_N, SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
 from ..config import Config, PlatformConfig
-from ..cycle.controller import Controller
-from ..kinematics.dkp import solve_dkp
-from ..drivers.binding import DbcBinding, Quantity
-from ..drivers.codec import FrameCodec
-from ..cycle.data import CycleInputs
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
-from .walker import Walker
-from ..interference.distances import CablePairs, pair_check, pair_distances
-from ..kinematics.geometry import (attachment_points, cable_vectors, rotation_matrix,
-                         rotation_vector, wrench_matrix)
-from ..interference.manager import InterferenceManager
 from ..control.otd import TensionDistributor
+from ..cycle.controller import Controller
+from ..cycle.data import CycleInputs
+from ..drivers.binding import DbcBinding, Quantity
+from ..drivers.codec import FrameCodec
+from ..interference.distances import CablePairs, pair_check, pair_distances
+from ..interference.manager import InterferenceManager
+from ..kinematics.dkp import solve_dkp
+from ..kinematics.geometry import attachment_points, cable_vectors, rotation_matrix, rotation_vector, wrench_matrix
 from ..kinematics.workspace import closure_margin
+from .baselines import BOUND_TOLERANCE_N, SlsqpDistributor, dkp_least_squares, pair_check_loop, pott_closed_form
+from .walker import Walker
 
 RATES_HZ = (100.0, 1000.0)
 CABLE_COUNTS = (8, 12, 16)
@@ -510,7 +509,7 @@ def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, floa
         first = max(1, cycles // 10)  # past the first cycles' one-off costs
         marks: dict[str, tuple[int, float, float]] = {}
 
-        def mark(done: int) -> None:
+        def mark(done: int, first: int = first, marks: dict = marks) -> None:
             now = (done, time.perf_counter(), time.thread_time())
             if done == first:
                 marks["start"] = now

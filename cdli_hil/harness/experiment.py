@@ -4,7 +4,8 @@ Runs the trial twice, IETA off (a cable is released at contact, Fig. 6) and on
 (predicted releases ramp down, Fig. 8), and compares, per interference event:
 the largest one-step tension change, each predictor's error (quadratic eq. 6,
 quartic and sextic eq. 11) against the contact that then happened, and the error
-of the predicted end of the interference (eq. 6), over the prediction horizon. Figures like the paper's Figs 5-8 and ``ieta_report.json``.
+of the predicted end of the interference (eq. 6), over the prediction horizon.
+Figures like the paper's Figs 5-8 and ``ieta_report.json``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config
+from ..config import SIDES, Config
 from ..interference.manager import METHODS
 from ..runtime.runlog import load_log
 from .simulate import simulate
@@ -105,9 +106,9 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
         "max_tension_step_allowed_n": max_step,
         "runs": {name: {"safety_state": r.summary["safety_state"], "max_tension_step_n": r.summary["max_tension_step_n"],
                         "events": len(events[name]), "trip": r.summary["trip"]} for name, r in runs.items()},
-        "wrench_residual_with_ieta_n": {s: float(np.nanmax(on[f"wres_{s}"])) for s in "LR"},
-        "cycles_step_limit_won": {s: int(np.nansum(on[f"step_limited_{s}"])) for s in "LR"},
-        "cycles_ramp_yielded": {s: int(np.nansum(on[f"ramp_yielded_{s}"])) for s in "LR"},
+        "wrench_residual_with_ieta_n": {s: float(np.nanmax(on[f"wres_{s}"])) for s in SIDES},
+        "cycles_step_limit_won": {s: int(np.nansum(on[f"step_limited_{s}"])) for s in SIDES},
+        "cycles_ramp_yielded": {s: int(np.nansum(on[f"ramp_yielded_{s}"])) for s in SIDES},
         "events": rows,
     }
     (out / "ieta_report.json").write_text(json.dumps(report, indent=2) + "\n")

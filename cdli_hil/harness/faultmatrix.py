@@ -47,7 +47,8 @@ def format_matrix(rows: list[dict]) -> str:
         det = "-" if r["detected_after_cycles"] is None else f"+{r['detected_after_cycles']} (<={r['detect_budget']})"
         brk = "-" if r["brakes_after_cycles"] is None else f"+{r['brakes_after_cycles']} (<={r['brake_budget']})"
         note = "" if r["expected"] != "ok" else f"  bridged: {r['frames_missing']} missing, {r['frames_rejected']} rejected"
-        lines.append(f"{r['fault'][:47]:<48}{r['expected']:<20}{det:>12}{brk:>10}   {'PASS' if r['passed'] else 'FAIL: ' + r['state']}{note}")
+        verdict = "PASS" if r["passed"] else "FAIL: " + r["state"]
+        lines.append(f"{r['fault'][:47]:<48}{r['expected']:<20}{det:>12}{brk:>10}   {verdict}{note}")
     passed = sum(r["passed"] for r in rows)
     lines.append(f"{passed} passed, {len(rows) - passed} failed")
     return "\n".join(lines)

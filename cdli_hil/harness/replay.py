@@ -39,12 +39,12 @@ import can
 from ..config import DEFAULT_CONFIG, Config, load_config
 from ..drivers.binding import DbcBinding
 from ..drivers.bus import BusOptions, open_bus
-from ..drivers.nodes import open_dbc_rig
 from ..drivers.codec import E2EError, FrameCodec
+from ..drivers.nodes import open_dbc_rig
 from ..runtime.exitcode import ExitCode
 from ..runtime.runlog import write_summary
-from ..safety.watchdog import Reason
 from ..runtime.trial import run_trial
+from ..safety.watchdog import Reason
 
 REPLAY_CHANNEL = "cdli-replay"
 POLL_S = 0.05

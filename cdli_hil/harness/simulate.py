@@ -9,9 +9,9 @@ real firmware would be.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Callable
 
 from ..config import Config
 from ..drivers.bus import BusOptions
@@ -66,7 +66,8 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{name + ' tracking error':<28}rms {te['rms']:.3f} mm, max {te['max']:.3f} mm")
         lines.append(f"{name + ' wrench residual':<28}rms {wr['rms']:.2e} N, max {wr['max']:.2e} N")
     tn = summary["tension_n"]
-    lines.append(f"{'tension setpoints':<28}{tn['min']:.1f} .. {tn['max']:.1f} N, largest step {summary['max_tension_step_n']:.1f} N")
+    lines.append(f"{'tension setpoints':<28}{tn['min']:.1f} .. {tn['max']:.1f} N, "
+                 f"largest step {summary['max_tension_step_n']:.1f} N")
     ct = summary["cycle_time_us"]
     lines.append(f"{'cycle time':<28}p50 {ct['p50']:.0f} us, p99 {ct['p99']:.0f} us, max {ct['max']:.0f} us")
     if summary["mode"] == "lock-step":

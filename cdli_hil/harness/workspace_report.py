@@ -12,22 +12,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import Config
+from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..control.gait import GaitTrajectory
 from ..interference.distances import CablePairs, inside_segments, pair_distances
 from ..kinematics.geometry import cable_vectors, wrench_matrix
 from ..kinematics.workspace import closure_margin
 
 
-def _label(index: int) -> str:
-    return f"{'LR'[index // 8]}{index % 8 + 1}"
-
-
 def workspace_report(config: Config, step_s: float = 0.01) -> dict:
     platforms = config.platforms
     trajectories = [GaitTrajectory.of_platform(config, i) for i in range(len(platforms))]
     anchors = np.vstack([p.anchors for p in platforms])
-    pairs = CablePairs.build(anchors, np.repeat(np.arange(len(platforms)), 8))
+    pairs = CablePairs.build(anchors, np.repeat(np.arange(len(platforms)), CABLES_PER_PLATFORM))
     times = np.arange(0.0, config.trial.duration_s, step_s)
     eps_e = config.interference.eps_e_m
     margins = np.empty((len(times), len(platforms)))
@@ -69,7 +65,7 @@ def workspace_report(config: Config, step_s: float = 0.01) -> dict:
         },
         "closure_everywhere": bool(np.all(margins > 1e-6)),
         "pairs": [
-            {"pair": f"{_label(a)}-{_label(b)}", "across": bool(across),
+            {"pair": f"{cable_label(a)}-{cable_label(b)}", "across": bool(across),
              "min_distance_mm": float(1000 * d) if np.isfinite(d) else None,
              "crossings": int(c), "interference_events": int(e)}
             for a, b, across, d, c, e in zip(pairs.first, pairs.second, pairs.across, min_distance, crossings, events)
@@ -82,7 +78,8 @@ def workspace_report(config: Config, step_s: float = 0.01) -> dict:
 def format_report(report: dict, top: int = 8) -> str:
     lines = [f"Workspace along the default gait ({report['duration_s']:g} s, step {report['step_s']:g} s)"]
     for name, c in report["closure"].items():
-        lines.append(f"  {name:<6} wrench-closure margin: min {c['min_margin']:.4f} at {c['at_s']:.2f} s, mean {c['mean_margin']:.4f}")
+        lines.append(f"  {name:<6} wrench-closure margin: min {c['min_margin']:.4f} at {c['at_s']:.2f} s, "
+                     f"mean {c['mean_margin']:.4f}")
     lines.append(f"  closure along the whole trajectory: {'yes' if report['closure_everywhere'] else 'NO'}")
     for title, across in (("within a platform", False), ("across the platforms", True)):
         rows = [r for r in report["pairs"] if r["across"] == across][:top]

@@ -129,7 +129,7 @@ class CablePairs:
     across: np.ndarray  # bool per pair
 
     @classmethod
-    def build(cls, anchors: np.ndarray, platform_of: np.ndarray) -> "CablePairs":
+    def build(cls, anchors: np.ndarray, platform_of: np.ndarray) -> CablePairs:
         """``anchors`` (n, 3) for n stacked cables, ``platform_of`` (n,) int."""
         first, second, across = [], [], []
         groups = [np.flatnonzero(platform_of == p) for p in np.unique(platform_of)]

@@ -112,14 +112,14 @@ def _real_positive_roots_of(c, roots):
     for i in range(e):
         bound = max(bound, abs(c[i] / c[e]))
     bound += 1.0
-    # Row l: the coefficients of the l-th derivative, of degree e - l.
+    # Row ``order``: the coefficients of that derivative, of degree e - order.
     derivs = np.zeros((e, e + 1))
-    for l in range(e):
-        for i in range(e - l + 1):
+    for order in range(e):
+        for i in range(e - order + 1):
             falling = 1.0
-            for q in range(i + 1, i + l + 1):
+            for q in range(i + 1, i + order + 1):
                 falling *= q
-            derivs[l, i] = c[i + l] * falling
+            derivs[order, i] = c[i + order] * falling
     points = np.empty(e)  # the roots in (0, B) of the derivative one level up, ascending
     count = 0
     linear = -derivs[e - 1, 0] / derivs[e - 1, 1]
@@ -127,18 +127,18 @@ def _real_positive_roots_of(c, roots):
         points[0] = linear
         count = 1
     found = np.empty(e)
-    for l in range(e - 2, -1, -1):
-        degree = e - l
+    for order in range(e - 2, -1, -1):
+        degree = e - order
         n = 0
-        lo, f_lo = 0.0, _horner(derivs[l], degree, 0.0)
+        lo, f_lo = 0.0, _horner(derivs[order], degree, 0.0)
         for s in range(count + 1):
             hi = points[s] if s < count else bound
-            f_hi = _horner(derivs[l], degree, hi)
+            f_hi = _horner(derivs[order], degree, hi)
             if f_hi == 0.0 and s < count:
                 found[n] = hi
                 n += 1
             elif f_lo != 0.0 and f_hi != 0.0 and (f_lo < 0.0) != (f_hi < 0.0):
-                found[n] = _bracketed_root(derivs[l], derivs[l + 1], degree, lo, hi, f_lo)
+                found[n] = _bracketed_root(derivs[order], derivs[order + 1], degree, lo, hi, f_lo)
                 n += 1
             lo, f_lo = hi, f_hi
         points[:n] = found[:n]

@@ -29,14 +29,13 @@ from math import factorial
 import numpy as np
 from numba import njit
 
-from ..config import Config
-from .ieta import ieta_coplanar_batch, ieta_distance_batch
-from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
+from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..kinematics.geometry import TaylorFit, attachment_derivatives, wrench_matrix_at
-from .selection import Candidate, Case, select_release
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
+from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
+from .ieta import ieta_coplanar_batch, ieta_distance_batch
+from .selection import Candidate, Case, select_release
 
-CABLES = 8
 METHODS = ("distance", "quartic", "sextic")
 _COPLANAR_ORDER = {"quartic": 2, "sextic": 3}  # Taylor order n of eq. (11), degree 2n
 
@@ -94,8 +93,6 @@ class Pending:
         return self.steps - (cycle - self.cycle)
 
 
-def _label(cable: int) -> str:
-    return f"{'LR'[cable // CABLES]}{cable % CABLES + 1}"
 
 
 @njit(cache=True)
@@ -172,7 +169,7 @@ class InterferenceManager:
         self.config = config
         self.attachments = np.array([p.attachments for p in config.platforms])
         self.anchors = np.vstack([p.anchors for p in config.platforms])
-        platform_of = np.repeat(np.arange(len(config.platforms)), CABLES)
+        platform_of = np.repeat(np.arange(len(config.platforms)), CABLES_PER_PLATFORM)
         self.pairs = CablePairs.build(self.anchors, platform_of)
         self.platform_of = platform_of
         first, second = self.pairs.first, self.pairs.second
@@ -193,7 +190,7 @@ class InterferenceManager:
 
     def pair_name(self, pair: int) -> str:
         """The name of pair index ``pair`` in the events and the log, e.g. "L2-L6"."""
-        return f"{_label(self.pairs.first[pair])}-{_label(self.pairs.second[pair])}"
+        return f"{cable_label(self.pairs.first[pair])}-{cable_label(self.pairs.second[pair])}"
 
     def warm_up(self) -> None:
         """Compile the kernels that run only near an interference, or load them
@@ -219,8 +216,8 @@ class InterferenceManager:
             return False
         p = self.platform_of[cable]
         t = self.config.tension
-        released = states[p * CABLES:(p + 1) * CABLES] == RELEASED
-        released[cable % CABLES] = True
+        released = states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED
+        released[cable % CABLES_PER_PLATFORM] = True
         verdict = _release_feasible(np.ascontiguousarray(wrench_matrix), np.ascontiguousarray(wrench), released,
                                     self.margin_wrenches, t.min_n, t.max_n)
         if verdict >= 0:
@@ -239,7 +236,7 @@ class InterferenceManager:
             candidates.append(Candidate(
                 cable=cable,
                 keeps_workspace=self.keeps_workspace(cable, matrices[p], wrenches[p], states),
-                released_on_platform=int(np.sum(states[p * CABLES:(p + 1) * CABLES] == RELEASED)),
+                released_on_platform=int(np.sum(states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED)),
                 tension_n=float(tensions[cable]),
             ))
         selection = select_release(*candidates)
@@ -344,7 +341,7 @@ class InterferenceManager:
             kind = "uid"
             fault = f"unstable interference domain: {', '.join(self.pair_name(p) for p in obs.uid)}"
         for contact in obs.ended:
-            events.append(Event("end", self.pair_name(contact.pair), _label(contact.released), np.nan))
+            events.append(Event("end", self.pair_name(contact.pair), cable_label(contact.released), np.nan))
         matrices = [v.wrench_matrix for v in views]
         wrenches = [v.wrench for v in views]
         tensions = np.concatenate([v.previous for v in views])
@@ -359,7 +356,8 @@ class InterferenceManager:
                 kind, fault = "uid", f"unstable interference domain (Fig. 3 case 4): {self.pair_name(pair)}"
                 continue
             self.monitor.begin(cycle, pair, cable)
-            events.append(Event("begin", self.pair_name(pair), _label(cable), np.nan if predicted is None else predicted.steps))
+            events.append(Event("begin", self.pair_name(pair), cable_label(cable),
+                                np.nan if predicted is None else predicted.steps))
         states = self.monitor.states
 
         n = len(views)
@@ -383,7 +381,7 @@ class InterferenceManager:
                 cable = self._select(pair, predicted, [v.wrench for v in views], states, tensions)
                 if cable is not None:
                     self.pending[pair] = Pending(cable, to_contact, cycle)
-                    events.append(Event("predict", self.pair_name(pair), _label(cable), to_contact))
+                    events.append(Event("predict", self.pair_name(pair), cable_label(cable), to_contact))
         still_near = set(near.tolist())
         for pair in list(self.pending):
             # A prediction that lapses for a cycle still stands, ageing, until the
@@ -408,13 +406,13 @@ class InterferenceManager:
         the step limit overrode a ramp or a release."""
         t = self.config.tension
         n = len(views)
-        released = (states == RELEASED).reshape(n, CABLES)
+        released = (states == RELEASED).reshape(n, CABLES_PER_PLATFORM)
         if not self.config.interference.ieta_enabled:
             upper = np.where(released, t.min_n, t.max_n)
-            return np.full((n, CABLES), t.min_n), upper, upper.copy(), np.zeros(n, bool)
-        ramp = np.full((n, CABLES), np.inf)
+            return np.full((n, CABLES_PER_PLATFORM), t.min_n), upper, upper.copy(), np.zeros(n, bool)
+        ramp = np.full((n, CABLES_PER_PLATFORM), np.inf)
         for pending in self.pending.values():
-            p, c = divmod(pending.cable, CABLES)
+            p, c = divmod(pending.cable, CABLES_PER_PLATFORM)
             prev = views[p].previous[c]
             # Linear to the minimum at the predicted contact: monotone decrease.
             ramp[p, c] = prev - (prev - t.min_n) / max(pending.steps_left(cycle), 1.0)

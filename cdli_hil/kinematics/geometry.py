@@ -145,7 +145,7 @@ class TaylorFit:
     fit: np.ndarray  # (n+1, 2n+1): samples at taus -> derivatives
 
     @classmethod
-    def build(cls, order: int, step_s: float = 1e-3) -> "TaylorFit":
+    def build(cls, order: int, step_s: float = 1e-3) -> TaylorFit:
         taus = step_s * np.arange(-order, order + 1)
         powers = taus[:, None] ** np.arange(order + 1)
         factorials = np.array([math.factorial(j) for j in range(order + 1)], dtype=float)

@@ -12,9 +12,9 @@ import ctypes
 import ctypes.util
 import gc
 import os
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Iterator
 
 MCL_CURRENT, MCL_FUTURE = 1, 2  # sys/mman.h
 

@@ -14,13 +14,13 @@ from contextlib import nullcontext
 from dataclasses import asdict
 from pathlib import Path
 
-from ..drivers.busload import check_bus_load
 from ..config import Config
 from ..cycle.rig import rig_factory
 from ..drivers.bus import BusOptions
-from .realtime import realtime
+from ..drivers.busload import check_bus_load
 from ..safety.latch import Latch, judge_rig
 from ..safety.watchdog import Watchdog
+from .realtime import realtime
 from .trial import TrialOutcome, run_trial
 
 

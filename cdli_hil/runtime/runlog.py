@@ -15,11 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, platform_side
+from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
 from ..cycle.data import CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
 
-SIDES = tuple(map(platform_side, PLATFORM_NAMES))  # the columns name platforms as the DBC does
 CABLES = range(1, CABLES_PER_PLATFORM + 1)  # cable numbers, from 1
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")

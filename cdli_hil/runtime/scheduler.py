@@ -11,17 +11,17 @@ follow the SYNC frames another controller puts on the bus.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from ..config import Config
 from ..cycle.controller import Controller
-from ..drivers.bus import BusError
 from ..cycle.rig import Rig
-from .runlog import CycleLog
+from ..drivers.bus import BusError
 from ..safety.watchdog import Reason, Watchdog
+from .runlog import CycleLog
 
 
 class LockStepClock:
@@ -153,7 +153,8 @@ class Scheduler:
 
     def __init__(self, config: Config, rig: Rig, controller: Controller, watchdog: Watchdog,
                  log: CycleLog, clock: LockStepClock | RealTimeClock | ObservedClock):
-        self.config, self.rig, self.controller, self.watchdog, self.log, self.clock = config, rig, controller, watchdog, log, clock
+        self.config, self.rig, self.controller, self.watchdog = config, rig, controller, watchdog
+        self.log, self.clock = log, clock
         self.stop_reason: str | None = None
         self.trip_record: dict | None = None  # the trip and what the rig reported in its cycle
 

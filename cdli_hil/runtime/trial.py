@@ -11,18 +11,18 @@ from __future__ import annotations
 import json
 import signal
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from tqdm import tqdm
 
 from ..config import Config
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
+from ..safety.watchdog import Watchdog
 from .exitcode import ExitCode
 from .runlog import CycleLog, plot_run, summarise, write_summary
-from ..safety.watchdog import Watchdog
 from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, Scheduler
 
 # Listen-only: how long without another controller's SYNC before a cycle is

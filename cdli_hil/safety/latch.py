@@ -34,7 +34,7 @@ class Latch:
     path: Path
 
     @classmethod
-    def beside(cls, run_folder: Path) -> "Latch":
+    def beside(cls, run_folder: Path) -> Latch:
         return cls(run_folder.resolve().parent / LATCH_NAME)
 
     def read(self) -> dict | None:

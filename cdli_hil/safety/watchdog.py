@@ -12,7 +12,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from ..config import Config
+from ..config import SIDES, Config
 from ..cycle.data import CycleInputs
 
 
@@ -118,18 +118,21 @@ class Watchdog:
         if inputs.bus_off:
             self.trip = Trip(k, Reason.BUS_OFF, "the CAN controller reported bus-off")
         elif late:
-            self.trip = Trip(k, Reason.MISSING_FRAMES, f"{len(late)} message(s) missing {limit} cycles in a row: {', '.join(late[:4])}")
+            self.trip = Trip(k, Reason.MISSING_FRAMES,
+                             f"{len(late)} message(s) missing {limit} cycles in a row: {', '.join(late[:4])}")
         elif not (np.all(np.isfinite(inputs.lengths)) and np.all(np.isfinite(inputs.foot_wrench))):
             self.trip = Trip(k, Reason.NON_FINITE_INPUT, "non-finite or never received cable length or wrench reading")
         elif inputs.wrench_saturated.any():
-            self.trip = Trip(k, Reason.WRENCH_SATURATED, f"wrench sensor saturated on platform(s) {np.flatnonzero(inputs.wrench_saturated).tolist()}")
+            self.trip = Trip(k, Reason.WRENCH_SATURATED,
+                             f"wrench sensor saturated on platform(s) {np.flatnonzero(inputs.wrench_saturated).tolist()}")
         elif inputs.winch_faults.any():
             self.trip = Trip(k, Reason.WINCH_FAULT, f"winch fault flags {np.argwhere(inputs.winch_faults).tolist()}")
         elif (inputs.brakes & inputs.lengths_fresh).any():
             # Another node's brake command (an emergency stop) or the winch's own
             # protection: the cable no longer follows its setpoint.
-            braked = [f"{'LR'[p]}{i + 1}" for p, i in np.argwhere(inputs.brakes & inputs.lengths_fresh)]
-            self.trip = Trip(k, Reason.BRAKE_UNCOMMANDED, f"brake engaged without the controller's command: {', '.join(braked[:4])}")
+            braked = [f"{SIDES[p]}{i + 1}" for p, i in np.argwhere(inputs.brakes & inputs.lengths_fresh)]
+            self.trip = Trip(k, Reason.BRAKE_UNCOMMANDED,
+                             f"brake engaged without the controller's command: {', '.join(braked[:4])}")
         elif inputs.silent_nodes:
             self.trip = Trip(k, Reason.HEARTBEAT_LOSS, f"no heartbeat from {', '.join(inputs.silent_nodes[:4])}")
         elif self._last_setpoints is not None:
@@ -140,7 +143,7 @@ class Watchdog:
             if bad.any():
                 p, i = np.argwhere(bad)[0]
                 self.trip = Trip(k, Reason.TENSION_DEVIATION,
-                                 f"cable {'LR'[p]}{i + 1}: measured {inputs.tensions[p, i]:.0f} N, "
+                                 f"cable {SIDES[p]}{i + 1}: measured {inputs.tensions[p, i]:.0f} N, "
                                  f"setpoint {self._last_setpoints[p, i]:.0f} N")
         return self.trip
 
@@ -176,7 +179,8 @@ class Watchdog:
             if rec.dkp.skipped:
                 pass  # too few lengths this cycle: the missing frames are judged (and bridged) as such
             elif not rec.dkp.converged:
-                self.trip = Trip(k, Reason.DKP_NOT_CONVERGED, f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
+                self.trip = Trip(k, Reason.DKP_NOT_CONVERGED,
+                                 f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
             elif rec.otd.solved:
                 self._otd_failures[p] = 0
             else:
