@@ -5,7 +5,7 @@
 is complete or the deadline passes; a missing frame keeps its last value and is
 reported, so the watchdog can bridge a single loss and trip on a run of them.
 Listen-only (commissioning) sends nothing at all: another controller's SYNC
-frames pace the cycles (:meth:`RigIO.await_sync`).
+frames pace the cycles (:meth:`RigIO.await_cycle`).
 """
 
 from __future__ import annotations
@@ -32,10 +32,11 @@ class RigIO(Rig):
     firmware and of ``firmware_sim``."""
 
     def __init__(self, codec: FrameCodec, port: CanPort, period_s: float, lockstep: bool,
-                 heartbeat_timeout_s: float | None = None, listen_only: bool = False):
-        """``heartbeat_timeout_s`` defaults to HEARTBEAT_TIMEOUT_PERIODS of the DBC's heartbeat period."""
+                 heartbeat_timeout_s: float | None = None, listen_only: bool = False, binding: DbcBinding | None = None):
+        """``heartbeat_timeout_s`` defaults to HEARTBEAT_TIMEOUT_PERIODS of the DBC's heartbeat period;
+        ``binding`` is ``codec``'s, when the caller has already built (and checked) it."""
         self.codec = codec
-        self.binding = binding = DbcBinding.build(codec)
+        self.binding = binding = DbcBinding.build(codec) if binding is None else binding
         self.port = port
         self.period = period_s
         self.lockstep = lockstep
@@ -121,7 +122,7 @@ class RigIO(Rig):
     def _send(self, codec: MessageCodec, values: dict, alive: int | None, k: int) -> None:
         self.port.send(codec.frame_id, codec.encode(values, alive), self._stamp(k), codec.fd)
 
-    def await_sync(self, deadline: float) -> int | None:
+    def _await_sync(self, deadline: float) -> int | None:
         """Listen-only: wait for another controller's SYNC and return its cycle
         counter (k modulo the DBC's counter width; None at ``deadline``);
         heartbeats meanwhile are heard."""
@@ -143,7 +144,7 @@ class RigIO(Rig):
     def await_cycle(self, after: int | None, deadline: float) -> int | None:
         """Listen-only: the cycle of another controller's next SYNC, its
         counter unwrapped from ``after`` (the DBC gives the counter's width)."""
-        counter = self.await_sync(deadline)
+        counter = self._await_sync(deadline)
         return None if counter is None else self.binding.unwrap_sync(counter, after)
 
     def _sync_counter(self, msg) -> int | None:
@@ -260,7 +261,7 @@ def open_dbc_rig(config: Config, bus: BusOptions, mode: str, can_log: Path | Non
     """Entry point ``cdli_hil.rig:dbc``: the rig of ``config``'s DBC on the bus
     ``bus`` names, every frame logged to ``can_log`` (None: no log)."""
     codec = FrameCodec(config.dbc_path)
-    DbcBinding.build(codec, config)  # a DBC lacking a signal, or not of these platforms, fails before the bus opens
+    binding = DbcBinding.build(codec, config)  # a DBC lacking a signal, or not of these platforms, fails before the bus opens
     port = CanPort(open_bus(bus, lockstep=mode == "lock-step"), can_log)
     return RigIO(codec, port, config.control.period_s, mode == "lock-step", config.safety.heartbeat_timeout_s,
-                 listen_only=mode == "listen-only")
+                 listen_only=mode == "listen-only", binding=binding)
