@@ -22,8 +22,8 @@ with the bus-off class, as SocketCAN delivers it).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import can
 
@@ -34,6 +34,9 @@ BUS_KINDS = ("drop", "duplicate", "corrupt", "delay", "inject", "babble", "bus_o
 
 @dataclass(frozen=True)
 class Fault:
+    """One injected fault: its kind, target, active in simulated time from
+    ``start_s`` until before ``end_s``, and a value where the kind needs one."""
+
     kind: str
     target: str
     start_s: float
@@ -41,7 +44,7 @@ class Fault:
     value: float = 0.0
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Fault":
+    def from_dict(cls, data: dict) -> Fault:
         kind = data.get("kind")
         if kind not in SIM_KINDS + BUS_KINDS:
             raise ValueError(f"unknown fault kind {kind!r}; known: {', '.join(SIM_KINDS + BUS_KINDS)}")
@@ -121,11 +124,11 @@ class FaultyBus(can.BusABC):
                 data = bytearray(msg.data)
                 data[min(2, len(data) - 1)] ^= 0x10
                 msg = can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False,
-                                  timestamp=msg.timestamp)
+                                  is_fd=msg.is_fd, timestamp=msg.timestamp)
             if fault.kind == "inject":
                 forged = bytes(b ^ 0x5A for b in msg.data)
                 self.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=forged, is_extended_id=False,
-                                          timestamp=msg.timestamp), timeout)
+                                          is_fd=msg.is_fd, timestamp=msg.timestamp), timeout)
             if fault.kind == "duplicate":
                 self.bus.send(msg, timeout)
         self.bus.send(msg, timeout)

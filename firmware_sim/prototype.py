@@ -22,7 +22,6 @@ from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector
-
 from firmware_sim.physics import cable_lengths_into, foot_wrench_into, integrate
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
@@ -116,7 +115,7 @@ class Prototype:
         self._rng = np.random.default_rng(fw.seed)
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
-        self._load_kernels()
+        self.warm_up()
 
     def apply_setpoint(self, platform: int, cable: int, tension: float) -> None:
         w = self.winches
@@ -162,10 +161,10 @@ class Prototype:
             true_poses=s.poses,
         )
 
-    def _load_kernels(self) -> None:
+    def warm_up(self) -> None:
         """Compile the kernels, or load them from numba's cache, before the first
-        SYNC: a cold compile takes seconds, far past the controller's deadline for
-        the answer. Calls that change nothing (zero steps, scratch outputs)."""
+        SYNC: a cold compile takes far longer than the controller waits for the
+        answer. Calls that change nothing (zero steps, scratch outputs)."""
         self.advance(0.0)
         self._true_lengths()
         force, cop = self._foot_load(0, 1)

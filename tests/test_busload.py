@@ -10,6 +10,8 @@ from dataclasses import replace
 import cantools
 import pytest
 
+from cdli_hil.cli import main
+from cdli_hil.config import DEFAULT_CONFIG, BusConfig, ConfigError, load_config
 from cdli_hil.drivers.busload import (
     FD_LENGTHS,
     BusLoadError,
@@ -20,8 +22,6 @@ from cdli_hil.drivers.busload import (
     fd_frame_bits,
     load_schedule,
 )
-from cdli_hil.cli import main
-from cdli_hil.config import DEFAULT_CONFIG, BusConfig, ConfigError, load_config
 from cdli_hil.drivers.codec import DbcError, FrameCodec
 
 CONFIG_DIR = DEFAULT_CONFIG.parent
@@ -29,11 +29,6 @@ CLASSIC_DBC = CONFIG_DIR / "cdli.dbc"
 FD_DBC = CONFIG_DIR / "cdli_fd.dbc"
 CLASSIC_1M = BusConfig(bitrate=1_000_000, fd=False, data_bitrate=1_000_000, load_limit=0.70)
 FD_1M_5M = BusConfig(bitrate=1_000_000, fd=True, data_bitrate=5_000_000, load_limit=0.70)
-
-
-@pytest.fixture(scope="module")
-def config():
-    return load_config(DEFAULT_CONFIG)
 
 
 # ------------------------------------------------------------ frame lengths

@@ -135,22 +135,21 @@ def test_case_4_is_the_uid():
 
 @pytest.mark.parametrize("l6_keeps_workspace, released", [(True, "L6"), (False, "L2")])
 def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_workspace(
-        tmp_path, monkeypatch, l6_keeps_workspace, released):
+        tmp_path, monkeypatch, l6_keeps_workspace, released, config):
     """A release chosen on an early prediction is judged again at each renewed
     one (the gait moves on, the tensions change): held while Fig. 3's step 1
     still holds at the newly predicted pose, chosen anew otherwise."""
     import csv
 
-    from cdli_hil.config import DEFAULT_CONFIG, load_config
-    from cdli_hil.interference.manager import InterferenceManager, Pending
     from cdli_hil.harness.simulate import simulate
+    from cdli_hil.interference.manager import InterferenceManager, Pending
 
-    original_update, original_keeps = InterferenceManager.update, InterferenceManager._keeps_workspace
+    original_update, original_keeps = InterferenceManager.update, InterferenceManager.keeps_workspace
     l6 = 5  # cable 6 of the left platform
 
     def update(self, cycle, views):
         if cycle == 44:  # the first L2-L6 contact begins at 51: hold L6 as if chosen earlier
-            pair = next(p for p in range(len(self.pairs.first)) if self._pair_name(p) == "L2-L6")
+            pair = next(p for p in range(len(self.pairs.first)) if self.pair_name(p) == "L2-L6")
             self.pending[pair] = Pending(l6, 7.0, cycle)
         return original_update(self, cycle, views)
 
@@ -158,8 +157,8 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
         return l6_keeps_workspace if cable == l6 else original_keeps(self, cable, *args)
 
     monkeypatch.setattr(InterferenceManager, "update", update)
-    monkeypatch.setattr(InterferenceManager, "_keeps_workspace", keeps)
-    outcome = simulate(load_config(DEFAULT_CONFIG).with_duration(0.6), tmp_path, show_progress=False)
+    monkeypatch.setattr(InterferenceManager, "keeps_workspace", keeps)
+    outcome = simulate(config.with_duration(0.6), tmp_path, show_progress=False)
     # Releasing L6 here really does lose the platform: why step 1 must be judged again.
     assert outcome.summary["safety_state"] == ("dkp_jump" if released == "L6" else "ok")
     with open(tmp_path / "events.csv", newline="") as f:

@@ -13,6 +13,7 @@ over all 3^8 assignments (free, at its lower or its upper bound) of the cables.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from itertools import combinations, product
 
 import numpy as np
@@ -21,17 +22,11 @@ from scipy.optimize import linprog, minimize
 from scipy.spatial.transform import Rotation
 
 import cdli_hil.control.otd as otd_module
-from cdli_hil.config import ConfigError, load_config
-from cdli_hil.control.otd import (CERTIFICATE_TOL_N, SOLVERS, TensionDistributor, certify,
-                                  slack_lower_bound)
+from cdli_hil.config import ConfigError, PlatformConfig, load_config
+from cdli_hil.control.otd import CERTIFICATE_TOL_N, SOLVERS, TensionDistributor, certify, slack_lower_bound
 from cdli_hil.cycle.controller import PlatformController
 from cdli_hil.kinematics.geometry import cable_vectors, wrench_matrix
 
-CFG = load_config()
-LEFT = CFG.platforms[0]
-T_MIN, T_MAX = CFG.tension.min_n, CFG.tension.max_n
-T_REF = CFG.tension.reference_n
-RHO = CFG.interference.elastic_penalty
 EXACT_N = 1e-6  # the certificate's tolerance: answers within it of the exact optimum
 ELASTIC_N = 2e-5  # the elastic Hessian's condition (~6e6) times round-off on 2000 N
 
@@ -39,19 +34,37 @@ ELASTIC_N = 2e-5  # the elastic Hessian's condition (~6e6) times round-off on 20
 # --------------------------------------------------------------------- references
 
 
-def random_pose(rng: np.random.Generator) -> np.ndarray:
-    offset = rng.uniform([-0.3, -0.05, -0.08, -0.15, -0.15, -0.15], [0.3, 0.05, 0.08, 0.15, 0.15, 0.15])
-    return LEFT.home + offset
+@dataclass(frozen=True)
+class Otd:
+    """The default configuration's OTD problem on the left platform: tension
+    limits, reference, elastic penalty, and W at poses around home."""
+
+    platform: PlatformConfig
+    t_min: float
+    t_max: float
+    t_ref: float
+    rho: float
+
+    def random_pose(self, rng: np.random.Generator) -> np.ndarray:
+        offset = rng.uniform([-0.3, -0.05, -0.08, -0.15, -0.15, -0.15], [0.3, 0.05, 0.08, 0.15, 0.15, 0.15])
+        return self.platform.home + offset
+
+    def w_at(self, pose: np.ndarray) -> np.ndarray:
+        r, _, units = cable_vectors(pose, self.platform.anchors, self.platform.attachments)
+        return wrench_matrix(r, units)
+
+    def matrices(self, rng: np.random.Generator, count: int):
+        """W at ``count`` random poses."""
+        return (self.w_at(self.random_pose(rng)) for _ in range(count))
+
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.full(8, self.t_min), np.full(8, self.t_max)
 
 
-def w_at(pose: np.ndarray) -> np.ndarray:
-    r, _, units = cable_vectors(pose, LEFT.anchors, LEFT.attachments)
-    return wrench_matrix(r, units)
-
-
-def matrices(rng: np.random.Generator, count: int):
-    """W at ``count`` random poses."""
-    return (w_at(random_pose(rng)) for _ in range(count))
+@pytest.fixture(scope="module")
+def case(config, left) -> Otd:
+    return Otd(left, config.tension.min_n, config.tension.max_n, config.tension.reference_n,
+               config.interference.elastic_penalty)
 
 
 def _box(lo, hi, m=8):
@@ -98,7 +111,7 @@ def exact_strict(w_mat, wrench, ref, lo, hi, tol=1e-7):
     return best
 
 
-def exact_elastic(w_mat, wrench, ref, lo, hi, rho=RHO):
+def exact_elastic(w_mat, wrench, ref, lo, hi, rho):
     """The exact minimiser of |t - ref|^2 + rho |W t - w|^2 on the box, by
     solving the stationarity system of every assignment of the cables to
     free / lower / upper and keeping the cheapest feasible point."""
@@ -130,7 +143,7 @@ def slsqp_qp(w_mat, wrench, ref, lo, hi, x0):
     return res.x
 
 
-def check_exact(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
+def check_exact(res, w_mat, wrench, ref, lo, hi):
     """Solved, certified, at the exact optimum; returns the optimum."""
     lo, hi = _box(lo, hi)
     exact = exact_strict(w_mat, wrench, ref, lo, hi)
@@ -147,25 +160,25 @@ def check_exact(res, w_mat, wrench, ref, lo=T_MIN, hi=T_MAX):
 # ---------------------------------------------------------------------- problems
 
 
-def problem_pool(rng: np.random.Generator, count: int):
+def problem_pool(case: Otd, rng: np.random.Generator, count: int):
     """Unrelated problems of every kind: (W, w, t_ref, lo, hi, kind)."""
     pool = []
     for k in range(count):
-        w_mat = w_at(random_pose(rng))
-        lo, hi = np.full(8, T_MIN), np.full(8, T_MAX)
-        ref = np.full(8, T_REF) if k % 2 else rng.uniform(0.0, 2500.0, 8)
+        w_mat = case.w_at(case.random_pose(rng))
+        lo, hi = np.full(8, case.t_min), np.full(8, case.t_max)
+        ref = np.full(8, case.t_ref) if k % 2 else rng.uniform(0.0, 2500.0, 8)
         kind = ("random", "pinned", "narrow", "degenerate", "infeasible", "vertex")[k % 6]
         t0 = rng.uniform(100.0, 1500.0, 8)
         if kind == "pinned":  # a released cable at the minimum, the others inside by 26..51 N or more
             i = rng.integers(8)
-            lo[i] = hi[i] = t0[i] = T_MIN
-            t0 = np.where(np.arange(8) == i, T_MIN, np.maximum(t0, T_MIN + rng.uniform(26.0, 51.0)))
+            lo[i] = hi[i] = t0[i] = case.t_min
+            t0 = np.where(np.arange(8) == i, case.t_min, np.maximum(t0, case.t_min + rng.uniform(26.0, 51.0)))
         elif kind == "narrow":  # step-limited box around the previous tensions
             centre = rng.uniform(200.0, 1400.0, 8)
             lo, hi = centre - 75.0, centre + 75.0
             t0 = centre + rng.uniform(-70.0, 70.0, 8)
         elif kind == "degenerate":
-            t0, lo, hi, ref, _ = degenerate_vertex(rng, w_mat)
+            t0, lo, hi, ref, _ = degenerate_vertex(case, rng, w_mat)
         elif kind == "vertex":  # w on the boundary of the reachable set: one box corner only
             d = rng.normal(size=6)
             t0 = np.where(w_mat.T @ d > 0, hi, lo)
@@ -176,14 +189,14 @@ def problem_pool(rng: np.random.Generator, count: int):
     return pool
 
 
-def degenerate_vertex(rng: np.random.Generator, w_mat: np.ndarray):
+def degenerate_vertex(case: Otd, rng: np.random.Generator, w_mat: np.ndarray):
     """An optimum t0 with three bounds active, one with a multiplier and two
     with none: t_ref = t0 + W^T y - mu e_a pulls cable a below its lower bound,
     cables b (lower) and c (upper) sit on theirs without pressing. Returns
     t0, the bounds, t_ref and the equilibrium multipliers (y)."""
     t0 = rng.uniform(300.0, 1200.0, 8)
     a, b, c = rng.choice(8, 3, replace=False)
-    lo, hi = np.full(8, T_MIN), np.full(8, T_MAX)
+    lo, hi = np.full(8, case.t_min), np.full(8, case.t_max)
     lo[a], lo[b], hi[c] = t0[a], t0[b], t0[c]
     y = rng.normal(0.0, 50.0, 6)
     ref = t0 + w_mat.T @ y
@@ -195,34 +208,34 @@ def degenerate_vertex(rng: np.random.Generator, w_mat: np.ndarray):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_random_problems_are_solved_exactly(solver):
+def test_random_problems_are_solved_exactly(case, solver):
     rng = np.random.default_rng(100)
-    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    otd = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
     active = 0
     for k in range(40):
-        w_mat = w_at(random_pose(rng))
+        w_mat = case.w_at(case.random_pose(rng))
         wrench = w_mat @ rng.uniform(200, 1500, size=8)
-        ref = np.full(8, T_REF) if k % 2 == 0 else rng.uniform(0.0, 2500.0, size=8)
+        ref = np.full(8, case.t_ref) if k % 2 == 0 else rng.uniform(0.0, 2500.0, size=8)
         res = otd.solve(w_mat, wrench, ref)
-        exact = check_exact(res, w_mat, wrench, ref)
-        active += int(np.sum(np.isclose(exact, T_MIN, atol=1e-6) | np.isclose(exact, T_MAX, atol=1e-6)))
+        exact = check_exact(res, w_mat, wrench, ref, *case.box())
+        active += int(np.sum(np.isclose(exact, case.t_min, atol=1e-6) | np.isclose(exact, case.t_max, atol=1e-6)))
         if k < 5:  # and an independent solver agrees
-            sl = slsqp_qp(w_mat, wrench, ref, T_MIN, T_MAX, np.full(8, (T_MIN + T_MAX) / 2))
+            sl = slsqp_qp(w_mat, wrench, ref, case.t_min, case.t_max, np.full(8, (case.t_min + case.t_max) / 2))
             np.testing.assert_allclose(res.tensions, sl, atol=1e-2)
     assert active >= 20  # the cases exercise active bounds, not only the unconstrained optimum
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("elastic", [False, True], ids=["strict", "elastic"])
-def test_a_reused_distributor_answers_as_a_fresh_one(solver, elastic):
+def test_a_reused_distributor_answers_as_a_fresh_one(case, solver, elastic):
     """``solve`` is a function of its arguments: one distributor going through
     unrelated problems in random order (each twice) gives every answer a fresh
     distributor gives, and both are the exact optimum."""
     rng = np.random.default_rng(200 + elastic)
-    penalty = RHO if elastic else None
-    pool = problem_pool(rng, 36)
-    fresh = [TensionDistributor(8, T_MIN, T_MAX, penalty, solver).solve(*p[:5]) for p in pool]
-    shared = TensionDistributor(8, T_MIN, T_MAX, penalty, solver)
+    penalty = case.rho if elastic else None
+    pool = problem_pool(case, rng, 36)
+    fresh = [TensionDistributor(8, case.t_min, case.t_max, penalty, solver).solve(*p[:5]) for p in pool]
+    shared = TensionDistributor(8, case.t_min, case.t_max, penalty, solver)
     kinds = set()
     for i in np.concatenate([rng.permutation(len(pool)), rng.permutation(len(pool))]):
         w_mat, wrench, ref, lo, hi, kind = pool[i]
@@ -235,7 +248,7 @@ def test_a_reused_distributor_answers_as_a_fresh_one(solver, elastic):
             np.testing.assert_allclose(res.tensions, fresh[i].tensions, atol=EXACT_N)
         elif elastic:
             assert res.status == "elastic", (kind, res.status)
-            np.testing.assert_allclose(res.tensions, exact_elastic(w_mat, wrench, ref, lo, hi), atol=ELASTIC_N)
+            np.testing.assert_allclose(res.tensions, exact_elastic(w_mat, wrench, ref, lo, hi, case.rho), atol=ELASTIC_N)
             np.testing.assert_allclose(res.tensions, fresh[i].tensions, atol=ELASTIC_N)
         else:
             assert not res.solved and res.residual == np.inf
@@ -245,29 +258,29 @@ def test_a_reused_distributor_answers_as_a_fresh_one(solver, elastic):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_pinned_cables_are_solved(solver):
+def test_pinned_cables_are_solved(case, solver):
     """A released cable (lower == upper == t_min) with equilibrium reachable by
     a clear margin: solved, the cable at its pin, the rest exact."""
     rng = np.random.default_rng(107)
-    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    for w_mat in matrices(rng, 15):
+    otd = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
+    for w_mat in case.matrices(rng, 15):
         i = rng.integers(8)
-        t0 = T_MIN + rng.uniform(26.0, 51.0, 8) + rng.uniform(0.0, 1000.0, 8)
-        t0[i] = T_MIN
-        lower, upper = np.full(8, T_MIN), np.full(8, T_MAX)
-        upper[i] = T_MIN
-        res = otd.solve(w_mat, w_mat @ t0, np.full(8, T_REF), lower, upper)
-        check_exact(res, w_mat, w_mat @ t0, np.full(8, T_REF), lower, upper)
-        assert res.tensions[i] == T_MIN
+        t0 = case.t_min + rng.uniform(26.0, 51.0, 8) + rng.uniform(0.0, 1000.0, 8)
+        t0[i] = case.t_min
+        lower, upper = np.full(8, case.t_min), np.full(8, case.t_max)
+        upper[i] = case.t_min
+        res = otd.solve(w_mat, w_mat @ t0, np.full(8, case.t_ref), lower, upper)
+        check_exact(res, w_mat, w_mat @ t0, np.full(8, case.t_ref), lower, upper)
+        assert res.tensions[i] == case.t_min
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_degenerate_vertices_are_exact(solver):
+def test_degenerate_vertices_are_exact(case, solver):
     """Three bounds active at the optimum, two of them with zero multipliers."""
     rng = np.random.default_rng(9)
-    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    for w_mat in matrices(rng, 20):
-        t0, lo, hi, ref, _ = degenerate_vertex(rng, w_mat)
+    otd = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
+    for w_mat in case.matrices(rng, 20):
+        t0, lo, hi, ref, _ = degenerate_vertex(case, rng, w_mat)
         res = otd.solve(w_mat, w_mat @ t0, ref, lo, hi)
         np.testing.assert_allclose(check_exact(res, w_mat, w_mat @ t0, ref, lo, hi), t0, atol=1e-6)
 
@@ -276,38 +289,38 @@ def test_degenerate_vertices_are_exact(solver):
 @pytest.mark.parametrize("wrench", [[0.0, 0.0, 1e6, 0.0, 0.0, 0.0], [0.0, 0.0, -1e6, 0.0, 0.0, 0.0],
                                     [1e6, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 1e5]],
                          ids=["+z", "-z", "+x", "+mz"])
-def test_infeasible_wrenches_are_unsolved_or_elastic(solver, wrench):
+def test_infeasible_wrenches_are_unsolved_or_elastic(case, solver, wrench):
     """Strict: not solved (and the same instance then solves a feasible one);
     elastic: solved with the slack reported, the elastic optimum, and its
     residual direction proves that no equilibrium exists."""
     rng = np.random.default_rng(103)
-    w_mat, wrench, ref = w_at(random_pose(rng)), np.array(wrench), np.full(8, T_REF)
-    strict = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    w_mat, wrench, ref = case.w_at(case.random_pose(rng)), np.array(wrench), np.full(8, case.t_ref)
+    strict = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
     res = strict.solve(w_mat, wrench, ref)
     assert not res.solved and res.residual == np.inf and res.status != "optimal"
     good = w_mat @ rng.uniform(200, 1500, size=8)
-    check_exact(strict.solve(w_mat, good, ref), w_mat, good, ref)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver).solve(w_mat, wrench, ref)
+    check_exact(strict.solve(w_mat, good, ref), w_mat, good, ref, *case.box())
+    elastic = TensionDistributor(8, case.t_min, case.t_max, case.rho, solver).solve(w_mat, wrench, ref)
     assert elastic.solved and elastic.status == "elastic"
     assert elastic.slack == pytest.approx(np.linalg.norm(w_mat @ elastic.tensions - wrench), rel=1e-12)
-    assert slack_lower_bound(w_mat, wrench, np.full(8, T_MIN), np.full(8, T_MAX), wrench - w_mat @ elastic.tensions) > 0
-    np.testing.assert_allclose(elastic.tensions, exact_elastic(w_mat, wrench, ref, T_MIN, T_MAX), atol=ELASTIC_N)
+    assert slack_lower_bound(w_mat, wrench, *case.box(), wrench - w_mat @ elastic.tensions) > 0
+    np.testing.assert_allclose(elastic.tensions, exact_elastic(w_mat, wrench, ref, *case.box(), case.rho), atol=ELASTIC_N)
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_barely_infeasible_wrenches_give_way_by_their_distance(solver):
+def test_barely_infeasible_wrenches_give_way_by_their_distance(case, solver):
     """A wrench 0.5 N beyond the reachable set's face: the strict problem is
     infeasible, the elastic slack is that small, never 'solved' silently."""
     rng = np.random.default_rng(11)
-    strict = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
-    ref = np.full(8, T_REF)
-    for w_mat in matrices(rng, 10):
+    strict = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
+    elastic = TensionDistributor(8, case.t_min, case.t_max, case.rho, solver)
+    ref = np.full(8, case.t_ref)
+    for w_mat in case.matrices(rng, 10):
         d = rng.normal(size=6)
         d /= np.linalg.norm(d)
-        corner = np.where(w_mat.T @ d > 0, T_MAX, T_MIN)  # the support point along d
+        corner = np.where(w_mat.T @ d > 0, case.t_max, case.t_min)  # the support point along d
         wrench = w_mat @ corner + 0.5 * d
-        assert slack_lower_bound(w_mat, wrench, np.full(8, T_MIN), np.full(8, T_MAX), d) == pytest.approx(0.5)
+        assert slack_lower_bound(w_mat, wrench, np.full(8, case.t_min), np.full(8, case.t_max), d) == pytest.approx(0.5)
         assert not strict.solve(w_mat, wrench, ref).solved
         res = elastic.solve(w_mat, wrench, ref)
         assert res.solved and res.status == "elastic" and 0.5 - 1e-5 <= res.slack <= 0.51  # bounds kept to 1e-6 N
@@ -318,15 +331,15 @@ def test_barely_infeasible_wrenches_give_way_by_their_distance(solver):
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_the_elastic_slack_is_zero_whenever_equilibrium_is_reachable(solver):
+def test_the_elastic_slack_is_zero_whenever_equilibrium_is_reachable(case, solver):
     """Equilibrium gives way only when the bounds leave none: in narrow,
     step-limited boxes an elastic distributor's answer is the strict optimum
     with no slack; pushed off equilibrium, the elastic optimum."""
     rng = np.random.default_rng(7)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
-    ref = np.full(8, T_REF)
+    elastic = TensionDistributor(8, case.t_min, case.t_max, case.rho, solver)
+    ref = np.full(8, case.t_ref)
     given_way = 0
-    for w_mat in matrices(rng, 30):
+    for w_mat in case.matrices(rng, 30):
         centre = rng.uniform(200, 1400, size=8)
         lo, hi = centre - 15.0, centre + 15.0
         wrench = w_mat @ (centre + rng.uniform(-10.0, 10.0, size=8))
@@ -338,24 +351,24 @@ def test_the_elastic_slack_is_zero_whenever_equilibrium_is_reachable(solver):
         if exact_strict(w_mat, off, ref, lo, hi) is None:
             given_way += 1
             assert res.status == "elastic" and res.slack > 0.0
-            np.testing.assert_allclose(res.tensions, exact_elastic(w_mat, off, ref, lo, hi), atol=ELASTIC_N)
+            np.testing.assert_allclose(res.tensions, exact_elastic(w_mat, off, ref, lo, hi, case.rho), atol=ELASTIC_N)
         else:
             assert res.status == "optimal" and res.slack == 0.0
     assert given_way >= 20
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_pulled_cables_are_as_low_as_equilibrium_allows(solver):
+def test_pulled_cables_are_as_low_as_equilibrium_allows(case, solver):
     """``pull``, as for a yielding release ramp: the pulled cable at the least
     tension any equilibrium in the box has (a linear programme, by HiGHS), and
     the rest the exact optimum with that cable held there; no pull, no change;
     infeasible, the elastic answer does not depend on the pull."""
     rng = np.random.default_rng(14)
-    otd = TensionDistributor(8, T_MIN, T_MAX, RHO, solver)
-    ref = np.full(8, T_REF)
-    for w_mat in matrices(rng, 15):
+    otd = TensionDistributor(8, case.t_min, case.t_max, case.rho, solver)
+    ref = np.full(8, case.t_ref)
+    for w_mat in case.matrices(rng, 15):
         centre = rng.uniform(300.0, 1200.0, 8)
-        lo, hi = np.maximum(T_MIN, centre - 150.0), centre + 150.0
+        lo, hi = np.maximum(case.t_min, centre - 150.0), centre + 150.0
         wrench = w_mat @ (centre + rng.uniform(-100.0, 100.0, 8))
         c = rng.integers(8)
         least = linprog(np.eye(8)[c], A_eq=w_mat, b_eq=wrench, bounds=list(zip(lo, hi)), method="highs")
@@ -371,21 +384,21 @@ def test_pulled_cables_are_as_low_as_equilibrium_allows(solver):
         off = wrench + rng.normal(0.0, 3000.0, 6)
         elastic = otd.solve(w_mat, off, ref, lo, hi, pull=np.arange(8) == c)
         assert elastic.status == "elastic"
-        np.testing.assert_allclose(elastic.tensions, exact_elastic(w_mat, off, ref, lo, hi), atol=ELASTIC_N)
+        np.testing.assert_allclose(elastic.tensions, exact_elastic(w_mat, off, ref, lo, hi, case.rho), atol=ELASTIC_N)
 
 
-def _optimum_with_multipliers(rng):
+def _optimum_with_multipliers(case: Otd, rng):
     """A problem with active bounds, its exact optimum and equilibrium multipliers."""
-    w_mat = w_at(random_pose(rng))
-    t0, lo, hi, ref, lam = degenerate_vertex(rng, w_mat)
+    w_mat = case.w_at(case.random_pose(rng))
+    t0, lo, hi, ref, lam = degenerate_vertex(case, rng, w_mat)
     wrench = w_mat @ t0
     np.testing.assert_allclose(exact_strict(w_mat, wrench, ref, lo, hi), t0, atol=1e-9)
     return w_mat, wrench, ref, lo, hi, t0, lam
 
 
-def test_the_certificate_refuses_perturbed_answers():
+def test_the_certificate_refuses_perturbed_answers(case):
     rng = np.random.default_rng(12)
-    w_mat, wrench, ref, lo, hi, t, lam = _optimum_with_multipliers(rng)
+    w_mat, wrench, ref, lo, hi, t, lam = _optimum_with_multipliers(case, rng)
     good = certify(t, w_mat, wrench, ref, lo, hi, lam)
     assert good.certified and good.error_n <= CERTIFICATE_TOL_N and good.residual_n <= 1e-9
     null = np.linalg.svd(w_mat)[2][-1]  # a direction that keeps equilibrium
@@ -404,18 +417,18 @@ def test_the_certificate_refuses_perturbed_answers():
     assert not certify(np.full(8, np.nan), w_mat, wrench, ref, lo, hi, lam).certified
     # the elastic form: the optimum certified, a nudged one not
     off = wrench + rng.normal(0.0, 300.0, 6)
-    te = exact_elastic(w_mat, off, ref, lo, hi)
-    assert certify(te, w_mat, off, ref, lo, hi, elastic_penalty=RHO).certified
-    assert not certify(te + 1e-3 * null, w_mat, off, ref, lo, hi, elastic_penalty=RHO).certified
+    te = exact_elastic(w_mat, off, ref, lo, hi, case.rho)
+    assert certify(te, w_mat, off, ref, lo, hi, elastic_penalty=case.rho).certified
+    assert not certify(te + 1e-3 * null, w_mat, off, ref, lo, hi, elastic_penalty=case.rho).certified
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_an_answer_that_fails_its_certificate_is_never_solved(solver, monkeypatch):
+def test_an_answer_that_fails_its_certificate_is_never_solved(case, solver, monkeypatch):
     """A solver whose every answer is 1 mN off the optimum: the distributor
     retries from cold and then reports it unsolved, whatever the solver said."""
     rng = np.random.default_rng(13)
-    w_mat, wrench, ref, lo, hi, t, _ = _optimum_with_multipliers(rng)
-    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
+    w_mat, wrench, ref, lo, hi, t, _ = _optimum_with_multipliers(case, rng)
+    otd = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
     check_exact(otd.solve(w_mat, wrench, ref, lo, hi), w_mat, wrench, ref, lo, hi)  # now warm
     form = otd._strict.form
     honest = type(form).solve
@@ -435,56 +448,56 @@ def test_an_answer_that_fails_its_certificate_is_never_solved(solver, monkeypatc
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_unconstrained_case_equals_kkt_projection(solver):
+def test_unconstrained_case_equals_kkt_projection(case, solver):
     """No bound active: t = ref + W^T (W W^T)^-1 (w - W ref)."""
     rng = np.random.default_rng(101)
-    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    for w_mat in matrices(rng, 10):
+    otd = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
+    for w_mat in case.matrices(rng, 10):
         ref = rng.uniform(700, 900, size=8)
         wrench = w_mat @ (ref + rng.uniform(-50, 50, size=8))
         t_kkt = ref + w_mat.T @ np.linalg.solve(w_mat @ w_mat.T, wrench - w_mat @ ref)
-        assert np.all((t_kkt > T_MIN) & (t_kkt < T_MAX))
+        assert np.all((t_kkt > case.t_min) & (t_kkt < case.t_max))
         res = otd.solve(w_mat, wrench, ref)
         assert res.solved
         np.testing.assert_allclose(res.tensions, t_kkt, atol=EXACT_N)
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_warm_resolve_along_slow_trajectory(solver):
+def test_warm_resolve_along_slow_trajectory(case, solver):
     """One instance, 60 cycles of slowly changing pose, wrench and reference."""
     rng = np.random.default_rng(104)
-    otd = TensionDistributor(8, T_MIN, T_MAX, solver=solver)
-    p0, p1 = random_pose(rng), random_pose(rng)
+    otd = TensionDistributor(8, case.t_min, case.t_max, solver=solver)
+    p0, p1 = case.random_pose(rng), case.random_pose(rng)
     t0, t1 = rng.uniform(200, 1500, size=8), rng.uniform(200, 1500, size=8)
     for s in np.linspace(0.0, 1.0, 60):
-        w_mat = w_at((1 - s) * p0 + s * p1)
+        w_mat = case.w_at((1 - s) * p0 + s * p1)
         wrench = w_mat @ ((1 - s) * t0 + s * t1)
-        ref = np.full(8, T_REF) + 100.0 * np.sin(2 * np.pi * s + np.arange(8))
-        check_exact(otd.solve(w_mat, wrench, ref), w_mat, wrench, ref)
+        ref = np.full(8, case.t_ref) + 100.0 * np.sin(2 * np.pi * s + np.arange(8))
+        check_exact(otd.solve(w_mat, wrench, ref), w_mat, wrench, ref, *case.box())
 
 
-def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged():
+def test_rotating_frame_and_wrench_together_leaves_tensions_unchanged(case):
     """Physics sanity: rotating frame and wrench together leaves t unchanged."""
     rng = np.random.default_rng(108)
-    w_mat = w_at(random_pose(rng))
+    w_mat = case.w_at(case.random_pose(rng))
     wrench = w_mat @ rng.uniform(200, 1500, size=8)
     q = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
     big = np.block([[q, np.zeros((3, 3))], [np.zeros((3, 3)), q]])
-    ref = np.full(8, T_REF)
-    a = TensionDistributor(8, T_MIN, T_MAX).solve(w_mat, wrench, ref)
-    b = TensionDistributor(8, T_MIN, T_MAX).solve(big @ w_mat, big @ wrench, ref)
+    ref = np.full(8, case.t_ref)
+    a = TensionDistributor(8, case.t_min, case.t_max).solve(w_mat, wrench, ref)
+    b = TensionDistributor(8, case.t_min, case.t_max).solve(big @ w_mat, big @ wrench, ref)
     assert a.solved and b.solved
     np.testing.assert_allclose(a.tensions, b.tensions, atol=1e-6)
 
 
-def test_slack_lower_bound_never_exceeds_the_elastic_slack():
+def test_slack_lower_bound_never_exceeds_the_elastic_slack(case):
     """The bound that lets a yielding ramp skip its solve: below the slack of
     the elastic OTD for any direction, and close to it along the OTD's own
     residual (the smallest residual's direction, up to the tension cost)."""
     rng = np.random.default_rng(5)
-    elastic = TensionDistributor(8, T_MIN, T_MAX, elastic_penalty=RHO)
-    ref = np.full(8, T_REF)
-    for w_mat in matrices(rng, 40):
+    elastic = TensionDistributor(8, case.t_min, case.t_max, elastic_penalty=case.rho)
+    ref = np.full(8, case.t_ref)
+    for w_mat in case.matrices(rng, 40):
         centre = rng.uniform(200, 1400, size=8)
         lo, hi = centre - 15.0, centre + 15.0
         wrench = w_mat @ centre + rng.normal(0.0, 60.0, size=6)  # out of the box's reach
@@ -498,13 +511,13 @@ def test_slack_lower_bound_never_exceeds_the_elastic_slack():
     assert slack_lower_bound(w_mat, wrench, lo, hi, np.zeros(6)) == -np.inf  # no direction, no proof
 
 
-def test_the_controller_holds_its_setpoints_when_no_answer_is_certified(monkeypatch):
+def test_the_controller_holds_its_setpoints_when_no_answer_is_certified(case, config, monkeypatch):
     """An unsolved OTD never reaches the setpoints, clipped or not; a solved
     one does, as it is."""
-    pc = PlatformController(CFG, 0)
+    pc = PlatformController(config, 0)
     sensed = type("Sensed", (), {"dkp": None, "estimate": None, "desired": None,
                                  "wrench": pc.last_wrench_matrix @ np.full(8, 400.0)})()
-    lower, upper = np.full(8, T_MIN), np.full(8, T_MAX)
+    lower, upper = np.full(8, case.t_min), np.full(8, case.t_max)
     held = pc.last_setpoints.copy()
     unsolved = otd_module.OtdResult(np.full(8, 5000.0), False, "uncertified: test", np.inf, 0)
     monkeypatch.setattr(pc.distributor, "solve", lambda *a: unsolved)
@@ -517,22 +530,17 @@ def test_the_controller_holds_its_setpoints_when_no_answer_is_certified(monkeypa
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_the_configured_solver_is_the_controllers(solver, tmp_path):
-    text = CFG.path.read_text().replace('solver = "daqp"', f'solver = "{solver}"')
-    (tmp_path / "cdli.dbc").write_text(CFG.dbc_path.read_text())
-    (tmp_path / "cdli.toml").write_text(text)
-    config = load_config(tmp_path / "cdli.toml")
+def test_the_configured_solver_is_the_controllers(solver, config_file):
+    config = load_config(config_file(solver=f'"{solver}"'))
     assert config.otd.solver == solver
     assert PlatformController(config, 0).distributor.solver == solver
 
 
-def test_an_unknown_solver_is_a_config_error(tmp_path):
-    (tmp_path / "cdli.dbc").write_text(CFG.dbc_path.read_text())
-    path = tmp_path / "cdli.toml"
-    path.write_text(CFG.path.read_text().replace('solver = "daqp"', 'solver = "cvxopt"'))
+def test_an_unknown_solver_is_a_config_error(case, config_file):
     with pytest.raises(ConfigError, match=r"\[otd\.solver\] must be one of daqp, osqp, got 'cvxopt'"):
-        load_config(path)
-    path.write_text(CFG.path.read_text().replace('[otd]\n', '[otd_unused]\n'))
+        load_config(config_file(solver='"cvxopt"'))
+    path = config_file()
+    path.write_text(path.read_text().replace("[otd]\n", "[otd_unused]\n"))
     assert load_config(path).otd.solver == "daqp"  # no [otd] table: the default
     with pytest.raises(ValueError, match="unknown OTD solver"):
-        TensionDistributor(8, T_MIN, T_MAX, solver="cvxopt")
+        TensionDistributor(8, case.t_min, case.t_max, solver="cvxopt")

@@ -4,33 +4,29 @@ log edited in one frame diverges first in that frame's cycle."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import can
 import pytest
 
 from cdli_hil.cli import main
-from cdli_hil.config import DEFAULT_CONFIG, load_config
+from cdli_hil.config import DEFAULT_CONFIG
 from cdli_hil.drivers.codec import FrameCodec
-from cdli_hil.harness.replay import EXIT_DIVERGED, replay, replay_config
+from cdli_hil.harness.replay import replay, replay_config
 from cdli_hil.harness.simulate import simulate
+from cdli_hil.runtime.exitcode import ExitCode
 
 CYCLES = 100  # one second at the default 100 Hz
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> Path:
+def recorded(tmp_path_factory, config) -> Path:
     """A short lock-step run's folder (can.log, summary.json)."""
     out = tmp_path_factory.mktemp("recorded")
-    outcome = simulate(load_config().with_duration(CYCLES / 100.0), out, show_progress=False)
+    outcome = simulate(config.with_duration(CYCLES / 100.0), out, show_progress=False)
     assert outcome.summary["safety_state"] == "ok" and outcome.summary["cycles"] == CYCLES
     return out
-
-
-@pytest.fixture(scope="module")
-def codec() -> FrameCodec:
-    return FrameCodec(load_config().dbc_path)
 
 
 def edited(src: Path, dst: Path, codec: FrameCodec, cycle: int, name: str, change: Callable[[dict], None]) -> Path:
@@ -91,7 +87,7 @@ def test_an_edited_cable_length_diverges_in_its_cycle(recorded, codec, tmp_path,
     out = tmp_path / "replay"
     code = main(["replay", str(log), "--out", str(out), "--quiet"])
     printed = capsys.readouterr().out
-    assert code == EXIT_DIVERGED, printed
+    assert code == ExitCode.DIVERGED, printed
     assert "first divergence: cycle 50 (t = 0.500 s), SETPOINT_" in printed
     summary = json.loads((out / "summary.json").read_text())
     first = summary["replay"]["first_divergence"]
@@ -108,7 +104,7 @@ def test_an_edited_recorded_setpoint_is_named(recorded, codec, tmp_path):
                  lambda v: v.__setitem__(f"{name}_Tension", v[f"{name}_Tension"] + 0.05))
     result = replay(log, replay_config(log), tmp_path / "replay", show_progress=False)
     d = result.divergence
-    assert not result.matched and result.exit_code == EXIT_DIVERGED
+    assert not result.matched and result.exit_code == ExitCode.DIVERGED
     assert (d.cycle, d.message, d.replayed.name) == (20, name, name)
     assert d.recorded_values["Tension"] == pytest.approx(d.replayed_values["Tension"] + 0.05)
     assert d.note == "" and result.diverging_cycles == 1  # the controller itself did the same
@@ -135,8 +131,8 @@ def _without_first_sync(src: Path, dst: Path) -> None:
 @pytest.mark.parametrize("make, reason", [
     (lambda src, dst: dst.write_text(""), "empty CAN log"),
     (lambda src, dst: dst.write_text("not a candump line\n"), "cannot read as a CAN log"),
-    (lambda src, dst: dst.write_text("".join(l for l in src.read_text().splitlines(keepends=True)
-                                             if " 090#" not in l)), "no SYNC frames"),
+    (lambda src, dst: dst.write_text("".join(line for line in src.read_text().splitlines(keepends=True)
+                                             if " 090#" not in line)), "no SYNC frames"),
     (_without_first_sync, "SYNC of cycle 1 where cycle 0 was due"),
     (lambda src, dst: None, "no such file"),
 ])
@@ -151,18 +147,18 @@ def test_a_log_that_cannot_be_replayed_is_named(recorded, tmp_path, capsys, make
     assert not (tmp_path / "replay").exists()  # refused before anything ran
 
 
-def test_the_config_and_rate_come_from_the_summary_beside_the_log(tmp_path):
+def test_the_config_and_rate_come_from_the_summary_beside_the_log(tmp_path, config):
     (tmp_path / "summary.json").write_text(json.dumps({"config": str(DEFAULT_CONFIG), "rate_hz": 50.0}))
     log = tmp_path / "can.log"
     assert replay_config(log).control.rate_hz == 50.0
     assert replay_config(log, rate_hz=200.0).control.rate_hz == 200.0
-    assert replay_config(tmp_path / "elsewhere" / "can.log").control.rate_hz == load_config().control.rate_hz
+    assert replay_config(tmp_path / "elsewhere" / "can.log").control.rate_hz == config.control.rate_hz
 
 
-def test_a_run_logged_as_blf_by_its_suffix_replays(tmp_path):
+def test_a_run_logged_as_blf_by_its_suffix_replays(tmp_path, config):
     """The CAN log's format follows its name (--can-log): BLF keeps what the
     candump format cannot (the error-frame classes)."""
-    config = load_config(DEFAULT_CONFIG).with_duration(0.2)
+    config = config.with_duration(0.2)
     simulate(config, tmp_path / "rec", show_progress=False, can_log="can.blf")
     assert not (tmp_path / "rec" / "can.log").exists()
     result = replay(tmp_path / "rec" / "can.blf", config, tmp_path / "replay", show_progress=False)

@@ -10,7 +10,7 @@ converges to the Riccati fixed point and the gain with it. Once the gain has
 stopped changing, a step is the state alone: x <- (I - K H) F x + K z, one
 product with a matrix built when the gain settled (filterpy's own
 ``predict_steadystate``/``update_steadystate`` do the same products but copy the
-24 x 24 covariance twice a step, and cost four times as much). A period without
+24 x 24 covariance twice a step; docs/performance.md). A period without
 a pose, or skipped periods, return the filter to filterpy's full equations from
 the covariance it had, until the gain settles again.
 """
@@ -78,4 +78,18 @@ class PoseEstimator:
 
     @property
     def derivatives(self) -> np.ndarray:
+        """The current estimate: rows pose, velocity, acceleration, jerk (4, 6)."""
         return self._kf.x[:, 0].reshape(6, self._order).T.copy()
+
+    @property
+    def steady_state(self) -> bool:
+        """True while the gain has settled: the next step with a pose, one
+        period on, is the steady-state product instead of the full equations."""
+        return self._steady is not None
+
+    @property
+    def kalman_filter(self) -> KalmanFilter:
+        """The filterpy filter that holds the state (F, H, Q, R, x, P). While
+        :attr:`steady_state` holds, steps update its x alone and its P stays the
+        covariance at which the gain settled."""
+        return self._kf

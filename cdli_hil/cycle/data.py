@@ -54,7 +54,8 @@ class PlatformCycle:
 
 @dataclass(frozen=True)
 class CycleUpdate:
-    """What the update of both platforms computed in one cycle."""
+    """One cycle's update (Fig. 1): each platform's computation and the
+    interference management's result, which the watchdog judges."""
 
     platforms: list[PlatformCycle]
     management: ManagementResult

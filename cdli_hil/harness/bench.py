@@ -38,30 +38,35 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import (BOUND_TOLERANCE_N, QuadprogDistributor, SlsqpDistributor, dkp_least_squares, pair_check_loop,
-                        pott_closed_form)
 from ..config import Config, PlatformConfig
-from ..cycle.controller import Controller
-from ..kinematics.dkp import solve_dkp
-from ..drivers.codec import FrameCodec
-from ..cycle.data import CycleInputs
-from ..drivers.nodes import SIDES
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
-from .walker import Walker
-from ..interference.distances import CablePairs, pair_check, pair_distances
-from ..kinematics.geometry import (attachment_points, cable_vectors, rotation_matrix,
-                         rotation_vector, wrench_matrix)
-from ..interference.manager import InterferenceManager
 from ..control.otd import SOLVERS, TensionDistributor
+from ..cycle.controller import Controller
+from ..cycle.data import CycleInputs
+from ..drivers.binding import DbcBinding, Quantity
+from ..drivers.codec import FrameCodec
+from ..interference.distances import CablePairs, pair_check, pair_distances
+from ..interference.manager import InterferenceManager
+from ..kinematics.dkp import solve_dkp
+from ..kinematics.geometry import attachment_points, cable_vectors, rotation_matrix, rotation_vector, wrench_matrix
 from ..kinematics.workspace import closure_margin
+from .baselines import (
+    BOUND_TOLERANCE_N,
+    QuadprogDistributor,
+    SlsqpDistributor,
+    dkp_least_squares,
+    pair_check_loop,
+    pott_closed_form,
+)
+from .walker import Walker
 
 RATES_HZ = (100.0, 1000.0)
 CABLE_COUNTS = (8, 12, 16)
 IETA_PAIRS = (0, 2, 8, 32)
 EQUILIBRIUM_TOLERANCE = 1e-6  # N and N m: |W t - w| of a solved OTD pose
 SAME_RESIDUAL_M = 1e-9  # DKP RMS residuals this close count as the same final error
-LOOP_CYCLES = 250  # cap on the cycles of the per-pair loops (pair loop, IETA), a few ms each
+LOOP_CYCLES = 250  # cap on the cycles of the slow per-pair loops (pair loop, IETA)
 CYCLE_TARGET_US = 500.0
 OTD_TARGET_X = 10.0
 OTD_TARGET_US = 60.0  # p99 per platform
@@ -125,11 +130,10 @@ class Recorded:
     reference: np.ndarray  # (8,) t_ref
 
 
-def _feedback_frames(codec: FrameCodec) -> list:
-    """The 20 feedback frames of one cycle, encoded once (decoding is timed)."""
-    feedback = [codec[f"WINCH_{s}{i}_FB"] for s in SIDES for i in range(1, 9)] + \
-               [codec[f"FTS_{s}_{kind}"] for s in SIDES for kind in ("FORCE", "TORQUE")]
-    return [(c, c.encode(_mid_values(c), 3)) for c in feedback]
+def _feedback_frames(binding: DbcBinding) -> list:
+    """The feedback frames of one cycle (winches and wrench sensors), encoded
+    once (decoding is timed)."""
+    return [(m.codec, m.codec.encode(_mid_values(m.codec), 3)) for m in binding.answers]
 
 
 def _mid_values(c) -> dict[str, float]:
@@ -151,15 +155,14 @@ def _gait_inputs(config: Config, count: int):
     return times, poses, lengths, foot
 
 
-def run_cycles(config: Config, cycles: int, codec: FrameCodec) -> tuple[dict, Recorded]:
+def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, Recorded]:
     """The whole cycle (decode the feedback frames, ``Controller.update``, encode
     the setpoints and SYNC) timed over ``cycles`` cycles after the gait's ramp."""
     warmup = math.ceil(config.gait.ramp_s * config.control.rate_hz)
     total = warmup + cycles
     times, poses, lengths, foot = _gait_inputs(config, total)
-    frames = _feedback_frames(codec)
-    setpoint_codecs = [codec[f"SETPOINT_{s}{i}"] for s in SIDES for i in range(1, 9)]
-    sync = codec["SYNC"]
+    frames = _feedback_frames(binding)
+    sync = binding.control.sync
     sync_values = _mid_values(sync)
     controller = Controller(config)
     otd: list[float] = []  # the controller's own OTD, per platform and cycle
@@ -177,8 +180,8 @@ def run_cycles(config: Config, cycles: int, codec: FrameCodec) -> tuple[dict, Re
         t1 = time.perf_counter()
         result = controller.update(times[k], inputs)
         t2 = time.perf_counter()
-        setpoints = np.concatenate([pc.setpoints for pc in result.platforms])
-        [c.encode({f"{c.name}_Tension": float(v)}, k) for c, v in zip(setpoint_codecs, setpoints)]
+        setpoints = {Quantity.SETPOINT: np.concatenate([pc.setpoints for pc in result.platforms]).tolist()}
+        [m.codec.encode(m.fill(setpoints), k) for m in binding.setpoints]
         sync.encode(sync_values, k)
         t3 = time.perf_counter()
         if k < warmup:
@@ -350,12 +353,8 @@ def ieta_scaling(config: Config, rec: Recorded) -> dict:
 
     def one(n: int, k: int) -> None:
         l_md, _ = pair_check(rec.dkp_poses[k], manager.attachments, manager.anchors, first, second)
-        if n == 0:
-            return
-        g = manager._cable_derivatives(rec.estimates[k])
-        pairs = np.argsort(np.abs(l_md))[:n]
-        manager._distance_steps(pairs, np.zeros(n), g)
-        manager._coplanar_steps(np.concatenate((pairs, pairs)), np.repeat([2, 3], n), g)
+        if n:
+            manager.ieta_all_methods(np.argsort(np.abs(l_md))[:n], rec.estimates[k])
 
     return {str(n): _timed(lambda k, n=n: one(n, k), cycles) for n in IETA_PAIRS}
 
@@ -479,8 +478,8 @@ def _targets(b: dict, cycles: dict) -> dict[str, dict]:
 
 
 def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> dict:
-    codec = FrameCodec(config.dbc_path)
-    runs = {str(int(rate)): run_cycles(config.with_rate(rate), cycles, codec) for rate in RATES_HZ}
+    binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
+    runs = {str(int(rate)): run_cycles(config.with_rate(rate), cycles, binding) for rate in RATES_HZ}
     cycle_timings = {rate: timing for rate, (timing, _) in runs.items()}
     rec = runs[str(int(RATES_HZ[0]))][1]  # the paper's rate: the states the baselines replay
 
@@ -493,8 +492,8 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
     estimator = PoseEstimator(config.control.period_s, platform.home, est.jerk_noise_translation, est.jerk_noise_rotation,
                               est.measurement_std_m, est.measurement_std_rad)
     stages["estimation"] = _timed(estimator.step, rec.dkp_poses[:, 0])
-    frames = _feedback_frames(codec)
-    setpoint = [codec[f"SETPOINT_{s}{i}"] for s in SIDES for i in range(1, 9)] + [codec["SYNC"]]
+    frames = _feedback_frames(binding)
+    setpoint = [m.codec for m in binding.setpoints] + [binding.control.sync]
     sp_values = [(c, _mid_values(c)) for c in setpoint]
     stages["can_decode_cycle"] = _timed(lambda _: [c.decode(d) for c, d in frames], range(cycles))
     stages["can_encode_cycle"] = _timed(lambda k: [c.encode(v, k) for c, v in sp_values], range(cycles))
@@ -541,7 +540,7 @@ def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, floa
         first = max(1, cycles // 10)  # past the first cycles' one-off costs
         marks: dict[str, tuple[int, float, float]] = {}
 
-        def mark(done: int) -> None:
+        def mark(done: int, first: int = first, marks: dict = marks) -> None:
             now = (done, time.perf_counter(), time.thread_time())
             if done == first:
                 marks["start"] = now

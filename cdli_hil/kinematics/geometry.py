@@ -48,7 +48,8 @@ def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross costs ~15 us a call)."""
+    """Cross product of two 3-vectors in scalars: the generic np.cross costs
+    far more than the six products (docs/performance.md)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
@@ -144,7 +145,7 @@ class TaylorFit:
     fit: np.ndarray  # (n+1, 2n+1): samples at taus -> derivatives
 
     @classmethod
-    def build(cls, order: int, step_s: float = 1e-3) -> "TaylorFit":
+    def build(cls, order: int, step_s: float = 1e-3) -> TaylorFit:
         taus = step_s * np.arange(-order, order + 1)
         powers = taus[:, None] ** np.arange(order + 1)
         factorials = np.array([math.factorial(j) for j in range(order + 1)], dtype=float)

@@ -12,15 +12,18 @@ import ctypes
 import ctypes.util
 import gc
 import os
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Iterator
 
 MCL_CURRENT, MCL_FUTURE = 1, 2  # sys/mman.h
 
 
 @dataclass(frozen=True)
 class RealtimeGrant:
+    """What :func:`realtime` obtained (SCHED_FIFO and its priority, locked
+    memory, a frozen garbage collector) and what it was refused."""
+
     sched_fifo: bool
     priority: int
     memory_locked: bool

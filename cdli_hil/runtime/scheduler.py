@@ -11,20 +11,24 @@ follow the SYNC frames another controller puts on the bus.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from ..config import Config
 from ..cycle.controller import Controller
-from ..drivers.bus import BusError
 from ..cycle.rig import Rig
-from .runlog import CycleLog
+from ..drivers.bus import BusError
 from ..safety.watchdog import Reason, Watchdog
+from .runlog import CycleLog
 
 
 class LockStepClock:
+    """Simulated time: cycle k is at k periods whatever the wall clock, and its
+    frames are awaited for up to ``timeout_s`` of wall time, so that a run is
+    bit-identical however fast or loaded the machine. Never late, no overruns."""
+
     late = 0.0  # simulated time is never late
 
     def __init__(self, period_s: float, timeout_s: float):
@@ -42,6 +46,12 @@ class LockStepClock:
 
 
 class RealTimeClock:
+    """Wall-clock time: cycle k starts k periods after the first one, its frames
+    are awaited until ``deadline_fraction`` of the period, and a cycle that
+    overran skips the starts already past (counted in ``overruns``) rather
+    than catching up with shortened periods. ``late``: how late the last cycle
+    started."""
+
     def __init__(self, period_s: float, deadline_fraction: float):
         self.period, self.fraction = period_s, deadline_fraction
         self.origin: float | None = None
@@ -106,6 +116,10 @@ class ObservedClock:
 
 @dataclass
 class RunResult:
+    """How :meth:`Scheduler.run` ended: cycles run, the safety state and its
+    trip, overruns, the cycle in which every reporting winch confirmed its
+    brake, and the wall time."""
+
     cycles: int
     safety_state: str
     trip_detail: str | None
@@ -139,7 +153,8 @@ class Scheduler:
 
     def __init__(self, config: Config, rig: Rig, controller: Controller, watchdog: Watchdog,
                  log: CycleLog, clock: LockStepClock | RealTimeClock | ObservedClock):
-        self.config, self.rig, self.controller, self.watchdog, self.log, self.clock = config, rig, controller, watchdog, log, clock
+        self.config, self.rig, self.controller, self.watchdog = config, rig, controller, watchdog
+        self.log, self.clock = log, clock
         self.stop_reason: str | None = None
         self.trip_record: dict | None = None  # the trip and what the rig reported in its cycle
 

@@ -28,10 +28,13 @@ class Latched(RuntimeError):
 
 @dataclass(frozen=True)
 class Latch:
+    """The latch file of a folder of runs: engaged when a run ends in its safe
+    state, checked before the next run starts, released by ``cdli-hil reset``."""
+
     path: Path
 
     @classmethod
-    def beside(cls, run_folder: Path) -> "Latch":
+    def beside(cls, run_folder: Path) -> Latch:
         return cls(run_folder.resolve().parent / LATCH_NAME)
 
     def read(self) -> dict | None:
