@@ -16,7 +16,7 @@ def _monitor():
     # Four cables of one platform with distinct anchors: 6 pairs.
     anchors = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0]])
     pairs = CablePairs.build(anchors, np.zeros(4, int))
-    return pairs, InterferenceMonitor(pairs, 4, EPS)
+    return pairs, InterferenceMonitor(pairs, 4, EPS, 10 * EPS)
 
 
 def _pair(pairs, a, b):

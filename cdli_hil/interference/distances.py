@@ -177,24 +177,28 @@ class Observation:
     whose meeting point left a segment. ``a_posteriori``: pairs whose L_md
     changed sign since the last cycle without a release (eq. 3), a safety fault.
     ``uid``: new contacts between two released or two support cables (UID).
+    ``near``: pairs closer than eps_r on their segments and not in an
+    interference (before this cycle's new ones begin): IETA's candidates.
     """
 
     touching: tuple[int, ...]
     ended: tuple[Contact, ...]
     a_posteriori: tuple[int, ...]
     uid: tuple[int, ...]
+    near: np.ndarray
 
 
 class InterferenceMonitor:
     """Tracks L_md of every pair from cycle to cycle and the contacts in progress;
     the cable states S are derived from the contacts."""
 
-    def __init__(self, pairs: CablePairs, cables: int, eps_e: float):
+    def __init__(self, pairs: CablePairs, cables: int, eps_e: float, eps_r: float):
         self.pairs = pairs
         self.cables = cables
         self.eps_e = eps_e
+        self.eps_r = eps_r
         self.contacts: dict[int, Contact] = {}
-        self._previous: np.ndarray | None = None
+        self._previous = np.full(len(pairs), np.nan)  # L_md of the last cycle; NaN before the first: no crossing
 
     @property
     def states(self) -> np.ndarray:
@@ -211,19 +215,15 @@ class InterferenceMonitor:
         for pair, contact in list(self.contacts.items()):
             if not inside[pair] or contact.side * l_md[pair] > self.eps_e:
                 ended.append(self.contacts.pop(pair))
-        in_contact = np.zeros(len(self.pairs), bool)
-        in_contact[list(self.contacts)] = True
-        crossed = np.zeros(len(self.pairs), bool)
-        if self._previous is not None:
-            crossed = inside & (self._previous * l_md <= 0.0) & ~in_contact
-        self._previous = l_md.copy()
-        touching = np.flatnonzero(inside & (np.abs(l_md) <= self.eps_e) & ~in_contact & ~crossed).tolist()
+        crossed, touching, near = _classify(l_md, inside, self._previous, np.array(list(self.contacts), dtype=np.int64),
+                                            self.eps_e, self.eps_r)
+        touching = touching.tolist()
         uid = []
         if touching:
             states = self.states
             uid = [p for p in touching if states[self.pairs.first[p]] == states[self.pairs.second[p]] != FREE]
-        return Observation(tuple(p for p in touching if p not in uid), tuple(ended),
-                           tuple(np.flatnonzero(crossed).tolist()), tuple(uid))
+        return Observation(tuple(p for p in touching if p not in uid), tuple(ended), tuple(crossed.tolist()), tuple(uid),
+                           near)
 
     def begin(self, cycle: int, pair: int, released: int) -> Contact:
         """Start an interference on ``pair`` (just observed touching) with
@@ -235,3 +235,29 @@ class InterferenceMonitor:
         contact = Contact(pair, released, second if released == first else first, cycle, side)
         self.contacts[pair] = contact
         return contact
+
+
+@njit(cache=True)
+def _classify(l_md, inside, previous, in_contact, eps_e, eps_r):
+    """Among the pairs inside their segments and not in an interference
+    (``in_contact``): those whose L_md changed sign since ``previous`` (eq. 3),
+    those within eps_e that did not (eq. 5), and those within eps_r. Then
+    ``previous`` becomes ``l_md``."""
+    n = len(l_md)
+    excluded = ~inside
+    excluded[in_contact] = True
+    crossed, touching, near = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    n_crossed = n_touching = n_near = 0
+    for p in range(n):
+        if not excluded[p]:
+            if previous[p] * l_md[p] <= 0.0:
+                crossed[n_crossed] = p
+                n_crossed += 1
+            elif abs(l_md[p]) <= eps_e:
+                touching[n_touching] = p
+                n_touching += 1
+            if abs(l_md[p]) < eps_r:
+                near[n_near] = p
+                n_near += 1
+        previous[p] = l_md[p]
+    return crossed[:n_crossed], touching[:n_touching], near[:n_near]

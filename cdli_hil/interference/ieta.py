@@ -26,8 +26,8 @@ __all__ = ["ieta_coplanar", "ieta_coplanar_batch", "ieta_distance", "ieta_distan
 
 
 _COEF_TOL = 1e-12  # relative size below which leading coefficients are dropped
-_INVERSE_FACTORIALS = np.array([1.0 / factorial(j) for j in range(21)])  # Taylor weights 1/j!, orders to 20
-_INVERSE_FACTORIALS.flags.writeable = False
+INVERSE_FACTORIALS = np.array([1.0 / factorial(j) for j in range(21)])  # Taylor weights 1/j!, orders to 20
+INVERSE_FACTORIALS.flags.writeable = False
 _PARALLEL = 1e-24  # |g1 x g2|^2 / (|g1|^2 |g2|^2) below this: parallel cables, no single meeting point
 
 
@@ -152,13 +152,13 @@ def ieta_distance_batch(derivs: np.ndarray, fe: float) -> np.ndarray:
     real t_hat > 0 with sum_j derivs[p, j] t^j / j! = 0, NaN where there is none."""
     derivs = np.ascontiguousarray(derivs, dtype=float)
     out = np.full(len(derivs), np.nan)
-    _distance_into(derivs, _INVERSE_FACTORIALS[:derivs.shape[1]], float(fe), out)
+    distance_steps_into(derivs, INVERSE_FACTORIALS[:derivs.shape[1]], float(fe), out)
     return out
 
 
 
 @njit(cache=True)
-def _distance_into(derivs, inverse_factorials, fe, out):
+def distance_steps_into(derivs, inverse_factorials, fe, out):
     coefficients = np.empty(derivs.shape[1])
     roots = np.empty(derivs.shape[1] - 1)
     for k in range(len(derivs)):
@@ -199,12 +199,12 @@ def ieta_coplanar_batch(pm1, g1, pm2, g2, fe: float, *, contact_distance: float 
     n = g1.shape[1] - 1
     orders = np.full(len(delta), n) if orders is None else np.minimum(np.asarray(orders, dtype=np.int64), n)
     out = np.full(len(delta), np.nan)
-    _coplanar_into(delta, g1, g2, orders, _INVERSE_FACTORIALS[:n + 1], float(contact_distance), float(fe), out)
+    coplanar_steps_into(delta, g1, g2, orders, INVERSE_FACTORIALS[:n + 1], float(contact_distance), float(fe), out)
     return out
 
 
 @njit(cache=True)
-def _coplanar_into(delta, g1, g2, orders, inverse_factorials, contact_distance, fe, out):
+def coplanar_steps_into(delta, g1, g2, orders, inverse_factorials, contact_distance, fe, out):
     """:func:`ieta_coplanar_batch` per pair, compiled."""
     n = g1.shape[1]
     c = np.empty((n, 2, 3))  # the pair's Taylor coefficients, both cables

@@ -30,14 +30,15 @@ import numpy as np
 from numba import njit
 
 from ..config import CABLES_PER_PLATFORM, Config, cable_label
-from ..kinematics.geometry import TaylorFit, attachment_derivatives, wrench_matrix_at
+from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, wrench_matrix_at
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
 from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
-from .ieta import ieta_coplanar_batch, ieta_distance_batch
+from .ieta import INVERSE_FACTORIALS, coplanar_steps_into, distance_steps_into
 from .selection import Candidate, Case, select_release
 
 METHODS = ("distance", "quartic", "sextic")
-_COPLANAR_ORDER = {"quartic": 2, "sextic": 3}  # Taylor order n of eq. (11), degree 2n
+_COPLANAR_ORDERS = np.array([2, 3])  # Taylor order n of eq. (11) for "quartic" and "sextic", degree 2n
+_NO_CONTACTS = (np.zeros(0, dtype=np.int64), np.zeros(0))  # pairs and sides of no interference in progress
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,98 @@ def _distance_coefficients(anchors, g, first, second, sides, eps_e, extrapolate,
 
 
 @njit(cache=True)
+def _ieta_cycle(estimates, attachments, anchors, pose_extrapolate, pose_fit, first, second, pair_platform, near, l_md,
+                chosen, all_methods, ending, ending_sides, eps_e, distance_extrapolate, distance_fit, fe, coplanar_orders):
+    """IETA of one cycle in one call. The cables' vector derivatives g (eq. 9)
+    from the platforms' estimates; for the pairs ``near`` the steps to the
+    contact at eps_e (len(near), 3) by eq. (6) and eq. (11) with the
+    ``coplanar_orders``: the ``chosen`` method on every pair, and all three on
+    each platform's closest pair of its own cables (or on every pair with
+    ``all_methods``), NaN elsewhere and where none is predicted; those closest
+    pairs' rows (platforms, 3); and per platform the steps until the first of
+    its interferences ``ending`` (pairs, with the side of L_md before the
+    contact) ends, by eq. (6)."""
+    platforms, rows, m = estimates.shape[0], estimates.shape[1], attachments.shape[1]
+    points = np.empty((platforms, rows, m, 3))
+    attachment_derivatives_into(estimates, attachments, pose_extrapolate, pose_fit, points)
+    g = np.empty((platforms * m, rows, 3))
+    for p in range(platforms):
+        for j in range(rows):
+            for c in range(m):
+                for a in range(3):
+                    g[p * m + c, j, a] = points[p, j, c, a] - anchors[p * m + c, a] if j == 0 else points[p, j, c, a]
+
+    count = len(near)
+    closest = np.full(platforms, -1)
+    for r in range(count):
+        p = pair_platform[near[r]]
+        if p >= 0 and (closest[p] < 0 or abs(l_md[near[r]]) < abs(l_md[near[closest[p]]])):
+            closest[p] = r
+    logged = closest[closest >= 0]
+    every = np.arange(count)
+    method_rows = [every if all_methods or method == chosen else logged for method in range(3)]
+    steps = np.full((count, 3), np.nan)
+
+    d_rows = method_rows[0]
+    k, ends_at = len(d_rows) + len(ending), len(d_rows)
+    pairs, sides = np.empty(k, dtype=np.int64), np.zeros(k)
+    pairs[:ends_at] = near[d_rows]
+    pairs[ends_at:], sides[ends_at:] = ending, ending_sides
+    distance = np.full(k, np.nan)
+    if k:
+        coef = _distance_coefficients(anchors, g, first[pairs], second[pairs], sides, eps_e, distance_extrapolate,
+                                      distance_fit)
+        distance_steps_into(coef, INVERSE_FACTORIALS[:coef.shape[1]], fe, distance)
+    for i in range(ends_at):
+        steps[d_rows[i], 0] = distance[i]
+    ends = np.full(platforms, np.nan)
+    for i in range(len(ending)):
+        value, p = distance[ends_at + i], pair_platform[ending[i]]
+        if np.isfinite(value) and not value >= ends[p]:  # NaN compares false: the first finite value is taken
+            ends[p] = value
+
+    q_rows, s_rows = method_rows[1], method_rows[2]
+    nq, total = len(q_rows), len(q_rows) + len(s_rows)
+    if total:
+        pairs = np.empty(total, dtype=np.int64)
+        pairs[:nq], pairs[nq:] = near[q_rows], near[s_rows]
+        orders = np.empty(total, dtype=np.int64)
+        orders[:nq], orders[nq:] = min(coplanar_orders[0], rows - 1), min(coplanar_orders[1], rows - 1)
+        i, j = first[pairs], second[pairs]
+        coplanar = np.full(total, np.nan)
+        coplanar_steps_into(anchors[j] - anchors[i], g[i], g[j], orders, INVERSE_FACTORIALS[:rows], eps_e, fe, coplanar)
+        for r in range(nq):
+            steps[q_rows[r], 1] = coplanar[r]
+        for r in range(total - nq):
+            steps[s_rows[r], 2] = coplanar[nq + r]
+    logged_steps = np.full((platforms, 3), np.nan)
+    for p in range(platforms):
+        if closest[p] >= 0:
+            logged_steps[p] = steps[closest[p]]
+    return steps, logged_steps, ends
+
+
+@njit(cache=True)
+def _bounds_with_ramps(previous, released, ramp, t_min, t_max, step):
+    """Section IV's bounds per platform and cable: within ``step`` of the
+    ``previous`` setpoints and the tension limits, a released cable at the
+    minimum, a ramped one at most at its ``ramp``; the upper bounds with the
+    ramps, without them, and per platform whether the step limit kept a cable
+    above its ramp or its release."""
+    platforms, cables = previous.shape
+    lower, upper, plain = np.empty_like(previous), np.empty_like(previous), np.empty_like(previous)
+    limited = np.zeros(platforms, np.bool_)
+    for p in range(platforms):
+        for c in range(cables):
+            low = max(t_min, previous[p, c] - step)
+            wanted_plain = t_min if released[p, c] else min(t_max, previous[p, c] + step)
+            wanted = min(wanted_plain, ramp[p, c])
+            limited[p] |= wanted < low - 1e-9
+            lower[p, c], upper[p, c], plain[p, c] = low, max(wanted, low), max(wanted_plain, low)
+    return lower, upper, plain, limited
+
+
+@njit(cache=True)
 def _release_feasible(wrench_matrix, wrench, released, margin_wrenches, t_min, t_max):
     """Fig. 3 step 1 in closed form (:func:`~cdli_hil.kinematics.workspace.closed_form_feasible`):
     1 or 0, or -1 where only an LP can tell (rank-deficient, or 8 active cables)."""
@@ -179,7 +272,8 @@ class InterferenceManager:
         self.pose_fit = TaylorFit.build(estimate_order)  # the estimate's derivatives -> attachment points' (eq. 9)
         self.distance_fit = TaylorFit.build(2)  # L_md over +-2 ms -> its first two derivatives (eq. 6)
         self.chosen = METHODS.index(config.interference.ieta_method)
-        self.monitor = InterferenceMonitor(self.pairs, len(self.anchors), config.interference.eps_e_m)
+        self.monitor = InterferenceMonitor(self.pairs, len(self.anchors), config.interference.eps_e_m,
+                                           config.interference.eps_r_m)
         self.pending: dict[int, Pending] = {}  # pair -> release prepared on a prediction
         self.step = config.interference.max_tension_rate_n_s * config.control.period_s
         self.fe = config.control.rate_hz
@@ -243,34 +337,14 @@ class InterferenceManager:
         return None if selection.case == Case.UID else selection.released
 
     # -- IETA ----------------------------------------------------------------------
-    def _cable_derivatives(self, estimates: np.ndarray) -> np.ndarray:
-        """(16, n+1, 3) from the platforms' estimates (P, n+1, 6), row j of
-        cable c: the j-th time derivative of its cable vector P_pf - P_m (eq. 9)."""
-        d = attachment_derivatives(estimates, self.attachments, fit=self.pose_fit)
-        g = d.transpose(0, 2, 1, 3).reshape(len(self.anchors), d.shape[1], 3)
-        g[:, 0] -= self.anchors  # the anchor is fixed
-        return g
-
-    def _distance_steps(self, pairs: np.ndarray, sides: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """Eq. (6) for each pair, from L_md and its first two time derivatives
-        along the extrapolated cables (fitted over +-2 ms): the steps until
-        |L_md| = eps_e, approaching (side 0), or, for an interference in progress
-        (side +-1, the sign of L_md before the contact), until the cables clear
-        by eps_e on that side. NaN where none."""
-        if not len(pairs):
-            return np.empty(0)
-        coef = _distance_coefficients(self.anchors, g, self.pairs.first[pairs], self.pairs.second[pairs], sides,
-                                      self.config.interference.eps_e_m, self.distance_fit.extrapolate,
-                                      self.distance_fit.fit)
-        return ieta_distance_batch(coef, self.fe)
-
-    def _coplanar_steps(self, pairs: np.ndarray, orders: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """Eq. (11) with n = ``orders`` per pair, up to the contact at eps_e, in
-        one batch: a lower order is the same polynomial with the higher
-        derivatives zeroed (a quartic is a sextic without jerk)."""
-        return ieta_coplanar_batch(self.anchor_first[pairs], g[self.pairs.first[pairs]], self.anchor_second[pairs],
-                                   g[self.pairs.second[pairs]], self.fe,
-                                   contact_distance=self.config.interference.eps_e_m, orders=orders)
+    def _ieta_steps(self, pairs: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, all_methods: bool,
+                    ending: tuple[np.ndarray, np.ndarray] = _NO_CONTACTS):
+        """:func:`_ieta_cycle` on this rig: ``estimates`` (P, n+1, 6) the platforms'."""
+        i = self.config.interference
+        return _ieta_cycle(estimates, self.attachments, self.anchors, self.pose_fit.extrapolate, self.pose_fit.fit,
+                           self.pairs.first, self.pairs.second, self.pair_platform, pairs, l_md, self.chosen,
+                           all_methods, *ending, i.eps_e_m, self.distance_fit.extrapolate, self.distance_fit.fit,
+                           self.fe, _COPLANAR_ORDERS)
 
     def ieta_all_methods(self, pairs: np.ndarray, estimates: np.ndarray) -> np.ndarray:
         """Steps to the contact at eps_e of each of ``pairs`` by every method,
@@ -279,52 +353,20 @@ class InterferenceManager:
         platforms' ``estimates`` (P, n+1, 6) by eq. (9). The cycle runs the
         configured method on every pair within eps_r and all three only on the
         logged ones; this is all three on any pairs, to compare or time them."""
-        g = self._cable_derivatives(estimates)
-        n = len(pairs)
-        steps = np.empty((n, len(METHODS)))
-        steps[:, 0] = self._distance_steps(pairs, np.zeros(n), g)
-        orders = np.repeat([_COPLANAR_ORDER["quartic"], _COPLANAR_ORDER["sextic"]], n)
-        coplanar = self._coplanar_steps(np.concatenate((pairs, pairs)), orders, g)
-        steps[:, 1], steps[:, 2] = coplanar[:n], coplanar[n:]
-        return steps
+        return self._ieta_steps(np.asarray(pairs, dtype=np.int64), np.zeros(len(self.pairs)),
+                                np.ascontiguousarray(estimates, dtype=float), True)[0]
 
-    def _ieta(self, near: np.ndarray, l_md: np.ndarray, g: np.ndarray, platforms: int):
+    def _ieta(self, near: np.ndarray, l_md: np.ndarray, estimates: np.ndarray):
         """IETA of the cycle: the configured method's steps to the contact for
         every pair of ``near`` (they drive the releases); per platform, all
         three methods for its closest pair of its own cables, (platforms, 3)
         NaN where none (the log, for the comparison of section V); and per
-        platform the steps until the first of its interferences ends (eq. 6).
-        Each method runs once, on just the pairs that need it."""
-        closest = {}
-        for p in range(platforms):
-            own = np.flatnonzero(self.pair_platform[near] == p)
-            if len(own):
-                closest[p] = own[np.argmin(np.abs(l_md[near[own]]))]
-        logged = np.array(list(closest.values()), dtype=int)
-        rows = {m: np.arange(len(near)) if k == self.chosen else logged for k, m in enumerate(METHODS)}
-        steps = np.full((len(near), len(METHODS)), np.nan)
-
-        contacts = [c for c in self.monitor.contacts.values() if self.pair_platform[c.pair] >= 0]
-        ending = np.array([c.pair for c in contacts], dtype=int)
-        d_rows = rows["distance"]
-        d_steps = self._distance_steps(np.concatenate((near[d_rows], ending)),
-                                       np.array([0.0] * len(d_rows) + [c.side for c in contacts]), g)
-        steps[d_rows, 0], to_end = d_steps[:len(d_rows)], d_steps[len(d_rows):]
-        ends = np.full(platforms, np.nan)
-        for p in range(platforms):
-            mine = to_end[(self.pair_platform[ending] == p) & np.isfinite(to_end)]
-            if len(mine):
-                ends[p] = mine.min()
-
-        q_rows, s_rows = rows["quartic"], rows["sextic"]
-        if len(q_rows) + len(s_rows):
-            c_steps = self._coplanar_steps(near[np.concatenate((q_rows, s_rows))],
-                                           np.repeat([_COPLANAR_ORDER["quartic"], _COPLANAR_ORDER["sextic"]],
-                                                     [len(q_rows), len(s_rows)]), g)
-            steps[q_rows, 1], steps[s_rows, 2] = c_steps[:len(q_rows)], c_steps[len(q_rows):]
-        ieta = np.full((platforms, len(METHODS)), np.nan)
-        for p, row in closest.items():
-            ieta[p] = steps[row]
+        platform the steps until the first of its interferences ends (eq. 6)."""
+        ending = _NO_CONTACTS
+        if self.monitor.contacts:
+            contacts = [c for c in self.monitor.contacts.values() if self.pair_platform[c.pair] >= 0]
+            ending = (np.array([c.pair for c in contacts], dtype=np.int64), np.array([c.side for c in contacts], float))
+        steps, ieta, ends = self._ieta_steps(near, l_md, estimates, False, ending)
         return steps[:, self.chosen], ieta, ends
 
     # -- one cycle -------------------------------------------------------------------
@@ -361,13 +403,13 @@ class InterferenceManager:
         states = self.monitor.states
 
         n = len(views)
-        near = np.flatnonzero(inside & (np.abs(l_md) < cfg.interference.eps_r_m))
-        if self.monitor.contacts:
-            near = np.array([p for p in near.tolist() if p not in self.monitor.contacts], dtype=int)
+        near = obs.near
+        if obs.touching:  # the contacts begun this cycle are no longer IETA's
+            near = np.array([p for p in near.tolist() if p not in self.monitor.contacts], dtype=np.int64)
         horizon = cfg.interference.horizon_steps
         ieta, ends = np.full((n, len(METHODS)), np.nan), np.full(n, np.nan)
         if len(near) or self.monitor.contacts:
-            steps, ieta, ends = self._ieta(near, l_md, self._cable_derivatives(np.array([v.estimate for v in views])), n)
+            steps, ieta, ends = self._ieta(near, l_md, np.array([v.estimate for v in views]))
             soon = steps < horizon if cfg.interference.ieta_enabled else np.zeros(len(near), bool)
             for pair, to_contact in zip(near[soon].tolist(), steps[soon].tolist()):
                 predicted = self._predicted_matrices(to_contact, views)
@@ -407,18 +449,14 @@ class InterferenceManager:
         t = self.config.tension
         n = len(views)
         released = (states == RELEASED).reshape(n, CABLES_PER_PLATFORM)
+        previous = np.array([v.previous for v in views])
         if not self.config.interference.ieta_enabled:
             upper = np.where(released, t.min_n, t.max_n)
             return np.full((n, CABLES_PER_PLATFORM), t.min_n), upper, upper.copy(), np.zeros(n, bool)
         ramp = np.full((n, CABLES_PER_PLATFORM), np.inf)
         for pending in self.pending.values():
             p, c = divmod(pending.cable, CABLES_PER_PLATFORM)
-            prev = views[p].previous[c]
+            prev = previous[p, c]
             # Linear to the minimum at the predicted contact: monotone decrease.
             ramp[p, c] = prev - (prev - t.min_n) / max(pending.steps_left(cycle), 1.0)
-        previous = np.array([v.previous for v in views])
-        lower = np.maximum(t.min_n, previous - self.step)
-        wanted_plain = np.where(released, t.min_n, np.minimum(t.max_n, previous + self.step))
-        wanted = np.minimum(wanted_plain, ramp)
-        limited = (wanted < lower - 1e-9).any(axis=1)
-        return lower, np.maximum(wanted, lower), np.maximum(wanted_plain, lower), limited
+        return _bounds_with_ramps(previous, released, ramp, t.min_n, t.max_n, self.step)

@@ -172,13 +172,13 @@ def attachment_derivatives(pose_derivatives: np.ndarray, attachments: np.ndarray
     points = np.asarray(attachments, dtype=float).reshape((-1,) + attachments.shape[-2:])
     points = np.ascontiguousarray(np.broadcast_to(points, (len(derivs),) + points.shape[1:]))
     out = np.empty((len(derivs), derivs.shape[1], points.shape[1], 3))
-    _attachment_derivatives_into(derivs, points, fit.extrapolate, fit.fit, out)
+    attachment_derivatives_into(derivs, points, fit.extrapolate, fit.fit, out)
     return out[0] if single else out
 
 
 @njit(cache=True)
-def _attachment_derivatives_into(derivs, attachments, extrapolate, fit, out):
-    """:func:`attachment_derivatives` for P platforms, compiled."""
+def attachment_derivatives_into(derivs, attachments, extrapolate, fit, out):
+    """:func:`attachment_derivatives` for P platforms, compiled (``out`` (P, n+1, m, 3))."""
     rot = np.empty((3, 3))
     pose = np.empty(6)
     out[:] = 0.0
