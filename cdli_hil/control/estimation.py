@@ -22,6 +22,7 @@ from math import factorial
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
+from numba import njit
 from scipy.linalg import block_diag
 
 ORDER = 3  # highest derivative estimated (jerk)
@@ -62,8 +63,9 @@ class PoseEstimator:
         kf = self._kf
         if self._steady is not None and periods == 1 and measured_pose is not None:
             transition, gain = self._steady
-            kf.x = transition @ kf.x + gain @ np.asarray(measured_pose, dtype=float).reshape(6, 1)
-            return self.derivatives
+            estimate = np.empty((self._order, 6))
+            _steady_step(transition, gain, kf.x, np.ascontiguousarray(measured_pose, dtype=float), estimate)
+            return estimate
         self._steady = None
         for _ in range(periods):
             kf.predict()
@@ -93,3 +95,21 @@ class PoseEstimator:
         :attr:`steady_state` holds, steps update its x alone and its P stays the
         covariance at which the gain settled."""
         return self._kf
+
+
+@njit(cache=True)
+def _steady_step(transition, gain, x, pose, estimate):
+    """x <- (I - K H) F x + K z in place (``x`` (6 (n+1), 1), coordinate-major),
+    and its rows pose, velocity, ... into ``estimate`` (n+1, 6)."""
+    size, order = x.shape[0], estimate.shape[0]
+    new = np.empty(size)
+    for i in range(size):
+        acc = 0.0
+        for j in range(size):
+            acc += transition[i, j] * x[j, 0]
+        for a in range(len(pose)):
+            acc += gain[i, a] * pose[a]
+        new[i] = acc
+    for i in range(size):
+        x[i, 0] = new[i]
+        estimate[i % order, i // order] = new[i]

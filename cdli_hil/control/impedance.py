@@ -12,8 +12,10 @@ e_r = log(R_d R^T) is the orientation error and w = J(r) r' the angular velocity
 of the rotation-vector coordinates r (J the left Jacobian of SO(3)). The angular
 acceleration feed-forward uses J(r_d) r_d'' (the J' term is neglected).
 
-The law is compiled (numba): a few dozen 3-vector operations, which as numpy
-calls cost more than their arithmetic.
+The foot wrench is measured in the platform frame (the sensor sits on the
+platform) and turned into the frame axes by the estimated orientation R. The
+law is compiled (numba), rotation included: a few dozen 3-vector operations,
+which as numpy calls cost more than their arithmetic.
 """
 
 from __future__ import annotations
@@ -29,19 +31,20 @@ from .gait import GRAVITY
 def impedance_wrench(
     estimate: np.ndarray,
     desired: np.ndarray,
-    foot_wrench_world: np.ndarray,
+    foot_wrench_platform: np.ndarray,
     mass_kg: float,
     inertia_body: np.ndarray,
     gains: ImpedanceConfig,
 ) -> np.ndarray:
     """Commanded cable wrench ``[f, n]`` (frame axes, moment about the platform origin).
 
-    ``estimate`` and ``desired`` hold rows pose, velocity, acceleration (at least 3).
+    ``estimate`` and ``desired`` hold rows pose, velocity, acceleration (at least 3);
+    ``foot_wrench_platform`` is the sensor's [f, n] in the platform frame.
     """
     out = np.empty(6)
     _impedance_into(
         np.ascontiguousarray(estimate[:3], dtype=float), np.ascontiguousarray(desired[:3], dtype=float),
-        np.ascontiguousarray(foot_wrench_world, dtype=float), float(mass_kg),
+        np.ascontiguousarray(foot_wrench_platform, dtype=float), float(mass_kg),
         np.ascontiguousarray(inertia_body, dtype=float),
         2 * np.pi * gains.translation_natural_hz, gains.translation_damping_ratio,
         2 * np.pi * gains.rotation_natural_hz, gains.rotation_damping_ratio, out)
@@ -49,15 +52,19 @@ def impedance_wrench(
 
 
 @njit(cache=True)
-def _impedance_into(estimate, desired, foot, mass, inertia_body, w_p, z_p, w_r, z_r, out):
+def _impedance_into(estimate, desired, foot_platform, mass, inertia_body, w_p, z_p, w_r, z_r, out):
     pose, vel = estimate[0], estimate[1]
     pose_d, vel_d, acc_d = desired[0], desired[1], desired[2]
+    rot, rot_d = np.empty((3, 3)), np.empty((3, 3))
+    rodrigues_into(pose[3], pose[4], pose[5], rot)
+    foot = np.empty(6)
+    for a in range(3):
+        foot[a] = rot[a, 0] * foot_platform[0] + rot[a, 1] * foot_platform[1] + rot[a, 2] * foot_platform[2]
+        foot[3 + a] = rot[a, 0] * foot_platform[3] + rot[a, 1] * foot_platform[4] + rot[a, 2] * foot_platform[5]
     for a in range(3):
         out[a] = (mass * (acc_d[a] + w_p**2 * (pose_d[a] - pose[a]) + 2 * z_p * w_p * (vel_d[a] - vel[a]))
                   - foot[a])
     out[2] += mass * GRAVITY  # - m g, g pointing down
-    rot, rot_d = np.empty((3, 3)), np.empty((3, 3))
-    rodrigues_into(pose[3], pose[4], pose[5], rot)
     rodrigues_into(pose_d[3], pose_d[4], pose_d[5], rot_d)
     jac, jac_d = np.empty((3, 3)), np.empty((3, 3))
     angular_velocity_map_into(pose[3:], jac)

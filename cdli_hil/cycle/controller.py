@@ -20,7 +20,7 @@ from ..control.impedance import impedance_wrench
 from ..control.otd import TensionDistributor, slack_lower_bound
 from ..interference.manager import InterferenceManager, PlatformView
 from ..kinematics.dkp import DkpResult, solve_dkp
-from ..kinematics.geometry import cable_lengths, rotation_matrix, wrench_matrix_at
+from ..kinematics.geometry import cable_lengths, wrench_matrix_at
 from .data import CycleInputs, CycleUpdate, PlatformCycle
 
 # DKP with one redundant length, so that a wrong one still shows in the residual.
@@ -84,10 +84,9 @@ class PlatformController:
         self.last_t = t
         estimate = self.estimator.step(dkp.pose if dkp.converged else None, periods)
         desired = self.trajectory.derivatives(t, order=3)
-        rot = rotation_matrix(estimate[0, 3:])
-        foot_world = np.concatenate((rot @ foot_wrench_sensor[:3], rot @ foot_wrench_sensor[3:]))
         body = self.config.body
-        wrench = impedance_wrench(estimate, desired, foot_world, body.mass_kg, body.inertia_kg_m2, self.config.impedance)
+        wrench = impedance_wrench(estimate, desired, foot_wrench_sensor, body.mass_kg, body.inertia_kg_m2,
+                                  self.config.impedance)
         return _Sensed(dkp, estimate, desired, wrench)
 
     def view(self, sensed: _Sensed) -> PlatformView:

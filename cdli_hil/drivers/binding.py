@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
@@ -134,11 +134,25 @@ class MessageBinding:
     frame_id: int
     node: str  # the sending node (Message.senders)
     slots: tuple[Slot, ...]
+    # (quantity, ((signal, cell), ...)) per quantity carried: fill looks each
+    # quantity up once per frame (an Enum's hash runs in Python).
+    _by_quantity: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        groups: dict[Quantity, list[tuple[str, int]]] = {}
+        for s in self.slots:
+            groups.setdefault(s.quantity, []).append((s.signal, s.cell))
+        object.__setattr__(self, "_by_quantity", tuple((q, tuple(cells)) for q, cells in groups.items()))
 
     def fill(self, sources: Mapping[Quantity, Sequence]) -> dict[str, float]:
         """The message's values, each taken from the flat list of its
         quantity in ``sources`` (plain numbers, as the codec wants them)."""
-        return {s.signal: sources[s.quantity][s.cell] for s in self.slots}
+        values = {}
+        for quantity, cells in self._by_quantity:
+            source = sources[quantity]
+            for signal, cell in cells:
+                values[signal] = source[cell]
+        return values
 
 
 @dataclass(frozen=True)
