@@ -7,7 +7,8 @@ inconsistent configuration stops the stack before anything moves.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, fields, replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
@@ -48,60 +49,47 @@ class ConfigError(ValueError):
         self.path, self.key, self.reason = str(path), key, reason
 
 
-class _Table:
-    """Typed access to one TOML table, with errors that name file and key."""
+@dataclass(frozen=True)
+class _Key:
+    """What one config key may hold: its kind (``number``, ``integer``, ``flag``,
+    ``name``, ``choice``, ``array``), its range (``low`` inclusive, or exclusive
+    with ``above``), shape or choices, and a default (None: required)."""
 
-    def __init__(self, data: dict[str, Any], path: Path, prefix: str):
-        self.data, self.path, self.prefix = data, path, prefix
+    kind: str
+    low: float | None = None
+    high: float | None = None
+    above: bool = False
+    shape: tuple[int, ...] = ()
+    choices: tuple[str, ...] = ()
+    default: Any = None
+    optional: bool = False  # absent: the default
+    unit: str = ""
 
-    def _key(self, key: str) -> str:
-        return f"{self.prefix}.{key}" if self.prefix else key
+    def allowed(self) -> str:
+        """The range in words, as the error messages quote it."""
+        unit = f" {self.unit}" if self.unit else ""
+        if self.low is not None and self.high is not None and not self.above:
+            return f"within {self.low:g}..{self.high:g}{unit}"
+        parts = [f"{'>' if self.above else '>='} {self.low:g}{unit}"] if self.low is not None else []
+        parts += [f"<= {self.high:g}{unit}"] if self.high is not None else []
+        return " and ".join(parts)
 
-    def error(self, key: str, reason: str) -> ConfigError:
-        return ConfigError(self.path, self._key(key), reason)
 
-    def table(self, key: str) -> _Table:
-        value = self.data.get(key)
-        if not isinstance(value, dict):
-            raise self.error(key, "missing table" if value is None else "must be a table")
-        return _Table(value, self.path, self._key(key))
+def _num(low=None, high=None, above=False, default=None, unit=""):
+    return _Key("number", low, high, above, default=default, optional=default is not None, unit=unit)
 
-    def number(self, key: str, low: float | None = None, high: float | None = None, default: float | None = None) -> float:
-        value = self.data.get(key, default)
-        if value is None:
-            raise self.error(key, "missing")
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(key, f"must be a number, got {value!r}")
-        value = float(value)
-        if not np.isfinite(value):
-            raise self.error(key, "must be finite")
-        if low is not None and value < low:
-            raise self.error(key, f"must be >= {low}, got {value}")
-        if high is not None and value > high:
-            raise self.error(key, f"must be <= {high}, got {value}")
-        return value
 
-    def integer(self, key: str, low: int | None = None, high: int | None = None, default: int | None = None) -> int:
-        value = self.data.get(key, default)
-        if value is None:
-            raise self.error(key, "missing")
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, f"must be an integer, got {value!r}")
-        return int(self.number(key, low, high, default))
+def _pos(unit="", default=None):
+    """A number > 0: limits, timeouts, resolutions, rates."""
+    return _num(0, above=True, default=default, unit=unit)
 
-    def array(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
-        value = self.data.get(key)
-        if value is None:
-            raise self.error(key, "missing")
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise self.error(key, "must be an array of numbers") from None
-        if arr.shape != shape:
-            raise self.error(key, f"must have shape {shape}, got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise self.error(key, "must be finite")
-        return arr
+
+def _int(low=1, high=None, default=None, optional=False):
+    return _Key("integer", low, high, default=default, optional=optional or default is not None)
+
+
+def _arr(*shape):
+    return _Key("array", shape=shape)
 
 
 @dataclass(frozen=True)
@@ -327,12 +315,150 @@ class Config:
     def with_rate(self, rate_hz: float) -> Config:
         rate_hz = _check_rate(self.path, rate_hz)
         _check_physics_step(self.path, 1.0 / rate_hz, self.firmware.physics_dt_s)
+        _check_duration(self.path, self.trial.duration_s, 1.0 / rate_hz)
         return replace(self, control=replace(self.control, rate_hz=rate_hz))
 
     def with_duration(self, duration_s: float) -> Config:
-        if not duration_s > 0:
-            raise ConfigError(self.path, "trial.duration_s", f"must be > 0, got {duration_s}")
-        return replace(self, trial=TrialConfig(duration_s))
+        _check_duration(self.path, duration_s, self.control.period_s)
+        return replace(self, trial=TrialConfig(float(duration_s)))
+
+
+_FLAG, _NAME = _Key("flag"), _Key("name")
+_PLATFORM = {"home": _arr(6), "anchors": _arr(CABLES_PER_PLATFORM, 3), "attachments": _arr(CABLES_PER_PLATFORM, 3)}
+
+# Every table and key the file may hold, with what each may hold: anything else
+# is refused by name. Tables absent from the file altogether: OPTIONAL_TABLES.
+# Relations between keys (the tension order, the physics step dividing the
+# period, wrench closure at home...) are checked where the sections are built.
+SCHEMA: dict[str, dict[str, _Key]] = {
+    "bus": {"dbc": _NAME, "bitrate": _int(*NOMINAL_BITRATE_RANGE, default=1_000_000),
+            "fd": _Key("flag", default=False, optional=True),
+            "data_bitrate": _int(NOMINAL_BITRATE_RANGE[0], MAX_DATA_BITRATE, optional=True),  # absent: the bitrate
+            "load_limit": _num(0.01, 1.0, default=0.70)},
+    "rig": {"driver": _Key("name", default="dbc", optional=True)},
+    "control": {"rate_hz": _num(1.0, 1000.0, unit="Hz"), "deadline_fraction": _num(0.05, 1.0),
+                "lockstep_timeout_s": _num(0.01, 60.0, unit="s")},
+    "tension": {"min_n": _num(0.0, unit="N"), "max_n": _pos("N"), "reference_n": _num(0.0, unit="N")},
+    "body": {"mass_kg": _num(0.1, unit="kg"), "inertia_kg_m2": _arr(3, 3)},
+    "dkp": {"max_iterations": _int(1, 10_000), "step_tolerance": _pos(), "residual_limit_m": _pos("m")},
+    "estimator": {"jerk_noise_translation": _pos(), "jerk_noise_rotation": _pos(), "measurement_std_m": _pos("m"),
+                  "measurement_std_rad": _pos("rad")},
+    "impedance": {"translation_natural_hz": _pos("Hz"), "translation_damping_ratio": _pos(),
+                  "rotation_natural_hz": _pos("Hz"), "rotation_damping_ratio": _pos()},
+    "interference": {"eps_e_m": _num(0.0, unit="m"), "eps_r_m": _pos("m"), "horizon_steps": _int(1),
+                     "ieta_enabled": _FLAG, "ieta_method": _Key("choice", choices=IETA_METHODS),
+                     "max_tension_rate_n_s": _pos("N/s"), "elastic_penalty": _pos(),
+                     "slack_tolerance_n": _num(0.0, unit="N"), "release_margin_force_n": _num(0.0, unit="N"),
+                     "release_margin_moment_nm": _num(0.0, unit="N m")},
+    "otd": {"solver": _Key("choice", choices=OTD_SOLVERS, default=OtdConfig.solver, optional=True)},
+    "safety": {"missing_frames_trip": _int(1), "brake_confirm_cycles": _int(1), "otd_failures_trip": _int(1),
+               "overrun_cycles_trip": _int(1), "tension_deviation_n": _pos("N"), "tension_deviation_cycles": _int(1),
+               "heartbeat_timeout_s": _pos("s"), "max_speed_m_s": _pos("m/s"), "max_angular_speed_rad_s": _pos("rad/s"),
+               "safe_box_low": _arr(6), "safe_box_high": _arr(6)},
+    "firmware": {"physics_dt_s": _pos("s"), "setpoint_timeout_s": _pos("s"), "winch_natural_hz": _pos("Hz"),
+                 "winch_damping_ratio": _pos(), "winch_latency_s": _num(0.0, unit="s"), "winch_max_tension_n": _pos("N"),
+                 "encoder_resolution_m": _pos("m"), "force_noise_n": _num(0.0, unit="N"),
+                 "torque_noise_nm": _num(0.0, unit="N m"), "force_range_n": _pos("N"), "torque_range_nm": _pos("N m"),
+                 "seed": _int(0, 2**63 - 1)},
+    "walker": {"walker_mass_kg": _pos("kg"), "cadence_steps_per_min": _pos("steps/min"), "speed_m_s": _num(0.0, unit="m/s"),
+               "stance_fraction": _num(0.3, 0.8), "swing_height_m": _num(0.0, unit="m"),
+               "heel_strike_pitch_rad": _num(-1.5, 1.5, unit="rad"), "toe_off_pitch_rad": _num(-1.5, 1.5, unit="rad"),
+               "lateral_sway_m": _num(0.0, unit="m"), "harmonics": _int(1, 1000), "ramp_s": _num(0.0, unit="s"),
+               "vertical_peak_bw": _num(0.0), "vertical_valley_bw": _num(0.0), "anteroposterior_peak_bw": _num(0.0),
+               "mediolateral_peak_bw": _num(0.0), "cop_heel_m": _num(-1.0, 1.0, unit="m"),
+               "cop_toe_m": _num(-1.0, 1.0, unit="m"), "sole_height_m": _num(0.0, unit="m")},
+    "trial": {"duration_s": _pos("s")},
+    **{f"platform.{name}": _PLATFORM for name in PLATFORM_NAMES},
+}
+OPTIONAL_TABLES = frozenset({"rig", "otd"})
+
+
+def _subtables(name: str) -> list[str]:
+    """The tables directly inside table ``name`` ("" the root), by their own key."""
+    depth = name.count(".") + 1 if name else 0
+    return sorted({t.split(".")[depth] for t in SCHEMA if (not name or t.startswith(name + ".")) and t != name})
+
+
+def _value(path: Path, name: str, key: str, spec: _Key, value: Any) -> Any:
+    """``value`` checked against ``spec``: a float, int, bool, str or array."""
+    def error(reason: str) -> ConfigError:
+        return ConfigError(path, f"{name}.{key}", reason)
+
+    if value is None:
+        if not spec.optional:
+            raise error("missing")
+        return spec.default
+    if spec.kind == "flag":
+        if not isinstance(value, bool):
+            raise error(f"must be true or false, got {value!r}")
+        return value
+    if spec.kind == "name":
+        if not isinstance(value, str) or not value:
+            raise error(f"must be a name in quotes, got {value!r}")
+        return value
+    if spec.kind == "choice":
+        if value not in spec.choices:
+            raise error(f"must be one of {', '.join(spec.choices)}, got {value!r}")
+        return value
+    if spec.kind == "array":
+        return _array(value, spec.shape, error)
+    if isinstance(value, bool) or not isinstance(value, int if spec.kind == "integer" else (int, float)):
+        raise error(f"must be {'an integer' if spec.kind == 'integer' else 'a number'}, got {value!r}")
+    if isinstance(value, float) and not np.isfinite(value):
+        raise error(f"must be finite, {spec.allowed()}, got {value}")
+    if (spec.low is not None and (value <= spec.low if spec.above else value < spec.low)) or \
+            (spec.high is not None and value > spec.high):
+        raise error(f"must be {spec.allowed()}, got {value}")
+    return value if spec.kind == "integer" else float(value)
+
+
+def _array(value: Any, shape: tuple[int, ...], error: Callable[[str], ConfigError]) -> np.ndarray:
+    def numbers(v) -> bool:
+        if isinstance(v, list):
+            return all(map(numbers, v))
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if not isinstance(value, list) or not numbers(value):
+        raise error(f"must be an array of numbers of shape {shape}")
+    try:
+        arr = np.array(value, dtype=float)
+    except ValueError:  # rows of different lengths
+        raise error(f"must have shape {shape}, got rows of different lengths") from None
+    if arr.shape != shape:
+        raise error(f"must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise error("must be finite")
+    return arr
+
+
+def _validated(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
+    """Every table of :data:`SCHEMA`, its keys checked and defaults filled in;
+    a table or key the schema does not know is refused."""
+    def walk(table: dict[str, Any], name: str) -> None:
+        known_keys, known_tables = SCHEMA.get(name, {}), _subtables(name)
+        for key, value in table.items():
+            full = f"{name}.{key}" if name else key
+            if key in known_tables:
+                if not isinstance(value, dict):
+                    raise ConfigError(path, full, f"must be a table, got {value!r}")
+                walk(value, full)
+            elif key not in known_keys:
+                kind = "table" if isinstance(value, dict) else "key"
+                known = ", ".join(sorted(known_keys) or known_tables)
+                raise ConfigError(path, full, f"unknown {kind} (known here: {known})")
+
+    walk(raw, "")
+    values = {}
+    for name, keys in SCHEMA.items():
+        table: Any = raw
+        for part in name.split("."):
+            table = table.get(part) if isinstance(table, dict) else None
+        if table is None:
+            if name not in OPTIONAL_TABLES:
+                raise ConfigError(path, name, "missing table")
+            table = {}
+        values[name] = {key: _value(path, name, key, spec, table.get(key)) for key, spec in keys.items()}
+    return values
 
 
 def _check_rate(path: Path, rate_hz: float) -> float:
@@ -347,162 +473,106 @@ def _check_physics_step(path: Path, period_s: float, dt_s: float) -> None:
         raise ConfigError(path, "firmware.physics_dt_s", f"{dt_s} s must divide the control period {period_s} s")
 
 
-def _plain(table: _Table, cls, **overrides):
-    """Build a dataclass whose fields are plain numbers of ``table``."""
-    values = {}
-    for f in fields(cls):
-        if f.name in overrides:
-            values[f.name] = overrides[f.name]
-        elif f.type in ("int", int):
-            values[f.name] = table.integer(f.name, low=0)
-        else:
-            values[f.name] = table.number(f.name)
-    return cls(**values)
+def _check_duration(path: Path, duration_s: float, period_s: float) -> None:
+    """A trial runs round(duration / period) cycles: at least one, and a finite number."""
+    if not (np.isfinite(duration_s) and duration_s > 0 and round(duration_s / period_s) >= 1):
+        raise ConfigError(path, "trial.duration_s", f"must be finite and give at least one control cycle "
+                                                    f"(> {period_s / 2:g} s), got {duration_s}")
+
+
+def _read(path: Path) -> dict[str, Any]:
+    """The file's TOML; every way it cannot be read is one ConfigError."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(path, "-", "file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(path, "-", "is a directory, not a config file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, "-", f"not UTF-8 text (byte {exc.start}): not a TOML file") from None
+    except OSError as exc:
+        raise ConfigError(path, "-", f"cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
 
 
 def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
-    """Read and validate a configuration file; raises :class:`ConfigError`."""
+    """Read and validate a configuration file against :data:`SCHEMA`, then the
+    relations between its keys; raises :class:`ConfigError`."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(path, "-", "file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
-    root = _Table(raw, path, "")
+    v = _validated(_read(path), path)
+
+    def error(key: str, reason: str) -> ConfigError:
+        return ConfigError(path, key, reason)
 
     platforms = []
     for name in PLATFORM_NAMES:
-        t = root.table("platform").table(name)
-        platform = PlatformConfig(
-            name=name,
-            anchors=t.array("anchors", (CABLES_PER_PLATFORM, 3)),
-            attachments=t.array("attachments", (CABLES_PER_PLATFORM, 3)),
-            home=t.array("home", (6,)),
-        )
+        platform = PlatformConfig(name=name, **v[f"platform.{name}"])
         r, _, units = cable_vectors(platform.home, platform.anchors, platform.attachments)
         closure = closure_margin(wrench_matrix(r, units))
         if not closure.closed:
-            raise t.error("anchors", f"no wrench closure at the home pose (margin {closure.margin:.3g}, "
-                                     f"smallest singular value {closure.sigma_min:.3g}): the cables cannot hold the platform")
+            raise error(f"platform.{name}.anchors", f"no wrench closure at the home pose (margin {closure.margin:.3g}, "
+                        f"smallest singular value {closure.sigma_min:.3g}): the cables cannot hold the platform")
         platforms.append(platform)
 
-    body_t = root.table("body")
-    body = BodyConfig(body_t.number("mass_kg", low=0.1), body_t.array("inertia_kg_m2", (3, 3)))
+    body = BodyConfig(**v["body"])
     if not np.allclose(body.inertia_kg_m2, body.inertia_kg_m2.T) or np.any(np.linalg.eigvalsh(body.inertia_kg_m2) <= 0):
-        raise body_t.error("inertia_kg_m2", "must be symmetric positive definite")
+        raise error("body.inertia_kg_m2", "must be symmetric positive definite")
 
-    tens_t = root.table("tension")
-    tension = _plain(tens_t, TensionLimits)
-    if not 0 <= tension.min_n < tension.max_n:
-        raise tens_t.error("max_n", f"limits out of order: need 0 <= min_n < max_n, got {tension.min_n} and {tension.max_n}")
+    tension = TensionLimits(**v["tension"])
+    if not tension.min_n < tension.max_n:
+        raise error("tension.max_n", f"limits out of order: need 0 <= min_n < max_n, got {tension.min_n} and {tension.max_n}")
     if not tension.min_n <= tension.reference_n <= tension.max_n:
-        raise tens_t.error("reference_n", "must lie within [min_n, max_n]")
+        raise error("tension.reference_n", f"must lie within [min_n, max_n] = [{tension.min_n}, {tension.max_n}], "
+                                           f"got {tension.reference_n}")
 
-    ctrl_t = root.table("control")
-    control = ControlConfig(
-        rate_hz=_check_rate(path, ctrl_t.number("rate_hz")),
-        deadline_fraction=ctrl_t.number("deadline_fraction", low=0.05, high=1.0),
-        lockstep_timeout_s=ctrl_t.number("lockstep_timeout_s", low=0.01),
-    )
-    bus_t = root.table("bus")
-    dbc_name = bus_t.data.get("dbc")
-    if not isinstance(dbc_name, str):
-        raise ConfigError(path, "bus.dbc", "must be a file name")
-    dbc_path = (path.parent / dbc_name).resolve()
+    control = ControlConfig(**v["control"])
+    dbc_path = (path.parent / v["bus"]["dbc"]).resolve()
     if not dbc_path.is_file():
-        raise ConfigError(path, "bus.dbc", f"DBC file {dbc_path} not found")
-    bus = _bus(bus_t)
-
-    firmware = _plain(root.table("firmware"), FirmwareConfig)
+        raise error("bus.dbc", f"DBC file {dbc_path} not found" if not dbc_path.exists() else f"{dbc_path} is not a file")
+    bus = v["bus"]
+    if bus["data_bitrate"] is None:
+        bus["data_bitrate"] = bus["bitrate"]
+    elif bus["data_bitrate"] < bus["bitrate"]:
+        raise error("bus.data_bitrate", f"must be >= bitrate ({bus['bitrate']} bit/s), got {bus['data_bitrate']}")
+    firmware = FirmwareConfig(**v["firmware"])
     _check_physics_step(path, control.period_s, firmware.physics_dt_s)
+    safety = SafetyConfig(**v["safety"])
+    if not np.all(safety.safe_box_low < 0) or not np.all(safety.safe_box_high > 0):
+        raise error("safety.safe_box_low", "the safe box must contain the home pose (low < 0 < high on every axis)")
+    interference = InterferenceConfig(**v["interference"])
+    if interference.eps_r_m < interference.eps_e_m:
+        raise error("interference.eps_r_m", f"must be >= eps_e_m ({interference.eps_e_m} m): IETA acts before contact, "
+                                            f"got {interference.eps_r_m}")
+    trial = TrialConfig(**v["trial"])
+    _check_duration(path, trial.duration_s, control.period_s)
 
     return Config(
         path=path,
         dbc_path=dbc_path,
-        bus=bus,
+        bus=BusConfig(**{k: bus[k] for k in ("bitrate", "fd", "data_bitrate", "load_limit")}),
         platforms=tuple(platforms),
         body=body,
         tension=tension,
         control=control,
-        dkp=_plain(root.table("dkp"), DkpConfig),
-        estimator=_plain(root.table("estimator"), EstimatorConfig),
-        impedance=_plain(root.table("impedance"), ImpedanceConfig),
-        interference=_interference(root.table("interference")),
-        safety=_safety(root.table("safety")),
+        dkp=DkpConfig(**v["dkp"]),
+        estimator=EstimatorConfig(**v["estimator"]),
+        impedance=ImpedanceConfig(**v["impedance"]),
+        interference=interference,
+        safety=safety,
         firmware=firmware,
-        gait=_gait(root.table("walker")),
-        trial=_plain(root.table("trial"), TrialConfig),
-        rig_driver=_rig_driver(root),
-        otd=_otd(root),
+        gait=GaitParams(**v["walker"]),
+        trial=trial,
+        rig_driver=_rig_driver(path, v["rig"]["driver"]),
+        otd=OtdConfig(**v["otd"]),
     )
 
 
-def _bus(t: _Table) -> BusConfig:
-    """The bit rates and the load limit; absent keys mean a classic 1 Mbit/s bus
-    and the 70 % limit."""
-    bitrate = t.integer("bitrate", *NOMINAL_BITRATE_RANGE, default=1_000_000)
-    fd = t.data.get("fd", False)
-    if not isinstance(fd, bool):
-        raise t.error("fd", f"must be true or false, got {fd!r}")
-    data_bitrate = t.integer("data_bitrate", low=bitrate, high=MAX_DATA_BITRATE, default=bitrate)
-    load_limit = t.number("load_limit", low=0.01, high=1.0, default=0.70)
-    return BusConfig(bitrate=bitrate, fd=fd, data_bitrate=data_bitrate, load_limit=load_limit)
-
-
-def _safety(t: _Table) -> SafetyConfig:
-    box = {"safe_box_low": t.array("safe_box_low", (6,)), "safe_box_high": t.array("safe_box_high", (6,))}
-    if not np.all(box["safe_box_low"] < 0) or not np.all(box["safe_box_high"] > 0):
-        raise t.error("safe_box_low", "the safe box must contain the home pose (low < 0 < high on every axis)")
-    return _plain(t, SafetyConfig, **box)
-
-
-def _interference(t: _Table) -> InterferenceConfig:
-    enabled = t.data.get("ieta_enabled")
-    if not isinstance(enabled, bool):
-        raise t.error("ieta_enabled", f"must be true or false, got {enabled!r}")
-    method = t.data.get("ieta_method")
-    if method not in IETA_METHODS:
-        raise t.error("ieta_method", f"must be one of {', '.join(IETA_METHODS)}, got {method!r}")
-    return InterferenceConfig(
-        eps_e_m=t.number("eps_e_m", low=0.0), eps_r_m=t.number("eps_r_m", low=0.0),
-        horizon_steps=t.integer("horizon_steps", low=1), ieta_enabled=enabled, ieta_method=method,
-        max_tension_rate_n_s=t.number("max_tension_rate_n_s", low=0.0), elastic_penalty=t.number("elastic_penalty", low=0.0),
-        slack_tolerance_n=t.number("slack_tolerance_n", low=0.0),
-        release_margin_force_n=t.number("release_margin_force_n", low=0.0),
-        release_margin_moment_nm=t.number("release_margin_moment_nm", low=0.0),
-    )
-
-
-def _gait(t: _Table) -> GaitParams:
-    values = {f.name: (t.integer(f.name, low=1) if f.type in ("int", int) else t.number(f.name)) for f in fields(GaitParams)}
-    if not 0.3 <= values["stance_fraction"] <= 0.8:
-        raise t.error("stance_fraction", "must be within 0.3..0.8")
-    return GaitParams(**values)
-
-
-def _otd(root: _Table) -> OtdConfig:
-    """``[otd] solver``; DAQP when the table is absent."""
-    table = root.data.get("otd", {})
-    if not isinstance(table, dict):
-        raise root.error("otd", "must be a table")
-    solver = table.get("solver", OtdConfig.solver)
-    if solver not in OTD_SOLVERS:
-        raise root.error("otd.solver", f"must be one of {', '.join(OTD_SOLVERS)}, got {solver!r}")
-    return OtdConfig(solver)
-
-
-def _rig_driver(root: _Table) -> str:
+def _rig_driver(path: Path, name: str) -> str:
     """``[rig] driver``: the name of an installed rig implementation (the
     ``cdli_hil.rig`` entry points; ``dbc`` when the table is absent)."""
-    table = root.data.get("rig", {})
-    if not isinstance(table, dict):
-        raise root.error("rig", "must be a table")
-    name = table.get("driver", "dbc")
-    if not isinstance(name, str):
-        raise root.error("rig.driver", f"must be a name, got {name!r}")
     installed = {e.name for e in entry_points(group="cdli_hil.rig")}
     if name not in installed:
-        raise root.error("rig.driver", f"no rig driver '{name}' installed (entry-point group cdli_hil.rig; "
-                                       f"installed: {', '.join(sorted(installed)) or 'none'})")
+        raise ConfigError(path, "rig.driver", f"no rig driver '{name}' installed (entry-point group cdli_hil.rig; "
+                                              f"installed: {', '.join(sorted(installed)) or 'none'})")
     return name

@@ -540,7 +540,7 @@ def test_an_unknown_solver_is_a_config_error(case, config_file):
     with pytest.raises(ConfigError, match=r"\[otd\.solver\] must be one of daqp, osqp, got 'cvxopt'"):
         load_config(config_file(solver='"cvxopt"'))
     path = config_file()
-    path.write_text(path.read_text().replace("[otd]\n", "[otd_unused]\n"))
+    path.write_text(path.read_text().replace("[otd]\n", "").replace('solver = "daqp"\n', ""))
     assert load_config(path).otd.solver == "daqp"  # no [otd] table: the default
     with pytest.raises(ValueError, match="unknown OTD solver"):
         TensionDistributor(8, case.t_min, case.t_max, solver="cvxopt")
