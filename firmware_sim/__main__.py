@@ -24,6 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lockstep", action="store_true", help="stamp frames with simulated time")
     parser.add_argument("--rate", type=float, help="the controller's SYNC rate in Hz (default: from config)")
     parser.add_argument("--scenario", help="inject the faults of config/scenarios/NAME.toml (or a path)")
+    parser.add_argument("--ignore-config", action="store_true", help="do not read python-can's configuration files")
     can.cli.add_bus_arguments(parser)
     args = parser.parse_args(argv)
     try:
@@ -31,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.rate is not None:
             config = config.with_rate(args.rate)
         faults = list(load_scenario(args.scenario).faults) if args.scenario else []
-        bus = can.cli.create_bus_from_namespace(args)
+        bus = can.cli.create_bus_from_namespace(args, ignore_config=args.ignore_config)
     except ConfigError as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)
         return 1

@@ -9,7 +9,6 @@ command ends in a traceback.
 from __future__ import annotations
 
 import argparse
-import sys
 import traceback
 
 from ..config import ConfigError
@@ -25,11 +24,11 @@ COMMANDS = (simulate, run, reset, check_bus, workspace, experiment, faults, benc
 
 class _Parser(argparse.ArgumentParser):
     """argparse, with a bad command line exiting as any other bad input (argparse's
-    own 2 is the safe state's code here); the subcommands' parsers inherit it."""
+    own 2 is the safe state's code here) in one line, without the usage (``--help``
+    has it); the subcommands' parsers inherit it."""
 
     def error(self, message: str):
-        self.print_usage(sys.stderr)
-        self.exit(ExitCode.ERROR, f"{self.prog}: error: {message}\n")
+        self.exit(ExitCode.ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -7,14 +7,14 @@ from __future__ import annotations
 
 import argparse
 
-from .common import ExitCode, add_config, add_json, command_config, write_json
+from .common import ExitCode, add_config, add_json, command_config, count, number, write_json
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="per-stage timings of the controller cycle and the simulation speed")
     add_config(p)
-    p.add_argument("--cycles", type=int, default=1000, help="cycles to time")
-    p.add_argument("--soak-minutes", type=float, default=0.0,
+    p.add_argument("--cycles", type=count(1), default=1000, help="cycles to time")
+    p.add_argument("--soak-minutes", type=number(above=False), default=0.0,
                    help="also run a lock-step simulation this long and report its resident memory (issue target: 10)")
     add_json(p, "figures")
     return p

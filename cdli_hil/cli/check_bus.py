@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import argparse
 
-from .common import ExitCode, add_bus, add_config, bus_options, command_config
+from .common import ExitCode, add_bus, add_config, bus_options, command_config, number
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("check-bus", help="listen: nodes heard, message rates against the DBC, E2E errors, bus state")
     add_config(p)
-    p.add_argument("--seconds", type=float, default=3.0, help="how long to listen (default: %(default)s)")
+    p.add_argument("--seconds", type=number(unit="s"), default=3.0, help="how long to listen (default: %(default)s)")
     add_bus(p)
     return p
 

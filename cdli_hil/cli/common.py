@@ -11,17 +11,85 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import can.cli
+from can.io.logger import MESSAGE_WRITERS
 
 from ..config import DEFAULT_CONFIG, Config, load_config
 from ..drivers.bus import BusOptions
 from ..runtime.exitcode import ExitCode
 
 __all__ = ["ExitCode", "add_bus", "add_config", "add_json", "add_out", "add_quiet", "add_rate", "add_trial",
-           "bus_options", "command_config", "fail", "print_trial", "write_json"]
+           "bus_options", "command_config", "count", "fail", "number", "out_folder", "print_trial", "write_json"]
+
+
+def number(low: float = 0.0, high: float = math.inf, above: bool = True, unit: str = "") -> Callable[[str], float]:
+    """An argparse type: a finite number above ``low`` (or from it, ``above=False``)
+    up to ``high``; inf, nan and values out of range are refused by argparse."""
+    unit = f" {unit}" if unit else ""
+    if high < math.inf and not above:
+        wanted = f"within {low:g}..{high:g}{unit}"
+    else:
+        wanted = f"{'>' if above else '>='} {low:g}{unit}" + (f" and <= {high:g}{unit}" if high < math.inf else "")
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and (value > low if above else value >= low) and value <= high):
+            raise argparse.ArgumentTypeError(f"must be a finite number {wanted}, got {text!r}")
+        return value
+
+    return parse
+
+
+def count(low: int = 1, high: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer from ``low`` (up to ``high``)."""
+    wanted = f"within {low}..{high}" if high is not None else f">= {low}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer {wanted}, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"must be an integer {wanted}, got {text!r}")
+        return value
+
+    return parse
+
+
+def out_folder(text: str) -> Path:
+    """An argparse type: a folder that exists or can be created (the nearest
+    existing ancestor is a writable folder), checked before anything runs."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a folder")
+    existing = next(p for p in (path, *path.parents, Path(".")) if p.exists())
+    if not existing.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} cannot be created: {existing} is a file")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text} cannot be created: {existing} is not writable")
+    return path
+
+
+def _can_log_name(text: str) -> str:
+    """An argparse type: a file name in the run folder whose suffix python-can
+    writes (optionally compressed, ``.gz``)."""
+    if not text or Path(text).name != text:
+        raise argparse.ArgumentTypeError(f"must be a file name in the run folder, not a path, got {text!r}")
+    suffixes = Path(text).suffixes
+    suffix = suffixes[-2] if len(suffixes) > 1 and suffixes[-1] == ".gz" else Path(text).suffix
+    if suffix.lower() not in MESSAGE_WRITERS:
+        raise argparse.ArgumentTypeError(f"{text!r}: python-can writes no {suffix or 'suffix-less'} log; "
+                                         f"use one of {', '.join(sorted(MESSAGE_WRITERS))}")
+    return text
 
 
 def add_config(parser: argparse.ArgumentParser, default: str | None = str(DEFAULT_CONFIG),
@@ -30,11 +98,12 @@ def add_config(parser: argparse.ArgumentParser, default: str | None = str(DEFAUL
 
 
 def add_rate(parser: argparse.ArgumentParser, default_help: str = "from config") -> None:
-    parser.add_argument("--rate", type=float, help=f"control rate in Hz, 1..1000 (default: {default_help})")
+    parser.add_argument("--rate", type=number(1.0, 1000.0, above=False, unit="Hz"),
+                        help=f"control rate in Hz, 1..1000 (default: {default_help})")
 
 
 def add_out(parser: argparse.ArgumentParser, default: str, what: str = "run folder") -> None:
-    parser.add_argument("--out", default=default, help=f"{what} (default: %(default)s)")
+    parser.add_argument("--out", type=out_folder, default=default, help=f"{what} (default: %(default)s)")
 
 
 def add_quiet(parser: argparse.ArgumentParser) -> None:
@@ -49,11 +118,12 @@ def add_trial(parser: argparse.ArgumentParser, out: str) -> None:
     """The options of a trial that ``simulate`` and ``run`` both start."""
     add_config(parser)
     add_out(parser, out)
-    parser.add_argument("--duration", type=float, help="trial length in seconds (default: from config)")
+    parser.add_argument("--duration", type=number(unit="s"), help="trial length in seconds (default: from config)")
     add_rate(parser)
     add_quiet(parser)
-    parser.add_argument("--can-log", default="can.log", help="the CAN log's name in the run folder; its suffix "
-                                                             "picks the python-can format (.log candump, .blf, .asc, .csv)")
+    parser.add_argument("--can-log", type=_can_log_name, default="can.log",
+                        help="the CAN log's name in the run folder; its suffix picks the python-can format "
+                             "(.log candump, .blf, .asc, .csv)")
 
 
 def add_bus(parser: argparse.ArgumentParser) -> None:
@@ -88,11 +158,14 @@ def write_json(path: str, data) -> None:
 
 
 def print_trial(outcome) -> ExitCode:
-    """A trial's summary table and run folder; its exit code."""
-    from ..harness.simulate import format_summary
+    """A trial's summary table and run folder; its exit code, and the one line
+    on stderr of a trial that ended in error (nothing heard on the bus)."""
+    from ..runtime.runlog import format_summary
 
     print(format_summary(outcome.summary))
     print(f"run folder: {outcome.out}")
+    if outcome.message is not None:
+        return fail(outcome.message, outcome.exit_code)
     return ExitCode(outcome.exit_code)
 
 

@@ -8,14 +8,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_bus, add_config, bus_options, command_config, fail
+from .common import ExitCode, add_bus, add_config, bus_options, command_config, fail, number, out_folder
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("reset", help="clear the latched safe state once a fresh look at the rig finds no cause")
     add_config(p)
-    p.add_argument("--runs", default="runs", help="the folder holding the run folders and latch.json (default: %(default)s)")
-    p.add_argument("--seconds", type=float, default=0.5, help="how long the rig is judged (default: %(default)s)")
+    p.add_argument("--runs", type=out_folder, default="runs",
+                   help="the folder holding the run folders and latch.json (default: %(default)s)")
+    p.add_argument("--seconds", type=number(unit="s"), default=0.5, help="how long the rig is judged (default: %(default)s)")
     add_bus(p)
     return p
 
@@ -35,5 +36,6 @@ def handle(args) -> ExitCode:
     if record is None:
         print(f"nothing to reset: no {latch.path}")
     else:
-        print(f"reset: {record['reason']} of {record['run']} cleared after {cycles} clean cycles")
+        of = f" of {record['run']}" if record["run"] else ""
+        print(f"reset: {record['reason']}{of} cleared after {cycles} clean cycles")
     return ExitCode.OK

@@ -9,14 +9,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_bus, add_trial, bus_options, command_config, print_trial
+from .common import ExitCode, add_bus, add_trial, bus_options, command_config, count, print_trial
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="the controller on a CAN bus (vcan0, an adapter), real time")
     add_trial(p, "runs/run")
     p.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO, locked memory and a frozen garbage collector")
-    p.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority with --realtime (default: %(default)s)")
+    p.add_argument("--priority", type=count(1, 99), default=80, help="SCHED_FIFO priority with --realtime (default: %(default)s)")
     modes = p.add_mutually_exclusive_group()
     modes.add_argument("--listen-only", action="store_true",
                        help="commissioning: follow another controller's SYNC, decode and estimate, send nothing")

@@ -7,14 +7,14 @@ from __future__ import annotations
 
 import argparse
 
-from .common import ExitCode, add_config, add_json, command_config, write_json
+from .common import ExitCode, add_config, add_json, command_config, count, number, write_json
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("workspace", help="wrench-closure margin and closest cable pairs along the default gait")
     add_config(p)
-    p.add_argument("--step", type=float, default=0.01, help="sampling step along the trial in seconds")
-    p.add_argument("--top", type=int, default=8, help="closest pairs to list")
+    p.add_argument("--step", type=number(unit="s"), default=0.01, help="sampling step along the trial in seconds")
+    p.add_argument("--top", type=count(0), default=8, help="closest pairs to list")
     add_json(p, "report")
     return p
 

@@ -57,25 +57,3 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
         sys.setswitchinterval(switch_interval)
         firmware_nodes.stop()
 
-
-def format_summary(summary: dict) -> str:
-    lines = [f"{'cycles':<28}{summary['cycles']} at {summary['rate_hz']:g} Hz ({summary['mode']})"]
-    for name, p in summary["platforms"].items():
-        te = p["tracking_error_mm"]
-        wr = p["wrench_residual_n"]
-        lines.append(f"{name + ' tracking error':<28}rms {te['rms']:.3f} mm, max {te['max']:.3f} mm")
-        lines.append(f"{name + ' wrench residual':<28}rms {wr['rms']:.2e} N, max {wr['max']:.2e} N")
-    tn = summary["tension_n"]
-    lines.append(f"{'tension setpoints':<28}{tn['min']:.1f} .. {tn['max']:.1f} N, "
-                 f"largest step {summary['max_tension_step_n']:.1f} N")
-    ct = summary["cycle_time_us"]
-    lines.append(f"{'cycle time':<28}p50 {ct['p50']:.0f} us, p99 {ct['p99']:.0f} us, max {ct['max']:.0f} us")
-    if summary["mode"] == "lock-step":
-        lines.append(f"{'simulation speed':<28}{summary['sim_speed_x_realtime']:.1f} x real time")
-    else:
-        late = summary["wakeup_lateness_us"]
-        lines.append(f"{'wake-up lateness':<28}p50 {late['p50']:.0f} us, p99 {late['p99']:.0f} us, max {late['max']:.0f} us; "
-                     f"{summary['overruns']} overrun cycles")
-    lines.append(f"{'safety state':<28}{summary['safety_state']}" + (f" ({summary['trip']})" if summary["trip"] else ""))
-    lines.append(f"{'log sha256':<28}{summary['log_sha256'][:16]}...")
-    return "\n".join(lines)

@@ -11,7 +11,7 @@ A run that ends in the safe state latches the rig until :func:`reset`.
 from __future__ import annotations
 
 from contextlib import nullcontext
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from ..config import Config
@@ -20,6 +20,7 @@ from ..drivers.bus import BusOptions
 from ..drivers.busload import check_bus_load
 from ..safety.latch import Latch, judge_rig
 from ..safety.watchdog import Watchdog
+from .exitcode import ExitCode
 from .realtime import realtime
 from .trial import TrialOutcome, run_trial
 
@@ -49,6 +50,12 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
             "realtime": None if grant is None else asdict(grant),
         }
         outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra)
+    if outcome.summary["cycles_heard"] == 0 and outcome.exit_code == ExitCode.SAFE_STATE:
+        # No winch ever answered: a bus or wiring fault, not a state of the rig to
+        # latch (nothing reached the rig but SYNC and the brake command).
+        return replace(outcome, exit_code=ExitCode.ERROR, message=(
+            f"error: nothing heard on {options.interface} channel {options.channel!r} in {outcome.summary['cycles']} "
+            f"cycles (no winch reported a cable length): run 'cdli-hil check-bus' with the same bus options first"))
     if mode != "listen-only" and outcome.summary["safety_state"] not in ("ok", "interrupted"):
         latch.engage(out, outcome.summary["safety_state"], outcome.summary["trip"])
     return outcome
@@ -57,8 +64,9 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
 def reset(config: Config, options: BusOptions, latch: Latch, cycles: int) -> dict | None:
     """Release ``latch`` once ``cycles`` fresh cycles of the rig show no cause
     (see :func:`judge_rig`); returns the reset record, None when nothing was
-    latched. Raises ResetRefused while a cause persists."""
-    if latch.read() is None:
+    latched. Raises ResetRefused while a cause persists. An unreadable latch
+    file counts as latched: the same fresh look clears it."""
+    if not latch.path.exists():
         return None
     rig = rig_factory(config.rig_driver)(config, options, "real-time", None)
     try:

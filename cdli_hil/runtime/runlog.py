@@ -43,6 +43,7 @@ class CycleLog:
     def __init__(self, path: Path):
         self.path = path
         self.columns = _columns()
+        self.cycles_heard = 0  # cycles in which the rig reported at least one cable length
         self._file = open(path, "w", newline="")
         self._file.write(",".join(self.columns) + "\n")
         self._file.flush()
@@ -54,6 +55,7 @@ class CycleLog:
         # Python floats and ints (``tolist``), written by str: the shortest
         # round-trip form, as repr, without a conversion per value.
         row: list[float] = [inputs.cycle, t]
+        self.cycles_heard += bool(inputs.lengths_fresh.any())
         for p in range(len(SIDES)):
             row += inputs.true_poses[p].tolist()
             if update is None:
@@ -118,8 +120,14 @@ def _finite_max(values: np.ndarray) -> float | None:
     return float(values.max()) if len(values) else None
 
 
-def _percentiles(values: np.ndarray) -> dict[str, float]:
-    return {k: float(np.percentile(values, q)) for k, q in (("p50", 50), ("p99", 99), ("max", 100))}
+def _finite_min(values: np.ndarray) -> float | None:
+    values = values[np.isfinite(values)]
+    return float(values.min()) if len(values) else None
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float | None]:
+    keys = (("p50", 50), ("p99", 99), ("max", 100))
+    return {k: float(np.percentile(values, q)) if len(values) else None for k, q in keys}
 
 
 def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None = None) -> dict:
@@ -147,7 +155,7 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
         "rate_hz": rate_hz,
         "platforms": platforms,
         "tension_n": {"min": float(sp.min()) if len(sp) else None, "max": float(sp.max()) if len(sp) else None},
-        "measured_tension_n": {"min": float(np.min(np.hstack(measured))), "max": float(np.max(np.hstack(measured)))},
+        "measured_tension_n": {"min": _finite_min(np.hstack(measured)), "max": _finite_max(np.hstack(measured))},
         "max_tension_step_n": float(steps.max()),
         "safety_state": safety_state,
         "frames_missing": int(log["missing"].sum()),
@@ -160,6 +168,47 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
     if extra:
         summary.update(extra)
     return summary
+
+
+def _figure(value: float | None, spec: str, unit: str = "") -> str:
+    """A summary figure formatted, or "n/a" where the run had none to give."""
+    return "n/a" if value is None else f"{value:{spec}}{unit}"
+
+
+def _figures(stats: dict[str, float | None], spec: str, unit: str) -> str:
+    """``rms 1 N, max 2 N`` or ``p50 .., p99 .., max ..``: each figure of ``stats``, "n/a" where missing."""
+    return ", ".join(f"{k} {_figure(v, spec, unit)}" for k, v in stats.items())
+
+
+def format_summary(summary: dict) -> str:
+    """The summary as the table ``simulate`` and ``run`` print. Any figure may be
+    missing: no true pose without the simulator's SIM_TRUTH frames (real
+    firmware sends none), no setpoint when the run tripped before its first
+    write or heard nothing."""
+    lines = [f"{'cycles':<28}{summary['cycles']} at {summary['rate_hz']:g} Hz ({summary['mode']})"]
+    for name, p in summary["platforms"].items():
+        te, wr = p["tracking_error_mm"], p["wrench_residual_n"]
+        if te["rms"] is None:
+            lines.append(f"{name + ' tracking error':<28}n/a (no true pose: only the simulator's SIM_TRUTH frames carry it)")
+        else:
+            lines.append(f"{name + ' tracking error':<28}rms {te['rms']:.3f} mm, max {te['max']:.3f} mm")
+        lines.append(f"{name + ' wrench residual':<28}{_figures(wr, '.2e', ' N')}")
+    tn = summary["tension_n"]
+    if tn["min"] is None:
+        lines.append(f"{'tension setpoints':<28}none sent")
+    else:
+        lines.append(f"{'tension setpoints':<28}{tn['min']:.1f} .. {tn['max']:.1f} N, "
+                     f"largest step {summary['max_tension_step_n']:.1f} N")
+    ct = summary["cycle_time_us"]
+    lines.append(f"{'cycle time':<28}{_figures(ct, '.0f', ' us')}")
+    if summary["mode"] == "lock-step":
+        lines.append(f"{'simulation speed':<28}{_figure(summary['sim_speed_x_realtime'], '.1f', ' x real time')}")
+    else:
+        late = summary["wakeup_lateness_us"]
+        lines.append(f"{'wake-up lateness':<28}{_figures(late, '.0f', ' us')}; {summary['overruns']} overrun cycles")
+    lines.append(f"{'safety state':<28}{summary['safety_state']}" + (f" ({summary['trip']})" if summary["trip"] else ""))
+    lines.append(f"{'log sha256':<28}{summary['log_sha256'][:16]}...")
+    return "\n".join(lines)
 
 
 def write_summary(out: Path, summary: dict) -> None:

@@ -33,9 +33,13 @@ FIRST_SYNC_TIMEOUT_S = 10.0
 
 @dataclass(frozen=True)
 class TrialOutcome:
+    """A trial's summary, exit code and run folder; ``message`` the one line
+    for stderr when the trial ended in error rather than in a state."""
+
     summary: dict
     exit_code: ExitCode
     out: Path
+    message: str | None = None
 
 
 def make_clock(config: Config, mode: str, rig: Rig):
@@ -94,6 +98,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         "trip_cycle": None if scheduler.watchdog.trip is None else scheduler.watchdog.trip.cycle,
         "brakes_engaged_cycle": result.brakes_confirmed_cycle,
         "config": str(config.path),
+        "cycles_heard": log.cycles_heard,
         **(extra_summary or {}),
     })
     summary["wall_s"] = result.wall_s

@@ -4,7 +4,9 @@ When a run ends in the safe state, the rig stays braked and a latch file records
 why (next to the run folders, ``latch.json``). ``cdli-hil run`` refuses to start
 while it exists; ``cdli-hil reset`` removes it only after a fresh look at the rig
 (:func:`judge_rig`) finds no cause left, and files the reset in the tripped run's
-folder.
+folder. A latch file that cannot be read (corrupt, empty, of the wrong shape,
+unreadable) counts as latched: it says no less than that a run tripped, and
+``cdli-hil reset`` clears it after the same fresh look.
 """
 
 from __future__ import annotations
@@ -22,8 +24,15 @@ from .watchdog import ResetRefused, Watchdog
 LATCH_NAME = "latch.json"
 
 
+LATCH_FIELDS = ("run", "reason", "since")  # the text fields every record has; "detail" may be null
+
+
 class Latched(RuntimeError):
     """The rig is latched in its safe state: names the run, the reason and the way out."""
+
+
+class LatchUnreadable(Latched):
+    """The latch file exists but says nothing readable: latched all the same."""
 
 
 @dataclass(frozen=True)
@@ -38,7 +47,24 @@ class Latch:
         return cls(run_folder.resolve().parent / LATCH_NAME)
 
     def read(self) -> dict | None:
-        return json.loads(self.path.read_text()) if self.path.exists() else None
+        """The latch record, None when not latched; raises :class:`LatchUnreadable`
+        for a file that exists but cannot be read as one."""
+        if not self.path.exists():
+            return None
+        try:
+            record = json.loads(self.path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise self._unreadable(getattr(exc, "strerror", None) or str(exc) or type(exc).__name__) from None
+        if not isinstance(record, dict):
+            raise self._unreadable(f"not a JSON object but {type(record).__name__}")
+        wrong = [k for k in LATCH_FIELDS if not isinstance(record.get(k), str)]
+        if wrong or not isinstance(record.get("detail", ""), (str, type(None))):
+            raise self._unreadable(f"field {(wrong or ['detail'])[0]!r} missing or not text")
+        return record
+
+    def _unreadable(self, why: str) -> LatchUnreadable:
+        return LatchUnreadable(f"latch file {self.path} cannot be read ({why}): treated as latched; check the rig, "
+                               f"then 'cdli-hil reset --runs {self.path.parent}' with the same bus options clears it")
 
     def engage(self, run_folder: Path, reason: str, detail: str | None) -> None:
         self.path.write_text(json.dumps({"run": str(run_folder.resolve()), "reason": reason, "detail": detail,
@@ -52,11 +78,15 @@ class Latch:
                           f"'cdli-hil reset' with the same bus options (latch file {self.path})")
 
     def release(self, judged_cycles: int) -> dict:
-        latched = self.read()
+        """Remove the latch file (an unreadable one too) and file the reset in
+        the tripped run's folder where the record names one."""
+        try:
+            latched = self.read()
+        except LatchUnreadable as exc:
+            latched = {"run": None, "reason": "unreadable latch file", "detail": str(exc), "since": None}
         record = {**latched, "reset_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "judged_cycles": judged_cycles}
-        run = Path(latched["run"])
-        if run.is_dir():
-            (run / "reset.json").write_text(json.dumps(record, indent=2) + "\n")
+        if latched["run"] is not None and Path(latched["run"]).is_dir():
+            (Path(latched["run"]) / "reset.json").write_text(json.dumps(record, indent=2) + "\n")
         self.path.unlink()
         return record
 
