@@ -67,11 +67,14 @@ class _Key:
 
     def allowed(self) -> str:
         """The range in words, as the error messages quote it."""
+        def num(x: float) -> str:
+            return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
         unit = f" {self.unit}" if self.unit else ""
         if self.low is not None and self.high is not None and not self.above:
-            return f"within {self.low:g}..{self.high:g}{unit}"
-        parts = [f"{'>' if self.above else '>='} {self.low:g}{unit}"] if self.low is not None else []
-        parts += [f"<= {self.high:g}{unit}"] if self.high is not None else []
+            return f"within {num(self.low)}..{num(self.high)}{unit}"
+        parts = [f"{'>' if self.above else '>='} {num(self.low)}{unit}"] if self.low is not None else []
+        parts += [f"<= {num(self.high)}{unit}"] if self.high is not None else []
         return " and ".join(parts)
 
 
