@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -106,3 +108,65 @@ def test_a_cycle_overrunning_several_periods_trips_in_real_time(tmp_path, monkey
     outcome = simulate(config.with_rate(50.0).with_duration(1.0), tmp_path, lockstep=False, show_progress=False)
     assert outcome.summary["safety_state"] == "cycle_overrun", outcome.summary["trip"]
     assert "cycle 10 took" in outcome.summary["trip"]
+
+
+# -- every path has its summary and exit code (issue 15) --------------------------------------
+
+def _main(argv: list[str], capsys) -> tuple[int, str, str]:
+    from cdli_hil.cli import main
+
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _frames_named(codec, log, prefix: str) -> list:
+    ids = {m.frame_id for m in codec.db.messages if m.name.startswith(prefix)}
+    return [f for f in can.LogReader(str(log)) if f.arbitration_id in ids]
+
+
+def test_a_dbc_without_the_simulators_truth_frames_runs_and_exits_0(tmp_path, config_file, capsys):
+    """Real firmware sends no SIM_TRUTH: the summary has no tracking error to give."""
+    text = (config_file().parent / "cdli.toml").read_text()
+    dbc = Path(re.search(r'^dbc = "(.*)"$', text, flags=re.M).group(1)).read_text()
+    for name in ("SIM_TRUTH_L_POS", "SIM_TRUTH_L_ROT", "SIM_TRUTH_R_POS", "SIM_TRUTH_R_ROT"):
+        block = re.search(rf"^BO_ (\d+) {name}:.*?\n\n", dbc, flags=re.M | re.S)
+        dbc = "\n".join(line for line in dbc.replace(block.group(0), "").splitlines()
+                        if not re.search(rf"\b(BO_|SG_) {block.group(1)} ", line)) + "\n"
+    assert "SIM_TRUTH" not in dbc
+    (tmp_path / "no_truth.dbc").write_text(dbc)
+    path = config_file(dbc=f'"{tmp_path / "no_truth.dbc"}"')
+    code, out, err = _main(["simulate", "--config", str(path), "--out", str(tmp_path / "run"), "--quiet",
+                            "--duration", "0.2"], capsys)
+    assert code == 0 and not err, err
+    assert "tracking error" in out and "n/a (no true pose" in out and "safety state                ok" in out
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["platforms"]["left"]["tracking_error_mm"]["rms"] is None
+
+
+def test_a_trip_before_the_first_setpoint_exits_2_with_its_summary(tmp_path, codec, capsys):
+    """A winch reporting a fault from cycle 0: no setpoint is ever computed or sent."""
+    scenario = tmp_path / "fault_at_0.toml"
+    scenario.write_text('description = "a winch fault from the start"\nexpected = "winch_fault"\n'
+                        "detect_within_cycles = 1\nbrake_within_cycles = 2\nduration_s = 0.2\n\n"
+                        '[[faults]]\nkind = "winch_fault_flag"\ntarget = "WINCH_L1"\nstart_s = 0.0\n')
+    out = tmp_path / "run"
+    code, stdout, err = _main(["simulate", "--scenario", str(scenario), "--out", str(out), "--quiet"], capsys)
+    assert code == 2 and not err, err
+    assert "tension setpoints           none sent" in stdout and "winch_fault (cycle 0:" in stdout
+    assert json.loads((out / "summary.json").read_text())["tension_n"] == {"min": None, "max": None}
+    assert not _frames_named(codec, out / "can.log", "SETPOINT") and _frames_named(codec, out / "can.log", "BRAKE_CMD")
+
+
+def test_a_run_hearing_nothing_says_so_and_exits_1_unlatched(tmp_path, config_file, codec, capsys):
+    """No simulator on the channel: one line naming it, no latch (nothing is known
+    of the rig), no setpoint sent."""
+    path = config_file(lockstep_timeout_s="0.02")
+    out = tmp_path / "runs" / "run"
+    channel = f"nobody-{tmp_path.name}"
+    code, stdout, err = _main(["run", "--lockstep", "--config", str(path), "--out", str(out), "--quiet",
+                               "--duration", "0.05", "-i", "virtual", "-c", channel], capsys)
+    assert code == 1, err
+    assert len(err.splitlines()) == 1 and f"nothing heard on virtual channel '{channel}'" in err and "check-bus" in err
+    assert "none sent" in stdout and not (tmp_path / "runs" / "latch.json").exists()
+    assert not _frames_named(codec, out / "can.log", "SETPOINT")
+    assert json.loads((out / "summary.json").read_text())["cycles_heard"] == 0
