@@ -22,8 +22,6 @@ from ..cycle.rig import Rig
 from .watchdog import ResetRefused, Watchdog
 
 LATCH_NAME = "latch.json"
-
-
 LATCH_FIELDS = ("run", "reason", "since")  # the text fields every record has; "detail" may be null
 
 
