@@ -231,6 +231,7 @@ class SafetyConfig:
     overrun_cycles_trip: int  # real time: one cycle overrunning this many periods trips
     tension_deviation_n: float  # measured tension this far from its setpoint ...
     tension_deviation_cycles: int  # ... this many cycles in a row: cable break, slack or winch fault
+    pretension_min_n: float  # a held cable reading less is slack: its brakes are not released
     heartbeat_timeout_s: float  # a node silent this long is lost
     max_speed_m_s: float  # DKP poses moving faster than this jumped
     max_angular_speed_rad_s: float
@@ -454,7 +455,8 @@ def _safety(t: _Table) -> SafetyConfig:
     box = {"safe_box_low": t.array("safe_box_low", (6,)), "safe_box_high": t.array("safe_box_high", (6,))}
     if not np.all(box["safe_box_low"] < 0) or not np.all(box["safe_box_high"] > 0):
         raise t.error("safe_box_low", "the safe box must contain the home pose (low < 0 < high on every axis)")
-    return _plain(t, SafetyConfig, **box)
+    pretension = t.number("pretension_min_n", low=0.0)
+    return _plain(t, SafetyConfig, pretension_min_n=pretension, **box)
 
 
 def _interference(t: _Table) -> InterferenceConfig:

@@ -10,8 +10,10 @@ ignored. Which message and signal carry what is the DBC binding's
 (:mod:`cdli_hil.drivers.binding`), built here from the config's DBC as the
 controller builds its own: nothing but frames crosses between them.
 
-Each winch engages its own brake on its own faults (its fault flag, over-tension)
-and when no valid setpoint has reached it for
+The rig powers up pretensioned and held, every brake engaged, as a real one
+does; a valid ``BRAKE_CMD`` releases them (RELEASE) or engages them (ENGAGE),
+and nothing else releases a brake. Each winch engages its own brake on its own
+faults (its fault flag, over-tension) and when no valid setpoint has reached it for
 ``firmware.setpoint_timeout_s`` (the controller crashed or hung): measured in
 simulated time at each SYNC in lock-step, and on the wall clock otherwise, so a
 controller that dies altogether is caught too.
@@ -45,6 +47,7 @@ class FirmwareNodes:
         self.codec = FrameCodec(config.dbc_path)
         self.binding = binding = DbcBinding.build(self.codec, config)
         self.prototype = Prototype(config)
+        self.prototype.hold_at_rest()  # powered up: pretensioned, braked until a controller releases it
         self.period = config.control.period_s
         self.cycle: int | None = None  # the last SYNC's cycle number (unwrapped), None before the first
         self.elapsed = 0  # simulated time in periods (the cycle number, unless a new controller restarted it)
@@ -97,8 +100,11 @@ class FirmwareNodes:
                 self._last_setpoint[p, i] = now
         elif frame_id == self._sync_id:
             self._on_sync(int(values[self.binding.control.sync_cycle]))
-        elif frame_id == self._brake_id and values[self.binding.control.brake_engage] == 1:
-            self.prototype.engage_brakes()
+        elif frame_id == self._brake_id:
+            if values[self.binding.control.brake_engage] == 1:
+                self.prototype.engage_brakes()
+            else:
+                self.prototype.release_brakes()
 
     def _brake_stale_winches(self, elapsed: np.ndarray, limit: float) -> None:
         stale = elapsed > limit  # NaN (no setpoint yet) compares False

@@ -4,9 +4,11 @@ and a 67 kg walker, integrated at a fixed step (semi-implicit Euler).
 Winch tension loop: a second-order response of natural frequency ``wn`` and
 damping ratio ``zeta`` to the setpoint delayed by the drive latency, saturated
 to [0, max]. A winch is pretensioned to its first setpoint (the commissioning
-step before a trial), so the loop starts from equilibrium. An engaged reel brake
-locks the drum: the cable then acts as a stiff spring, starting at the
-tension it had.
+step before a trial), so the loop starts from equilibrium; :meth:`Prototype.hold_at_rest`
+is the powered-up rig instead: pretensioned at rest and held by its brakes. An
+engaged reel brake locks the drum: the cable then acts as a stiff spring,
+starting at the tension it had; a released one hands the cable back to its
+tension loop, from that tension.
 
 The steps run in the compiled kernel of :mod:`firmware_sim.physics`; the
 walker's load, a function of time alone, is tabulated ahead for it in blocks.
@@ -21,7 +23,7 @@ import numpy as np
 from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
-from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector
+from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector, wrench_matrix_at
 from firmware_sim.physics import cable_lengths_into, foot_wrench_into, integrate
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
@@ -131,6 +133,30 @@ class Prototype:
         # The drum locks with the cable's stretch in it: tension carries on unchanged.
         w.locked_length[newly] = self._true_lengths()[newly] - w.tension[newly] / CABLE_STIFFNESS_N_M
         w.brake |= mask
+
+    def release_brakes(self) -> None:
+        """Release every reel brake: each winch's loop takes over from the tension the cable has."""
+        self.winches.brake[:] = False
+
+    def hold_at_rest(self) -> None:
+        """The rig as it powers up: each platform at rest where it is, its cables
+        pretensioned to carry its weight (the tensions nearest the controller's
+        reference, as the commissioning pretension) and locked by the brakes, so
+        that it hangs still until a controller releases them."""
+        w, tension = self.winches, self.config.tension
+        weight = np.array([0.0, 0.0, self.mass * GRAVITY, 0.0, 0.0, 0.0])
+        for p, pose in enumerate(self.states.poses):
+            wrench = wrench_matrix_at(pose, self.anchors[p], self.attachments[p])
+            reference = np.full(wrench.shape[1], tension.reference_n)
+            # The least change from the reference that balances the weight (W has full rank).
+            pretension = reference + np.linalg.pinv(wrench) @ (weight - wrench @ reference)
+            if not np.all((pretension >= tension.min_n) & (pretension <= tension.max_n)):
+                raise ValueError(f"platform {p}: no pretension within {tension.min_n:g}..{tension.max_n:g} N "
+                                 f"holds it at {np.round(pose, 3).tolist()}")
+            w.tension[p] = w.setpoint[p] = pretension
+        w.tension_rate[:] = 0.0
+        w.pretensioned[:] = True
+        self.engage_brakes()
 
     def advance(self, duration: float) -> None:
         """Integrate ``duration`` seconds (a whole number of physics steps)."""

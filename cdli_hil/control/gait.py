@@ -6,12 +6,13 @@ and pitched. The target profile of one stride is built from published normal-gai
 parameters (cadence, speed, stance share; see ``config/cdli.toml``), then replaced
 by its truncated Fourier series so that position, velocity, acceleration and jerk
 are smooth, periodic and exact. An amplitude ramp, smooth up to the jerk, starts the trial from the
-home pose at rest. The walker's load on the platform is the simulator's
-business (:mod:`cdli_hil.harness.walker`).
+home pose at rest, or from where the platform is (:meth:`GaitTrajectory.starting_at`). The walker's
+load on the platform is the simulator's business (:mod:`cdli_hil.harness.walker`).
 """
 
 from __future__ import annotations
 
+import copy
 from math import comb
 
 import numpy as np
@@ -88,6 +89,16 @@ class GaitTrajectory:
         self._omega = 2 * np.pi * k / params.stride_s
         # The ramp's derivatives, built once; the last one (zero) stands for all higher ones.
         self._ramp_derivatives = [_RAMP.deriv(j) for j in range(_RAMP.degree() + 2)]
+        self._start_offset: np.ndarray | None = None  # the start pose's offset from home (starting_at)
+
+    def starting_at(self, pose: np.ndarray) -> GaitTrajectory:
+        """This gait, started at rest from ``pose`` instead of home: the offset
+        fades out with the amplitude ramp's complement, so the platform moves
+        to the gait as the gait grows in, smooth to the jerk, and walks the
+        very gait about home once the ramp is over."""
+        started = copy.copy(self)
+        started._start_offset = np.asarray(pose, float) - self.home
+        return started
 
     @classmethod
     def of_platform(cls, config: Config, index: int) -> GaitTrajectory:
@@ -123,7 +134,8 @@ class GaitTrajectory:
         """Rows: the pose and its time derivatives up to ``order``.
 
         The pose is home + ramp(t) * (stride profile - its mean): home is the
-        mean pose of the gait and the trial starts there at rest.
+        mean pose of the gait and the trial starts there at rest; started
+        elsewhere, (1 - ramp(t)) * (start - home) is added.
         """
         g = self._periodic(t, order)
         if t >= self.params.ramp_s:
@@ -135,4 +147,8 @@ class GaitTrajectory:
             for i in range(j + 1):
                 out[j] += comb(j, i) * b[i] * g[j - i]  # Leibniz rule
         out[0] += self.home
+        if self._start_offset is not None:
+            out[0] += (1.0 - b[0]) * self._start_offset
+            for j in range(1, order + 1):
+                out[j] -= b[j] * self._start_offset
         return out

@@ -43,11 +43,7 @@ class PlatformController:
         self.config = config
         self.anchors = platform.anchors
         self.attachments = platform.attachments
-        est = config.estimator
-        self.estimator = PoseEstimator(
-            config.control.period_s, platform.home, est.jerk_noise_translation, est.jerk_noise_rotation,
-            est.measurement_std_m, est.measurement_std_rad,
-        )
+        self.estimator = self._estimator(platform.home)
         self.trajectory = GaitTrajectory.of_platform(config, index)
         # One OTD with the release ramps' bounds, one without them for when a
         # ramp yields: each warm-starts from its own last answer, whose active
@@ -63,10 +59,30 @@ class PlatformController:
         self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)
         self.last_setpoints = self.reference.copy()
         self.last_t: float | None = None
+        self.started = False  # synchronised with the rig: its first converged DKP
 
-    def sense(self, t: float, lengths: np.ndarray, fresh: np.ndarray, foot_wrench_sensor: np.ndarray) -> _Sensed:
+    def _estimator(self, pose: np.ndarray) -> PoseEstimator:
+        est = self.config.estimator
+        return PoseEstimator(self.config.control.period_s, pose, est.jerk_noise_translation, est.jerk_noise_rotation,
+                             est.measurement_std_m, est.measurement_std_rad)
+
+    def _start(self, pose: np.ndarray, tensions: np.ndarray) -> None:
+        """Take the rig as it is: a held platform is at rest where the last run
+        (or the power-up) left it, not necessarily at home. The estimate starts
+        there at rest, the gait from there, and the step limit from the
+        tensions the winches hold."""
+        self.estimator = self._estimator(pose)
+        self.trajectory = self.trajectory.starting_at(pose)
+        tension = self.config.tension
+        self.last_setpoints = np.clip(tensions, tension.min_n, tension.max_n)
+        self.started = True
+
+    def sense(self, t: float, lengths: np.ndarray, fresh: np.ndarray, foot_wrench_sensor: np.ndarray,
+              tensions: np.ndarray) -> _Sensed:
         """``fresh`` marks the lengths that came in this cycle: DKP uses only those
-        (a lost frame is bridged by the other seven cables, not by a stale length)."""
+        (a lost frame is bridged by the other seven cables, not by a stale length).
+        The first converged DKP starts the platform's control from the pose
+        found and the measured ``tensions``."""
         dkp_cfg = self.config.dkp
         count = int(np.count_nonzero(fresh))
         every = count == len(fresh)
@@ -77,6 +93,8 @@ class PlatformController:
                     else (lengths[fresh], self.anchors[fresh], self.attachments[fresh]))
             dkp = solve_dkp(*used, self.last_pose, dkp_cfg.max_iterations, dkp_cfg.step_tolerance, dkp_cfg.residual_limit_m)
         if dkp.converged:
+            if not self.started:
+                self._start(dkp.pose, tensions)
             self.last_pose = dkp.pose
             self.last_wrench_matrix = (dkp.wrench_matrix if every else
                                        wrench_matrix_at(dkp.pose, self.anchors, self.attachments))
@@ -135,7 +153,7 @@ class Controller:
             self.warm_up()
 
     def update(self, t: float, inputs: CycleInputs) -> CycleUpdate:
-        sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p])
+        sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p], inputs.tensions[p])
                   for p, pc in enumerate(self.platforms)]
         managed = self.management.update(inputs.cycle, [pc.view(s) for pc, s in zip(self.platforms, sensed)])
         records = [pc.distribute(s, managed.lower[p], managed.upper[p], managed.upper_without_ramps[p])

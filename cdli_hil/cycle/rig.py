@@ -5,7 +5,9 @@ In the spirit of python-can's ``BusABC`` and ros2_control's hardware interface:
 a small abstract base with one implementation per kind of rig. Each cycle the
 scheduler calls :meth:`Rig.read` (the sensors for cycle k), then either
 :meth:`Rig.write` (the tension setpoints) or, once tripped, :meth:`Rig.brake`,
-then :meth:`Rig.flush`. The DBC implementation over any python-can bus is
+then :meth:`Rig.flush`. A rig starts held by its brakes: the first setpoints
+go out with :meth:`Rig.release`, once the rig is judged fit, and a run that
+ends holds it again (:meth:`Rig.brake` with reason 0). The DBC implementation over any python-can bus is
 :class:`cdli_hil.drivers.nodes.RigIO`; a lab with other firmware writes one
 subclass and a factory for it, registers the factory in its package's entry
 points::
@@ -58,7 +60,16 @@ class Rig(ABC):
     def brake(self, k: int, reason: int) -> None:
         """Engage every reel brake in cycle ``k``; ``reason`` is the watchdog's
         code (:class:`cdli_hil.safety.watchdog.Reason`). Called every cycle
-        until the brakes are confirmed in ``CycleInputs.brakes``."""
+        until the brakes are confirmed in ``CycleInputs.brakes``; reason 0 is the
+        hold at the normal end of a run."""
+
+    @abstractmethod
+    def release(self, k: int) -> None:
+        """Release every reel brake in cycle ``k``, right after the cycle's
+        setpoints (:meth:`write`), so that each winch's tension loop takes over
+        the cable from its brake. Called only when the rig is judged fit
+        (pretensioned, its pose known and in the safe box), every cycle until
+        ``CycleInputs.brakes`` shows the brakes released."""
 
     def flush(self) -> None:  # noqa: B027 - a rig that records nothing has nothing to flush
         """Make what the rig records (a frame log) durable; called after every

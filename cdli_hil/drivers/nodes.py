@@ -4,6 +4,7 @@
 ``RigIO.read`` sends SYNC(k) and gathers the frames stamped for k until the set
 is complete or the deadline passes; a missing frame keeps its last value and is
 reported, so the watchdog can bridge a single loss and trip on a run of them.
+``RigIO.brake`` and ``RigIO.release`` send ``BRAKE_CMD`` ENGAGE and RELEASE.
 Listen-only (commissioning) sends nothing at all: another controller's SYNC
 frames pace the cycles (:meth:`RigIO.await_cycle`).
 """
@@ -239,12 +240,19 @@ class RigIO(Rig):
             send(message.frame_id, codec.encode(message.fill(sources), k), stamp, codec.fd)
 
     def brake(self, k: int, reason_code: int) -> None:
-        """Send the brake command and its bit-inverted copy (SRDO style);
+        """Send the brake command (ENGAGE) and its bit-inverted copy (SRDO style);
         listen-only sends nothing, the watchdog's verdict is only logged."""
+        self._brake_command(k, 1, reason_code)
+
+    def release(self, k: int) -> None:
+        """Send the brake command RELEASE (reason 0) and its inverted copy; listen-only nothing."""
+        self._brake_command(k, 0, 0)
+
+    def _brake_command(self, k: int, engage: int, reason_code: int) -> None:
         if self.listen_only:
             return
         brake, control = self._brake_cmd, self.binding.control
-        data = brake.encode({control.brake_engage: 1, control.brake_reason: reason_code}, self._brake_alive)
+        data = brake.encode({control.brake_engage: engage, control.brake_reason: reason_code}, self._brake_alive)
         self._brake_alive += 1
         self.port.send(brake.frame_id, data, self._stamp(k), brake.fd)
         inverted = int.from_bytes(data, "little") ^ control.brake_mask

@@ -6,6 +6,13 @@ are bit-identical. Real time: cycles start on a fixed wall-clock grid, frames ar
 awaited until a deadline inside the period, and an overrun skips the cycles it
 missed instead of catching up. Observed (listen-only commissioning): cycles
 follow the SYNC frames another controller puts on the bus.
+
+A run starts from a rig held by its brakes (its power-up state, or where the
+last run left it): the brakes are not a cause until each winch has reported
+them released. The first complete cycle judged fit (:mod:`cdli_hil.safety.release`)
+sends the first setpoints and then the release; a winch still braked
+``safety.brake_confirm_cycles`` later is judged as braked without command. A run
+that ends normally holds the rig again (the brake command, reason 0).
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from ..config import Config
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
 from ..drivers.bus import BusError
+from ..safety.release import converged, judge_pretension, unheld
 from ..safety.watchdog import Reason, Watchdog
 from .runlog import CycleLog
 
@@ -167,16 +175,27 @@ class Scheduler:
         k = first = self.clock.first_cycle()
         done = 0
         brakes_confirmed = None
+        started: int | None = None  # the cycle the first setpoints (and the release) went out in
+        held: np.ndarray | None = None  # the winches whose brake is still the commanded hold
+        last = k
         while k < first + cycles:
             t, deadline = self.clock.start_cycle(k)
             wall0 = time.perf_counter()
             if self.stop_reason is not None:
                 self.watchdog.latch(k, Reason.INTERRUPTED, self.stop_reason)
             inputs = self.rig.read(k, deadline)                       # read
+            # A winch is held until it reports its brake released, at most the
+            # confirmation budget after the release was sent.
+            held = np.ones_like(inputs.brakes) if held is None else held
+            held &= inputs.brakes | ~inputs.lengths_fresh
+            if started is not None and k - started > self.config.safety.brake_confirm_cycles:
+                held[:] = False
             update = None
             update_us = 0.0
-            trip = self.watchdog.judge_inputs(inputs)
-            if trip is None:
+            trip = self.watchdog.judge_inputs(unheld(inputs, held))
+            if trip is None and started is None and inputs.missing:
+                pass  # no start before a complete reading: the rig stays held meanwhile
+            elif trip is None:
                 u0 = time.perf_counter()
                 try:
                     update = self.controller.update(t, inputs)       # update
@@ -185,12 +204,17 @@ class Scheduler:
                 update_us = (time.perf_counter() - u0) * 1e6
                 if trip is None:
                     trip = self.watchdog.judge_update(k, update)
+                if trip is None and started is None:
+                    trip = judge_pretension(self.watchdog, inputs)    # fit to be released?
             if trip is not None and self.trip_record is None:
                 self.trip_record = _trip_record(trip, inputs, update)
-            if trip is None:
-                self.rig.write(k, np.array([r.setpoints for r in update.platforms]))  # write
-            else:
+            if trip is not None:
                 self.rig.brake(k, int(trip.reason))
+            elif update is not None and (started is not None or converged(update)):
+                self.rig.write(k, np.array([r.setpoints for r in update.platforms]))  # write
+                if held.any():
+                    self.rig.release(k)  # after the setpoints: each winch's loop takes over from its brake
+                started = k if started is None else started
             self.log.record(t, inputs, update, 0 if trip is None else int(trip.reason),
                             (time.perf_counter() - wall0) * 1e6, update_us, self.clock.late * 1e6)
             self.rig.flush()
@@ -205,11 +229,15 @@ class Scheduler:
                     break
                 if k - trip.cycle >= self.config.safety.brake_confirm_cycles:
                     break  # brakes never confirmed: reported as such
+            last = k
             nxt = self.clock.next_cycle(k)
             if nxt - k - 1 >= self.config.safety.overrun_cycles_trip:
                 self.watchdog.latch(nxt, Reason.CYCLE_OVERRUN, f"cycle {k} took {nxt - k} periods")
             k = nxt
         trip = self.watchdog.trip
+        if trip is None and started is not None:
+            self.rig.brake(last, 0)  # the normal end: the rig held where the run left it
+            self.rig.flush()
         return RunResult(
             cycles=done,
             safety_state=self.watchdog.state,
