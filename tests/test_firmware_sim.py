@@ -17,6 +17,7 @@ def rig(request, config):
     channel = f"fw-test-{request.node.name}"
     nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)))
     controller = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
+    _release(nodes)
     yield nodes, controller
     nodes.port.close()
     controller.close()
@@ -25,6 +26,11 @@ def rig(request, config):
 def _frame(codec, name, values, alive):
     message = codec[name]
     return message.frame_id, message.encode(values, alive)
+
+
+def _release(nodes):
+    """The nodes power up held: release their brakes as a controller's start does."""
+    nodes.handle(*_frame(nodes.codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": 0, "BRAKE_CMD_Reason": 0}, 0))
 
 
 def _cycle(codec, nodes, controller, k, tension=150.0):
@@ -118,6 +124,7 @@ def test_winches_brake_on_their_own_when_the_controller_dies(config, codec):
     channel = "fw-test-dead-controller"
     nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel))), lockstep=False)
     controller = CanPort(open_bus(BusOptions(channel=channel)))
+    _release(nodes)
     nodes.start()
     try:
         for side in "LR":
@@ -144,6 +151,7 @@ def test_a_faulty_winch_brakes_itself(config, codec):
     nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)),
                           faults=[Fault("winch_fault_flag", "WINCH_L3", start_s=0.02)])
     controller = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
+    _release(nodes)
     try:
         for k in range(5):
             _, brakes = _cycle(codec, nodes, controller, k)

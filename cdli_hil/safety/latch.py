@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
+from ..cycle.controller import Controller
 from ..cycle.rig import Rig
+from .release import judge_pretension, unheld
 from .watchdog import ResetRefused, Watchdog
 
 LATCH_NAME = "latch.json"
@@ -64,12 +64,16 @@ class Latch:
 def judge_rig(rig: Rig, watchdog: Watchdog, cycles: int) -> None:
     """Read the rig for ``cycles`` periods (SYNC and answers only, no setpoint),
     judging every cycle from the first complete one as a running controller
-    would (the brakes aside: they are the safe state), then
-    :meth:`Watchdog.reset` on the last; raises :class:`ResetRefused` while a
-    cause persists."""
+    would (the brakes aside: they are the safe state) and as fit for the
+    release a run starts with (:mod:`.release`: DKP converged, the pose in
+    the safe box, every cable pretensioned), then :meth:`Watchdog.reset` on the
+    last; raises :class:`ResetRefused` while a cause persists."""
     control = watchdog.config.control
-    probe = Watchdog(watchdog.config)
-    last = None
+    # Inputs and computation judged apart: the computed setpoints are never
+    # sent, so the held tensions must not be judged against them.
+    probe, computation = Watchdog(watchdog.config), Watchdog(watchdog.config)
+    controller = Controller(watchdog.config)
+    last = update = None
     start = time.perf_counter()
     for k in range(cycles):
         begin = start + k * control.period_s
@@ -80,11 +84,14 @@ def judge_rig(rig: Rig, watchdog: Watchdog, cycles: int) -> None:
         inputs = rig.read(k, time.perf_counter() + control.lockstep_timeout_s)
         if last is None and inputs.missing:
             continue  # not every node heard yet
-        trip = probe.judge_inputs(replace(inputs, brakes=np.zeros_like(inputs.brakes)))
+        trip = probe.judge_inputs(unheld(inputs))
+        if trip is None:
+            update = controller.update(k * control.period_s, inputs)
+            trip = computation.judge_update(k, update) or judge_pretension(computation, inputs)
         if trip is not None:
             raise ResetRefused(f"reset refused at cycle {k} of {cycles}, the cause persists: "
                                f"{trip.reason.name.lower()}: {trip.detail}")
         last = inputs
     if last is None:
         raise ResetRefused(f"reset refused: no complete set of frames in {cycles} cycles (is the rig powered and on this bus?)")
-    watchdog.reset(last)
+    watchdog.reset(last, update)
