@@ -113,6 +113,7 @@ class Prototype:
             in_flight=np.zeros((max(int(round(fw.winch_latency_s / self.dt)), 0), *shape)),
         )
         self._wn = 2 * np.pi * fw.winch_natural_hz
+        self.walker_from: int | None = 0  # the physics step the walker stepped on at (None: not yet)
         self._load = self._tabulate_load(0, LOAD_BLOCK_STEPS)
         self._rng = np.random.default_rng(fw.seed)
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
@@ -135,14 +136,19 @@ class Prototype:
         w.brake |= mask
 
     def release_brakes(self) -> None:
-        """Release every reel brake: each winch's loop takes over from the tension the cable has."""
+        """Release every reel brake: each winch's loop takes over from the tension the cable has.
+        The walker of a rig held since power-up steps on now, its gait timed from here."""
         self.winches.brake[:] = False
+        if self.walker_from is None:
+            self.walker_from = self.steps
+            self._load = self._tabulate_load(self.steps, LOAD_BLOCK_STEPS)
 
     def hold_at_rest(self) -> None:
         """The rig as it powers up: each platform at rest where it is, its cables
         pretensioned to carry its weight (the tensions nearest the controller's
         reference, as the commissioning pretension) and locked by the brakes, so
-        that it hangs still until a controller releases them."""
+        that it hangs still until a controller releases them; the walker steps
+        on with the first release, not before."""
         w, tension = self.winches, self.config.tension
         weight = np.array([0.0, 0.0, self.mass * GRAVITY, 0.0, 0.0, 0.0])
         for p, pose in enumerate(self.states.poses):
@@ -157,6 +163,8 @@ class Prototype:
         w.tension_rate[:] = 0.0
         w.pretensioned[:] = True
         self.engage_brakes()
+        self.walker_from = None
+        self._load = self._tabulate_load(self.steps, LOAD_BLOCK_STEPS)
 
     def advance(self, duration: float) -> None:
         """Integrate ``duration`` seconds (a whole number of physics steps)."""
@@ -209,8 +217,11 @@ class Prototype:
         return self._load.force[i:i + count], self._load.cop[i:i + count]
 
     def _tabulate_load(self, first: int, count: int) -> FootLoad:
-        times = (first + np.arange(count)) * self.dt
         force, cop = np.empty((count, 2, 3)), np.empty((count, 2, 3))
+        if self.walker_from is None:
+            force[:], cop[:] = 0.0, 0.0  # no one on the platforms yet
+            return FootLoad(first, force, cop)
+        times = (first - self.walker_from + np.arange(count)) * self.dt
         for p, walker in enumerate(self.walker):
             force[:, p], cop[:, p] = walker.foot_load(times)
         return FootLoad(first, force, cop)

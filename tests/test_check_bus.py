@@ -26,7 +26,9 @@ def test_check_bus_hears_every_node_at_its_heartbeat_rate_and_counts_e2e_errors(
         intruder.shutdown()
         nodes.stop()
     assert check.silent_nodes == [] and len(check.nodes_heard) == 18
-    assert set(check.nodes_heard.values()) == {"OPERATIONAL"}
+    # Powered up held: the winches report their brakes, the wrench sensors are up.
+    assert {node: state for node, state in check.nodes_heard.items() if state != "BRAKED"} == {
+        node: "OPERATIONAL" for node in check.nodes_heard if "FTS" in node}
     heartbeat = next(m for m in check.messages if m.name == "HB_WINCH_R8")
     assert abs(heartbeat.rate_hz(check.listened_s) - heartbeat.expected_hz()) <= 2.0
     assert check.e2e_errors == 1 and check.unknown_ids == {0x5AA: 1} and not check.healthy

@@ -118,7 +118,7 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
     budget = config.firmware.setpoint_timeout_s + config.control.period_s
     setpoint_ids = {codec[f"SETPOINT_{s}{i}"].frame_id: f"{s}{i}" for s in "LR" for i in range(1, 9)}
     heartbeat_ids = {codec[f"HB_WINCH_{s}{i}"].frame_id: f"{s}{i}" for s in "LR" for i in range(1, 9)}
-    brake_ids = {codec["BRAKE_CMD"].frame_id, codec["BRAKE_CMD_INV"].frame_id}
+    brake_cmd = codec["BRAKE_CMD"]
     bus = LocalBus.new()
     observer = bus.open()
     frames: list[tuple[float, can.Message]] = []  # (arrival on the observer's clock, frame)
@@ -147,7 +147,8 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
         listener.join()
         observer.shutdown()
         _stop(firmware)
-    assert not any(m.arbitration_id in brake_ids for _, m in frames), "the controller braked before it was killed"
+    commands = [brake_cmd.decode(bytes(m.data))["BRAKE_CMD_Engage"] for _, m in frames if m.arbitration_id == brake_cmd.frame_id]
+    assert commands == [0], "the controller released the held rig once, and never braked before it was killed"
     last_setpoint = {w: max(t for t, m in frames if setpoint_ids.get(m.arbitration_id) == w) for w in setpoint_ids.values()}
     # A frame sent just before the kill may still be on its way to the observer.
     assert all(t <= killed_at + IN_FLIGHT_S for t in last_setpoint.values())

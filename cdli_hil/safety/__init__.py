@@ -1,3 +1,3 @@
-"""Safety: the watchdog that judges each cycle and latches the safe state, and the latch across processes."""
+"""Safety: the watchdog that judges each cycle and latches the safe state, the latch across processes, the release."""
 
-__all__ = ["latch", "watchdog"]
+__all__ = ["latch", "release", "watchdog"]
