@@ -222,6 +222,7 @@ class SafetyConfig:
     overrun_cycles_trip: int  # real time: one cycle overrunning this many periods trips
     tension_deviation_n: float  # measured tension this far from its setpoint ...
     tension_deviation_cycles: int  # ... this many cycles in a row: cable break, slack or winch fault
+    pretension_min_n: float  # a held cable reading less is slack: its brakes are not released
     heartbeat_timeout_s: float  # a node silent this long is lost
     max_speed_m_s: float  # DKP poses moving faster than this jumped
     max_angular_speed_rad_s: float
@@ -356,7 +357,8 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     "otd": {"solver": _Key("choice", choices=OTD_SOLVERS, default=OtdConfig.solver, optional=True)},
     "safety": {"missing_frames_trip": _int(1), "brake_confirm_cycles": _int(1), "otd_failures_trip": _int(1),
                "overrun_cycles_trip": _int(1), "tension_deviation_n": _pos("N"), "tension_deviation_cycles": _int(1),
-               "heartbeat_timeout_s": _pos("s"), "max_speed_m_s": _pos("m/s"), "max_angular_speed_rad_s": _pos("rad/s"),
+               "pretension_min_n": _num(0.0, unit="N"), "heartbeat_timeout_s": _pos("s"), "max_speed_m_s": _pos("m/s"),
+               "max_angular_speed_rad_s": _pos("rad/s"),
                "safe_box_low": _arr(6), "safe_box_high": _arr(6)},
     "firmware": {"physics_dt_s": _pos("s"), "setpoint_timeout_s": _pos("s"), "winch_natural_hz": _pos("Hz"),
                  "winch_damping_ratio": _pos(), "winch_latency_s": _num(0.0, unit="s"), "winch_max_tension_n": _pos("N"),
