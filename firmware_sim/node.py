@@ -72,7 +72,8 @@ class FirmwareNodes:
         # The winches and sensors as faults name them.
         self._winches = [(p, i, name) for p, row in enumerate(binding.winches) for i, name in enumerate(row)]
         self._sensors = binding.sensors
-        self._tension_range = binding.limits(Quantity.TENSION)  # the feedback signals'
+        # The DBC's range of each reading's signals: what a node cannot encode it saturates and flags.
+        self._ranges = {q: binding.limits(q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH)}
         self._sync_id = binding.control.sync.frame_id
         self._brake_id = binding.control.brake.frame_id
         # Only what the nodes listen to: other traffic (and, on interfaces that
@@ -134,18 +135,23 @@ class FirmwareNodes:
         self._apply_physics_faults(t)
         sample = self.prototype.sample()
         self._apply_sensor_faults(t, sample)
-        flagged = self._fault_flags(t)
+        lengths, bad_lengths = self._saturate(Quantity.LENGTH, sample.lengths)
+        tensions, bad_tensions = self._saturate(Quantity.TENSION, sample.tensions)
+        wrench, bad_wrench = self._saturate(Quantity.WRENCH, sample.foot_wrench)
+        truth, _ = self._saturate(Quantity.TRUTH, sample.true_poses)  # the simulator's node has no flag to raise
+        # A winch whose reading its frame cannot carry says so with its fault flag, a sensor with its saturation flag.
+        flagged = self._fault_flags(t) | bad_lengths | bad_tensions
         self._brake_faulty_winches(flagged, sample)
         # Plain Python numbers for the codec, converted a whole array at a time.
-        saturated = sample.saturated.astype(int).tolist()
+        saturated = (sample.saturated | bad_wrench.any(axis=1)).astype(int).tolist()
         sources = {
-            Quantity.LENGTH: sample.lengths.ravel().tolist(),
-            Quantity.TENSION: np.clip(sample.tensions, *self._tension_range).ravel().tolist(),
+            Quantity.LENGTH: lengths.ravel().tolist(),
+            Quantity.TENSION: tensions.ravel().tolist(),
             Quantity.BRAKE: sample.brakes.astype(int).ravel().tolist(),
             Quantity.FAULT: flagged.astype(int).ravel().tolist(),
-            Quantity.WRENCH: sample.foot_wrench.ravel().tolist(),
+            Quantity.WRENCH: wrench.ravel().tolist(),
             Quantity.FORCE_SATURATED: saturated, Quantity.TORQUE_SATURATED: saturated,
-            Quantity.TRUTH: sample.true_poses.ravel().tolist(),
+            Quantity.TRUTH: truth.ravel().tolist(),
         }
         for message in (*self.binding.truth, *self.binding.answers):
             self._send(message, message.fill(sources), k if message.codec.protected else None, stamp)
@@ -153,6 +159,14 @@ class FirmwareNodes:
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
+
+    def _saturate(self, quantity: Quantity, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``values`` saturated to the DBC range of ``quantity``'s signals, and
+        the mask of those it held beyond (a NaN, which no integer signal can
+        carry, is sent as 0 and flagged)."""
+        low, high = self._ranges[quantity]
+        nan = np.isnan(values)
+        return np.clip(np.where(nan, 0.0, values), low, high), nan | (values < low) | (values > high)
 
     def _fault_flags(self, t: float) -> np.ndarray:
         """The winches whose fault flag is up (an injected ``winch_fault_flag``), (platforms, cables)."""

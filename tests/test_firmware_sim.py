@@ -47,6 +47,57 @@ def _cycle(codec, nodes, controller, k, tension=150.0):
     return np.array([lengths[f"WINCH_L{i}_FB"] for i in range(1, 9)]), np.array([brakes[f"WINCH_L{i}_FB"] for i in range(1, 9)])
 
 
+def _answer(codec, nodes, controller, k, tension=150.0):
+    """One lock-step exchange by hand; returns every decoded answer frame by message name."""
+    if tension is not None:
+        for side in "LR":
+            for i in range(1, 9):
+                nodes.handle(*_frame(codec, f"SETPOINT_{side}{i}", {f"SETPOINT_{side}{i}_Tension": tension}, k))
+    nodes.handle(*_frame(codec, "SYNC", {"SYNC_Cycle": k}, k))
+    frames = {}
+    while (msg := controller.recv(timeout=0.5)) is not None:
+        message = codec.by_id(msg.arbitration_id)
+        frames[message.name] = message.decode(bytes(msg.data))
+        if message.name == "FTS_R_TORQUE":
+            return frames  # the last frame of the answer
+    raise AssertionError(f"cycle {k}: the answer stopped after {sorted(frames)}")
+
+
+def test_a_reading_beyond_its_signal_range_is_saturated_and_flagged(config, codec):
+    """An encoder 20 m off: its frame carries the DBC's largest length and the
+    winch's fault flag, the winch brakes itself; the nodes go on answering."""
+    from firmware_sim.faults import Fault
+
+    channel = "fw-test-out-of-range"
+    nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)),
+                          faults=[Fault("encoder_jump", "WINCH_L3", start_s=0.02, value=20.0)])
+    controller = CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
+    top = codec["WINCH_L3_FB"].message.get_signal_by_name("WINCH_L3_FB_CableLength").maximum
+    try:
+        answers = [_answer(codec, nodes, controller, k) for k in range(5)]
+    finally:
+        nodes.port.close()
+        controller.close()
+    assert answers[1]["WINCH_L3_FB"]["WINCH_L3_FB_Fault"] == 0
+    for fb in (a["WINCH_L3_FB"] for a in answers[2:]):
+        assert fb["WINCH_L3_FB_CableLength"] == pytest.approx(top) and fb["WINCH_L3_FB_Fault"] == 1
+    assert answers[-1]["WINCH_L3_FB"]["WINCH_L3_FB_BrakeEngaged"] == 1
+    assert answers[-1]["WINCH_L4_FB"]["WINCH_L4_FB_Fault"] == 0
+
+
+def test_a_true_angle_beyond_its_signal_range_is_saturated(rig, codec):
+    """The simulator's true pose of a platform turned 2.5 rad (the signal reaches
+    2.1 rad) is sent at the signal's limit instead of stopping the nodes."""
+    from cdli_hil.kinematics.geometry import rotation_matrix
+
+    nodes, controller = rig
+    _answer(codec, nodes, controller, 0)
+    nodes.prototype.states.rotation[0] = rotation_matrix(np.array([2.5, 0.0, 0.0]))
+    answer = _answer(codec, nodes, controller, 1)
+    top = codec["SIM_TRUTH_L_ROT"].message.get_signal_by_name("SIM_TRUTH_L_ROT_Rx").maximum
+    assert answer["SIM_TRUTH_L_ROT"]["SIM_TRUTH_L_ROT_Rx"] == pytest.approx(top, abs=1e-5)
+
+
 def test_encoder_lengths_are_quantised(rig, config, codec):
     nodes, controller = rig
     lengths, _ = _cycle(codec, nodes, controller, 0)

@@ -83,3 +83,41 @@ def test_a_held_tension_is_not_judged_against_a_moving_setpoint(config):
     assert dog.judge_inputs(replace(_inputs(), tensions=far, lengths_fresh=held)) is None
     trip = dog.judge_inputs(replace(_inputs(), tensions=far))
     assert trip is not None and trip.reason == Reason.TENSION_DEVIATION and "R1" in trip.detail
+
+
+def _moving(config, x, skipped=False):
+    """Both platforms' update with the left one's DKP at ``x`` m along x from home
+    (or skipped: too few lengths, its last pose held)."""
+    update = _update(config)
+    pose = config.platforms[0].home + np.array([x, 0, 0, 0, 0, 0])
+    update.platforms[0].dkp = SimpleNamespace(converged=not skipped, skipped=skipped, iterations=0 if skipped else 2,
+                                              residual_rms_m=float("nan") if skipped else 0.0, pose=pose)
+    return update
+
+
+def test_a_pose_after_a_skipped_dkp_is_judged_against_the_time_since_the_last_converged_one(config):
+    """At 4 m/s (within the 6 m/s limit) a DKP skipped for a cycle (two winch frames
+    lost) holds the pose of the cycle before: the next pose has moved two
+    periods' worth, which is no jump; a real jump after the gap still trips."""
+    dog = Watchdog(config)
+    step = 4.0 * config.control.period_s
+    assert dog.judge_update(0, _moving(config, 0.0)) is None
+    assert dog.judge_update(1, _moving(config, 0.0, skipped=True)) is None  # the held pose of cycle 0
+    assert dog.judge_update(2, _moving(config, 2 * step)) is None
+    assert dog.judge_update(3, _moving(config, 3 * step)) is None
+    trip = dog.judge_update(4, _moving(config, 3 * step + 0.07))
+    assert trip is not None and trip.reason == Reason.DKP_JUMP and "in 1 cycle(s)" in trip.detail
+
+
+def test_every_node_silent_trips_on_the_missing_frames_not_on_a_held_reading(config):
+    """Every frame missing (every node silent, or SYNC lost): the readings are the
+    last ones held, far from the setpoints now; the trip names the missing frames."""
+    dog = Watchdog(config)
+    assert dog.judge_update(0, _update(config)) is None  # setpoints 100 N
+    everything = tuple(f"WINCH_{s}{i}_FB" for s in "LR" for i in range(1, 9)) + ("FTS_L_FORCE", "FTS_L_TORQUE")
+    silent = replace(_inputs(), tensions=np.full((2, 8), 400.0), lengths_fresh=np.zeros((2, 8), bool),
+                     missing=everything)
+    for _ in range(config.safety.missing_frames_trip - 1):
+        assert dog.judge_inputs(silent) is None
+    trip = dog.judge_inputs(silent)
+    assert trip is not None and trip.reason == Reason.MISSING_FRAMES

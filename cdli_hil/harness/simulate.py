@@ -3,23 +3,62 @@
 The firmware backend is found by name in the ``cdli_hil.firmware`` entry-point
 group (the simulator registers ``sim``), started with plain values (config path,
 bus interface and channel, control rate) and reached only through CAN frames, exactly as the
-real firmware would be.
+real firmware would be. It returns a handle with ``stop()`` and ``error`` (the
+exception that stopped its nodes, None while they serve): a simulator that
+fails fails the run, with its error in one line (:class:`SimulatorError`),
+rather than leaving a trip on silent nodes for the real cause.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
 
 from ..config import Config
+from ..cycle.data import CycleInputs
+from ..cycle.rig import Rig, RigError
 from ..drivers.bus import BusOptions
 from ..drivers.nodes import open_dbc_rig
 from ..runtime.trial import TrialOutcome, run_trial
 
 SIM_CHANNEL = "cdli-sim"
 REALTIME_SWITCH_INTERVAL_S = 0.0005
+
+
+class SimulatorError(RigError):
+    """The simulator stopped on an error of its own: the trial says nothing of the controller."""
+
+
+class _WatchedRig(Rig):
+    """The DBC rig, watching the in-process simulator it talks to: once the
+    simulator has stopped on an error nothing will answer, so its cycles are
+    read without waiting for frames (the watchdog trips on them at once and
+    the run ends in a few cycles, not a lock-step timeout each)."""
+
+    def __init__(self, rig: Rig, firmware):
+        self.rig, self.firmware = rig, firmware
+        self.failed_at: int | None = None  # the first cycle read with the simulator stopped
+
+    def read(self, k: int, deadline: float) -> CycleInputs:
+        if self.firmware.error is not None:
+            self.failed_at = k if self.failed_at is None else self.failed_at
+            deadline = time.perf_counter()
+        return self.rig.read(k, deadline)
+
+    def write(self, k: int, setpoints) -> None:
+        self.rig.write(k, setpoints)
+
+    def brake(self, k: int, reason: int) -> None:
+        self.rig.brake(k, reason)
+
+    def flush(self) -> None:
+        self.rig.flush()
+
+    def close(self) -> None:
+        self.rig.close()
 
 
 def start_firmware(name: str, config: Config, options: BusOptions, lockstep: bool, faults: tuple[dict, ...] = ()):
@@ -36,7 +75,9 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
              can_log: str = "can.log") -> TrialOutcome:
     """Run one trial and write the run folder ``out``; ``faults`` (a scenario's)
     are handed to the firmware backend; ``on_cycle`` as for :func:`run_trial`;
-    ``can_log``'s suffix picks the CAN log's python-can format (.log, .blf, .asc...)."""
+    ``can_log``'s suffix picks the CAN log's python-can format (.log, .blf, .asc...).
+    Raises :class:`SimulatorError` when the simulator stopped on an error
+    (the run folder is written all the same)."""
     out.mkdir(parents=True, exist_ok=True)
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     mode = "lock-step" if lockstep else "real-time"
@@ -51,11 +92,18 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
         # Controller and simulator threads share one interpreter: hand it over
         # every 0.5 ms instead of 5 ms, or frames miss a 10 ms period's deadline.
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+    watched = _WatchedRig(rig, firmware_nodes)
     try:
-        return run_trial(config, out, rig, mode, show_progress, on_cycle=on_cycle)
+        outcome = run_trial(config, out, watched, mode, show_progress, on_cycle=on_cycle)
     finally:
         sys.setswitchinterval(switch_interval)
         firmware_nodes.stop()
+    error = firmware_nodes.error
+    if error is not None:
+        at = "" if watched.failed_at is None else f" before cycle {watched.failed_at}"
+        raise SimulatorError(f"the simulator '{firmware}' stopped on an error{at}: {type(error).__name__}: "
+                             f"{' '.join(str(error).split())} (the run in {out} is void)")
+    return outcome
 
 
 def format_summary(summary: dict) -> str:

@@ -72,8 +72,10 @@ class Watchdog:
     _otd_failures: dict[int, int] = field(default_factory=dict)
     _last_setpoints: np.ndarray | None = None
     _deviation_runs: np.ndarray = field(default_factory=lambda: np.zeros((2, 8), int))
+    # Per platform, the last converged DKP pose and its cycle (a skipped or failed
+    # DKP holds an older pose: the next one is judged against the time since).
     _last_poses: np.ndarray | None = None
-    _last_pose_cycle: int = 0
+    _last_pose_cycles: np.ndarray | None = None
 
     @property
     def state(self) -> str:
@@ -94,7 +96,7 @@ class Watchdog:
         self._otd_failures.clear()
         self._deviation_runs[:] = 0
         self._last_setpoints = None
-        self._last_poses = None
+        self._last_poses = self._last_pose_cycles = None
 
     def latch(self, k: int, reason: Reason, detail: str) -> Trip:
         """Trip for a cause found outside the judgements (a signal, an error);
@@ -172,13 +174,19 @@ class Watchdog:
                 return self.trip
             if self._last_poses is not None:
                 step = np.abs(pose - self._last_poses[p])
-                elapsed = (k - self._last_pose_cycle) * period  # several periods after skipped cycles
+                cycles = k - self._last_pose_cycles[p]  # several after a skipped DKP or skipped cycles
+                elapsed = cycles * period
                 if (np.linalg.norm(step[:3]) > safety.max_speed_m_s * elapsed
                         or np.linalg.norm(step[3:]) > safety.max_angular_speed_rad_s * elapsed):
-                    self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} in one cycle")
+                    self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} "
+                                                         f"in {cycles} cycle(s)")
                     return self.trip
-        self._last_poses = np.array([r.dkp.pose for r in update.platforms])
-        self._last_pose_cycle = k
+        if self._last_poses is None:
+            self._last_poses = np.array([r.dkp.pose for r in update.platforms])
+            self._last_pose_cycles = np.full(len(update.platforms), k)
+        for p, rec in enumerate(update.platforms):
+            if rec.dkp.converged:
+                self._last_poses[p], self._last_pose_cycles[p] = rec.dkp.pose, k
         for p, rec in enumerate(update.platforms):
             if rec.dkp.skipped:
                 pass  # too few lengths this cycle: the missing frames are judged (and bridged) as such
