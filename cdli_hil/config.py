@@ -236,6 +236,8 @@ class SafetyConfig:
     max_angular_speed_rad_s: float
     safe_box_low: np.ndarray  # (6,) pose offsets from home the platform must stay above
     safe_box_high: np.ndarray  # (6,)
+    pose_prediction_limit_m: float  # DKP's centre this far from the dynamics' prediction is implausible
+    wrench_frozen_cycles: int  # this many bit-identical wrench readings in a row, the platform moving: frozen
 
 
 @dataclass(frozen=True)
@@ -454,6 +456,10 @@ def _safety(t: _Table) -> SafetyConfig:
     box = {"safe_box_low": t.array("safe_box_low", (6,)), "safe_box_high": t.array("safe_box_high", (6,))}
     if not np.all(box["safe_box_low"] < 0) or not np.all(box["safe_box_high"] > 0):
         raise t.error("safe_box_low", "the safe box must contain the home pose (low < 0 < high on every axis)")
+    if t.number("pose_prediction_limit_m") <= 0:
+        raise t.error("pose_prediction_limit_m", "must be > 0")
+    if t.integer("wrench_frozen_cycles") < 2:
+        raise t.error("wrench_frozen_cycles", "must be >= 2 (one reading alone cannot repeat)")
     return _plain(t, SafetyConfig, **box)
 
 

@@ -1,15 +1,24 @@
-"""Fault injection: faults inside the simulated prototype and faults on the bus.
+"""Fault injection for the simulated prototype.
 
-A fault is plain data (from a scenario file in ``config/scenarios/``):
-``kind``, ``target`` (a node such as ``WINCH_L3`` or ``FTS_R`` for simulator
-faults, a DBC message name for bus faults), ``start_s`` and ``end_s`` in
-simulated time, and a ``value`` where the kind needs one.
+A scenario's faults arrive as plain dicts, checked by
+:mod:`cdli_hil.harness.scenarios` (which lists the kinds and what each
+targets): ``kind``, ``target`` (a winch such as ``WINCH_L3`` or, ``WINCH_L``,
+every winch of a platform; a wrench sensor such as ``FTS_R``; a node; ``RIG``;
+a DBC message name for bus faults), ``start_s`` and ``end_s`` in simulated
+time, and a ``value`` where the kind needs one.
 
 Simulator faults: ``encoder_freeze``, ``encoder_jump`` (value: m),
-``cable_break``, ``winch_stuck``, ``wrench_saturation``, ``node_dead``,
-``node_stale`` (answers carry the previous cycle's stamp: a slow node),
-``heartbeat_stop``, ``winch_fault_flag``, ``estop`` (target ``RIG``: the
-emergency stop acts on every drive's brake directly, past the controller).
+``cable_break``, ``winch_stuck``, ``winch_fault_flag``, ``tension_drift`` (the
+reading drifts from the true tension by value N/s since the onset; the drive
+still follows its setpoint), ``wrench_saturation``, ``wrench_nan`` (the
+sensor's reading is not a number: its node, which no signal lets send one,
+raises its saturation flag), ``wrench_freeze`` (the reading repeats its value
+at the onset, bit for bit), ``node_dead``, ``node_stale`` (answers carry the
+previous cycle's stamp: a slow node), ``heartbeat_stop``, ``estop`` (target
+``RIG``: the emergency stop acts on every drive's brake directly, past the
+controller), ``sync_loss`` (target ``RIG``: no node receives SYNC, so none
+runs its period or answers; the periods missed run at the next SYNC that
+arrives).
 
 Bus faults, applied by :class:`FaultyBus` between the nodes and the bus to the
 frames they send: ``drop``, ``duplicate``, ``corrupt`` (a flipped payload bit),
@@ -22,14 +31,15 @@ with the bus-off class, as SocketCAN delivers it).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import can
 
-SIM_KINDS = ("encoder_freeze", "encoder_jump", "cable_break", "winch_stuck", "wrench_saturation",
-             "node_dead", "node_stale", "heartbeat_stop", "winch_fault_flag", "estop")
+from cdli_hil.harness.scenarios import FAULT_KINDS
+
 BUS_KINDS = ("drop", "duplicate", "corrupt", "delay", "inject", "babble", "bus_off")
+SIM_KINDS = tuple(k for k in FAULT_KINDS if k not in BUS_KINDS)
 
 
 @dataclass(frozen=True)
@@ -56,14 +66,16 @@ class Fault:
 
 
 class SimulatorFaults:
-    """The simulator faults of a scenario, asked by the nodes what to do."""
+    """The simulator faults of a scenario, asked by the nodes what to do;
+    ``groups`` names targets that stand for several (a platform's winches)."""
 
-    def __init__(self, faults: list[Fault]):
+    def __init__(self, faults: list[Fault], groups: Mapping[str, tuple[str, ...]] | None = None):
         self.faults = [f for f in faults if f.kind in SIM_KINDS]
         self.kinds = frozenset(f.kind for f in self.faults)  # the nodes skip the checks of kinds absent
         self._by_target: dict[tuple[str, str], list[Fault]] = {}
         for f in self.faults:
-            self._by_target.setdefault((f.kind, f.target), []).append(f)
+            for target in (groups or {}).get(f.target, (f.target,)):
+                self._by_target.setdefault((f.kind, target), []).append(f)
 
     def active(self, kind: str, target: str, t: float) -> Fault | None:
         """The first fault (in scenario order) of ``kind`` on ``target`` active at ``t``."""

@@ -25,12 +25,13 @@ import time
 import numpy as np
 
 from cdli_hil.config import Config
-from cdli_hil.drivers.binding import DbcBinding, MessageBinding, Quantity
+from cdli_hil.drivers.binding import WINCH, DbcBinding, MessageBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import E2EError, FrameCodec
 from firmware_sim.faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
 from firmware_sim.prototype import Prototype
 
+RIG = "RIG"  # the target of faults acting on the whole rig
 MAX_SKIPPED_CYCLES = 1000  # a longer SYNC gap is a restarted controller
 STATE_OPERATIONAL, STATE_BRAKED = 1, 2
 
@@ -48,8 +49,11 @@ class FirmwareNodes:
         self.period = config.control.period_s
         self.cycle: int | None = None  # the last SYNC's cycle number (unwrapped), None before the first
         self.elapsed = 0  # simulated time in periods (the cycle number, unless a new controller restarted it)
-        self.faults = SimulatorFaults(list(faults))
+        # A fault on WINCH_<side> acts on every winch of that platform.
+        self.faults = SimulatorFaults(list(faults), {WINCH.format(side=side, cable=""): row
+                                                     for side, row in zip(binding.sides, binding.winches)})
         self._frozen: dict[tuple[int, int], float] = {}
+        self._frozen_wrench: dict[int, np.ndarray] = {}
         self.timeout = config.firmware.setpoint_timeout_s
         # Per winch: when its last valid setpoint came (cycle in lock-step, wall
         # clock otherwise); NaN until the first one, before which nothing moves.
@@ -113,9 +117,9 @@ class FirmwareNodes:
 
     def _on_sync(self, sync_cycle: int) -> None:
         """SYNC(k): run the periods since the last SYNC (more than one when the
-        controller skipped overrun cycles), then answer stamped for k."""
+        controller skipped overrun cycles, or SYNC was lost), then answer stamped for k."""
         if self.cycle is None:
-            k = self.elapsed = sync_cycle
+            k, elapsed = sync_cycle, sync_cycle
         else:
             gap = self.binding.unwrap_sync(sync_cycle, self.cycle) - self.cycle
             if gap > MAX_SKIPPED_CYCLES:
@@ -124,9 +128,12 @@ class FirmwareNodes:
                 k, gap = sync_cycle, 1
             else:
                 k = self.cycle + gap
-            self.elapsed += gap
-            self.prototype.advance(gap * self.period)
-        self.cycle = k
+            elapsed = self.elapsed + gap
+        if "sync_loss" in self.faults.kinds and self.faults.active("sync_loss", RIG, elapsed * self.period):
+            return  # it never reached the nodes: no period run, no answer
+        if self.cycle is not None:
+            self.prototype.advance((elapsed - self.elapsed) * self.period)
+        self.cycle, self.elapsed = k, elapsed
         if self.lockstep:
             # Counted in whole cycles, so the limit does not hang on round-off.
             self._brake_stale_winches(self.elapsed - self._last_setpoint, round(self.timeout / self.period))
@@ -184,7 +191,7 @@ class FirmwareNodes:
 
     def _apply_physics_faults(self, t: float) -> None:
         faults = self.faults
-        if "estop" in faults.kinds and faults.active("estop", "RIG", t) and not self.prototype.winches.brake.all():
+        if "estop" in faults.kinds and faults.active("estop", RIG, t) and not self.prototype.winches.brake.all():
             self.prototype.engage_brakes()
         if "cable_break" in faults.kinds:
             for p, i, node in self._winches:
@@ -202,8 +209,17 @@ class FirmwareNodes:
                 jump = faults.active("encoder_jump", node, t)
                 if jump:
                     sample.lengths[p, i] += jump.value
-        if "wrench_saturation" in faults.kinds:
+        if "tension_drift" in faults.kinds:
+            for p, i, node in self._winches:
+                drift = faults.active("tension_drift", node, t)
+                if drift:
+                    sample.tensions[p, i] += drift.value * (t - drift.start_s)
+        if not faults.kinds.isdisjoint(("wrench_saturation", "wrench_nan", "wrench_freeze")):
             for p, node in enumerate(self._sensors):
+                if faults.active("wrench_freeze", node, t):
+                    sample.foot_wrench[p] = self._frozen_wrench.setdefault(p, sample.foot_wrench[p].copy())
+                if faults.active("wrench_nan", node, t):
+                    sample.foot_wrench[p] = np.nan
                 if faults.active("wrench_saturation", node, t):
                     sample.foot_wrench[p, 2] = -self.config.firmware.force_range_n
                     sample.saturated[p] = True

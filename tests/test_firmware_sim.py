@@ -257,3 +257,76 @@ def test_the_foot_load_the_platform_takes_is_the_sensors_reading(config):
     expected = walker.foot_wrench(steps * proto.dt, proto.states.rotation[0])
     assert np.linalg.norm(expected[:3]) > 500.0
     np.testing.assert_allclose(proto.sample().foot_wrench[0], expected, rtol=1e-12, atol=1e-9)
+
+
+def _nodes_with(config, channel, *faults):
+    nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)), faults=list(faults))
+    return nodes, CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
+
+
+def test_a_nan_wrench_reading_is_sent_flagged(config, codec):
+    """No integer signal carries a NaN: the sensor node raises its saturation
+    flag (its only status signal in the DBC) and goes on answering."""
+    from firmware_sim.faults import Fault
+
+    nodes, controller = _nodes_with(config, "fw-test-nan", Fault("wrench_nan", "FTS_L", start_s=0.02))
+    try:
+        answers = [_answer(codec, nodes, controller, k) for k in range(4)]
+    finally:
+        nodes.port.close()
+        controller.close()
+    assert answers[1]["FTS_L_FORCE"]["FTS_L_FORCE_Saturated"] == 0
+    for a in answers[2:]:
+        assert a["FTS_L_FORCE"]["FTS_L_FORCE_Saturated"] == 1 and a["FTS_L_TORQUE"]["FTS_L_TORQUE_Saturated"] == 1
+        assert a["FTS_R_FORCE"]["FTS_R_FORCE_Saturated"] == 0
+
+
+def test_a_drifting_tension_reading_drifts_from_the_tension_the_cable_carries(config, codec):
+    from firmware_sim.faults import Fault
+
+    nodes, controller = _nodes_with(config, "fw-test-drift", Fault("tension_drift", "WINCH_L5", start_s=0.02, value=1000.0))
+    try:
+        for k in range(5):
+            answer = _answer(codec, nodes, controller, k)
+        true = nodes.prototype.winches.tension[0, 4]
+    finally:
+        nodes.port.close()
+        controller.close()
+    # At t = 0.04 s, 0.02 s after the onset: 20 N above what the drive holds (within the signal's 0.05 N step).
+    assert answer["WINCH_L5_FB"]["WINCH_L5_FB_Tension"] == pytest.approx(true + 20.0, abs=0.05)
+
+
+def test_lost_syncs_are_not_answered_and_their_periods_run_at_the_next_one(config, codec):
+    from firmware_sim.faults import Fault
+
+    nodes, controller = _nodes_with(config, "fw-test-sync-loss", Fault("sync_loss", "RIG", start_s=0.03, end_s=0.05))
+    try:
+        for k in range(3):
+            _answer(codec, nodes, controller, k)
+        for k in (3, 4):
+            nodes.handle(*_frame(codec, "SYNC", {"SYNC_Cycle": k}, k))
+            assert controller.recv(timeout=0.05) is None  # no node heard it
+        answer = _answer(codec, nodes, controller, 5)
+    finally:
+        nodes.port.close()
+        controller.close()
+    assert answer["WINCH_L1_FB"]["WINCH_L1_FB_Alive"] == 5  # stamped for cycle 5
+    assert nodes.prototype.steps * nodes.prototype.dt == pytest.approx(5 * config.control.period_s)
+
+
+def test_a_platform_target_freezes_all_its_encoders(config, codec):
+    from firmware_sim.faults import Fault
+
+    nodes, controller = _nodes_with(config, "fw-test-freeze-all", Fault("encoder_freeze", "WINCH_L", start_s=0.02))
+    try:
+        answers = [_answer(codec, nodes, controller, k, tension=20.0) for k in range(6)]
+    finally:
+        nodes.port.close()
+        controller.close()
+
+    def lengths(a, side):
+        return [a[f"WINCH_{side}{i}_FB"][f"WINCH_{side}{i}_FB_CableLength"] for i in range(1, 9)]
+
+    assert all(lengths(a, "L") == lengths(answers[2], "L") for a in answers[3:])
+    assert lengths(answers[5], "R") != lengths(answers[2], "R")  # 20 N cannot hold the platforms: they move
+    assert lengths(answers[2], "L") != lengths(answers[1], "L")

@@ -12,7 +12,7 @@ from firmware_sim.prototype import Prototype
 FAILS_AT = 30  # the simulator's sample of this cycle raises
 
 
-def test_an_error_in_the_simulator_ends_the_run_in_one_line(tmp_path, monkeypatch, capsys):
+def _failing_sample(monkeypatch):
     original = Prototype.sample
     calls = {"n": 0}
 
@@ -23,6 +23,10 @@ def test_an_error_in_the_simulator_ends_the_run_in_one_line(tmp_path, monkeypatc
         return original(self)
 
     monkeypatch.setattr(Prototype, "sample", failing)
+
+
+def test_an_error_in_the_simulator_ends_the_run_in_one_line(tmp_path, monkeypatch, capsys):
+    _failing_sample(monkeypatch)
     out = tmp_path / "run"
     code = main(["simulate", "--out", str(out), "--quiet", "--duration", "2.0"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -32,3 +36,15 @@ def test_an_error_in_the_simulator_ends_the_run_in_one_line(tmp_path, monkeypatc
     # failure, not at the end of the trial; its folder is complete.
     summary = json.loads((out / "summary.json").read_text())
     assert summary["cycles"] < 60 and summary["safety_state"] == "missing_frames"
+
+
+def test_a_scenario_whose_simulator_fails_fails_in_the_matrix(tmp_path, monkeypatch, config):
+    """Not a pass for a scenario expecting missing frames: the frames went
+    missing because the simulator broke, not because of the fault."""
+    from cdli_hil.harness.faultmatrix import format_matrix, run_scenario
+    from cdli_hil.harness.scenarios import load_scenario
+
+    _failing_sample(monkeypatch)
+    row = run_scenario(config, load_scenario("node_dead_L7"), tmp_path)
+    assert not row["passed"] and row["state"] == "simulator_error" and "FloatingPointError" in row["trip"]
+    assert "FAIL: simulator_error" in format_matrix([row])

@@ -12,12 +12,19 @@ from pathlib import Path
 
 from ..config import Config
 from .scenarios import Scenario, all_scenarios
-from .simulate import simulate
+from .simulate import SimulatorError, simulate
 
 
 def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
+    """One scenario's row; a simulator that stopped on an error fails it, with the error."""
     cfg = config.with_duration(scenario.duration_s)
-    outcome = simulate(cfg, out / scenario.name, show_progress=False, faults=scenario.faults)
+    try:
+        outcome = simulate(cfg, out / scenario.name, show_progress=False, faults=scenario.faults)
+    except SimulatorError as exc:
+        return {"scenario": scenario.name, "fault": scenario.description, "expected": scenario.expected,
+                "state": "simulator_error", "detected_after_cycles": None, "brakes_after_cycles": None,
+                "detect_budget": scenario.detect_within_cycles, "brake_budget": scenario.brake_within_cycles,
+                "frames_missing": None, "frames_rejected": None, "passed": False, "trip": str(exc)}
     s = outcome.summary
     onset = round(scenario.onset_s * cfg.control.rate_hz)
     detected = None if s["trip_cycle"] is None else s["trip_cycle"] - onset
@@ -38,7 +45,7 @@ def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
 
 
 def run_fault_matrix(config: Config, out: Path) -> list[dict]:
-    return [run_scenario(config, scenario, out) for scenario in all_scenarios()]
+    return [run_scenario(config, scenario, out) for scenario in all_scenarios(config)]
 
 
 def format_matrix(rows: list[dict]) -> str:
@@ -47,6 +54,8 @@ def format_matrix(rows: list[dict]) -> str:
         det = "-" if r["detected_after_cycles"] is None else f"+{r['detected_after_cycles']} (<={r['detect_budget']})"
         brk = "-" if r["brakes_after_cycles"] is None else f"+{r['brakes_after_cycles']} (<={r['brake_budget']})"
         note = "" if r["expected"] != "ok" else f"  bridged: {r['frames_missing']} missing, {r['frames_rejected']} rejected"
+        if r["state"] == "simulator_error":
+            note = f"  {r['trip']}"
         verdict = "PASS" if r["passed"] else "FAIL: " + r["state"]
         lines.append(f"{r['fault'][:47]:<48}{r['expected']:<20}{det:>12}{brk:>10}   {verdict}{note}")
     passed = sum(r["passed"] for r in rows)

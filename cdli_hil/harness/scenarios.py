@@ -7,20 +7,64 @@ data for the firmware backend, and the reaction the safety layer owes them.
     brake_within_cycles = 2          # budget from the trip to every brake engaged
     duration_s = 3.0                 # how long to run
     [[faults]]
-    kind = "encoder_freeze"          # see firmware_sim.faults for the kinds
+    kind = "encoder_freeze"          # one of FAULT_KINDS
     target = "WINCH_L3"
-    start_s = 2.0
+    start_s = 2.0                    # simulated time; optional end_s (active until before it)
+
+A scenario is checked whole when it is loaded, against the config's DBC: an
+unknown key, kind or target, a value of the wrong type, a parameter the kind
+does not take or one that makes the fault do nothing is a :class:`ConfigError`
+naming the file and the key.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import CONFIG_DIR, ConfigError
+from ..config import CONFIG_DIR, Config, ConfigError, load_config
+from ..drivers.binding import WINCH, DbcBinding
+from ..drivers.codec import FrameCodec
+from ..safety.watchdog import Reason
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
+
+# What a fault's target names: a winch (or, ``WINCH_<side>``, every winch of a
+# platform), a platform's wrench sensor, a rig node (by its heartbeat), the whole
+# rig, a message the rig's nodes send, or nothing.
+WINCH_TARGET, SENSOR_TARGET, NODE_TARGET, RIG_TARGET, MESSAGE_TARGET, NO_TARGET = (
+    "winch", "wrench sensor", "node", "rig", "message", "none")
+RIG = "RIG"
+
+# kind -> (what it targets, what its value is; None: it takes none). The
+# simulator's meaning of each is in firmware_sim.faults.
+FAULT_KINDS: dict[str, tuple[str, str | None]] = {
+    "encoder_freeze": (WINCH_TARGET, None),
+    "encoder_jump": (WINCH_TARGET, "jump, m"),
+    "cable_break": (WINCH_TARGET, None),
+    "winch_stuck": (WINCH_TARGET, None),
+    "winch_fault_flag": (WINCH_TARGET, None),
+    "tension_drift": (WINCH_TARGET, "drift of the reading, N/s"),
+    "wrench_saturation": (SENSOR_TARGET, None),
+    "wrench_nan": (SENSOR_TARGET, None),
+    "wrench_freeze": (SENSOR_TARGET, None),
+    "node_dead": (NODE_TARGET, None),
+    "node_stale": (NODE_TARGET, None),
+    "heartbeat_stop": (NODE_TARGET, None),
+    "estop": (RIG_TARGET, None),
+    "sync_loss": (RIG_TARGET, None),
+    "drop": (MESSAGE_TARGET, None),
+    "duplicate": (MESSAGE_TARGET, None),
+    "corrupt": (MESSAGE_TARGET, None),
+    "delay": (MESSAGE_TARGET, None),
+    "inject": (MESSAGE_TARGET, None),
+    "babble": (NO_TARGET, "frames per cycle"),
+    "bus_off": (NO_TARGET, None),
+}
+SCENARIO_KEYS = ("description", "expected", "detect_within_cycles", "brake_within_cycles", "duration_s", "faults")
+FAULT_KEYS = ("kind", "target", "start_s", "end_s", "value")
 
 
 @dataclass(frozen=True)
@@ -40,13 +84,103 @@ class Scenario:
 
     @property
     def onset_s(self) -> float:
-        return min(float(f.get("start_s", 0.0)) for f in self.faults)
+        return min(f["start_s"] for f in self.faults)
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
+class _Targets:
+    """What the faults of a scenario may name, from the config's DBC."""
+
+    def __init__(self, config: Config):
+        binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
+        platforms = {WINCH.format(side=side, cable=""): row for side, row in zip(binding.sides, binding.winches)}
+        self.known = {
+            WINCH_TARGET: [w for row in binding.winches for w in row] + list(platforms),
+            SENSOR_TARGET: list(binding.sensors),
+            NODE_TARGET: list(binding.nodes),
+            RIG_TARGET: [RIG],
+            MESSAGE_TARGET: [m.name for m in (*binding.answers, *binding.truth, *binding.heartbeats)],
+            NO_TARGET: [""],
+        }
+
+
+def _number(path: Path, key: str, value, low: float | None = None, above: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(path, key, f"must be a number, got {value!r}")
+    if not math.isfinite(value) and not (value == math.inf and key.endswith("end_s")):
+        raise ConfigError(path, key, f"must be finite, got {value!r}")
+    if low is not None and value < low:
+        raise ConfigError(path, key, f"must be >= {low:g}, got {value:g}")
+    if above is not None and value <= above:
+        raise ConfigError(path, key, f"must be > {above:g}, got {value:g}")
+    return float(value)
+
+
+def _integer(path: Path, key: str, value, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(path, key, f"must be an integer, got {value!r}")
+    if value < low:
+        raise ConfigError(path, key, f"must be >= {low}, got {value}")
+    return value
+
+
+def _string(path: Path, key: str, value) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(path, key, f"must be a string, got {value!r}")
+    return value
+
+
+def _unknown_keys(path: Path, where: str, table: dict, known: tuple[str, ...]) -> None:
+    for key in table:
+        if key not in known:
+            raise ConfigError(path, f"{where}{key}", f"unknown key (known: {', '.join(known)})")
+
+
+def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> dict:
+    """One ``[[faults]]`` table checked and made plain: kind, target, start_s,
+    end_s, value (floats; end_s inf and value 0 where not given)."""
+    where = f"faults[{n}]."
+    if not isinstance(raw, dict):
+        raise ConfigError(path, f"faults[{n}]", "must be a table")
+    _unknown_keys(path, where, raw, FAULT_KEYS)
+    if "kind" not in raw:
+        raise ConfigError(path, f"{where}kind", "missing")
+    kind = _string(path, f"{where}kind", raw["kind"])
+    if kind not in FAULT_KINDS:
+        raise ConfigError(path, f"{where}kind", f"unknown fault kind {kind!r} (known: {', '.join(FAULT_KINDS)})")
+    takes, value_is = FAULT_KINDS[kind]
+    target = _string(path, f"{where}target", raw.get("target", ""))
+    known = targets.known[takes]
+    if target not in known:
+        if takes == NO_TARGET:
+            raise ConfigError(path, f"{where}target", f"{kind} takes no target, got {target!r}")
+        shown = known if len(known) <= 8 else [*known[:3], "...", *known[-3:]]
+        raise ConfigError(path, f"{where}target", f"unknown {takes} {target!r} for {kind} (known: {', '.join(shown)})")
+    start = _number(path, f"{where}start_s", raw.get("start_s", 0.0), low=0.0)
+    if start >= duration_s:
+        raise ConfigError(path, f"{where}start_s", f"{start:g} s is not before the scenario ends (duration_s {duration_s:g}): "
+                                                   "the fault never happens")
+    end = _number(path, f"{where}end_s", raw.get("end_s", math.inf), above=start)
+    if value_is is None:
+        if "value" in raw:
+            raise ConfigError(path, f"{where}value", f"{kind} takes no value")
+        value = 0.0
+    elif "value" not in raw:
+        raise ConfigError(path, f"{where}value", f"missing: {kind} needs its {value_is}")
+    elif kind == "babble":
+        value = float(_integer(path, f"{where}value", raw["value"], low=1))
+    else:
+        value = _number(path, f"{where}value", raw["value"])
+        if value == 0.0:
+            raise ConfigError(path, f"{where}value", f"a {value_is} of 0 does nothing")
+    return {"kind": kind, "target": target, "start_s": start, "end_s": end, "value": value}
+
+
+def _path(name_or_path: str | Path) -> Path:
     path = Path(name_or_path)
-    if not path.suffix:
-        path = SCENARIO_DIR / f"{name_or_path}.toml"
+    return SCENARIO_DIR / f"{name_or_path}.toml" if not path.suffix else path
+
+
+def _load(path: Path, targets: _Targets) -> Scenario:
     try:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -54,19 +188,32 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ConfigError(path, "-", f"no such scenario (known: {known})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
+    _unknown_keys(path, "", raw, SCENARIO_KEYS)
+    for key in ("description", "expected"):
+        if key not in raw:
+            raise ConfigError(path, key, "missing")
+    expected = _string(path, "expected", raw["expected"])
+    states = ["ok", *(r.name.lower() for r in Reason)]
+    if expected not in states:
+        raise ConfigError(path, "expected", f"unknown safety state {expected!r} (known: {', '.join(states)})")
+    duration = _number(path, "duration_s", raw.get("duration_s", 3.0), above=0.0)
     faults = raw.get("faults")
-    if not isinstance(faults, list) or not faults or not all(isinstance(f, dict) and "kind" in f for f in faults):
+    if not isinstance(faults, list) or not faults:
         raise ConfigError(path, "faults", "must be a non-empty array of tables, each with a kind")
-    try:
-        return Scenario(
-            name=path.stem, path=path, description=str(raw["description"]), expected=str(raw["expected"]),
-            detect_within_cycles=int(raw.get("detect_within_cycles", 3)),
-            brake_within_cycles=int(raw.get("brake_within_cycles", 2)),
-            duration_s=float(raw.get("duration_s", 3.0)), faults=tuple(faults),
-        )
-    except KeyError as exc:
-        raise ConfigError(path, exc.args[0], "missing") from None
+    return Scenario(
+        name=path.stem, path=path, description=_string(path, "description", raw["description"]), expected=expected,
+        detect_within_cycles=_integer(path, "detect_within_cycles", raw.get("detect_within_cycles", 3), low=0),
+        brake_within_cycles=_integer(path, "brake_within_cycles", raw.get("brake_within_cycles", 2), low=0),
+        duration_s=duration, faults=tuple(_fault(path, n, f, targets, duration) for n, f in enumerate(faults)),
+    )
 
 
-def all_scenarios() -> list[Scenario]:
-    return [load_scenario(p) for p in sorted(SCENARIO_DIR.glob("*.toml"))]
+def load_scenario(name_or_path: str | Path, config: Config | None = None) -> Scenario:
+    """The scenario ``config/scenarios/NAME.toml`` (or a path), checked against
+    ``config``'s DBC (the default config's when None); raises :class:`ConfigError`."""
+    return _load(_path(name_or_path), _Targets(load_config() if config is None else config))
+
+
+def all_scenarios(config: Config | None = None) -> list[Scenario]:
+    targets = _Targets(load_config() if config is None else config)
+    return [_load(p, targets) for p in sorted(SCENARIO_DIR.glob("*.toml"))]

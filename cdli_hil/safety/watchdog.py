@@ -14,6 +14,7 @@ import numpy as np
 
 from ..config import SIDES, Config
 from ..cycle.data import CycleInputs
+from .plausibility import Plausibility
 
 
 class Reason(IntEnum):
@@ -36,6 +37,8 @@ class Reason(IntEnum):
     BUS_OFF = 15
     CYCLE_OVERRUN = 16
     BRAKE_UNCOMMANDED = 17
+    POSE_IMPLAUSIBLE = 18
+    WRENCH_FROZEN = 19
 
 
 class ResetRefused(RuntimeError):
@@ -76,6 +79,11 @@ class Watchdog:
     # DKP holds an older pose: the next one is judged against the time since).
     _last_poses: np.ndarray | None = None
     _last_pose_cycles: np.ndarray | None = None
+    _inputs: CycleInputs | None = None  # the cycle's inputs, judged with its update
+    _plausibility: Plausibility | None = None
+
+    def __post_init__(self):
+        self._plausibility = Plausibility(self.config)
 
     @property
     def state(self) -> str:
@@ -97,6 +105,8 @@ class Watchdog:
         self._deviation_runs[:] = 0
         self._last_setpoints = None
         self._last_poses = self._last_pose_cycles = None
+        self._inputs = None
+        self._plausibility = Plausibility(self.config)
 
     def latch(self, k: int, reason: Reason, detail: str) -> Trip:
         """Trip for a cause found outside the judgements (a signal, an error);
@@ -109,6 +119,7 @@ class Watchdog:
         """Judge what the rig reported for this cycle; latch and return a trip."""
         if self.trip is not None:
             return self.trip
+        self._inputs = inputs
         k = inputs.cycle
         for name in list(self._missing_runs):
             if name not in inputs.missing:
@@ -203,5 +214,9 @@ class Watchdog:
                                      f"platform {p}: OTD {rec.otd.status} {self._otd_failures[p]} cycles in a row")
             if self.trip is not None:
                 break
+        if self.trip is None and self._inputs is not None and self._inputs.cycle == k:
+            found = self._plausibility.judge(self._inputs, update, self._last_setpoints)
+            if found is not None:
+                self.trip = Trip(k, Reason[found[0].upper()], found[1])
         self._last_setpoints = np.array([r.setpoints for r in update.platforms])
         return self.trip
