@@ -1,3 +1,4 @@
-"""Safety: the watchdog that judges each cycle and latches the safe state, and the latch across processes."""
+"""Safety: the watchdog that judges each cycle and latches the safe state, the common-mode plausibility checks it
+composes, and the latch across processes."""
 
-__all__ = ["latch", "watchdog"]
+__all__ = ["latch", "plausibility", "watchdog"]

@@ -27,9 +27,8 @@ so that the per-reading checks of the watchdog pass them.
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
+from numba import njit
 
 from ..config import SIDES, Config
 from ..control.gait import GRAVITY
@@ -43,23 +42,63 @@ MOVED_M = 5e-3
 MOVED_RAD = 5e-2
 
 
+@njit(cache=True)
+def prediction_step(pose, tensions, foot, anchors, attachments, mass, gravity, period, count,
+                    positions, accelerations, residuals):
+    """Shift a valid cycle into one platform's window and return the error of
+    the prediction (m; 0 until there is one), as the module describes.
+
+    ``positions``/``accelerations`` (3, 3) hold the centre and its acceleration
+    of the last three valid cycles, oldest first; ``residuals`` (window, 3) the
+    last per-step residuals; ``count`` is how many consecutive valid cycles
+    there are with this one."""
+    rot = np.empty((3, 3))
+    rodrigues_into(pose[3], pose[4], pose[5], rot)
+    position = pose[:3].copy()
+    w, lengths = np.empty((6, len(anchors))), np.empty(len(anchors))
+    geometry_into(position, rot, anchors, attachments, lengths, w)
+    for row in range(2):
+        positions[row] = positions[row + 1]
+        accelerations[row] = accelerations[row + 1]
+    for a in range(3):
+        force = rot[a, 0] * foot[0] + rot[a, 1] * foot[1] + rot[a, 2] * foot[2]
+        for i in range(len(tensions)):
+            force += w[a, i] * tensions[i]
+        positions[2, a] = position[a]
+        accelerations[2, a] = force / mass
+    accelerations[2, 2] -= gravity
+    if count < 3:
+        return 0.0
+    window = residuals.shape[0]
+    for row in range(window - 1):
+        residuals[row] = residuals[row + 1]
+    x, acc, t2 = positions, accelerations, period * period
+    for a in range(3):
+        residuals[window - 1, a] = (x[2, a] - 2.0 * x[1, a] + x[0, a]
+                                    - t2 * (acc[0, a] + 4.0 * acc[1, a] + acc[2, a]) / 6.0)
+    # A residual of step j has moved the prediction once at j, twice at j+1, ...
+    steps = min(count - 2, window)
+    error_sq = 0.0
+    for a in range(3):
+        error = 0.0
+        for j in range(steps):
+            error += (steps - j) * residuals[window - steps + j, a]
+        error_sq += error * error
+    return np.sqrt(error_sq)
+
+
 class _Platform:
-    """One platform's recent history: consecutive valid cycles (position and
-    the acceleration the wrenches imply), the per-step residuals, and the run
+    """One platform's recent history: the window of valid cycles, and the run
     of identical wrench readings."""
 
-    def __init__(self, window: int):
-        self.cycles: deque[int] = deque(maxlen=3)
-        self.positions: deque[np.ndarray] = deque(maxlen=3)
-        self.accelerations: deque[np.ndarray] = deque(maxlen=3)
-        self.residuals: deque[np.ndarray] = deque(maxlen=window)
+    def __init__(self):
+        self.count = 0  # consecutive valid cycles in the window
+        self.last_cycle = -1
+        self.positions, self.accelerations = np.zeros((3, 3)), np.zeros((3, 3))
+        self.residuals = np.zeros((WINDOW_CYCLES, 3))
         self.wrench: np.ndarray | None = None  # the last fresh reading
         self.repeats = 0  # fresh readings since, identical to it
         self.pose_at_reading: np.ndarray | None = None  # the DKP pose when it first came
-
-    def restart(self) -> None:
-        for history in (self.cycles, self.positions, self.accelerations, self.residuals):
-            history.clear()
 
 
 class Plausibility:
@@ -76,25 +115,17 @@ class Plausibility:
         self.anchors = [np.ascontiguousarray(p.anchors, float) for p in config.platforms]
         self.attachments = [np.ascontiguousarray(p.attachments, float) for p in config.platforms]
         self.sensors = [SENSOR.format(side=side) for side in SIDES[:len(config.platforms)]]
-        self.platforms = [_Platform(WINDOW_CYCLES) for _ in config.platforms]
-        cables = len(self.anchors[0])
-        self._rot, self._w, self._lengths = np.empty((3, 3)), np.empty((6, cables)), np.empty(cables)
+        self.platforms = [_Platform() for _ in config.platforms]
         self.last_errors = np.zeros(len(config.platforms))  # each platform's last prediction error, m
+        # Load the kernel now (a compile or a cache load takes longer than a period), on scratch arrays.
+        scratch = _Platform()
+        prediction_step(config.platforms[0].home, np.zeros(len(self.anchors[0])), np.zeros(6), self.anchors[0],
+                        self.attachments[0], self.mass, GRAVITY, self.period, 3, scratch.positions,
+                        scratch.accelerations, scratch.residuals)
 
     def _wrench_fresh(self, p: int, inputs: CycleInputs) -> bool:
         prefix = self.sensors[p]
         return not any(name == prefix or name.startswith(prefix + "_") for name in inputs.missing)
-
-    def _acceleration(self, p: int, pose: np.ndarray, tensions: np.ndarray, foot: np.ndarray) -> np.ndarray:
-        """The centre's acceleration the measured cable tensions and foot force
-        make at ``pose`` (world frame)."""
-        rot, w = self._rot, self._w
-        rodrigues_into(float(pose[3]), float(pose[4]), float(pose[5]), rot)
-        geometry_into(np.ascontiguousarray(pose[:3], dtype=float), rot, self.anchors[p], self.attachments[p],
-                      self._lengths, w)
-        force = w[:3] @ tensions + rot @ foot[:3]
-        force[2] -= self.mass * GRAVITY
-        return force / self.mass
 
     def judge(self, inputs: CycleInputs, update, setpoints: np.ndarray | None) -> tuple[str, str] | None:
         """This cycle's finding, ``(reason name, detail)``, or None; ``setpoints``
@@ -104,38 +135,27 @@ class Plausibility:
         for p, (history, rec) in enumerate(zip(self.platforms, update.platforms)):
             fresh_wrench = self._wrench_fresh(p, inputs) and not inputs.wrench_saturated[p]
             converged = rec.dkp.converged and not rec.dkp.skipped
-            following = setpoints is None or bool(np.all(np.abs(inputs.tensions[p] - setpoints[p]) <= self.deviation_n))
-            error = self._predict(p, history, k, rec.dkp.pose, inputs, converged and fresh_wrench and following
-                                  and bool(inputs.lengths_fresh[p].all()))
+            tensions = inputs.tensions[p]
+            following = setpoints is None or float(np.max(np.abs(tensions - setpoints[p]))) <= self.deviation_n
+            if converged and fresh_wrench and following and inputs.lengths_fresh[p].all():
+                history.count = history.count + 1 if history.last_cycle == k - 1 else 1
+                history.last_cycle = k
+                error = prediction_step(rec.dkp.pose, tensions, inputs.foot_wrench[p], self.anchors[p],
+                                        self.attachments[p], self.mass, GRAVITY, self.period, history.count,
+                                        history.positions, history.accelerations, history.residuals)
+            else:
+                history.count, error = 0, 0.0
             self.last_errors[p] = error
             if found is None and error > self.limit_m:
+                steps = min(history.count - 2, WINDOW_CYCLES)
                 found = ("pose_implausible",
                          f"platform {p}: DKP pose {error * 1e3:.1f} mm from where the measured tensions and foot "
-                         f"wrench put it over {len(history.residuals)} cycle(s)")
+                         f"wrench put it over {steps} cycle(s)")
             if fresh_wrench and converged and found is None:
                 found = self._frozen(p, history, inputs.foot_wrench[p], rec.dkp.pose)
         return found
-
-    def _predict(self, p: int, history: _Platform, k: int, pose: np.ndarray, inputs: CycleInputs, valid: bool) -> float:
-        """Add cycle k to the platform's window; the prediction's error, m (0 until there is one)."""
-        if not valid or (history.cycles and history.cycles[-1] != k - 1):
-            history.restart()
-            if not valid:
-                return 0.0
-        history.cycles.append(k)
-        history.positions.append(pose[:3].copy())
-        history.accelerations.append(self._acceleration(p, pose, inputs.tensions[p], inputs.foot_wrench[p]))
-        if len(history.cycles) < 3:
-            return 0.0
-        x, a = history.positions, history.accelerations
-        history.residuals.append(x[2] - 2.0 * x[1] + x[0] - self.period ** 2 * (a[0] + 4.0 * a[1] + a[2]) / 6.0)
-        # A residual of step j has moved the prediction once at j, twice at j+1, ...
-        n = len(history.residuals)
-        error = sum((n - i) * r for i, r in enumerate(history.residuals))
-        return float(np.linalg.norm(error))
-
     def _frozen(self, p: int, history: _Platform, reading: np.ndarray, pose: np.ndarray) -> tuple[str, str] | None:
-        if history.wrench is not None and np.array_equal(reading, history.wrench):
+        if history.wrench is not None and (reading == history.wrench).all():
             history.repeats += 1
         else:
             history.wrench, history.repeats, history.pose_at_reading = reading.copy(), 0, pose.copy()
@@ -143,6 +163,6 @@ class Plausibility:
         moved = pose - history.pose_at_reading
         if (history.repeats + 1 >= self.frozen_cycles
                 and (np.linalg.norm(moved[:3]) > MOVED_M or np.linalg.norm(moved[3:]) > MOVED_RAD)):
-            return ("wrench_frozen", f"platform {p}: the wrench reading repeated bit for bit {history.repeats + 1} "
-                                     f"times while the platform moved {np.linalg.norm(moved[:3]) * 1e3:.1f} mm")
+            return ("wrench_frozen", f"platform {p}: the same wrench reading, bit for bit, {history.repeats + 1} "
+                                     f"cycles in a row while the platform moved {np.linalg.norm(moved[:3]) * 1e3:.1f} mm")
         return None
