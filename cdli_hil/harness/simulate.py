@@ -3,9 +3,9 @@
 The firmware backend is found by name in the ``cdli_hil.firmware`` entry-point
 group (the simulator registers ``sim``), started with plain values (config path,
 bus interface and channel, control rate) and reached only through CAN frames, exactly as the
-real firmware would be. It returns a handle with ``stop()`` and ``error`` (the
-exception that stopped its nodes, None while they serve): a simulator that
-fails fails the run, with its error in one line (:class:`SimulatorError`),
+real firmware would be. It returns a handle with ``stop()`` and, where the backend
+reports one, ``error`` (the exception that stopped its nodes, None while they
+serve): a simulator that fails fails the run, with its error in one line (:class:`SimulatorError`),
 rather than leaving a trip on silent nodes for the real cause.
 """
 
@@ -43,7 +43,7 @@ class _WatchedRig(Rig):
         self.failed_at: int | None = None  # the first cycle read with the simulator stopped
 
     def read(self, k: int, deadline: float) -> CycleInputs:
-        if self.firmware.error is not None:
+        if getattr(self.firmware, "error", None) is not None:
             self.failed_at = k if self.failed_at is None else self.failed_at
             deadline = time.perf_counter()
         return self.rig.read(k, deadline)
@@ -98,7 +98,7 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     finally:
         sys.setswitchinterval(switch_interval)
         firmware_nodes.stop()
-    error = firmware_nodes.error
+    error = getattr(firmware_nodes, "error", None)
     if error is not None:
         at = "" if watched.failed_at is None else f" before cycle {watched.failed_at}"
         raise SimulatorError(f"the simulator '{firmware}' stopped on an error{at}: {type(error).__name__}: "
