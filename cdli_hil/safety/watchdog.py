@@ -63,7 +63,9 @@ class Watchdog:
     non-finite frames, saturated sensors, winch faults and brakes, heartbeats, measured
     tension against the setpoint), :meth:`judge_update` the controller's
     computation (the UID of Fig. 3's case 4 and a-posteriori crossings of
-    eq. 3, pose box and jumps, DKP, OTD). The first trip is latched in
+    eq. 3, pose box and jumps, DKP, OTD) and, with that cycle's inputs, the
+    common-mode checks of :class:`~.plausibility.Plausibility` (the DKP pose
+    against the dynamics, a frozen wrench sensor). The first trip is latched in
     ``trip`` until :meth:`reset` finds no cause left. Owns the counters of the
     faults that trip only after a run of cycles (``config.safety``) and the
     last poses and setpoints they are judged against.
@@ -80,7 +82,7 @@ class Watchdog:
     _last_poses: np.ndarray | None = None
     _last_pose_cycles: np.ndarray | None = None
     _inputs: CycleInputs | None = None  # the cycle's inputs, judged with its update
-    _plausibility: Plausibility | None = None
+    _plausibility: Plausibility = field(init=False)
 
     def __post_init__(self):
         self._plausibility = Plausibility(self.config)
