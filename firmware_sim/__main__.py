@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
         config = load_config(args.config)
         if args.rate is not None:
             config = config.with_rate(args.rate)
-        faults = list(load_scenario(args.scenario).faults) if args.scenario else []
+        faults = list(load_scenario(args.scenario, config).faults) if args.scenario else []
         bus = can.cli.create_bus_from_namespace(args, ignore_config=args.ignore_config)
     except ConfigError as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)

@@ -27,12 +27,13 @@ import time
 import numpy as np
 
 from cdli_hil.config import Config
-from cdli_hil.drivers.binding import DbcBinding, MessageBinding, Quantity
+from cdli_hil.drivers.binding import WINCH, DbcBinding, MessageBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import E2EError, FrameCodec
 from firmware_sim.faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
 from firmware_sim.prototype import Prototype
 
+RIG = "RIG"  # the target of faults acting on the whole rig
 MAX_SKIPPED_CYCLES = 1000  # a longer SYNC gap is a restarted controller
 STATE_OPERATIONAL, STATE_BRAKED = 1, 2
 
@@ -51,8 +52,11 @@ class FirmwareNodes:
         self.period = config.control.period_s
         self.cycle: int | None = None  # the last SYNC's cycle number (unwrapped), None before the first
         self.elapsed = 0  # simulated time in periods (the cycle number, unless a new controller restarted it)
-        self.faults = SimulatorFaults(list(faults))
+        # A fault on WINCH_<side> acts on every winch of that platform.
+        self.faults = SimulatorFaults(list(faults), {WINCH.format(side=side, cable=""): row
+                                                     for side, row in zip(binding.sides, binding.winches)})
         self._frozen: dict[tuple[int, int], float] = {}
+        self._frozen_wrench: dict[int, np.ndarray] = {}
         self.timeout = config.firmware.setpoint_timeout_s
         # Per winch: when its last valid setpoint came (cycle in lock-step, wall
         # clock otherwise); NaN until the first one, before which nothing moves.
@@ -75,7 +79,8 @@ class FirmwareNodes:
         # The winches and sensors as faults name them.
         self._winches = [(p, i, name) for p, row in enumerate(binding.winches) for i, name in enumerate(row)]
         self._sensors = binding.sensors
-        self._tension_range = binding.limits(Quantity.TENSION)  # the feedback signals'
+        # The DBC's range of each reading's signals: what a node cannot encode it saturates and flags.
+        self._ranges = {q: binding.limits(q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH)}
         self._sync_id = binding.control.sync.frame_id
         self._brake_id = binding.control.brake.frame_id
         # Only what the nodes listen to: other traffic (and, on interfaces that
@@ -118,9 +123,9 @@ class FirmwareNodes:
 
     def _on_sync(self, sync_cycle: int) -> None:
         """SYNC(k): run the periods since the last SYNC (more than one when the
-        controller skipped overrun cycles), then answer stamped for k."""
+        controller skipped overrun cycles, or SYNC was lost), then answer stamped for k."""
         if self.cycle is None:
-            k = self.elapsed = sync_cycle
+            k, elapsed = sync_cycle, sync_cycle
         else:
             gap = self.binding.unwrap_sync(sync_cycle, self.cycle) - self.cycle
             if gap > MAX_SKIPPED_CYCLES:
@@ -129,9 +134,12 @@ class FirmwareNodes:
                 k, gap = sync_cycle, 1
             else:
                 k = self.cycle + gap
-            self.elapsed += gap
-            self.prototype.advance(gap * self.period)
-        self.cycle = k
+            elapsed = self.elapsed + gap
+        if "sync_loss" in self.faults.kinds and self.faults.active("sync_loss", RIG, elapsed * self.period):
+            return  # it never reached the nodes: no period run, no answer
+        if self.cycle is not None:
+            self.prototype.advance((elapsed - self.elapsed) * self.period)
+        self.cycle, self.elapsed = k, elapsed
         if self.lockstep:
             # Counted in whole cycles, so the limit does not hang on round-off.
             self._brake_stale_winches(self.elapsed - self._last_setpoint, round(self.timeout / self.period))
@@ -140,18 +148,23 @@ class FirmwareNodes:
         self._apply_physics_faults(t)
         sample = self.prototype.sample()
         self._apply_sensor_faults(t, sample)
-        flagged = self._fault_flags(t)
+        lengths, bad_lengths = self._saturate(Quantity.LENGTH, sample.lengths)
+        tensions, bad_tensions = self._saturate(Quantity.TENSION, sample.tensions)
+        wrench, bad_wrench = self._saturate(Quantity.WRENCH, sample.foot_wrench)
+        truth, _ = self._saturate(Quantity.TRUTH, sample.true_poses)  # the simulator's node has no flag to raise
+        # A winch whose reading its frame cannot carry says so with its fault flag, a sensor with its saturation flag.
+        flagged = self._fault_flags(t) | bad_lengths | bad_tensions
         self._brake_faulty_winches(flagged, sample)
         # Plain Python numbers for the codec, converted a whole array at a time.
-        saturated = sample.saturated.astype(int).tolist()
+        saturated = (sample.saturated | bad_wrench.any(axis=1)).astype(int).tolist()
         sources = {
-            Quantity.LENGTH: sample.lengths.ravel().tolist(),
-            Quantity.TENSION: np.clip(sample.tensions, *self._tension_range).ravel().tolist(),
+            Quantity.LENGTH: lengths.ravel().tolist(),
+            Quantity.TENSION: tensions.ravel().tolist(),
             Quantity.BRAKE: sample.brakes.astype(int).ravel().tolist(),
             Quantity.FAULT: flagged.astype(int).ravel().tolist(),
-            Quantity.WRENCH: sample.foot_wrench.ravel().tolist(),
+            Quantity.WRENCH: wrench.ravel().tolist(),
             Quantity.FORCE_SATURATED: saturated, Quantity.TORQUE_SATURATED: saturated,
-            Quantity.TRUTH: sample.true_poses.ravel().tolist(),
+            Quantity.TRUTH: truth.ravel().tolist(),
         }
         for message in (*self.binding.truth, *self.binding.answers):
             self._send(message, message.fill(sources), k if message.codec.protected else None, stamp)
@@ -159,6 +172,14 @@ class FirmwareNodes:
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
+
+    def _saturate(self, quantity: Quantity, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``values`` saturated to the DBC range of ``quantity``'s signals, and
+        the mask of those it held beyond (a NaN, which no integer signal can
+        carry, is sent as 0 and flagged)."""
+        low, high = self._ranges[quantity]
+        nan = np.isnan(values)
+        return np.clip(np.where(nan, 0.0, values), low, high), nan | (values < low) | (values > high)
 
     def _fault_flags(self, t: float) -> np.ndarray:
         """The winches whose fault flag is up (an injected ``winch_fault_flag``), (platforms, cables)."""
@@ -176,7 +197,7 @@ class FirmwareNodes:
 
     def _apply_physics_faults(self, t: float) -> None:
         faults = self.faults
-        if "estop" in faults.kinds and faults.active("estop", "RIG", t) and not self.prototype.winches.brake.all():
+        if "estop" in faults.kinds and faults.active("estop", RIG, t) and not self.prototype.winches.brake.all():
             self.prototype.engage_brakes()
         if "cable_break" in faults.kinds:
             for p, i, node in self._winches:
@@ -194,8 +215,17 @@ class FirmwareNodes:
                 jump = faults.active("encoder_jump", node, t)
                 if jump:
                     sample.lengths[p, i] += jump.value
-        if "wrench_saturation" in faults.kinds:
+        if "tension_drift" in faults.kinds:
+            for p, i, node in self._winches:
+                drift = faults.active("tension_drift", node, t)
+                if drift:
+                    sample.tensions[p, i] += drift.value * (t - drift.start_s)
+        if not faults.kinds.isdisjoint(("wrench_saturation", "wrench_nan", "wrench_freeze")):
             for p, node in enumerate(self._sensors):
+                if faults.active("wrench_freeze", node, t):
+                    sample.foot_wrench[p] = self._frozen_wrench.setdefault(p, sample.foot_wrench[p].copy())
+                if faults.active("wrench_nan", node, t):
+                    sample.foot_wrench[p] = np.nan
                 if faults.active("wrench_saturation", node, t):
                     sample.foot_wrench[p, 2] = -self.config.firmware.force_range_n
                     sample.saturated[p] = True

@@ -37,7 +37,7 @@ def handle(args) -> ExitCode:
     config = command_config(args)
     faults = ()
     if args.scenario:
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario, config)
         faults = scenario.faults
         if args.duration is None:
             config = config.with_duration(scenario.duration_s)

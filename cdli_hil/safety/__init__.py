@@ -1,3 +1,4 @@
-"""Safety: the watchdog that judges each cycle and latches the safe state, the latch across processes, the release."""
+"""Safety: the watchdog that judges each cycle and latches the safe state, the common-mode plausibility checks it
+composes, the latch across processes, the release."""
 
-__all__ = ["latch", "release", "watchdog"]
+__all__ = ["latch", "plausibility", "release", "watchdog"]

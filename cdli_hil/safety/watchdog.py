@@ -14,6 +14,7 @@ import numpy as np
 
 from ..config import SIDES, Config
 from ..cycle.data import CycleInputs
+from .plausibility import Plausibility
 
 
 class Reason(IntEnum):
@@ -36,6 +37,8 @@ class Reason(IntEnum):
     BUS_OFF = 15
     CYCLE_OVERRUN = 16
     BRAKE_UNCOMMANDED = 17
+    POSE_IMPLAUSIBLE = 18
+    WRENCH_FROZEN = 19
 
 
 class ResetRefused(RuntimeError):
@@ -60,7 +63,9 @@ class Watchdog:
     non-finite frames, saturated sensors, winch faults and brakes, heartbeats, measured
     tension against the setpoint), :meth:`judge_update` the controller's
     computation (the UID of Fig. 3's case 4 and a-posteriori crossings of
-    eq. 3, pose box and jumps, DKP, OTD). The first trip is latched in
+    eq. 3, pose box and jumps, DKP, OTD) and, with that cycle's inputs, the
+    common-mode checks of :class:`~.plausibility.Plausibility` (the DKP pose
+    against the dynamics, a frozen wrench sensor). The first trip is latched in
     ``trip`` until :meth:`reset` finds no cause left. Owns the counters of the
     faults that trip only after a run of cycles (``config.safety``) and the
     last poses and setpoints they are judged against.
@@ -72,8 +77,15 @@ class Watchdog:
     _otd_failures: dict[int, int] = field(default_factory=dict)
     _last_setpoints: np.ndarray | None = None
     _deviation_runs: np.ndarray = field(default_factory=lambda: np.zeros((2, 8), int))
+    # Per platform, the last converged DKP pose and its cycle (a skipped or failed
+    # DKP holds an older pose: the next one is judged against the time since).
     _last_poses: np.ndarray | None = None
-    _last_pose_cycle: int = 0
+    _last_pose_cycles: np.ndarray | None = None
+    _inputs: CycleInputs | None = None  # the cycle's inputs, judged with its update
+    _plausibility: Plausibility = field(init=False)
+
+    def __post_init__(self):
+        self._plausibility = Plausibility(self.config)
 
     @property
     def state(self) -> str:
@@ -94,7 +106,9 @@ class Watchdog:
         self._otd_failures.clear()
         self._deviation_runs[:] = 0
         self._last_setpoints = None
-        self._last_poses = None
+        self._last_poses = self._last_pose_cycles = None
+        self._inputs = None
+        self._plausibility = Plausibility(self.config)
 
     def latch(self, k: int, reason: Reason, detail: str) -> Trip:
         """Trip for a cause found outside the judgements (a signal, an error);
@@ -107,6 +121,7 @@ class Watchdog:
         """Judge what the rig reported for this cycle; latch and return a trip."""
         if self.trip is not None:
             return self.trip
+        self._inputs = inputs
         k = inputs.cycle
         for name in list(self._missing_runs):
             if name not in inputs.missing:
@@ -172,13 +187,19 @@ class Watchdog:
                 return self.trip
             if self._last_poses is not None:
                 step = np.abs(pose - self._last_poses[p])
-                elapsed = (k - self._last_pose_cycle) * period  # several periods after skipped cycles
+                cycles = k - self._last_pose_cycles[p]  # several after a skipped DKP or skipped cycles
+                elapsed = cycles * period
                 if (np.linalg.norm(step[:3]) > safety.max_speed_m_s * elapsed
                         or np.linalg.norm(step[3:]) > safety.max_angular_speed_rad_s * elapsed):
-                    self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} in one cycle")
+                    self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} "
+                                                         f"in {cycles} cycle(s)")
                     return self.trip
-        self._last_poses = np.array([r.dkp.pose for r in update.platforms])
-        self._last_pose_cycle = k
+        if self._last_poses is None:
+            self._last_poses = np.array([r.dkp.pose for r in update.platforms])
+            self._last_pose_cycles = np.full(len(update.platforms), k)
+        for p, rec in enumerate(update.platforms):
+            if rec.dkp.converged:
+                self._last_poses[p], self._last_pose_cycles[p] = rec.dkp.pose, k
         for p, rec in enumerate(update.platforms):
             if rec.dkp.skipped:
                 pass  # too few lengths this cycle: the missing frames are judged (and bridged) as such
@@ -195,5 +216,9 @@ class Watchdog:
                                      f"platform {p}: OTD {rec.otd.status} {self._otd_failures[p]} cycles in a row")
             if self.trip is not None:
                 break
+        if self.trip is None and self._inputs is not None and self._inputs.cycle == k:
+            found = self._plausibility.judge(self._inputs, update, self._last_setpoints)
+            if found is not None:
+                self.trip = Trip(k, Reason[found[0].upper()], found[1])
         self._last_setpoints = np.array([r.setpoints for r in update.platforms])
         return self.trip
