@@ -54,6 +54,9 @@ class _WatchedRig(Rig):
     def brake(self, k: int, reason: int) -> None:
         self.rig.brake(k, reason)
 
+    def release(self, k: int) -> None:
+        self.rig.release(k)
+
     def flush(self) -> None:
         self.rig.flush()
 
