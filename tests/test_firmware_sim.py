@@ -268,7 +268,9 @@ def test_the_foot_load_the_platform_takes_is_the_sensors_reading(config):
 
 
 def _nodes_with(config, channel, *faults):
+    """Nodes with ``faults`` on their own virtual channel, released, and the controller's end of it."""
     nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=True)), faults=list(faults))
+    _release(nodes)
     return nodes, CanPort(open_bus(BusOptions(channel=channel), lockstep=True))
 
 
