@@ -18,7 +18,8 @@ from cdli_hil.cli import main
 from cdli_hil.runtime.exitcode import ExitCode
 
 ROOT = Path(__file__).resolve().parent.parent
-COMMANDS = ["simulate", "run", "reset", "check-bus", "workspace", "experiment", "faults", "bench", "replay", "bus-load"]
+COMMANDS = ["simulate", "run", "reset", "check-bus", "workspace", "experiment", "faults", "bench", "replay", "bus-load",
+            "campaign"]
 
 
 def _cdli_hil(*args: str, module: str = "cdli_hil") -> subprocess.Popen:

@@ -1,0 +1,572 @@
+"""``cdli-hil campaign``: many trials, the product of a spec's axes, on a process pool or a Dask cluster.
+
+A spec (``config/campaigns/*.toml``) names a base configuration and the axes
+whose product is the set of trials::
+
+    config = "../cdli.toml"        # base configuration, relative to the spec
+    timeout_s = 300.0              # a trial still running after this is stopped, recorded as timed out
+    retries = 1                    # runs more of a trial that crashed or timed out
+    duration_s = 1.0               # optional: every trial's length (default: the scenario's, else the config's)
+    [axes]
+    scenarios = "all"              # or names of config/scenarios/, paths (relative to the spec), "none"
+    seeds = [20260101, 20260102]   # firmware.seed
+    ieta = [true, false]           # interference.ieta_enabled; also rate_hz, walker_mass_kg,
+                                   # cadence_steps_per_min, speed_m_s, or any config key: walker.swing_height_m
+
+Each trial is a run folder exactly as ``simulate`` writes it, written by
+``python -m cdli_hil simulate`` in a process of its own (a crash or a hang takes
+only that trial with it) from a ``config.toml`` the campaign derives from the
+base; beside it ``trial.json`` records the parameters' digest, the command, its
+exit code and why it ended. The folder's name carries the digest, so a second
+campaign skips the trials already complete: ``summary.json`` present and the
+trial ended by itself (normally or in the safe state).
+
+The trials are tasks of one ``concurrent.futures`` executor: a local process
+pool, or a ``dask.distributed`` client's (``--scheduler``), whose workers must
+share this machine's files (the run folders) and import this checkout.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import csv
+import hashlib
+import itertools
+import json
+import multiprocessing
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..config import CONFIG_DIR, ConfigError, load_config
+from ..runtime.exitcode import ExitCode
+from ..runtime.runlog import load_log
+from .scenarios import SCENARIO_DIR, Scenario, load_scenario
+
+CAMPAIGN_DIR = CONFIG_DIR / "campaigns"
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the checkout whose cdli_hil a trial's process runs
+NO_SCENARIO = "none"
+ALL_SCENARIOS = "all"
+# Axis shortcuts: the spec's key, the table's column, the config key it sets.
+SHORTCUTS = {
+    "seeds": ("seed", "firmware.seed"),
+    "rate_hz": ("rate_hz", "control.rate_hz"),
+    "ieta": ("ieta", "interference.ieta_enabled"),
+    **{name: (name, f"walker.{name}") for name in ("walker_mass_kg", "cadence_steps_per_min", "speed_m_s")},
+}
+SPEC_KEYS = ("description", "config", "timeout_s", "retries", "duration_s", "axes")
+DEFAULT_TIMEOUT_S = 300.0
+TERM_GRACE_S = 10.0  # after SIGTERM, how long a timed-out trial gets to brake and close its logs
+SCHEDULER_TIMEOUT_S = 10.0
+MANIFEST = "trial.json"
+OUTPUT = "output.txt"  # the trial process's stdout and stderr
+DONE, FAILED, TIMEOUT, CRASHED = "done", "failed", "timeout", "crashed"
+RETRIED = (TIMEOUT, CRASHED)  # the trial did not end by itself: worth another run
+
+
+class CampaignError(Exception):
+    """A campaign that cannot start (no scheduler): one line, exit code 1."""
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One point of the product: its parameters (column -> value), the folder
+    named by their digest, the derived configuration and the scenario."""
+
+    name: str
+    params: dict
+    digest: str
+    folder: Path
+    scenario: Scenario | None
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A loaded spec: its file, the axes (column -> values, in order) and the trials of their product."""
+
+    path: Path
+    description: str
+    timeout_s: float
+    retries: int
+    axes: dict[str, list]
+    trials: tuple[Trial, ...]
+
+
+# --- the spec -------------------------------------------------------------------------------------------------------
+
+
+def _flat(table: dict, prefix: str = "") -> dict[str, object]:
+    """``{"walker": {"speed_m_s": v}}`` -> ``{"walker.speed_m_s": v}`` (TOML's dotted keys nest)."""
+    flat = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _kind(value) -> str:
+    if isinstance(value, bool):
+        return "true or false"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, (int, float)):
+        return "a number"
+    return "a string" if isinstance(value, str) else "an array"
+
+
+def _check_value(spec: Path, key: str, base, value) -> None:
+    """``value`` has the type of the base config's ``base`` (an integer where it has one)."""
+    want, got = _kind(base), _kind(value)
+    if want != got and not (want == "a number" and got == "an integer"):
+        raise ConfigError(spec, key, f"must be {want} like the config's, got {value!r}")
+
+
+def _set(raw: dict, dotted: str, value) -> None:
+    *tables, key = dotted.split(".")
+    for name in tables:
+        raw = raw[name]
+    raw[key] = value
+
+
+def _lookup(raw: dict, dotted: str):
+    for name in dotted.split("."):
+        if not isinstance(raw, dict) or name not in raw:
+            raise KeyError(dotted)
+        raw = raw[name]
+    return raw
+
+
+def _scenarios(spec: Path, values) -> list[Scenario | None]:
+    key = "axes.scenarios"
+    if values == ALL_SCENARIOS:
+        values = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    if not isinstance(values, list) or not values or not all(isinstance(v, str) for v in values):
+        raise ConfigError(spec, key, f'must be "{ALL_SCENARIOS}" or a non-empty array of scenario names or paths')
+    found = []
+    for value in values:
+        if value == NO_SCENARIO:
+            found.append(None)
+            continue
+        where = spec.parent / value if Path(value).suffix else value
+        try:
+            found.append(load_scenario(where))
+        except ConfigError as exc:
+            raise ConfigError(spec, key, f"{value!r}: {exc}") from None
+    return found
+
+
+def _number(spec: Path, raw: dict, key: str, default, low: float, integer: bool = False):
+    value = raw.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)) or value < low:
+        raise ConfigError(spec, key, f"must be {'an integer' if integer else 'a number'} >= {low}, got {value!r}")
+    return value
+
+
+def load_campaign(path: Path | str, out: Path) -> Campaign:
+    """Read and check a spec, derive and check every trial's configuration
+    (written into its folder under ``out``); raises :class:`ConfigError` naming
+    the spec and its key."""
+    path = Path(path)
+    if not path.suffix and not path.exists():
+        path = CAMPAIGN_DIR / f"{path}.toml"
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(path, "-", "no such campaign spec") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
+    for key in raw:
+        if key not in SPEC_KEYS:
+            raise ConfigError(path, key, f"unknown key (known: {', '.join(SPEC_KEYS)})")
+    description = raw.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(path, "description", "must be a string")
+    base_name = raw.get("config", str(CONFIG_DIR / "cdli.toml"))
+    if not isinstance(base_name, str):
+        raise ConfigError(path, "config", f"must be a file name, got {base_name!r}")
+    base_path = (path.parent / base_name).resolve()
+    try:
+        base_text = base_path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(path, "config", f"{base_path} not found") from None
+    base_raw = tomllib.loads(base_text)
+    base = load_config(base_path)
+    timeout_s = float(_number(path, raw, "timeout_s", DEFAULT_TIMEOUT_S, 0.01))
+    retries = _number(path, raw, "retries", 1, 0, integer=True)
+    duration_s = None if "duration_s" not in raw else float(_number(path, raw, "duration_s", None, 0.01))
+
+    axes_raw = raw.get("axes", {})
+    if not isinstance(axes_raw, dict):
+        raise ConfigError(path, "axes", "must be a table")
+    scenarios: list[Scenario | None] = [None]
+    columns: dict[str, tuple[str, list]] = {}  # column -> (config key, values)
+    spec_keys: dict[str, str] = {}  # config key -> the spec's key that sets it
+    for key, values in _flat({k: v for k, v in axes_raw.items() if k != "scenarios"}).items():
+        column, dotted = SHORTCUTS.get(key, (key, key))
+        try:
+            base_value = _lookup(base_raw, dotted)
+        except KeyError:
+            raise ConfigError(path, f"axes.{key}", "unknown axis (shortcuts: scenarios, " + ", ".join(SHORTCUTS)
+                                                   + "; or a key of the config, such as walker.swing_height_m)") from None
+        if not isinstance(values, list) or not values:
+            raise ConfigError(path, f"axes.{key}", f"must be a non-empty array, got {values!r}")
+        for value in values:
+            _check_value(path, f"axes.{key}", base_value, value)
+        columns[column] = (dotted, values)
+        spec_keys[dotted] = f"axes.{key}"
+    if "scenarios" in axes_raw:
+        scenarios = _scenarios(path, axes_raw["scenarios"])
+
+    base_raw["bus"]["dbc"] = str(base.dbc_path)  # the derived config lives in the run folder, not beside the DBC
+    base_digest = hashlib.sha256(base_text.encode()).hexdigest()
+    trials, checked = [], set()
+    for scenario, *point in itertools.product(scenarios, *(values for _, values in columns.values())):
+        params = {"scenario": NO_SCENARIO if scenario is None else scenario.name, **dict(zip(columns, point))}
+        trial_raw = json.loads(json.dumps(base_raw))  # a deep copy
+        for (dotted, _), value in zip(columns.values(), point):
+            _set(trial_raw, dotted, value)
+        text = "\n".join(toml_lines(trial_raw)).lstrip() + "\n"
+        duration = duration_s or (scenario.duration_s if scenario is not None else base.trial.duration_s)
+        digest = hashlib.sha256(json.dumps({
+            "base": base_digest, "params": params, "duration_s": duration,
+            "scenario": None if scenario is None else hashlib.sha256(scenario.path.read_bytes()).hexdigest(),
+        }, sort_keys=True).encode()).hexdigest()
+        name = f"{params['scenario']}-{digest[:12]}"
+        folder = out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "config.toml").write_text(text)
+        if text not in checked:  # configs differing in the scenario alone are checked once
+            try:
+                load_config(folder / "config.toml")
+            except ConfigError as exc:
+                raise ConfigError(path, spec_keys.get(exc.key, f"axes ({exc.key})"), f"trial {params}: {exc.reason}") from None
+            checked.add(text)
+        trials.append(Trial(name, params, digest, folder, scenario, duration))
+    axes = {"scenario": [t.name if t else NO_SCENARIO for t in scenarios]} | {c: v for c, (_, v) in columns.items()}
+    return Campaign(path, description, timeout_s, retries, axes, tuple(trials))
+
+
+def toml_lines(table: dict, prefix: str = "") -> list[str]:
+    """A parsed TOML document written back (keys before sub-tables); floats by
+    ``repr``, which reads back to the same float, so the derived config holds
+    exactly the base's numbers."""
+    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
+    for key, value in table.items():
+        if isinstance(value, dict):
+            name = prefix + _toml_key(key)
+            lines += ["", f"[{name}]", *toml_lines(value, name + ".")]
+    return lines
+
+
+def _toml_key(key: str) -> str:
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    return "[" + ", ".join(map(_toml_value, value)) + "]"
+
+
+# --- one trial, in a process of its own ----------------------------------------------------------------------------
+
+
+def trial_command(trial: Trial) -> list[str]:
+    """The plain ``simulate`` that writes the trial's run folder."""
+    command = [sys.executable, "-m", "cdli_hil", "simulate", "--config", str(trial.folder / "config.toml"),
+               "--out", str(trial.folder), "--duration", repr(trial.duration_s), "--quiet"]
+    return command + (["--scenario", str(trial.scenario.path)] if trial.scenario is not None else [])
+
+
+def _last_line(text: str) -> str:
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return lines[-1] if lines else ""
+
+
+def _attempt(trial: Trial, timeout_s: float) -> dict:
+    """Run the trial's process once: its exit code, status and reason."""
+    for stale in ("summary.json", "trip.json", MANIFEST):
+        (trial.folder / stale).unlink(missing_ok=True)
+    # The trial runs this checkout's package, whatever the interpreter has installed.
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(PACKAGE_ROOT), os.environ.get("PYTHONPATH")])))
+    start = time.monotonic()
+    proc = subprocess.Popen(trial_command(trial), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            cwd=PACKAGE_ROOT)
+    timed_out = False
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        timed_out = True
+        proc.terminate()  # SIGTERM: the trial's safe stop brakes the rig and closes its logs
+        try:
+            out, err = proc.communicate(timeout=TERM_GRACE_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+    wall_s = time.monotonic() - start
+    (trial.folder / OUTPUT).write_text(out + err)
+    code = proc.returncode
+    if timed_out:
+        status, reason = TIMEOUT, f"still running after {timeout_s:g} s: stopped"
+    elif code < 0:
+        status, reason = CRASHED, f"killed by {signal.Signals(-code).name}: {_last_line(err)}".rstrip(": ")
+    elif code in (ExitCode.OK, ExitCode.SAFE_STATE):
+        status, reason = DONE, ""
+    else:
+        status, reason = FAILED, _last_line(err) or f"exit code {code}"
+    return {"exit_code": code, "status": status, "reason": reason, "wall_s": wall_s}
+
+
+def run_campaign_trial(trial: Trial, timeout_s: float, retries: int) -> dict:
+    """The executor's task: run ``trial`` (again after a crash or a timeout, up
+    to ``retries`` more times), record it in ``trial.json``; its table row."""
+    for attempt in range(1, retries + 2):
+        record = _attempt(trial, timeout_s) | {"attempts": attempt}
+        if record["status"] not in RETRIED:
+            break
+    manifest = {"digest": trial.digest, "params": trial.params, "duration_s": trial.duration_s,
+                "command": trial_command(trial), **record}
+    (trial.folder / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return trial_row(trial)
+
+
+def is_complete(trial: Trial) -> bool:
+    """The trial ran to its own end with these very parameters."""
+    try:
+        manifest = json.loads((trial.folder / MANIFEST).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return False
+    return manifest.get("digest") == trial.digest and manifest.get("status") == DONE and (trial.folder / "summary.json").exists()
+
+
+# --- the table ------------------------------------------------------------------------------------------------------
+
+
+def touches(folder: Path) -> list[dict]:
+    """Each contact (``begin`` in ``events.csv``): the released cable and the
+    tension it carried, as measured in that cycle (before the cycle's setpoints)."""
+    try:
+        with open(folder / "events.csv", newline="") as f:
+            begins = [row for row in csv.DictReader(f) if row["kind"] == "begin"]
+    except FileNotFoundError:
+        return []
+    if not begins:
+        return []
+    log = load_log(folder / "cycles.csv")
+    found = []
+    for row in begins:
+        k = int(row["cycle"])
+        rows = np.flatnonzero(log["cycle"] == k)
+        tension = float(log[f"meas_{row['cable']}"][rows[0]]) if len(rows) else None
+        found.append({"cycle": k, "pair": row["pair"], "cable": row["cable"], "tension_n": tension})
+    return found
+
+
+def trial_row(trial: Trial, resumed: bool = False) -> dict:
+    """The table's row of a trial, from its folder (``trial.json``, ``summary.json``, the logs)."""
+    manifest = json.loads((trial.folder / MANIFEST).read_text())
+    row = {"trial": trial.name, **trial.params, "duration_s": trial.duration_s, "status": manifest["status"],
+           "exit_code": manifest["exit_code"], "reason": manifest["reason"], "attempts": manifest["attempts"],
+           "wall_s": manifest["wall_s"], "resumed": resumed}
+    try:
+        s = json.loads((trial.folder / "summary.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return row
+    sc = trial.scenario
+    onset = None if sc is None else round(sc.onset_s * s["rate_hz"])
+    detected = None if s["trip_cycle"] is None or onset is None else s["trip_cycle"] - onset
+    braked = None if s["brakes_engaged_cycle"] is None or s["trip_cycle"] is None else s["brakes_engaged_cycle"] - s["trip_cycle"]
+    passed = None
+    if sc is not None:  # the judgement of ``cdli-hil faults``
+        passed = s["safety_state"] == "ok" if sc.expected == "ok" else (
+            s["safety_state"] == sc.expected and detected is not None and 0 <= detected <= sc.detect_within_cycles
+            and braked is not None and braked <= sc.brake_within_cycles)
+    contacts = touches(trial.folder)
+    tensions = [c["tension_n"] for c in contacts if c["tension_n"] is not None]
+    tracking = {name: p["tracking_error_mm"] for name, p in s["platforms"].items()}
+    row.update({
+        "reason": row["reason"] or (s["trip"] or ""),
+        "safety_state": s["safety_state"], "trip_cycle": s["trip_cycle"], "trip": s["trip"],
+        "expected": None if sc is None else sc.expected, "onset_cycle": onset,
+        "detected_after_cycles": detected, "brakes_after_cycles": braked, "passed": passed,
+        **{f"tracking_rms_mm_{name}": t["rms"] for name, t in tracking.items()},
+        "tracking_max_mm": max((t["max"] for t in tracking.values() if t["max"] is not None), default=None),
+        "max_setpoint_step_n": s["max_tension_step_n"],
+        "touches": len(contacts), "touch_tension_max_n": max(tensions, default=None), "touch_tensions": contacts,
+        "sim_speed_x_realtime": s["sim_speed_x_realtime"], "cycles": s["cycles"], "log_sha256": s["log_sha256"],
+    })
+    return row
+
+
+# --- the executors and the run ----------------------------------------------------------------------------------------
+
+
+@contextmanager
+def open_executor(workers: int, scheduler: str | None, retries: int) -> Iterator[concurrent.futures.Executor]:
+    """A local process pool of ``workers``, or the ``concurrent.futures``
+    executor of a Dask client at ``scheduler`` (each task retried ``retries``
+    times if its worker is lost)."""
+    if scheduler is None:
+        # spawn: a worker forked from this process would inherit tqdm's and the
+        # executor's threads mid-flight.
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        return
+    from distributed import Client
+
+    try:
+        client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise CampaignError(f"--scheduler {scheduler}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S:g} s "
+                            f"({type(exc).__name__}: {exc})") from None
+    try:
+        yield client.get_executor(retries=retries, pure=False)
+    finally:
+        client.close()
+
+
+def _lost(trial: Trial, exc: BaseException) -> dict:
+    """The row of a trial whose task itself failed (its worker died, or could not import the task)."""
+    return {"trial": trial.name, **trial.params, "duration_s": trial.duration_s, "status": CRASHED, "exit_code": None,
+            "reason": f"task failed: {type(exc).__name__}: {exc}".splitlines()[0], "attempts": None, "wall_s": None,
+            "resumed": False}
+
+
+def run_campaign(campaign: Campaign, out: Path, workers: int, scheduler: str | None = None,
+                 show_progress: bool = True) -> list[dict]:
+    """Run the trials not yet complete, each a task of the executor; every
+    trial's row, in the spec's order. Writes ``campaign.csv``, ``campaign.json`` and ``campaign.png``."""
+    rows: dict[str, dict] = {t.name: trial_row(t, resumed=True) for t in campaign.trials if is_complete(t)}
+    todo = [t for t in campaign.trials if t.name not in rows]
+    with tqdm(total=len(campaign.trials), initial=len(rows), unit="trial", desc="campaign", disable=not show_progress) as bar:
+        if todo:
+            with open_executor(workers, scheduler, campaign.retries) as executor:
+                futures = {executor.submit(run_campaign_trial, t, campaign.timeout_s, campaign.retries): t for t in todo}
+                for future in concurrent.futures.as_completed(futures):
+                    trial = futures[future]
+                    try:
+                        rows[trial.name] = future.result()
+                    except Exception as exc:  # the task, not the trial, failed: record it, keep the others
+                        rows[trial.name] = _lost(trial, exc)
+                    bar.set_postfix_str(f"{trial.name}: {rows[trial.name]['status']}")
+                    bar.update(1)
+    ordered = [rows[t.name] for t in campaign.trials]
+    write_table(campaign, out, ordered)
+    plot_campaign(campaign, out / "campaign.png", ordered)
+    return ordered
+
+
+def write_table(campaign: Campaign, out: Path, rows: list[dict]) -> None:
+    """``campaign.json`` (every field, the touches as a list) and ``campaign.csv`` (one line per trial)."""
+    (out / "campaign.json").write_text(json.dumps({
+        "spec": str(campaign.path), "description": campaign.description, "axes": campaign.axes, "trials": rows,
+    }, indent=2) + "\n")
+    columns = list(dict.fromkeys(key for row in rows for key in row))
+    with open(out / "campaign.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, columns)
+        writer.writeheader()
+        for row in rows:
+            flat = dict(row)
+            if "touch_tensions" in row:  # cable@cycle:tension N, per touch
+                flat["touch_tensions"] = " ".join(f"{c['cable']}@{c['cycle']}:{_fmt(c['tension_n'], '.1f')}"
+                                                  for c in row["touch_tensions"])
+            writer.writerow({k: "" if v is None else v for k, v in flat.items()})
+
+
+def _mean(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def _fmt(value, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def format_campaign(campaign: Campaign, rows: list[dict]) -> str:
+    """Per axis, per value: how the trials ended and their figures (means over the trials that have them)."""
+    shown = {axis: values for axis, values in campaign.axes.items() if len(values) > 1} or campaign.axes
+    lines = []
+    header = (f"{'':<34}{'trials':>7}{'ok':>5}{'safe':>6}{'failed':>8}{'detect':>8}{'brake':>7}{'track mm':>10}"
+              f"{'step N':>8}{'touch N':>9}{'speed x':>9}")
+    for axis, values in shown.items():
+        lines += [f"by {axis}:", header]
+        for value in values:
+            group = [r for r in rows if r.get(axis) == value]
+            tracking = [max(v for k, v in r.items() if k.startswith("tracking_rms_mm_")) for r in group if "cycles" in r]
+            lines.append(
+                f"  {str(value)[:32]:<32}{len(group):>7}"
+                f"{sum(r['exit_code'] == ExitCode.OK for r in group):>5}"
+                f"{sum(r['exit_code'] == ExitCode.SAFE_STATE for r in group):>6}"
+                f"{sum(r['status'] != DONE for r in group):>8}"
+                f"{_fmt(_mean(r.get('detected_after_cycles') for r in group), '.1f'):>8}"
+                f"{_fmt(_mean(r.get('brakes_after_cycles') for r in group), '.1f'):>7}"
+                f"{_fmt(_mean(tracking), '.3f'):>10}{_fmt(_mean(r.get('max_setpoint_step_n') for r in group), '.1f'):>8}"
+                f"{_fmt(_mean(r.get('touch_tension_max_n') for r in group), '.1f'):>9}"
+                f"{_fmt(_mean(r.get('sim_speed_x_realtime') for r in group), '.2f'):>9}")
+    failed = [r for r in rows if r["status"] != DONE]
+    lines.append(f"{len(rows)} trials: {len(rows) - len(failed)} ran to their end "
+                 f"({sum(r['resumed'] for r in rows)} from an earlier run), {len(failed)} did not")
+    lines += [f"  {r['trial']}: {r['status']} (exit code {r['exit_code']}): {r['reason']}" for r in failed]
+    return "\n".join(lines)
+
+
+def plot_campaign(campaign: Campaign, path: Path, rows: list[dict]) -> None:
+    """Detection delay per fault scenario; the released cable's tension at each
+    touch per walker (every axis but scenario and seed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_detect, ax_touch) = plt.subplots(1, 2, figsize=(14, 5.5), gridspec_kw={"width_ratios": [3, 2]})
+    faulted = [v for v in campaign.axes["scenario"] if v != NO_SCENARIO]
+    for x, scenario in enumerate(faulted):
+        group = [r for r in rows if r["scenario"] == scenario and r.get("detected_after_cycles") is not None]
+        ax_detect.scatter(np.full(len(group), x) + np.linspace(-0.15, 0.15, len(group)),
+                          [r["detected_after_cycles"] for r in group], color="C0", s=18)
+    ax_detect.set_xticks(range(len(faulted)), faulted, rotation=70, ha="right", fontsize=7)
+    ax_detect.set_ylabel("detected after onset [cycles]")
+    ax_detect.set_title("Detection delay per fault scenario (bridged faults: no point)")
+    ax_detect.grid(alpha=0.3)
+
+    walker_axes = [a for a in campaign.axes if a not in ("scenario", "seed")]
+    groups: dict[str, list[float]] = {}
+    for r in rows:
+        label = ", ".join(f"{a}={r[a]}" for a in walker_axes) or "all trials"
+        groups.setdefault(label, []).extend(c["tension_n"] for c in r.get("touch_tensions", []) if c["tension_n"] is not None)
+    for x, tensions in enumerate(groups.values()):
+        ax_touch.scatter(np.full(len(tensions), x), tensions, color="C1", s=14, alpha=0.6)
+    ax_touch.set_xticks(range(len(groups)), list(groups), rotation=30, ha="right", fontsize=7)
+    ax_touch.set_ylabel("released cable's tension at touch [N]")
+    ax_touch.set_title("Released-cable tension at each touch")
+    ax_touch.grid(alpha=0.3)
+    fig.suptitle(f"Campaign {campaign.path.stem}: {len(rows)} trials")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def campaign_exit_code(rows: list[dict]) -> ExitCode:
+    """OK when every trial ran to its own end (a safe state is a fault scenario's end), ERROR otherwise."""
+    return ExitCode.OK if all(r["status"] == DONE for r in rows) else ExitCode.ERROR
