@@ -297,8 +297,11 @@ def trial_command(trial: Trial) -> list[str]:
 
 
 def _last_line(text: str) -> str:
+    """The command's own one-line failure (``cdli-hil: ...``), else the last line
+    (warnings printed at exit follow the failure)."""
     lines = [line.strip() for line in text.splitlines() if line.strip()]
-    return lines[-1] if lines else ""
+    own = [line.removeprefix("cdli-hil: ") for line in lines if line.startswith("cdli-hil: ")]
+    return (own or lines or [""])[-1]
 
 
 def _attempt(trial: Trial, timeout_s: float) -> dict:

@@ -1,0 +1,145 @@
+"""``cdli-hil campaign``: small campaigns on the process pool and on a Dask
+cluster bound to loopback; a trial that fails and one that hangs are recorded
+and leave the others alone; a second run skips the trials already complete; a
+trial's log is that of a plain ``simulate`` with the same config; a bad spec or
+an unreachable scheduler is one line naming the file and the key."""
+
+from __future__ import annotations
+
+import csv
+import json
+import socket
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from cdli_hil.cli import main
+from cdli_hil.config import DEFAULT_CONFIG
+from cdli_hil.harness import campaign as cp
+from cdli_hil.harness.simulate import simulate
+from cdli_hil.runtime.exitcode import ExitCode
+
+SEED = 20260101  # the base config's firmware.seed
+FREEZE = """description = "Encoder of winch L3 freezes, early"
+expected = "dkp_not_converged"
+duration_s = 1.0
+[[faults]]
+kind = "encoder_freeze"
+target = "WINCH_L3"
+start_s = 0.5
+"""
+BROKEN = """description = "A fault the simulator does not know: the trial exits with an error"
+expected = "ok"
+[[faults]]
+kind = "no_such_fault"
+start_s = 0.5
+"""
+
+
+def _spec(folder: Path, body: str) -> Path:
+    (folder / "freeze_early.toml").write_text(FREEZE)
+    (folder / "broken.toml").write_text(BROKEN)
+    path = folder / "spec.toml"
+    path.write_text(f'config = "{DEFAULT_CONFIG}"\n{body}')
+    return path
+
+
+@pytest.fixture(scope="module")
+def plain_sha(config, tmp_path_factory) -> str:
+    """``log_sha256`` of a plain 1 s ``simulate`` of the default config."""
+    return simulate(config.with_duration(1.0), tmp_path_factory.mktemp("plain"), show_progress=False).summary["log_sha256"]
+
+
+def test_a_campaign_on_the_process_pool_records_a_failure_and_resumes(tmp_path, plain_sha):
+    spec = _spec(tmp_path, 'duration_s = 1.0\ntimeout_s = 300\n[axes]\n'
+                           f'scenarios = ["none", "freeze_early.toml", "broken.toml"]\nseeds = [{SEED}]\n')
+    out = tmp_path / "out"
+    campaign = cp.load_campaign(spec, out)
+    assert [t.params for t in campaign.trials] == [{"scenario": s, "seed": SEED} for s in ("none", "freeze_early", "broken")]
+    rows = {r["scenario"]: r for r in cp.run_campaign(campaign, out, workers=2, show_progress=False)}
+
+    plain = rows["none"]
+    assert (plain["status"], plain["exit_code"], plain["safety_state"]) == ("done", ExitCode.OK, "ok")
+    assert plain["log_sha256"] == plain_sha  # the very log of a plain simulate
+    assert plain["touches"] > 0 and all(c["tension_n"] is not None for c in plain["touch_tensions"])
+    freeze = rows["freeze_early"]
+    assert (freeze["status"], freeze["exit_code"], freeze["safety_state"]) == ("done", ExitCode.SAFE_STATE, "dkp_not_converged")
+    assert freeze["onset_cycle"] == 50 and 0 <= freeze["detected_after_cycles"] <= 3 and freeze["passed"]
+    broken = rows["broken"]
+    assert (broken["status"], broken["exit_code"]) == ("failed", ExitCode.ERROR)
+    assert "unknown fault kind 'no_such_fault'" in broken["reason"]
+    assert cp.campaign_exit_code(list(rows.values())) == ExitCode.ERROR
+
+    with open(out / "campaign.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [r["scenario"] for r in table] == ["none", "freeze_early", "broken"]
+    assert json.loads((out / "campaign.json").read_text())["trials"][1]["trip_cycle"] == freeze["trip_cycle"]
+    assert (out / "campaign.png").stat().st_size > 0
+    text = cp.format_campaign(campaign, list(rows.values()))
+    assert "by scenario:" in text and "broken-" in text and "failed (exit code 1)" in text
+
+    done = {name: (out / rows[name]["trial"] / "summary.json").stat().st_mtime_ns for name in ("none", "freeze_early")}
+    again = {r["scenario"]: r for r in cp.run_campaign(cp.load_campaign(spec, out), out, workers=2, show_progress=False)}
+    assert [again[name]["resumed"] for name in ("none", "freeze_early", "broken")] == [True, True, False]
+    assert {name: (out / again[name]["trial"] / "summary.json").stat().st_mtime_ns for name in done} == done
+    assert again["freeze_early"]["trip_cycle"] == freeze["trip_cycle"] and again["broken"]["status"] == "failed"
+
+
+def test_the_same_code_path_on_a_dask_cluster_on_loopback_and_a_trial_that_hangs(tmp_path, plain_sha):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        spec = _spec(tmp_path, f'duration_s = 1.0\n[axes]\nscenarios = ["none"]\nseeds = [{SEED}]\n')
+        [row] = cp.run_campaign(cp.load_campaign(spec, tmp_path / "ok"), tmp_path / "ok", 1, address, show_progress=False)
+        assert (row["status"], row["log_sha256"]) == ("done", plain_sha)
+
+        # 600 s of simulation cannot end within 3 s: stopped, run once more, recorded.
+        hang = tmp_path / "hang.toml"
+        hang.write_text(f'config = "{DEFAULT_CONFIG}"\nduration_s = 600.0\ntimeout_s = 3.0\nretries = 1\n')
+        [row] = cp.run_campaign(cp.load_campaign(hang, tmp_path / "hang"), tmp_path / "hang", 1, address, show_progress=False)
+    assert (row["status"], row["attempts"]) == ("timeout", 2)
+    assert row["exit_code"] != ExitCode.OK and "still running after 3 s" in row["reason"]
+
+
+def test_the_derived_config_reads_back_to_the_base(tmp_path):
+    raw = tomllib.loads(DEFAULT_CONFIG.read_text())
+    assert tomllib.loads("\n".join(cp.toml_lines(raw))) == raw
+
+
+def test_the_example_spec_is_the_fault_matrix_twice(tmp_path):
+    campaign = cp.load_campaign("faults", tmp_path)
+    assert campaign.path == cp.CAMPAIGN_DIR / "faults.toml"
+    assert len(campaign.trials) == 2 * len(list(cp.SCENARIO_DIR.glob("*.toml")))
+    assert len({t.folder for t in campaign.trials}) == len(campaign.trials)
+
+
+@pytest.mark.parametrize("body, key, reason", [
+    ('timeout = 3\n', "timeout", "unknown key"),
+    ('[axes]\nseeds = ["one"]\n', "axes.seeds", "must be an integer"),
+    ('[axes]\nieta = [1]\n', "axes.ieta", "must be true or false"),
+    ('[axes]\nwalker.no_such_key = [1.0]\n', "axes.walker.no_such_key", "unknown axis"),
+    ('[axes]\nscenarios = ["no_such_scenario"]\n', "axes.scenarios", "no such scenario"),
+    ('[axes]\nwalker_mass_kg = 70.0\n', "axes.walker_mass_kg", "non-empty array"),
+    ('[axes]\nrate_hz = [5000.0]\n', "axes.rate_hz", "must be within 1..1000 Hz"),
+])
+def test_a_bad_spec_is_one_line_naming_file_and_key(tmp_path, capsys, body, key, reason):
+    spec = _spec(tmp_path, body)
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "out"), "--quiet"]) == ExitCode.ERROR
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{spec}: [{key}]" in err and reason in err, err
+
+
+def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(cp, "SCHEDULER_TIMEOUT_S", 1.0)
+    with socket.socket() as s:  # a loopback port that nobody listens on
+        s.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    spec = _spec(tmp_path, 'duration_s = 1.0\n')
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "out"), "--scheduler", address, "--quiet"]) == ExitCode.ERROR
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"--scheduler {address}: no Dask scheduler answered" in err, err
