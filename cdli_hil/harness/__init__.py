@@ -1,3 +1,5 @@
-"""What runs the controller against the simulator or a log: simulate, replay, scenarios, fault matrix, experiments, bench."""
+"""What runs the controller against the simulator or a log: simulate, replay, scenarios, fault matrix, campaigns,
+experiments, bench."""
 
-__all__ = ["baselines", "bench", "experiment", "faultmatrix", "replay", "scenarios", "simulate", "walker", "workspace_report"]
+__all__ = ["baselines", "bench", "campaign", "experiment", "faultmatrix", "replay", "scenarios", "simulate", "walker",
+           "workspace_report"]
