@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..config import CONFIG_DIR, ConfigError, load_config
+from ..config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config
 from ..runtime.exitcode import ExitCode
 from ..runtime.runlog import load_log
 from .scenarios import SCENARIO_DIR, Scenario, load_scenario
@@ -195,16 +195,15 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
     description = raw.get("description", "")
     if not isinstance(description, str):
         raise ConfigError(path, "description", "must be a string")
-    base_name = raw.get("config", str(CONFIG_DIR / "cdli.toml"))
+    base_name = raw.get("config", str(DEFAULT_CONFIG))
     if not isinstance(base_name, str):
         raise ConfigError(path, "config", f"must be a file name, got {base_name!r}")
     base_path = (path.parent / base_name).resolve()
-    try:
-        base_text = base_path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(path, "config", f"{base_path} not found") from None
+    if not base_path.is_file():
+        raise ConfigError(path, "config", f"{base_path} not found")
+    base = load_config(base_path)  # a bad base config is named by its own file and key
+    base_text = base_path.read_text()
     base_raw = tomllib.loads(base_text)
-    base = load_config(base_path)
     timeout_s = float(_number(path, raw, "timeout_s", DEFAULT_TIMEOUT_S, 0.01))
     retries = _number(path, raw, "retries", 1, 0, integer=True)
     duration_s = None if "duration_s" not in raw else float(_number(path, raw, "duration_s", None, 0.01))
@@ -516,7 +515,8 @@ def format_campaign(campaign: Campaign, rows: list[dict]) -> str:
         lines += [f"by {axis}:", header]
         for value in values:
             group = [r for r in rows if r.get(axis) == value]
-            tracking = [max(v for k, v in r.items() if k.startswith("tracking_rms_mm_")) for r in group if "cycles" in r]
+            tracking = [max((v for k, v in r.items() if k.startswith("tracking_rms_mm_") and v is not None), default=None)
+                        for r in group]
             lines.append(
                 f"  {str(value)[:32]:<32}{len(group):>7}"
                 f"{sum(r['exit_code'] == ExitCode.OK for r in group):>5}"
