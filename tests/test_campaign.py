@@ -29,10 +29,11 @@ kind = "encoder_freeze"
 target = "WINCH_L3"
 start_s = 0.5
 """
-BROKEN = """description = "A fault the simulator does not know: the trial exits with an error"
+BROKEN = """description = "A scenario that is gone by the time its trial runs: the trial exits with an error"
 expected = "ok"
 [[faults]]
-kind = "no_such_fault"
+kind = "encoder_freeze"
+target = "WINCH_L3"
 start_s = 0.5
 """
 
@@ -57,6 +58,7 @@ def test_a_campaign_on_the_process_pool_records_a_failure_and_resumes(tmp_path, 
     out = tmp_path / "out"
     campaign = cp.load_campaign(spec, out)
     assert [t.params for t in campaign.trials] == [{"scenario": s, "seed": SEED} for s in ("none", "freeze_early", "broken")]
+    (tmp_path / "broken.toml").unlink()  # the spec was checked with it; its trial fails on its own
     rows = {r["scenario"]: r for r in cp.run_campaign(campaign, out, workers=2, show_progress=False)}
 
     plain = rows["none"]
@@ -68,7 +70,7 @@ def test_a_campaign_on_the_process_pool_records_a_failure_and_resumes(tmp_path, 
     assert freeze["onset_cycle"] == 50 and 0 <= freeze["detected_after_cycles"] <= 3 and freeze["passed"]
     broken = rows["broken"]
     assert (broken["status"], broken["exit_code"]) == ("failed", ExitCode.ERROR)
-    assert "unknown fault kind 'no_such_fault'" in broken["reason"]
+    assert "broken.toml" in broken["reason"]
     assert cp.campaign_exit_code(list(rows.values())) == ExitCode.ERROR
 
     with open(out / "campaign.csv", newline="") as f:
@@ -80,7 +82,7 @@ def test_a_campaign_on_the_process_pool_records_a_failure_and_resumes(tmp_path, 
     assert "by scenario:" in text and "broken-" in text and "failed (exit code 1)" in text
 
     done = {name: (out / rows[name]["trial"] / "summary.json").stat().st_mtime_ns for name in ("none", "freeze_early")}
-    again = {r["scenario"]: r for r in cp.run_campaign(cp.load_campaign(spec, out), out, workers=2, show_progress=False)}
+    again = {r["scenario"]: r for r in cp.run_campaign(campaign, out, workers=2, show_progress=False)}
     assert [again[name]["resumed"] for name in ("none", "freeze_early", "broken")] == [True, True, False]
     assert {name: (out / again[name]["trial"] / "summary.json").stat().st_mtime_ns for name in done} == done
     assert again["freeze_early"]["trip_cycle"] == freeze["trip_cycle"] and again["broken"]["status"] == "failed"
