@@ -23,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log", help="CAN log of the frames this node saw (suffix picks the format)")
     parser.add_argument("--lockstep", action="store_true", help="stamp frames with simulated time")
     parser.add_argument("--rate", type=float, help="the controller's SYNC rate in Hz (default: from config)")
+    parser.add_argument("--duration", type=float,
+                        help="the controller's trial length in s, which the walker's gait ends with (default: from config)")
     parser.add_argument("--scenario", help="inject the faults of config/scenarios/NAME.toml (or a path)")
     parser.add_argument("--ignore-config", action="store_true", help="do not read python-can's configuration files")
     can.cli.add_bus_arguments(parser)
@@ -31,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
         config = load_config(args.config)
         if args.rate is not None:
             config = config.with_rate(args.rate)
+        if args.duration is not None:
+            config = config.with_duration(args.duration)
         faults = list(load_scenario(args.scenario).faults) if args.scenario else []
         bus = can.cli.create_bus_from_namespace(args, ignore_config=args.ignore_config)
     except ConfigError as exc:

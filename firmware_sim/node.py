@@ -265,16 +265,19 @@ class FirmwareNodes:
 
 
 def start_in_process(config_path: str, interface: str, channel: str, lockstep: bool, rate_hz: float,
-                     faults: list[dict] = ()) -> FirmwareNodes:
+                     faults: list[dict] = (), duration_s: float | None = None) -> FirmwareNodes:
     """Entry point ``cdli_hil.firmware:sim``: the prototype's nodes in a thread of
     this process, on their own bus. Takes plain values only, so the caller needs
     nothing of this package but the CAN frames. ``rate_hz`` is the controller's
     SYNC rate: each SYNC advances the prototype by one period of it. ``faults``
-    are a scenario's faults as plain dicts (:mod:`firmware_sim.faults`)."""
+    are a scenario's faults as plain dicts (:mod:`firmware_sim.faults`). ``duration_s``
+    is the controller's trial length (default: the config's), which the walker's gait ends with."""
     from cdli_hil.config import load_config
     from cdli_hil.drivers.bus import BusOptions, open_bus
 
     config = load_config(config_path).with_rate(rate_hz)
+    if duration_s is not None:
+        config = config.with_duration(duration_s)
     bus = open_bus(BusOptions(interface=interface, channel=channel), lockstep=lockstep)
     nodes = nodes_on_bus(config, bus, lockstep, faults)
     nodes.start()

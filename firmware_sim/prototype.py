@@ -137,9 +137,12 @@ class Prototype:
 
     def release_brakes(self) -> None:
         """Release every reel brake: each winch's loop takes over from the tension the cable has.
-        The walker of a rig held since power-up steps on now, its gait timed from here."""
+        Released from a hold (every brake engaged: the power-up, the end of a run), the rig starts a
+        new trial: the walker steps on now, its gait and the ramps of its load timed from here as the
+        controller's are from the cycle it released in (its first); a repeated RELEASE is no new trial."""
+        held = bool(self.winches.brake.all())
         self.winches.brake[:] = False
-        if self.walker_from is None:
+        if held:
             self.walker_from = self.steps
             self._load = self._tabulate_load(self.steps, LOAD_BLOCK_STEPS)
 
@@ -148,7 +151,7 @@ class Prototype:
         pretensioned to carry its weight (the tensions nearest the controller's
         reference, as the commissioning pretension) and locked by the brakes, so
         that it hangs still until a controller releases them; the walker steps
-        on with the first release, not before."""
+        on with the release, not before."""
         w, tension = self.winches, self.config.tension
         weight = np.array([0.0, 0.0, self.mass * GRAVITY, 0.0, 0.0, 0.0])
         for p, pose in enumerate(self.states.poses):

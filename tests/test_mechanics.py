@@ -480,7 +480,7 @@ def test_cable_pairs_skip_shared_anchor(config):
 @pytest.mark.parametrize("offset, sign, side", [(0.0, 1.0, 0), (0.5, -1.0, 1)], ids=["left", "right"])
 def test_gait_derivatives_consistent_with_finite_differences(offset, sign, side, config):
     platform = config.platforms[side]
-    gait = GaitTrajectory(config.gait, platform.home, offset, sign)
+    gait = GaitTrajectory(config.gait, platform.home, offset, sign, config.trial.duration_s)
     h = 1e-5
     stride = config.gait.stride_s
     times = [0.13, 0.5, 0.87, 1.3, 1.0 + 0.37 * stride, 2.71, 5.05]
@@ -496,7 +496,7 @@ def test_gait_derivatives_consistent_with_finite_differences(offset, sign, side,
 
 
 def test_gait_starts_at_home_at_rest_and_moves_later(config, left):
-    gait = GaitTrajectory(config.gait, left.home, 0.0, 1.0)
+    gait = GaitTrajectory(config.gait, left.home, 0.0, 1.0, config.trial.duration_s)
     d0 = gait.derivatives(0.0, 3)
     np.testing.assert_allclose(d0[0], left.home, atol=1e-15)
     np.testing.assert_allclose(d0[1], 0.0, atol=1e-15)
@@ -512,7 +512,7 @@ def test_gait_starts_at_home_at_rest_and_moves_later(config, left):
 
 
 def test_gait_jerk_continuous_at_ramp_end(config, left):
-    gait = GaitTrajectory(config.gait, left.home, 0.0, 1.0)
+    gait = GaitTrajectory(config.gait, left.home, 0.0, 1.0, config.trial.duration_s)
     T = config.gait.ramp_s
     before, after = gait.derivatives(T - 1e-9, 3)[3], gait.derivatives(T + 1e-9, 3)[3]
     np.testing.assert_allclose(before, after, atol=1e-3 * max(1.0, float(np.max(np.abs(after)))))

@@ -92,7 +92,7 @@ def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path, config
     """Over a bus between processes the closed loop is the same, bit for bit,
     as the in-process one: nothing but frames crosses, and nothing is lost."""
     bus = LocalBus.new()
-    firmware = _firmware(bus, "--lockstep")
+    firmware = _firmware(bus, "--lockstep", "--duration", "1")  # the walker's trial ends with the controller's
     try:
         controller = _controller(bus, tmp_path / "two", "--lockstep", "--duration", "1")
         output, _ = controller.communicate(timeout=300)
@@ -132,7 +132,7 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
 
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
-    firmware = _firmware(bus, "--config", str(path))
+    firmware = _firmware(bus, "--config", str(path), "--duration", "60")
     try:
         controller = _controller(bus, tmp_path / "run", "--config", str(path), "--lockstep", "--duration", "60")
         deadline = time.monotonic() + 120

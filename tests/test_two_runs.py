@@ -1,7 +1,8 @@
 """One simulated rig, used twice: held at power-up and between runs, released
-by each run once judged fit, and a second run that starts where the first left
-the platform. The simulator is one firmware_sim node on python-can's
-in-process virtual bus, kept between the runs as a lab's rig is.
+by each run once judged fit, each run ending at home at rest (the gait's end
+ramp) and the second starting where the first left the platform. The
+simulator is one firmware_sim node on python-can's in-process virtual bus,
+kept between the runs as a lab's rig is.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ import numpy as np
 import pytest
 
 from cdli_hil.cli import main
-from cdli_hil.config import load_config
 from cdli_hil.drivers.bus import BusOptions
 from cdli_hil.drivers.nodes import open_dbc_rig
 from cdli_hil.runtime.runlog import load_log
@@ -20,7 +20,8 @@ from firmware_sim.node import start_in_process
 
 
 def _nodes(config, channel: str):
-    return start_in_process(str(config.path), "virtual", channel, True, config.control.rate_hz)
+    """The simulator as ``simulate`` starts it: the walker's trial as long as the controller's."""
+    return start_in_process(str(config.path), "virtual", channel, True, config.control.rate_hz, [], config.trial.duration_s)
 
 
 def _brake_commands(codec, run) -> list[tuple[float, int, int]]:
@@ -36,40 +37,60 @@ def _brake_commands(codec, run) -> list[tuple[float, int, int]]:
     return found
 
 
-def test_two_runs_in_a_row_on_one_simulator_both_end_ok_the_second_from_where_the_first_stopped(tmp_path, config_file,
-                                                                                                codec):
-    """A slow gait (a 60 s stride) leaves the platforms a few centimetres from home,
-    nearly at rest, when the first run's hold catches them: the second run must
-    find them there, start its estimate and gait from there, and release the
-    brakes the hold engaged."""
-    config = load_config(config_file(cadence_steps_per_min="2.0", speed_m_s="0.004")).with_duration(1.0)
+def _trial(config, options, out):
+    out.mkdir()
+    return run_trial(config, out, open_dbc_rig(config, options, "lock-step", out / "can.log"), "lock-step",
+                     show_progress=False)
+
+
+def test_the_default_trial_twice_on_one_simulator_the_second_from_where_the_first_came_to_rest(tmp_path, config,
+                                                                                             codec):
+    """The default gait, shortened to 3 s (a second of it at full amplitude
+    between the ramps). The rig is held off home at power-up: the first run
+    starts there, walks, and ends at home at rest, where its hold keeps the
+    cables pretensioned; the second run finds the rig there, is released,
+    and walks the same trial, the walker stepping on again with the release."""
+    config = config.with_duration(3.0)
     options = BusOptions(interface="virtual", channel="two-runs")
     nodes = _nodes(config, options.channel)
-    runs = []
+    offset = np.array([[0.02, -0.01, 0.015], [-0.015, 0.01, -0.01]])  # m, each platform
+    nodes.prototype.states.position += offset
+    nodes.prototype.hold_at_rest()
+    runs, foot_at_end = [], []
     try:
         for name in ("first", "second"):
-            out = tmp_path / name
-            out.mkdir()
-            runs.append(run_trial(config, out, open_dbc_rig(config, options, "lock-step", out / "can.log"),
-                                  "lock-step", show_progress=False))
+            runs.append(_trial(config, options, tmp_path / name))
+            foot_at_end.append(nodes.prototype.sample().foot_wrench.copy())
     finally:
         nodes.stop()
     assert [r.exit_code for r in runs] == [0, 0], [r.summary["trip"] for r in runs]
+    assert [r.summary["safety_state"] for r in runs] == ["ok", "ok"]
     first, second = (load_log(r.out / "cycles.csv") for r in runs)
-    for side in "LR":
-        left_at = np.array([first[f"true_{side}_{a}"][-1] for a in "xyz"])
-        found = np.array([second[f"true_{side}_{a}"][0] for a in "xyz"])
-        started = np.array([second[f"est_{side}_{a}"][0] for a in "xyz"])
-        wanted = np.array([second[f"des_{side}_{a}"][0] for a in "xyz"])
-        home = config.platforms["LR".index(side)].home[:3]
-        assert np.linalg.norm(left_at - home) > 0.05  # away from home ...
-        np.testing.assert_allclose(found, left_at, atol=2e-4)  # ... held there between the runs
-        np.testing.assert_allclose(started, found, atol=2e-5)  # the estimate starts from the first DKP
-        np.testing.assert_allclose(wanted, started, atol=1e-9)  # and so does the gait
-    for run in runs:
-        # Released with the first setpoints, held again after the last ones.
-        assert _brake_commands(codec, run.out) == [(0.0, 0, 0), (0.99, 1, 0)]
-        assert run.summary["platforms"]["left"]["tracking_error_mm"]["max"] < 5.0
+    period = config.control.period_s
+    for p, side in enumerate("LR"):
+        home = config.platforms[p].home[:3]
+        true = [np.column_stack([log[f"true_{side}_{a}"] for a in "xyz"]) for log in (first, second)]
+        np.testing.assert_allclose(true[0][0], home + offset[p], atol=2e-4)  # the first run starts off home ...
+        np.testing.assert_allclose(second[f"des_{side}_x"][0], second[f"est_{side}_x"][0], atol=1e-9)  # gait from DKP
+        for log, poses in zip((first, second), true):
+            # ... and each ends at home, at rest: the desired pose arrived there, the platform with it.
+            np.testing.assert_allclose([log[f"des_{side}_{a}"][-1] for a in "xyz"], home, atol=1e-6)
+            np.testing.assert_allclose(poses[-1], home, atol=1e-3)
+            assert np.linalg.norm(poses[-1] - poses[-2]) / period < 0.01  # m/s
+        np.testing.assert_allclose(true[1][0], true[0][-1], atol=2e-4)  # held there between the runs
+        # Every cable of the held rig pretensioned when the second run is released.
+        measured = np.array([second[f"meas_{side}{i}"][0] for i in range(1, 9)])
+        assert np.all(measured >= config.safety.pretension_min_n), measured
+        # The walker steps on again with the second release, as it did with the first: the same load, in time.
+        fz = [log[f"wrench_{side}_fz"] for log in (first, second)]
+        assert np.ptp(fz[0]) > 500.0  # N
+        np.testing.assert_allclose(fz[1], fz[0], atol=0.05 * np.ptp(fz[0]))
+    for run, foot in zip(runs, foot_at_end):
+        # Released with the first setpoints, held again after the last ones, the walker off the platforms by then.
+        assert _brake_commands(codec, run.out) == [(0.0, 0, 0), (2.99, 1, 0)]
+        assert np.abs(foot[:, :3]).max() < 5.0  # N: sensor noise only
+        for name in ("left", "right"):
+            assert run.summary["platforms"][name]["tracking_error_mm"]["max"] < 10.0
 
 
 @pytest.fixture

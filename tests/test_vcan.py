@@ -77,7 +77,8 @@ class Rig:
         self.dump_path = out / "candump.log"
         self.dump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=open(self.dump_path, "w"))
         self.firmware = subprocess.Popen([sys.executable, "-m", "firmware_sim", "-i", "socketcan", "-c", CHANNEL, "--lockstep",
-                                          "--config", config_path], stderr=subprocess.PIPE, text=True)
+                                          "--config", config_path, "--duration", str(duration_s)],
+                                         stderr=subprocess.PIPE, text=True)
         assert "serving" in self.firmware.stderr.readline()
         self.controller = subprocess.Popen(
             [sys.executable, "-m", "cdli_hil.cli", "run", "-i", "socketcan", "-c", CHANNEL, "--ignore-config", "--lockstep",

@@ -6,7 +6,8 @@ and pitched. The target profile of one stride is built from published normal-gai
 parameters (cadence, speed, stance share; see ``config/cdli.toml``), then replaced
 by its truncated Fourier series so that position, velocity, acceleration and jerk
 are smooth, periodic and exact. An amplitude ramp, smooth up to the jerk, starts the trial from the
-home pose at rest, or from where the platform is (:meth:`GaitTrajectory.starting_at`). The walker's
+home pose at rest, or from where the platform is (:meth:`GaitTrajectory.starting_at`); its mirror
+image ends it at the home pose at rest, exactly at the trial's end, where it stays. The walker's
 load on the platform is the simulator's business (:mod:`cdli_hil.harness.walker`).
 """
 
@@ -66,17 +67,24 @@ def _fourier_into(omega, cos_coef, sin_coef, t, out):
 
 
 class GaitTrajectory:
-    """Desired platform pose and its derivatives for one foot.
+    """Desired platform pose and its derivatives for one foot, over a trial of ``duration_s``.
 
     ``phase_offset`` is the fraction of a stride by which this foot leads (0 for
     one foot, 0.5 for the other); ``lateral_sign`` mirrors sideways quantities.
+    The gait grows in over the first ``ramp_s`` of the trial and dies out over
+    its last ``ramp_s``; a trial shorter than two ramps has both ramps half its
+    length (full amplitude only at mid-trial), so that it still starts and ends
+    at rest.
     """
 
-    def __init__(self, params: GaitParams, home: np.ndarray, phase_offset: float, lateral_sign: float):
+    def __init__(self, params: GaitParams, home: np.ndarray, phase_offset: float, lateral_sign: float,
+                 duration_s: float):
         self.params = params
         self.home = np.asarray(home, float)
         self.phase_offset = phase_offset
         self.lateral_sign = lateral_sign
+        self.duration_s = duration_s
+        self.ramp_s = min(params.ramp_s, duration_s / 2)
         phase = np.arange(_SAMPLES) / _SAMPLES
         target = _stride_profile(params, phase)
         target[:, [1, 3, 5]] *= lateral_sign
@@ -93,20 +101,20 @@ class GaitTrajectory:
 
     def starting_at(self, pose: np.ndarray) -> GaitTrajectory:
         """This gait, started at rest from ``pose`` instead of home: the offset
-        fades out with the amplitude ramp's complement, so the platform moves
+        fades out with the rising ramp's complement, so the platform moves
         to the gait as the gait grows in, smooth to the jerk, and walks the
-        very gait about home once the ramp is over."""
+        very gait about home once the ramp is over (and ends at home)."""
         started = copy.copy(self)
         started._start_offset = np.asarray(pose, float) - self.home
         return started
 
     @classmethod
     def of_platform(cls, config: Config, index: int) -> GaitTrajectory:
-        """The gait of platform ``index``: the feet half a stride apart, the
-        right foot's sideways quantities mirrored."""
+        """The gait of platform ``index`` over the config's trial: the feet half
+        a stride apart, the right foot's sideways quantities mirrored."""
         platform = config.platforms[index]
         return cls(config.gait, platform.home, phase_offset=0.5 * index,
-                   lateral_sign=1.0 if platform.name == "left" else -1.0)
+                   lateral_sign=1.0 if platform.name == "left" else -1.0, duration_s=config.trial.duration_s)
 
     def _periodic(self, t: float, order: int) -> np.ndarray:
         """Zero-mean Fourier series and its derivatives 0..order, shape (order+1, 6)."""
@@ -114,40 +122,48 @@ class GaitTrajectory:
         _fourier_into(self._omega, self._cos, self._sin, t + self.phase_offset * self.params.stride_s, out)
         return out
 
-    def amplitude(self, t: float | np.ndarray) -> float | np.ndarray:
-        """The amplitude ramp's value at ``t`` (a float or an array): 0 before
-        the trial, 1 after ``ramp_s``."""
-        return _RAMP(np.clip(t / self.params.ramp_s, 0.0, 1.0))
+    def _progress(self, x: float | np.ndarray) -> float | np.ndarray:
+        """``x`` seconds into a ramp as the ramp polynomial's argument, 0..1 (a step for ramps of 0 s)."""
+        if self.ramp_s > 0.0:
+            return np.clip(x / self.ramp_s, 0.0, 1.0)
+        return np.where(x > 0.0, 1.0, 0.0)
 
-    def _ramp(self, t: float, order: int) -> np.ndarray:
-        """0 -> 1 amplitude ramp over ``ramp_s`` (degree 7, smooth to the jerk) and its derivatives."""
-        T = self.params.ramp_s
-        if t >= T:
-            return np.eye(order + 1)[0]
-        if t <= 0.0:
-            return np.zeros(order + 1)
-        s = t / T
+    def amplitude(self, t: float | np.ndarray) -> float | np.ndarray:
+        """The gait's amplitude at ``t`` (a float or an array): 0 before the
+        trial, rising to 1 over ``ramp_s``, falling back to 0 over the last
+        ``ramp_s``, 0 from ``duration_s`` on. (Where one ramp moves the other
+        factor is exactly 1.)"""
+        return _RAMP(self._progress(t)) * _RAMP(self._progress(self.duration_s - t))
+
+    def _ramp(self, x: float, sign: float, order: int) -> np.ndarray:
+        """The ramp (degree 7, smooth to the jerk) ``x`` seconds in and its
+        derivatives in time; ``sign`` is dx/dt: +1 rising, -1 falling."""
+        s = float(self._progress(x))
+        if s in (0.0, 1.0):
+            return np.eye(order + 1)[0] * s  # off the ramp, or at an end, where it is flat to the jerk
         last = len(self._ramp_derivatives) - 1
-        return np.array([self._ramp_derivatives[min(j, last)](s) / T**j for j in range(order + 1)])
+        return np.array([self._ramp_derivatives[min(j, last)](s) * (sign / self.ramp_s) ** j for j in range(order + 1)])
 
     def derivatives(self, t: float, order: int = 3) -> np.ndarray:
         """Rows: the pose and its time derivatives up to ``order``.
 
-        The pose is home + ramp(t) * (stride profile - its mean): home is the
-        mean pose of the gait and the trial starts there at rest; started
-        elsewhere, (1 - ramp(t)) * (start - home) is added.
+        The pose is home + amplitude(t) * (stride profile - its mean): home is
+        the mean pose of the gait, and the trial starts and ends there at rest;
+        started elsewhere, (1 - rise(t)) * (start - home) is added, rise being
+        the rising ramp alone.
         """
         g = self._periodic(t, order)
-        if t >= self.params.ramp_s:
-            g[0] += self.home  # the ramp is 1 with zero derivatives: the Leibniz sum below is g itself
+        if self.ramp_s < t < self.duration_s - self.ramp_s:
+            g[0] += self.home  # the amplitude is 1 with zero derivatives: the Leibniz sum below is g itself
             return g
-        b = self._ramp(t, order)
+        rising = t < self.duration_s / 2
+        b = self._ramp(t, 1.0, order) if rising else self._ramp(self.duration_s - t, -1.0, order)
         out = np.zeros((order + 1, 6))
         for j in range(order + 1):
             for i in range(j + 1):
                 out[j] += comb(j, i) * b[i] * g[j - i]  # Leibniz rule
         out[0] += self.home
-        if self._start_offset is not None:
+        if self._start_offset is not None and rising:
             out[0] += (1.0 - b[0]) * self._start_offset
             for j in range(1, order + 1):
                 out[j] -= b[j] * self._start_offset

@@ -160,6 +160,8 @@ def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, 
     the setpoints and SYNC) timed over ``cycles`` cycles after the gait's ramp."""
     warmup = math.ceil(config.gait.ramp_s * config.control.rate_hz)
     total = warmup + cycles
+    # A trial whose end ramp begins after the timed cycles: they all see the gait at full amplitude.
+    config = config.with_duration((total + warmup) * config.control.period_s)
     times, poses, lengths, foot = _gait_inputs(config, total)
     frames = _feedback_frames(binding)
     sync = binding.control.sync

@@ -217,16 +217,21 @@ class ReplayNode:
             raise RuntimeError(f"replay node failed: {type(self.error).__name__}: {self.error}") from self.error
 
 
+def _recorded_summary(log: Path) -> dict:
+    """The ``summary.json`` beside the log, or {} when there is none."""
+    summary_path = log.parent / "summary.json"
+    if not summary_path.exists():
+        return {}
+    try:
+        return json.loads(summary_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ReplayError(f"{summary_path}: cannot read the recorded run's summary: {exc}") from None
+
+
 def replay_config(log: Path, config_path: str | None = None, rate_hz: float | None = None) -> Config:
     """The recorded run's configuration: ``--config``/``--rate`` where given,
     else the config and rate in the ``summary.json`` beside the log, else the defaults."""
-    summary_path = log.parent / "summary.json"
-    summary: dict = {}
-    if summary_path.exists():
-        try:
-            summary = json.loads(summary_path.read_text())
-        except (OSError, ValueError) as exc:
-            raise ReplayError(f"{summary_path}: cannot read the recorded run's summary: {exc}") from None
+    summary = _recorded_summary(log)
     config = load_config(config_path or summary.get("config") or DEFAULT_CONFIG)
     rate = rate_hz if rate_hz is not None else summary.get("rate_hz")
     return config if rate is None else config.with_rate(float(rate))
@@ -306,11 +311,13 @@ def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> 
     # Both buses exist before the first SYNC, so the node's queue holds it.
     node = ReplayNode(recording, binding, open_bus(options, lockstep=True))
     rig = open_dbc_rig(config, options, "lock-step", out / "can.log")
+    # The recorded trial's length times the gait's end ramp: the summary's, else (a bare log) the
+    # recording's, which is the trial's unless it ended early.
+    duration = _recorded_summary(log).get("duration_s") or len(recording) * config.control.period_s
     node.start()
     try:
-        # simulate's trial loop, as long as the recording (it closes the rig).
-        trial = run_trial(config.with_duration(len(recording) * config.control.period_s), out, rig,
-                          "lock-step", show_progress)
+        # simulate's trial loop, as many cycles as recorded (it closes the rig).
+        trial = run_trial(config.with_duration(duration), out, rig, "lock-step", show_progress, cycles=len(recording))
     finally:
         node.stop()
     summary = trial.summary

@@ -2,8 +2,8 @@
 
 The firmware backend is found by name in the ``cdli_hil.firmware`` entry-point
 group (the simulator registers ``sim``), started with plain values (config path,
-bus interface and channel, control rate) and reached only through CAN frames, exactly as the
-real firmware would be.
+bus interface and channel, control rate, faults, the trial's length: its walker's gait ends with
+the controller's) and reached only through CAN frames, exactly as the real firmware would be.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ def start_firmware(name: str, config: Config, options: BusOptions, lockstep: boo
         raise RuntimeError(f"no firmware backend '{name}' installed (entry-point group cdli_hil.firmware); "
                            "install the project with pip install -e .")
     start = next(iter(found)).load()
-    return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz, list(faults))
+    return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz, list(faults),
+                 config.trial.duration_s)
 
 
 def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bool = True,

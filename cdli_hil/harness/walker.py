@@ -5,7 +5,8 @@ The foot wrench is the reaction of the vertical double-hump ground-reaction forc
 (peaks near 1.15 body weight), the antero-posterior braking/propulsion force and
 a small medio-lateral force, applied at a centre of pressure that rolls from heel
 to toe, expressed in the platform (sensor) frame. It follows the foot's desired
-gait (its phase and amplitude ramp). Only the simulator and the bench use it:
+gait (its phase and amplitude: it steps on with the rising ramp and off with
+the falling one, at the trial's end). Only the simulator and the bench use it:
 the controller measures the foot wrench, it never models it.
 """
 

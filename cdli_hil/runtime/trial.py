@@ -52,14 +52,18 @@ def make_clock(config: Config, mode: str, rig: Rig):
 
 
 def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: bool = True,
-              extra_summary: dict | None = None, on_cycle: Callable[[int], None] | None = None) -> TrialOutcome:
+              extra_summary: dict | None = None, on_cycle: Callable[[int], None] | None = None,
+              cycles: int | None = None) -> TrialOutcome:
     """Run ``config``'s trial on ``rig`` (closed by the time this returns).
 
     ``mode`` is ``lock-step``, ``real-time`` or ``listen-only``. ``on_cycle`` is
-    called after every cycle with the number done (progress, tests).
+    called after every cycle with the number done (progress, tests). ``cycles``
+    (default: the trial's duration) stops it earlier or later than the gait's
+    end, as a replay of a recording that ended early (a trip) does.
     """
     period = config.control.period_s
-    cycles = int(round(config.trial.duration_s / period))
+    if cycles is None:
+        cycles = int(round(config.trial.duration_s / period))
     requested: list[str] = []  # signals, from before the scheduler exists on
     scheduler: Scheduler | None = None
 
@@ -93,6 +97,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         rig.close()
     summary = summarise(out / "cycles.csv", config.control.rate_hz, result.safety_state, {
         "mode": mode,
+        "duration_s": config.trial.duration_s,
         "trip": result.trip_detail,
         "overruns": result.overruns,
         "trip_cycle": None if scheduler.watchdog.trip is None else scheduler.watchdog.trip.cycle,
