@@ -126,8 +126,9 @@ def test_silent_firmware_trips_the_watchdog(tmp_path, config):
 
 def test_a_crossing_without_release_is_a_safety_fault(tmp_path, config_file):
     """With a zero effective radius no contact is ever seen in time, so the first
-    crossing of cables 2 and 6 is found a posteriori (eq. 3) and brakes the rig."""
-    outcome = simulate(load_config(config_file(eps_e_m="0.0")).with_duration(1.0), tmp_path / "run", show_progress=False)
+    crossing of cables 2 and 6 is found a posteriori (eq. 3) and brakes the rig
+    (within the first second, before the gait's end ramp of a 2 s trial)."""
+    outcome = simulate(load_config(config_file(eps_e_m="0.0")).with_duration(2.0), tmp_path / "run", show_progress=False)
     assert outcome.exit_code == 2
     assert outcome.summary["safety_state"] == "a_posteriori_interference"
     assert "2-" in outcome.summary["trip"] and "6" in outcome.summary["trip"]

@@ -25,7 +25,6 @@ def _at_home_at_rest(gait: GaitTrajectory, t: float) -> None:
 def test_the_gait_ends_at_home_at_rest_and_stays_there(config, index, duration_s):
     config = config.with_duration(duration_s)
     gait = GaitTrajectory.of_platform(config, index)
-    assert gait.ramp_s == config.gait.ramp_s
     _at_home_at_rest(gait, duration_s)
     for after in (0.01, 0.37, 5.0):
         _at_home_at_rest(gait, duration_s + after)
@@ -45,7 +44,7 @@ def test_the_end_ramp_is_smooth_to_the_jerk(config, index):
     inside the ramp."""
     config = config.with_duration(3.0)
     gait = GaitTrajectory.of_platform(config, index)
-    begin, end = config.trial.duration_s - gait.ramp_s, config.trial.duration_s
+    begin, end = config.trial.duration_s - config.gait.ramp_s, config.trial.duration_s
     eps = 1e-9
     for t in (begin, end):
         before, after = gait.derivatives(t - eps, ORDER), gait.derivatives(t + eps, ORDER)
@@ -61,14 +60,24 @@ def test_the_end_ramp_is_smooth_to_the_jerk(config, index):
                                        err_msg=f"t={t} row {j + 1}")
 
 
-def test_a_trial_shorter_than_two_ramps_has_both_ramps_half_its_length(config):
+def test_a_trial_shorter_than_two_ramps_overlaps_them_and_still_ends_at_rest(config):
+    """1.2 s with 1 s ramps: the amplitude is the product of the two, peaking
+    below 1 at mid-trial; at rest at both ends, smooth in between."""
     config = config.with_duration(1.2)
     gait = GaitTrajectory.of_platform(config, 0)
-    assert config.gait.ramp_s == 1.0 and gait.ramp_s == pytest.approx(0.6)
+    assert config.gait.ramp_s == 1.0
     _at_home_at_rest(gait, 0.0)
     _at_home_at_rest(gait, 1.2)
-    assert gait.amplitude(0.6) == 1.0
-    assert 0.0 < gait.amplitude(0.3) < 1.0 and gait.amplitude(0.9) == pytest.approx(gait.amplitude(0.3))
+    times = np.linspace(0.0, 1.2, 121)
+    amplitude = gait.amplitude(times)
+    assert 0.5 < amplitude.max() == gait.amplitude(0.6) < 1.0
+    np.testing.assert_allclose(amplitude, amplitude[::-1], rtol=0, atol=1e-12)
+    h = 1e-5
+    for t in times[1:-1:10]:
+        d, plus, minus = (gait.derivatives(x, ORDER) for x in (t, t + h, t - h))
+        for j in range(ORDER):
+            scale = max(1.0, float(np.max(np.abs(d[j + 1]))))
+            np.testing.assert_allclose((plus[j] - minus[j]) / (2 * h), d[j + 1], rtol=0, atol=1e-6 * scale)
 
 
 def test_the_walker_steps_off_with_the_end_ramp(config):

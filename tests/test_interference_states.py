@@ -158,7 +158,8 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
 
     monkeypatch.setattr(InterferenceManager, "update", update)
     monkeypatch.setattr(InterferenceManager, "keeps_workspace", keeps)
-    outcome = simulate(config.with_duration(0.6), tmp_path, show_progress=False)
+    # 1.6 s: the gait's end ramp begins at 0.6 s, after the contact and its outcome.
+    outcome = simulate(config.with_duration(1.6), tmp_path, show_progress=False)
     # Releasing L6 here really does lose the platform: why step 1 must be judged again.
     assert outcome.summary["safety_state"] == ("dkp_jump" if released == "L6" else "ok")
     with open(tmp_path / "events.csv", newline="") as f:

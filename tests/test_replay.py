@@ -163,3 +163,16 @@ def test_a_run_logged_as_blf_by_its_suffix_replays(tmp_path, config):
     assert not (tmp_path / "rec" / "can.log").exists()
     result = replay(tmp_path / "rec" / "can.blf", config, tmp_path / "replay", show_progress=False)
     assert result.matched and result.cycles == 20
+
+
+def test_a_run_that_tripped_replays_with_the_gait_of_its_whole_trial(tmp_path, config):
+    """A 1 s trial that tripped at 0.5 s leaves a log half as long as the
+    trial: the replayed controller's gait still ends with the recorded trial
+    (``duration_s`` of the summary beside the log), not with the log."""
+    fault = {"kind": "winch_fault_flag", "target": "WINCH_R8", "start_s": 0.5}
+    recorded = simulate(config.with_duration(1.0), tmp_path / "rec", show_progress=False, faults=(fault,)).summary
+    assert recorded["safety_state"] == "winch_fault" and recorded["cycles"] < 60 and recorded["duration_s"] == 1.0
+    log = tmp_path / "rec" / "can.log"
+    result = replay(log, replay_config(log), tmp_path / "replay", show_progress=False)
+    assert result.matched, result.divergence
+    assert result.safety_state == "winch_fault" and result.summary["log_sha256"] == recorded["log_sha256"]

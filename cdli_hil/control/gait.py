@@ -72,9 +72,11 @@ class GaitTrajectory:
     ``phase_offset`` is the fraction of a stride by which this foot leads (0 for
     one foot, 0.5 for the other); ``lateral_sign`` mirrors sideways quantities.
     The gait grows in over the first ``ramp_s`` of the trial and dies out over
-    its last ``ramp_s``; a trial shorter than two ramps has both ramps half its
-    length (full amplitude only at mid-trial), so that it still starts and ends
-    at rest.
+    its last ``ramp_s``: its amplitude is the product of the rising and the
+    falling ramp. In a trial shorter than two ramps they overlap, and the
+    amplitude peaks below 1 at mid-trial: it still starts and ends at rest, and
+    no steeper than a long trial's ramps (halving them instead, a 0.2 s trial
+    walked into a UID within a few cycles).
     """
 
     def __init__(self, params: GaitParams, home: np.ndarray, phase_offset: float, lateral_sign: float,
@@ -84,7 +86,6 @@ class GaitTrajectory:
         self.phase_offset = phase_offset
         self.lateral_sign = lateral_sign
         self.duration_s = duration_s
-        self.ramp_s = min(params.ramp_s, duration_s / 2)
         phase = np.arange(_SAMPLES) / _SAMPLES
         target = _stride_profile(params, phase)
         target[:, [1, 3, 5]] *= lateral_sign
@@ -124,15 +125,15 @@ class GaitTrajectory:
 
     def _progress(self, x: float | np.ndarray) -> float | np.ndarray:
         """``x`` seconds into a ramp as the ramp polynomial's argument, 0..1 (a step for ramps of 0 s)."""
-        if self.ramp_s > 0.0:
-            return np.clip(x / self.ramp_s, 0.0, 1.0)
+        ramp_s = self.params.ramp_s
+        if ramp_s > 0.0:
+            return np.clip(x / ramp_s, 0.0, 1.0)
         return np.where(x > 0.0, 1.0, 0.0)
 
     def amplitude(self, t: float | np.ndarray) -> float | np.ndarray:
         """The gait's amplitude at ``t`` (a float or an array): 0 before the
         trial, rising to 1 over ``ramp_s``, falling back to 0 over the last
-        ``ramp_s``, 0 from ``duration_s`` on. (Where one ramp moves the other
-        factor is exactly 1.)"""
+        ``ramp_s``, 0 from ``duration_s`` on."""
         return _RAMP(self._progress(t)) * _RAMP(self._progress(self.duration_s - t))
 
     def _ramp(self, x: float, sign: float, order: int) -> np.ndarray:
@@ -142,7 +143,8 @@ class GaitTrajectory:
         if s in (0.0, 1.0):
             return np.eye(order + 1)[0] * s  # off the ramp, or at an end, where it is flat to the jerk
         last = len(self._ramp_derivatives) - 1
-        return np.array([self._ramp_derivatives[min(j, last)](s) * (sign / self.ramp_s) ** j for j in range(order + 1)])
+        rate = sign / self.params.ramp_s
+        return np.array([self._ramp_derivatives[min(j, last)](s) * rate**j for j in range(order + 1)])
 
     def derivatives(self, t: float, order: int = 3) -> np.ndarray:
         """Rows: the pose and its time derivatives up to ``order``.
@@ -153,18 +155,25 @@ class GaitTrajectory:
         the rising ramp alone.
         """
         g = self._periodic(t, order)
-        if self.ramp_s < t < self.duration_s - self.ramp_s:
+        ramp_s = self.params.ramp_s
+        if ramp_s < t < self.duration_s - ramp_s:
             g[0] += self.home  # the amplitude is 1 with zero derivatives: the Leibniz sum below is g itself
             return g
-        rising = t < self.duration_s / 2
-        b = self._ramp(t, 1.0, order) if rising else self._ramp(self.duration_s - t, -1.0, order)
-        out = np.zeros((order + 1, 6))
-        for j in range(order + 1):
-            for i in range(j + 1):
-                out[j] += comb(j, i) * b[i] * g[j - i]  # Leibniz rule
+        rise = self._ramp(t, 1.0, order)
+        out = _leibniz(_leibniz(rise, self._ramp(self.duration_s - t, -1.0, order)), g)
         out[0] += self.home
-        if self._start_offset is not None and rising:
-            out[0] += (1.0 - b[0]) * self._start_offset
+        if self._start_offset is not None:
+            out[0] += (1.0 - rise[0]) * self._start_offset
             for j in range(1, order + 1):
-                out[j] -= b[j] * self._start_offset
+                out[j] -= rise[j] * self._start_offset
         return out
+
+
+def _leibniz(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rows 0..n of the time derivatives of a product, from the factors' rows
+    (``a`` of a scalar, (n+1,); ``b`` of a scalar or a vector, (n+1,) or (n+1, m))."""
+    out = np.zeros(b.shape)
+    for j in range(len(a)):
+        for i in range(j + 1):
+            out[j] += comb(j, i) * a[i] * b[j - i]
+    return out
