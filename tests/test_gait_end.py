@@ -20,7 +20,7 @@ def _at_home_at_rest(gait: GaitTrajectory, t: float) -> None:
     np.testing.assert_allclose(d[1:], 0.0, rtol=0, atol=1e-15, err_msg=f"derivatives at t={t}")
 
 
-@pytest.mark.parametrize("duration_s", [10.0, 3.0])
+@pytest.mark.parametrize("duration_s", [10.0, 3.0, 1.2, 0.4])
 @pytest.mark.parametrize("index", [0, 1], ids=["left", "right"])
 def test_the_gait_ends_at_home_at_rest_and_stays_there(config, index, duration_s):
     config = config.with_duration(duration_s)
@@ -31,10 +31,10 @@ def test_the_gait_ends_at_home_at_rest_and_stays_there(config, index, duration_s
     # A run started away from home ends at home too: the start offset fades with the rising ramp only.
     started = gait.starting_at(gait.home + np.array([0.03, -0.02, 0.01, 0.02, 0.0, -0.01]))
     _at_home_at_rest(started, duration_s)
-    # It really walked in between: full amplitude from the rising ramp's end to the falling one's start.
-    assert gait.amplitude(config.gait.ramp_s) == gait.amplitude(duration_s - config.gait.ramp_s) == 1.0
-    mid = gait.derivatives(duration_s / 2, 1)
-    assert np.linalg.norm(mid[1, :3]) > 0.1  # m/s
+    if duration_s >= 2 * config.gait.ramp_s:
+        # It really walked in between: full amplitude from the rising ramp's end to the falling one's start.
+        assert gait.amplitude(config.gait.ramp_s) == gait.amplitude(duration_s - config.gait.ramp_s) == 1.0
+        assert np.linalg.norm(gait.derivatives(duration_s / 2, 1)[1, :3]) > 0.1  # m/s
 
 
 @pytest.mark.parametrize("index", [0, 1], ids=["left", "right"])

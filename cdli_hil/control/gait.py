@@ -123,27 +123,28 @@ class GaitTrajectory:
         _fourier_into(self._omega, self._cos, self._sin, t + self.phase_offset * self.params.stride_s, out)
         return out
 
-    def _progress(self, x: float | np.ndarray) -> float | np.ndarray:
-        """``x`` seconds into a ramp as the ramp polynomial's argument, 0..1 (a step for ramps of 0 s)."""
-        ramp_s = self.params.ramp_s
-        if ramp_s > 0.0:
-            return np.clip(x / ramp_s, 0.0, 1.0)
+    @staticmethod
+    def _progress(x: float | np.ndarray, length: float) -> float | np.ndarray:
+        """``x`` seconds into a ramp of ``length`` as the ramp polynomial's argument, 0..1 (a step for 0 s)."""
+        if length > 0.0:
+            return np.clip(x / length, 0.0, 1.0)
         return np.where(x > 0.0, 1.0, 0.0)
 
     def amplitude(self, t: float | np.ndarray) -> float | np.ndarray:
         """The gait's amplitude at ``t`` (a float or an array): 0 before the
         trial, rising to 1 over ``ramp_s``, falling back to 0 over the last
         ``ramp_s``, 0 from ``duration_s`` on."""
-        return _RAMP(self._progress(t)) * _RAMP(self._progress(self.duration_s - t))
+        ramp_s = self.params.ramp_s
+        return _RAMP(self._progress(t, ramp_s)) * _RAMP(self._progress(self.duration_s - t, ramp_s))
 
-    def _ramp(self, x: float, sign: float, order: int) -> np.ndarray:
-        """The ramp (degree 7, smooth to the jerk) ``x`` seconds in and its
-        derivatives in time; ``sign`` is dx/dt: +1 rising, -1 falling."""
-        s = float(self._progress(x))
+    def _ramp(self, x: float, sign: float, order: int, length: float) -> np.ndarray:
+        """The ramp (degree 7, smooth to the jerk) of ``length`` seconds, ``x``
+        seconds in, and its derivatives in time; ``sign`` is dx/dt: +1 rising, -1 falling."""
+        s = float(self._progress(x, length))
         if s in (0.0, 1.0):
             return np.eye(order + 1)[0] * s  # off the ramp, or at an end, where it is flat to the jerk
         last = len(self._ramp_derivatives) - 1
-        rate = sign / self.params.ramp_s
+        rate = sign / length
         return np.array([self._ramp_derivatives[min(j, last)](s) * rate**j for j in range(order + 1)])
 
     def derivatives(self, t: float, order: int = 3) -> np.ndarray:
@@ -151,21 +152,22 @@ class GaitTrajectory:
 
         The pose is home + amplitude(t) * (stride profile - its mean): home is
         the mean pose of the gait, and the trial starts and ends there at rest;
-        started elsewhere, (1 - rise(t)) * (start - home) is added, rise being
-        the rising ramp alone.
+        started elsewhere, (1 - fade(t)) * (start - home) is added, fade being
+        the rising ramp alone (over the whole trial if that is shorter).
         """
         g = self._periodic(t, order)
         ramp_s = self.params.ramp_s
         if ramp_s < t < self.duration_s - ramp_s:
             g[0] += self.home  # the amplitude is 1 with zero derivatives: the Leibniz sum below is g itself
             return g
-        rise = self._ramp(t, 1.0, order)
-        out = _leibniz(_leibniz(rise, self._ramp(self.duration_s - t, -1.0, order)), g)
+        rise = self._ramp(t, 1.0, order, ramp_s)
+        out = _leibniz(_leibniz(rise, self._ramp(self.duration_s - t, -1.0, order, ramp_s)), g)
         out[0] += self.home
         if self._start_offset is not None:
-            out[0] += (1.0 - rise[0]) * self._start_offset
+            fade = self._ramp(t, 1.0, order, min(ramp_s, self.duration_s))
+            out[0] += (1.0 - fade[0]) * self._start_offset
             for j in range(1, order + 1):
-                out[j] -= rise[j] * self._start_offset
+                out[j] -= fade[j] * self._start_offset
         return out
 
 
