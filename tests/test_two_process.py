@@ -170,7 +170,9 @@ def test_listen_only_follows_another_controller_and_sends_nothing(tmp_path, conf
     config = config.with_duration(1.0)
     result = {}
     sim = threading.Thread(target=lambda: result.update(run=simulate(config, tmp_path / "sim", show_progress=False)))
-    listener_config = config.with_duration(0.5)
+    # The listener computes the trial it follows, so it must know its length: the gait's end ramp
+    # times its setpoints, which it judges against the tensions the other controller's produce.
+    listener_config = config
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     listened = {}
 
@@ -186,7 +188,7 @@ def test_listen_only_follows_another_controller_and_sends_nothing(tmp_path, conf
     alone = simulate(config, tmp_path / "alone", show_progress=False).summary
     assert result["run"].summary["log_sha256"] == alone["log_sha256"]
     summary = listened["outcome"].summary
-    assert summary["mode"] == "listen-only" and summary["cycles"] == 50 and summary["safety_state"] == "ok"
+    assert summary["mode"] == "listen-only" and summary["cycles"] == 100 and summary["safety_state"] == "ok"
     log = load_log(tmp_path / "listen" / "cycles.csv")
     for side in "LR":
         true = np.column_stack([log[f"true_{side}_{a}"] for a in "xyz"])
