@@ -2,11 +2,12 @@
 
 The firmware backend is found by name in the ``cdli_hil.firmware`` entry-point
 group (the simulator registers ``sim``), started with plain values (config path,
-bus interface and channel, control rate) and reached only through CAN frames, exactly as the
-real firmware would be. It returns a handle with ``stop()`` and, where the backend
-reports one, ``error`` (the exception that stopped its nodes, None while they
-serve): a simulator that fails fails the run, with its error in one line (:class:`SimulatorError`),
-rather than leaving a trip on silent nodes for the real cause.
+bus interface and channel, control rate, faults, the trial's length: its walker's gait ends with
+the controller's) and reached only through CAN frames, exactly as the real firmware would be.
+It returns a handle with ``stop()`` and, where the backend reports one, ``error`` (the
+exception that stopped its nodes, None while they serve): a simulator that fails fails the
+run, with its error in one line (:class:`SimulatorError`), rather than leaving a trip on
+silent nodes for the real cause.
 """
 
 from __future__ import annotations
@@ -70,7 +71,8 @@ def start_firmware(name: str, config: Config, options: BusOptions, lockstep: boo
         raise RuntimeError(f"no firmware backend '{name}' installed (entry-point group cdli_hil.firmware); "
                            "install the project with pip install -e .")
     start = next(iter(found)).load()
-    return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz, list(faults))
+    return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz, list(faults),
+                 config.trial.duration_s)
 
 
 def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bool = True,
