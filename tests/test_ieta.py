@@ -150,3 +150,66 @@ def test_first_root_matches_numpy_roots_up_to_degree_six():
             assert g == pytest.approx(r.min(), rel=1e-7)
             checked += 1
     assert checked > 5000
+
+
+def _moving_estimates(home_poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(P, 4, 6): each platform at its home, moving with random velocity,
+    acceleration and jerk of a walking foot's size."""
+    scale = np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.5])
+    est = np.zeros((len(home_poses), 4, 6))
+    est[:, 0] = home_poses
+    for j, size in enumerate((1.0, 10.0, 100.0), start=1):
+        est[:, j] = rng.normal(0.0, size, (len(home_poses), 6)) * scale
+    return est
+
+
+def test_attachment_point_derivatives_are_those_of_the_moving_platform(left):
+    """Eq. (9)'s inputs: the derivatives of P_pf(t) = p(t) + R(r(t)) b along the
+    Taylor motion of the pose, against central differences of the points."""
+    from cdli_hil.kinematics.geometry import attachment_derivatives, attachment_points
+
+    est = _moving_estimates(left.home[None], np.random.default_rng(5))[0]
+    got = attachment_derivatives(est, left.attachments)
+    h = 1e-3
+    points = np.array([attachment_points(_taylor(est, k * h), left.attachments) for k in range(-3, 4)])
+    central = [points[3], (points[4] - points[2]) / (2 * h), (points[4] - 2 * points[3] + points[2]) / h**2,
+               (points[5] - 2 * points[4] + 2 * points[2] - points[1]) / (2 * h**3)]
+    for j, reference in enumerate(central):
+        scale = np.abs(reference).max()
+        np.testing.assert_allclose(got[j], reference, atol=2e-3 * scale, err_msg=f"derivative {j}")
+
+
+def test_the_cycles_ieta_is_the_batch_predictors_on_the_extrapolated_cables(config):
+    """The manager's one-call IETA gives, pair by pair, what eq. (6)'s and eq.
+    (11)'s batch functions give on the cable vectors' derivatives of eq. (9)."""
+    from cdli_hil.control.estimation import ORDER
+    from cdli_hil.interference.manager import InterferenceManager
+    from cdli_hil.kinematics.geometry import attachment_derivatives
+
+    manager = InterferenceManager(config, ORDER)
+    est = _moving_estimates(np.array([p.home for p in config.platforms]), np.random.default_rng(11))
+    pairs = np.arange(0, len(manager.pairs), 7)
+    steps = manager.ieta_all_methods(pairs, est)
+
+    d = attachment_derivatives(est, manager.attachments)  # (P, 4, 8, 3)
+    g = d.transpose(0, 2, 1, 3).reshape(len(manager.anchors), 4, 3)
+    g[:, 0] -= manager.anchors
+    i, j = manager.pairs.first[pairs], manager.pairs.second[pairs]
+    eps_e, fe = config.interference.eps_e_m, manager.fe
+    for column, order in ((1, 2), (2, 3)):
+        expected = ieta_coplanar_batch(manager.anchors[i], g[i], manager.anchors[j], g[j], fe, contact_distance=eps_e,
+                                       orders=np.full(len(pairs), order))
+        np.testing.assert_array_equal(steps[:, column], expected)
+    assert np.isfinite(steps).any()  # some pairs meet within the time the roots are sought
+    # Eq. (6): L_md and its derivatives fitted over +-2 ms of the extrapolated cables.
+    fit = manager.distance_fit
+    for row, (a, b) in enumerate(zip(i, j)):
+        nodes = len(fit.taus)
+        ends_a = manager.anchors[a] + fit.extrapolate @ g[a, :3]  # the cables' platform ends at the fit's instants
+        ends_b = manager.anchors[b] + fit.extrapolate @ g[b, :3]
+        l_md = pair_distances(np.tile(manager.anchors[a], (nodes, 1)), ends_a, np.tile(manager.anchors[b], (nodes, 1)),
+                              ends_b)[2]
+        coefficients = fit.fit @ l_md
+        coefficients[0] -= np.sign(coefficients[0]) * eps_e
+        expected = ieta_distance_batch(coefficients[None], fe)[0]
+        np.testing.assert_allclose(steps[row, 0], expected, rtol=1e-9, equal_nan=True)
