@@ -13,6 +13,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+import tomli_w
 
 from cdli_hil.cli import main
 from cdli_hil.config import DEFAULT_CONFIG
@@ -108,7 +109,7 @@ def test_the_same_code_path_on_a_dask_cluster_on_loopback_and_a_trial_that_hangs
 
 def test_the_derived_config_reads_back_to_the_base(tmp_path):
     raw = tomllib.loads(DEFAULT_CONFIG.read_text())
-    assert tomllib.loads("\n".join(cp.toml_lines(raw))) == raw
+    assert tomllib.loads(tomli_w.dumps(raw)) == raw
 
 
 def test_the_example_spec_is_the_fault_matrix_twice(tmp_path):

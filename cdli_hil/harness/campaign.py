@@ -29,13 +29,13 @@ share this machine's files (the run folders) and import this checkout.
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import csv
 import hashlib
 import itertools
 import json
 import multiprocessing
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -47,6 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 from tqdm import tqdm
 
 from ..config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config
@@ -235,10 +236,10 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
     trials, checked = [], set()
     for scenario, *point in itertools.product(scenarios, *(values for _, values in columns.values())):
         params = {"scenario": NO_SCENARIO if scenario is None else scenario.name, **dict(zip(columns, point))}
-        trial_raw = json.loads(json.dumps(base_raw))  # a deep copy
+        trial_raw = copy.deepcopy(base_raw)
         for (dotted, _), value in zip(columns.values(), point):
             _set(trial_raw, dotted, value)
-        text = "\n".join(toml_lines(trial_raw)).lstrip() + "\n"
+        text = tomli_w.dumps(trial_raw)  # floats by repr: the derived config holds exactly the base's numbers
         duration = duration_s or (scenario.duration_s if scenario is not None else base.trial.duration_s)
         digest = hashlib.sha256(json.dumps({
             "base": base_digest, "params": params, "duration_s": duration,
@@ -257,32 +258,6 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
         trials.append(Trial(name, params, digest, folder, scenario, duration))
     axes = {"scenario": [t.name if t else NO_SCENARIO for t in scenarios]} | {c: v for c, (_, v) in columns.items()}
     return Campaign(path, description, timeout_s, retries, axes, tuple(trials))
-
-
-def toml_lines(table: dict, prefix: str = "") -> list[str]:
-    """A parsed TOML document written back (keys before sub-tables); floats by
-    ``repr``, which reads back to the same float, so the derived config holds
-    exactly the base's numbers."""
-    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
-    for key, value in table.items():
-        if isinstance(value, dict):
-            name = prefix + _toml_key(key)
-            lines += ["", f"[{name}]", *toml_lines(value, name + ".")]
-    return lines
-
-
-def _toml_key(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
-
-
-def _toml_value(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    return "[" + ", ".join(map(_toml_value, value)) + "]"
 
 
 # --- one trial, in a process of its own ----------------------------------------------------------------------------

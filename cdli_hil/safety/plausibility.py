@@ -154,6 +154,7 @@ class Plausibility:
             if fresh_wrench and converged and found is None:
                 found = self._frozen(p, history, inputs.foot_wrench[p], rec.dkp.pose)
         return found
+
     def _frozen(self, p: int, history: _Platform, reading: np.ndarray, pose: np.ndarray) -> tuple[str, str] | None:
         if history.wrench is not None and (reading == history.wrench).all():
             history.repeats += 1

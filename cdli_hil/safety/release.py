@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..config import SIDES
+from ..config import cable_label
 from ..cycle.data import CycleInputs
 from .watchdog import Reason, Trip, Watchdog
 
@@ -34,7 +34,7 @@ def judge_pretension(watchdog: Watchdog, inputs: CycleInputs) -> Trip | None:
     off = inputs.lengths_fresh & ((inputs.tensions < low) | (inputs.tensions > high))
     if not off.any():
         return watchdog.trip
-    cables = [f"{SIDES[p]}{i + 1} {inputs.tensions[p, i]:.0f} N" for p, i in np.argwhere(off)]
+    cables = [f"{cable_label(c)} {inputs.tensions.flat[c]:.0f} N" for c in np.flatnonzero(off)]
     return watchdog.latch(inputs.cycle, Reason.TENSION_DEVIATION,
                           f"not pretensioned (limits {low:g}..{high:g} N): {', '.join(cables[:4])}")
 

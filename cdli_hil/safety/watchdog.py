@@ -12,7 +12,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from ..config import SIDES, Config
+from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..cycle.data import CycleInputs
 from .plausibility import Plausibility
 
@@ -145,7 +145,7 @@ class Watchdog:
         elif (inputs.brakes & inputs.lengths_fresh).any():
             # Another node's brake command (an emergency stop) or the winch's own
             # protection: the cable no longer follows its setpoint.
-            braked = [f"{SIDES[p]}{i + 1}" for p, i in np.argwhere(inputs.brakes & inputs.lengths_fresh)]
+            braked = [cable_label(c) for c in np.flatnonzero(inputs.brakes & inputs.lengths_fresh)]
             self.trip = Trip(k, Reason.BRAKE_UNCOMMANDED,
                              f"brake engaged without the controller's command: {', '.join(braked[:4])}")
         elif inputs.silent_nodes:
@@ -162,7 +162,7 @@ class Watchdog:
             if bad.any():
                 p, i = np.argwhere(bad)[0]
                 self.trip = Trip(k, Reason.TENSION_DEVIATION,
-                                 f"cable {SIDES[p]}{i + 1}: measured {inputs.tensions[p, i]:.0f} N, "
+                                 f"cable {cable_label(p * CABLES_PER_PLATFORM + i)}: measured {inputs.tensions[p, i]:.0f} N, "
                                  f"setpoint {self._last_setpoints[p, i]:.0f} N")
         return self.trip
 
