@@ -18,7 +18,7 @@ from itertools import combinations, product
 
 import numpy as np
 import pytest
-from scipy.optimize import linprog, minimize
+from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
 import cdli_hil.control.otd as otd_module
@@ -357,36 +357,6 @@ def test_the_elastic_slack_is_zero_whenever_equilibrium_is_reachable(case, solve
     assert given_way >= 20
 
 
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_pulled_cables_are_as_low_as_equilibrium_allows(case, solver):
-    """``pull``, as for a yielding release ramp: the pulled cable at the least
-    tension any equilibrium in the box has (a linear programme, by HiGHS), and
-    the rest the exact optimum with that cable held there; no pull, no change;
-    infeasible, the elastic answer does not depend on the pull."""
-    rng = np.random.default_rng(14)
-    otd = TensionDistributor(8, case.t_min, case.t_max, case.rho, solver)
-    ref = np.full(8, case.t_ref)
-    for w_mat in case.matrices(rng, 15):
-        centre = rng.uniform(300.0, 1200.0, 8)
-        lo, hi = np.maximum(case.t_min, centre - 150.0), centre + 150.0
-        wrench = w_mat @ (centre + rng.uniform(-100.0, 100.0, 8))
-        c = rng.integers(8)
-        least = linprog(np.eye(8)[c], A_eq=w_mat, b_eq=wrench, bounds=list(zip(lo, hi)), method="highs")
-        assert least.status == 0
-        res = otd.solve(w_mat, wrench, ref, lo, hi, pull=np.arange(8) == c)
-        assert res.solved and res.status == "optimal"
-        assert res.tensions[c] == pytest.approx(least.fun, abs=1e-6)
-        held = hi.copy()
-        held[c] = least.fun
-        np.testing.assert_allclose(res.tensions, exact_strict(w_mat, wrench, ref, lo, held), atol=1e-5)
-        np.testing.assert_allclose(otd.solve(w_mat, wrench, ref, lo, hi, pull=np.zeros(8, bool)).tensions,
-                                   otd.solve(w_mat, wrench, ref, lo, hi).tensions, atol=EXACT_N)
-        off = wrench + rng.normal(0.0, 3000.0, 6)
-        elastic = otd.solve(w_mat, off, ref, lo, hi, pull=np.arange(8) == c)
-        assert elastic.status == "elastic"
-        np.testing.assert_allclose(elastic.tensions, exact_elastic(w_mat, off, ref, lo, hi, case.rho), atol=ELASTIC_N)
-
-
 def _optimum_with_multipliers(case: Otd, rng):
     """A problem with active bounds, its exact optimum and equilibrium multipliers."""
     w_mat = case.w_at(case.random_pose(rng))
@@ -521,10 +491,10 @@ def test_the_controller_holds_its_setpoints_when_no_answer_is_certified(case, co
     held = pc.last_setpoints.copy()
     unsolved = otd_module.OtdResult(np.full(8, 5000.0), False, "uncertified: test", np.inf, 0)
     monkeypatch.setattr(pc.distributor, "solve", lambda *a: unsolved)
-    record = pc.distribute(sensed, lower, upper, upper)
+    record = pc.distribute(sensed, lower, upper, False)
     np.testing.assert_array_equal(record.setpoints, held)
     monkeypatch.undo()
-    record = pc.distribute(sensed, lower, upper, upper)
+    record = pc.distribute(sensed, lower, upper, False)
     assert record.otd.solved
     np.testing.assert_array_equal(record.setpoints, record.otd.tensions)
 

@@ -66,6 +66,18 @@ def _fourier_into(omega, cos_coef, sin_coef, t, out):
             power *= omega[k]
 
 
+@njit(cache=True)
+def _fourier_poses_into(omega, cos_coef, sin_coef, times, out):
+    """The series of :func:`_fourier_into` (no derivatives) at each of ``times``, rows of ``out``."""
+    for i in range(len(times)):
+        for axis in range(6):
+            out[i, axis] = 0.0
+        for k in range(len(omega)):
+            c, s = np.cos(omega[k] * times[i]), np.sin(omega[k] * times[i])
+            for axis in range(6):
+                out[i, axis] += c * cos_coef[k, axis] + s * sin_coef[k, axis]
+
+
 class GaitTrajectory:
     """Desired platform pose and its derivatives for one foot, over a trial of ``duration_s``.
 
@@ -168,6 +180,25 @@ class GaitTrajectory:
             out[0] += (1.0 - fade[0]) * self._start_offset
             for j in range(1, order + 1):
                 out[j] -= fade[j] * self._start_offset
+        return out
+
+
+    def poses(self, times: np.ndarray) -> np.ndarray:
+        """The desired pose at each of ``times`` (n, 6), as row 0 of
+        :meth:`derivatives` gives it, in one compiled pass over the times."""
+        times = np.ascontiguousarray(times, dtype=float)
+        out = np.empty((len(times), 6))
+        _fourier_poses_into(self._omega, self._cos, self._sin, times + self.phase_offset * self.params.stride_s, out)
+        out += self.home
+        ramp_s = self.params.ramp_s
+        if ramp_s < times.min() and times.max() < self.duration_s - ramp_s:
+            return out  # between the ramps: amplitude 1, the start offset faded out
+        out -= self.home
+        out *= np.asarray(self.amplitude(times))[:, None]
+        out += self.home
+        if self._start_offset is not None:
+            fade = _RAMP(self._progress(times, min(self.params.ramp_s, self.duration_s)))
+            out += (1.0 - fade)[:, None] * self._start_offset
         return out
 
 

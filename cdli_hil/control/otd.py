@@ -51,7 +51,6 @@ __all__ = ["CERTIFICATE_TOL_N", "SOLVERS", "Certificate", "OtdResult", "TensionD
            "slack_lower_bound"]
 
 CERTIFICATE_TOL_N = 1e-6  # N: bound, equilibrium and optimality tolerance of a certified answer
-PULL_N = 1e5  # N: the linear price that puts pulled cables before t_ref, 50 times the tension range
 DOF = 6
 # The elastic gradient (t - t_ref) + rho W^T (W t - w) cannot be evaluated
 # better than rho |W|^2 times the round-off of t's n-term sums: for the default
@@ -464,36 +463,25 @@ class TensionDistributor:
                      np.zeros(cables + DOF))
 
     def solve(self, wrench_matrix: np.ndarray, wrench: np.ndarray, reference: np.ndarray,
-              lower: np.ndarray | None = None, upper: np.ndarray | None = None,
-              pull: np.ndarray | None = None) -> OtdResult:
+              lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> OtdResult:
         """Tensions with ``W t = wrench`` closest to ``reference`` within
         ``lower``/``upper`` (defaults: the configured limits); if none exists and
-        the distributor is elastic, the elastic optimum with its slack.
-
-        ``pull`` (a mask of cables): of the equilibria, those with these cables
-        as low as they can be come first, then t_ref (section IV: a yielding
-        release ramp keeps its cable as low as equilibrium allows). The strict
-        problem then minimises |t - t_ref|^2 + 2 PULL_N sum_pulled t_i, which is
-        that order exactly for PULL_N above a threshold set by the polygon (the
-        exact regularisation of linear programmes, Mangasarian and Meyer 1979;
-        the certificate covers the optimum of this QP, not the threshold). The
-        elastic problem ignores ``pull``: equilibrium comes first."""
+        the distributor is elastic, the elastic optimum with its slack."""
         w_mat, wrench, reference = (np.ascontiguousarray(wrench_matrix, dtype=float),
                                     np.ascontiguousarray(wrench, dtype=float),
                                     np.ascontiguousarray(reference, dtype=float))
         lower = self.t_min if lower is None else np.ascontiguousarray(lower, dtype=float)
         upper = self.t_max if upper is None else np.ascontiguousarray(upper, dtype=float)
         problem = (w_mat, wrench, reference, lower, upper)
-        pulled = problem if pull is None else (w_mat, wrench, reference - PULL_N * pull, lower, upper)
         # The last elastic answer's direction may still prove this problem infeasible.
         known = self._elastic is not None and self._direction is not None and \
             slack_lower_bound(w_mat, wrench, lower, upper, self._direction) > 0.0
         iterations, strict_cold = 0, True
         if not known:
-            strict = self._strict.attempt(pulled)
+            strict = self._strict.attempt(problem)
             iterations, strict_cold = strict.answer.iterations, strict.cold
             if strict.residual is None and not strict.cold and self._elastic is None:
-                strict = self._strict.attempt(pulled, cold=True)
+                strict = self._strict.attempt(problem, cold=True)
                 iterations += strict.answer.iterations
             if strict.residual is not None or self._elastic is None:
                 self._direction = None
@@ -510,7 +498,7 @@ class TensionDistributor:
         elif not strict_cold:
             # Infeasibility not proven: the warm strict attempt may have failed
             # on a feasible problem; from cold it decides.
-            strict = self._strict.attempt(pulled, cold=True)
+            strict = self._strict.attempt(problem, cold=True)
             iterations += strict.answer.iterations
             if strict.residual is not None:
                 return _result(strict, iterations, elastic=False)

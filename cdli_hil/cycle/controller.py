@@ -1,7 +1,10 @@
 """The update step of one control cycle, in the order of the paper's Fig. 1.
 
-For each platform: DKP (pose from cable lengths), estimation (pose and its
-derivatives) and Cartesian impedance control (commanded wrench); then for both
+For each platform: DKP (pose from cable lengths, the released cables left out:
+they bend over their support, so their lengths are not the straight ones),
+estimation (pose and its derivatives), Cartesian impedance control (commanded
+wrench) and the poses the rigid-body model under it predicts over the IETA
+horizon; then for both
 platforms together interference management and IETA (the cycle's tension
 bounds); then per platform OTD with the wrench matrix at the measured pose
 (tension setpoints). Pure computation: no CAN, no clock.
@@ -14,10 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Config
+from ..control.dynamics import ClosedLoopPredictor
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
 from ..control.impedance import impedance_wrench
-from ..control.otd import TensionDistributor, slack_lower_bound
+from ..control.otd import TensionDistributor
+from ..interference.distances import RELEASED
 from ..interference.manager import InterferenceManager, PlatformView
 from ..kinematics.dkp import DkpResult, solve_dkp
 from ..kinematics.geometry import cable_lengths, wrench_matrix_at
@@ -31,6 +36,7 @@ MIN_LENGTHS_FOR_DKP = 7
 class _Sensed:
     dkp: DkpResult
     estimate: np.ndarray
+    future: np.ndarray  # (H+1, 6) the poses the rigid-body model under the impedance law predicts
     desired: np.ndarray
     wrench: np.ndarray
 
@@ -45,16 +51,14 @@ class PlatformController:
         self.attachments = platform.attachments
         self.estimator = self._estimator(platform.home)
         self.trajectory = GaitTrajectory.of_platform(config, index)
-        # One OTD with the release ramps' bounds, one without them for when a
-        # ramp yields: each warm-starts from its own last answer, whose active
-        # set is the one it will most likely have again.
-        self.distributor, self.distributor_without_ramps = (TensionDistributor(
+        self.distributor = TensionDistributor(
             len(self.anchors), config.tension.min_n, config.tension.max_n,
             elastic_penalty=config.interference.elastic_penalty if config.interference.ieta_enabled else None,
             solver=config.otd.solver,
-        ) for _ in range(2))
+        )
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
-        self._yield_direction: np.ndarray | None = None  # residual of the last solve whose ramp yielded
+        self.predictor = ClosedLoopPredictor(config.control.period_s, config.interference.horizon_steps,
+                                             config.impedance)
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)
         self.last_setpoints = self.reference.copy()
@@ -78,12 +82,15 @@ class PlatformController:
         self.started = True
 
     def sense(self, t: float, lengths: np.ndarray, fresh: np.ndarray, foot_wrench_sensor: np.ndarray,
-              tensions: np.ndarray) -> _Sensed:
+              tensions: np.ndarray, released: np.ndarray) -> _Sensed:
         """``fresh`` marks the lengths that came in this cycle: DKP uses only those
-        (a lost frame is bridged by the other seven cables, not by a stale length).
-        The first converged DKP starts the platform's control from the pose
-        found and the measured ``tensions``."""
+        (a lost frame is bridged by the other seven cables, not by a stale length)
+        that are not ``released`` (a released cable bends over its support: its
+        drum pays out more than the straight length). The first converged DKP
+        starts the platform's control from the pose found and the measured
+        ``tensions``."""
         dkp_cfg = self.config.dkp
+        fresh = fresh & ~released
         count = int(np.count_nonzero(fresh))
         every = count == len(fresh)
         if count < MIN_LENGTHS_FOR_DKP:
@@ -98,47 +105,34 @@ class PlatformController:
             self.last_pose = dkp.pose
             self.last_wrench_matrix = (dkp.wrench_matrix if every else
                                        wrench_matrix_at(dkp.pose, self.anchors, self.attachments))
-        periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / self.config.control.period_s))
+        period = self.config.control.period_s
+        periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / period))
         self.last_t = t
         estimate = self.estimator.step(dkp.pose if dkp.converged else None, periods)
         desired = self.trajectory.derivatives(t, order=3)
         body = self.config.body
         wrench = impedance_wrench(estimate, desired, foot_wrench_sensor, body.mass_kg, body.inertia_kg_m2,
                                   self.config.impedance)
-        return _Sensed(dkp, estimate, desired, wrench)
+        future = self.predictor.poses(self.trajectory.poses(t + self.predictor.times), estimate[0] - desired[0],
+                                      estimate[1] - desired[1])
+        return _Sensed(dkp, estimate, future, desired, wrench)
 
     def view(self, sensed: _Sensed) -> PlatformView:
-        return PlatformView(self.last_pose, sensed.estimate, sensed.wrench, self.last_wrench_matrix, self.last_setpoints)
+        return PlatformView(self.last_pose, sensed.estimate, sensed.future, sensed.wrench,
+                            self.last_wrench_matrix, self.last_setpoints)
 
-    def distribute(self, sensed: _Sensed, lower: np.ndarray, upper: np.ndarray, upper_without_ramps: np.ndarray) -> PlatformCycle:
-        """OTD within the cycle's bounds, in section IV's order: the step limit
-        is never broken; a release ramp yields first, when keeping it would
-        cost more than the slack tolerance in equilibrium (or leave no
-        certified answer): one more solve without its cap, which keeps the
-        ramped cable as low as equilibrium allows (``pull``) rather than where
-        t_ref would put it; equilibrium gives way last (the elastic slack).
-        Only a certified answer becomes the setpoints, as it is; otherwise the
-        last ones are held.
-
-        While a ramp keeps yielding, the residual of its last solve gives a lower
-        bound on this cycle's slack with the ramp (:func:`~cdli_hil.control.otd.slack_lower_bound`);
-        above the tolerance the ramp yields without that solve."""
-        tolerance = self.config.interference.slack_tolerance_n
-        ramps = bool((upper != upper_without_ramps).any())
-        w_mat, wrench = self.last_wrench_matrix, sensed.wrench
-        ramp_yielded = ramps and self._yield_direction is not None and \
-            slack_lower_bound(w_mat, wrench, lower, upper, self._yield_direction) > tolerance
-        if not ramp_yielded:
-            otd = self.distributor.solve(w_mat, wrench, self.reference, lower, upper)
-            ramp_yielded = ramps and (not otd.solved or otd.slack > tolerance)
-            self._yield_direction = wrench - w_mat @ otd.tensions if ramp_yielded and otd.solved else None
-        if ramp_yielded:
-            otd = self.distributor_without_ramps.solve(w_mat, wrench, self.reference, lower, upper_without_ramps,
-                                                       pull=upper < upper_without_ramps)
+    def distribute(self, sensed: _Sensed, lower: np.ndarray, upper: np.ndarray, ramped: bool) -> PlatformCycle:
+        """OTD within the cycle's bounds, in section IV's order: neither the
+        step limit nor a committed release's ramp ever gives way; equilibrium
+        does (the elastic slack), and where that happens while a ramp runs
+        (``ramped``) beyond the slack tolerance it is logged. Only a certified
+        answer becomes the setpoints, as it is; otherwise the last ones are held."""
+        otd = self.distributor.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
         if otd.solved:
             self.last_setpoints = otd.tensions
+        equilibrium_yielded = ramped and otd.solved and otd.slack > self.config.interference.slack_tolerance_n
         return PlatformCycle(sensed.dkp, sensed.estimate, sensed.desired, sensed.wrench, otd,
-                             self.last_setpoints.copy(), ramp_yielded)
+                             self.last_setpoints.copy(), equilibrium_yielded)
 
 
 class Controller:
@@ -152,10 +146,13 @@ class Controller:
             self.warm_up()
 
     def update(self, t: float, inputs: CycleInputs) -> CycleUpdate:
-        sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p], inputs.tensions[p])
+        released = (self.management.monitor.states == RELEASED).reshape(len(self.platforms), -1)
+        sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p], inputs.tensions[p],
+                           released[p])
                   for p, pc in enumerate(self.platforms)]
         managed = self.management.update(inputs.cycle, [pc.view(s) for pc, s in zip(self.platforms, sensed)])
-        records = [pc.distribute(s, managed.lower[p], managed.upper[p], managed.upper_without_ramps[p])
+        ramped = managed.ramped
+        records = [pc.distribute(s, managed.lower[p], managed.upper[p], bool(ramped[p]))
                    for p, (pc, s) in enumerate(zip(self.platforms, sensed))]
         return CycleUpdate(records, managed)
 

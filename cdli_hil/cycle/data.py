@@ -49,7 +49,7 @@ class PlatformCycle:
     wrench: np.ndarray  # (6,) commanded cable wrench
     otd: OtdResult
     setpoints: np.ndarray  # (8,)
-    ramp_yielded: bool = False  # a predicted release's ramp gave way to equilibrium
+    equilibrium_yielded: bool = False  # equilibrium gave way (slack above tolerance) while a release ramp ran
 
 
 @dataclass(frozen=True)

@@ -199,9 +199,7 @@ def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, 
         rec["matrices"].append([pc.last_wrench_matrix for pc in controller.platforms])
         rec["wrenches"].append([pc.wrench for pc in result.platforms])
         rec["lower"].append(managed.lower)
-        # the bounds of the OTD's last solve: without the ramps where one yielded
-        rec["upper"].append([managed.upper_without_ramps[p] if pc.ramp_yielded else managed.upper[p]
-                             for p, pc in enumerate(result.platforms)])
+        rec["upper"].append(managed.upper)
     timing = {"rate_hz": config.control.rate_hz, "cycles": cycles, "whole_cycle": _percentiles(whole),
               "controller_update_both": _percentiles(update), "otd_per_platform": _percentiles(otd[2 * warmup:]),
               "cycles_with_ieta": ieta_active, "cycles_with_fault": faults}

@@ -108,7 +108,7 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
                         "events": len(events[name]), "trip": r.summary["trip"]} for name, r in runs.items()},
         "wrench_residual_with_ieta_n": {s: float(np.nanmax(on[f"wres_{s}"])) for s in SIDES},
         "cycles_step_limit_won": {s: int(np.nansum(on[f"step_limited_{s}"])) for s in SIDES},
-        "cycles_ramp_yielded": {s: int(np.nansum(on[f"ramp_yielded_{s}"])) for s in SIDES},
+        "cycles_equilibrium_yielded": {s: int(np.nansum(on[f"eq_yielded_{s}"])) for s in SIDES},
         "events": rows,
     }
     (out / "ieta_report.json").write_text(json.dumps(report, indent=2) + "\n")
@@ -178,7 +178,7 @@ def format_report(report: dict) -> str:
     lines.append(f"allowed step with IETA: {report['max_tension_step_allowed_n']:.1f} N; "
                  f"wrench residual with IETA: L {report['wrench_residual_with_ieta_n']['L']:.2f} N, "
                  f"R {report['wrench_residual_with_ieta_n']['R']:.2f} N; step limit won in "
-                 f"{report['cycles_step_limit_won']} cycles; ramps yielded in {report['cycles_ramp_yielded']} cycles")
+                 f"{report['cycles_step_limit_won']} cycles; equilibrium yielded to ramps in {report['cycles_equilibrium_yielded']} cycles")
     lines.append(f"{'pair':<7}{'begin':>6}{'end':>6}{'rel':>5}{'step off':>10}{'step on':>9}"
                  + "".join(f"{'err ' + m[:5]:>12}" for m in METHODS) + f"{'err end':>9}")
     for e in report["events"]:

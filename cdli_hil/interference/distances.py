@@ -89,12 +89,12 @@ def pair_check(poses: np.ndarray, attachments: np.ndarray, anchors: np.ndarray, 
     and ``anchors`` (P m, 3): L_md (eq. 2) and condition (4), both feet of the
     perpendicular on the cables, in one compiled pass."""
     l_md, inside = np.empty(len(first)), np.empty(len(first), dtype=np.bool_)
-    _pair_check_into(np.ascontiguousarray(poses, dtype=float), attachments, anchors, first, second, l_md, inside)
+    pair_check_into(np.ascontiguousarray(poses, dtype=float), attachments, anchors, first, second, l_md, inside)
     return l_md, inside
 
 
 @njit(cache=True)
-def _pair_check_into(poses, attachments, anchors, first, second, l_md, inside):
+def pair_check_into(poses, attachments, anchors, first, second, l_md, inside):
     m = attachments.shape[1]
     points = np.empty((len(anchors), 3))
     lengths = np.empty(len(anchors))

@@ -11,14 +11,20 @@ Each cycle, from both platforms' DKP poses and estimates:
 3. IETA for the pairs closer than eps_r (eqs 6-11): below the horizon, the
    cable to release is selected at the pose predicted for the contact (eq. 14);
    the end of each interference in progress is predicted the same way (eq. 6);
-4. the OTD bounds of the cycle. With IETA, every cable's change per step stays
-   within the maximum tension variation, a cable about to be released ramps down
-   monotonically to the minimum tension by the predicted time, and a released
-   cable stays at the minimum. The order in which they give way: a release ramp
-   yields first, when it would cost equilibrium (the controller re-solves
-   without it); the step limit is never broken, so equilibrium gives way next
-   (the elastic slack of the OTD). Both are logged. Without IETA a released
-   cable drops to the minimum at once, as in the paper's Fig. 6.
+4. a release is committed when the predicted contact is nearer than the time
+   the cable's ramp needs at the release ramp rate (gentler than the maximum
+   tension variation, so that the other cables can take over its load), plus the commit
+   margin (the predictor's error and the winch's settling): from then on the
+   cable's setpoint decreases monotonically to the minimum tension, reached a
+   margin before the contact predicted anew each cycle, and the cable is
+   released at the contact. A commitment lapses only when the pair clearly
+   separates (``release_lapse_m`` beyond its distance at the commit, or beyond
+   eps_r);
+5. the OTD bounds of the cycle. With IETA, every cable's change per step stays
+   within the maximum tension variation, a committed cable follows its ramp,
+   and a released cable stays at the minimum. Neither ever gives way:
+   equilibrium does (the elastic slack of the OTD), logged. Without IETA a
+   released cable drops to the minimum at once, as in the paper's Fig. 6.
 """
 
 from __future__ import annotations
@@ -32,11 +38,14 @@ from numba import njit
 from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, wrench_matrix_at
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
-from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_distances_into
+from .distances import (RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_check_into,
+                        pair_distances_into)
 from .ieta import INVERSE_FACTORIALS, coplanar_steps_into, distance_steps_into
 from .selection import Candidate, Case, select_release
 
-METHODS = ("distance", "quartic", "sextic")
+METHODS = ("distance", "quartic", "sextic", "model")
+PAPER_METHODS = 3  # the first three are the paper's, on the estimator's derivatives
+_MODEL = METHODS.index("model")
 _COPLANAR_ORDERS = np.array([2, 3])  # Taylor order n of eq. (11) for "quartic" and "sextic", degree 2n
 _NO_CONTACTS = (np.zeros(0, dtype=np.int64), np.zeros(0))  # pairs and sides of no interference in progress
 
@@ -47,6 +56,7 @@ class PlatformView:
 
     pose: np.ndarray  # (6,) DKP pose
     estimate: np.ndarray  # (4, 6) pose and derivatives
+    future: np.ndarray  # (H+1, 6) the poses the rigid-body model predicts at the horizon's steps 0..H
     wrench: np.ndarray  # (6,) commanded cable wrench
     wrench_matrix: np.ndarray  # (6, 8) at the DKP pose
     previous: np.ndarray  # (8,) last setpoints
@@ -54,12 +64,15 @@ class PlatformView:
 
 @dataclass(frozen=True)
 class Event:
-    """An interference event: ``kind`` is "predict", "begin" or "end"."""
+    """An interference event: ``kind`` is "commit" (a release committed on a
+    prediction), "recommit" (its cable changed: Fig. 3 again at a renewed
+    prediction), "lapse" (the pair separated before touching), "begin" (the
+    contact: the cable is released) or "end"."""
 
     kind: str
     pair: str  # e.g. "L2-L6"
     cable: str  # the released cable
-    steps: float  # predict: steps to the contact; begin: steps predicted for it (NaN: not predicted)
+    steps: float  # commit: steps to the contact predicted; begin: the last prediction's steps left (NaN: none)
 
 
 @dataclass(frozen=True)
@@ -70,30 +83,29 @@ class ManagementResult:
     state."""
 
     lower: np.ndarray  # (2, 8) OTD bounds of this cycle
-    upper: np.ndarray  # with the ramps of predicted releases
-    upper_without_ramps: np.ndarray  # for when a ramp must yield to equilibrium
+    upper: np.ndarray  # with the ramps of committed releases
     states: np.ndarray  # (16,) S per cable
-    ieta: np.ndarray  # (2, 3) per platform: steps to the contact of its closest pair within eps_r, per method (NaN: none)
+    ieta: np.ndarray  # (2, 4) per platform: steps to the contact of its closest pair within eps_r, per method (NaN: none)
     end_steps: np.ndarray  # (2,) per platform: predicted steps until its interference ends (NaN: none)
-    step_limited: np.ndarray  # (2,) bool: the step limit overrode a release ramp
+    step_limited: np.ndarray  # (2,) bool: the step limit kept a cable above its ramp or its release
+    ramped: np.ndarray  # (2,) bool: a committed release's ramp bounds one of the platform's cables
     events: tuple[Event, ...]
     fault: str | None  # UID or a-posteriori interference: request the safe state
     fault_kind: str | None  # "uid" or "a_posteriori"
 
 
 @dataclass(frozen=True)
-class Pending:
-    """A release prepared on an IETA prediction: ``steps`` to the contact as
-    predicted in ``cycle``."""
+class Commitment:
+    """A release committed on an IETA prediction: ``steps`` to the contact as
+    last predicted in ``cycle``; ``distance`` the pair's |L_md| at the commit."""
 
     cable: int
     steps: float
     cycle: int
+    distance: float
 
     def steps_left(self, cycle: int) -> float:
         return self.steps - (cycle - self.cycle)
-
-
 
 
 @njit(cache=True)
@@ -206,23 +218,44 @@ def _ieta_cycle(estimates, attachments, anchors, pose_extrapolate, pose_fit, fir
 
 
 @njit(cache=True)
+def _model_steps(future, attachments, anchors, first, second, eps_e):
+    """Eqs (1)-(5) along the poses the model predicts, ``future`` (P, H+1, 6):
+    for each pair (``first``, ``second``) the steps until |L_md| first comes
+    within eps_e on the side it has now (or changes sign), both feet of the
+    perpendicular on the cables; linear between the horizon's steps, NaN if
+    not within the horizon."""
+    horizon, k = future.shape[1], len(first)
+    l_md, inside = np.empty((horizon, k)), np.empty((horizon, k), np.bool_)
+    for j in range(horizon):
+        pair_check_into(np.ascontiguousarray(future[:, j]), attachments, anchors, first, second, l_md[j], inside[j])
+    out = np.full(k, np.nan)
+    for q in range(k):
+        side = 1.0 if l_md[0, q] >= 0.0 else -1.0
+        for j in range(1, horizon):
+            now = side * l_md[j, q]
+            if now <= eps_e and inside[j, q]:
+                before = side * l_md[j - 1, q]
+                out[q] = j - 1 + (before - eps_e) / (before - now) if before > eps_e else j - 1.0
+                break
+    return out
+
+
+@njit(cache=True)
 def _bounds_with_ramps(previous, released, ramp, t_min, t_max, step):
     """Section IV's bounds per platform and cable: within ``step`` of the
     ``previous`` setpoints and the tension limits, a released cable at the
-    minimum, a ramped one at most at its ``ramp``; the upper bounds with the
-    ramps, without them, and per platform whether the step limit kept a cable
-    above its ramp or its release."""
+    minimum, a ramped one at most at its ``ramp``; and per platform whether the
+    step limit kept a cable above its ramp or its release."""
     platforms, cables = previous.shape
-    lower, upper, plain = np.empty_like(previous), np.empty_like(previous), np.empty_like(previous)
+    lower, upper = np.empty_like(previous), np.empty_like(previous)
     limited = np.zeros(platforms, np.bool_)
     for p in range(platforms):
         for c in range(cables):
             low = max(t_min, previous[p, c] - step)
-            wanted_plain = t_min if released[p, c] else min(t_max, previous[p, c] + step)
-            wanted = min(wanted_plain, ramp[p, c])
+            wanted = min(t_min if released[p, c] else min(t_max, previous[p, c] + step), ramp[p, c])
             limited[p] |= wanted < low - 1e-9
-            lower[p, c], upper[p, c], plain[p, c] = low, max(wanted, low), max(wanted_plain, low)
-    return lower, upper, plain, limited
+            lower[p, c], upper[p, c] = low, max(wanted, low)
+    return lower, upper, limited
 
 
 @njit(cache=True)
@@ -251,11 +284,12 @@ class InterferenceManager:
     module's steps 1-4.
 
     Owns the 120 cable pairs, the :class:`InterferenceMonitor` (contacts in
-    progress and the cable states S, eqs 1-5), the releases prepared on IETA
-    predictions (``pending``) and the Taylor fits of eqs (6) and (9). Computes
-    IETA by eq. (6) and eq. (11), the poses predicted for a contact (eq. 14)
-    at which Fig. 3 chooses the cable to release, and the tension bounds
-    that the OTD of each platform then meets.
+    progress and the cable states S, eqs 1-5), the releases committed on IETA
+    predictions (``committed``) and the Taylor fits of eqs (6) and (9). Computes
+    IETA by eq. (6) and eq. (11) on the estimator's derivatives, and by eq. (11)
+    with n = 3 on the rigid-body model's ("model"), the poses predicted for a
+    contact (eq. 14) at which Fig. 3 chooses the cable to release, and the
+    tension bounds that the OTD of each platform then meets.
     """
 
     def __init__(self, config: Config, estimate_order: int):
@@ -274,9 +308,11 @@ class InterferenceManager:
         self.chosen = METHODS.index(config.interference.ieta_method)
         self.monitor = InterferenceMonitor(self.pairs, len(self.anchors), config.interference.eps_e_m,
                                            config.interference.eps_r_m)
-        self.pending: dict[int, Pending] = {}  # pair -> release prepared on a prediction
+        self.committed: dict[int, Commitment] = {}  # pair -> release committed on a prediction
         self.step = config.interference.max_tension_rate_n_s * config.control.period_s
         self.fe = config.control.rate_hz
+        self.margin_steps = config.interference.commit_margin_s * self.fe
+        self.ramp_step = config.interference.release_ramp_rate_n_s * config.control.period_s
         i = config.interference
         margin = np.array([i.release_margin_force_n] * 3 + [i.release_margin_moment_nm] * 3)
         self.margin_wrenches = np.vstack((np.diag(margin), -np.diag(margin)))  # Fig. 3 step 1's 12 offsets
@@ -288,13 +324,14 @@ class InterferenceManager:
 
     def warm_up(self) -> None:
         """Compile the kernels that run only near an interference, or load them
-        from numba's cache, before the first cycle: IETA (eqs 6 and 11) and Fig.
+        from numba's cache, before the first cycle: IETA (eqs 6 and 11, the model's) and Fig.
         3's step 1, once each on the first pair at the home poses, so that the
         first approach of two cables does not wait for them. Changes no state."""
         homes = np.array([p.home for p in self.config.platforms])
         estimates = np.zeros((len(homes), len(self._factorials), homes.shape[1]))
         estimates[:, 0] = homes
-        self.ieta_all_methods(np.zeros(1, dtype=np.int64), estimates)
+        future = np.repeat(homes[:, None], self.config.interference.horizon_steps + 1, axis=1)
+        self.ieta_all_methods(np.zeros(1, dtype=np.int64), estimates, future)
         left = self.config.platforms[0]
         self.keeps_workspace(0, wrench_matrix_at(left.home, left.anchors, left.attachments),
                              np.zeros(homes.shape[1]), self.monitor.states)
@@ -337,37 +374,57 @@ class InterferenceManager:
         return None if selection.case == Case.UID else selection.released
 
     # -- IETA ----------------------------------------------------------------------
-    def _ieta_steps(self, pairs: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, all_methods: bool,
+    def _ieta_steps(self, pairs: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, chosen: int, all_methods: bool,
                     ending: tuple[np.ndarray, np.ndarray] = _NO_CONTACTS):
-        """:func:`_ieta_cycle` on this rig: ``estimates`` (P, n+1, 6) the platforms'."""
+        """:func:`_ieta_cycle` on this rig: ``estimates`` (P, n+1, 6) the
+        platforms'; ``chosen`` one of the paper's methods, or -1 for none but
+        on the logged pairs."""
         i = self.config.interference
         return _ieta_cycle(estimates, self.attachments, self.anchors, self.pose_fit.extrapolate, self.pose_fit.fit,
-                           self.pairs.first, self.pairs.second, self.pair_platform, pairs, l_md, self.chosen,
+                           self.pairs.first, self.pairs.second, self.pair_platform, pairs, l_md, chosen,
                            all_methods, *ending, i.eps_e_m, self.distance_fit.extrapolate, self.distance_fit.fit,
                            self.fe, _COPLANAR_ORDERS)
 
-    def ieta_all_methods(self, pairs: np.ndarray, estimates: np.ndarray) -> np.ndarray:
+    def ieta_all_methods(self, pairs: np.ndarray, estimates: np.ndarray, future: np.ndarray | None = None) -> np.ndarray:
         """Steps to the contact at eps_e of each of ``pairs`` by every method,
-        (len(pairs), 3) in the order of METHODS (NaN: none predicted): eq. (6),
+        (len(pairs), 4) in the order of METHODS (NaN: none predicted): eq. (6),
         and eq. (11) with n = 2 and n = 3, on the cables extrapolated from the
-        platforms' ``estimates`` (P, n+1, 6) by eq. (9). The cycle runs the
-        configured method on every pair within eps_r and all three only on the
-        logged ones; this is all three on any pairs, to compare or time them."""
-        return self._ieta_steps(np.asarray(pairs, dtype=np.int64), np.zeros(len(self.pairs)),
-                                np.ascontiguousarray(estimates, dtype=float), True)[0]
+        platforms' ``estimates`` (P, n+1, 6) by eq. (9); and the model's, along
+        its predicted poses ``future`` (P, H+1, 6; NaN without them). The cycle
+        runs the configured method on every pair within eps_r and all of them
+        only on the logged ones; this is all of them on any pairs, to compare or
+        time them."""
+        pairs, l_md = np.asarray(pairs, dtype=np.int64), np.zeros(len(self.pairs))
+        steps = np.full((len(pairs), len(METHODS)), np.nan)
+        steps[:, :PAPER_METHODS] = self._ieta_steps(pairs, l_md, np.ascontiguousarray(estimates, dtype=float), -1,
+                                                    True)[0]
+        if future is not None:
+            steps[:, _MODEL] = self._model_steps(pairs, future)
+        return steps
 
-    def _ieta(self, near: np.ndarray, l_md: np.ndarray, estimates: np.ndarray):
+    def _model_steps(self, pairs: np.ndarray, future: np.ndarray) -> np.ndarray:
+        return _model_steps(np.ascontiguousarray(future, dtype=float), self.attachments, self.anchors,
+                            self.pairs.first[pairs], self.pairs.second[pairs], self.config.interference.eps_e_m)
+
+    def _ieta(self, near: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, future: np.ndarray):
         """IETA of the cycle: the configured method's steps to the contact for
-        every pair of ``near`` (they drive the releases); per platform, all
-        three methods for its closest pair of its own cables, (platforms, 3)
-        NaN where none (the log, for the comparison of section V); and per
-        platform the steps until the first of its interferences ends (eq. 6)."""
+        every pair of ``near`` (they drive the releases); per platform, every
+        method for its closest pair of its own cables, (platforms, 4) NaN where
+        none (the log, for the comparison of section V); and per platform the
+        steps until the first of its interferences ends (eq. 6)."""
         ending = _NO_CONTACTS
         if self.monitor.contacts:
             contacts = [c for c in self.monitor.contacts.values() if self.pair_platform[c.pair] >= 0]
             ending = (np.array([c.pair for c in contacts], dtype=np.int64), np.array([c.side for c in contacts], float))
-        steps, ieta, ends = self._ieta_steps(near, l_md, estimates, False, ending)
-        return steps[:, self.chosen], ieta, ends
+        paper = self.chosen if self.chosen < PAPER_METHODS else -1
+        steps, logged, ends = self._ieta_steps(near, l_md, estimates, paper, False, ending)
+        model = self._model_steps(near, future)
+        ieta = np.column_stack((logged, np.full(len(logged), np.nan)))
+        for p in range(len(ieta)):
+            own = np.flatnonzero(self.pair_platform[near] == p)
+            if len(own):
+                ieta[p, _MODEL] = model[own[np.argmin(np.abs(l_md[near[own]]))]]
+        return (model if self.chosen == _MODEL else steps[:, self.chosen]), ieta, ends
 
     # -- one cycle -------------------------------------------------------------------
     def update(self, cycle: int, views: list[PlatformView]) -> ManagementResult:
@@ -389,8 +446,8 @@ class InterferenceManager:
         tensions = np.concatenate([v.previous for v in views])
         for pair in obs.touching:
             states = self.monitor.states
-            predicted = self.pending.pop(pair, None)
-            cable = predicted.cable if predicted is not None else None
+            committed = self.committed.pop(pair, None)
+            cable = committed.cable if committed is not None else None
             if cable is None or not self.keeps_workspace(cable, matrices[self.platform_of[cable]],
                                                           wrenches[self.platform_of[cable]], states):
                 cable = self._select(pair, matrices, wrenches, states, tensions)
@@ -399,64 +456,98 @@ class InterferenceManager:
                 continue
             self.monitor.begin(cycle, pair, cable)
             events.append(Event("begin", self.pair_name(pair), cable_label(cable),
-                                np.nan if predicted is None else predicted.steps))
+                                np.nan if committed is None else committed.steps_left(cycle)))
         states = self.monitor.states
 
         n = len(views)
         near = obs.near
         if obs.touching:  # the contacts begun this cycle are no longer IETA's
             near = np.array([p for p in near.tolist() if p not in self.monitor.contacts], dtype=np.int64)
-        horizon = cfg.interference.horizon_steps
         ieta, ends = np.full((n, len(METHODS)), np.nan), np.full(n, np.nan)
         if len(near) or self.monitor.contacts:
-            steps, ieta, ends = self._ieta(near, l_md, np.array([v.estimate for v in views]))
-            soon = steps < horizon if cfg.interference.ieta_enabled else np.zeros(len(near), bool)
-            for pair, to_contact in zip(near[soon].tolist(), steps[soon].tolist()):
-                predicted = self._predicted_matrices(to_contact, views)
-                held = self.pending.get(pair)
-                # A renewed prediction keeps its cable while releasing it still
-                # keeps the workspace at the newly predicted pose; else Fig. 3 again.
-                if held is not None and self.keeps_workspace(held.cable, predicted[self.platform_of[held.cable]],
-                                                              views[self.platform_of[held.cable]].wrench, states):
-                    self.pending[pair] = Pending(held.cable, to_contact, cycle)
-                    continue
-                cable = self._select(pair, predicted, [v.wrench for v in views], states, tensions)
-                if cable is not None:
-                    self.pending[pair] = Pending(cable, to_contact, cycle)
-                    events.append(Event("predict", self.pair_name(pair), cable_label(cable), to_contact))
-        still_near = set(near.tolist())
-        for pair in list(self.pending):
-            # A prediction that lapses for a cycle still stands, ageing, until the
-            # pair moves beyond eps_r or the predicted contact is a horizon overdue.
-            if pair not in still_near or self.pending[pair].steps_left(cycle) < -horizon:
-                del self.pending[pair]
+            steps, ieta, ends = self._ieta(near, l_md, np.array([v.estimate for v in views]),
+                                           np.array([v.future for v in views]))
+            if cfg.interference.ieta_enabled:
+                soon = steps < cfg.interference.horizon_steps
+                events += self._commit(cycle, near[soon], steps[soon], np.abs(l_md[near[soon]]), views, states,
+                                       tensions)
+        events += self._lapse(near, l_md)
+        lower, upper, limited, ramped = self._bounds(cycle, views, states)
+        return ManagementResult(lower, upper, states, ieta, ends, limited, ramped, tuple(events), fault, kind)
 
-        lower, upper, plain, limited = self._bounds(cycle, views, states)
-        return ManagementResult(lower, upper, plain, states, ieta, ends, limited, tuple(events), fault, kind)
+    def _commit(self, cycle: int, pairs: np.ndarray, steps: np.ndarray, distances: np.ndarray, views,
+                states: np.ndarray, tensions: np.ndarray) -> list[Event]:
+        """Releases committed on this cycle's predictions (below the horizon).
+        A pair not yet committed is committed when its predicted contact is
+        nearer than its cable's ramp needs at the release ramp rate (the cable
+        chosen by Fig. 3 at the predicted pose), plus the margin. A committed one takes the
+        renewed prediction and keeps its cable while releasing it still keeps
+        the workspace at the newly predicted pose; else Fig. 3 again."""
+        events = []
+        t_min = self.config.tension.min_n
+        for pair, to_contact, distance in zip(pairs.tolist(), steps.tolist(), distances.tolist()):
+            predicted = self._predicted_matrices(to_contact, views)
+            held = self.committed.get(pair)
+            if held is not None:
+                p = self.platform_of[held.cable]
+                if self.keeps_workspace(held.cable, predicted[p], views[p].wrench, states):
+                    self.committed[pair] = Commitment(held.cable, to_contact, cycle, held.distance)
+                    continue
+            cable = self._select(pair, predicted, [v.wrench for v in views], states, tensions)
+            if cable is None:
+                continue
+            if held is not None:
+                self.committed[pair] = Commitment(cable, to_contact, cycle, held.distance)
+                events.append(Event("recommit", self.pair_name(pair), cable_label(cable), to_contact))
+            elif to_contact <= (tensions[cable] - t_min) / self.ramp_step + self.margin_steps:
+                self.committed[pair] = Commitment(cable, to_contact, cycle, distance)
+                events.append(Event("commit", self.pair_name(pair), cable_label(cable), to_contact))
+        return events
+
+    def _lapse(self, near: np.ndarray, l_md: np.ndarray) -> list[Event]:
+        """Commitments whose pair clearly separated before touching: beyond
+        eps_r, or ``release_lapse_m`` farther apart than at the commit."""
+        events = []
+        still_near = set(near.tolist())
+        lapse = self.config.interference.release_lapse_m
+        for pair, held in list(self.committed.items()):
+            if pair not in still_near or abs(l_md[pair]) > held.distance + lapse:
+                del self.committed[pair]
+                events.append(Event("lapse", self.pair_name(pair), cable_label(held.cable), np.nan))
+        return events
 
     def _predicted_matrices(self, steps: float, views) -> list[np.ndarray]:
-        """The wrench matrices at the poses predicted ``steps`` ahead (eq. 14),
-        where Fig. 3 judges a release."""
-        t_hat = steps / self.fe
-        powers = t_hat ** np.arange(len(self._factorials)) / self._factorials  # Taylor weights t^k / k!
-        return [wrench_matrix_at(powers @ v.estimate, platform.anchors, platform.attachments)
-                for v, platform in zip(views, self.config.platforms)]
+        """The wrench matrices at the poses predicted ``steps`` ahead, where
+        Fig. 3 judges a release: eq. (14) on the estimate, or the model's
+        predicted poses (linear between the horizon's steps)."""
+        if self.chosen == _MODEL:
+            whole = min(int(steps), len(views[0].future) - 2)
+            frac = steps - whole
+            poses = [(1.0 - frac) * v.future[whole] + frac * v.future[whole + 1] for v in views]
+        else:
+            t_hat = steps / self.fe
+            powers = t_hat ** np.arange(len(self._factorials)) / self._factorials  # Taylor weights t^k / k!
+            poses = [powers @ v.estimate for v in views]
+        return [wrench_matrix_at(pose, platform.anchors, platform.attachments)
+                for pose, platform in zip(poses, self.config.platforms)]
 
     def _bounds(self, cycle: int, views, states):
-        """Lower bounds, upper bounds with the release ramps, upper bounds
-        without them (for when a ramp must yield to equilibrium), and whether
-        the step limit overrode a ramp or a release."""
+        """Lower and upper bounds, with the committed releases' ramps; per
+        platform whether the step limit kept a cable above its ramp or its
+        release, and whether a ramp runs."""
         t = self.config.tension
         n = len(views)
         released = (states == RELEASED).reshape(n, CABLES_PER_PLATFORM)
         previous = np.array([v.previous for v in views])
         if not self.config.interference.ieta_enabled:
             upper = np.where(released, t.min_n, t.max_n)
-            return np.full((n, CABLES_PER_PLATFORM), t.min_n), upper, upper.copy(), np.zeros(n, bool)
+            return np.full((n, CABLES_PER_PLATFORM), t.min_n), upper, np.zeros(n, bool), np.zeros(n, bool)
         ramp = np.full((n, CABLES_PER_PLATFORM), np.inf)
-        for pending in self.pending.values():
-            p, c = divmod(pending.cable, CABLES_PER_PLATFORM)
+        for held in self.committed.values():
+            p, c = divmod(held.cable, CABLES_PER_PLATFORM)
             prev = previous[p, c]
-            # Linear to the minimum at the predicted contact: monotone decrease.
-            ramp[p, c] = prev - (prev - t.min_n) / max(pending.steps_left(cycle), 1.0)
-        return _bounds_with_ramps(previous, released, ramp, t.min_n, t.max_n, self.step)
+            # Linear to the minimum a margin before the predicted contact, never
+            # above the last setpoint: a monotone decrease.
+            ramp[p, c] = prev - (prev - t.min_n) / max(held.steps_left(cycle) - self.margin_steps, 1.0)
+        return (*_bounds_with_ramps(previous, released, ramp, t.min_n, t.max_n, self.step),
+                np.isfinite(ramp).any(axis=1))

@@ -31,7 +31,7 @@ def _columns() -> list[str]:
         cols += [f"dkp_iter_{s}", f"dkp_res_{s}", f"otd_iter_{s}", f"wres_{s}"]
         cols += [f"wrench_{s}_{a}" for a in WRENCH]
         cols += [f"sp_{s}{i}" for i in CABLES] + [f"meas_{s}{i}" for i in CABLES]
-        cols += [f"state_{s}{i}" for i in CABLES] + [f"slack_{s}", f"step_limited_{s}", f"ramp_yielded_{s}"]
+        cols += [f"state_{s}{i}" for i in CABLES] + [f"slack_{s}", f"step_limited_{s}", f"eq_yielded_{s}"]
         cols += [f"ieta_{m}_{s}" for m in METHODS] + [f"ieta_end_{s}"]
     cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us", "wall_late_us"]
     return cols
@@ -72,7 +72,7 @@ class CycleLog:
                 managed = update.management
                 row += managed.states[CABLES_PER_PLATFORM * p:CABLES_PER_PLATFORM * (p + 1)].astype(int).tolist()
                 row += [float(update.platforms[p].otd.slack), int(managed.step_limited[p]),
-                        int(update.platforms[p].ramp_yielded)] + managed.ieta[p].tolist() + [float(managed.end_steps[p])]
+                        int(update.platforms[p].equilibrium_yielded)] + managed.ieta[p].tolist() + [float(managed.end_steps[p])]
         row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
                 float(wall_late_us)]
         self._file.write(",".join(map(str, row)) + "\n")

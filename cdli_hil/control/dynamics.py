@@ -1,0 +1,54 @@
+"""The platform's motion over the IETA horizon from the rigid-body model under
+the impedance law, for the IETA method that does not differentiate noisy poses.
+
+The impedance law (:mod:`cdli_hil.control.impedance`) commands the cable wrench
+
+    f = m (a_d + w^2 e + 2 z w e') - m g - f_foot
+
+with the foot wrench measured; the rigid body under it, gravity and that foot
+wrench (Newton-Euler, m a = f + f_foot + m g) moves with its deviation from the
+desired trajectory d = x - x_d obeying
+
+    d'' + 2 z w d' + w^2 d = 0
+
+per axis (the rotation's in rotation-vector coordinates, to first order in the
+orientation error). So the acceleration and every higher derivative of the
+predicted motion come from the model and the desired gait, known ahead; only
+the pose and velocity now come from the estimator:
+
+    x(t + tau) = x_d(t + tau) + a(tau) d(t) + b(tau) d'(t)
+
+with a, b the first row of exp(A tau), A = [[0, 1], [-w^2, -2 z w]], tabulated
+once for the horizon's steps. The model leaves out what the law cannot see
+coming: the winches' lag behind their setpoints, the OTD's slack, a foot load
+changing faster than its measurement.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..config import ImpedanceConfig
+
+
+class ClosedLoopPredictor:
+    """The poses predicted by the model at the horizon's steps 0..H."""
+
+    def __init__(self, period_s: float, horizon_steps: int, gains: ImpedanceConfig):
+        self.times = np.arange(horizon_steps + 1) * period_s
+        axes = [(gains.translation_natural_hz, gains.translation_damping_ratio)] * 3 + \
+               [(gains.rotation_natural_hz, gains.rotation_damping_ratio)] * 3
+        self._position = np.empty((len(self.times), 6))  # a(tau) per axis
+        self._rate = np.empty((len(self.times), 6))  # b(tau) per axis
+        for axis, (hz, zeta) in enumerate(axes):
+            w = 2 * np.pi * hz
+            system = np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]])
+            for j, tau in enumerate(self.times):
+                self._position[j, axis], self._rate[j, axis] = expm(system * tau)[0]
+
+    def poses(self, desired: np.ndarray, deviation: np.ndarray, deviation_rate: np.ndarray) -> np.ndarray:
+        """(H+1, 6): the ``desired`` poses at the horizon's steps plus the
+        deviation now (estimate minus desired pose) and its rate, as the closed
+        loop decays them."""
+        return desired + self._position * deviation + self._rate * deviation_rate
