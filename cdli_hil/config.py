@@ -194,15 +194,16 @@ class InterferenceConfig:
     eps_r_m: float  # distance below which IETA is computed
     horizon_steps: int  # IETA acted on below this many steps
     ieta_enabled: bool  # predict releases and smooth tensions (section IV)
-    ieta_method: str  # "distance" (eq. 6, n = 2), "quartic" or "sextic" (eq. 11, n = 2 or 3), "model" (eq. 11, n = 3, rigid-body derivatives)
+    # "distance" (eq. 6, n = 2), "quartic" or "sextic" (eq. 11, n = 2 or 3), "model" (the rigid-body model's poses)
+    ieta_method: str
     max_tension_rate_n_s: float  # the relative maximum tension variation, per second
     elastic_penalty: float  # weight of the equilibrium slack |s|^2 against |t - t_ref|^2
     slack_tolerance_n: float  # equilibrium slack above which equilibrium counts as given way (logged)
     release_ramp_rate_n_s: float  # the rate a committed release's ramp is planned with (at most max_tension_rate_n_s)
     commit_margin_s: float  # a release commits this much earlier than its ramp needs: the predictor's error, the winch's settling
     release_lapse_m: float  # a commitment lapses when its pair is this much farther apart than at the commit
-    release_margin_force_n: float  # a release must leave this much wrench capacity each way (Fig. 3, step 1)
-    release_margin_moment_nm: float
+    release_margin_force_n: np.ndarray  # (3,) a release must leave this much force capacity each way per axis (Fig. 3, step 1)
+    release_margin_moment_nm: float  # and this much moment capacity
 
 
 IETA_METHODS = ("distance", "quartic", "sextic", "model")
@@ -357,7 +358,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     "interference": {"eps_e_m": _num(0.0, unit="m"), "eps_r_m": _pos("m"), "horizon_steps": _int(1),
                      "ieta_enabled": _FLAG, "ieta_method": _Key("choice", choices=IETA_METHODS),
                      "max_tension_rate_n_s": _pos("N/s"), "elastic_penalty": _pos(),
-                     "slack_tolerance_n": _num(0.0, unit="N"), "release_margin_force_n": _num(0.0, unit="N"),
+                     "slack_tolerance_n": _num(0.0, unit="N"), "release_margin_force_n": _arr(3),
                      "release_margin_moment_nm": _num(0.0, unit="N m"), "commit_margin_s": _num(0.0, 1.0, unit="s"),
                      "release_ramp_rate_n_s": _pos("N/s"),
                      "release_lapse_m": _pos("m")},

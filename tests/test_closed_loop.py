@@ -137,7 +137,7 @@ def test_a_crossing_without_release_is_a_safety_fault(tmp_path, config_file):
 def test_uid_requests_the_safe_state(tmp_path, config_file):
     """When no release can keep the platform in its workspace (Fig. 3 case 4),
     the UID brakes the rig."""
-    outcome = simulate(load_config(config_file(release_margin_force_n="1.0e5")).with_duration(1.0),
+    outcome = simulate(load_config(config_file(release_margin_force_n="[1.0e5, 1.0e5, 1.0e5]")).with_duration(1.0),
                        tmp_path / "run", show_progress=False)
     assert outcome.exit_code == 2
     assert outcome.summary["safety_state"] == "uid"

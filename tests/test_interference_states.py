@@ -142,7 +142,7 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
     import csv
 
     from cdli_hil.harness.simulate import simulate
-    from cdli_hil.interference.manager import InterferenceManager, Pending
+    from cdli_hil.interference.manager import Commitment, InterferenceManager
 
     original_update, original_keeps = InterferenceManager.update, InterferenceManager.keeps_workspace
     l6 = 5  # cable 6 of the left platform
@@ -150,7 +150,7 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
     def update(self, cycle, views):
         if cycle == 44:  # the first L2-L6 contact begins at 51: hold L6 as if chosen earlier
             pair = next(p for p in range(len(self.pairs.first)) if self.pair_name(p) == "L2-L6")
-            self.pending[pair] = Pending(l6, 7.0, cycle)
+            self.committed[pair] = Commitment(l6, 7.0, cycle, 0.007)
         return original_update(self, cycle, views)
 
     def keeps(self, cable, *args):

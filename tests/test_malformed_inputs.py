@@ -76,7 +76,7 @@ KEY_CASES = [
     ("eps_r_m", "0.001", "interference.eps_r_m", "eps_e_m"),
     ("horizon_steps", "0", "interference.horizon_steps", ">= 1"),
     ("ieta_enabled", "1", "interference.ieta_enabled", "true or false"),
-    ("ieta_method", '"cubic"', "interference.ieta_method", "one of distance, quartic, sextic"),
+    ("ieta_method", '"cubic"', "interference.ieta_method", "one of distance, quartic, sextic, model"),
     ("max_tension_rate_n_s", "0.0", "interference.max_tension_rate_n_s", "> 0"),
     ("solver", "3", "otd.solver", "one of daqp, osqp"),
     ("missing_frames_trip", "0", "safety.missing_frames_trip", ">= 1"),

@@ -26,7 +26,7 @@ def _cases(config, seed, count):
     each cross-polytope of the management (+-100 N, +-10 Nm) around a wrench
     that the active cables balance with tensions in or just outside the box."""
     i = config.interference
-    margin = np.array([i.release_margin_force_n] * 3 + [i.release_margin_moment_nm] * 3)
+    margin = np.r_[i.release_margin_force_n, [i.release_margin_moment_nm] * 3]
     t_min, t_max = config.tension.min_n, config.tension.max_n
     rng = np.random.default_rng(seed)
     for _ in range(count):

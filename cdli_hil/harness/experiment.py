@@ -178,7 +178,8 @@ def format_report(report: dict) -> str:
     lines.append(f"allowed step with IETA: {report['max_tension_step_allowed_n']:.1f} N; "
                  f"wrench residual with IETA: L {report['wrench_residual_with_ieta_n']['L']:.2f} N, "
                  f"R {report['wrench_residual_with_ieta_n']['R']:.2f} N; step limit won in "
-                 f"{report['cycles_step_limit_won']} cycles; equilibrium yielded to ramps in {report['cycles_equilibrium_yielded']} cycles")
+                 f"{report['cycles_step_limit_won']} cycles; equilibrium yielded to ramps in "
+                 f"{report['cycles_equilibrium_yielded']} cycles")
     lines.append(f"{'pair':<7}{'begin':>6}{'end':>6}{'rel':>5}{'step off':>10}{'step on':>9}"
                  + "".join(f"{'err ' + m[:5]:>12}" for m in METHODS) + f"{'err end':>9}")
     for e in report["events"]:

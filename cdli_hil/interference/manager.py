@@ -38,8 +38,7 @@ from numba import njit
 from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, wrench_matrix_at
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
-from .distances import (RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_check_into,
-                        pair_distances_into)
+from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_check_into, pair_distances_into
 from .ieta import INVERSE_FACTORIALS, coplanar_steps_into, distance_steps_into
 from .selection import Candidate, Case, select_release
 
@@ -314,7 +313,7 @@ class InterferenceManager:
         self.margin_steps = config.interference.commit_margin_s * self.fe
         self.ramp_step = config.interference.release_ramp_rate_n_s * config.control.period_s
         i = config.interference
-        margin = np.array([i.release_margin_force_n] * 3 + [i.release_margin_moment_nm] * 3)
+        margin = np.r_[i.release_margin_force_n, [i.release_margin_moment_nm] * 3]
         self.margin_wrenches = np.vstack((np.diag(margin), -np.diag(margin)))  # Fig. 3 step 1's 12 offsets
         self._factorials = np.array([factorial(k) for k in range(estimate_order + 1)], dtype=float)
 
