@@ -163,5 +163,8 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
     # Releasing L6 here really does lose the platform: why step 1 must be judged again.
     assert outcome.summary["safety_state"] == ("dkp_jump" if released == "L6" else "ok")
     with open(tmp_path / "events.csv", newline="") as f:
-        begins = [e for e in csv.DictReader(f) if e["kind"] == "begin" and e["pair"] == "L2-L6"]
-    assert [e["cable"] for e in begins] == [released]
+        events = [e for e in csv.DictReader(f) if e["pair"] == "L2-L6" and 44 <= int(e["cycle"]) <= 51]
+    if released == "L6":  # held to the trip, before the contact
+        assert [e["kind"] for e in events] == []
+    else:  # chosen anew at the renewed prediction, and released at the contact
+        assert [(e["kind"], e["cable"]) for e in events] == [("recommit", "L2"), ("begin", "L2")]

@@ -491,10 +491,10 @@ def test_the_controller_holds_its_setpoints_when_no_answer_is_certified(case, co
     held = pc.last_setpoints.copy()
     unsolved = otd_module.OtdResult(np.full(8, 5000.0), False, "uncertified: test", np.inf, 0)
     monkeypatch.setattr(pc.distributor, "solve", lambda *a: unsolved)
-    record = pc.distribute(sensed, lower, upper, False)
+    record = pc.distribute(sensed, pc.last_wrench_matrix, lower, upper, False)
     np.testing.assert_array_equal(record.setpoints, held)
     monkeypatch.undo()
-    record = pc.distribute(sensed, lower, upper, False)
+    record = pc.distribute(sensed, pc.last_wrench_matrix, lower, upper, False)
     assert record.otd.solved
     np.testing.assert_array_equal(record.setpoints, record.otd.tensions)
 

@@ -121,13 +121,15 @@ class PlatformController:
         return PlatformView(self.last_pose, sensed.estimate, sensed.future, sensed.wrench,
                             self.last_wrench_matrix, self.last_setpoints)
 
-    def distribute(self, sensed: _Sensed, lower: np.ndarray, upper: np.ndarray, ramped: bool) -> PlatformCycle:
-        """OTD within the cycle's bounds, in section IV's order: neither the
+    def distribute(self, sensed: _Sensed, wrench_matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                   ramped: bool) -> PlatformCycle:
+        """OTD with ``wrench_matrix`` (W at the DKP pose, released cables in
+        contact along their real direction) within the cycle's bounds, in section IV's order: neither the
         step limit nor a committed release's ramp ever gives way; equilibrium
         does (the elastic slack), and where that happens while a ramp runs
         (``ramped``) beyond the slack tolerance it is logged. Only a certified
         answer becomes the setpoints, as it is; otherwise the last ones are held."""
-        otd = self.distributor.solve(self.last_wrench_matrix, sensed.wrench, self.reference, lower, upper)
+        otd = self.distributor.solve(wrench_matrix, sensed.wrench, self.reference, lower, upper)
         if otd.solved:
             self.last_setpoints = otd.tensions
         equilibrium_yielded = ramped and otd.solved and otd.slack > self.config.interference.slack_tolerance_n
@@ -151,8 +153,8 @@ class Controller:
                            released[p])
                   for p, pc in enumerate(self.platforms)]
         managed = self.management.update(inputs.cycle, [pc.view(s) for pc, s in zip(self.platforms, sensed)])
-        ramped = managed.ramped
-        records = [pc.distribute(s, managed.lower[p], managed.upper[p], bool(ramped[p]))
+        records = [pc.distribute(s, self.management.wrapped(p, pc.last_pose, pc.last_wrench_matrix), managed.lower[p],
+                                 managed.upper[p], bool(managed.ramped[p]))
                    for p, (pc, s) in enumerate(zip(self.platforms, sensed))]
         return CycleUpdate(records, managed)
 

@@ -1,18 +1,31 @@
-"""``cdli-hil experiment ieta``: the paper's section V on the default trial.
+"""``cdli-hil experiment ieta``: the paper's section V on the default trial,
+scored against the simulator's physics.
 
 Runs the trial twice, IETA off (a cable is released at contact, Fig. 6) and on
-(predicted releases ramp down, Fig. 8), and compares, per interference event:
-the largest one-step tension change, each predictor's error (quadratic eq. 6,
-quartic and sextic eq. 11) against the contact that then happened, and the error
-of the predicted end of the interference (eq. 6), over the prediction horizon.
-Figures like the paper's Figs 5-8 and ``ieta_report.json``.
+(committed releases ramp down, Fig. 8). Every physical touch of two cables
+comes from the simulator's contact truth (``contact_<side>_*``: which cable
+wraps over which, the time since they touched), never from the controller's own
+model. Per touch:
+
+- the released cable's measured tension at the touch (the purpose: at most twice
+  the minimum) and the time it then spent loaded in contact;
+- the ramp's lead: from the release's commit to the touch, in steps, and whether
+  its setpoint rose in between;
+- each IETA method's prediction against the continuous touch time: its error at
+  the commit (NaN: no prediction there, listed as missed; at or beyond the
+  horizon: out of it), and the largest error over the cycles from the commit on;
+- the largest one-step tension change around it, with IETA and without.
+
+Commitments that lapsed without a touch (grazes) are listed apart. Figures like
+the paper's Figs 5-8, one of the released cable's tension around each touch, and
+``ieta_report.json``.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-from dataclasses import replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,29 +35,61 @@ from ..interference.manager import METHODS
 from ..runtime.runlog import load_log
 from .simulate import simulate
 
-WINDOW = 10  # cycles around an event searched for its tension steps
+WINDOW = 10  # cycles around a touch searched for its tension steps
+FIG9_SPAN = (-25, 10)  # cycles around the touch in the tension figure
+
+
+@dataclass(frozen=True)
+class Touch:
+    """One physical touch of two cables of a platform, from the simulator's truth."""
+
+    side: str
+    pair: str  # e.g. "L2-L6", as the events name it
+    released: str  # the cable the simulator wrapped over the other, e.g. "L2"
+    at: float  # the touch in cycles, continuous (the row of the first contact sample less its age)
+    until: int  # the first cycle out of contact
+    tension_at_touch_n: float  # the released cable's measured tension at the touch (interpolated)
+    loaded_contact_s: float  # time in contact with the released cable above twice the minimum
+    commit: int | None  # the cycle its release was committed in (None: not committed before the touch)
+    setpoint_rose: bool  # the released cable's setpoint rose between the commit and the touch
 
 
 def _events(path: Path) -> list[dict]:
-    """Interference events (begin to end) from ``events.csv``."""
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    open_events: dict[str, dict] = {}
-    done = []
-    for row in rows:
-        cycle = int(row["cycle"])
-        if row["kind"] == "begin":
-            open_events[row["pair"]] = {"pair": row["pair"], "released": row["cable"], "begin": cycle, "end": None}
-        elif row["kind"] == "end" and row["pair"] in open_events:
-            event = open_events.pop(row["pair"])
-            event["end"] = cycle
-            done.append(event)
-    done.extend(open_events.values())
-    return sorted(done, key=lambda e: e["begin"])
+        return list(csv.DictReader(f))
 
 
-def _platform(pair: str) -> str:
-    return pair[0]
+def touches(out: Path, config: Config) -> list[Touch]:
+    """The physical touches of a run folder's trial, in time order: where the
+    simulator's ``contact_<side>_released`` turns to a cable (or to another one)."""
+    log = load_log(out / "cycles.csv")
+    events = _events(out / "events.csv")
+    cycles = np.arange(len(log["t"]))
+    period = 1.0 / config.control.rate_hz
+    limit = 2 * config.tension.min_n
+    found = []
+    for side in SIDES:
+        released, support = log[f"contact_{side}_released"], log[f"contact_{side}_support"]
+        if not np.isfinite(released).any():
+            raise ValueError(f"{out / 'cycles.csv'}: no contact_{side}_* columns: the rig reports no contacts")
+        on = np.nan_to_num(released) > 0
+        for k in np.flatnonzero(on):
+            if k > 0 and on[k - 1] and released[k - 1] == released[k] and support[k - 1] == support[k]:
+                continue  # the same contact going on
+            until = k + int(np.argmax(~on[k:])) if (~on[k:]).any() else len(on)
+            cable, other = int(released[k]), int(support[k])
+            pair = f"{side}{min(cable, other)}-{side}{max(cable, other)}"
+            at = k - log[f"contact_{side}_age_s"][k] / period
+            commits = [int(e["cycle"]) for e in events if e["kind"] == "commit" and e["pair"] == pair
+                       and int(e["cycle"]) <= k and not any(x["kind"] in ("end", "lapse") and x["pair"] == pair
+                                                            and int(e["cycle"]) <= int(x["cycle"]) < k for x in events)]
+            commit = min(commits) if commits else None
+            setpoints = log[f"sp_{side}{cable}"]
+            rose = commit is not None and bool(np.any(np.diff(setpoints[commit:k + 1]) > 1e-9))
+            found.append(Touch(side, pair, f"{side}{cable}", float(at), int(until),
+                               float(np.interp(at, cycles, log[f"meas_{side}{cable}"])),
+                               float(np.nansum(log[f"contact_{side}_loaded"][k:until]) * period), commit, rose))
+    return sorted(found, key=lambda t: t.at)
 
 
 def _largest_step(log: dict, side: str, first: int, last: int) -> float:
@@ -53,27 +98,27 @@ def _largest_step(log: dict, side: str, first: int, last: int) -> float:
     return float(np.nanmax(np.abs(np.diff(sp[lo - 1:hi + 1], axis=0)))) if hi > lo else float("nan")
 
 
-def _prediction_errors(log: dict, side: str, begin: int, horizon: int) -> dict[str, float | None]:
-    """Largest |predicted - actual| steps to the contact over the cycles before
-    it where a method predicted the contact within the horizon."""
+def _prediction(log: dict, touch: Touch, horizon: int) -> dict[str, dict]:
+    """Each method's error (predicted minus true steps to the touch) at the
+    commit, and the largest over the cycles from the commit to the touch."""
     out = {}
+    first = touch.commit if touch.commit is not None else max(int(touch.at) - horizon, 0)
     for m in METHODS:
-        errors = []
-        for k in range(max(begin - horizon, 0), begin):
-            predicted = log[f"ieta_{m}_{side}"][k]
-            if np.isfinite(predicted) and predicted < horizon:
-                errors.append(abs(predicted - (begin - k)))
-        out[m] = float(max(errors)) if errors else None
+        predicted = log[f"ieta_{m}_{touch.side}"]
+        errors, missed, beyond = [], 0, 0
+        for k in range(first, int(np.ceil(touch.at))):
+            if not np.isfinite(predicted[k]):
+                missed += 1
+            elif predicted[k] >= horizon:
+                beyond += 1
+            else:
+                errors.append(predicted[k] - (touch.at - k))
+        at_commit = None
+        if touch.commit is not None and np.isfinite(predicted[touch.commit]) and predicted[touch.commit] < horizon:
+            at_commit = float(predicted[touch.commit] - (touch.at - touch.commit))
+        out[m] = {"error_at_commit_steps": at_commit, "largest_error_steps": float(np.max(np.abs(errors))) if errors else None,
+                  "missed_cycles": missed, "out_of_horizon_cycles": beyond}
     return out
-
-
-def _end_prediction_error(log: dict, side: str, end: int | None, horizon: int) -> float | None:
-    """The same for the end of the interference (eq. 6)."""
-    if end is None:
-        return None
-    errors = [abs(log[f"ieta_end_{side}"][k] - (end - k)) for k in range(max(end - horizon, 0), end)
-              if np.isfinite(log[f"ieta_end_{side}"][k]) and log[f"ieta_end_{side}"][k] < horizon]
-    return float(max(errors)) if errors else None
 
 
 def run_ieta_experiment(config: Config, out: Path) -> dict:
@@ -83,110 +128,176 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
         cfg = replace(config, interference=replace(config.interference, ieta_enabled=enabled))
         runs[name] = simulate(cfg, out / name, show_progress=False)
     logs = {name: load_log(out / name / "cycles.csv") for name in runs}
-    events = {name: _events(out / name / "events.csv") for name in runs}
+    found = {name: touches(out / name, config) for name in runs}
     horizon = config.interference.horizon_steps
     rows = []
-    for event in events["ieta_on"]:
-        side = _platform(event["pair"])
-        end = event["end"] if event["end"] is not None else event["begin"]
-        twins = [e for e in events["ieta_off"] if e["pair"] == event["pair"]]
-        twin = min(twins, key=lambda e: abs(e["begin"] - event["begin"])) if twins else None
+    for touch in found["ieta_on"]:
+        twins = [t for t in found["ieta_off"] if t.pair == touch.pair]
+        twin = min(twins, key=lambda t: abs(t.at - touch.at)) if twins else None
         rows.append({
-            **event,
-            "max_step_without_ieta_n": None if twin is None else _largest_step(
-                logs["ieta_off"], side, twin["begin"], twin["end"] or twin["begin"]),
-            "max_step_with_ieta_n": _largest_step(logs["ieta_on"], side, event["begin"], end),
-            "prediction_error_steps": _prediction_errors(logs["ieta_on"], side, event["begin"], horizon),
-            "end_prediction_error_steps": _end_prediction_error(logs["ieta_on"], side, event["end"], horizon),
+            **asdict(touch),
+            "lead_steps": None if touch.commit is None else touch.at - touch.commit,
+            "max_step_with_ieta_n": _largest_step(logs["ieta_on"], touch.side, int(touch.at), touch.until),
+            "max_step_without_ieta_n": None if twin is None else _largest_step(logs["ieta_off"], twin.side,
+                                                                               int(twin.at), twin.until),
+            "tension_at_touch_without_ieta_n": None if twin is None else twin.tension_at_touch_n,
+            "prediction": _prediction(logs["ieta_on"], touch, horizon),
         })
-    max_step = config.interference.max_tension_rate_n_s * config.control.period_s
-    on = logs["ieta_on"]
+    on, chosen = logs["ieta_on"], config.interference.ieta_method
+    at_commit = [abs(r["prediction"][chosen]["error_at_commit_steps"]) for r in rows
+                 if r["prediction"][chosen]["error_at_commit_steps"] is not None]
     report = {
         "config": str(config.path),
-        "max_tension_step_allowed_n": max_step,
+        "max_tension_step_allowed_n": config.interference.max_tension_rate_n_s * config.control.period_s,
+        "loaded_above_n": 2 * config.tension.min_n,
+        "chosen_method": chosen,
+        "commit_margin_steps": config.interference.commit_margin_s * config.control.rate_hz,
+        "chosen_largest_error_at_commit_steps": max(at_commit) if at_commit else None,
         "runs": {name: {"safety_state": r.summary["safety_state"], "max_tension_step_n": r.summary["max_tension_step_n"],
-                        "events": len(events[name]), "trip": r.summary["trip"]} for name, r in runs.items()},
+                        "touches": len(found[name]),
+                        "loaded_touches": sum(t.tension_at_touch_n > 2 * config.tension.min_n for t in found[name]),
+                        "max_tension_at_touch_n": max((t.tension_at_touch_n for t in found[name]), default=None),
+                        "loaded_contact_s": sum(t.loaded_contact_s for t in found[name]),
+                        "trip": r.summary["trip"]} for name, r in runs.items()},
         "wrench_residual_with_ieta_n": {s: float(np.nanmax(on[f"wres_{s}"])) for s in SIDES},
         "cycles_step_limit_won": {s: int(np.nansum(on[f"step_limited_{s}"])) for s in SIDES},
         "cycles_equilibrium_yielded": {s: int(np.nansum(on[f"eq_yielded_{s}"])) for s in SIDES},
-        "events": rows,
+        "touches": rows,
+        "grazes": [{"cycle": int(e["cycle"]), "pair": e["pair"], "cable": e["cable"]}
+                   for e in _events(out / "ieta_on" / "events.csv") if e["kind"] == "lapse"],
     }
     (out / "ieta_report.json").write_text(json.dumps(report, indent=2) + "\n")
-    _figures(out, logs, events)
+    _figures(out, logs, found, config)
     return report
 
 
-def _figures(out: Path, logs: dict, events: dict) -> None:
+def _figures(out: Path, logs: dict, found: dict, config: Config) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    first = events["ieta_on"][0] if events["ieta_on"] else None
-    side = _platform(first["pair"]) if first else "L"
     on, off = logs["ieta_on"], logs["ieta_off"]
-    t = on["t"]
+    horizon, labels = config.interference.horizon_steps, ("quadratic (6)", "quartic (11)", "sextic (11)", "model")
+    events = _events(out / "ieta_on" / "events.csv")
 
-    fig, axes = plt.subplots(max(1, min(3, len(events["ieta_on"]))), 1, figsize=(9, 7), squeeze=False)
-    for ax, event in zip(axes[:, 0], events["ieta_on"][:3]):
-        s = _platform(event["pair"])
-        k = np.arange(max(event["begin"] - 15, 0), event["begin"] + 1)
-        for m, label in zip(METHODS, ("quadratic (6)", "quartic (11)", "sextic (11)")):
-            ax.plot(k, on[f"ieta_{m}_{s}"][k], marker=".", label=label)
-        ax.plot(k, event["begin"] - k, "k--", lw=1, label="actual")
-        ax.set_ylim(0, 20)
-        ax.set_ylabel(f"IETA [steps] {event['pair']}")
+    # Fig. 5: every touch, every method, from before the commit to the touch, the horizon drawn.
+    touched = found["ieta_on"]
+    cols = 4
+    rows = max(1, -(-len(touched) // cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.6 * rows), squeeze=False)
+    for ax, touch in zip(axes.ravel(), touched):
+        first = (touch.commit if touch.commit is not None else int(touch.at) - horizon) - 5
+        k = np.arange(max(first, 0), int(np.ceil(touch.at)))
+        for m, label in zip(METHODS, labels):
+            ax.plot(k, on[f"ieta_{m}_{touch.side}"][k], marker=".", lw=1, label=label)
+        ax.plot(k, touch.at - k, "k--", lw=1, label="true (simulator)")
+        ax.axhline(horizon, color="grey", lw=0.8, ls=":", label="horizon")
+        if touch.commit is not None:
+            ax.axvline(touch.commit, color="tab:green", lw=0.8, label="commit")
+        begins = [int(e["cycle"]) for e in events if e["kind"] == "begin" and e["pair"] == touch.pair
+                  and abs(int(e["cycle"]) - touch.at) < 3]
+        for b in begins:
+            ax.axvline(b, color="tab:red", lw=0.8, label="begin")
+        ax.set_yscale("symlog", linthresh=horizon)
+        ax.set_title(f"{touch.pair} touch at {touch.at:.1f}", fontsize=8)
+        ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    axes[-1, 0].set_xlabel("cycle")
-    fig.suptitle("IETA to the contact per step (cf. the paper's Fig. 5)")
+    for ax in axes.ravel()[len(touched):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=6)
+    fig.supxlabel("cycle")
+    fig.supylabel("steps to the contact")
+    fig.suptitle("IETA per method against the simulator's touch (cf. the paper's Fig. 5)")
     fig.tight_layout()
-    fig.savefig(out / "fig5_ieta.png", dpi=110)
+    fig.savefig(out / "fig5_ieta.png", dpi=100)
     plt.close(fig)
 
-    for log, name, title in ((off, "fig6_tensions_without_ieta.png", "without IETA (cf. Fig. 6)"),
-                             (on, "fig8_tensions_with_ieta.png", "with IETA (cf. Fig. 8)")):
-        fig, ax = plt.subplots(figsize=(10, 4))
-        for i in range(1, 9):
-            ax.plot(log["t"], log[f"sp_{side}{i}"], lw=1, label=f"cable {i}")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"platform {side} setpoint [N]")
-        ax.set_title(f"Cable tensions {title}")
-        ax.grid(alpha=0.3)
-        ax.legend(ncol=8, fontsize=7)
+    # Figs 6 and 8: both platforms, the touches marked, and a zoom on the first release.
+    for log, name, title, run in ((off, "fig6_tensions_without_ieta.png", "without IETA (cf. Fig. 6)", "ieta_off"),
+                                  (on, "fig8_tensions_with_ieta.png", "with IETA (cf. Fig. 8)", "ieta_on")):
+        fig, axes = plt.subplots(3, 1, figsize=(11, 9))
+        for ax, side in zip(axes[:2], SIDES):
+            for i in range(1, 9):
+                ax.plot(log["t"], log[f"sp_{side}{i}"], lw=1, label=f"cable {i}")
+            for touch in found[run]:
+                if touch.side == side:
+                    ax.axvline(touch.at / config.control.rate_hz, color="k", lw=0.5, alpha=0.4)
+            ax.set_ylabel(f"platform {side} setpoint [N]")
+            ax.grid(alpha=0.3)
+        axes[0].legend(ncol=8, fontsize=7)
+        first = next((t for t in found[run]), None)
+        if first is not None:
+            k = np.arange(max(int(first.at) - 25, 0), min(int(first.at) + 15, len(log["t"])))
+            for i in range(1, 9):
+                axes[2].plot(log["t"][k], log[f"sp_{first.side}{i}"][k], marker=".", lw=1)
+            axes[2].axvline(first.at / config.control.rate_hz, color="k", lw=0.8)
+            axes[2].set_title(f"zoom: the release of {first.released} at its touch with {first.pair}", fontsize=9)
+            axes[2].set_ylabel("setpoint [N]")
+            axes[2].grid(alpha=0.3)
+        axes[-1].set_xlabel("time [s] (vertical lines: the simulator's touches)")
+        fig.suptitle(f"Cable tensions {title}")
         fig.tight_layout()
-        fig.savefig(out / name, dpi=110)
+        fig.savefig(out / name, dpi=100)
         plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(10, 3.5))
-    for i in range(1, 9):
-        ax.step(t, on[f"state_{side}{i}"] + 0.04 * (i - 4.5), where="post", lw=1, label=f"cable {i}")
-    ax.set_yticks([0, 1, 2], ["free", "released", "support"])
-    ax.set_xlabel("time [s]")
-    ax.set_title(f"Cable states S, platform {side} (cf. Fig. 7)")
-    ax.grid(alpha=0.3)
-    ax.legend(ncol=8, fontsize=7)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    for ax, side in zip(axes, SIDES):
+        for i in range(1, 9):
+            ax.step(on["t"], on[f"state_{side}{i}"] + 0.04 * (i - 4.5), where="post", lw=1, label=f"cable {i}")
+        ax.set_yticks([0, 1, 2], ["free", "released", "support"])
+        ax.set_ylabel(f"platform {side}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=8, fontsize=7)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle("Cable states S (cf. Fig. 7)")
     fig.tight_layout()
-    fig.savefig(out / "fig7_states.png", dpi=110)
+    fig.savefig(out / "fig7_states.png", dpi=100)
+    plt.close(fig)
+
+    # The released cable's measured tension and setpoint around each touch.
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, (run, title) in zip(axes, (("ieta_off", "without IETA"), ("ieta_on", "with IETA"))):
+        log = logs[run]
+        for touch in found[run]:
+            k = np.arange(max(int(touch.at) + FIG9_SPAN[0], 0), min(int(touch.at) + FIG9_SPAN[1], len(log["t"])))
+            line, = ax.plot(k - touch.at, log[f"meas_{touch.released}"][k], lw=1)
+            ax.plot(k - touch.at, log[f"sp_{touch.released}"][k], lw=0.8, ls=":", color=line.get_color())
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.axhline(2 * config.tension.min_n, color="tab:red", lw=0.8, ls="--", label="twice the minimum")
+        ax.set_title(f"{title}: {len(found[run])} touches", fontsize=9)
+        ax.set_xlabel("cycles from the touch")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("released cable: measured (solid), setpoint (dotted) [N]")
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig9_release_tension.png", dpi=100)
     plt.close(fig)
 
 
 def format_report(report: dict) -> str:
-    lines = [f"{'run':<10}{'safety':<28}{'events':>7}{'max step N':>12}"]
+    lines = [f"{'run':<10}{'safety':<28}{'touches':>8}{'loaded':>8}{'max at touch N':>16}{'max step N':>12}"]
     for name, r in report["runs"].items():
-        lines.append(f"{name:<10}{r['safety_state']:<28}{r['events']:>7}{r['max_tension_step_n']:>12.1f}")
-    lines.append(f"allowed step with IETA: {report['max_tension_step_allowed_n']:.1f} N; "
-                 f"wrench residual with IETA: L {report['wrench_residual_with_ieta_n']['L']:.2f} N, "
-                 f"R {report['wrench_residual_with_ieta_n']['R']:.2f} N; step limit won in "
-                 f"{report['cycles_step_limit_won']} cycles; equilibrium yielded to ramps in "
+        peak = "-" if r["max_tension_at_touch_n"] is None else f"{r['max_tension_at_touch_n']:.1f}"
+        lines.append(f"{name:<10}{r['safety_state']:<28}{r['touches']:>8}{r['loaded_touches']:>8}{peak:>16}"
+                     f"{r['max_tension_step_n']:>12.1f}")
+    largest = report["chosen_largest_error_at_commit_steps"]
+    lines.append(f"loaded: above {report['loaded_above_n']:.0f} N at the touch; allowed step "
+                 f"{report['max_tension_step_allowed_n']:.1f} N; chosen method {report['chosen_method']}: largest "
+                 f"error at the commit {'-' if largest is None else f'{largest:.2f}'} steps, commit margin "
+                 f"{report['commit_margin_steps']:.1f} steps; equilibrium yielded to ramps in "
                  f"{report['cycles_equilibrium_yielded']} cycles")
-    lines.append(f"{'pair':<7}{'begin':>6}{'end':>6}{'rel':>5}{'step off':>10}{'step on':>9}"
-                 + "".join(f"{'err ' + m[:5]:>12}" for m in METHODS) + f"{'err end':>9}")
-    for e in report["events"]:
-        off = "-" if e["max_step_without_ieta_n"] is None else f"{e['max_step_without_ieta_n']:.1f}"
-        errs = "".join(f"{'-' if v is None else f'{v:.2f}':>12}" for v in e["prediction_error_steps"].values())
-        end_err = e["end_prediction_error_steps"]
-        errs += f"{'-' if end_err is None else f'{end_err:.2f}':>9}"
-        lines.append(f"{e['pair']:<7}{e['begin']:>6}{e['end'] if e['end'] is not None else '-':>6}{e['released']:>5}"
-                     f"{off:>10}{e['max_step_with_ieta_n']:>9.1f}{errs}")
+    lines.append(f"{'pair':<7}{'touch':>8}{'rel':>5}{'lead':>6}{'T on':>7}{'T off':>7}{'step on':>9}{'step off':>9}"
+                 + "".join(f"{'err ' + m[:5]:>11}" for m in METHODS))
+    for e in report["touches"]:
+        lead = "-" if e["lead_steps"] is None else f"{e['lead_steps']:.1f}"
+        off = "-" if e["tension_at_touch_without_ieta_n"] is None else f"{e['tension_at_touch_without_ieta_n']:.0f}"
+        step_off = "-" if e["max_step_without_ieta_n"] is None else f"{e['max_step_without_ieta_n']:.0f}"
+        errs = "".join(f"{'-' if v['error_at_commit_steps'] is None else format(v['error_at_commit_steps'], '+.2f'):>11}"
+                       for v in e["prediction"].values())
+        lines.append(f"{e['pair']:<7}{e['at']:>8.1f}{e['released']:>5}{lead:>6}{e['tension_at_touch_n']:>7.0f}{off:>7}"
+                     f"{e['max_step_with_ieta_n']:>9.0f}{step_off:>9}{errs}")
+    if report["grazes"]:
+        lines.append("commitments that lapsed without a touch: "
+                     + ", ".join(f"{g['pair']} at {g['cycle']}" for g in report["grazes"]))
     return "\n".join(lines)

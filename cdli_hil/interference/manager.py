@@ -36,7 +36,8 @@ import numpy as np
 from numba import njit
 
 from ..config import CABLES_PER_PLATFORM, Config, cable_label
-from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, wrench_matrix_at
+from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, rotation_matrix, wrench_matrix_at
+from ..kinematics.wrap import wrap_into
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
 from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_check_into, pair_distances_into
 from .ieta import INVERSE_FACTORIALS, coplanar_steps_into, distance_steps_into
@@ -334,6 +335,36 @@ class InterferenceManager:
         left = self.config.platforms[0]
         self.keeps_workspace(0, wrench_matrix_at(left.home, left.anchors, left.attachments),
                              np.zeros(homes.shape[1]), self.monitor.states)
+
+    def wrapped(self, platform: int, pose: np.ndarray, wrench_matrix: np.ndarray) -> np.ndarray:
+        """W at ``pose`` with each of the platform's released cables in contact
+        pulling along its real direction: from its attachment point to the
+        interference point on its straight support (section III-A,
+        :mod:`~cdli_hil.kinematics.wrap`; the contact at eps_e between axes)."""
+        contacts = [c for c in self.monitor.contacts.values()
+                    if self.platform_of[c.released] == platform == self.platform_of[c.support]]
+        if not contacts:
+            return wrench_matrix
+        w = wrench_matrix.copy()
+        r = self.attachments[platform] @ rotation_matrix(pose[3:]).T
+        points = pose[:3] + r
+        point = np.empty(3)
+        for c in contacts:
+            i, j = c.released % CABLES_PER_PLATFORM, c.support % CABLES_PER_PLATFORM
+            first, second = (i, j) if self.pairs.first[c.pair] == c.released else (j, i)
+            offset = platform * CABLES_PER_PLATFORM
+            n_first = points[first] - self.anchors[offset + first]
+            n_second = points[second] - self.anchors[offset + second]
+            # L_md's direction n_c2 x n_c1 turns continuously through a crossing; its sign before the contact
+            # says on which side of the support the released cable came.
+            side = np.cross(n_second / np.linalg.norm(n_second), n_first / np.linalg.norm(n_first)) * c.side
+            if first == i:
+                side = -side
+            wrap_into(self.anchors[c.released], points[i], self.anchors[c.support], points[j],
+                      self.config.interference.eps_e_m, side, point)
+            u = (point - points[i]) / np.linalg.norm(point - points[i])
+            w[:3, i], w[3:, i] = u, np.cross(r[i], u)
+        return w
 
     # -- Fig. 3 --------------------------------------------------------------------
     def keeps_workspace(self, cable: int, wrench_matrix: np.ndarray, wrench: np.ndarray, states: np.ndarray) -> bool:
