@@ -202,6 +202,7 @@ class InterferenceConfig:
     release_ramp_rate_n_s: float  # the rate a committed release's ramp is planned with (at most max_tension_rate_n_s)
     commit_margin_s: float  # a release commits this much earlier than its ramp needs: the predictor's error, the winch's settling
     release_lapse_m: float  # a commitment lapses when its pair is this much farther apart than at the commit
+    ramp_pause_slack_n: float  # a committed ramp pauses (never rising) while the last equilibrium slack exceeds this
     release_margin_force_n: np.ndarray  # (3,) a release must leave this much force capacity each way per axis (Fig. 3, step 1)
     release_margin_moment_nm: float  # and this much moment capacity
 
@@ -360,7 +361,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
                      "max_tension_rate_n_s": _pos("N/s"), "elastic_penalty": _pos(),
                      "slack_tolerance_n": _num(0.0, unit="N"), "release_margin_force_n": _arr(3),
                      "release_margin_moment_nm": _num(0.0, unit="N m"), "commit_margin_s": _num(0.0, 1.0, unit="s"),
-                     "release_ramp_rate_n_s": _pos("N/s"),
+                     "release_ramp_rate_n_s": _pos("N/s"), "ramp_pause_slack_n": _pos("N"),
                      "release_lapse_m": _pos("m")},
     "otd": {"solver": _Key("choice", choices=OTD_SOLVERS, default=OtdConfig.solver, optional=True)},
     "safety": {"missing_frames_trip": _int(1), "brake_confirm_cycles": _int(1), "otd_failures_trip": _int(1),

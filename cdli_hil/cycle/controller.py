@@ -62,6 +62,7 @@ class PlatformController:
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)
         self.last_setpoints = self.reference.copy()
+        self.last_slack = 0.0  # the last OTD's equilibrium slack
         self.last_t: float | None = None
         self.started = False  # synchronised with the rig: its first converged DKP
 
@@ -119,7 +120,7 @@ class PlatformController:
 
     def view(self, sensed: _Sensed) -> PlatformView:
         return PlatformView(self.last_pose, sensed.estimate, sensed.future, sensed.wrench,
-                            self.last_wrench_matrix, self.last_setpoints)
+                            self.last_wrench_matrix, self.last_setpoints, self.last_slack)
 
     def distribute(self, sensed: _Sensed, wrench_matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                    ramped: bool) -> PlatformCycle:
@@ -131,7 +132,7 @@ class PlatformController:
         answer becomes the setpoints, as it is; otherwise the last ones are held."""
         otd = self.distributor.solve(wrench_matrix, sensed.wrench, self.reference, lower, upper)
         if otd.solved:
-            self.last_setpoints = otd.tensions
+            self.last_setpoints, self.last_slack = otd.tensions, otd.slack
         equilibrium_yielded = ramped and otd.solved and otd.slack > self.config.interference.slack_tolerance_n
         return PlatformCycle(sensed.dkp, sensed.estimate, sensed.desired, sensed.wrench, otd,
                              self.last_setpoints.copy(), equilibrium_yielded)

@@ -23,8 +23,10 @@ Each cycle, from both platforms' DKP poses and estimates:
 5. the OTD bounds of the cycle. With IETA, every cable's change per step stays
    within the maximum tension variation, a committed cable follows its ramp,
    and a released cable stays at the minimum. Neither ever gives way:
-   equilibrium does (the elastic slack of the OTD), logged. Without IETA a
-   released cable drops to the minimum at once, as in the paper's Fig. 6.
+   equilibrium does (the elastic slack of the OTD), logged; a ramp only pauses,
+   never rising, while the slack exceeds ``ramp_pause_slack_n`` (the platform
+   would go out of control). Without IETA a released cable drops to the minimum
+   at once, as in the paper's Fig. 6.
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ class PlatformView:
     wrench: np.ndarray  # (6,) commanded cable wrench
     wrench_matrix: np.ndarray  # (6, 8) at the DKP pose
     previous: np.ndarray  # (8,) last setpoints
+    slack: float  # the last OTD's equilibrium slack (N): a ramp pauses above ``ramp_pause_slack_n``
 
 
 @dataclass(frozen=True)
@@ -573,11 +576,15 @@ class InterferenceManager:
             upper = np.where(released, t.min_n, t.max_n)
             return np.full((n, CABLES_PER_PLATFORM), t.min_n), upper, np.zeros(n, bool), np.zeros(n, bool)
         ramp = np.full((n, CABLES_PER_PLATFORM), np.inf)
+        pause = self.config.interference.ramp_pause_slack_n
         for held in self.committed.values():
             p, c = divmod(held.cable, CABLES_PER_PLATFORM)
             prev = previous[p, c]
             # Linear to the minimum a margin before the predicted contact, never
-            # above the last setpoint: a monotone decrease.
-            ramp[p, c] = prev - (prev - t.min_n) / max(held.steps_left(cycle) - self.margin_steps, 1.0)
+            # above the last setpoint: a monotone decrease. Held where it is while
+            # equilibrium gave way by more than the pause's slack: beyond that the
+            # platform's control, not the ramp, would be lost.
+            steps = max(held.steps_left(cycle) - self.margin_steps, 1.0)
+            ramp[p, c] = prev if views[p].slack > pause else prev - (prev - t.min_n) / steps
         return (*_bounds_with_ramps(previous, released, ramp, t.min_n, t.max_n, self.step),
                 np.isfinite(ramp).any(axis=1))
