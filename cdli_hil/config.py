@@ -244,6 +244,7 @@ class FirmwareConfig:
     winch_latency_s: float
     winch_max_tension_n: float
     encoder_resolution_m: float
+    cable_radius_m: float  # two cables touch when their axes come within twice this (0: they pass through each other)
     force_noise_n: float
     torque_noise_nm: float
     force_range_n: float
@@ -365,7 +366,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
                "wrench_frozen_cycles": _int(2)},  # one reading alone cannot repeat
     "firmware": {"physics_dt_s": _pos("s"), "setpoint_timeout_s": _pos("s"), "winch_natural_hz": _pos("Hz"),
                  "winch_damping_ratio": _pos(), "winch_latency_s": _num(0.0, unit="s"), "winch_max_tension_n": _pos("N"),
-                 "encoder_resolution_m": _pos("m"), "force_noise_n": _num(0.0, unit="N"),
+                 "encoder_resolution_m": _pos("m"), "cable_radius_m": _num(0.0, unit="m"), "force_noise_n": _num(0.0, unit="N"),
                  "torque_noise_nm": _num(0.0, unit="N m"), "force_range_n": _pos("N"), "torque_range_nm": _pos("N m"),
                  "seed": _int(0, 2**63 - 1)},
     "walker": {"walker_mass_kg": _pos("kg"), "cadence_steps_per_min": _pos("steps/min"), "speed_m_s": _num(0.0, unit="m/s"),

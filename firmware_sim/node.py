@@ -80,7 +80,8 @@ class FirmwareNodes:
         self._winches = [(p, i, name) for p, row in enumerate(binding.winches) for i, name in enumerate(row)]
         self._sensors = binding.sensors
         # The DBC's range of each reading's signals: what a node cannot encode it saturates and flags.
-        self._ranges = {q: binding.limits(q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH)}
+        self._ranges = {q: binding.limits(q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH,
+                                                       Quantity.CONTACT)}
         self._sync_id = binding.control.sync.frame_id
         self._brake_id = binding.control.brake.frame_id
         # Only what the nodes listen to: other traffic (and, on interfaces that
@@ -152,6 +153,7 @@ class FirmwareNodes:
         tensions, bad_tensions = self._saturate(Quantity.TENSION, sample.tensions)
         wrench, bad_wrench = self._saturate(Quantity.WRENCH, sample.foot_wrench)
         truth, _ = self._saturate(Quantity.TRUTH, sample.true_poses)  # the simulator's node has no flag to raise
+        contacts, _ = self._saturate(Quantity.CONTACT, sample.contacts)
         # A winch whose reading its frame cannot carry says so with its fault flag, a sensor with its saturation flag.
         flagged = self._fault_flags(t) | bad_lengths | bad_tensions
         self._brake_faulty_winches(flagged, sample)
@@ -165,6 +167,7 @@ class FirmwareNodes:
             Quantity.WRENCH: wrench.ravel().tolist(),
             Quantity.FORCE_SATURATED: saturated, Quantity.TORQUE_SATURATED: saturated,
             Quantity.TRUTH: truth.ravel().tolist(),
+            Quantity.CONTACT: contacts.ravel().tolist(),
         }
         for message in (*self.binding.truth, *self.binding.answers):
             self._send(message, message.fill(sources), k if message.codec.protected else None, stamp)

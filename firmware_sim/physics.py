@@ -3,6 +3,23 @@ platforms and their 16 winches in one call, on plain arrays mutated in place.
 
 One step (semi-implicit Euler, ``dt``):
 
+* the cables at the step's pose, and cable-cable contact (the paper's section
+  III-A, :mod:`cdli_hil.kinematics.wrap`), per pair of cables of one platform
+  (pairs across the platforms keep >= 188 mm apart: the config's geometry):
+  two cables whose axes come closer than the touching distance, the feet of
+  their common perpendicular on both, touch. The one with the lower tension at
+  that instant is released (folded), the other its support; the contact lasts
+  while the straight released cable would be closer than the touching distance
+  on the side the pair approached from, or past it, and its feet stay on both
+  cables. Meanwhile the released cable runs anchor -> C -> attachment: its drum
+  pays out that length (the encoder reads it, a braked drum's spring stretches
+  it) and its tension pulls the platform along attachment -> C. The support
+  stays straight: the contact force it takes, about the released tension times
+  the fold angle (at most 20 N x 0.07 rad = 1.4 N on the default trial), is neglected,
+  as the paper neglects it. A cable is released in one contact at a time (a
+  touch whose two cables are both released elsewhere is not modelled: the rig's
+  geometry has one crossing pair per platform). A touching distance of zero
+  (cables without thickness) never touches: they pass through each other;
 * winch tension loop: ``t'' = wn^2 (command - t) - 2 zeta wn t'``, the command
   being the setpoint ``latency`` steps ago (the current one until that many
   steps have passed); only pretensioned winches that are neither braked nor
@@ -10,7 +27,8 @@ One step (semi-implicit Euler, ``dt``):
   saturated to [0, max] (the rate zeroed where they were), a broken cable
   carries none;
 * a braked drum holds its locked length: the cable is a spring-damper,
-  ``k (length - locked) + c (lengthening speed)``, pulling only;
+  ``k (length - locked) + c (lengthening speed)``, pulling only (the speed of a
+  released cable counts its platform end's motion only);
 * each platform: cable wrench ``W t``, gravity, the walker's foot load (a
   world-frame force at the centre of pressure, fixed in the platform frame);
   Newton for the centre, Euler with the gyroscopic term ``omega x (I_w omega)``
@@ -26,14 +44,86 @@ import numpy as np
 from numba import njit
 
 from cdli_hil.kinematics.geometry import geometry_into, rodrigues_into
+from cdli_hil.kinematics.wrap import cable_gap, wrap_into
 
 
 @njit(cache=True)
-def cable_lengths_into(position, rotation, anchors, attachments, lengths):
-    """True cable lengths (2, 8) of both platforms, into ``lengths``."""
-    w = np.empty((6, anchors.shape[1]))
-    for p in range(anchors.shape[0]):
-        geometry_into(position[p], rotation[p], anchors[p], attachments[p], lengths[p], w)
+def cables_into(t, touching, position, rotation, anchors, attachments, tension,
+                pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
+                lengths, w):
+    """The cables of both platforms at time ``t``: lengths (2, 8) and wrench
+    matrices W (2, 6, 8) into ``lengths`` and ``w``, the released cables' along
+    their folded path; the contacts updated first (module docstring).
+
+    Per pair (``pair_platform``, ``pair_first``, ``pair_second``), updated in
+    place: ``side`` (+-1, 0 unknown) the sign of the gap (eq. 2's L_md) before a
+    contact, ``gap``/``gap_time`` the last gap and its time (a touch's time is
+    interpolated from them to the touching distance), ``released`` the cable
+    released in a contact (-1: none), ``touched_at`` its touch's time, ``depth``
+    how far the straight released cable is inside the touching distance and
+    ``point`` the interference point C. A second call at the same time and pose
+    changes nothing.
+    """
+    n_platforms, n_cables = lengths.shape
+    # Both platforms' cables stacked (cable p * n_cables + i): the pair loop indexes, it makes no views.
+    stacked = anchors.reshape((n_platforms * n_cables, 3))
+    ends, directions = np.empty((n_platforms * n_cables, 3)), np.empty((n_platforms * n_cables, 3))
+    for p in range(n_platforms):
+        geometry_into(position[p], rotation[p], anchors[p], attachments[p], lengths[p], w[p])
+        for i in range(n_cables):
+            for a in range(3):
+                directions[p * n_cables + i, a] = -w[p, a, i]  # n_c: anchor to attachment
+                ends[p * n_cables + i, a] = anchors[p, i, a] - lengths[p, i] * w[p, a, i]
+    wrapped = np.zeros((n_platforms, n_cables), dtype=np.bool_)
+    gaps, inside = np.empty(len(released)), np.empty(len(released), dtype=np.bool_)
+    for q in range(len(released)):
+        p, i, j = pair_platform[q], pair_first[q], pair_second[q]
+        l1, l2, gaps[q] = cable_gap(stacked, directions, p * n_cables + i, p * n_cables + j)
+        inside[q] = 0.0 < l1 < lengths[p, i] and 0.0 < l2 < lengths[p, j]
+        if released[q] >= 0:
+            if side[q] * gaps[q] >= touching or not inside[q]:
+                released[q] = -1  # cleared on its side, or slid off a cable's end
+            else:
+                wrapped[p, released[q]] = True
+    for q in range(len(released)):
+        p, i, j, g = pair_platform[q], pair_first[q], pair_second[q], gaps[q]
+        if released[q] < 0 and inside[q] and abs(g) < touching:
+            sign = side[q] if side[q] != 0.0 else (1.0 if g >= 0.0 else -1.0)
+            lower, higher = (j, i) if tension[p, j] < tension[p, i] else (i, j)
+            chosen = lower if not wrapped[p, lower] else higher if not wrapped[p, higher] else -1
+            if chosen >= 0:
+                released[q], side[q] = chosen, sign
+                wrapped[p, chosen] = True
+                before, now = sign * gap[q], sign * g
+                touched_at[q] = t
+                if before > touching and gap_time[q] < t:  # the crossing of the touching distance, linearly
+                    touched_at[q] = gap_time[q] + (t - gap_time[q]) * (before - touching) / (before - now)
+        if released[q] < 0 and g != 0.0:
+            side[q] = 1.0 if g > 0.0 else -1.0
+        gap[q], gap_time[q] = g, t
+    side_vector = np.empty(3)
+    for q in range(len(released)):
+        r = released[q]
+        if r < 0:
+            continue
+        p, i, j = pair_platform[q], pair_first[q], pair_second[q]
+        s = j if r == i else i
+        # From the support to the released cable: sign * n_md towards j, n_md ~ n_c2 x n_c1 = w_j x w_i.
+        sense = side[q] if r == j else -side[q]
+        wi, wj = w[p, :3, i], w[p, :3, j]
+        side_vector[0] = sense * (wj[1] * wi[2] - wj[2] * wi[1])
+        side_vector[1] = sense * (wj[2] * wi[0] - wj[0] * wi[2])
+        side_vector[2] = sense * (wj[0] * wi[1] - wj[1] * wi[0])
+        b, c = p * n_cables + r, p * n_cables + s
+        lengths[p, r], depth[q] = wrap_into(stacked[b], ends[b], stacked[c], ends[c], touching, side_vector, point[q])
+        c0, c1, c2 = point[q, 0] - ends[b, 0], point[q, 1] - ends[b, 1], point[q, 2] - ends[b, 2]
+        norm = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        u0, u1, u2 = c0 / norm, c1 / norm, c2 / norm
+        r0, r1, r2 = ends[b, 0] - position[p, 0], ends[b, 1] - position[p, 1], ends[b, 2] - position[p, 2]
+        w[p, 0, r], w[p, 1, r], w[p, 2, r] = u0, u1, u2
+        w[p, 3, r] = r1 * u2 - r2 * u1
+        w[p, 4, r] = r2 * u0 - r0 * u2
+        w[p, 5, r] = r0 * u1 - r1 * u0
 
 
 @njit(cache=True)
@@ -90,32 +180,41 @@ def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint
 
 @njit(cache=True)
 def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass, gravity, inertia, inertia_inv,
-              anchors, attachments, load_force, load_cop,
+              anchors, attachments, load_force, load_cop, touching, pairs, contacts,
               position, velocity, rotation, omega,
               tension, tension_rate, setpoint, pretensioned, brake, stuck, broken, locked_length, in_flight):
     """Integrate ``steps`` physics steps from global step number ``first``.
 
     ``load_force``/``load_cop`` (steps, 2, 3): the walker's load at each step.
+    ``touching``: the distance between two cables' axes when they touch;
+    ``pairs`` the (platform, first, second) arrays and ``contacts`` the state
+    arrays of :func:`cables_into`, updated at the start of each step.
     ``in_flight`` (latency steps, 2, 8): the setpoints on their way to the
     drives, a ring buffer indexed by step number. Platform and winch arrays are updated in place.
     """
     n_platforms, n_cables = tension.shape
+    pair_platform, pair_first, pair_second = pairs
+    side, gap, gap_time, released, touched_at, depth, point = contacts
     driven = pretensioned & ~brake & ~stuck
-    lengths = np.empty(n_cables)
-    w = np.empty((6, n_cables))
+    lengths = np.empty((n_platforms, n_cables))
+    ws = np.empty((n_platforms, 6, n_cables))
     wrench, cop = np.empty(6), np.empty(3)
     momentum, torque, alpha, body, body_out = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     rot_step, rot_new = np.empty((3, 3)), np.empty((3, 3))
     for s in range(steps):
+        # The cables at this step's pose, before its tensions: as the sensors would sample them.
+        cables_into((first + s) * dt, touching, position, rotation, anchors, attachments, tension,
+                    pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
+                    lengths, ws)
         _winch_step(first + s, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, in_flight)
         for p in range(n_platforms):
             pos, vel, rot, om = position[p], velocity[p], rotation[p], omega[p]
-            geometry_into(pos, rot, anchors[p], attachments[p], lengths, w)
+            w = ws[p]
             for i in range(n_cables):
                 if brake[p, i]:
                     speed = -(w[0, i] * vel[0] + w[1, i] * vel[1] + w[2, i] * vel[2]
                               + w[3, i] * om[0] + w[4, i] * om[1] + w[5, i] * om[2])
-                    tension[p, i] = max(stiffness * (lengths[i] - locked_length[p, i]) + damping * speed, 0.0)
+                    tension[p, i] = max(stiffness * (lengths[p, i] - locked_length[p, i]) + damping * speed, 0.0)
             for a in range(6):
                 wrench[a] = 0.0
                 for i in range(n_cables):

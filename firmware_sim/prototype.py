@@ -24,7 +24,7 @@ from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector, wrench_matrix_at
-from firmware_sim.physics import cable_lengths_into, foot_wrench_into, integrate
+from firmware_sim.physics import cables_into, foot_wrench_into, integrate
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
@@ -61,6 +61,59 @@ class WinchStates:
     in_flight: np.ndarray  # (latency steps, 2, 8): ring buffer indexed by step number
 
 
+@dataclass
+class ContactStates:
+    """The cable pairs of each platform and their contacts (the arrays of
+    :func:`firmware_sim.physics.cables_into`), one entry per pair."""
+
+    platform: np.ndarray  # (n,) int: the pair's platform ...
+    first: np.ndarray  # ... and its two cables (from 0), first < second
+    second: np.ndarray
+    side: np.ndarray  # +-1: the sign of the gap (L_md) before a contact; 0 before the first look
+    gap: np.ndarray  # the gap at the last look, and its time
+    gap_time: np.ndarray
+    released: np.ndarray  # int: the cable released in the contact in progress, -1 none
+    touched_at: np.ndarray  # the time the contact began (interpolated to the touching distance)
+    depth: np.ndarray  # how far the straight released cable is inside the touching distance
+    point: np.ndarray  # (n, 3) the interference point C
+
+    @classmethod
+    def of(cls, anchors: np.ndarray) -> ContactStates:
+        """Every pair of cables of each platform, but those sharing an anchor
+        (their gap is zero by construction)."""
+        pairs = [(p, i, j) for p in range(anchors.shape[0]) for i in range(anchors.shape[1])
+                 for j in range(i + 1, anchors.shape[1]) if not np.allclose(anchors[p, i], anchors[p, j])]
+        platform, first, second = (np.array(column, dtype=np.int64) for column in zip(*pairs))
+        n = len(pairs)
+        return cls(platform, first, second, side=np.zeros(n), gap=np.full(n, np.nan), gap_time=np.full(n, np.nan),
+                   released=np.full(n, -1, dtype=np.int64), touched_at=np.full(n, np.nan), depth=np.zeros(n),
+                   point=np.zeros((n, 3)))
+
+    @property
+    def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.platform, self.first, self.second
+
+    @property
+    def state(self) -> tuple[np.ndarray, ...]:
+        return self.side, self.gap, self.gap_time, self.released, self.touched_at, self.depth, self.point
+
+    def deepest(self, platforms: int, tension: np.ndarray, t: float) -> np.ndarray:
+        """Per platform the deepest contact in progress, (platforms, 5): the
+        released and the support cable's numbers (from 1; 0 0 for none), the
+        depth (m), the released cable's tension (N) and the time since the touch (s)."""
+        report = np.zeros((platforms, 5))
+        if self.released.max() < 0:  # no contact: the common case
+            return report
+        for p in range(platforms):
+            live = np.flatnonzero((self.platform == p) & (self.released >= 0))
+            if len(live):
+                q = live[np.argmax(self.depth[live])]
+                r = self.released[q]
+                support = self.second[q] if r == self.first[q] else self.first[q]
+                report[p] = (r + 1, support + 1, self.depth[q], tension[p, r], t - self.touched_at[q])
+        return report
+
+
 @dataclass(frozen=True)
 class FootLoad:
     """The walker's load of both feet over physics steps ``first`` .. ``first + len - 1``."""
@@ -83,6 +136,7 @@ class Sample:
     foot_wrench: np.ndarray  # (2, 6) sensor reading, platform frame
     saturated: np.ndarray  # (2,) bool
     true_poses: np.ndarray  # (2, 6)
+    contacts: np.ndarray  # (2, 5) the deepest contact per platform (ContactStates.deepest)
 
 
 class Prototype:
@@ -97,6 +151,8 @@ class Prototype:
         self.inertia_inv = np.linalg.inv(self.inertia)
         self.anchors = np.array([p.anchors for p in config.platforms], float)
         self.attachments = np.array([p.attachments for p in config.platforms], float)
+        self.touching = 2.0 * fw.cable_radius_m  # between the axes of two touching cables
+        self.contacts = ContactStates.of(self.anchors)
         self.states = PlatformStates(
             position=np.array([p.home[:3] for p in config.platforms], float),
             velocity=np.zeros((2, 3)),
@@ -132,7 +188,7 @@ class Prototype:
         mask = np.ones((2, 8), bool) if mask is None else mask
         newly = mask & ~w.brake
         # The drum locks with the cable's stretch in it: tension carries on unchanged.
-        w.locked_length[newly] = self._true_lengths()[newly] - w.tension[newly] / CABLE_STIFFNESS_N_M
+        w.locked_length[newly] = self.cables()[0][newly] - w.tension[newly] / CABLE_STIFFNESS_N_M
         w.brake |= mask
 
     def release_brakes(self) -> None:
@@ -176,7 +232,7 @@ class Prototype:
         fw, s, w = self.config.firmware, self.states, self.winches
         integrate(steps, self.steps, self.dt, self._wn, fw.winch_damping_ratio, fw.winch_max_tension_n,
                   CABLE_STIFFNESS_N_M, CABLE_DAMPING_NS_M, self.mass, GRAVITY, self.inertia, self.inertia_inv,
-                  self.anchors, self.attachments, force, cop,
+                  self.anchors, self.attachments, force, cop, self.touching, self.contacts.pairs, self.contacts.state,
                   s.position, s.velocity, s.rotation, s.omega,
                   w.tension, w.tension_rate, w.setpoint, w.pretensioned, w.brake, w.stuck, w.broken,
                   w.locked_length, w.in_flight)
@@ -189,28 +245,36 @@ class Prototype:
         wrench = np.empty((2, 6))
         foot_wrench_into(s.rotation, force[0], cop[0], wrench)
         reading = wrench + self._rng.normal(0.0, 1.0, (2, 6)) * self._noise
+        lengths, _ = self.cables()
         return Sample(
-            lengths=np.round(self._true_lengths() / res) * res,
+            lengths=np.round(lengths / res) * res,
             tensions=self.winches.tension.copy(),
             brakes=self.winches.brake.copy(),
             foot_wrench=np.clip(reading, -self._range, self._range),
             saturated=np.any(np.abs(reading) >= self._range, axis=1),
             true_poses=s.poses,
+            contacts=self.contacts.deepest(len(lengths), self.winches.tension, self.steps * self.dt),
         )
 
     def warm_up(self) -> None:
         """Compile the kernels, or load them from numba's cache, before the first
         SYNC: a cold compile takes far longer than the controller waits for the
-        answer. Calls that change nothing (zero steps, scratch outputs)."""
+        answer. Calls that change nothing (zero steps, scratch outputs; the
+        contacts' look at the present pose is the one the first step takes)."""
         self.advance(0.0)
-        self._true_lengths()
+        self.cables()
         force, cop = self._foot_load(0, 1)
         foot_wrench_into(self.states.rotation, force[0], cop[0], np.empty((2, 6)))
 
-    def _true_lengths(self) -> np.ndarray:
-        lengths = np.empty((2, 8))
-        cable_lengths_into(self.states.position, self.states.rotation, self.anchors, self.attachments, lengths)
-        return lengths
+    def cables(self) -> tuple[np.ndarray, np.ndarray]:
+        """The true cable lengths (2, 8) and wrench matrices W (2, 6, 8) now, the
+        contacts brought up to the present pose: released cables folded, as the
+        next step integrates them."""
+        lengths, w = np.empty(self.anchors.shape[:2]), np.empty((self.anchors.shape[0], 6, self.anchors.shape[1]))
+        s, c = self.states, self.contacts
+        cables_into(self.steps * self.dt, self.touching, s.position, s.rotation, self.anchors, self.attachments,
+                    self.winches.tension, *c.pairs, *c.state, lengths, w)
+        return lengths, w
 
     def _foot_load(self, first: int, count: int) -> tuple[np.ndarray, np.ndarray]:
         """The walker's load at steps ``first`` .. ``first + count - 1``, (count, 2, 3) each."""

@@ -109,12 +109,13 @@ def test_default_dbc_load_is_the_sum_of_bits_times_rate(config):
         result = schedule.at(rate)
         assert result.load == pytest.approx(sum(m.frames_per_s * m.bits.total for m in result.messages) / 1e6)
     # By hand: per cycle 19 four-byte frames (SYNC, 16 setpoints, the brake command and
-    # its copy, all counted: cdli.dbc has no CdliSendState) and 24 eight-byte frames
-    # (16 winch feedbacks, 4 wrench, 4 simulator truth); 19 three-byte heartbeats at 10/s.
-    per_cycle, heartbeats = 19 * 95 + 24 * 135, 19 * 85 * 10
-    assert schedule.at(100).load == pytest.approx((100 * per_cycle + heartbeats) / 1e6)  # 52.07 %
-    assert schedule.at(1000).load == pytest.approx((1000 * per_cycle + heartbeats) / 1e6)  # 506.1 %
-    assert schedule.max_rate_hz() == pytest.approx((0.70e6 - heartbeats) / per_cycle)  # 135.6 Hz
+    # its copy, all counted: cdli.dbc has no CdliSendState) and 26 eight-byte frames
+    # (16 winch feedbacks, 4 wrench, 4 simulator truth, 2 simulator contacts); 19 three-byte
+    # heartbeats at 10/s.
+    per_cycle, heartbeats = 19 * 95 + 26 * 135, 19 * 85 * 10
+    assert schedule.at(100).load == pytest.approx((100 * per_cycle + heartbeats) / 1e6)  # 54.77 %
+    assert schedule.at(1000).load == pytest.approx((1000 * per_cycle + heartbeats) / 1e6)  # 533.1 %
+    assert schedule.max_rate_hz() == pytest.approx((0.70e6 - heartbeats) / per_cycle)  # 128.7 Hz
     assert {m.sent for m in schedule.at(100).messages if m.name.startswith("HB_")} == {"100 ms"}
 
 
@@ -131,8 +132,8 @@ def test_load_grows_with_the_rate_and_the_highest_rate_is_at_the_limit():
 def test_excluding_the_simulator_drops_its_frames():
     full = load_schedule(CLASSIC_DBC, CLASSIC_1M).at(100)
     real = load_schedule(CLASSIC_DBC, CLASSIC_1M, ("SIM",)).at(100)
-    assert full.frames_per_s - real.frames_per_s == 4 * 100
-    assert full.load - real.load == pytest.approx(4 * 100 * 135 / 1e6)
+    assert full.frames_per_s - real.frames_per_s == 6 * 100  # SIM_TRUTH_* and SIM_CONTACT_*
+    assert full.load - real.load == pytest.approx(6 * 100 * 135 / 1e6)
 
 
 # ------------------------------------------------------------ rules from the DBC
@@ -223,14 +224,14 @@ def test_fd_dbc_needs_an_fd_bus():
 
 
 def test_a_schedule_over_the_limit_is_refused_with_what_fits(config):
-    assert check_bus_load(config).fits  # the configured 100 Hz: 52 %
+    assert check_bus_load(config).fits  # the configured 100 Hz: 55 %
     with pytest.raises(BusLoadError) as err:
         check_bus_load(config, rate_hz=250)
     assert isinstance(err.value, ConfigError) and err.value.key == "bus.load_limit"
-    assert "127.7% at 250 Hz" in str(err.value) and "fits up to 135 Hz" in str(err.value)
-    assert err.value.result.max_rate_hz == pytest.approx(135.55, abs=0.01)
+    assert "134.5% at 250 Hz" in str(err.value) and "fits up to 128 Hz" in str(err.value)
+    assert err.value.result.max_rate_hz == pytest.approx(128.66, abs=0.01)
     assert check_bus_load(config, FD_DBC, 500, fd=True).load < 0.70
-    with pytest.raises(BusLoadError, match="fits up to 953 Hz"):
+    with pytest.raises(BusLoadError, match="fits up to 913 Hz"):
         check_bus_load(config, FD_DBC, 1000, fd=True)
     assert check_bus_load(config, FD_DBC, 1000, fd=True, exclude_senders=("SIM",)).fits  # a real rig
     with pytest.raises(ConfigError, match=r"\[bus.fd\]"):
@@ -261,7 +262,7 @@ def test_bus_load_command_prints_and_writes_json(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "cdli.dbc on classic CAN 1 Mbit/s" in text
     assert "WINCH_L1_FB      0x180     8 CAN  cycle always     135    135.0     1.35%     3.38%    13.50%" in text
-    assert "52.07%   127.74%   506.11%" in text and "highest control rate within the limit: 135.6 Hz" in text
+    assert "54.77%   134.49%   533.11%" in text and "highest control rate within the limit: 128.7 Hz" in text
     figures = json.loads(out.read_text())
     assert [f["rate_hz"] for f in figures] == [100, 250, 1000] and [f["fits"] for f in figures] == [True, False, False]
     assert main(["bus-load", "--dbc", str(FD_DBC), "--fd", "--data-bitrate", "5000000", "--rate", "500"]) == 0

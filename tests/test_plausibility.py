@@ -5,6 +5,7 @@ exactly while the platform moves."""
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -29,8 +30,11 @@ def _update(poses):
 
 def _moving_prototype(config):
     """Both platforms on 200 N a cable, not in equilibrium: they move, the
-    tension loops and the walker's load acting."""
-    proto = Prototype(config)
+    tension loops and the walker's load acting. They tumble, and their cables
+    would touch under 200 N and fold (firmware_sim.physics): cables that pass
+    through each other (no radius) keep the rigid body of straight cables the
+    check predicts."""
+    proto = Prototype(dataclasses.replace(config, firmware=dataclasses.replace(config.firmware, cable_radius_m=0.0)))
     for p in range(2):
         for i in range(8):
             proto.apply_setpoint(p, i, 200.0 + 15.0 * i)

@@ -8,15 +8,27 @@ harness read both. Nothing here knows CAN or a clock.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..config import SIDES
 from ..control.otd import OtdResult
 from ..interference.manager import ManagementResult
 from ..kinematics.dkp import DkpResult
 
-__all__ = ["CycleInputs", "CycleUpdate", "PlatformCycle"]
+__all__ = ["CONTACT_FIELDS", "CycleInputs", "CycleUpdate", "PlatformCycle", "no_contacts"]
+
+# A platform's deepest cable-cable contact as the simulator reports it (truth, never
+# a control input): the released and the support cable's numbers (0: none), the
+# straight released cable's depth inside the touching distance (m), its tension (N)
+# and the time since the cables touched (s).
+CONTACT_FIELDS = ("released", "support", "depth_m", "tension_n", "age_s")
+
+
+def no_contacts() -> np.ndarray:
+    """The contacts of a rig that reports none: NaN, (platforms, fields)."""
+    return np.full((len(SIDES), len(CONTACT_FIELDS)), np.nan)
 
 
 @dataclass(frozen=True)
@@ -37,6 +49,7 @@ class CycleInputs:
     silent_nodes: tuple[str, ...] = ()  # nodes whose heartbeat is overdue
     bus_off: bool = False  # an error frame reported the controller's bus off
     heartbeat_gaps: int = 0  # heartbeats that repeated or skipped alive counters
+    contacts: np.ndarray = field(default_factory=no_contacts)  # (2, 5) CONTACT_FIELDS, NaN unless a simulator reports them
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ is bound by its name alone, whatever message carries it::
     WINCH_<side><cable>_FB_{CableLength,Tension,BrakeEngaged,Fault}
     FTS_<side>_FORCE_{Fx,Fy,Fz,Saturated}   FTS_<side>_TORQUE_{Mx,My,Mz,Saturated}
     SIM_TRUTH_<side>_POS_{X,Y,Z}   SIM_TRUTH_<side>_ROT_{Rx,Ry,Rz}   (simulator only: optional)
+    SIM_CONTACT_<side>_{Released,Support,Depth,Tension,Age}        (simulator only: optional)
     HB_WINCH_<side><cable>_State   HB_FTS_<side>_State
 
 The platforms (sides, in the order the DBC first names them) and the cables
@@ -22,6 +23,16 @@ the slots it carries, so a sender fills a whole (packed) message at once and
 a receiver applies a whole message's values at once; the cell of every slot
 in a flattened per-platform array is worked out here, once, so the 1 kHz
 loops index arrays and format no names.
+
+``SIM_CONTACT`` is the platform's deepest cable-cable contact in progress, as
+the simulator folds the cables (the paper's section III-A): the released and
+the support cable's numbers (0 for none), the depth of the straight released
+cable inside the touching distance (m), the released cable's true tension (N)
+and the time since the cables touched (s); the columns of
+:attr:`~cdli_hil.cycle.data.CycleInputs.contacts`, whose
+:data:`~cdli_hil.cycle.data.CONTACT_FIELDS` they are in order. Like the true pose it is
+truth for scoring a run, never an input to control, and either all of it is in
+the DBC or none.
 """
 
 from __future__ import annotations
@@ -41,6 +52,7 @@ WINCH = "WINCH_{side}{cable}"  # a winch, as faults and the classic DBC's nodes 
 SENSOR = "FTS_{side}"  # a platform's wrench sensor
 WRENCH_AXES = ("FORCE_Fx", "FORCE_Fy", "FORCE_Fz", "TORQUE_Mx", "TORQUE_My", "TORQUE_Mz")
 POSE_AXES = ("POS_X", "POS_Y", "POS_Z", "ROT_Rx", "ROT_Ry", "ROT_Rz")
+CONTACT_AXES = ("Released", "Support", "Depth", "Tension", "Age")  # CONTACT_FIELDS, as the signals name them
 
 
 class Quantity(Enum):
@@ -55,6 +67,7 @@ class Quantity(Enum):
     FORCE_SATURATED = "force saturated flag"
     TORQUE_SATURATED = "torque saturated flag"
     TRUTH = "simulator true pose axis"
+    CONTACT = "simulator cable contact field"
     WINCH_STATE = "winch heartbeat state"
     SENSOR_STATE = "sensor heartbeat state"
 
@@ -96,6 +109,7 @@ CONVENTIONS = (
     _Convention(Quantity.FORCE_SATURATED, SENSOR + "_FORCE_Saturated"),
     _Convention(Quantity.TORQUE_SATURATED, SENSOR + "_TORQUE_Saturated"),
     _Convention(Quantity.TRUTH, "SIM_TRUTH_{side}_{axis}", POSE_AXES),
+    _Convention(Quantity.CONTACT, "SIM_CONTACT_{side}_{axis}", CONTACT_AXES),
     _Convention(Quantity.WINCH_STATE, "HB_" + WINCH + "_State"),
     _Convention(Quantity.SENSOR_STATE, "HB_" + SENSOR + "_State"),
 )
@@ -106,10 +120,10 @@ ROLES = (
     ("setpoints", (Quantity.SETPOINT,)),
     ("feedback", (Quantity.LENGTH, Quantity.TENSION, Quantity.BRAKE, Quantity.FAULT)),
     ("wrench", (Quantity.WRENCH, Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED)),
-    ("truth", (Quantity.TRUTH,)),
+    ("truth", (Quantity.TRUTH, Quantity.CONTACT)),
     ("heartbeats", (Quantity.WINCH_STATE, Quantity.SENSOR_STATE)),
 )
-OPTIONAL = frozenset({Quantity.TRUTH})  # all of it or none: real firmware never sends it
+OPTIONAL = frozenset({Quantity.TRUTH, Quantity.CONTACT})  # each all of it or none: real firmware never sends them
 
 
 @dataclass(frozen=True, slots=True)

@@ -50,6 +50,7 @@ class RigIO(Rig):
         self._wrench = np.zeros((len(binding.sides), binding.columns(Quantity.WRENCH)))
         self._saturated = np.zeros(len(binding.sides), bool)
         self._truth = np.full((len(binding.sides), binding.columns(Quantity.TRUTH)), np.nan)
+        self._contacts = np.full((len(binding.sides), binding.columns(Quantity.CONTACT)), np.nan)  # truth too, logged only
         heartbeat_s = binding.heartbeat_period_s
         self._heartbeat_every = max(1, int(round(heartbeat_s / period_s)))
         self._heartbeat_slot: int | None = None
@@ -60,7 +61,8 @@ class RigIO(Rig):
         targets = {Quantity.LENGTH: self._lengths.reshape(-1), Quantity.TENSION: self._tensions.reshape(-1),
                    Quantity.BRAKE: self._brakes.reshape(-1), Quantity.FAULT: self._faults.reshape(-1),
                    Quantity.WRENCH: self._wrench.reshape(-1), Quantity.FORCE_SATURATED: self._saturated,
-                   Quantity.TORQUE_SATURATED: self._saturated, Quantity.TRUTH: self._truth.reshape(-1)}
+                   Quantity.TORQUE_SATURATED: self._saturated, Quantity.TRUTH: self._truth.reshape(-1),
+                   Quantity.CONTACT: self._contacts.reshape(-1)}
         # frame id -> (message name, codec, handler, stamped for the cycle it answers)
         self._handlers: dict[int, tuple[str, MessageCodec, object, bool]] = {}
         for message in binding.answers:
@@ -226,6 +228,7 @@ class RigIO(Rig):
             silent_nodes=tuple(n for n in self._nodes if k - self._heard[n] > self._heartbeat_limit),
             bus_off=bus_off,
             heartbeat_gaps=self._heartbeat_gaps,
+            contacts=self._contacts.copy(),
         )
 
     def write(self, k: int, setpoints: np.ndarray) -> None:

@@ -4,6 +4,13 @@
 cycle in progress). Columns whose names start with ``wall_`` hold wall-clock
 timings; every other column is a deterministic function of config and seed, and
 ``log_sha256`` hashes exactly those, so two lock-step runs can be compared.
+
+The ``contact_<side>_*`` columns are the simulator's truth of each platform's
+deepest cable-cable contact (``SIM_CONTACT``; NaN from a rig that reports
+none): the released and the support cable (0 for none), depth (mm), the
+released cable's tension (N), the time since its cables touched (s), and
+``loaded`` (1 while the released cable pulls more than twice the minimal
+tension: a contact that rubs under load). The controller never sees them.
 """
 
 from __future__ import annotations
@@ -16,12 +23,14 @@ from pathlib import Path
 import numpy as np
 
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
-from ..cycle.data import CycleInputs, CycleUpdate
+from ..cycle.data import CONTACT_FIELDS, CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
 
 CABLES = range(1, CABLES_PER_PLATFORM + 1)  # cable numbers, from 1
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
+CONTACT = ("released", "support", "depth_mm", "tension_n", "age_s", "loaded")  # CONTACT_FIELDS as logged, and the flag
+_RELEASED, _DEPTH, _TENSION = (CONTACT_FIELDS.index(f) for f in ("released", "depth_m", "tension_n"))
 
 
 def _columns() -> list[str]:
@@ -33,6 +42,7 @@ def _columns() -> list[str]:
         cols += [f"sp_{s}{i}" for i in CABLES] + [f"meas_{s}{i}" for i in CABLES]
         cols += [f"state_{s}{i}" for i in CABLES] + [f"slack_{s}", f"step_limited_{s}", f"ramp_yielded_{s}"]
         cols += [f"ieta_{m}_{s}" for m in METHODS] + [f"ieta_end_{s}"]
+        cols += [f"contact_{s}_{c}" for c in CONTACT]
     cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us", "wall_late_us"]
     return cols
 
@@ -40,8 +50,11 @@ def _columns() -> list[str]:
 class CycleLog:
     """Writer of ``cycles.csv`` and of ``events.csv`` (interference events)."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, loaded_contact_n: float):
+        """``loaded_contact_n``: above this tension a released cable in contact is loaded
+        (twice ``[tension] min_n``)."""
         self.path = path
+        self.loaded_contact_n = loaded_contact_n
         self.columns = _columns()
         self.cycles_heard = 0  # cycles in which the rig reported at least one cable length
         self._file = open(path, "w", newline="")
@@ -73,6 +86,7 @@ class CycleLog:
                 row += managed.states[CABLES_PER_PLATFORM * p:CABLES_PER_PLATFORM * (p + 1)].astype(int).tolist()
                 row += [float(update.platforms[p].otd.slack), int(managed.step_limited[p]),
                         int(update.platforms[p].ramp_yielded)] + managed.ieta[p].tolist() + [float(managed.end_steps[p])]
+            row += self._contact(inputs.contacts[p])
         row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
                 float(wall_late_us)]
         self._file.write(",".join(map(str, row)) + "\n")
@@ -81,6 +95,14 @@ class CycleLog:
             for e in update.management.events:
                 self._events.write(f"{inputs.cycle},{e.kind},{e.pair},{e.cable},{e.steps!r}\n")
             self._events.flush()
+
+    def _contact(self, contact: np.ndarray) -> list[float]:
+        """A platform's contact columns: its fields (depth in mm) and the loaded flag."""
+        values = contact.tolist()
+        values[_DEPTH] *= 1000.0
+        if np.isnan(contact[_RELEASED]):
+            return values + [np.nan]
+        return values + [int(contact[_RELEASED] > 0 and contact[_TENSION] > self.loaded_contact_n)]
 
     def close(self) -> None:
         self._file.close()
@@ -125,6 +147,27 @@ def _finite_min(values: np.ndarray) -> float | None:
     return float(values.min()) if len(values) else None
 
 
+def _contacts(log: dict[str, np.ndarray], side: str, period_s: float) -> dict[str, float | int | None]:
+    """A platform's contacts over the run, from its contact columns (None
+    throughout for a rig that reports none): how many began, their time from
+    the touch to the last cycle that saw them (the sum of their last ages),
+    the cycles they were loaded in times the period, and the deepest."""
+    released, age = log[f"contact_{side}_released"], log[f"contact_{side}_age_s"]
+    heard = np.isfinite(released)
+    if not heard.any():
+        return {"contacts": None, "contact_s": None, "loaded_contact_s": None, "max_depth_mm": None}
+    live = heard & (released > 0)
+    support = log[f"contact_{side}_support"]
+    # A contact begins where none was, another pair's was, or its age fell (it ended and began again unseen).
+    begins = live & ~np.concatenate(([False], live[:-1] & (released[:-1] == released[1:])
+                                     & (support[:-1] == support[1:]) & (age[:-1] <= age[1:])))
+    final = live & ~np.concatenate((live[1:] & ~begins[1:], [False]))  # each contact's last cycle
+    depth = log[f"contact_{side}_depth_mm"][live]
+    return {"contacts": int(begins.sum()), "contact_s": float(age[final].sum()),
+            "loaded_contact_s": float(np.nansum(log[f"contact_{side}_loaded"]) * period_s),
+            "max_depth_mm": float(depth.max()) if len(depth) else None}
+
+
 def _percentiles(values: np.ndarray) -> dict[str, float | None]:
     keys = (("p50", 50), ("p99", 99), ("max", 100))
     return {k: float(np.percentile(values, q)) if len(values) else None for k, q in keys}
@@ -143,6 +186,7 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
             "tracking_error_mm": _stats(err_mm),
             "wrench_residual_n": _stats(log[f"wres_{s}"]),
             "dkp_iterations_max": _finite_max(log[f"dkp_iter_{s}"]),
+            **_contacts(log, s, 1.0 / rate_hz),
         }
         setpoints.append(np.column_stack([log[f"sp_{s}{i}"] for i in CABLES]))
         measured.append(np.column_stack([log[f"meas_{s}{i}"] for i in CABLES]))
@@ -193,6 +237,9 @@ def format_summary(summary: dict) -> str:
         else:
             lines.append(f"{name + ' tracking error':<28}rms {te['rms']:.3f} mm, max {te['max']:.3f} mm")
         lines.append(f"{name + ' wrench residual':<28}{_figures(wr, '.2e', ' N')}")
+        if p.get("contacts") is not None:  # only the simulator's SIM_CONTACT frames carry them
+            lines.append(f"{name + ' cable contacts':<28}{p['contacts']}, {p['contact_s']:.3f} s in contact, "
+                         f"{p['loaded_contact_s']:.3f} s loaded, deepest {_figure(p['max_depth_mm'], '.3f', ' mm')}")
     tn = summary["tension_n"]
     if tn["min"] is None:
         lines.append(f"{'tension setpoints':<28}none sent")

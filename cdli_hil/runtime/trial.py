@@ -77,7 +77,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     log = None
     try:
-        log = CycleLog(out / "cycles.csv")
+        log = CycleLog(out / "cycles.csv", 2.0 * config.tension.min_n)
         # Building the controller loads (or compiles) its kernels: a signal meanwhile
         # stops the trial at its first cycle, through the safe state like any other.
         scheduler = Scheduler(config, rig, Controller(config), Watchdog(config), log, make_clock(config, mode, rig))
