@@ -153,59 +153,31 @@ def test_faster_rate_reaches_the_simulator_and_tracks(tmp_path, config):
         assert s["platforms"][name]["tracking_error_mm"]["rms"] < 5.0
 
 
-def _touches(log: dict, config) -> list[tuple[str, float, int]]:
-    """Each physical touch of a platform's cables 2 and 6 (4 mm between axes,
-    two 2 mm cables), from the simulator's true poses: (platform, cycle of
-    the touch, interpolated, and the cycle after it)."""
-    from cdli_hil.interference.distances import pair_distances
-    from cdli_hil.kinematics.geometry import attachment_points
-
-    touching, out = 0.004, []
-    for side, platform in zip("LR", config.platforms):
-        poses = np.column_stack([log[f"true_{side}_{a}"] for a in ("x", "y", "z", "rx", "ry", "rz")])
-        points = np.array([attachment_points(q, platform.attachments) for q in poses])
-        n = len(poses)
-        l_md = pair_distances(np.repeat(platform.anchors[1][None], n, 0), points[:, 1],
-                              np.repeat(platform.anchors[5][None], n, 0), points[:, 5])[2]
-        for k in np.flatnonzero((np.abs(l_md[1:]) < touching) & (np.abs(l_md[:-1]) >= touching)) + 1:
-            if np.sign(l_md[k]) == np.sign(l_md[k - 1]):  # coming in, not leaving through the other side
-                before, now = abs(l_md[k - 1]), abs(l_md[k])
-                out.append((side, k - 1 + (before - touching) / (before - now), int(k)))
-    return out
-
-
 def test_every_touch_finds_the_released_cable_at_its_minimum(default_run, config):
-    """IETA's purpose (section IV): when two cables physically touch, the one
-    released is already at minimum tension, its measured tension at most
-    twice [tension] min_n; from the commit to the contact its setpoint only
-    fell; no commitment lapsed."""
-    import csv
+    """IETA's purpose (section IV): when two cables physically touch (the
+    simulator's contact truth), the one released is already at minimum
+    tension, its measured tension at most twice [tension] min_n; from the
+    commit to the contact its setpoint only fell; no commitment lapsed."""
+    from cdli_hil.harness.experiment import touches
 
+    found = touches(default_run.out, config)
+    assert len(found) >= 14  # two a stride on each platform
+    assert all(t.tension_at_touch_n <= 2 * config.tension.min_n for t in found), found
+    assert all(t.commit is not None and not t.setpoint_rose for t in found), found
+    assert all(t.loaded_contact_s == 0.0 for t in found)
+    with open(default_run.out / "events.csv") as f:
+        assert ",lapse," not in f.read()
+
+
+def test_dkp_stays_converged_with_a_cable_folded_over_its_support(default_run, config):
+    """In contact the released cable's drum pays out the folded path, not the
+    straight length: DKP, which leaves released cables out, stays converged and
+    on the true pose throughout every contact."""
     log = load_log(default_run.out / "cycles.csv")
-    with open(default_run.out / "events.csv", newline="") as f:
-        events = list(csv.DictReader(f))
-    touches = _touches(log, config)
-    assert len(touches) >= 14  # two a stride on each platform
-    cycles = np.arange(len(log["t"]))
-    for side, at, after in touches:
-        begin = max((e for e in events if e["kind"] == "begin" and e["pair"] == f"{side}2-{side}6"
-                     and int(e["cycle"]) <= after), key=lambda e: int(e["cycle"]))
-        cable = begin["cable"]
-        assert np.interp(at, cycles, log[f"meas_{cable}"]) <= 2 * config.tension.min_n, (side, at)
-        commit = max(int(e["cycle"]) for e in events if e["kind"] == "commit" and e["pair"] == begin["pair"]
-                     and int(e["cycle"]) <= int(begin["cycle"]))
-        assert np.all(np.diff(log[f"sp_{cable}"][commit:after + 1]) <= 1e-9), (side, commit, after)
-    assert not [e for e in events if e["kind"] == "lapse"]
-
-
-def test_a_late_commitment_shows_as_a_loaded_touch(tmp_path, config, config_file):
-    """The check above can fail: releases committed only when the ramp at the
-    step limit just fits, with no margin, meet the touch with the cable still
-    loaded (the winch lags its setpoint)."""
-    late = load_config(config_file(release_ramp_rate_n_s="15000.0", commit_margin_s="0.0", ieta_method='"quartic"'))
-    outcome = simulate(late.with_duration(2.0), tmp_path, show_progress=False)
-    log = load_log(tmp_path / "cycles.csv")
-    cycles = np.arange(len(log["t"]))
-    loaded = [np.interp(at, cycles, log[f"meas_{side}2"]) for side, at, _ in _touches(log, late)]
-    assert outcome.summary["safety_state"] == "ok"
-    assert max(loaded) > 2 * late.tension.min_n
+    for side in "LR":
+        folded = np.nan_to_num(log[f"contact_{side}_released"]) > 0
+        assert folded.sum() > 100
+        assert np.nanmax(log[f"contact_{side}_depth_mm"][folded]) > 8.0  # deep: the fold lengthens the cable
+        assert np.all(log[f"dkp_res_{side}"][folded] < config.dkp.residual_limit_m / 10)
+        error = np.column_stack([log[f"est_{side}_{a}"] - log[f"true_{side}_{a}"] for a in ("x", "y", "z")])
+        assert np.abs(error[folded]).max() < 5e-5

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import SIDES, Config
+from ..interference.distances import RELEASED
 from ..interference.manager import METHODS
 from ..runtime.runlog import load_log
 from .simulate import simulate
@@ -100,13 +101,17 @@ def _largest_step(log: dict, side: str, first: int, last: int) -> float:
 
 def _prediction(log: dict, touch: Touch, horizon: int) -> dict[str, dict]:
     """Each method's error (predicted minus true steps to the touch) at the
-    commit, and the largest over the cycles from the commit to the touch."""
+    commit, and the largest over the cycles from the commit to the touch or to
+    the controller's own contact (at eps_e: from then on the pair is no longer
+    IETA's), whichever is first."""
     out = {}
     first = touch.commit if touch.commit is not None else max(int(touch.at) - horizon, 0)
+    released = np.flatnonzero(log[f"state_{touch.released}"][first:] == RELEASED)
+    last = min(int(np.ceil(touch.at)), first + int(released[0]) if len(released) else len(log["t"]))
     for m in METHODS:
         predicted = log[f"ieta_{m}_{touch.side}"]
         errors, missed, beyond = [], 0, 0
-        for k in range(first, int(np.ceil(touch.at))):
+        for k in range(first, last):
             if not np.isfinite(predicted[k]):
                 missed += 1
             elif predicted[k] >= horizon:
