@@ -192,7 +192,7 @@ class InterferenceConfig:
 
     eps_e_m: float  # effective cable radius, eq. (5)
     eps_r_m: float  # distance below which IETA is computed
-    horizon_steps: int  # IETA acted on below this many steps
+    horizon_s: float  # IETA acted on below this time to the contact
     ieta_enabled: bool  # predict releases and smooth tensions (section IV)
     # "distance" (eq. 6, n = 2), "quartic" or "sextic" (eq. 11, n = 2 or 3), "model" (the rigid-body model's poses)
     ieta_method: str
@@ -324,6 +324,11 @@ class Config:
     rig_driver: str = "dbc"  # the rig implementation, by its name in the cdli_hil.rig entry points
     otd: OtdConfig = OtdConfig()
 
+    @property
+    def horizon_steps(self) -> int:
+        """IETA's horizon in control steps at this rate (at least one)."""
+        return max(1, round(self.interference.horizon_s * self.control.rate_hz))
+
     def with_rate(self, rate_hz: float) -> Config:
         rate_hz = _check_rate(self.path, rate_hz)
         _check_physics_step(self.path, 1.0 / rate_hz, self.firmware.physics_dt_s)
@@ -357,7 +362,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
                   "measurement_std_rad": _pos("rad")},
     "impedance": {"translation_natural_hz": _pos("Hz"), "translation_damping_ratio": _pos(),
                   "rotation_natural_hz": _pos("Hz"), "rotation_damping_ratio": _pos()},
-    "interference": {"eps_e_m": _num(0.0, unit="m"), "eps_r_m": _pos("m"), "horizon_steps": _int(1),
+    "interference": {"eps_e_m": _num(0.0, unit="m"), "eps_r_m": _pos("m"), "horizon_s": _pos("s"),
                      "ieta_enabled": _FLAG, "ieta_method": _Key("choice", choices=IETA_METHODS),
                      "max_tension_rate_n_s": _pos("N/s"), "elastic_penalty": _pos(),
                      "slack_tolerance_n": _num(0.0, unit="N"), "release_margin_force_n": _arr(3),

@@ -16,7 +16,6 @@ def test_the_predicted_motion_is_the_rigid_body_under_the_impedance_law(config):
     """A 15 kg platform, translating only, integrated finely under the wrench
     the impedance law commands (the measured foot force compensated), from a
     deviation off the desired gait: its centre follows the prediction."""
-    left = config.platforms[0]
     gait = GaitTrajectory.of_platform(config, 0)
     horizon, period, t0 = 20, config.control.period_s, 3.0
     predictor = ClosedLoopPredictor(period, horizon, config.impedance)

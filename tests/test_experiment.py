@@ -66,7 +66,7 @@ def test_a_late_commitment_shows_as_a_loaded_touch(tmp_path, config_file):
     """The scoring can fail: releases committed at most 3 steps ahead, when the
     ramp at the step limit just fits, with no margin, meet the touch with the
     released cable still loaded (the winch lags its setpoint)."""
-    late = load_config(config_file(horizon_steps="3", release_ramp_rate_n_s="15000.0", commit_margin_s="0.0"))
+    late = load_config(config_file(horizon_s="0.03", release_ramp_rate_n_s="15000.0", commit_margin_s="0.0"))
     simulate(late.with_duration(2.5), tmp_path, show_progress=False)
     found = touches(tmp_path, late)
     assert found

@@ -74,7 +74,7 @@ KEY_CASES = [
     ("rotation_damping_ratio", "-0.8", "impedance.rotation_damping_ratio", "> 0"),
     ("eps_r_m", "0.0", "interference.eps_r_m", "> 0"),
     ("eps_r_m", "0.001", "interference.eps_r_m", "eps_e_m"),
-    ("horizon_steps", "0", "interference.horizon_steps", ">= 1"),
+    ("horizon_s", "0", "interference.horizon_s", "> 0"),
     ("ieta_enabled", "1", "interference.ieta_enabled", "true or false"),
     ("ieta_method", '"cubic"', "interference.ieta_method", "one of distance, quartic, sextic, model"),
     ("max_tension_rate_n_s", "0.0", "interference.max_tension_rate_n_s", "> 0"),

@@ -57,7 +57,7 @@ class PlatformController:
             solver=config.otd.solver,
         )
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
-        self.predictor = ClosedLoopPredictor(config.control.period_s, config.interference.horizon_steps,
+        self.predictor = ClosedLoopPredictor(config.control.period_s, config.horizon_steps,
                                              config.impedance)
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)

@@ -67,7 +67,6 @@ def touches(out: Path, config: Config) -> list[Touch]:
     events = _events(out / "events.csv")
     cycles = np.arange(len(log["t"]))
     period = 1.0 / config.control.rate_hz
-    limit = 2 * config.tension.min_n
     found = []
     for side in SIDES:
         released, support = log[f"contact_{side}_released"], log[f"contact_{side}_support"]
@@ -134,7 +133,7 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
         runs[name] = simulate(cfg, out / name, show_progress=False)
     logs = {name: load_log(out / name / "cycles.csv") for name in runs}
     found = {name: touches(out / name, config) for name in runs}
-    horizon = config.interference.horizon_steps
+    horizon = config.horizon_steps
     rows = []
     for touch in found["ieta_on"]:
         twins = [t for t in found["ieta_off"] if t.pair == touch.pair]
@@ -183,7 +182,7 @@ def _figures(out: Path, logs: dict, found: dict, config: Config) -> None:
     import matplotlib.pyplot as plt
 
     on, off = logs["ieta_on"], logs["ieta_off"]
-    horizon, labels = config.interference.horizon_steps, ("quadratic (6)", "quartic (11)", "sextic (11)", "model")
+    horizon, labels = config.horizon_steps, ("quadratic (6)", "quartic (11)", "sextic (11)", "model")
     events = _events(out / "ieta_on" / "events.csv")
 
     # Fig. 5: every touch, every method, from before the commit to the touch, the horizon drawn.

@@ -39,8 +39,8 @@ from numba import njit
 
 from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, rotation_matrix, wrench_matrix_at
-from ..kinematics.wrap import wrap_into
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
+from ..kinematics.wrap import wrap_into
 from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_check_into, pair_distances_into
 from .ieta import INVERSE_FACTORIALS, coplanar_steps_into, distance_steps_into
 from .selection import Candidate, Case, select_release
@@ -333,7 +333,7 @@ class InterferenceManager:
         homes = np.array([p.home for p in self.config.platforms])
         estimates = np.zeros((len(homes), len(self._factorials), homes.shape[1]))
         estimates[:, 0] = homes
-        future = np.repeat(homes[:, None], self.config.interference.horizon_steps + 1, axis=1)
+        future = np.repeat(homes[:, None], self.config.horizon_steps + 1, axis=1)
         self.ieta_all_methods(np.zeros(1, dtype=np.int64), estimates, future)
         left = self.config.platforms[0]
         self.keeps_workspace(0, wrench_matrix_at(left.home, left.anchors, left.attachments),
@@ -501,7 +501,7 @@ class InterferenceManager:
             steps, ieta, ends = self._ieta(near, l_md, np.array([v.estimate for v in views]),
                                            np.array([v.future for v in views]))
             if cfg.interference.ieta_enabled:
-                soon = steps < cfg.interference.horizon_steps
+                soon = steps < cfg.horizon_steps
                 events += self._commit(cycle, near[soon], steps[soon], np.abs(l_md[near[soon]]), views, states,
                                        tensions)
         events += self._lapse(near, l_md)
