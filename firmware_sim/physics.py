@@ -180,21 +180,21 @@ def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint
 
 @njit(cache=True)
 def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass, gravity, inertia, inertia_inv,
-              anchors, attachments, load_force, load_cop, touching, pairs, contacts,
+              anchors, attachments, load_force, load_cop, touching,
+              pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
               position, velocity, rotation, omega,
               tension, tension_rate, setpoint, pretensioned, brake, stuck, broken, locked_length, in_flight):
     """Integrate ``steps`` physics steps from global step number ``first``.
 
     ``load_force``/``load_cop`` (steps, 2, 3): the walker's load at each step.
     ``touching``: the distance between two cables' axes when they touch;
-    ``pairs`` the (platform, first, second) arrays and ``contacts`` the state
-    arrays of :func:`cables_into`, updated at the start of each step.
+    ``pair_platform`` .. ``point`` the pairs and contacts of :func:`cables_into`,
+    updated at the start of each step (arrays one by one: numba types a tuple
+    argument at each call, in Python).
     ``in_flight`` (latency steps, 2, 8): the setpoints on their way to the
     drives, a ring buffer indexed by step number. Platform and winch arrays are updated in place.
     """
     n_platforms, n_cables = tension.shape
-    pair_platform, pair_first, pair_second = pairs
-    side, gap, gap_time, released, touched_at, depth, point = contacts
     driven = pretensioned & ~brake & ~stuck
     lengths = np.empty((n_platforms, n_cables))
     ws = np.empty((n_platforms, 6, n_cables))

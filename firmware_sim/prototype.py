@@ -232,7 +232,7 @@ class Prototype:
         fw, s, w = self.config.firmware, self.states, self.winches
         integrate(steps, self.steps, self.dt, self._wn, fw.winch_damping_ratio, fw.winch_max_tension_n,
                   CABLE_STIFFNESS_N_M, CABLE_DAMPING_NS_M, self.mass, GRAVITY, self.inertia, self.inertia_inv,
-                  self.anchors, self.attachments, force, cop, self.touching, self.contacts.pairs, self.contacts.state,
+                  self.anchors, self.attachments, force, cop, self.touching, *self.contacts.pairs, *self.contacts.state,
                   s.position, s.velocity, s.rotation, s.omega,
                   w.tension, w.tension_rate, w.setpoint, w.pretensioned, w.brake, w.stuck, w.broken,
                   w.locked_length, w.in_flight)

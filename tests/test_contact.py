@@ -17,14 +17,14 @@ from scipy.optimize import brentq, minimize_scalar
 from cdli_hil.config import DEFAULT_CONFIG, load_config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.cycle.data import CONTACT_FIELDS, CycleInputs
-from cdli_hil.drivers.binding import DbcBinding, Quantity
+from cdli_hil.drivers.binding import CONTACT_AXES, DbcBinding, Quantity
 from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.harness.simulate import simulate
 from cdli_hil.interference.distances import common_perpendicular  # eq. 2 as the controller solves it
 from cdli_hil.kinematics.geometry import rotation_matrix
 from cdli_hil.kinematics.wrap import interference_point
 from cdli_hil.runtime.runlog import CycleLog, load_log, summarise
-from firmware_sim.prototype import Prototype
+from firmware_sim.prototype import CABLE_STIFFNESS_N_M, Prototype
 
 CONFIG_DIR = DEFAULT_CONFIG.parent
 D = 0.004  # the touching distance of the default config: twice its 2 mm cable radius
@@ -314,6 +314,33 @@ def test_one_step_accelerates_the_platform_by_the_folded_cables_wrench(config, c
     assert np.linalg.norm(force - (straight[0, :3] @ tensions + load - weight)) > 0.1  # 20 N folded by ~3 deg
 
 
+def test_a_braked_drum_locks_the_folded_length(config, crossing):
+    """Braked deep in a contact, cable 2 keeps its 20 N: its spring stretches
+    from the folded length (from the straight one, 0.4 mm shorter, it would go slack)."""
+    proto = Prototype(config)
+    proto.hold_at_rest()
+    proto.release_brakes()
+    proto.winches.tension[0, L2] = 20.0
+    proto.apply_setpoint(0, L2, 20.0)
+    gait, dt = GaitTrajectory.of_platform(config, 0), proto.dt
+    steps = _in_contact(crossing)
+    k = steps[np.argmax(crossing.contacts[steps, 2])]
+    for step in range(k):
+        _put(proto, 0, gait.derivatives(step * dt, 0)[0])
+        proto.advance(dt)
+    _put(proto, 0, crossing.poses[k])
+    proto.states.velocity[0], proto.states.omega[0] = 0.0, 0.0
+    held = proto.winches.tension[0, L2]
+    mask = np.zeros((2, 8), bool)
+    mask[0, L2] = True
+    proto.engage_brakes(mask)
+    proto.advance(dt)
+    assert proto.winches.brake[0, L2] and proto.sample().contacts[0, 0] == 2
+    assert proto.winches.tension[0, L2] == pytest.approx(held, abs=1e-6)
+    excess = crossing.lengths[k, L2] - np.linalg.norm(_ends(config, crossing.poses[k])[L2] - config.platforms[0].anchors[L2])
+    assert excess > 0.4e-3 and held < CABLE_STIFFNESS_N_M * excess  # straight, the spring would be slack
+
+
 def test_the_reported_age_is_the_continuous_time_since_the_touch(config, crossing):
     anchors = config.platforms[0].anchors
     gait = GaitTrajectory.of_platform(config, 0)
@@ -337,6 +364,7 @@ def test_the_reported_age_is_the_continuous_time_since_the_touch(config, crossin
 def test_contact_frames_round_trip_through_the_dbc(config, dbc):
     codec = FrameCodec(CONFIG_DIR / dbc)
     binding = DbcBinding.build(codec, config)
+    assert tuple(a.lower() for a in CONTACT_AXES) == tuple(f.split("_")[0] for f in CONTACT_FIELDS)
     assert binding.columns(Quantity.CONTACT) == len(CONTACT_FIELDS)
     sent = np.array([[2.0, 6.0, 0.0098764, 20.04, 0.3456789], [0.0, 0.0, 0.0, 0.0, 0.0]])
     received = np.full(sent.shape, np.nan)

@@ -28,9 +28,9 @@ loops index arrays and format no names.
 the simulator folds the cables (the paper's section III-A): the released and
 the support cable's numbers (0 for none), the depth of the straight released
 cable inside the touching distance (m), the released cable's true tension (N)
-and the time since the cables touched (s); the columns of
-:attr:`~cdli_hil.cycle.data.CycleInputs.contacts`, whose
-:data:`~cdli_hil.cycle.data.CONTACT_FIELDS` they are in order. Like the true pose it is
+and the time since the cables touched (s), in the order of
+:data:`~cdli_hil.cycle.data.CONTACT_FIELDS`, the columns of
+:attr:`~cdli_hil.cycle.data.CycleInputs.contacts`. Like the true pose it is
 truth for scoring a run, never an input to control, and either all of it is in
 the DBC or none.
 """
