@@ -20,6 +20,7 @@ from .kinematics.workspace import closure_margin
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "cdli.toml"
+FD_CONFIG = CONFIG_DIR / "cdli_fd.toml"  # the same rig on CAN FD, for rates the classic bus cannot carry
 CABLES_PER_PLATFORM = 8
 # ISO 11898-1 nominal bit rates end at 1 Mbit/s; FD data phases of common adapters
 # (PEAK, Kvaser, SocketCAN controllers) at 8-12 Mbit/s.
@@ -379,6 +380,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     **{f"platform.{name}": _PLATFORM for name in PLATFORM_NAMES},
 }
 OPTIONAL_TABLES = frozenset({"rig", "otd"})
+INCLUDE_KEY = "include"  # top level: the config file this one is read on top of
 
 
 def _subtables(name: str) -> list[str]:
@@ -504,11 +506,80 @@ def _read(path: Path) -> dict[str, Any]:
         raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
 
 
-def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
-    """Read and validate a configuration file against :data:`SCHEMA`, then the
-    relations between its keys; raises :class:`ConfigError`."""
+@dataclass(frozen=True)
+class ConfigSource:
+    """A config file's TOML with its ``include`` chain resolved: the merged
+    tables, the file each value came from (by dotted key), and the files read,
+    the config itself first."""
+
+    raw: dict[str, Any]
+    origins: dict[str, Path]
+    files: tuple[Path, ...]
+
+
+def _merge(base: dict, over: dict, origins: dict[str, Path], path: Path, prefix: str = "") -> None:
+    """``over`` (read from ``path``) into ``base``: tables key by key, anything else replaced."""
+    for key, value in over.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _merge(base[key], value, origins, path, f"{dotted}.")
+        else:
+            base[key] = value
+            for stale in [k for k in origins if k.startswith(f"{dotted}.")]:
+                del origins[stale]
+            origins[dotted] = path
+
+
+def _leaves(table: dict, prefix: str = ""):
+    for key, value in table.items():
+        if isinstance(value, dict):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}"
+
+
+def read_source(path: Path | str, _chain: tuple[Path, ...] = ()) -> ConfigSource:
+    """A config file's TOML, on top of the file its top-level ``include`` names
+    (relative to it; that file may include another). A ``bus.dbc`` that an
+    included file sets is relative to that file. Raises :class:`ConfigError`."""
     path = Path(path)
-    v = _validated(_read(path), path)
+    raw = _read(path)
+    include = raw.pop(INCLUDE_KEY, None)
+    if include is None:
+        return ConfigSource(raw, {key: path for key in _leaves(raw)}, (path,))
+    if not isinstance(include, str) or not include:
+        raise ConfigError(path, INCLUDE_KEY, f"must be a config file name in quotes, got {include!r}")
+    included = (path.parent / include).resolve()
+    if included in (*_chain, path.resolve()):
+        raise ConfigError(path, INCLUDE_KEY, f"{included} includes itself (through {' -> '.join(map(str, _chain))})"
+                          if _chain else f"{included} is this file itself")
+    base = read_source(included, (*_chain, path.resolve()))
+    merged, origins = base.raw, dict(base.origins)
+    dbc = merged.get("bus", {}).get("dbc") if isinstance(merged.get("bus"), dict) else None
+    if isinstance(dbc, str) and dbc:
+        merged["bus"]["dbc"] = str((origins["bus.dbc"].parent / dbc).resolve())
+    _merge(merged, raw, origins, path)
+    return ConfigSource(merged, origins, (path, *base.files))
+
+
+def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
+    """Read and validate a configuration file (and the one it includes, see
+    :func:`read_source`) against :data:`SCHEMA`, then the relations between
+    its keys; raises :class:`ConfigError` naming the file that set the key."""
+    path = Path(path)
+    source = read_source(path)
+    try:
+        return _load(path, source.raw)
+    except ConfigError as exc:
+        origin = source.origins.get(exc.key, path)
+        if origin == path:
+            raise
+        # A value the included file set: named by that file.
+        raise ConfigError(origin, exc.key, f"{exc.reason} (included by {path})") from None
+
+
+def _load(path: Path, raw: dict[str, Any]) -> Config:
+    v = _validated(raw, path)
 
     def error(key: str, reason: str) -> ConfigError:
         return ConfigError(path, key, reason)

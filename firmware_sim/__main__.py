@@ -12,7 +12,9 @@ import sys
 import can.cli
 
 from cdli_hil.config import DEFAULT_CONFIG, ConfigError, load_config
-from cdli_hil.drivers.bus import bus_failure
+from cdli_hil.drivers.binding import DbcBinding
+from cdli_hil.drivers.bus import BusError, BusOptions, open_bus
+from cdli_hil.drivers.codec import DbcError, FrameCodec
 from cdli_hil.harness.scenarios import load_scenario
 from firmware_sim.node import nodes_on_bus
 
@@ -36,15 +38,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None:
             config = config.with_duration(args.duration)
         faults = list(load_scenario(args.scenario, config).faults) if args.scenario else []
-        bus = can.cli.create_bus_from_namespace(args, ignore_config=args.ignore_config)
-    except ConfigError as exc:
+        DbcBinding.build(FrameCodec(config.dbc_path), config)  # a DBC this rig cannot serve fails before the bus opens
+        options = BusOptions.from_args(args).on(config.bus)  # CAN FD where the config says so
+        bus = open_bus(options, lockstep=args.lockstep)
+    except (ConfigError, DbcError, BusError) as exc:
         print(f"firmware_sim: error: {exc}", file=sys.stderr)
         return 1
-    except argparse.ArgumentError as exc:  # how can.cli reports a bus that would not open
-        print(f"firmware_sim: error: {bus_failure(args.interface, args.channel, exc.__cause__ or exc)}", file=sys.stderr)
-        return 1
     try:
-        nodes = nodes_on_bus(config, bus, args.lockstep, faults, args.log)
+        nodes = nodes_on_bus(config, bus, args.lockstep, faults, args.log, options.bitrate_switch)
     except ValueError as exc:  # a scenario's fault of an unknown kind or message
         bus.shutdown()
         print(f"firmware_sim: error: {args.scenario}: {exc}", file=sys.stderr)

@@ -74,7 +74,8 @@ class SimulatorFaults:
         self.kinds = frozenset(f.kind for f in self.faults)  # the nodes skip the checks of kinds absent
         self._by_target: dict[tuple[str, str], list[Fault]] = {}
         for f in self.faults:
-            for target in (groups or {}).get(f.target, (f.target,)):
+            # A group's name stays a target too: on cdli_fd.dbc WINCH_L is also a node.
+            for target in dict.fromkeys((f.target, *(groups or {}).get(f.target, ()))):
                 self._by_target.setdefault((f.kind, target), []).append(f)
 
     def active(self, kind: str, target: str, t: float) -> Fault | None:
@@ -136,11 +137,12 @@ class FaultyBus(can.BusABC):
                 data = bytearray(msg.data)
                 data[min(2, len(data) - 1)] ^= 0x10
                 msg = can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False,
-                                  is_fd=msg.is_fd, timestamp=msg.timestamp)
+                                  is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch, timestamp=msg.timestamp)
             if fault.kind == "inject":
                 forged = bytes(b ^ 0x5A for b in msg.data)
                 self.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=forged, is_extended_id=False,
-                                          is_fd=msg.is_fd, timestamp=msg.timestamp), timeout)
+                                          is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch, timestamp=msg.timestamp),
+                              timeout)
             if fault.kind == "duplicate":
                 self.bus.send(msg, timeout)
         self.bus.send(msg, timeout)

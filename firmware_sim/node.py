@@ -308,21 +308,24 @@ def start_in_process(config_path: str, interface: str, channel: str, lockstep: b
     config = load_config(config_path).with_rate(rate_hz)
     if duration_s is not None:
         config = config.with_duration(duration_s)
-    bus = open_bus(BusOptions(interface=interface, channel=channel), lockstep=lockstep)
-    nodes = nodes_on_bus(config, bus, lockstep, faults)
+    options = BusOptions(interface=interface, channel=channel).on(config.bus)  # CAN FD where the config says so
+    bus = open_bus(options, lockstep=lockstep)
+    nodes = nodes_on_bus(config, bus, lockstep, faults, bitrate_switch=options.bitrate_switch)
     nodes.start()
     return nodes
 
 
-def nodes_on_bus(config: Config, bus, lockstep: bool, faults: list[dict] = (), log_path: str | None = None) -> FirmwareNodes:
+def nodes_on_bus(config: Config, bus, lockstep: bool, faults: list[dict] = (), log_path: str | None = None,
+                 bitrate_switch: bool = False) -> FirmwareNodes:
     """The prototype's nodes on ``bus``, behind a :class:`FaultyBus` when
-    ``faults`` (plain dicts) include bus faults."""
+    ``faults`` (plain dicts) include bus faults; their CAN FD frames go with
+    the bit-rate switch with ``bitrate_switch``."""
     parsed = [Fault.from_dict(f) for f in faults]
     faulty = None
     if any(f.kind in BUS_KINDS for f in parsed):
         frame_ids = {m.name: m.frame_id for m in FrameCodec(config.dbc_path).db.messages}
         bus = faulty = FaultyBus(bus, parsed, frame_ids, now=lambda: 0.0)
-    nodes = FirmwareNodes(config, CanPort(bus, log_path), lockstep=lockstep, faults=parsed)
+    nodes = FirmwareNodes(config, CanPort(bus, log_path, bitrate_switch), lockstep=lockstep, faults=parsed)
     if faulty is not None:
         faulty.now = lambda: nodes.elapsed * nodes.period  # the time of the frames being sent
     return nodes

@@ -11,7 +11,7 @@ import can
 import numpy as np
 import pytest
 
-from cdli_hil.config import DEFAULT_CONFIG, load_config
+from cdli_hil.config import DEFAULT_CONFIG, FD_CONFIG, load_config
 from cdli_hil.drivers.binding import DbcBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import DbcError, FrameCodec, alive_for
@@ -20,13 +20,16 @@ from cdli_hil.harness.simulate import simulate
 from firmware_sim.node import FirmwareNodes
 
 CONFIG = load_config(DEFAULT_CONFIG)
+PACKED_CONFIG = load_config(FD_CONFIG)  # the same rig on CAN FD
 CLASSIC = DEFAULT_CONFIG.parent / "cdli.dbc"
 FD = DEFAULT_CONFIG.parent / "cdli_fd.dbc"
 HEARTBEATS = (Quantity.WINCH_STATE, Quantity.SENSOR_STATE)
 
 
 def _bind(path) -> DbcBinding:
-    return DbcBinding.build(FrameCodec(path), CONFIG)
+    """``path`` bound against the rig's config: its CAN FD one for a DBC of FD frames."""
+    codec = FrameCodec(path)
+    return DbcBinding.build(codec, PACKED_CONFIG if any(m.is_fd for m in codec.db.messages) else CONFIG)
 
 
 def _written(tmp_path, text: str, name: str = "edited.dbc"):
@@ -260,15 +263,14 @@ def test_a_sync_counter_that_is_not_a_plain_counter_is_refused(tmp_path):
 def test_a_lockstep_trial_on_the_can_fd_dbc_is_the_classic_ones_bit_for_bit(tmp_path):
     """cdli_fd.dbc packs the same signals, at the same resolutions, into one
     frame per platform: the closed loop must not notice."""
-    toml = tmp_path / "cdli_fd.toml"
-    toml.write_text(DEFAULT_CONFIG.read_text().replace('dbc = "cdli.dbc"', f'dbc = "{FD}"', 1))
-    packed_config = load_config(toml)  # the simulator reads this file too, so it binds the FD DBC itself
-    assert packed_config.dbc_path == FD
+    assert PACKED_CONFIG.dbc_path == FD  # the simulator reads config/cdli_fd.toml too, so it binds the FD DBC itself
     classic = simulate(CONFIG.with_duration(1.0), tmp_path / "classic", show_progress=False).summary
-    packed = simulate(packed_config.with_duration(1.0), tmp_path / "fd", show_progress=False).summary
+    packed = simulate(PACKED_CONFIG.with_duration(1.0), tmp_path / "fd", show_progress=False).summary
     assert packed["safety_state"] == "ok" and packed["frames_missing"] == packed["frames_rejected"] == 0
     assert packed["log_sha256"] == classic["log_sha256"]
     with can.LogReader(str(tmp_path / "fd" / "can.log")) as log:
         frames = list(log)
     assert {len(m.data) for m in frames} == {3, 4, 12, 16, 20, 32, 48}
-    assert all(m.is_fd for m in frames)  # as the DBC's VFrameFormat says, the frames over 8 bytes included
+    # As the DBC's VFrameFormat says, the frames over 8 bytes included; with the bit-rate
+    # switch, as the data phase (5 Mbit/s) is faster than the arbitration (1 Mbit/s).
+    assert all(m.is_fd and m.bitrate_switch for m in frames)

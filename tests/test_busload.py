@@ -6,6 +6,7 @@ import itertools
 import json
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import cantools
 import pytest
@@ -223,18 +224,65 @@ def test_fd_dbc_needs_an_fd_bus():
 
 
 def test_a_schedule_over_the_limit_is_refused_with_what_fits(config):
-    assert check_bus_load(config).fits  # the configured 100 Hz: 52 %
+    assert check_bus_load(config).accepted  # the configured 100 Hz: 52 %, the rig's frames 46.7 %
     with pytest.raises(BusLoadError) as err:
         check_bus_load(config, rate_hz=250)
     assert isinstance(err.value, ConfigError) and err.value.key == "bus.load_limit"
-    assert "127.7% at 250 Hz" in str(err.value) and "fits up to 135 Hz" in str(err.value)
-    assert err.value.result.max_rate_hz == pytest.approx(135.55, abs=0.01)
-    assert check_bus_load(config, FD_DBC, 500, fd=True).load < 0.70
-    with pytest.raises(BusLoadError, match="fits up to 953 Hz"):
-        check_bus_load(config, FD_DBC, 1000, fd=True)
-    assert check_bus_load(config, FD_DBC, 1000, fd=True, exclude_senders=("SIM",)).fits  # a real rig
+    message = str(err.value)
+    assert "the rig's frames 114.2% at 250 Hz" in message and "without the simulator's SIM frames" in message
+    assert "limit of 70%" in message and "up to 151 Hz" in message and "cdli_fd.toml" in message
+    assert "\n" not in message
+    # The rig's frames reach the limit first: 151.8 Hz, where everything (5.4 % more) takes 79 %.
+    verdict = err.value.verdict
+    assert verdict.max_rate_hz == pytest.approx(load_schedule(CLASSIC_DBC, CLASSIC_1M, ("SIM",)).max_rate_hz())
+    assert verdict.max_rate_hz == pytest.approx(151.80, abs=0.01)
+    assert check_bus_load(config, FD_DBC, 500, fd=True).all.load < 0.70
+    fd = check_bus_load(config, FD_DBC, 1000, fd=True)  # everything 73.4 %: the rig's 62.9 % within the limit
+    assert fd.accepted and not fd.all.fits
+    assert fd.rig.load == pytest.approx(0.6293, abs=1e-4) and fd.simulator_load == pytest.approx(0.1048, abs=1e-4)
+    assert fd.max_rate_hz == pytest.approx(1112.9, abs=0.1)
+    with pytest.raises(BusLoadError, match="faster data phase"):  # 2 Mbit/s data: the rig's frames alone 124 %
+        check_bus_load(config, FD_DBC, 1000, fd=True, data_bitrate=2_000_000)
     with pytest.raises(ConfigError, match=r"\[bus.fd\]"):
         check_bus_load(config, data_bitrate=5_000_000)
+    with pytest.raises(ConfigError, match=r"\[bus.fd\] false, but .*cdli_fd.dbc has CAN FD frames"):
+        check_bus_load(config, FD_DBC, 100)
+
+
+def _with_sim_truth_of(length: int, tmp_path) -> Path:
+    """cdli_fd.dbc with a SIM_TRUTH of ``length`` bytes (its signals as they are)."""
+    text = FD_DBC.read_text()
+    assert text.count("BO_ 1664 SIM_TRUTH: 32 SIM") == 1
+    path = tmp_path / "sim.dbc"
+    path.write_text(text.replace("BO_ 1664 SIM_TRUTH: 32 SIM", f"BO_ 1664 SIM_TRUTH: {length} SIM"))
+    return path
+
+
+def test_the_simulators_frames_must_fit_in_the_share_the_rig_leaves(config, tmp_path):
+    # 16 more bytes of simulator truth (48 in all): 13.7 % at 1 kHz, everything 76.6 %, accepted.
+    more = check_bus_load(config, _with_sim_truth_of(48, tmp_path), 1000, fd=True)
+    assert more.accepted and more.simulator_load == pytest.approx(fd_frame_bits(48).seconds(1e6, 5e6) * 1000)
+    # A limit of 95 % at 2 Mbit/s data: the rig's frames alone would fit up to 766 Hz, all of them
+    # up to 696 Hz within the bus: the simulator's frames bind.
+    loose = replace(config, bus=replace(config.bus, load_limit=0.95))
+    bus = dict(fd=True, data_bitrate=2_000_000)
+    schedule = load_schedule(FD_DBC, replace(FD_1M_5M, data_bitrate=2_000_000, load_limit=0.95))
+    top = schedule.max_rate_hz(1.0)
+    assert schedule.without("SIM").max_rate_hz() > top
+    assert check_bus_load(loose, FD_DBC, top * 0.99, **bus).accepted
+    with pytest.raises(BusLoadError, match="more than the bus carries") as err:
+        check_bus_load(loose, FD_DBC, top * 1.01, **bus)
+    verdict = err.value.verdict
+    assert verdict.rig.fits and verdict.all.load > 1.0 and verdict.max_rate_hz == pytest.approx(top)
+
+
+def test_the_simulators_frames_lose_every_arbitration():
+    """They delay a rig frame by one frame at most: the lowest priority, highest IDs."""
+    for dbc in (CLASSIC_DBC, FD_DBC):
+        messages = cantools.database.load_file(str(dbc)).messages
+        sim = [m.frame_id for m in messages if m.senders == ["SIM"]]
+        assert sim and min(sim) > max(m.frame_id for m in messages if "SIM" not in m.senders and m.cycle_time == 10)
+        # The heartbeats (0x7xx) above them are 100 ms frames: the per-cycle rig frames all win.
 
 
 def test_bus_section_of_the_config(tmp_path):
@@ -261,11 +309,16 @@ def test_bus_load_command_prints_and_writes_json(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "cdli.dbc on classic CAN 1 Mbit/s" in text
     assert "WINCH_L1_FB      0x180     8 CAN  cycle always     135    135.0     1.35%     3.38%    13.50%" in text
-    assert "52.07%   127.74%   506.11%" in text and "highest control rate within the limit: 135.6 Hz" in text
+    assert "52.07%   127.74%   506.11%" in text and "46.67%   114.24%   452.11%" in text
+    assert "highest control rate run and simulate accept: 151.8 Hz (every frame within 70%: 135.6 Hz)" in text
     figures = json.loads(out.read_text())
-    assert [f["rate_hz"] for f in figures] == [100, 250, 1000] and [f["fits"] for f in figures] == [True, False, False]
-    assert main(["bus-load", "--dbc", str(FD_DBC), "--fd", "--data-bitrate", "5000000", "--rate", "500"]) == 0
+    assert [f["rate_hz"] for f in figures] == [100, 250, 1000] and [f["accepted"] for f in figures] == [True, False, False]
+    assert figures[0]["rig_load"] == pytest.approx(0.4667, abs=1e-4) and figures[0]["simulator_node"] == "SIM"
+    assert main(["bus-load", "--dbc", str(FD_DBC), "--fd", "--data-bitrate", "5000000", "--rate", "500,1000"]) == 0
     text = capsys.readouterr().out
     assert "CAN FD 1 Mbit/s / 5 Mbit/s data" in text and "(2.39%)" in text  # brake frames not in the worst cycle
+    assert "accepted (rig within 70%, all 100%)" in text and "1112.9 Hz (every frame within 70%: 953.4 Hz)" in text
+    assert main(["bus-load", "--dbc", str(FD_DBC), "--fd", "--rate", "1000", "--exclude-sender", "SIM"]) == 0
+    assert "highest control rate within the limit: 1112.9 Hz" in capsys.readouterr().out
     assert main(["bus-load", "--data-bitrate", "5000000"]) == 1
     assert "needs a CAN FD bus" in capsys.readouterr().err

@@ -11,7 +11,7 @@ import can
 import numpy as np
 import pytest
 
-from cdli_hil.config import load_config
+from cdli_hil.config import FD_CONFIG, load_config
 from cdli_hil.harness.simulate import simulate
 from cdli_hil.runtime.runlog import load_log, log_sha256
 
@@ -143,9 +143,11 @@ def test_uid_requests_the_safe_state(tmp_path, config_file):
     assert outcome.summary["safety_state"] == "uid"
 
 
-def test_faster_rate_reaches_the_simulator_and_tracks(tmp_path, config):
-    """At 500 Hz the prototype must advance 2 ms per SYNC, not the file's 10 ms:
-    with the periods mismatched the loop diverges within tens of cycles."""
+def test_faster_rate_reaches_the_simulator_and_tracks(tmp_path):
+    """At 500 Hz (on CAN FD: the classic bus carries 151 Hz) the prototype must
+    advance 2 ms per SYNC, not the file's 10 ms: with the periods mismatched the
+    loop diverges within tens of cycles."""
+    config = load_config(FD_CONFIG)
     outcome = simulate(config.with_rate(500.0).with_duration(1.0), tmp_path, show_progress=False)
     s = outcome.summary
     assert s["safety_state"] == "ok" and s["cycles"] == 500

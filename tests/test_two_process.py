@@ -262,5 +262,5 @@ def test_run_refuses_a_schedule_over_the_bus_load_limit_before_sending(tmp_path,
                  "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err
     assert code == 1
-    assert "exceeds the limit of 70%" in err and "fits up to 135 Hz" in err
-    assert not (tmp_path / "r" / "can.log").exists()
+    assert "exceeds the limit of 70%" in err and "up to 151 Hz" in err and "cdli_fd.toml" in err
+    assert len(err.splitlines()) == 1 and not (tmp_path / "r").exists()

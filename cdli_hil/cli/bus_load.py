@@ -25,8 +25,9 @@ def _rate_list(text: str) -> list[float]:
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("bus-load", help="worst-case bus load of the DBC per message and in total, and the highest rate that fits",
-                       epilog=f"exit status: {ExitCode.OK:d} every rate within [bus] load_limit, {ExitCode.ERROR:d} "
-                              "one over it (or a bad config or DBC)")
+                       epilog=f"exit status: {ExitCode.OK:d} every rate accepted by run and simulate (the rig's frames, all "
+                              f"but the simulator's SIM, within [bus] load_limit; all within the bus), "
+                              f"{ExitCode.ERROR:d} one refused (or a bad config or DBC)")
     add_config(p)
     p.add_argument("--dbc", help="the message set (default: the config's [bus] dbc)")
     p.add_argument("--rate", type=_rate_list, action="extend", help="control rate(s) in Hz, repeatable or a comma "
@@ -41,13 +42,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def handle(args) -> ExitCode:
-    from ..drivers.busload import bus_with, format_bus_load, load_schedule
+    from ..drivers.busload import bus_with, format_bus_load, judge, load_schedule
 
     config = load_config(args.config)
     bus = bus_with(config, args.bitrate, args.fd, args.data_bitrate)
     schedule = load_schedule(args.dbc or config.dbc_path, bus, tuple(args.exclude_sender))
-    results = [schedule.at(rate) for rate in args.rate or [config.control.rate_hz]]
-    print(format_bus_load(results))
+    verdicts = [judge(schedule, rate) for rate in args.rate or [config.control.rate_hz]]
+    print(format_bus_load(verdicts))
     if args.json:
-        write_json(args.json, [r.to_dict() for r in results])
-    return ExitCode.OK if all(r.fits for r in results) else ExitCode.ERROR
+        write_json(args.json, [v.to_dict() for v in verdicts])
+    return ExitCode.OK if all(v.accepted for v in verdicts) else ExitCode.ERROR

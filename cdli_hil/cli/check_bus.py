@@ -20,12 +20,15 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def handle(args) -> ExitCode:
+    from ..drivers.binding import DbcBinding
     from ..drivers.bus import open_bus
     from ..drivers.checkbus import check_bus, format_check
     from ..drivers.codec import FrameCodec
 
-    codec = FrameCodec(command_config(args).dbc_path)
-    bus = open_bus(bus_options(args))
+    config = command_config(args)
+    codec = FrameCodec(config.dbc_path)
+    DbcBinding.build(codec, config)  # the DBC against the config (its platforms, its bus), before the bus opens
+    bus = open_bus(bus_options(args).on(config.bus))  # a CAN FD one where the config says so: FD frames are heard
     try:
         check = check_bus(bus, codec, args.seconds)
     finally:

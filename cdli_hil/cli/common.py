@@ -124,6 +124,9 @@ def add_trial(parser: argparse.ArgumentParser, out: str) -> None:
     parser.add_argument("--can-log", type=_can_log_name, default="can.log",
                         help="the CAN log's name in the run folder; its suffix picks the python-can format "
                              "(.log candump, .blf, .asc, .csv)")
+    parser.add_argument("--ignore-bus-load", action="store_true",
+                        help="run a schedule over the bus-load limit (docs/bus-load.md) anyway, with a warning; "
+                             "summary.json records it")
 
 
 def add_bus(parser: argparse.ArgumentParser) -> None:
@@ -135,12 +138,7 @@ def add_bus(parser: argparse.ArgumentParser) -> None:
 def bus_options(args: argparse.Namespace) -> BusOptions:
     """The options of :func:`add_bus` as BusOptions (python-can leaves out of
     ``args`` the ones not given)."""
-    kwargs = dict(getattr(args, "bus_kwargs", None) or {})
-    if getattr(args, "timing", None) is not None:
-        kwargs["timing"] = args.timing
-    return BusOptions(interface=getattr(args, "interface", None), channel=getattr(args, "channel", None),
-                      bitrate=getattr(args, "bitrate", None), fd=bool(getattr(args, "fd", False)),
-                      data_bitrate=getattr(args, "data_bitrate", None), kwargs=kwargs, ignore_config=args.ignore_config)
+    return BusOptions.from_args(args)
 
 
 def command_config(args: argparse.Namespace) -> Config:

@@ -32,4 +32,4 @@ def handle(args) -> ExitCode:
     mode = "listen-only" if args.listen_only else "lock-step" if args.lockstep else "real-time"
     return print_trial(run(command_config(args), Path(args.out), bus_options(args), mode,
                            realtime_priority=args.priority if args.realtime else None, show_progress=not args.quiet,
-                           can_log=args.can_log))
+                           can_log=args.can_log, ignore_bus_load=args.ignore_bus_load))

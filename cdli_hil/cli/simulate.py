@@ -42,4 +42,4 @@ def handle(args) -> ExitCode:
         if args.duration is None:
             config = config.with_duration(scenario.duration_s)
     return print_trial(simulate(config, Path(args.out), lockstep=not args.wall_clock, show_progress=not args.quiet,
-                                faults=faults, can_log=args.can_log))
+                                faults=faults, can_log=args.can_log, ignore_bus_load=args.ignore_bus_load))

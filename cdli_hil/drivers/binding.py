@@ -34,7 +34,7 @@ from enum import Enum
 import numpy as np
 from cantools.database.can import Signal
 
-from ..config import Config
+from ..config import Config, ConfigError
 from .codec import DbcError, FrameCodec, MessageCodec
 
 WINCH = "WINCH_{side}{cable}"  # a winch, as faults and the classic DBC's nodes name it
@@ -314,7 +314,19 @@ def _expected(sides: tuple[str, ...], cables: int, found) -> list[tuple[_Convent
             for side in sides for index in range(c.count(cables))]
 
 
+def check_fd_bus(codec: FrameCodec, config: Config, fd: bool | None = None) -> None:
+    """A DBC with CAN FD frames needs a CAN FD bus (``fd``, default the config's
+    ``[bus] fd``): raises :class:`ConfigError` naming the config's key."""
+    frames = [m.name for m in codec.db.messages if m.is_fd]
+    if frames and not (config.bus.fd if fd is None else fd):
+        more = ", ..." if len(frames) > 3 else ""
+        raise ConfigError(config.path, "bus.fd", f"false, but {codec.path} has CAN FD frames ({', '.join(frames[:3])}"
+                                                 f"{more}): set fd = true for a CAN FD bus (config/cdli_fd.toml), "
+                                                 "or use the classic cdli.dbc")
+
+
 def _check_config(codec: FrameCodec, config: Config, sides: tuple[str, ...], cables: int) -> None:
+    check_fd_bus(codec, config)
     wanted = tuple(p.side for p in config.platforms)
     counts = {len(p.anchors) for p in config.platforms}
     if wanted != sides or counts != {cables}:

@@ -7,12 +7,18 @@ a python-can format chosen by the file suffix (``.log`` is candump's format).
 
 from __future__ import annotations
 
+import argparse
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import can
+
+from ..config import BusConfig
+
+CANFD_MTU = 72  # linux/can.h: a SocketCAN link that carries CAN FD frames; a classic one has 16
+FD_PROTOCOLS = (can.CanProtocol.CAN_FD, can.CanProtocol.CAN_FD_NON_ISO)
 
 
 class BusError(RuntimeError):
@@ -31,9 +37,36 @@ class BusOptions:
     kwargs: dict[str, Any] = field(default_factory=dict)
     ignore_config: bool = True
 
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> BusOptions:
+        """python-can's command-line bus options (``can.cli.add_bus_arguments``;
+        it leaves out of ``args`` the ones not given)."""
+        kwargs = dict(getattr(args, "bus_kwargs", None) or {})
+        if getattr(args, "timing", None) is not None:
+            kwargs["timing"] = args.timing
+        return cls(interface=getattr(args, "interface", None), channel=getattr(args, "channel", None),
+                   bitrate=getattr(args, "bitrate", None), fd=bool(getattr(args, "fd", False)),
+                   data_bitrate=getattr(args, "data_bitrate", None), kwargs=kwargs,
+                   ignore_config=getattr(args, "ignore_config", True))
+
+    def on(self, bus: BusConfig) -> BusOptions:
+        """These options for the configured bus: CAN FD where the config (or
+        ``--fd``) says so, then with the config's bit rates where the command
+        line gives none, for the adapters that take them (SocketCAN's are the link's)."""
+        if not (self.fd or bus.fd):
+            return self
+        return replace(self, fd=True, bitrate=self.bitrate or bus.bitrate,
+                       data_bitrate=self.data_bitrate or bus.data_bitrate)
+
+    @property
+    def bitrate_switch(self) -> bool:
+        """CAN FD frames go with the bit-rate switch: the data phase is faster than the arbitration."""
+        return self.fd and (self.data_bitrate or 0) > (self.bitrate or 0)
+
 
 def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
-    """Open a python-can bus, turning every failure into a :class:`BusError`.
+    """Open a python-can bus, turning every failure into a :class:`BusError`;
+    with ``options.fd``, a bus that carries classic frames only is one too.
 
     In lock-step on the virtual bus the sender's (simulated) timestamps are kept,
     so the CAN log is as deterministic as the run.
@@ -42,15 +75,50 @@ def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
     if options.bitrate is not None:
         kwargs["bitrate"] = options.bitrate
     if options.fd:
-        kwargs["fd"] = True
+        kwargs.setdefault("fd", True)  # --bus-kwargs fd=false stays, and is refused below
         if options.data_bitrate is not None:
             kwargs["data_bitrate"] = options.data_bitrate
     if options.interface == "virtual":
         kwargs.setdefault("preserve_timestamps", lockstep)
+        if options.fd:
+            kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)  # python-can's virtual bus takes no fd
     try:
-        return can.Bus(interface=options.interface, channel=options.channel, ignore_config=options.ignore_config, **kwargs)
+        bus = can.Bus(interface=options.interface, channel=options.channel, ignore_config=options.ignore_config, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         raise BusError(bus_failure(options.interface, options.channel, exc)) from None
+    classic = _classic_only(bus) if options.fd else None
+    if classic is not None:
+        bus.shutdown()
+        raise BusError(f"CAN interface '{options.interface}' channel '{options.channel}' carries classic CAN frames "
+                       f"only ({classic}), and this configuration sends CAN FD frames ([bus] fd = true, or --fd)"
+                       f"{_fd_hint(options)}")
+    return bus
+
+
+def _classic_only(bus: can.BusABC) -> str | None:
+    """Why ``bus``, opened for CAN FD, carries classic frames only (None: it carries FD)."""
+    if bus.protocol not in FD_PROTOCOLS:
+        return f"python-can reports protocol {bus.protocol.name}"
+    # python-can's SocketCAN bus reports CAN FD whenever fd=True was asked for; the
+    # link's MTU says whether the kernel takes FD frames on it (it refuses each one otherwise).
+    channel = getattr(bus, "channel", None)
+    if type(bus).__name__ == "SocketcanBus" and isinstance(channel, str) and channel:
+        try:
+            mtu = int(Path(f"/sys/class/net/{channel}/mtu").read_text())
+        except (OSError, ValueError):
+            return None  # not readable here: the first frame will tell
+        if mtu < CANFD_MTU:
+            return f"link MTU {mtu}, CAN FD needs {CANFD_MTU}"
+    return None
+
+
+def _fd_hint(options: BusOptions) -> str:
+    if options.interface != "socketcan":
+        return " (hint: an FD-capable adapter and python-can interface)"
+    ch = options.channel
+    return (f" (hint: 'sudo ip link set {ch} down && sudo ip link set {ch} mtu {CANFD_MTU} && sudo ip link set {ch} up' "
+            f"for vcan, 'sudo ip link set {ch} up type can bitrate 1000000 dbitrate 5000000 fd on' for an adapter; "
+            "or the classic configuration config/cdli.toml)")
 
 
 def bus_failure(interface: str | None, channel: str | None, exc: BaseException) -> str:
@@ -84,8 +152,9 @@ class _Frame(can.Message):
 class CanPort:
     """A bus plus the CAN log of everything that crossed it here."""
 
-    def __init__(self, bus: can.BusABC, log_path: Path | None = None):
+    def __init__(self, bus: can.BusABC, log_path: Path | None = None, bitrate_switch: bool = False):
         self.bus = bus
+        self.bitrate_switch = bitrate_switch  # CAN FD frames go with BRS (BusOptions.bitrate_switch)
         self._log = can.Logger(str(log_path)) if log_path is not None else None
         # The writer's own method: no Listener.__call__ in between, per frame.
         self._write = self._log.on_message_received if self._log is not None else None
@@ -97,7 +166,7 @@ class CanPort:
         """Send one frame (a CAN FD one with ``fd``, as the DBC says of its message)."""
         msg = _Frame(
             arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, channel=self.channel,
-            timestamp=time.time() if timestamp is None else timestamp, is_fd=fd,
+            timestamp=time.time() if timestamp is None else timestamp, is_fd=fd, bitrate_switch=fd and self.bitrate_switch,
         )
         self.bus.send(msg)
         if self._write is not None:

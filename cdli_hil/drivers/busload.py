@@ -45,15 +45,22 @@ Which frames a cycle sends, from the DBC alone (no message names):
   upper bound by the two brake frames.
 * Frames of excluded senders (``SIM``: the simulator's ground truth, which real
   firmware never sends) can be left out.
+
+What ``run`` and ``simulate`` accept (:class:`Verdict`, docs/bus-load.md): the
+rig's frames, every sender's but the simulator's (``SIM``), within the limit, the
+margin a real bus needs; the simulator's frames, which only a bench with the
+simulator carries, in the bus time the rig's leave (all frames within 100 %).
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ..config import MAX_DATA_BITRATE, NOMINAL_BITRATE_RANGE, BusConfig, Config, ConfigError
+from ..config import FD_CONFIG, MAX_DATA_BITRATE, NOMINAL_BITRATE_RANGE, BusConfig, Config, ConfigError
+from .binding import check_fd_bus
 from .codec import DbcError, FrameCodec
 
 CLASSIC_MAX_BYTES = 8
@@ -62,6 +69,8 @@ _UNSTUFFED_TAIL = 13  # CRC delimiter, ACK slot, ACK delimiter, 7 EOF, 3 intermi
 
 SEND_STATE_ATTRIBUTE = "CdliSendState"
 ALWAYS, OPERATIONAL, SAFE_STATE = "Always", "Operational", "SafeState"
+SIMULATOR_NODE = "SIM"  # the sender of the simulator-only frames (ground truth): never on a real rig's bus
+BUS_CAPACITY = 1.0  # all frames, the simulator's too, must fit the bus
 
 
 @dataclass(frozen=True)
@@ -119,6 +128,7 @@ class ScheduledMessage:
 
     name: str
     frame_id: int
+    senders: tuple[str, ...]  # the DBC's sending nodes
     length: int  # data bytes on the wire
     fd: bool
     sent: str  # "cycle", "event" (counted once per cycle) or the period, e.g. "100 ms"
@@ -228,9 +238,20 @@ class Schedule:
     def load(self, rate_hz: float) -> float:
         return max(self._load(cycle, rate_hz) for cycle in self._cycles().values())
 
-    def max_rate_hz(self) -> float:
+    def max_rate_hz(self, limit: float | None = None) -> float:
+        """The highest control rate within ``limit`` (default: the bus's load limit)."""
+        limit = self.bus.load_limit if limit is None else limit
         # Both kinds of cycle must fit: the lower of their highest rates.
-        return min(_max_rate_hz(cycle, self.bus.load_limit) for cycle in self._cycles().values())
+        return min(_max_rate_hz(cycle, limit) for cycle in self._cycles().values())
+
+    def without(self, node: str) -> Schedule:
+        """This schedule without the frames whose only sender is ``node``."""
+        return replace(self, messages=tuple(m for m in self.messages if not _only(m, node)),
+                       excluded_senders=(*self.excluded_senders, node))
+
+    def sends(self, node: str) -> bool:
+        """Whether some frame's only sender is ``node``."""
+        return any(_only(m, node) for m in self.messages)
 
     def at(self, rate_hz: float) -> BusLoad:
         if not rate_hz > 0:
@@ -243,6 +264,10 @@ class Schedule:
             for m in self.messages
         )
         return BusLoad(self.dbc_path, rate_hz, self.bus, rows, self.excluded_senders, self.max_rate_hz())
+
+
+def _only(message: ScheduledMessage, node: str) -> bool:
+    return bool(message.senders) and set(message.senders) <= {node}
 
 
 def _send_state(path: Path, db, message) -> str:
@@ -281,8 +306,8 @@ def load_schedule(dbc_path: Path | str, bus: BusConfig, exclude_senders: tuple[s
             sent, period = "cycle", None
         else:
             sent, period = f"{m.cycle_time} ms", m.cycle_time / 1000.0
-        messages.append(ScheduledMessage(m.name, m.frame_id, length, m.is_fd, sent, period, _send_state(path, db, m),
-                                         bits, bits.seconds(bus.bitrate, data_bitrate)))
+        messages.append(ScheduledMessage(m.name, m.frame_id, tuple(m.senders), length, m.is_fd, sent, period,
+                                         _send_state(path, db, m), bits, bits.seconds(bus.bitrate, data_bitrate)))
     return Schedule(path, bus, tuple(messages), tuple(exclude_senders))
 
 
@@ -305,30 +330,85 @@ def bus_with(config: Config, bitrate: int | None = None, fd: bool | None = None,
     return bus
 
 
-class BusLoadError(ConfigError):
-    """A schedule over the bus-load limit: says what would fit."""
+@dataclass(frozen=True)
+class Verdict:
+    """What ``run`` and ``simulate`` judge of a schedule at one rate: the rig's
+    frames (every sender but the simulator's, :data:`SIMULATOR_NODE`) within
+    the bus's load limit, and all of them, the simulator's too, within the
+    bus (:data:`BUS_CAPACITY`). The simulator's frames have the highest IDs
+    of the stack's DBCs, so on a real bus they lose every arbitration and
+    delay a rig frame by one frame at most (docs/bus-load.md)."""
 
-    def __init__(self, config: Config, result: BusLoad):
-        fit = (f"this message set fits up to {math.floor(result.max_rate_hz)} Hz on this bus"
-               if result.max_rate_hz >= 1 else "this message set does not fit this bus at 1 Hz")
-        hint = "" if result.bus.fd else "; a CAN FD bus with packed frames carries more (docs/bus-load.md)"
-        super().__init__(config.path, "bus.load_limit",
-                         f"worst-case bus load {result.load:.1%} at {result.rate_hz:g} Hz ({result.dbc_path.name} "
-                         f"on {describe_bus(result.bus)}) exceeds the limit of {result.bus.load_limit:.0%}: {fit}{hint}")
-        self.result = result
+    all: BusLoad  # every frame of the schedule
+    rig: BusLoad  # without the simulator's
+    max_rate_hz: float  # the highest rate accepted
+
+    @property
+    def simulator_load(self) -> float:
+        """What the simulator's frames add to the worst cycle."""
+        return self.all.load - self.rig.load
+
+    @property
+    def accepted(self) -> bool:
+        return self.rig.fits and self.all.load <= BUS_CAPACITY
+
+    def to_dict(self) -> dict:
+        return {**self.all.to_dict(), "rig_load": self.rig.load, "simulator_load": self.simulator_load,
+                "simulator_node": SIMULATOR_NODE, "accepted": self.accepted,
+                "accepted_max_rate_hz": None if math.isinf(self.max_rate_hz) else self.max_rate_hz}
+
+
+def judge(schedule: Schedule, rate_hz: float) -> Verdict:
+    """The verdict on ``schedule`` at ``rate_hz`` (see :class:`Verdict`)."""
+    rig = schedule.without(SIMULATOR_NODE) if schedule.sends(SIMULATOR_NODE) else schedule
+    top = min(rig.max_rate_hz(), schedule.max_rate_hz(BUS_CAPACITY))
+    return Verdict(schedule.at(rate_hz), rig.at(rate_hz), top)
+
+
+def _shown(path: Path) -> str:
+    """A path as a user at the shell would type it: relative to here where it is below."""
+    relative = os.path.relpath(path)
+    return str(path) if relative.startswith("..") else relative
+
+
+class BusLoadError(ConfigError):
+    """A schedule ``run`` or ``simulate`` refuse: says what would fit."""
+
+    def __init__(self, config: Config, verdict: Verdict):
+        rig, everything = verdict.rig, verdict.all
+        where = f"{everything.dbc_path.name} on {describe_bus(everything.bus)}"
+        if not rig.fits:
+            apart = f", without the simulator's {SIMULATOR_NODE} frames" if rig.excluded_senders else ""
+            what = (f"worst-case bus load of the rig's frames {rig.load:.1%} at {rig.rate_hz:g} Hz ({where}{apart}) "
+                    f"exceeds the limit of {rig.bus.load_limit:.0%}")
+        else:
+            what = (f"the rig's frames take {rig.load:.1%} at {rig.rate_hz:g} Hz ({where}), within the limit of "
+                    f"{rig.bus.load_limit:.0%}, but with the simulator's {SIMULATOR_NODE} frames "
+                    f"({verdict.simulator_load:.1%}) {everything.load:.1%}: more than the bus carries")
+        fit = (f"it carries up to {math.floor(verdict.max_rate_hz)} Hz" if verdict.max_rate_hz >= 1
+               else "it does not carry 1 Hz")
+        if everything.bus.fd:
+            way = "a faster data phase ([bus] data_bitrate) or a lower rate"
+        else:
+            way = f"the CAN FD configuration (--config {_shown(FD_CONFIG)}) carries up to 1000 Hz"
+        super().__init__(config.path, "bus.load_limit", f"{what}: {fit}; {way} (docs/bus-load.md; "
+                                                        "--ignore-bus-load runs it anyway)")
+        self.verdict, self.what = verdict, what
 
 
 def check_bus_load(config: Config, dbc_path: Path | str | None = None, rate_hz: float | None = None, *,
                    bitrate: int | None = None, fd: bool | None = None, data_bitrate: int | None = None,
-                   exclude_senders: tuple[str, ...] = ()) -> BusLoad:
-    """The budget of a schedule (default: the configured DBC, rate and bus);
-    raises :class:`BusLoadError` when it is over ``[bus] load_limit``."""
+                   exclude_senders: tuple[str, ...] = ()) -> Verdict:
+    """The verdict on a schedule (default: the configured DBC, rate and bus);
+    raises :class:`BusLoadError` when ``run`` and ``simulate`` refuse it."""
     bus = bus_with(config, bitrate, fd, data_bitrate)
-    schedule = load_schedule(config.dbc_path if dbc_path is None else dbc_path, bus, exclude_senders)
-    result = schedule.at(config.control.rate_hz if rate_hz is None else rate_hz)
-    if not result.fits:
-        raise BusLoadError(config, result)
-    return result
+    path = config.dbc_path if dbc_path is None else Path(dbc_path)
+    check_fd_bus(FrameCodec(path, required=()), config, bus.fd)  # named by the config's key, not the DBC's frame
+    schedule = load_schedule(path, bus, exclude_senders)
+    verdict = judge(schedule, config.control.rate_hz if rate_hz is None else rate_hz)
+    if not verdict.accepted:
+        raise BusLoadError(config, verdict)
+    return verdict
 
 
 def _bit_rate(bps: int) -> str:
@@ -352,15 +432,17 @@ def _share(m: MessageLoad) -> str:
     return f"{m.load:.2%}" if m.counted else f"({m.load:.2%})"
 
 
-def format_bus_load(results: list[BusLoad]) -> str:
-    """One table: a row per message, a load column per control rate, then the totals.
+def format_bus_load(verdicts: list[Verdict]) -> str:
+    """One table: a row per message, a load column per control rate, then the
+    totals and the verdict of ``run`` and ``simulate``.
 
-    All results share one schedule (same DBC, bus and exclusions) at different rates.
+    All verdicts share one schedule (same DBC, bus and exclusions) at different rates.
     """
+    results = [v.all for v in verdicts]
     first = results[0]
     excluded = f", without {', '.join(first.excluded_senders)}" if first.excluded_senders else ""
-    lines = [f"worst-case bus load: {first.dbc_path.name} on {describe_bus(first.bus)}{excluded}, "
-             f"limit {first.bus.load_limit:.0%}"]
+    limit = f"{first.bus.load_limit:.0%}"
+    lines = [f"worst-case bus load: {first.dbc_path.name} on {describe_bus(first.bus)}{excluded}, limit {limit}"]
     head = f"{'message':<16} {'id':>5} {'bytes':>5} {'fmt':>3} {'sent':>6} {'when':>6} {'bits':>7} {'us/frame':>8}"
     lines.append(head + "".join(f"{f'{r.rate_hz:g} Hz':>10}" for r in results))
     for i, m in enumerate(first.messages):
@@ -368,16 +450,31 @@ def format_bus_load(results: list[BusLoad]) -> str:
         row = (f"{m.name:<16} {m.frame_id:>#5x} {m.length:>5} {'FD' if m.fd else 'CAN':>3} {m.sent:>6} "
                f"{_STATE_COLUMN[m.state]:>6} {bits:>7} {m.frame_us:>8.1f}")
         lines.append(row + "".join(f"{_share(r.messages[i]):>10}" for r in results))
+    simulated = len(verdicts[0].rig.messages) != len(first.messages)  # the simulator's frames apart
     totals = [
         ("frames/s", [f"{r.frames_per_s:.0f}" for r in results]),
         ("bus time per cycle, us", [f"{r.bus_time_per_cycle_us:.1f}" for r in results]),
         ("load", [f"{r.load:.2%}" for r in results]),
-        (f"within {first.bus.load_limit:.0%}", ["yes" if r.fits else "NO" for r in results]),
     ]
+    if simulated:
+        totals += [
+            (f"  the rig's (all but {SIMULATOR_NODE})", [f"{v.rig.load:.2%}" for v in verdicts]),
+            (f"  the simulator's ({SIMULATOR_NODE})", [f"{v.simulator_load:.2%}" for v in verdicts]),
+            (f"accepted (rig within {limit}, all 100%)", ["yes" if v.accepted else "NO" for v in verdicts]),
+        ]
+    else:
+        totals.append((f"within {limit}", ["yes" if v.accepted else "NO" for v in verdicts]))
     for label, values in totals:
         lines.append(f"{label:<{len(head)}}" + "".join(f"{v:>10}" for v in values))
-    top = first.max_rate_hz
-    lines.append("highest control rate within the limit: " + ("any" if math.isinf(top) else f"{top:.1f} Hz"))
+
+    def rate(hz: float) -> str:
+        return "any" if math.isinf(hz) else f"{hz:.1f} Hz"
+
+    if simulated:
+        lines.append(f"highest control rate run and simulate accept: {rate(verdicts[0].max_rate_hz)} "
+                     f"(every frame within {limit}: {rate(first.max_rate_hz)})")
+    else:
+        lines.append(f"highest control rate within the limit: {rate(verdicts[0].max_rate_hz)}")
     lines.append("bits: worst-case stuffing, 3 intermission bits included; FD: nominal + data phase")
     if any(not m.counted for r in results for m in r.messages):
         lines.append("(x %): not in the worst cycle (operational and safe-state frames never share a cycle)")

@@ -267,9 +267,11 @@ class RigIO(Rig):
 
 def open_dbc_rig(config: Config, bus: BusOptions, mode: str, can_log: Path | None) -> RigIO:
     """Entry point ``cdli_hil.rig:dbc``: the rig of ``config``'s DBC on the bus
-    ``bus`` names, every frame logged to ``can_log`` (None: no log)."""
+    ``bus`` names (a CAN FD one where ``config`` says so), every frame logged
+    to ``can_log`` (None: no log)."""
     codec = FrameCodec(config.dbc_path)
     binding = DbcBinding.build(codec, config)  # a DBC lacking a signal, or not of these platforms, fails before the bus opens
-    port = CanPort(open_bus(bus, lockstep=mode == "lock-step"), can_log)
+    bus = bus.on(config.bus)  # CAN FD where the config says so
+    port = CanPort(open_bus(bus, lockstep=mode == "lock-step"), can_log, bus.bitrate_switch)
     return RigIO(codec, port, config.control.period_s, mode == "lock-step", config.safety.heartbeat_timeout_s,
                  listen_only=mode == "listen-only", binding=binding)

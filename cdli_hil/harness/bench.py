@@ -549,7 +549,8 @@ def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, floa
             marks["end"] = now  # the last cycle run, also of a trial that tripped
 
         with tempfile.TemporaryDirectory() as tmp:
-            outcome = simulate(cfg, Path(tmp), show_progress=False, on_cycle=mark)
+            # The simulator's speed on this config's frames, at rates its bus would not carry (1 kHz classic).
+            outcome = simulate(cfg, Path(tmp), show_progress=False, on_cycle=mark, ignore_bus_load=True)
             with open(Path(tmp) / "cycles.csv") as log:
                 column = log.readline().rstrip("\n").split(",").index("wall_update_us")
                 update = [float(row.split(",")[column]) for row in log.readlines()[first:]]

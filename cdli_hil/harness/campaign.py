@@ -50,7 +50,7 @@ import numpy as np
 import tomli_w
 from tqdm import tqdm
 
-from ..config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config
+from ..config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config, read_source
 from ..runtime.exitcode import ExitCode
 from ..runtime.runlog import load_log
 from .scenarios import SCENARIO_DIR, Scenario, load_scenario
@@ -203,8 +203,9 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
     if not base_path.is_file():
         raise ConfigError(path, "config", f"{base_path} not found")
     base = load_config(base_path)  # a bad base config is named by its own file and key
-    base_text = base_path.read_text()
-    base_raw = tomllib.loads(base_text)
+    source = read_source(base_path)  # with the file it includes, if any: the derived config stands alone
+    base_text = "".join(f.read_text() for f in source.files)
+    base_raw = source.raw
     timeout_s = float(_number(path, raw, "timeout_s", DEFAULT_TIMEOUT_S, 0.01))
     retries = _number(path, raw, "retries", 1, 0, integer=True)
     duration_s = None if "duration_s" not in raw else float(_number(path, raw, "duration_s", None, 0.01))

@@ -4,6 +4,8 @@ For each scenario: the fault's onset cycle, the cycle the watchdog tripped
 (detected at, in cycles after onset), the cycle every winch reported its brake
 (in cycles after the trip), against the scenario's budgets. A scenario whose
 expected reaction is ``ok`` passes when the fault was bridged without a trip.
+On a DBC that names a scenario's targets otherwise (cdli_fd.dbc) the matrix
+lists what each acted on.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
         return {"scenario": scenario.name, "fault": scenario.description, "expected": scenario.expected,
                 "state": "simulator_error", "detected_after_cycles": None, "brakes_after_cycles": None,
                 "detect_budget": scenario.detect_within_cycles, "brake_budget": scenario.brake_within_cycles,
-                "frames_missing": None, "frames_rejected": None, "passed": False, "trip": str(exc)}
+                "frames_missing": None, "frames_rejected": None, "passed": False, "trip": str(exc),
+                "mapped": list(scenario.mapped)}
     s = outcome.summary
     onset = round(scenario.onset_s * cfg.control.rate_hz)
     detected = None if s["trip_cycle"] is None else s["trip_cycle"] - onset
@@ -40,7 +43,7 @@ def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
         "state": s["safety_state"], "detected_after_cycles": detected, "brakes_after_cycles": braked,
         "detect_budget": scenario.detect_within_cycles, "brake_budget": scenario.brake_within_cycles,
         "frames_missing": s["frames_missing"], "frames_rejected": s["frames_rejected"], "passed": bool(passed),
-        "trip": s["trip"],
+        "trip": s["trip"], "mapped": list(scenario.mapped),
     }
 
 
@@ -60,4 +63,8 @@ def format_matrix(rows: list[dict]) -> str:
         lines.append(f"{r['fault'][:47]:<48}{r['expected']:<20}{det:>12}{brk:>10}   {verdict}{note}")
     passed = sum(r["passed"] for r in rows)
     lines.append(f"{passed} passed, {len(rows) - passed} failed")
+    mapped = [(r["scenario"], m) for r in rows for m in r["mapped"]]
+    if mapped:
+        lines.append("targets this DBC names otherwise:")
+        lines += [f"  {name}: {m}" for name, m in mapped]
     return "\n".join(lines)

@@ -309,7 +309,7 @@ def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> 
     out.mkdir(parents=True, exist_ok=True)
     options = BusOptions(interface="virtual", channel=REPLAY_CHANNEL)
     # Both buses exist before the first SYNC, so the node's queue holds it.
-    node = ReplayNode(recording, binding, open_bus(options, lockstep=True))
+    node = ReplayNode(recording, binding, open_bus(options.on(config.bus), lockstep=True))  # FD as the rig's
     rig = open_dbc_rig(config, options, "lock-step", out / "can.log")
     # The recorded trial's length times the gait's end ramp: the summary's, else (a bare log) the
     # recording's, which is the trial's unless it ended early.

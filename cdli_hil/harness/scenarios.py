@@ -15,6 +15,14 @@ A scenario is checked whole when it is loaded, against the config's DBC: an
 unknown key, kind or target, a value of the wrong type, a parameter the kind
 does not take or one that makes the fault do nothing is a :class:`ConfigError`
 naming the file and the key.
+
+The scenarios name the classic DBC's per-winch nodes and messages
+(``WINCH_L7``, ``WINCH_L1_FB``). On a DBC that packs them otherwise
+(``cdli_fd.dbc``: one node and one frame per platform) a node target is the
+node whose frames carry that winch or sensor (``WINCH_L``), a message target
+the message(s) carrying the signals it names (``WINCH_L1_FB_*``: ``WINCH_L_FB``),
+each mapping recorded in :attr:`Scenario.mapped`; a target this DBC carries
+nothing of is refused.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import CONFIG_DIR, Config, ConfigError, load_config
-from ..drivers.binding import WINCH, DbcBinding
+from ..drivers.binding import WINCH, DbcBinding, Quantity
 from ..drivers.codec import FrameCodec
 from ..safety.watchdog import Reason
 
@@ -80,27 +88,57 @@ class Scenario:
     detect_within_cycles: int
     brake_within_cycles: int
     duration_s: float
-    faults: tuple[dict, ...]
+    faults: tuple[dict, ...]  # targets in the config's DBC's names
+    mapped: tuple[str, ...] = ()  # the targets named otherwise in this DBC, in words
 
     @property
     def onset_s(self) -> float:
         return min(f["start_s"] for f in self.faults)
 
 
+_WINCH_PARTS = frozenset({Quantity.LENGTH, Quantity.TENSION, Quantity.BRAKE, Quantity.FAULT, Quantity.WINCH_STATE})
+_SENSOR_PARTS = frozenset({Quantity.WRENCH, Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED, Quantity.SENSOR_STATE})
+
+
 class _Targets:
-    """What the faults of a scenario may name, from the config's DBC."""
+    """What the faults of a scenario may name, from the config's DBC, and the
+    DBC's own names for the nodes and messages it packs otherwise."""
 
     def __init__(self, config: Config):
         binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
-        platforms = {WINCH.format(side=side, cable=""): row for side, row in zip(binding.sides, binding.winches)}
+        self.dbc = config.dbc_path.name
+        self.platforms = {WINCH.format(side=side, cable=""): row for side, row in zip(binding.sides, binding.winches)}
+        self.messages = (*binding.answers, *binding.truth, *binding.heartbeats)
         self.known = {
-            WINCH_TARGET: [w for row in binding.winches for w in row] + list(platforms),
+            WINCH_TARGET: [w for row in binding.winches for w in row] + list(self.platforms),
             SENSOR_TARGET: list(binding.sensors),
             NODE_TARGET: list(binding.nodes),
             RIG_TARGET: [RIG],
-            MESSAGE_TARGET: [m.name for m in (*binding.answers, *binding.truth, *binding.heartbeats)],
+            MESSAGE_TARGET: [m.name for m in self.messages],
             NO_TARGET: [""],
         }
+        # The node whose frames carry each winch and sensor (the winch's own on
+        # cdli.dbc, its platform's on cdli_fd.dbc).
+        self.carrier: dict[str, str] = {}
+        for m in (*binding.answers, *binding.heartbeats):
+            for slot in m.slots:
+                if slot.quantity in _WINCH_PARTS:
+                    self.carrier.setdefault(binding.winches[slot.platform][slot.index], m.node)
+                elif slot.quantity in _SENSOR_PARTS:
+                    self.carrier.setdefault(binding.sensors[slot.platform], m.node)
+
+    def resolve(self, takes: str, target: str) -> tuple[str, ...]:
+        """The DBC's names for ``target`` (itself where the DBC has it; () where
+        it carries nothing of it)."""
+        if target in self.known[takes]:
+            return (target,)
+        if takes == NODE_TARGET:
+            parts = self.platforms.get(target, (target,))
+            return tuple(dict.fromkeys(self.carrier[p] for p in parts if p in self.carrier))
+        if takes == MESSAGE_TARGET:
+            prefix = f"{target}_"
+            return tuple(m.name for m in self.messages if any(s.signal.startswith(prefix) for s in m.slots))
+        return ()
 
 
 def _number(path: Path, key: str, value, low: float | None = None, above: float | None = None) -> float:
@@ -135,9 +173,11 @@ def _unknown_keys(path: Path, where: str, table: dict, known: tuple[str, ...]) -
             raise ConfigError(path, f"{where}{key}", f"unknown key (known: {', '.join(known)})")
 
 
-def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> dict:
+def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> tuple[list[dict], str | None]:
     """One ``[[faults]]`` table checked and made plain: kind, target, start_s,
-    end_s, value (floats; end_s inf and value 0 where not given)."""
+    end_s, value (floats; end_s inf and value 0 where not given); one such
+    fault per name the DBC has for the target, and the mapping in words (None
+    when the DBC names the target itself)."""
     where = f"faults[{n}]."
     if not isinstance(raw, dict):
         raise ConfigError(path, f"faults[{n}]", "must be a table")
@@ -150,11 +190,18 @@ def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> dic
     takes, value_is = FAULT_KINDS[kind]
     target = _string(path, f"{where}target", raw.get("target", ""))
     known = targets.known[takes]
-    if target not in known:
+    names = targets.resolve(takes, target)
+    if not names:
         if takes == NO_TARGET:
             raise ConfigError(path, f"{where}target", f"{kind} takes no target, got {target!r}")
         shown = known if len(known) <= 8 else [*known[:3], "...", *known[-3:]]
-        raise ConfigError(path, f"{where}target", f"unknown {takes} {target!r} for {kind} (known: {', '.join(shown)})")
+        carried = ("" if takes not in (NODE_TARGET, MESSAGE_TARGET) else
+                   f"; no {takes} of {targets.dbc} carries {target}'s frames" if takes == NODE_TARGET else
+                   f"; no message of {targets.dbc} carries signals {target}_*")
+        raise ConfigError(path, f"{where}target", f"unknown {takes} {target!r} for {kind}{carried} "
+                                                  f"(known: {', '.join(shown)})")
+    mapped = None if names == (target,) else \
+        f"faults[{n}] {kind} {target} acts on {takes} {', '.join(names)}, which carries it in {targets.dbc}"
     start = _number(path, f"{where}start_s", raw.get("start_s", 0.0), low=0.0)
     if start >= duration_s:
         raise ConfigError(path, f"{where}start_s", f"{start:g} s is not before the scenario ends (duration_s {duration_s:g}): "
@@ -172,7 +219,7 @@ def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> dic
         value = _number(path, f"{where}value", raw["value"])
         if value == 0.0:
             raise ConfigError(path, f"{where}value", f"a {value_is} of 0 does nothing")
-    return {"kind": kind, "target": target, "start_s": start, "end_s": end, "value": value}
+    return [{"kind": kind, "target": name, "start_s": start, "end_s": end, "value": value} for name in names], mapped
 
 
 def _path(name_or_path: str | Path) -> Path:
@@ -200,11 +247,13 @@ def _load(path: Path, targets: _Targets) -> Scenario:
     faults = raw.get("faults")
     if not isinstance(faults, list) or not faults:
         raise ConfigError(path, "faults", "must be a non-empty array of tables, each with a kind")
+    checked = [_fault(path, n, f, targets, duration) for n, f in enumerate(faults)]
     return Scenario(
         name=path.stem, path=path, description=_string(path, "description", raw["description"]), expected=expected,
         detect_within_cycles=_integer(path, "detect_within_cycles", raw.get("detect_within_cycles", 3), low=0),
         brake_within_cycles=_integer(path, "brake_within_cycles", raw.get("brake_within_cycles", 2), low=0),
-        duration_s=duration, faults=tuple(_fault(path, n, f, targets, duration) for n, f in enumerate(faults)),
+        duration_s=duration, faults=tuple(f for made, _ in checked for f in made),
+        mapped=tuple(m for _, m in checked if m is not None),
     )
 
 

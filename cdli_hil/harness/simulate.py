@@ -23,7 +23,7 @@ from ..cycle.data import CycleInputs
 from ..cycle.rig import Rig, RigError
 from ..drivers.bus import BusOptions
 from ..drivers.nodes import open_dbc_rig
-from ..runtime.trial import TrialOutcome, run_trial
+from ..runtime.trial import TrialOutcome, admit_schedule, run_trial
 
 SIM_CHANNEL = "cdli-sim"
 REALTIME_SWITCH_INTERVAL_S = 0.0005
@@ -77,12 +77,16 @@ def start_firmware(name: str, config: Config, options: BusOptions, lockstep: boo
 
 def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bool = True,
              firmware: str = "sim", faults: tuple[dict, ...] = (), on_cycle: Callable[[int], None] | None = None,
-             can_log: str = "can.log") -> TrialOutcome:
+             can_log: str = "can.log", ignore_bus_load: bool = False) -> TrialOutcome:
     """Run one trial and write the run folder ``out``; ``faults`` (a scenario's)
     are handed to the firmware backend; ``on_cycle`` as for :func:`run_trial`;
     ``can_log``'s suffix picks the CAN log's python-can format (.log, .blf, .asc...).
+    The virtual bus carries anything, so the schedule is judged against the
+    configured bus, as ``run`` judges it (:func:`admit_schedule`; ``ignore_bus_load``
+    runs one over the limit, with a warning).
     Raises :class:`SimulatorError` when the simulator stopped on an error
     (the run folder is written all the same)."""
+    bus_load = admit_schedule(config, ignore_bus_load)  # before the run folder: a refused run leaves none
     out.mkdir(parents=True, exist_ok=True)
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     mode = "lock-step" if lockstep else "real-time"
@@ -99,7 +103,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     watched = _WatchedRig(rig, firmware_nodes)
     try:
-        outcome = run_trial(config, out, watched, mode, show_progress, on_cycle=on_cycle)
+        outcome = run_trial(config, out, watched, mode, show_progress, extra_summary={"bus_load": bus_load},
+                            on_cycle=on_cycle)
     finally:
         sys.setswitchinterval(switch_interval)
         firmware_nodes.stop()

@@ -17,26 +17,29 @@ from pathlib import Path
 from ..config import Config
 from ..cycle.rig import rig_factory
 from ..drivers.bus import BusOptions
-from ..drivers.busload import check_bus_load
 from ..safety.latch import Latch, judge_rig
 from ..safety.watchdog import Watchdog
 from .exitcode import ExitCode
 from .realtime import realtime
-from .trial import TrialOutcome, run_trial
+from .trial import TrialOutcome, admit_schedule, run_trial
 
 
 def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
-        realtime_priority: int | None = None, show_progress: bool = True, can_log: str = "can.log") -> TrialOutcome:
+        realtime_priority: int | None = None, show_progress: bool = True, can_log: str = "can.log",
+        ignore_bus_load: bool = False) -> TrialOutcome:
     """One trial on the bus ``options`` names; ``mode`` is ``real-time``,
     ``lock-step`` (over a real bus, for emulated or slow machines: the simulator
     must then run ``--lockstep`` too) or ``listen-only``; ``realtime_priority`` asks for SCHED_FIFO
     at that priority, locked memory and a frozen garbage collector; ``can_log``'s
-    suffix picks the CAN log's python-can format."""
+    suffix picks the CAN log's python-can format; ``ignore_bus_load`` runs a
+    schedule over the bus-load limit (with a warning) instead of refusing it."""
     latch = Latch.beside(out)
+    bus_load = None  # listen-only sends nothing
     if mode != "listen-only":
         latch.refuse_start()
         # The schedule must fit the bus before the first frame goes out.
-        check_bus_load(config, bitrate=options.bitrate, fd=options.fd or None, data_bitrate=options.data_bitrate)
+        bus_load = admit_schedule(config, ignore_bus_load, bitrate=options.bitrate, fd=options.fd or None,
+                                  data_bitrate=options.data_bitrate)
     out.mkdir(parents=True, exist_ok=True)
     rig = rig_factory(config.rig_driver)(config, options, mode, out / can_log)
     tuning = realtime(realtime_priority) if realtime_priority is not None else nullcontext(None)
@@ -48,6 +51,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
             "bus": {"interface": options.interface, "channel": options.channel, "bitrate": options.bitrate,
                     "fd": options.fd, "data_bitrate": options.data_bitrate},
             "realtime": None if grant is None else asdict(grant),
+            "bus_load": bus_load,
         }
         outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra)
     if outcome.summary["cycles_heard"] == 0 and outcome.exit_code == ExitCode.SAFE_STATE:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ from tqdm import tqdm
 from ..config import Config
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
+from ..drivers.busload import BusLoadError, check_bus_load, describe_bus
 from ..safety.watchdog import Watchdog
 from .exitcode import ExitCode
 from .runlog import CycleLog, plot_run, summarise, write_summary
@@ -40,6 +42,26 @@ class TrialOutcome:
     exit_code: ExitCode
     out: Path
     message: str | None = None
+
+
+def admit_schedule(config: Config, ignore: bool = False, bitrate: int | None = None, fd: bool | None = None,
+                   data_bitrate: int | None = None) -> dict:
+    """The bus-load check of ``run`` and ``simulate``, before anything is sent:
+    raises :class:`BusLoadError` for a schedule over the limit (see
+    :class:`~cdli_hil.drivers.busload.Verdict`) unless ``ignore``, which warns
+    on stderr instead. Returns ``summary.json``'s ``bus_load`` record."""
+    try:
+        verdict, ignored = check_bus_load(config, bitrate=bitrate, fd=fd, data_bitrate=data_bitrate), False
+    except BusLoadError as exc:
+        if not ignore:
+            raise
+        verdict, ignored = exc.verdict, True
+        print(f"cdli-hil: warning: bus-load limit ignored (--ignore-bus-load): {exc.what}", file=sys.stderr)
+    load = verdict.all
+    return {"dbc": load.dbc_path.name, "bus": describe_bus(load.bus), "rate_hz": load.rate_hz,
+            "load": load.load, "rig_load": verdict.rig.load, "simulator_load": verdict.simulator_load,
+            "limit": load.bus.load_limit, "accepted": verdict.accepted, "ignored": ignored,
+            "max_rate_hz": None if verdict.max_rate_hz == float("inf") else verdict.max_rate_hz}
 
 
 def make_clock(config: Config, mode: str, rig: Rig):
