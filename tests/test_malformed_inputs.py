@@ -199,6 +199,39 @@ def test_a_dbc_that_is_not_text_or_not_a_file(config_file, tmp_path, capsys):
     _assert_one_line(code, err, ExitCode.ERROR, str(path), "[bus.dbc]", "not a file")
 
 
+# ------------------------------------------------------- the bus and its load
+
+FD_DBC = DEFAULT_CONFIG.parent / "cdli_fd.dbc"
+
+# (command line, a word the line must hold): the CAN FD message set on a classic [bus]
+FD_ON_CLASSIC = [["simulate"], ["run", "-i", "virtual", "-c", "unused"], ["check-bus", "-i", "virtual", "-c", "unused"]]
+
+
+@pytest.mark.parametrize("argv", FD_ON_CLASSIC, ids=[a[0] for a in FD_ON_CLASSIC])
+def test_the_fd_dbc_on_a_classic_bus_is_one_line_naming_the_key(argv, config_file, tmp_path, capsys):
+    path = config_file(dbc=f'"{FD_DBC}"')  # fd = false
+    extra = ["--out", str(tmp_path / "run"), "--quiet"] if argv[0] != "check-bus" else []
+    code, out, err = _cli([*argv, "--config", str(path), *extra], capsys)
+    _assert_one_line(code, err, ExitCode.ERROR, str(path), "[bus.fd]", "cdli_fd.dbc has CAN FD frames", "fd = true")
+    assert not (tmp_path / "run" / "can.log").exists()
+
+
+@pytest.mark.parametrize("argv", [["simulate"], ["run", "-i", "virtual", "-c", "unused", "--lockstep"]],
+                         ids=["simulate", "run"])
+def test_a_rate_the_classic_bus_cannot_carry_is_one_line_with_what_fits(argv, tmp_path, capsys):
+    code, out, err = _cli([*argv, "--rate", "1000", "--out", str(tmp_path / "run"), "--quiet"], capsys)
+    _assert_one_line(code, err, ExitCode.ERROR, str(DEFAULT_CONFIG), "[bus.load_limit]", "rig's frames 452.1% at 1000 Hz",
+                     "limit of 70%", "up to 151 Hz", "--config config/cdli_fd.toml", "--ignore-bus-load")
+    assert not (tmp_path / "run").exists()  # refused before anything was opened or written
+
+
+def test_a_missing_included_config_is_one_line_naming_it(tmp_path, capsys):
+    path = tmp_path / "fd.toml"
+    path.write_text('include = "absent.toml"\n')
+    code, out, err = _cli(_simulate(path, tmp_path / "run"), capsys)
+    _assert_one_line(code, err, ExitCode.ERROR, f"{tmp_path / 'absent.toml'}: [-]", "file not found")
+
+
 # ---------------------------------------------------------- the command line
 
 def _file(tmp_path: Path) -> Path:

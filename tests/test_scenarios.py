@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from cdli_hil.cli import main
-from cdli_hil.config import ConfigError
+from cdli_hil.config import FD_CONFIG, ConfigError, load_config
 from cdli_hil.harness.scenarios import all_scenarios, load_scenario
 from cdli_hil.runtime.exitcode import ExitCode
 
@@ -73,3 +73,38 @@ def test_the_new_faults_are_expressible():
     for fault in (("wrench_nan", "FTS_L"), ("wrench_freeze", "FTS_R"), ("tension_drift", "WINCH_L5"),
                   ("sync_loss", "RIG"), ("encoder_freeze", "WINCH_L")):
         assert fault in kinds
+
+
+# ------------------------------------------------------------ targets on another message set
+
+
+def test_the_scenarios_targets_map_onto_the_can_fd_set():
+    """cdli_fd.dbc has one node and one feedback frame per platform: a winch's
+    node and message targets act on the node and frame that carry that winch."""
+    fd = {s.name: s for s in all_scenarios(load_config(FD_CONFIG))}
+    assert [f["target"] for f in fd["node_dead_L7"].faults] == ["WINCH_L"]
+    assert fd["node_dead_L7"].mapped == ("faults[0] node_dead WINCH_L7 acts on node WINCH_L, which carries it "
+                                         "in cdli_fd.dbc",)
+    assert [f["target"] for f in fd["heartbeat_stop_L4"].faults] == ["WINCH_L"]
+    assert [f["target"] for f in fd["bus_drop_once_L1_L2"].faults] == ["WINCH_L_FB", "WINCH_L_FB"]
+    assert [f["target"] for f in fd["bus_corrupt_burst_FTS_R"].faults] == ["FTS_R"]
+    # Winch and sensor faults act in the simulator, whatever the frames: as named.
+    for name in ("encoder_freeze_L3", "cable_break_R6", "wrench_nan_L", "heartbeat_stop_FTS_L"):
+        assert fd[name].mapped == () and fd[name].faults == load_scenario(name).faults
+    classic = all_scenarios()
+    assert not any(s.mapped for s in classic)  # the scenarios are written for cdli.dbc
+
+
+def test_a_target_the_message_set_carries_nothing_of_is_refused(tmp_path):
+    # cdli_fd.dbc's names on cdli.dbc: a platform's sensor frame is its two frames, a
+    # platform's winches' node their eight nodes; its packed feedback frame has no counterpart.
+    path = _scenario(tmp_path, '[[faults]]\nkind = "drop"\ntarget = "FTS_R"\nstart_s = 2.0\n'
+                               '[[faults]]\nkind = "node_dead"\ntarget = "WINCH_L"\nstart_s = 2.0\n')
+    scenario = load_scenario(path)
+    assert [f["target"] for f in scenario.faults] == ["FTS_R_FORCE", "FTS_R_TORQUE", *(f"WINCH_L{i}" for i in range(1, 9))]
+    path = _scenario(tmp_path, '[[faults]]\nkind = "drop"\ntarget = "WINCH_L_FB"\nstart_s = 2.0\n')
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    message = str(info.value)
+    assert "[faults[0].target]" in message and "no message of cdli.dbc carries signals WINCH_L_FB_*" in message
+    assert "\n" not in message

@@ -114,7 +114,7 @@ def _classic_only(bus: can.BusABC) -> str | None:
 
 def _fd_hint(options: BusOptions) -> str:
     if options.interface != "socketcan":
-        return " (hint: an FD-capable adapter and python-can interface)"
+        return " (hint: python-can's fd=True, on an FD-capable adapter; or the classic configuration config/cdli.toml)"
     ch = options.channel
     return (f" (hint: 'sudo ip link set {ch} down && sudo ip link set {ch} mtu {CANFD_MTU} && sudo ip link set {ch} up' "
             f"for vcan, 'sudo ip link set {ch} up type can bitrate 1000000 dbitrate 5000000 fd on' for an adapter; "
