@@ -1,10 +1,11 @@
 """The two programs on a real kernel vcan0, watched by independent peers.
 
-``candump`` captures the traffic, ``cantools decode`` decodes it with
-config/cdli.dbc, ``cansend`` injects frames. This machine's kernel has no CAN:
+``candump`` captures the traffic, ``cantools decode`` decodes it with the
+config's DBC, ``cansend`` injects frames. This machine's kernel has no CAN:
 ``tools/vcan-vm test`` runs these inside a small VM (and .ci/run does so after
-the main suite). The runs are lock-step so that an emulated CPU changes their
-wall time, not their outcome.
+the main suite), first on a classic vcan0 (MTU 16), then the CAN FD variants
+(config/cdli_fd.toml) on an FD one (MTU 72). The runs are lock-step so that an
+emulated CPU changes their wall time, not their outcome.
 """
 
 from __future__ import annotations
@@ -23,11 +24,19 @@ from pathlib import Path
 
 import pytest
 
-from cdli_hil.config import DEFAULT_CONFIG, Config, load_config
+from cdli_hil.config import DEFAULT_CONFIG, FD_CONFIG, load_config
 from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.harness.simulate import simulate
 
 CHANNEL = os.environ.get("CDLI_VCAN", "vcan0")
+CANFD_MTU = 72  # a SocketCAN link that carries CAN FD frames; a classic one has 16
+
+
+def _mtu() -> int | None:
+    try:
+        return int(Path(f"/sys/class/net/{CHANNEL}/mtu").read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _vcan_missing() -> str | None:
@@ -47,7 +56,16 @@ def _vcan_missing() -> str | None:
 
 pytestmark = [pytest.mark.vcan, pytest.mark.skipif(_vcan_missing() is not None, reason=str(_vcan_missing()))]
 
-CANDUMP_LINE = re.compile(r"^\((?P<t>[\d.]+)\) \S+ (?P<id>[0-9A-F]{3})#(?P<data>[0-9A-F]*)")
+# classic ID#DATA, CAN FD ID##<flags>DATA (flags: 1 the bit-rate switch, 2 ESI)
+CANDUMP_LINE = re.compile(r"^\((?P<t>[\d.]+)\) \S+ (?P<id>[0-9A-F]{3})#(?:#(?P<flags>[0-9A-F]))?(?P<data>[0-9A-F]*)")
+CANFD_BRS = 0x1
+# (Without a vcan0 at all the module is skipped for that.)
+FD_LINK = pytest.mark.skipif((_mtu() or CANFD_MTU) < CANFD_MTU, reason=f"{CHANNEL} carries classic frames only "
+                                                                       f"(MTU {_mtu()}): tools/vcan-vm test --fd")
+CLASSIC_LINK = pytest.mark.skipif(_mtu() not in (None, 16), reason=f"{CHANNEL} carries CAN FD (MTU {_mtu()}): "
+                                                                   "the refusal needs a classic link (MTU 16)")
+# The message sets, each with its configuration; the FD one needs an FD link.
+MESSAGE_SETS = [pytest.param(DEFAULT_CONFIG, id="classic"), pytest.param(FD_CONFIG, id="fd", marks=FD_LINK)]
 
 
 def _outdir(tmp_path: Path) -> Path:
@@ -55,14 +73,11 @@ def _outdir(tmp_path: Path) -> Path:
     return Path(os.environ.get("CDLI_VCAN_OUTDIR", tmp_path))
 
 
-def _config_file(out: Path, config: Config) -> Path:
-    """The default config, but with a lock-step exchange allowed the seconds an
+def _config_file(out: Path, base: Path) -> Path:
+    """The config ``base``, with a lock-step exchange allowed the seconds an
     emulated CPU takes (the default 0.5 s is for real hardware)."""
-    text = DEFAULT_CONFIG.read_text()
-    text = re.sub(r"^lockstep_timeout_s = [\d.]+", "lockstep_timeout_s = 10.0", text, flags=re.M)
-    text = text.replace('dbc = "cdli.dbc"', f'dbc = "{config.dbc_path}"')
     path = out / "cdli-vm.toml"
-    path.write_text(text)
+    path.write_text(f'include = "{base}"\n[control]\nlockstep_timeout_s = 10.0\n')
     assert load_config(path).control.lockstep_timeout_s == 10.0
     return path
 
@@ -70,10 +85,11 @@ def _config_file(out: Path, config: Config) -> Path:
 class Rig:
     """firmware_sim, the controller and candump as three processes on vcan0."""
 
-    def __init__(self, out: Path, duration_s: float, config: Config, codec: FrameCodec):
-        self.out, self.codec = out, codec
+    def __init__(self, out: Path, duration_s: float, base: Path):
         out.mkdir(parents=True, exist_ok=True)
-        config_path = str(_config_file(out, config))
+        config_path = str(_config_file(out, base))
+        self.config = load_config(config_path)
+        self.out, self.codec = out, FrameCodec(self.config.dbc_path)
         self.dump_path = out / "candump.log"
         self.dump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=open(self.dump_path, "w"))
         self.firmware = subprocess.Popen([sys.executable, "-m", "firmware_sim", "-i", "socketcan", "-c", CHANNEL, "--lockstep",
@@ -85,12 +101,14 @@ class Rig:
              "--config", config_path, "--quiet", "--duration", str(duration_s), "--out", str(out / "run")],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
-    def frames(self) -> list[tuple[float, int, bytes]]:
+    def frames(self) -> list[tuple[float, int, bytes, int | None]]:
+        """(time, ID, data, CAN FD flags; None for a classic frame) of every frame candump saw."""
         rows = []
         for line in self.dump_path.read_text().splitlines():
             m = CANDUMP_LINE.match(line)
             if m:
-                rows.append((float(m["t"]), int(m["id"], 16), bytes.fromhex(m["data"])))
+                flags = None if m["flags"] is None else int(m["flags"], 16)
+                rows.append((float(m["t"]), int(m["id"], 16), bytes.fromhex(m["data"]), flags))
         return rows
 
     def wait_for_cycles(self, n: int, timeout_s: float = 600) -> None:
@@ -114,13 +132,26 @@ def _cansend(codec: FrameCodec, name: str, values: dict, alive: int | None = Non
     data = bytearray(message.encode(values, alive))
     if corrupt:
         data[-1] ^= 0x01  # a payload bit flipped on the wire: the CRC no longer matches
-    frame = f"{message.frame_id:03X}#{data.hex().upper()}"
+    # A CAN FD frame as the DBC says, with the bit-rate switch as the programs send it.
+    frame = f"{message.frame_id:03X}{'##1' if message.fd else '#'}{data.hex().upper()}"
     subprocess.run(["cansend", CHANNEL, frame], check=True)
     return frame
 
 
-def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_path, config, codec):
-    rig = Rig(_outdir(tmp_path) / "closed_loop", 1.0, config, codec)
+def _feedback(codec: FrameCodec, name: str) -> dict:
+    """Plausible values of every signal of the winch feedback message ``name``
+    (one winch's on cdli.dbc, a platform's on cdli_fd.dbc)."""
+    values = {}
+    for s in codec[name].message.signals:
+        if not s.name.endswith(("_CRC", "_Alive")):
+            values[s.name] = 2.0 if s.name.endswith("CableLength") else 100.0 if s.name.endswith("Tension") else 0
+    return values
+
+
+@pytest.mark.parametrize("base", MESSAGE_SETS)
+def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_path, base):
+    rig = Rig(_outdir(tmp_path) / f"closed_loop-{base.stem}", 1.0, base)
+    config, codec = rig.config, rig.codec
     code, output, summary = rig.finish()
     assert code == 0, output
     assert summary["safety_state"] == "ok" and summary["cycles"] == 100
@@ -129,9 +160,14 @@ def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_p
     decoded = subprocess.run(["cantools", "decode", "--single-line", str(config.dbc_path)],
                              stdin=open(rig.dump_path), capture_output=True, text=True, check=True).stdout.splitlines()
     frames = rig.frames()
-    assert len(decoded) == len(frames) > 100 * 40
+    per_cycle = [m for m in codec.db.messages if m.cycle_time == 10 and not m.name.startswith("BRAKE_CMD")]
+    assert len(decoded) == len(frames) > 100 * len(per_cycle)  # 40 a cycle on cdli.dbc, 8 on cdli_fd.dbc
     undecoded = [line for line in decoded if "Unknown frame id" in line or " :: " not in line]
     assert undecoded == []
+    # Each frame in the format its DBC message says, FD ones with the bit-rate switch.
+    fd = {m.frame_id for m in codec.db.messages if m.is_fd}
+    assert all((flags is not None) == (frame_id in fd) for _, frame_id, _, flags in frames)
+    assert all(flags & CANFD_BRS for _, _, _, flags in frames if flags is not None)
     # Rates against GenMsgCycleTime, counted per SYNC (lock-step: simulated time).
     names = Counter(line.split(" :: ")[1].split("(")[0] for line in decoded)
     cycles = names["SYNC"]
@@ -144,18 +180,20 @@ def test_closed_loop_on_vcan0_decodes_with_cantools_at_the_dbc_cycle_times(tmp_p
         assert abs(names[message.name] - expected) <= 1, (message.name, names[message.name], expected)
     (rig.out / "cantools-decode.txt").write_text("\n".join(decoded[:60]) + "\n")
     # Nothing but frames crossed, and none was lost: the in-process run, bit for bit.
-    alone = simulate(load_config(rig.out / "cdli-vm.toml").with_duration(1.0), rig.out / "in-process", show_progress=False)
+    alone = simulate(config.with_duration(1.0), rig.out / "in-process", show_progress=False)
     assert alone.summary["log_sha256"] == summary["log_sha256"]
 
 
-def test_cansend_brake_and_corrupted_frame_on_vcan0(tmp_path, config, codec):
+@pytest.mark.parametrize("base", MESSAGE_SETS)
+def test_cansend_brake_and_corrupted_frame_on_vcan0(tmp_path, base):
     """A corrupted frame is rejected and bridged; a brake command from another
     node (an emergency stop) brakes every winch and the controller reaches its
     safe state."""
-    rig = Rig(_outdir(tmp_path) / "injection", 3.0, config, codec)
+    rig = Rig(_outdir(tmp_path) / f"injection-{base.stem}", 3.0, base)
+    codec = rig.codec
+    feedback = next(m.name for m in codec.db.messages if "WINCH_L3_FB_Tension" in {s.name for s in m.signals})
     rig.wait_for_cycles(30)
-    corrupted = _cansend(codec, "WINCH_L3_FB", {"WINCH_L3_FB_BrakeEngaged": 0, "WINCH_L3_FB_Fault": 0,
-                                         "WINCH_L3_FB_CableLength": 2.0, "WINCH_L3_FB_Tension": 100.0}, 0, corrupt=True)
+    corrupted = _cansend(codec, feedback, _feedback(codec, feedback), 0, corrupt=True)
     rig.wait_for_cycles(60)
     brake = _cansend(codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": 1, "BRAKE_CMD_Reason": 0}, 0)
     code, output, summary = rig.finish()
@@ -164,3 +202,17 @@ def test_cansend_brake_and_corrupted_frame_on_vcan0(tmp_path, config, codec):
     trip = json.loads((rig.out / "run" / "trip.json").read_text())
     assert all(trip["inputs"]["brakes"][p][i] for p in range(2) for i in range(8)) or summary["brakes_engaged_cycle"] is not None
     (rig.out / "injected.txt").write_text(f"corrupted {corrupted}\nbrake {brake}\ntrip {summary['trip']}\n")
+
+
+@CLASSIC_LINK
+def test_the_fd_config_is_refused_on_a_classic_vcan0(tmp_path):
+    """python-can reports CAN FD on any SocketCAN link it was asked FD of; the
+    link's MTU (16) tells it carries classic frames only: one line naming it."""
+    out = _outdir(tmp_path) / "fd-on-classic"
+    for program in (["cdli_hil", "run", "--out", str(out / "run"), "--quiet", "--ignore-config"], ["firmware_sim"]):
+        proc = subprocess.run([sys.executable, "-m", *program, "--config", str(FD_CONFIG), "-i", "socketcan",
+                               "-c", CHANNEL], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 1, proc.stderr
+        assert len(proc.stderr.splitlines()) == 1 and "Traceback" not in proc.stderr, proc.stderr
+        assert f"'socketcan' channel '{CHANNEL}'" in proc.stderr and "link MTU 16, CAN FD needs 72" in proc.stderr
+    assert not (out / "run" / "can.log").exists()
