@@ -551,8 +551,8 @@ def read_source(path: Path | str, _chain: tuple[Path, ...] = ()) -> ConfigSource
         raise ConfigError(path, INCLUDE_KEY, f"must be a config file name in quotes, got {include!r}")
     included = (path.parent / include).resolve()
     if included in (*_chain, path.resolve()):
-        raise ConfigError(path, INCLUDE_KEY, f"{included} includes itself (through {' -> '.join(map(str, _chain))})"
-                          if _chain else f"{included} is this file itself")
+        cycle = " -> ".join(map(str, (*_chain, path.resolve(), included)))
+        raise ConfigError(path, INCLUDE_KEY, f"include cycle: {cycle}" if _chain else f"{included} is this file itself")
     base = read_source(included, (*_chain, path.resolve()))
     merged, origins = base.raw, dict(base.origins)
     dbc = merged.get("bus", {}).get("dbc") if isinstance(merged.get("bus"), dict) else None

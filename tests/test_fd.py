@@ -90,7 +90,7 @@ def test_a_bad_include_is_refused_naming_the_file(tmp_path, include, word):
     # Two files that include each other.
     (tmp_path / "a.toml").write_text('include = "b.toml"\n')
     (tmp_path / "b.toml").write_text('include = "a.toml"\n')
-    with pytest.raises(ConfigError, match="includes itself") as err:
+    with pytest.raises(ConfigError, match=r"include cycle: .*a\.toml -> .*b\.toml -> .*a\.toml") as err:
         load_config(tmp_path / "a.toml")
     assert err.value.key == "include"
 

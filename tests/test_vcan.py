@@ -61,7 +61,7 @@ CANDUMP_LINE = re.compile(r"^\((?P<t>[\d.]+)\) \S+ (?P<id>[0-9A-F]{3})#(?:#(?P<f
 CANFD_BRS = 0x1
 # (Without a vcan0 at all the module is skipped for that.)
 FD_LINK = pytest.mark.skipif((_mtu() or CANFD_MTU) < CANFD_MTU, reason=f"{CHANNEL} carries classic frames only "
-                                                                       f"(MTU {_mtu()}): tools/vcan-vm test --fd")
+                                                                       f"(MTU {_mtu()}): tools/vcan-vm test's FD pass")
 CLASSIC_LINK = pytest.mark.skipif(_mtu() not in (None, 16), reason=f"{CHANNEL} carries CAN FD (MTU {_mtu()}): "
                                                                    "the refusal needs a classic link (MTU 16)")
 # The message sets, each with its configuration; the FD one needs an FD link.

@@ -385,8 +385,8 @@ class BusLoadError(ConfigError):
             what = (f"the rig's frames take {rig.load:.1%} at {rig.rate_hz:g} Hz ({where}), within the limit of "
                     f"{rig.bus.load_limit:.0%}, but with the simulator's {SIMULATOR_NODE} frames "
                     f"({verdict.simulator_load:.1%}) {everything.load:.1%}: more than the bus carries")
-        fit = (f"it carries up to {math.floor(verdict.max_rate_hz)} Hz" if verdict.max_rate_hz >= 1
-               else "it does not carry 1 Hz")
+        fit = (f"this message set and bus carry up to {math.floor(verdict.max_rate_hz)} Hz"
+               if verdict.max_rate_hz >= 1 else "this message set and bus do not carry 1 Hz")
         if everything.bus.fd:
             way = "a faster data phase ([bus] data_bitrate) or a lower rate"
         else:

@@ -195,9 +195,8 @@ def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> tup
         if takes == NO_TARGET:
             raise ConfigError(path, f"{where}target", f"{kind} takes no target, got {target!r}")
         shown = known if len(known) <= 8 else [*known[:3], "...", *known[-3:]]
-        carried = ("" if takes not in (NODE_TARGET, MESSAGE_TARGET) else
-                   f"; no {takes} of {targets.dbc} carries {target}'s frames" if takes == NODE_TARGET else
-                   f"; no message of {targets.dbc} carries signals {target}_*")
+        carried = {NODE_TARGET: f"; no node of {targets.dbc} sends {target}'s frames",
+                   MESSAGE_TARGET: f"; no message of {targets.dbc} carries signals {target}_*"}.get(takes, "")
         raise ConfigError(path, f"{where}target", f"unknown {takes} {target!r} for {kind}{carried} "
                                                   f"(known: {', '.join(shown)})")
     mapped = None if names == (target,) else \
