@@ -15,6 +15,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 from ..config import Config
+from ..cycle.controller import Controller
 from ..cycle.rig import rig_factory
 from ..drivers.bus import BusOptions
 from ..drivers.busload import check_bus_load
@@ -38,6 +39,10 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
         # The schedule must fit the bus before the first frame goes out.
         check_bus_load(config, bitrate=options.bitrate, fd=options.fd or None, data_bitrate=options.data_bitrate)
     out.mkdir(parents=True, exist_ok=True)
+    # The controller's kernels load before the bus opens: meanwhile the rig's heartbeats
+    # would fill the interface's receive buffer (udp_multicast's overflows within
+    # seconds), and the first cycle's answers would find it full.
+    controller = Controller(config)
     rig = rig_factory(config.rig_driver)(config, options, mode, out / can_log)
     tuning = realtime(realtime_priority) if realtime_priority is not None else nullcontext(None)
     with tuning as grant:
@@ -49,7 +54,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
                     "fd": options.fd, "data_bitrate": options.data_bitrate},
             "realtime": None if grant is None else asdict(grant),
         }
-        outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra)
+        outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra, controller=controller)
     if outcome.summary["cycles_heard"] == 0 and outcome.exit_code == ExitCode.SAFE_STATE:
         # No winch ever answered: a bus or wiring fault, not a state of the rig to
         # latch (nothing reached the rig but SYNC and the brake command).

@@ -53,13 +53,16 @@ def make_clock(config: Config, mode: str, rig: Rig):
 
 def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: bool = True,
               extra_summary: dict | None = None, on_cycle: Callable[[int], None] | None = None,
-              cycles: int | None = None) -> TrialOutcome:
+              cycles: int | None = None, controller: Controller | None = None) -> TrialOutcome:
     """Run ``config``'s trial on ``rig`` (closed by the time this returns).
 
     ``mode`` is ``lock-step``, ``real-time`` or ``listen-only``. ``on_cycle`` is
     called after every cycle with the number done (progress, tests). ``cycles``
     (default: the trial's duration) stops it earlier or later than the gait's
     end, as a replay of a recording that ended early (a trip) does.
+    ``controller``: one built before ``rig`` was opened (its kernels load in
+    seconds, and an open bus meanwhile queues frames: a full receive buffer
+    drops the first cycle's answers); built here otherwise.
     """
     period = config.control.period_s
     if cycles is None:
@@ -80,7 +83,8 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         log = CycleLog(out / "cycles.csv", 2.0 * config.tension.min_n)
         # Building the controller loads (or compiles) its kernels: a signal meanwhile
         # stops the trial at its first cycle, through the safe state like any other.
-        scheduler = Scheduler(config, rig, Controller(config), Watchdog(config), log, make_clock(config, mode, rig))
+        scheduler = Scheduler(config, rig, controller or Controller(config), Watchdog(config), log,
+                              make_clock(config, mode, rig))
         if requested:
             scheduler.request_stop(requested[0])
         with tqdm(total=cycles, unit="cycle", disable=not show_progress, leave=False) as bar:
