@@ -15,6 +15,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 from ..config import Config
+from ..cycle.controller import Controller
 from ..cycle.rig import rig_factory
 from ..drivers.bus import BusOptions
 from ..safety.latch import Latch, judge_rig
@@ -41,6 +42,10 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
         bus_load = admit_schedule(config, ignore_bus_load, bitrate=options.bitrate, fd=options.fd or None,
                                   data_bitrate=options.data_bitrate)
     out.mkdir(parents=True, exist_ok=True)
+    # The controller's kernels load before the bus opens: meanwhile the rig's heartbeats
+    # would fill the interface's receive buffer (udp_multicast's overflows within
+    # seconds), and the first cycle's answers would find it full.
+    controller = Controller(config)
     rig = rig_factory(config.rig_driver)(config, options, mode, out / can_log)
     tuning = realtime(realtime_priority) if realtime_priority is not None else nullcontext(None)
     with tuning as grant:
@@ -53,7 +58,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
             "realtime": None if grant is None else asdict(grant),
             "bus_load": bus_load,
         }
-        outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra)
+        outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra, controller=controller)
     if outcome.summary["cycles_heard"] == 0 and outcome.exit_code == ExitCode.SAFE_STATE:
         # No winch ever answered: a bus or wiring fault, not a state of the rig to
         # latch (nothing reached the rig but SYNC and the brake command).
