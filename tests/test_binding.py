@@ -100,8 +100,8 @@ def test_both_dbcs_bind_two_platforms_of_eight_cables_with_the_same_signals():
         low, high = b.limits(Quantity.TENSION)
         assert low.shape == (2, 8) and np.all(low == 0.0) and np.all(high == 3276.75)
     slots = _slots(classic)
-    # Per platform: 8 setpoints, 4 x 8 feedback, 6 wrench axes + 2 flags, 6 true pose axes, 8 + 1 states.
-    assert len(slots) == 2 * (8 + 32 + 8 + 6 + 9)
+    # Per platform: 8 setpoints, 4 x 8 feedback, 6 wrench axes + 2 flags, 6 true pose axes, 5 contact fields, 8 + 1 states.
+    assert len(slots) == 2 * (8 + 32 + 8 + 6 + 5 + 9)
     # The same signal carries the same thing in both; only the messages holding them differ.
     assert {key: signal for key, (_, signal) in slots.items()} == \
         {key: signal for key, (_, signal) in _slots(fd).items()}
@@ -111,6 +111,7 @@ def test_both_dbcs_bind_two_platforms_of_eight_cables_with_the_same_signals():
         ((Quantity.WRENCH, 1, 5), "FTS_R_TORQUE", "FTS_R"),
         ((Quantity.TORQUE_SATURATED, 0, 0), "FTS_L_TORQUE", "FTS_L"),
         ((Quantity.TRUTH, 1, 3), "SIM_TRUTH_R_ROT", "SIM_TRUTH"),
+        ((Quantity.CONTACT, 0, 4), "SIM_CONTACT_L", "SIM_TRUTH"),
         ((Quantity.WINCH_STATE, 0, 4), "HB_WINCH_L5", "HB_WINCH_L"),
     ]:
         assert (slots[key][0], _slots(fd)[key][0]) == (per_winch, packed), key
@@ -270,7 +271,7 @@ def test_a_lockstep_trial_on_the_can_fd_dbc_is_the_classic_ones_bit_for_bit(tmp_
     assert packed["log_sha256"] == classic["log_sha256"]
     with can.LogReader(str(tmp_path / "fd" / "can.log")) as log:
         frames = list(log)
-    assert {len(m.data) for m in frames} == {3, 4, 12, 16, 20, 32, 48}
+    assert {len(m.data) for m in frames} == {3, 4, 12, 16, 20, 48}  # SIM_TRUTH, with the contacts, is 48 too
     # As the DBC's VFrameFormat says, the frames over 8 bytes included; with the bit-rate
     # switch, as the data phase (5 Mbit/s) is faster than the arbitration (1 Mbit/s).
     assert all(m.is_fd and m.bitrate_switch for m in frames)
