@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from cdli_hil.config import Config
-from cdli_hil.drivers.binding import WINCH, DbcBinding, MessageBinding, Quantity
+from cdli_hil.drivers.binding import READINGS, WINCH, DbcBinding, MessageBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import E2EError, FrameCodec
 from firmware_sim.faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
@@ -73,14 +73,30 @@ class FirmwareNodes:
         self._heartbeats_sent = [0] * len(binding.heartbeats)
         self._heartbeat_cells = [[s.cell for s in m.slots if s.quantity is Quantity.WINCH_STATE]
                                  for m in binding.heartbeats]
-        # frame id -> the setpoints it carries: (platform, cable, signal)
-        self._setpoints = {m.frame_id: tuple((s.platform, s.index, s.signal) for s in m.slots)
-                           for m in binding.setpoints}
+        # Setpoint frames wait, intact, until a frame that is no setpoint (or, on the
+        # wall clock, at once): then all of them are decoded in one call and applied in order.
+        setpoint_layout = binding.layout((Quantity.SETPOINT,))
+        self._setpoint_block = binding.block(binding.setpoints, setpoint_layout)
+        self._setpoint_values = np.zeros(setpoint_layout.size)
+        # frame id -> (its row in the block, its codec); per row the setpoints it carries: (platform, cable, index)
+        self._setpoints = {m.frame_id: (row, m.codec) for row, m in enumerate(binding.setpoints)}
+        self._setpoint_cells = [tuple((s.platform, s.index, setpoint_layout.index(s)) for s in m.slots)
+                                for m in binding.setpoints]
+        self._arrived_rows: list[int] = []
+        self._arrived_frames: list[bytes] = []
+        # The readings of one answer, all in one vector, coded whole: the simulator's frames, then the answers.
+        self._layout = layout = binding.layout(*READINGS)
+        self._readings = np.zeros(layout.size)
+        self._into = {q: layout.view(self._readings, q) for q in layout.offsets}  # each quantity's part of it
+        self._answers = (*binding.truth, *binding.answers)
+        self._answer_block = binding.block(self._answers, layout)
+        # The DBC's range of each reading's signals: what a node cannot encode it saturates and flags.
+        self._low, self._high = np.full(layout.size, -np.inf), np.full(layout.size, np.inf)
+        for quantity in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH):
+            layout.view(self._low, quantity)[:], layout.view(self._high, quantity)[:] = binding.limits(quantity)
         # The winches and sensors as faults name them.
         self._winches = [(p, i, name) for p, row in enumerate(binding.winches) for i, name in enumerate(row)]
         self._sensors = binding.sensors
-        # The DBC's range of each reading's signals: what a node cannot encode it saturates and flags.
-        self._ranges = {q: binding.limits(q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH)}
         self._sync_id = binding.control.sync.frame_id
         self._brake_id = binding.control.brake.frame_id
         # Only what the nodes listen to: other traffic (and, on interfaces that
@@ -90,6 +106,16 @@ class FirmwareNodes:
 
     # -- one frame in ------------------------------------------------------------
     def handle(self, frame_id: int, data: bytes) -> None:
+        setpoint = self._setpoints.get(frame_id)
+        if setpoint is not None:
+            row, codec = setpoint
+            if codec.intact(data):  # the others are ignored
+                self._arrived_rows.append(row)
+                self._arrived_frames.append(data)
+                if not self.lockstep:
+                    self._apply_setpoints()
+            return
+        self._apply_setpoints()  # those that came before this frame
         codec = self.codec.by_id(frame_id)
         if codec is None:
             return
@@ -97,19 +123,31 @@ class FirmwareNodes:
             values = codec.decode(data)
         except E2EError:
             return
-        setpoints = self._setpoints.get(frame_id)
-        if setpoints is not None:
-            now = self.elapsed if self.lockstep else time.monotonic()
-            for p, i, tension in setpoints:
-                self.prototype.apply_setpoint(p, i, values[tension])
-                self._last_setpoint[p, i] = now
-        elif frame_id == self._sync_id:
+        if frame_id == self._sync_id:
             self._on_sync(int(values[self.binding.control.sync_cycle]))
         elif frame_id == self._brake_id:
             if values[self.binding.control.brake_engage] == 1:
                 self.prototype.engage_brakes()
             else:
                 self.prototype.release_brakes()
+
+    def _apply_setpoints(self) -> None:
+        """The setpoint frames that arrived, in one decoding, each winch's last one
+        applied: what a period integrates is the setpoint a winch holds at its start.
+        When each came: the cycle in lock-step (the frames of one cycle wait no
+        longer than its SYNC), the wall clock otherwise (they wait for nothing)."""
+        rows = self._arrived_rows
+        if not rows:
+            return
+        values = self._setpoint_values
+        self._setpoint_block.decode_into(rows, self._arrived_frames, values)
+        now = self.elapsed if self.lockstep else time.monotonic()
+        for row in dict.fromkeys(rows):
+            for p, i, index in self._setpoint_cells[row]:
+                self.prototype.apply_setpoint(p, i, values[index])
+                self._last_setpoint[p, i] = now
+        rows.clear()
+        self._arrived_frames.clear()
 
     def _brake_stale_winches(self, elapsed: np.ndarray, limit: float) -> None:
         stale = elapsed > limit  # NaN (no setpoint yet) compares False
@@ -148,38 +186,40 @@ class FirmwareNodes:
         self._apply_physics_faults(t)
         sample = self.prototype.sample()
         self._apply_sensor_faults(t, sample)
-        lengths, bad_lengths = self._saturate(Quantity.LENGTH, sample.lengths)
-        tensions, bad_tensions = self._saturate(Quantity.TENSION, sample.tensions)
-        wrench, bad_wrench = self._saturate(Quantity.WRENCH, sample.foot_wrench)
-        truth, _ = self._saturate(Quantity.TRUTH, sample.true_poses)  # the simulator's node has no flag to raise
+        into = self._into
+        into[Quantity.LENGTH][:] = sample.lengths
+        into[Quantity.TENSION][:] = sample.tensions
+        into[Quantity.BRAKE][:] = sample.brakes
+        into[Quantity.WRENCH][:] = sample.foot_wrench
+        into[Quantity.TRUTH][:] = sample.true_poses  # the simulator's node has no flag to raise
+        beyond, view = self._saturate(self._readings), self._layout.view
         # A winch whose reading its frame cannot carry says so with its fault flag, a sensor with its saturation flag.
-        flagged = self._fault_flags(t) | bad_lengths | bad_tensions
+        flagged = self._fault_flags(t) | view(beyond, Quantity.LENGTH) | view(beyond, Quantity.TENSION)
         self._brake_faulty_winches(flagged, sample)
-        # Plain Python numbers for the codec, converted a whole array at a time.
-        saturated = (sample.saturated | bad_wrench.any(axis=1)).astype(int).tolist()
-        sources = {
-            Quantity.LENGTH: lengths.ravel().tolist(),
-            Quantity.TENSION: tensions.ravel().tolist(),
-            Quantity.BRAKE: sample.brakes.astype(int).ravel().tolist(),
-            Quantity.FAULT: flagged.astype(int).ravel().tolist(),
-            Quantity.WRENCH: wrench.ravel().tolist(),
-            Quantity.FORCE_SATURATED: saturated, Quantity.TORQUE_SATURATED: saturated,
-            Quantity.TRUTH: truth.ravel().tolist(),
-        }
-        for message in (*self.binding.truth, *self.binding.answers):
-            self._send(message, message.fill(sources), k if message.codec.protected else None, stamp)
+        into[Quantity.FAULT][:] = flagged
+        into[Quantity.FORCE_SATURATED][:, 0] = sample.saturated | view(beyond, Quantity.WRENCH).any(axis=1)
+        counters, silenced = np.full(len(self._answers), k, np.int64), ()
+        if self.faults.kinds:
+            faulted = [self._faulted(message, k, heartbeat=False) for message in self._answers]
+            silenced = {m for m, alive in enumerate(faulted) if alive is None}
+            counters[:] = [k if alive is None else alive for alive in faulted]
+        for m, (message, data) in enumerate(zip(self._answers, self._answer_block.encode(self._readings, counters))):
+            if m not in silenced:
+                self._put(message, data, stamp)
         slot = k // self._heartbeat_every
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
 
-    def _saturate(self, quantity: Quantity, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``values`` saturated to the DBC range of ``quantity``'s signals, and
-        the mask of those it held beyond (a NaN, which no integer signal can
-        carry, is sent as 0 and flagged)."""
-        low, high = self._ranges[quantity]
-        nan = np.isnan(values)
-        return np.clip(np.where(nan, 0.0, values), low, high), nan | (values < low) | (values > high)
+    def _saturate(self, readings: np.ndarray) -> np.ndarray:
+        """``readings`` saturated in place to the DBC range of their signals;
+        returns the mask of those it held beyond (a NaN, which no integer signal
+        can carry, is sent as 0 and flagged)."""
+        low, high = self._low, self._high
+        nan = np.isnan(readings)
+        beyond = nan | (readings < low) | (readings > high)
+        np.clip(np.where(nan, 0.0, readings), low, high, out=readings)
+        return beyond
 
     def _fault_flags(self, t: float) -> np.ndarray:
         """The winches whose fault flag is up (an injected ``winch_fault_flag``), (platforms, cables)."""
@@ -238,22 +278,26 @@ class FirmwareNodes:
                    Quantity.SENSOR_STATE: [STATE_OPERATIONAL] * len(self.binding.sensors)}
         for n, (message, cells) in enumerate(zip(self.binding.heartbeats, self._heartbeat_cells)):
             if winches is None or winches.flat[cells].any():
-                self._send(message, message.fill(sources), self._heartbeats_sent[n], stamp, heartbeat=True)
+                alive = self._faulted(message, self._heartbeats_sent[n], heartbeat=True)
+                if alive is not None:
+                    self._put(message, message.codec.encode(message.fill(sources), alive), stamp)
                 self._heartbeats_sent[n] += 1
 
-    def _send(self, message: MessageBinding, values: dict, alive: int | None, stamp: float | None,
-              heartbeat: bool = False) -> None:
-        """Send ``message`` with ``values`` (plain numbers by signal), as the
-        simulator faults on its node let it."""
+    def _faulted(self, message: MessageBinding, alive: int, heartbeat: bool) -> int | None:
+        """The alive counter ``message`` goes out with, as the simulator faults on
+        its node let it: None when they silence it."""
         faults = self.faults
         if faults.kinds:
             t = self.elapsed * self.period
             if faults.silenced(message.node, heartbeat, t):
-                return
-            if not heartbeat and alive is not None and faults.active("node_stale", message.node, t):
-                alive -= 1  # a slow node: its answer belongs to the previous cycle
-        codec = message.codec
-        self.port.send(message.frame_id, codec.encode(values, alive), stamp, codec.fd)
+                return None
+            if not heartbeat and message.codec.protected and faults.active("node_stale", message.node, t):
+                return alive - 1  # a slow node: its answer belongs to the previous cycle
+        return alive
+
+    def _put(self, message: MessageBinding, data: bytes, stamp: float | None) -> None:
+        """The one place a node's frame goes on the bus."""
+        self.port.send(message.frame_id, data, stamp, message.codec.fd)
 
     # -- the node's own loop -----------------------------------------------------
     def serve(self, poll_s: float = 0.05) -> None:

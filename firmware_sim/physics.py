@@ -64,6 +64,27 @@ def foot_wrench_into(rotation, force, cop, wrench):
 
 
 @njit(cache=True)
+def sensors_into(position, rotation, anchors, attachments, force, cop, draws, noise, full_scale, resolution,
+                 lengths, wrench, saturated):
+    """What the sensors of both platforms read, into the given arrays: the
+    encoders' cable lengths (2, 8), the true ones quantised to ``resolution``;
+    the wrench sensors' reading (2, 6), the foot load (:func:`foot_wrench_into`)
+    plus ``draws * noise`` (standard normal draws, per axis standard deviations),
+    clipped to ``full_scale`` and ``saturated`` (2,) where it reached it."""
+    cable_lengths_into(position, rotation, anchors, attachments, lengths)
+    for p in range(lengths.shape[0]):
+        for i in range(lengths.shape[1]):
+            lengths[p, i] = np.rint(lengths[p, i] / resolution) * resolution
+    foot_wrench_into(rotation, force, cop, wrench)
+    for p in range(wrench.shape[0]):
+        saturated[p] = False
+        for a in range(6):
+            reading = wrench[p, a] + draws[p, a] * noise[a]
+            saturated[p] |= abs(reading) >= full_scale[a]
+            wrench[p, a] = min(max(reading, -full_scale[a]), full_scale[a])
+
+
+@njit(cache=True)
 def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, in_flight):
     """The winch loops of one step (before the braked drums' springs)."""
     delay = in_flight.shape[0]

@@ -24,11 +24,12 @@ from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector, wrench_matrix_at
-from firmware_sim.physics import cable_lengths_into, foot_wrench_into, integrate
+from firmware_sim.physics import cable_lengths_into, integrate, sensors_into
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
 LOAD_BLOCK_STEPS = 1024  # the walker's load is tabulated this many physics steps ahead
+NOISE_BLOCK_SAMPLES = 1024  # the wrench sensors' noise is drawn this many samples ahead
 
 
 @dataclass
@@ -116,6 +117,7 @@ class Prototype:
         self.walker_from: int | None = 0  # the physics step the walker stepped on at (None: not yet)
         self._load = self._tabulate_load(0, LOAD_BLOCK_STEPS)
         self._rng = np.random.default_rng(fw.seed)
+        self._draws, self._drawn = np.empty((0, 2, 6)), 0  # drawn ahead, and how many of them used
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
         self.warm_up()
@@ -183,20 +185,23 @@ class Prototype:
         self.steps += steps
 
     def sample(self) -> Sample:
-        res = self.config.firmware.encoder_resolution_m
         s = self.states
         force, cop = self._foot_load(self.steps, 1)
-        wrench = np.empty((2, 6))
-        foot_wrench_into(s.rotation, force[0], cop[0], wrench)
-        reading = wrench + self._rng.normal(0.0, 1.0, (2, 6)) * self._noise
-        return Sample(
-            lengths=np.round(self._true_lengths() / res) * res,
-            tensions=self.winches.tension.copy(),
-            brakes=self.winches.brake.copy(),
-            foot_wrench=np.clip(reading, -self._range, self._range),
-            saturated=np.any(np.abs(reading) >= self._range, axis=1),
-            true_poses=s.poses,
-        )
+        sample = Sample(lengths=np.empty((2, 8)), tensions=self.winches.tension.copy(),
+                        brakes=self.winches.brake.copy(), foot_wrench=np.empty((2, 6)),
+                        saturated=np.empty(2, bool), true_poses=s.poses)
+        sensors_into(s.position, s.rotation, self.anchors, self.attachments, force[0], cop[0], self._next_draws(),
+                     self._noise, self._range, self.config.firmware.encoder_resolution_m,
+                     sample.lengths, sample.foot_wrench, sample.saturated)
+        return sample
+
+    def _next_draws(self) -> np.ndarray:
+        """The sensors' next standard normal draws (2, 6), drawn a block at a time:
+        the generator gives a block the very numbers it gives draw by draw."""
+        if self._drawn == len(self._draws):
+            self._draws, self._drawn = self._rng.normal(0.0, 1.0, (NOISE_BLOCK_SAMPLES, 2, 6)), 0
+        self._drawn += 1
+        return self._draws[self._drawn - 1]
 
     def warm_up(self) -> None:
         """Compile the kernels, or load them from numba's cache, before the first
@@ -205,7 +210,9 @@ class Prototype:
         self.advance(0.0)
         self._true_lengths()
         force, cop = self._foot_load(0, 1)
-        foot_wrench_into(self.states.rotation, force[0], cop[0], np.empty((2, 6)))
+        s = self.states
+        sensors_into(s.position, s.rotation, self.anchors, self.attachments, force[0], cop[0], np.zeros((2, 6)),
+                     self._noise, self._range, 1.0, np.empty((2, 8)), np.empty((2, 6)), np.empty(2, bool))
 
     def _true_lengths(self) -> np.ndarray:
         lengths = np.empty((2, 8))

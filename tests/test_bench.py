@@ -205,10 +205,11 @@ def test_bench_json_has_the_baselines(tmp_path, capsys):
         assert f"otd_{name}" in b["ratios"]
     assert set(b["targets"]) == {"otd_10x_slsqp", "otd_p99_under_60us", "dkp_10x_least_squares", "cycle_p99_under_500us"}
     sim = result["simulation"]
-    assert set(sim) == {"100", "1000"} and "simulator, hand-over" in printed
+    assert set(sim) == {"100", "1000"} and "simulator thread" in printed and "hand-over" in printed
     for s in sim.values():
-        # one thread's CPU time cannot exceed the wall time it ran in
+        # one thread's CPU time cannot exceed the wall time it ran in, nor the process's
         assert 0 < s["controller_update_us"] and 0 < s["controller_thread_us"] <= 1.01 * s["wall_us_per_cycle"]
+        assert 0 < s["simulator_thread_us"] <= 1.01 * s["wall_us_per_cycle"]
         assert s["met"] == (s["x_realtime"] >= s["target_x"])
     # the same poses for every DKP solver, all at the least-squares optimum
     dkp = b["dkp"]["methods"]

@@ -143,12 +143,15 @@ def test_without_brakes_low_setpoints_let_the_platform_move(rig, codec):
 
 
 def test_corrupted_setpoint_is_ignored(rig, codec):
+    """The setpoints a period integrates are those a winch holds at its SYNC: the
+    last intact one, not a later corrupted one."""
     nodes, _ = rig
     frame_id, data = _frame(codec, "SETPOINT_L1", {"SETPOINT_L1_Tension": 150.0}, 0)
     nodes.handle(frame_id, data)
     frame_id, data = _frame(codec, "SETPOINT_L1", {"SETPOINT_L1_Tension": 1900.0}, 1)
     corrupted = bytes([data[0], data[1], data[2] ^ 0x04, data[3]])
     nodes.handle(frame_id, corrupted)
+    nodes.handle(*_frame(codec, "SYNC", {"SYNC_Cycle": 0}, 0))
     assert nodes.prototype.winches.setpoint[0, 0] == pytest.approx(150.0)
 
 

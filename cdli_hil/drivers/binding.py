@@ -35,7 +35,7 @@ import numpy as np
 from cantools.database.can import Signal
 
 from ..config import Config
-from .codec import DbcError, FrameCodec, MessageCodec
+from .codec import DbcError, FrameBlock, FrameCodec, MessageCodec
 
 WINCH = "WINCH_{side}{cable}"  # a winch, as faults and the classic DBC's nodes name it
 SENSOR = "FTS_{side}"  # a platform's wrench sensor
@@ -110,6 +110,11 @@ ROLES = (
     ("heartbeats", (Quantity.WINCH_STATE, Quantity.SENSOR_STATE)),
 )
 OPTIONAL = frozenset({Quantity.TRUTH})  # all of it or none: real firmware never sends it
+# What the rig reports each cycle, as both programs lay it out in one vector of
+# values (:meth:`DbcBinding.layout`); the force and torque frames' saturation
+# flags carry one flag per platform between them.
+READINGS = ((Quantity.LENGTH,), (Quantity.TENSION,), (Quantity.BRAKE,), (Quantity.FAULT,), (Quantity.WRENCH,),
+            (Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED), (Quantity.TRUTH,))
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +158,25 @@ class MessageBinding:
             for signal, cell in cells:
                 values[signal] = source[cell]
         return values
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each quantity's (platforms, columns) array sits in one flat float
+    vector, the values a :class:`~.codec.FrameBlock` codes: the cell c of
+    quantity q at ``offsets[q] + c``."""
+
+    offsets: Mapping[Quantity, int]
+    shapes: Mapping[Quantity, tuple[int, int]]
+    size: int
+
+    def view(self, values: np.ndarray, quantity: Quantity) -> np.ndarray:
+        """``quantity``'s cells of ``values``, as its (platforms, columns) array (a view)."""
+        start, (rows, columns) = self.offsets[quantity], self.shapes[quantity]
+        return values[start:start + rows * columns].reshape(rows, columns)
+
+    def index(self, slot: Slot) -> int:
+        return self.offsets[slot.quantity] + slot.cell
 
 
 @dataclass(frozen=True)
@@ -209,6 +233,27 @@ class DbcBinding:
     def columns(self, quantity: Quantity) -> int:
         """Per-platform width of ``quantity``'s arrays: cables, axes or 1."""
         return next(c for c in CONVENTIONS if c.quantity is quantity).count(self.cables)
+
+    def layout(self, *groups: tuple[Quantity, ...]) -> Layout:
+        """The quantities of ``groups`` one after the other in a vector of values;
+        the quantities of one group share their cells (one value per cell: a
+        later frame's overwrites an earlier one's)."""
+        offsets, shapes, size = {}, {}, 0
+        for group in groups:
+            shape = (len(self.sides), self.columns(group[0]))
+            for quantity in group:
+                offsets[quantity], shapes[quantity] = size, shape
+            size += shape[0] * shape[1]
+        return Layout(offsets, shapes, size)
+
+    def block(self, messages: Sequence[MessageBinding], layout: Layout) -> FrameBlock:
+        """``messages`` coded whole, their slots at their places in ``layout``'s values;
+        a :class:`DbcError` where a message has a signal that carries nothing of the stack."""
+        try:
+            return FrameBlock([m.codec for m in messages], [{s.signal: layout.index(s) for s in m.slots}
+                                                             for m in messages])
+        except ValueError as exc:
+            raise _error(self.codec, str(exc)) from None
 
     def limits(self, quantity: Quantity) -> tuple[np.ndarray, np.ndarray]:
         """The DBC's range of each of ``quantity``'s signals, (platforms,

@@ -68,17 +68,26 @@ class _Frame(can.Message):
     ``copy.deepcopy`` of the data bytearray, through the generic reduce
     protocol, was most of a frame's cost there (docs/performance.md). The
     copy is built directly instead (as deep: the data is copied, the rest is
-    immutable)."""
+    immutable), without ``Message.__init__`` and its keyword handling, which
+    took a third of the copy's time again."""
 
     __slots__ = ()
 
     def __deepcopy__(self, memo: dict | None) -> can.Message:
-        return can.Message(
-            timestamp=self.timestamp, arbitration_id=self.arbitration_id, is_extended_id=self.is_extended_id,
-            is_remote_frame=self.is_remote_frame, is_error_frame=self.is_error_frame, channel=self.channel,
-            dlc=self.dlc, data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
-            bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator,
-        )
+        copy = object.__new__(can.Message)  # its fields set below, each as it is here
+        copy.timestamp = self.timestamp
+        copy.arbitration_id = self.arbitration_id
+        copy.is_extended_id = self.is_extended_id
+        copy.is_remote_frame = self.is_remote_frame
+        copy.is_error_frame = self.is_error_frame
+        copy.channel = self.channel
+        copy.dlc = self.dlc
+        copy.data = bytearray(self.data)
+        copy.is_fd = self.is_fd
+        copy.is_rx = self.is_rx
+        copy.bitrate_switch = self.bitrate_switch
+        copy.error_state_indicator = self.error_state_indicator
+        return copy
 
 
 class CanPort:

@@ -19,9 +19,9 @@ import numpy as np
 from ..config import Config
 from ..cycle.data import CycleInputs
 from ..cycle.rig import Rig
-from .binding import DbcBinding, MessageBinding, Quantity
+from .binding import READINGS, DbcBinding, MessageBinding, Quantity
 from .bus import BusOptions, CanPort, open_bus
-from .codec import E2EError, FrameCodec, MessageCodec, alive_for
+from .codec import E2EError, FrameCodec, MessageCodec, alive_for, frame_alive
 
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h
 HEARTBEAT_TIMEOUT_PERIODS = 3.5  # by default a node silent this many heartbeat periods is lost
@@ -42,31 +42,28 @@ class RigIO(Rig):
         self.period = period_s
         self.lockstep = lockstep
         self.listen_only = listen_only
-        shape = (len(binding.sides), binding.cables)
-        self._lengths = np.full(shape, np.nan)
-        self._tensions = np.zeros(shape)
-        self._brakes = np.zeros(shape, bool)
-        self._faults = np.zeros(shape, bool)
-        self._wrench = np.zeros((len(binding.sides), binding.columns(Quantity.WRENCH)))
-        self._saturated = np.zeros(len(binding.sides), bool)
-        self._truth = np.full((len(binding.sides), binding.columns(Quantity.TRUTH)), np.nan)
+        # What the rig reported last, all in one vector (a missing frame leaves
+        # its values as they were): no length or true pose before the first.
+        self._layout = layout = binding.layout(*READINGS)
+        self._values = np.zeros(layout.size)
+        layout.view(self._values, Quantity.LENGTH)[:] = np.nan
+        layout.view(self._values, Quantity.TRUTH)[:] = np.nan
         heartbeat_s = binding.heartbeat_period_s
         self._heartbeat_every = max(1, int(round(heartbeat_s / period_s)))
         self._heartbeat_slot: int | None = None
         self._brake_alive = 0
         self._rejected = 0  # frames failing their check in the cycle being read
         self._next_sync: int | None = None  # listen-only: a SYNC seen while reading the cycle before
-        # Where each quantity's slots land: flat views of the arrays above.
-        targets = {Quantity.LENGTH: self._lengths.reshape(-1), Quantity.TENSION: self._tensions.reshape(-1),
-                   Quantity.BRAKE: self._brakes.reshape(-1), Quantity.FAULT: self._faults.reshape(-1),
-                   Quantity.WRENCH: self._wrench.reshape(-1), Quantity.FORCE_SATURATED: self._saturated,
-                   Quantity.TORQUE_SATURATED: self._saturated, Quantity.TRUTH: self._truth.reshape(-1)}
-        # frame id -> (message name, codec, handler, stamped for the cycle it answers)
+        # The answers and the simulator's frames, decoded in one call per cycle:
+        # each accepted frame waits with its row of the block until the cycle's read ends.
+        rows = (*binding.answers, *binding.truth)  # the simulator's frames, where the DBC has them
+        self._block = binding.block(rows, layout)
+        self._accepted_rows: list[int] = []
+        self._accepted_frames: list[bytes] = []
+        # frame id -> (message name, codec, row in the block or heartbeat handler, stamped for the cycle it answers)
         self._handlers: dict[int, tuple[str, MessageCodec, object, bool]] = {}
-        for message in binding.answers:
-            self._register(message, self._applier(message, targets), stamped=True)
-        for message in binding.truth:  # simulator frames, where the DBC has them
-            self._register(message, self._applier(message, targets), stamped=False)
+        for row, message in enumerate(rows):
+            self._register(message, row, stamped=row < len(binding.answers))
         self.required = tuple(m.name for m in binding.answers)
         # Per required message, the cells of the lengths it carries (fresh when it came).
         self._length_cells = {m.name: [s.cell for s in m.slots if s.quantity is Quantity.LENGTH]
@@ -81,7 +78,9 @@ class RigIO(Rig):
         self._cycle = 0
         for message in binding.heartbeats:
             self._register(message, self._heartbeat_handler(message), stamped=False)
-        self._setpoints = binding.setpoints  # in the order sent
+        self._setpoints = binding.setpoints  # in the order sent, coded whole
+        self._setpoint_block = binding.block(self._setpoints, binding.layout((Quantity.SETPOINT,)))
+        self._setpoint_alive = np.zeros(len(self._setpoints), np.int64)  # plus k: every setpoint stamped for k
         control = binding.control
         self._sync, self._sync_cycle = control.sync, control.sync_cycle
         self._hb_ctrl, self._hb_state = control.heartbeat, control.heartbeat_state
@@ -90,16 +89,6 @@ class RigIO(Rig):
     def _register(self, message: MessageBinding, handler, stamped: bool) -> None:
         # Stamped frames are those required each cycle, for the cycle they answer.
         self._handlers[message.frame_id] = (message.name, message.codec, handler, stamped)
-
-    @staticmethod
-    def _applier(message: MessageBinding, targets: dict[Quantity, np.ndarray]):
-        """A handler writing each of the message's values to its cell."""
-        table = tuple((s.signal, targets[s.quantity], s.cell) for s in message.slots)
-
-        def handle(values: dict) -> None:
-            for signal, target, cell in table:
-                target[cell] = values[signal]
-        return handle
 
     def _heartbeat_handler(self, message: MessageBinding):
         codec, node = message.codec, message.node
@@ -156,21 +145,24 @@ class RigIO(Rig):
             return None
 
     def _accept(self, msg, k: int | None) -> str | None:
-        """Decode and apply one frame; returns the message's name, or None when
-        it is not ours or fails its check (E2E, or not stamped for cycle ``k``)."""
+        """Check one frame and keep it for the cycle's decoding (a heartbeat is
+        judged at once); returns the message's name, or None when it is not
+        ours or fails its check (E2E, or not stamped for cycle ``k``)."""
         entry = self._handlers.get(msg.arbitration_id)
         if entry is None:
             return None  # frames of other nodes
         name, codec, handler, stamped = entry
-        try:
-            values = codec.decode(bytes(msg.data))
-        except E2EError:
+        data = msg.data
+        if not codec.intact(data):
             self._rejected += 1
             return None
-        if stamped and (k is None or codec.alive(values) != alive_for(k)):
+        if stamped and (k is None or frame_alive(data) != alive_for(k)):
             self._rejected += 1  # stale or early: not a frame for cycle k
             return None
-        if handler(values) is False:  # heartbeats judge their own alive counter
+        if type(handler) is int:
+            self._accepted_rows.append(handler)
+            self._accepted_frames.append(bytes(data))
+        elif handler(codec.decode(bytes(data))) is False:  # heartbeats judge their own alive counter
             self._rejected += 1
             return None
         return name
@@ -208,19 +200,24 @@ class RigIO(Rig):
                     break  # the next cycle began: this one's frames are all in
                 continue
             pending.discard(accept(msg, k))
-        fresh = np.ones(self._lengths.shape, bool)
+        self._block.decode_into(self._accepted_rows, self._accepted_frames, self._values)
+        self._accepted_rows.clear()
+        self._accepted_frames.clear()
+        values, view = self._values, self._layout.view
+        lengths = view(values, Quantity.LENGTH).copy()
+        fresh = np.ones(lengths.shape, bool)
         for name in pending:
             fresh.flat[self._length_cells[name]] = False
         return CycleInputs(
             cycle=k,
-            lengths=self._lengths.copy(),
+            lengths=lengths,
             lengths_fresh=fresh,
-            tensions=self._tensions.copy(),
-            brakes=self._brakes.copy(),
-            winch_faults=self._faults.copy(),
-            foot_wrench=self._wrench.copy(),
-            wrench_saturated=self._saturated.copy(),
-            true_poses=self._truth.copy(),
+            tensions=view(values, Quantity.TENSION).copy(),
+            brakes=view(values, Quantity.BRAKE) != 0,
+            winch_faults=view(values, Quantity.FAULT) != 0,
+            foot_wrench=view(values, Quantity.WRENCH).copy(),
+            wrench_saturated=view(values, Quantity.FORCE_SATURATED)[:, 0] != 0,
+            true_poses=view(values, Quantity.TRUTH).copy(),
             missing=tuple(sorted(pending)),
             rejected=self._rejected,
             silent_nodes=tuple(n for n in self._nodes if k - self._heard[n] > self._heartbeat_limit),
@@ -232,12 +229,10 @@ class RigIO(Rig):
         """Send the tension setpoints (platforms, cables) for cycle k (listen-only: nothing)."""
         if self.listen_only:
             return
-        send, stamp = self.port.send, self._stamp(k)
-        # tolist: plain floats, as float() of each element would give.
-        sources = {Quantity.SETPOINT: np.asarray(setpoints, dtype=float).ravel().tolist()}
-        for message in self._setpoints:
-            codec = message.codec
-            send(message.frame_id, codec.encode(message.fill(sources), k), stamp, codec.fd)
+        stamp = self._stamp(k)
+        frames = self._setpoint_block.encode(np.asarray(setpoints, dtype=float).ravel(), self._setpoint_alive + k)
+        for message, data in zip(self._setpoints, frames):
+            self.port.send(message.frame_id, data, stamp, message.codec.fd)
 
     def brake(self, k: int, reason_code: int) -> None:
         """Send the brake command (ENGAGE) and its bit-inverted copy (SRDO style);

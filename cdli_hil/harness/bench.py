@@ -44,8 +44,8 @@ from ..control.gait import GaitTrajectory
 from ..control.otd import SOLVERS, TensionDistributor
 from ..cycle.controller import Controller
 from ..cycle.data import CycleInputs
-from ..drivers.binding import DbcBinding, Quantity
-from ..drivers.codec import FrameCodec
+from ..drivers.binding import READINGS, DbcBinding, Quantity
+from ..drivers.codec import FrameCodec, frame_alive
 from ..interference.distances import CablePairs, pair_check, pair_distances
 from ..interference.manager import InterferenceManager
 from ..kinematics.dkp import solve_dkp
@@ -130,10 +130,35 @@ class Recorded:
     reference: np.ndarray  # (8,) t_ref
 
 
-def _feedback_frames(binding: DbcBinding) -> list:
-    """The feedback frames of one cycle (winches and wrench sensors), encoded
-    once (decoding is timed)."""
-    return [(m.codec, m.codec.encode(_mid_values(m.codec), 3)) for m in binding.answers]
+class _CycleCoding:
+    """The controller's frame coding of one cycle, as :class:`~cdli_hil.drivers.nodes.RigIO`
+    does it: the feedback frames of the winches and wrench sensors (encoded once
+    here), each checked as it comes and all decoded in one call; the setpoints
+    encoded in one call and SYNC by its codec."""
+
+    def __init__(self, binding: DbcBinding):
+        layout = binding.layout(*READINGS)
+        self._block, self._values = binding.block(binding.answers, layout), np.zeros(layout.size)
+        self._frames = [(m.codec, m.codec.encode(_mid_values(m.codec), 3)) for m in binding.answers]
+        self._rows = list(range(len(self._frames)))
+        layout = binding.layout((Quantity.SETPOINT,))
+        self._setpoints = binding.block(binding.setpoints, layout)
+        self._alive = np.zeros(len(binding.setpoints), np.int64)
+        self.mid_setpoints = np.zeros(layout.size)  # the middle of each setpoint signal's range
+        for message in binding.setpoints:
+            for slot in message.slots:
+                if slot.minimum is not None:
+                    self.mid_setpoints[layout.index(slot)] = (slot.minimum + slot.maximum) / 2
+        self._sync = binding.control.sync
+        self._sync_values = _mid_values(self._sync)
+
+    def decode(self, _=None) -> None:
+        accepted = [d for c, d in self._frames if c.intact(d) and frame_alive(d) == 3]
+        self._block.decode_into(self._rows, accepted, self._values)
+
+    def encode(self, setpoints: np.ndarray, k: int) -> None:
+        self._setpoints.encode(setpoints, self._alive + k)
+        self._sync.encode(self._sync_values, k)
 
 
 def _mid_values(c) -> dict[str, float]:
@@ -157,15 +182,14 @@ def _gait_inputs(config: Config, count: int):
 
 def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, Recorded]:
     """The whole cycle (decode the feedback frames, ``Controller.update``, encode
-    the setpoints and SYNC) timed over ``cycles`` cycles after the gait's ramp."""
+    the setpoints and SYNC, as the controller codes them) timed over ``cycles``
+    cycles after the gait's ramp."""
     warmup = math.ceil(config.gait.ramp_s * config.control.rate_hz)
     total = warmup + cycles
     # A trial whose end ramp begins after the timed cycles: they all see the gait at full amplitude.
     config = config.with_duration((total + warmup) * config.control.period_s)
     times, poses, lengths, foot = _gait_inputs(config, total)
-    frames = _feedback_frames(binding)
-    sync = binding.control.sync
-    sync_values = _mid_values(sync)
+    coding = _CycleCoding(binding)
     controller = Controller(config)
     otd: list[float] = []  # the controller's own OTD, per platform and cycle
     for pc in controller.platforms:
@@ -178,13 +202,11 @@ def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, 
                              foot[k], np.zeros(2, bool), np.full((2, 6), np.nan), (), 0)
         starts = [pc.last_pose.copy() for pc in controller.platforms]
         t0 = time.perf_counter()
-        [c.decode(d) for c, d in frames]
+        coding.decode()
         t1 = time.perf_counter()
         result = controller.update(times[k], inputs)
         t2 = time.perf_counter()
-        setpoints = {Quantity.SETPOINT: np.concatenate([pc.setpoints for pc in result.platforms]).tolist()}
-        [m.codec.encode(m.fill(setpoints), k) for m in binding.setpoints]
-        sync.encode(sync_values, k)
+        coding.encode(np.concatenate([pc.setpoints for pc in result.platforms]), k)
         t3 = time.perf_counter()
         if k < warmup:
             continue
@@ -494,11 +516,9 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
     estimator = PoseEstimator(config.control.period_s, platform.home, est.jerk_noise_translation, est.jerk_noise_rotation,
                               est.measurement_std_m, est.measurement_std_rad)
     stages["estimation"] = _timed(estimator.step, rec.dkp_poses[:, 0])
-    frames = _feedback_frames(binding)
-    setpoint = [m.codec for m in binding.setpoints] + [binding.control.sync]
-    sp_values = [(c, _mid_values(c)) for c in setpoint]
-    stages["can_decode_cycle"] = _timed(lambda _: [c.decode(d) for c, d in frames], range(cycles))
-    stages["can_encode_cycle"] = _timed(lambda k: [c.encode(v, k) for c, v in sp_values], range(cycles))
+    coding = _CycleCoding(binding)
+    stages["can_decode_cycle"] = _timed(coding.decode, range(cycles))
+    stages["can_encode_cycle"] = _timed(lambda k: coding.encode(coding.mid_setpoints, k), range(cycles))
 
     baselines = {
         "otd": otd_baselines(config, rec),
@@ -528,11 +548,13 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
 def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, float]]:
     """Lock-step simulation, firmware physics and CAN included, at each bench
     rate over ``seconds`` of the trial: the multiple of real time, and where a
-    cycle's wall time goes. The simulator runs in a thread of this process and
-    the interpreter lock lets one thread run at a time, so the wall time beyond
-    the controller thread's own CPU time (its update, CAN I/O, watchdog and
-    logs) is the simulator thread's and the hand-overs between the two; the
-    update is the logged ``wall_update_us``."""
+    cycle's wall time goes. The simulator runs in a thread of this process: of
+    the process's CPU time, the controller thread's own (its update, the
+    logged ``wall_update_us``, CAN I/O, watchdog and logs) and the rest, the
+    simulator thread's; the wall time neither ran is the hand-overs between
+    them (a thread woken, the other waiting for it) and whatever else the
+    machine ran meanwhile. The interpreter lock lets one thread run at a time,
+    so the three add up to the wall time."""
     from .simulate import simulate
 
     result = {}
@@ -540,10 +562,10 @@ def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, floa
         cfg = config.with_rate(rate).with_duration(seconds)
         cycles = int(round(seconds * rate))
         first = max(1, cycles // 10)  # past the first cycles' one-off costs
-        marks: dict[str, tuple[int, float, float]] = {}
+        marks: dict[str, tuple[int, float, float, float]] = {}
 
         def mark(done: int, first: int = first, marks: dict = marks) -> None:
-            now = (done, time.perf_counter(), time.thread_time())
+            now = (done, time.perf_counter(), time.thread_time(), time.process_time())
             if done == first:
                 marks["start"] = now
             marks["end"] = now  # the last cycle run, also of a trial that tripped
@@ -553,16 +575,15 @@ def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, floa
             with open(Path(tmp) / "cycles.csv") as log:
                 column = log.readline().rstrip("\n").split(",").index("wall_update_us")
                 update = [float(row.split(",")[column]) for row in log.readlines()[first:]]
-        (done0, wall0, cpu0), (done1, wall1, cpu1) = marks.get("start", marks["end"]), marks["end"]
-        timed = max(done1 - done0, 1)
-        wall = 1e6 * (wall1 - wall0) / timed
-        controller = 1e6 * (cpu1 - cpu0) / timed
+        start, end = marks.get("start", marks["end"]), marks["end"]
+        timed = max(end[0] - start[0], 1)
+        wall, controller, process = (1e6 * (b - a) / timed for a, b in zip(start[1:], end[1:]))
         result[str(int(rate))] = {
             "x_realtime": outcome.summary["sim_speed_x_realtime"], "wall_us_per_cycle": wall,
             "target_x": SIM_TARGET_X[rate], "met": bool(outcome.summary["sim_speed_x_realtime"] >= SIM_TARGET_X[rate]),
             "budget_us_per_cycle": 1e6 / (rate * SIM_TARGET_X[rate]),
             "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if update else float("nan"),
-            "simulator_and_handover_us": wall - controller,
+            "simulator_thread_us": process - controller, "handover_us": wall - process,
         }
     return result
 
@@ -673,9 +694,9 @@ def format_bench(result: dict) -> str:
     sim = result["simulation"]
     lines += ["", "lock-step simulation, firmware physics included; us per cycle, mean (one thread runs at a time)",
               f"{'rate':<10}{'x real time':>12}{'target':>8}{'wall':>8}{'budget':>8}{'controller thread':>19}"
-              f"{'of it update':>14}{'simulator, hand-over':>22}"]
+              f"{'of it update':>14}{'simulator thread':>18}{'hand-over':>11}"]
     for rate, r in sim.items():
         lines.append(f"{rate + ' Hz':<10}{r['x_realtime']:>12.2f}{r['target_x']:>8g}{r['wall_us_per_cycle']:>8.0f}"
                      f"{r['budget_us_per_cycle']:>8.0f}{r['controller_thread_us']:>19.0f}{r['controller_update_us']:>14.0f}"
-                     f"{r['simulator_and_handover_us']:>22.0f}   {'met' if r['met'] else 'NOT met'}")
+                     f"{r['simulator_thread_us']:>18.0f}{r['handover_us']:>11.0f}   {'met' if r['met'] else 'NOT met'}")
     return "\n".join(lines)
