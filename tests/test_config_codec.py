@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import random
 import re
 import shutil
 from pathlib import Path
@@ -20,6 +21,7 @@ from cdli_hil.drivers.codec import (
     REQUIRED_MESSAGES,
     DbcError,
     E2EError,
+    FrameBlock,
     FrameCodec,
     MessageCodec,
     alive_for,
@@ -615,3 +617,122 @@ def test_integers_beyond_a_float_stay_exact():
         data = big.encode({"BIG_Value": value})
         assert data == cantools_encode(big, {"BIG_Value": value}, 0)
         assert big.decode(data) == {"BIG_Value": value}
+
+
+# ------------------------------------ whole sets of messages against cantools
+
+
+def block_of(codecs: list[MessageCodec]) -> tuple[FrameBlock, list[dict[str, int]]]:
+    """A block of ``codecs``, their payload signals at consecutive places."""
+    indices, n = [], 0
+    for mc in codecs:
+        indices.append({s.name: n + i for i, s in enumerate(payload_signals(mc.message))})
+        n += len(indices[-1])
+    return FrameBlock(codecs, indices), indices
+
+
+BLOCKS = {str(c.path.name): block_of([c[m.name] for m in c.db.messages]) for c in DBC_CODECS}
+ODD_BLOCK = block_of([mc for mc in ODD_CODECS if mc.name in ("WIDE_RANGE", "SCALED", "FLOAT_SCALE")])
+UNCOMPILED_BLOCK = block_of([mc for mc in ODD_CODECS if mc.name in ("SCALED", "BIG", "MOTOROLA")])
+ALL_BLOCKS = [*BLOCKS.values(), ODD_BLOCK, UNCOMPILED_BLOCK]
+
+
+def test_the_blocks_of_the_stacks_dbcs_are_compiled():
+    assert all(block.compiled for block, _ in BLOCKS.values()) and ODD_BLOCK[0].compiled
+    assert not UNCOMPILED_BLOCK[0].compiled  # beyond a float's integers, big-endian: each message by its codec
+
+
+def random_in_range(sig, rng: random.Random) -> float:
+    """As :func:`in_range_value` (without value table names), drawn by a seeded
+    generator: a block has too many signals to draw each through hypothesis."""
+    lo, hi = float(sig.minimum), float(sig.maximum)
+    slack = abs(sig.scale) * 1e-6
+    kind = rng.randrange(4)
+    if kind == 0:  # a grid point
+        raw = rng.randint(round((lo - sig.offset) / sig.scale), round((hi - sig.offset) / sig.scale))
+        return float(min(max(raw * sig.scale + sig.offset, lo), hi))
+    if kind == 1:
+        return rng.uniform(lo, hi)
+    return rng.choice([lo, hi, lo - slack / 2, hi + slack / 2])
+
+
+@st.composite
+def block_values(draw):
+    block, indices = draw(st.sampled_from(ALL_BLOCKS))
+    rng = random.Random(draw(st.integers(0, 2**32 - 1)))
+    values = np.zeros(block.size)
+    for mc, index in zip(block.codecs, indices):
+        for sig in payload_signals(mc.message):
+            values[index[sig.name]] = random_in_range(sig, rng)
+    return block, indices, values, np.array([rng.randint(-20, 100) for _ in block.codecs], np.int64)
+
+
+def values_of(mc: MessageCodec, index: dict[str, int], values: np.ndarray) -> dict[str, float]:
+    return {name: float(values[i]) for name, i in index.items()}
+
+
+def assert_block_encodes_as_cantools(block, indices, values, alive):
+    """Each message's frame as cantools strict encodes it (and E2E protects it);
+    where cantools refuses one, the block raises the error of the first it refuses."""
+    expected = [outcome(cantools_encode, mc, values_of(mc, index, values), counter)
+                for mc, index, counter in zip(block.codecs, indices, alive.tolist())]
+    refused = [e for e in expected if isinstance(e, tuple)]
+    frames = outcome(block.encode, values, alive)
+    if refused:
+        assert frames == refused[0]
+    else:
+        assert [bytes(f) for f in frames] == expected
+
+
+@settings(max_examples=100, deadline=None)
+@given(block_values())
+def test_block_encode_is_cantools_strict(case):
+    """Every message of a block, encoded in one call from values within their
+    DBC range (for some, beyond their bits: cantools refuses those)."""
+    assert_block_encodes_as_cantools(*case)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(ALL_BLOCKS), st.data())
+def test_block_decode_is_cantools_decode(case, data):
+    """Any payloads of a block's messages, in any order and repeated, decode in
+    one call to what cantools decodes from the last frame of each message; the
+    signals of messages without a frame keep their values."""
+    block, indices = case
+    rows = data.draw(st.lists(st.integers(0, len(block.codecs) - 1), max_size=3 * len(block.codecs)))
+    frames = []
+    for m in rows:
+        mc = block.codecs[m]
+        frame = bytearray(data.draw(st.binary(min_size=mc.length, max_size=mc.length)))
+        if mc.protected:
+            frame[1] = frame[1] & 0xF0 | (frame[1] & 0x0F) % ALIVE_MODULO
+            e2e.p01.e2e_p01_protect(frame, mc.frame_id, increment_counter=False)
+        frames.append(bytes(frame))
+    values = np.full(block.size, -7.5)  # what was there before
+    block.decode_into(rows, frames, values)
+    expected = np.full(block.size, -7.5)
+    for m, frame in zip(rows, frames):
+        decoded = block.codecs[m].message.decode(frame, decode_choices=False)
+        for name, i in indices[m].items():
+            expected[i] = decoded[name]
+    np.testing.assert_array_equal(values, expected)
+
+
+@settings(max_examples=100, deadline=None)
+@given(block_values(), st.data())
+def test_block_encode_beyond_the_range_is_cantools_strict(case, data):
+    """A value out of range or NaN in any message of a block: cantools' error
+    for that message (or its bytes, where a value table lets a number pass)."""
+    block, indices, values, alive = case
+    m = data.draw(st.integers(0, len(block.codecs) - 1))
+    sig = data.draw(st.sampled_from(payload_signals(block.codecs[m].message)))
+    values[indices[m][sig.name]] = data.draw(st.one_of(out_of_range_value(sig).map(float), st.just(math.nan)))
+    assert_block_encodes_as_cantools(block, indices, values, alive)
+
+
+def test_a_block_needs_a_place_for_every_payload_signal(codec):
+    fb = codec["WINCH_L1_FB"]
+    with pytest.raises(ValueError, match="WINCH_L1_FB_Tension"):
+        FrameBlock([fb], [{"WINCH_L1_FB_CableLength": 0, "WINCH_L1_FB_BrakeEngaged": 1, "WINCH_L1_FB_Fault": 2}])
+    with pytest.raises(ValueError, match="no signal WINCH_L2_FB_Tension"):
+        FrameBlock([fb], [{"WINCH_L2_FB_Tension": 0}])
