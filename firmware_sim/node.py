@@ -2,8 +2,12 @@
 
 Cycle-driven like the real firmware: on SYNC(k) the nodes first let the
 prototype run one control period under the setpoints they hold (none before the
-first SYNC), then sample and answer with frames stamped for k. Setpoints and
-brake commands are applied as they arrive. Every node sends its heartbeat once
+first SYNC), then sample and answer with frames stamped for k, their readings
+coded whole (:class:`~cdli_hil.drivers.codec.FrameBlock`, the controller's codec).
+Brake commands are applied as they arrive; setpoints wait for the next frame
+that is none (in lock-step; on the wall clock they are applied at once), then
+are decoded in one call and applied, each winch's last: every SYNC and brake
+command finds the state that applying each at once gives. Every node sends its heartbeat once
 per the DBC's heartbeat period: of simulated time in lock-step, of its own wall
 clock otherwise (then with or without SYNC). Frames failing their E2E check are
 ignored. Which message and signal carry what is the DBC binding's
@@ -133,9 +137,8 @@ class FirmwareNodes:
 
     def _apply_setpoints(self) -> None:
         """The setpoint frames that arrived, in one decoding, each winch's last one
-        applied: what a period integrates is the setpoint a winch holds at its start.
-        When each came: the cycle in lock-step (the frames of one cycle wait no
-        longer than its SYNC), the wall clock otherwise (they wait for nothing)."""
+        applied, stamped with when it came: the cycle in lock-step (they wait no
+        longer than the next SYNC), the wall clock otherwise (they wait for nothing)."""
         rows = self._arrived_rows
         if not rows:
             return

@@ -7,6 +7,10 @@ the 16-bit data ID and the payload, 4-bit alive counter) as implemented by the
 ``autosar-e2e`` package; the data ID is the frame ID. Profile 1 fixes where the
 CRC and the counter sit (byte 0, low nibble of byte 1), so the DBC is checked
 against that when it is loaded.
+
+Both programs code a cycle's frames of one kind (the rig's answers, the
+setpoints) as a :class:`FrameBlock`: every message of the set in one compiled
+call from the per-signal tables each :class:`MessageCodec` compiles at load.
 """
 
 from __future__ import annotations
