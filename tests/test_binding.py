@@ -160,6 +160,19 @@ def test_a_dbc_without_a_message_is_refused_naming_what_it_carried(tmp_path):
     assert str(path) in str(info.value)
 
 
+def test_a_platform_message_with_a_signal_the_stack_does_not_know_is_refused(tmp_path):
+    """A spare signal in a setpoint frame: nothing would fill it, so the rig
+    refuses the DBC when it opens (naming file and signal), not at the first setpoint."""
+    tension = ' SG_ SETPOINT_L1_Tension : 16|16@1+ (0.05,0) [0|3276.75] "N" Vector__XXX\n'
+    spare = ' SG_ SETPOINT_L1_Spare : 12|4@1+ (1,0) [0|15] "" Vector__XXX\n'
+    path = _written(tmp_path, CLASSIC.read_text().replace(tension, tension + spare, 1))
+    codec = FrameCodec(path)
+    binding = DbcBinding.build(codec, CONFIG)  # the binding itself has all it needs
+    with pytest.raises(DbcError, match="message SETPOINT_L1: signal SETPOINT_L1_Spare has no place") as info:
+        RigIO(codec, CanPort(_Capture()), CONFIG.control.period_s, lockstep=True, binding=binding)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
 def test_a_stamped_message_without_an_alive_counter_is_refused(tmp_path):
     text = _without_signal(_without_signal(CLASSIC.read_text(), "WINCH_L2_FB_Alive"), "WINCH_L2_FB_CRC")
     with pytest.raises(DbcError, match="message WINCH_L2_FB lacks E2E protection"):

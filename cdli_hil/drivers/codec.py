@@ -381,7 +381,7 @@ class FrameBlock:
                 if s.header or (not encode and s.name not in index):
                     continue
                 if s.name not in index:
-                    raise ValueError(f"message {codec.name}: no place in the values for signal {s.name}")
+                    raise ValueError(f"message {codec.name}: signal {s.name} has no place in the values to encode")
                 table.append((row, index[s.name], s.start, s.length, s.signed, s.scale, s.offset, s.lo, s.hi,
                               s.raw_lo, s.raw_hi))
         return np.array(table, np.float64).reshape(-1, 11)

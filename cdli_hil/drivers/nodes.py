@@ -44,10 +44,10 @@ class RigIO(Rig):
         self.listen_only = listen_only
         # What the rig reported last, all in one vector (a missing frame leaves
         # its values as they were): no length or true pose before the first.
-        self._layout = layout = binding.layout(*READINGS)
+        layout = binding.layout(*READINGS)
         self._values = np.zeros(layout.size)
-        layout.view(self._values, Quantity.LENGTH)[:] = np.nan
-        layout.view(self._values, Quantity.TRUTH)[:] = np.nan
+        self._reported = {q: layout.view(self._values, q) for q in layout.offsets}  # each quantity's part of it
+        self._reported[Quantity.LENGTH][:] = self._reported[Quantity.TRUTH][:] = np.nan
         heartbeat_s = binding.heartbeat_period_s
         self._heartbeat_every = max(1, int(round(heartbeat_s / period_s)))
         self._heartbeat_slot: int | None = None
@@ -59,7 +59,7 @@ class RigIO(Rig):
         rows = (*binding.answers, *binding.truth)  # the simulator's frames, where the DBC has them
         self._block = binding.block(rows, layout)
         self._accepted_rows: list[int] = []
-        self._accepted_frames: list[bytes] = []
+        self._accepted_frames: list[bytearray] = []
         # frame id -> (message name, codec, row in the block or heartbeat handler, stamped for the cycle it answers)
         self._handlers: dict[int, tuple[str, MessageCodec, object, bool]] = {}
         for row, message in enumerate(rows):
@@ -161,7 +161,7 @@ class RigIO(Rig):
             return None
         if type(handler) is int:
             self._accepted_rows.append(handler)
-            self._accepted_frames.append(bytes(data))
+            self._accepted_frames.append(data)
         elif handler(codec.decode(bytes(data))) is False:  # heartbeats judge their own alive counter
             self._rejected += 1
             return None
@@ -203,21 +203,20 @@ class RigIO(Rig):
         self._block.decode_into(self._accepted_rows, self._accepted_frames, self._values)
         self._accepted_rows.clear()
         self._accepted_frames.clear()
-        values, view = self._values, self._layout.view
-        lengths = view(values, Quantity.LENGTH).copy()
-        fresh = np.ones(lengths.shape, bool)
+        reported = self._reported
+        fresh = np.ones(reported[Quantity.LENGTH].shape, bool)
         for name in pending:
             fresh.flat[self._length_cells[name]] = False
         return CycleInputs(
             cycle=k,
-            lengths=lengths,
+            lengths=reported[Quantity.LENGTH].copy(),
             lengths_fresh=fresh,
-            tensions=view(values, Quantity.TENSION).copy(),
-            brakes=view(values, Quantity.BRAKE) != 0,
-            winch_faults=view(values, Quantity.FAULT) != 0,
-            foot_wrench=view(values, Quantity.WRENCH).copy(),
-            wrench_saturated=view(values, Quantity.FORCE_SATURATED)[:, 0] != 0,
-            true_poses=view(values, Quantity.TRUTH).copy(),
+            tensions=reported[Quantity.TENSION].copy(),
+            brakes=reported[Quantity.BRAKE] != 0,
+            winch_faults=reported[Quantity.FAULT] != 0,
+            foot_wrench=reported[Quantity.WRENCH].copy(),
+            wrench_saturated=reported[Quantity.FORCE_SATURATED][:, 0] != 0,
+            true_poses=reported[Quantity.TRUTH].copy(),
             missing=tuple(sorted(pending)),
             rejected=self._rejected,
             silent_nodes=tuple(n for n in self._nodes if k - self._heard[n] > self._heartbeat_limit),
