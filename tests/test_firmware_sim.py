@@ -9,7 +9,7 @@ import pytest
 
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
 from firmware_sim.node import FirmwareNodes
-from firmware_sim.prototype import LOAD_BLOCK_STEPS, Prototype
+from firmware_sim.prototype import LOAD_BLOCK_STEPS, NOISE_BLOCK_SAMPLES, Prototype
 
 
 @pytest.fixture
@@ -268,6 +268,25 @@ def test_the_foot_load_the_platform_takes_is_the_sensors_reading(config):
     expected = walker.foot_wrench(steps * proto.dt, proto.states.rotation[0])
     assert np.linalg.norm(expected[:3]) > 500.0
     np.testing.assert_allclose(proto.sample().foot_wrench[0], expected, rtol=1e-12, atol=1e-9)
+
+
+def test_the_wrench_noise_is_drawn_sample_by_sample_as_the_seed_gives_it(config):
+    """The sensors' noise, drawn a block ahead, is the seeded generator's draws
+    taken 12 at a time in order, across the end of a block too; no foot on the
+    held rig, so the reading is the noise alone, and the encoders' lengths are
+    the true ones on the encoder's grid."""
+    fw = config.firmware
+    proto = Prototype(config)
+    proto.hold_at_rest()
+    rng = np.random.default_rng(fw.seed)
+    sigma = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
+    full_scale = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
+    for _ in range(NOISE_BLOCK_SAMPLES + 5):
+        sample = proto.sample()
+        np.testing.assert_array_equal(sample.foot_wrench, np.clip(rng.normal(0.0, 1.0, (2, 6)) * sigma,
+                                                                  -full_scale, full_scale))
+    res = fw.encoder_resolution_m
+    np.testing.assert_array_equal(sample.lengths, np.round(proto._true_lengths() / res) * res)
 
 
 def _nodes_with(config, channel, *faults):
