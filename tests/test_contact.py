@@ -363,7 +363,7 @@ def test_the_reported_age_is_the_continuous_time_since_the_touch(config, crossin
 @pytest.mark.parametrize("dbc", ["cdli.dbc", "cdli_fd.dbc"])
 def test_contact_frames_round_trip_through_the_dbc(config, dbc):
     codec = FrameCodec(CONFIG_DIR / dbc)
-    binding = DbcBinding.build(codec, config)
+    binding = DbcBinding.build(codec, load_config(CONFIG_DIR / "cdli_fd.toml") if dbc == "cdli_fd.dbc" else config)
     assert tuple(a.lower() for a in CONTACT_AXES) == tuple(f.split("_")[0] for f in CONTACT_FIELDS)
     assert binding.columns(Quantity.CONTACT) == len(CONTACT_FIELDS)
     sent = np.array([[2.0, 6.0, 0.0098764, 20.04, 0.3456789], [0.0, 0.0, 0.0, 0.0, 0.0]])
