@@ -106,8 +106,7 @@ class PlatformController:
             self.last_pose = dkp.pose
             self.last_wrench_matrix = (dkp.wrench_matrix if every else
                                        wrench_matrix_at(dkp.pose, self.anchors, self.attachments))
-        period = self.config.control.period_s
-        periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / period))
+        periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / self.config.control.period_s))
         self.last_t = t
         estimate = self.estimator.step(dkp.pose if dkp.converged else None, periods)
         desired = self.trajectory.derivatives(t, order=3)
@@ -125,9 +124,10 @@ class PlatformController:
     def distribute(self, sensed: _Sensed, wrench_matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                    ramped: bool) -> PlatformCycle:
         """OTD with ``wrench_matrix`` (W at the DKP pose, released cables in
-        contact along their real direction) within the cycle's bounds, in section IV's order: neither the
-        step limit nor a committed release's ramp ever gives way; equilibrium
-        does (the elastic slack), and where that happens while a ramp runs
+        contact along their real direction) within the cycle's bounds, in
+        section IV's order: neither the step limit nor a committed release's
+        ramp gives way (a ramp only pauses, see the manager); equilibrium does
+        (the elastic slack), and where that happens while a ramp runs
         (``ramped``) beyond the slack tolerance it is logged. Only a certified
         answer becomes the setpoints, as it is; otherwise the last ones are held."""
         otd = self.distributor.solve(wrench_matrix, sensed.wrench, self.reference, lower, upper)
