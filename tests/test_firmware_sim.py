@@ -286,7 +286,7 @@ def test_the_wrench_noise_is_drawn_sample_by_sample_as_the_seed_gives_it(config)
         np.testing.assert_array_equal(sample.foot_wrench, np.clip(rng.normal(0.0, 1.0, (2, 6)) * sigma,
                                                                   -full_scale, full_scale))
     res = fw.encoder_resolution_m
-    np.testing.assert_array_equal(sample.lengths, np.round(proto._true_lengths() / res) * res)
+    np.testing.assert_array_equal(sample.lengths, np.round(proto.cables()[0] / res) * res)
 
 
 def _nodes_with(config, channel, *faults):
