@@ -248,3 +248,34 @@ def test_the_wall_clock_simulator_serves_the_fd_rig(tmp_path, fd_config):
         nodes.stop()
     assert heard and all(m.is_fd and m.bitrate_switch for m in heard)
     assert {m.arbitration_id for m in heard} >= {0x711, 0x721, 0x731, 0x732}  # the four nodes' heartbeats
+
+
+def test_frames_queued_before_the_first_cycle_are_taken_in_off_the_clock(fd_config, tmp_path):
+    """The nodes' heartbeats queue up while the controller is being built; read
+    in the first cycle they held its answers past the deadline from 500 Hz up
+    (tools/realtime-run). The rig takes them in before the clock starts, and
+    keeps a bus-off among them for the first cycle to judge."""
+    from cdli_hil.drivers.nodes import open_dbc_rig
+
+    channel = f"fd-prepare-{tmp_path.name}"
+    options = BusOptions(interface="virtual", channel=channel)
+    rig = open_dbc_rig(fd_config, options, "real-time", None)
+    listener = open_dbc_rig(fd_config, options, "listen-only", None)
+    node = open_bus(options.on(fd_config.bus))
+    try:
+        heartbeats = rig.binding.heartbeats
+        for n in range(5):  # half a second of the four nodes' heartbeats
+            for m in heartbeats:
+                data = m.codec.encode(m.fill({q: [1] * 16 for q in (m.slots[0].quantity,)}), n)
+                node.send(can.Message(arbitration_id=m.frame_id, data=data, is_fd=True, is_extended_id=False))
+        node.send(can.Message(arbitration_id=0x40, is_error_frame=True, data=bytes(8), is_extended_id=False))
+        rig.prepare()
+        assert rig.port.recv(timeout=0) is None  # all taken in
+        inputs = rig.read(0, 0.0)  # no time at all for the answers: none came
+        assert inputs.bus_off and set(inputs.missing) == {"WINCH_L_FB", "WINCH_R_FB", "FTS_L", "FTS_R"}
+        listener.prepare()  # listen-only: the SYNC it is to follow may be among them
+        assert listener.port.recv(timeout=0) is not None
+    finally:
+        node.shutdown()
+        listener.close()
+        rig.close()

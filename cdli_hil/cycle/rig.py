@@ -71,6 +71,11 @@ class Rig(ABC):
         (pretensioned, its pose known and in the safe box), every cycle until
         ``CycleInputs.brakes`` shows the brakes released."""
 
+    def prepare(self) -> None:  # noqa: B027 - a rig that queues nothing has nothing to take in
+        """Called once before the first cycle, before the clock starts: take in
+        what the rig reported while the controller was being built, so that
+        the first cycle's deadline is spent on the answers to its own start."""
+
     def flush(self) -> None:  # noqa: B027 - a rig that records nothing has nothing to flush
         """Make what the rig records (a frame log) durable; called after every
         cycle, so that a crash loses nothing of the cycles done."""

@@ -55,6 +55,7 @@ class RigIO(Rig):
         self._heartbeat_slot: int | None = None
         self._brake_alive = 0
         self._rejected = 0  # frames failing their check in the cycle being read
+        self._bus_off = False  # a bus-off error frame taken in before the first cycle
         self._next_sync: int | None = None  # listen-only: a SYNC seen while reading the cycle before
         # Where each quantity's slots land: flat views of the arrays above.
         targets = {Quantity.LENGTH: self._lengths.reshape(-1), Quantity.TENSION: self._tensions.reshape(-1),
@@ -175,6 +176,23 @@ class RigIO(Rig):
             return None
         return name
 
+    def prepare(self) -> None:
+        """Before the first cycle, off the clock: take in the frames that queued
+        up since the bus opened (the nodes' heartbeats while the controller was
+        being built: 13 to 20 on the FD set, 73 on the classic one, seen here). Read
+        within the first cycle, they held its answers past the deadline from
+        500 Hz up, and the watchdog tripped on lengths never received. At most
+        one period of it, so that a babbling bus does not hold the start.
+        Listen-only takes nothing: the SYNC it is to follow may be among them."""
+        if self.listen_only:
+            return
+        budget = time.perf_counter() + self.period
+        while time.perf_counter() < budget and (msg := self.port.recv(timeout=0)) is not None:
+            if msg.is_error_frame:
+                self._bus_off = self._bus_off or bool(msg.arbitration_id & CAN_ERR_BUSOFF)
+            elif not msg.is_remote_frame:
+                self._accept(msg, None)  # heartbeats are heard; the rest is no cycle's
+
     def read(self, k: int, deadline: float) -> CycleInputs:
         """Send SYNC(k) (unless listening only) and gather the frames for k until
         ``deadline`` (perf_counter)."""
@@ -188,7 +206,7 @@ class RigIO(Rig):
         pending = set(self.required)
         self._rejected = 0
         self._heartbeat_gaps = 0
-        bus_off = False
+        bus_off, self._bus_off = self._bus_off, False
         recv, accept, clock = self.port.recv, self._accept, time.perf_counter
         sync_id = self._sync.frame_id if self.listen_only else None
         while pending:

@@ -49,6 +49,9 @@ class _WatchedRig(Rig):
             deadline = time.perf_counter()
         return self.rig.read(k, deadline)
 
+    def prepare(self) -> None:
+        self.rig.prepare()
+
     def write(self, k: int, setpoints) -> None:
         self.rig.write(k, setpoints)
 

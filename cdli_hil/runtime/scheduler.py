@@ -172,6 +172,7 @@ class Scheduler:
 
     def run(self, cycles: int, progress: Callable[[int], None] | None = None) -> RunResult:
         wall_start = time.perf_counter()
+        self.rig.prepare()  # off the clock: the real-time grid starts with the first cycle
         k = first = self.clock.first_cycle()
         done = 0
         brakes_confirmed = None
