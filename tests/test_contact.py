@@ -286,21 +286,29 @@ def test_the_released_cable_pulls_the_platform_towards_the_interference_point(co
     assert max(folds) > 3.0  # at the platform the pull turns by about depth / |CB|: 12.6 mm / 0.22 m
 
 
-def test_one_step_accelerates_the_platform_by_the_folded_cables_wrench(config, crossing):
-    """The kernel integrates W with the folded column: the momentum one step
-    adds is that wrench's force, not the straight cables'."""
+def _released_at(config, crossing, k: int) -> Prototype:
+    """A prototype with cable 2 released to 20 N, walked along the gait to step
+    ``k`` and put at the crossing's pose there, at rest."""
     proto = Prototype(config)
     proto.hold_at_rest()
     proto.release_brakes()
     proto.winches.tension[0, L2] = 20.0
     proto.apply_setpoint(0, L2, 20.0)
     gait, dt = GaitTrajectory.of_platform(config, 0), proto.dt
-    k = _in_contact(crossing)[200]
     for step in range(k):
         _put(proto, 0, gait.derivatives(step * dt, 0)[0])
         proto.advance(dt)
     _put(proto, 0, crossing.poses[k])
-    proto.states.velocity[0] = 0.0
+    proto.states.velocity[0], proto.states.omega[0] = 0.0, 0.0
+    return proto
+
+
+def test_one_step_accelerates_the_platform_by_the_folded_cables_wrench(config, crossing):
+    """The kernel integrates W with the folded column: the momentum one step
+    adds is that wrench's force, not the straight cables'."""
+    k = _in_contact(crossing)[200]
+    proto = _released_at(config, crossing, k)
+    dt = proto.dt
     lengths, wrench = proto.cables()
     straight = wrench.copy()
     ends = _ends(config, crossing.poses[k])
@@ -317,19 +325,10 @@ def test_one_step_accelerates_the_platform_by_the_folded_cables_wrench(config, c
 def test_a_braked_drum_locks_the_folded_length(config, crossing):
     """Braked deep in a contact, cable 2 keeps its 20 N: its spring stretches
     from the folded length (from the straight one, 0.4 mm shorter, it would go slack)."""
-    proto = Prototype(config)
-    proto.hold_at_rest()
-    proto.release_brakes()
-    proto.winches.tension[0, L2] = 20.0
-    proto.apply_setpoint(0, L2, 20.0)
-    gait, dt = GaitTrajectory.of_platform(config, 0), proto.dt
     steps = _in_contact(crossing)
     k = steps[np.argmax(crossing.contacts[steps, 2])]
-    for step in range(k):
-        _put(proto, 0, gait.derivatives(step * dt, 0)[0])
-        proto.advance(dt)
-    _put(proto, 0, crossing.poses[k])
-    proto.states.velocity[0], proto.states.omega[0] = 0.0, 0.0
+    proto = _released_at(config, crossing, k)
+    dt = proto.dt
     held = proto.winches.tension[0, L2]
     mask = np.zeros((2, 8), bool)
     mask[0, L2] = True
