@@ -27,6 +27,7 @@ changing faster than its measurement.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.linalg import expm
 
 from ..config import ImpedanceConfig
@@ -51,4 +52,17 @@ class ClosedLoopPredictor:
         """(H+1, 6): the ``desired`` poses at the horizon's steps plus the
         deviation now (estimate minus desired pose) and its rate, as the closed
         loop decays them."""
-        return desired + self._position * deviation + self._rate * deviation_rate
+        out = np.empty(self._position.shape)
+        _closed_loop_into(np.ascontiguousarray(desired, dtype=float), self._position, self._rate,
+                          np.ascontiguousarray(deviation, dtype=float), np.ascontiguousarray(deviation_rate, dtype=float),
+                          out)
+        return out
+
+
+@njit(cache=True)
+def _closed_loop_into(desired, position, rate, deviation, deviation_rate, out):
+    """x_d(t + tau) + a(tau) d(t) + b(tau) d'(t) at each of the horizon's steps, per axis."""
+    for j in range(out.shape[0]):
+        for axis in range(out.shape[1]):
+            out[j, axis] = (desired[j, axis] + position[j, axis] * deviation[axis]
+                            + rate[j, axis] * deviation_rate[axis])

@@ -14,7 +14,6 @@ load on the platform is the simulator's business (:mod:`cdli_hil.harness.walker`
 from __future__ import annotations
 
 import copy
-from math import comb
 
 import numpy as np
 from numba import njit
@@ -94,7 +93,7 @@ class GaitTrajectory:
     def __init__(self, params: GaitParams, home: np.ndarray, phase_offset: float, lateral_sign: float,
                  duration_s: float):
         self.params = params
-        self.home = np.asarray(home, float)
+        self.home = np.ascontiguousarray(home, dtype=float)
         self.phase_offset = phase_offset
         self.lateral_sign = lateral_sign
         self.duration_s = duration_s
@@ -108,8 +107,14 @@ class GaitTrajectory:
         self._cos = np.ascontiguousarray(spectrum.real)
         self._sin = np.ascontiguousarray(-spectrum.imag)
         self._omega = 2 * np.pi * k / params.stride_s
-        # The ramp's derivatives, built once; the last one (zero) stands for all higher ones.
-        self._ramp_derivatives = [_RAMP.deriv(j) for j in range(_RAMP.degree() + 2)]
+        # The ramp polynomial's derivatives as rows of coefficients (lowest first, zero-padded, which
+        # Horner's rule adds exactly), built once; the last row (zero) stands for all higher ones.
+        degree = _RAMP.degree()
+        self._ramp_coef = np.zeros((degree + 2, degree + 1))
+        for j in range(degree + 2):
+            coef = _RAMP.deriv(j).coef
+            self._ramp_coef[j, :len(coef)] = coef
+        self._no_offset = np.zeros(6)
         self._start_offset: np.ndarray | None = None  # the start pose's offset from home (starting_at)
 
     def starting_at(self, pose: np.ndarray) -> GaitTrajectory:
@@ -129,12 +134,6 @@ class GaitTrajectory:
         return cls(config.gait, platform.home, phase_offset=0.5 * index,
                    lateral_sign=1.0 if platform.name == "left" else -1.0, duration_s=config.trial.duration_s)
 
-    def _periodic(self, t: float, order: int) -> np.ndarray:
-        """Zero-mean Fourier series and its derivatives 0..order, shape (order+1, 6)."""
-        out = np.empty((order + 1, 6))
-        _fourier_into(self._omega, self._cos, self._sin, t + self.phase_offset * self.params.stride_s, out)
-        return out
-
     @staticmethod
     def _progress(x: float | np.ndarray, length: float) -> float | np.ndarray:
         """``x`` seconds into a ramp of ``length`` as the ramp polynomial's argument, 0..1 (a step for 0 s)."""
@@ -149,15 +148,12 @@ class GaitTrajectory:
         ramp_s = self.params.ramp_s
         return _RAMP(self._progress(t, ramp_s)) * _RAMP(self._progress(self.duration_s - t, ramp_s))
 
-    def _ramp(self, x: float, sign: float, order: int, length: float) -> np.ndarray:
-        """The ramp (degree 7, smooth to the jerk) of ``length`` seconds, ``x``
-        seconds in, and its derivatives in time; ``sign`` is dx/dt: +1 rising, -1 falling."""
-        s = float(self._progress(x, length))
-        if s in (0.0, 1.0):
-            return np.eye(order + 1)[0] * s  # off the ramp, or at an end, where it is flat to the jerk
-        last = len(self._ramp_derivatives) - 1
-        rate = sign / length
-        return np.array([self._ramp_derivatives[min(j, last)](s) * rate**j for j in range(order + 1)])
+    def _kernel_args(self):
+        """The compiled evaluations' arguments: series, phase shift, home, start offset, ramp, trial."""
+        offset = self._start_offset
+        return (self._omega, self._cos, self._sin, self.phase_offset * self.params.stride_s, self.home,
+                self._no_offset if offset is None else offset, offset is not None, self._ramp_coef, self.params.ramp_s,
+                self.duration_s)
 
     def derivatives(self, t: float, order: int = 3) -> np.ndarray:
         """Rows: the pose and its time derivatives up to ``order``.
@@ -165,48 +161,131 @@ class GaitTrajectory:
         The pose is home + amplitude(t) * (stride profile - its mean): home is
         the mean pose of the gait, and the trial starts and ends there at rest;
         started elsewhere, (1 - fade(t)) * (start - home) is added, fade being
-        the rising ramp alone (over the whole trial if that is shorter).
+        the rising ramp alone (over the whole trial if that is shorter). One
+        compiled call (:func:`_derivatives_into`).
         """
-        g = self._periodic(t, order)
-        ramp_s = self.params.ramp_s
-        if ramp_s < t < self.duration_s - ramp_s:
-            g[0] += self.home  # the amplitude is 1 with zero derivatives: the Leibniz sum below is g itself
-            return g
-        rise = self._ramp(t, 1.0, order, ramp_s)
-        out = _leibniz(_leibniz(rise, self._ramp(self.duration_s - t, -1.0, order, ramp_s)), g)
-        out[0] += self.home
-        if self._start_offset is not None:
-            fade = self._ramp(t, 1.0, order, min(ramp_s, self.duration_s))
-            out[0] += (1.0 - fade[0]) * self._start_offset
-            for j in range(1, order + 1):
-                out[j] -= fade[j] * self._start_offset
+        out = np.empty((order + 1, 6))
+        _derivatives_into(*self._kernel_args(), float(t), out)
         return out
-
 
     def poses(self, times: np.ndarray) -> np.ndarray:
         """The desired pose at each of ``times`` (n, 6), as row 0 of
-        :meth:`derivatives` gives it, in one compiled pass over the times."""
+        :meth:`derivatives` gives it, in one compiled pass over the times
+        (:func:`_poses_into`)."""
         times = np.ascontiguousarray(times, dtype=float)
         out = np.empty((len(times), 6))
-        _fourier_poses_into(self._omega, self._cos, self._sin, times + self.phase_offset * self.params.stride_s, out)
-        out += self.home
-        ramp_s = self.params.ramp_s
-        if ramp_s < times.min() and times.max() < self.duration_s - ramp_s:
-            return out  # between the ramps: amplitude 1, the start offset faded out
-        out -= self.home
-        out *= np.asarray(self.amplitude(times))[:, None]
-        out += self.home
-        if self._start_offset is not None:
-            fade = _RAMP(self._progress(times, min(self.params.ramp_s, self.duration_s)))
-            out += (1.0 - fade)[:, None] * self._start_offset
+        _poses_into(*self._kernel_args(), times, out)
         return out
 
 
-def _leibniz(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+@njit(cache=True)
+def _horner(coef, x):
+    """numpy's polyval of ``coef`` (lowest first) at ``x``, in its order of operations."""
+    value = coef[-1]
+    for i in range(len(coef) - 2, -1, -1):
+        value = coef[i] + value * x
+    return value
+
+
+@njit(cache=True)
+def _progress(x, length):
+    """:meth:`GaitTrajectory._progress` of a scalar."""
+    if length > 0.0:
+        return min(max(x / length, 0.0), 1.0)
+    return 1.0 if x > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _ramp_into(ramp_coef, x, sign, length, out):
+    """The ramp (degree 7, smooth to the jerk) of ``length`` seconds, ``x``
+    seconds in, and its time derivatives 0..len(out)-1 (``ramp_coef`` rows:
+    the ramp polynomial's derivatives); ``sign`` is dx/dt: +1 rising, -1 falling."""
+    s = _progress(x, length)
+    out[:] = 0.0
+    if s == 0.0 or s == 1.0:
+        out[0] = s  # off the ramp, or at an end, where it is flat to the jerk
+        return
+    rate = sign / length
+    for j in range(len(out)):
+        out[j] = _horner(ramp_coef[min(j, len(ramp_coef) - 1)], s) * rate ** float(j)  # pow, as Python's float **
+
+
+@njit(cache=True)
+def _leibniz_into(a, b, out):
     """Rows 0..n of the time derivatives of a product, from the factors' rows
-    (``a`` of a scalar, (n+1,); ``b`` of a scalar or a vector, (n+1,) or (n+1, m))."""
-    out = np.zeros(b.shape)
+    (``a`` of a scalar, (n+1,); ``b`` and ``out`` (n+1, m)), summed in the
+    order of the binomial expansion."""
     for j in range(len(a)):
-        for i in range(j + 1):
-            out[j] += comb(j, i) * a[i] * b[j - i]
-    return out
+        for col in range(b.shape[1]):
+            acc = 0.0
+            for i in range(j + 1):
+                acc += _binomial(j, i) * a[i] * b[j - i, col]
+            out[j, col] = acc
+
+
+@njit(cache=True)
+def _binomial(n, k):
+    value = 1.0
+    for i in range(k):
+        value = value * (n - i) / (i + 1)  # exact in floats for the small n of a jerk-order Leibniz sum
+    return value
+
+
+@njit(cache=True)
+def _derivatives_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, t,
+                      out):
+    """:meth:`GaitTrajectory.derivatives` into ``out`` (order+1, 6): the
+    Fourier series at ``t + shift`` times the product of the rising and the
+    falling ramp (Leibniz), plus home, plus the faded start offset."""
+    rows = out.shape[0]
+    g = np.empty((rows, 6))
+    _fourier_into(omega, cos_coef, sin_coef, t + shift, g)
+    if ramp_s < t < duration - ramp_s:
+        out[:] = g  # the amplitude is 1 with zero derivatives: the Leibniz sum is g itself
+        for axis in range(6):
+            out[0, axis] += home[axis]
+        return
+    rise, fall = np.empty((rows, 1)), np.empty((rows, 1))
+    _ramp_into(ramp_coef, t, 1.0, ramp_s, rise[:, 0])
+    _ramp_into(ramp_coef, duration - t, -1.0, ramp_s, fall[:, 0])
+    amplitude = np.empty((rows, 1))
+    _leibniz_into(rise[:, 0], fall, amplitude)
+    _leibniz_into(amplitude[:, 0], g, out)
+    for axis in range(6):
+        out[0, axis] += home[axis]
+    if has_offset:
+        fade = np.empty(rows)
+        _ramp_into(ramp_coef, t, 1.0, min(ramp_s, duration), fade)
+        for axis in range(6):
+            out[0, axis] += (1.0 - fade[0]) * offset[axis]
+            for j in range(1, rows):
+                out[j, axis] -= fade[j] * offset[axis]
+
+
+@njit(cache=True)
+def _poses_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, times, out):
+    """:meth:`GaitTrajectory.poses` into ``out`` (n, 6): the series at each of
+    ``times`` plus home; unless every time lies between the ramps, scaled
+    about home by the amplitude, plus the faded start offset (in numpy's
+    order of operations)."""
+    n = len(times)
+    shifted = np.empty(n)
+    for i in range(n):
+        shifted[i] = times[i] + shift
+    _fourier_poses_into(omega, cos_coef, sin_coef, shifted, out)
+    within = n > 0
+    for i in range(n):
+        for axis in range(6):
+            out[i, axis] += home[axis]
+        within = within and ramp_s < times[i] < duration - ramp_s
+    if within:
+        return  # between the ramps: amplitude 1, the start offset faded out
+    ramp = ramp_coef[0]
+    fade_length = min(ramp_s, duration)
+    for i in range(n):
+        amplitude = _horner(ramp, _progress(times[i], ramp_s)) * _horner(ramp, _progress(duration - times[i], ramp_s))
+        fade = _horner(ramp, _progress(times[i], fade_length))
+        for axis in range(6):
+            out[i, axis] = (out[i, axis] - home[axis]) * amplitude + home[axis]
+            if has_offset:
+                out[i, axis] += (1.0 - fade) * offset[axis]

@@ -198,23 +198,32 @@ class InterferenceMonitor:
         self.eps_e = eps_e
         self.eps_r = eps_r
         self.contacts: dict[int, Contact] = {}
+        self.version = 0  # counts the changes of ``contacts``: what depends on them is derived anew
+        self._states = np.full(cables, FREE)
         self._previous = np.full(len(pairs), np.nan)  # L_md of the last cycle; NaN before the first: no crossing
 
     @property
     def states(self) -> np.ndarray:
-        """S per cable: 0 free, 1 released, 2 support (released wins if both)."""
+        """S per cable: 0 free, 1 released, 2 support (released wins if both).
+        Derived when the contacts change, shared until they change again: read only."""
+        return self._states
+
+    def _changed(self) -> None:
         s = np.full(self.cables, FREE)
         for c in self.contacts.values():
             s[c.support] = SUPPORT
         for c in self.contacts.values():
             s[c.released] = RELEASED
-        return s
+        self._states = s
+        self.version += 1
 
     def observe(self, l_md: np.ndarray, inside: np.ndarray) -> Observation:
         ended = []
         for pair, contact in list(self.contacts.items()):
             if not inside[pair] or contact.side * l_md[pair] > self.eps_e:
                 ended.append(self.contacts.pop(pair))
+        if ended:
+            self._changed()
         crossed, touching, near = _classify(l_md, inside, self._previous, np.array(list(self.contacts), dtype=np.int64),
                                             self.eps_e, self.eps_r)
         touching = touching.tolist()
@@ -234,6 +243,7 @@ class InterferenceMonitor:
         side = float(np.sign(self._previous[pair])) or 1.0
         contact = Contact(pair, released, second if released == first else first, cycle, side)
         self.contacts[pair] = contact
+        self._changed()
         return contact
 
 

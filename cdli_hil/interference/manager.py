@@ -38,7 +38,7 @@ import numpy as np
 from numba import njit
 
 from ..config import CABLES_PER_PLATFORM, Config, cable_label
-from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, rotation_matrix, wrench_matrix_at
+from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, rodrigues_into, wrench_matrix_at
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
 from ..kinematics.wrap import wrap_into
 from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_check_into, pair_distances_into
@@ -171,11 +171,7 @@ def _ieta_cycle(estimates, attachments, anchors, pose_extrapolate, pose_fit, fir
                     g[p * m + c, j, a] = points[p, j, c, a] - anchors[p * m + c, a] if j == 0 else points[p, j, c, a]
 
     count = len(near)
-    closest = np.full(platforms, -1)
-    for r in range(count):
-        p = pair_platform[near[r]]
-        if p >= 0 and (closest[p] < 0 or abs(l_md[near[r]]) < abs(l_md[near[closest[p]]])):
-            closest[p] = r
+    closest = _closest_rows(near, l_md, pair_platform, platforms)
     logged = closest[closest >= 0]
     every = np.arange(count)
     method_rows = [every if all_methods or method == chosen else logged for method in range(3)]
@@ -221,6 +217,46 @@ def _ieta_cycle(estimates, attachments, anchors, pose_extrapolate, pose_fit, fir
 
 
 @njit(cache=True)
+def _closest_rows(near, l_md, pair_platform, platforms):
+    """Per platform the row of ``near`` of its closest pair of its own cables
+    (least |L_md|, the first of equals), -1 for none."""
+    closest = np.full(platforms, -1)
+    for r in range(len(near)):
+        p = pair_platform[near[r]]
+        if p >= 0 and (closest[p] < 0 or abs(l_md[near[r]]) < abs(l_md[near[closest[p]]])):
+            closest[p] = r
+    return closest
+
+
+@njit(cache=True)
+def _ieta_of_cycle(estimates, future, attachments, anchors, pose_extrapolate, pose_fit, first, second, pair_platform,
+                   near, l_md, chosen, ending, ending_sides, eps_e, distance_extrapolate, distance_fit, fe,
+                   coplanar_orders):
+    """The cycle's IETA in one call: :func:`_ieta_cycle` (the paper's methods:
+    the ``chosen`` one on every pair of ``near``, all three on each platform's
+    closest pair) and :func:`_model_steps` on the pairs that need the model
+    (every pair when it is the ``chosen`` method, else the closest ones, for
+    the log). Returns the chosen method's steps per pair of ``near``, the
+    logged steps (platforms, 4) in the order of METHODS and the steps until
+    each platform's first interference ``ending`` ends."""
+    platforms = estimates.shape[0]
+    steps, logged, ends = _ieta_cycle(estimates, attachments, anchors, pose_extrapolate, pose_fit, first, second,
+                                      pair_platform, near, l_md, chosen if chosen < PAPER_METHODS else -1, False, ending,
+                                      ending_sides, eps_e, distance_extrapolate, distance_fit, fe, coplanar_orders)
+    closest = _closest_rows(near, l_md, pair_platform, platforms)
+    rows = np.arange(len(near)) if chosen == _MODEL else closest[closest >= 0]
+    model = _model_steps(future, attachments, anchors, first[near[rows]], second[near[rows]], eps_e)
+    ieta = np.full((platforms, 4), np.nan)
+    found = 0
+    for p in range(platforms):
+        ieta[p, :3] = logged[p]
+        if closest[p] >= 0:
+            ieta[p, 3] = model[closest[p]] if chosen == _MODEL else model[found]
+            found += 1
+    return (model if chosen == _MODEL else steps[:, chosen].copy()), ieta, ends
+
+
+@njit(cache=True)
 def _model_steps(future, attachments, anchors, first, second, eps_e):
     """Eqs (1)-(5) along the poses the model predicts, ``future`` (P, H+1, 6):
     for each pair (``first``, ``second``) the steps until |L_md| first comes
@@ -228,28 +264,52 @@ def _model_steps(future, attachments, anchors, first, second, eps_e):
     perpendicular on the cables; linear between the horizon's steps, NaN if
     not within the horizon."""
     horizon, k = future.shape[1], len(first)
-    l_md, inside = np.empty((horizon, k)), np.empty((horizon, k), np.bool_)
-    for j in range(horizon):
-        pair_check_into(np.ascontiguousarray(future[:, j]), attachments, anchors, first, second, l_md[j], inside[j])
     out = np.full(k, np.nan)
-    for q in range(k):
-        side = 1.0 if l_md[0, q] >= 0.0 else -1.0
-        for j in range(1, horizon):
-            now = side * l_md[j, q]
-            if now <= eps_e and inside[j, q]:
-                before = side * l_md[j - 1, q]
-                out[q] = j - 1 + (before - eps_e) / (before - now) if before > eps_e else j - 1.0
-                break
+    if k == 0:
+        return out
+    poses = np.empty((future.shape[0], future.shape[2]))
+    l_md, inside = np.empty(k), np.empty(k, np.bool_)
+    before, side = np.empty(k), np.empty(k)
+    pending = k  # the pairs still without a contact: once none is left, the later steps change nothing
+    for j in range(horizon):
+        poses[:, :] = future[:, j]
+        pair_check_into(poses, attachments, anchors, first, second, l_md, inside)
+        for q in range(k):
+            if j == 0:
+                side[q] = 1.0 if l_md[q] >= 0.0 else -1.0
+            elif out[q] != out[q]:
+                now = side[q] * l_md[q]
+                if now <= eps_e and inside[q]:
+                    out[q] = j - 1 + (before[q] - eps_e) / (before[q] - now) if before[q] > eps_e else j - 1.0
+                    pending -= 1
+            before[q] = side[q] * l_md[q]
+        if pending == 0:
+            break
     return out
 
 
 @njit(cache=True)
-def _bounds_with_ramps(previous, released, ramp, t_min, t_max, step):
+def _bounds_with_ramps(previous, released, ramped_cables, steps_left, slacks, margin_steps, pause, t_min, t_max,
+                       step):
     """Section IV's bounds per platform and cable: within ``step`` of the
     ``previous`` setpoints and the tension limits, a released cable at the
-    minimum, a ramped one at most at its ``ramp``; and per platform whether the
-    step limit kept a cable above its ramp or its release."""
+    minimum, a ramped one (``ramped_cables``, stacked indices, the commitments
+    in order, with their ``steps_left`` to the contact) at most at its ramp; per
+    platform whether the step limit kept a cable above its ramp or its
+    release, and whether a ramp runs. The ramp is linear to the minimum
+    ``margin_steps`` before the predicted contact, never above the last
+    setpoint: a monotone decrease; held where it is while the platform's
+    ``slacks`` (equilibrium given way) exceed ``pause``: beyond that the
+    platform's control, not the ramp, would be lost."""
     platforms, cables = previous.shape
+    ramp = np.full((platforms, cables), np.inf)
+    ramped = np.zeros(platforms, np.bool_)
+    for k in range(len(ramped_cables)):
+        p, c = ramped_cables[k] // cables, ramped_cables[k] % cables
+        prev = previous[p, c]
+        steps = max(steps_left[k] - margin_steps, 1.0)
+        ramp[p, c] = prev if slacks[p] > pause else prev - (prev - t_min) / steps
+        ramped[p] = True
     lower, upper = np.empty_like(previous), np.empty_like(previous)
     limited = np.zeros(platforms, np.bool_)
     for p in range(platforms):
@@ -258,7 +318,42 @@ def _bounds_with_ramps(previous, released, ramp, t_min, t_max, step):
             wanted = min(t_min if released[p, c] else min(t_max, previous[p, c] + step), ramp[p, c])
             limited[p] |= wanted < low - 1e-9
             lower[p, c], upper[p, c] = low, max(wanted, low)
-    return lower, upper, limited
+    return lower, upper, limited, ramped
+
+
+@njit(cache=True)
+def _wrapped_into(pose, attachments, anchors, released, support, first_released, sides, eps_e, w):
+    """W at ``pose`` (given in ``w``, changed in place) with each released
+    cable in contact (``released`` on ``support``, the platform's cable
+    indices; whether the released one is its pair's first; the sign of L_md
+    before the contact) pulling along its real direction: from its attachment
+    point to the interference point on its straight support (section III-A,
+    :func:`~cdli_hil.kinematics.wrap.wrap_into`). The products and norms are
+    BLAS's (``@``, ``np.dot``), as numpy's: the same bits as numpy's formula."""
+    rot_t = np.empty((3, 3))
+    rodrigues_into(pose[3], pose[4], pose[5], rot_t)
+    r = attachments @ np.ascontiguousarray(rot_t.T)
+    points = r + pose[:3]
+    side, point = np.empty(3), np.empty(3)
+    for k in range(len(released)):
+        i, j = released[k], support[k]
+        first, second = (i, j) if first_released[k] else (j, i)
+        n_first, n_second = points[first] - anchors[first], points[second] - anchors[second]
+        n_first, n_second = n_first / np.sqrt(np.dot(n_first, n_first)), n_second / np.sqrt(np.dot(n_second, n_second))
+        # L_md's direction n_c2 x n_c1 turns continuously through a crossing; its sign before the contact
+        # says on which side of the support the released cable came.
+        side[0] = (n_second[1] * n_first[2] - n_second[2] * n_first[1]) * sides[k]
+        side[1] = (n_second[2] * n_first[0] - n_second[0] * n_first[2]) * sides[k]
+        side[2] = (n_second[0] * n_first[1] - n_second[1] * n_first[0]) * sides[k]
+        if first_released[k]:
+            side = -side
+        wrap_into(anchors[i], points[i], anchors[j], points[j], eps_e, side, point)
+        u = point - points[i]
+        u = u / np.sqrt(np.dot(u, u))
+        w[:3, i] = u
+        w[3, i] = r[i, 1] * u[2] - r[i, 2] * u[1]
+        w[4, i] = r[i, 2] * u[0] - r[i, 0] * u[2]
+        w[5, i] = r[i, 0] * u[1] - r[i, 1] * u[0]
 
 
 @njit(cache=True)
@@ -306,12 +401,16 @@ class InterferenceManager:
         self.anchor_first, self.anchor_second = self.anchors[first], self.anchors[second]
         # The platform of a pair of its own cables, -1 for a pair across platforms.
         self.pair_platform = np.where(platform_of[first] == platform_of[second], platform_of[first], -1)
+        # The platforms of each pair's two cables: the predicted matrices Fig. 3 needs for it.
+        self.pair_cables_platforms = [tuple(sorted({int(platform_of[i]), int(platform_of[j])}))
+                                      for i, j in zip(first, second)]
         self.pose_fit = TaylorFit.build(estimate_order)  # the estimate's derivatives -> attachment points' (eq. 9)
         self.distance_fit = TaylorFit.build(2)  # L_md over +-2 ms -> its first two derivatives (eq. 6)
         self.chosen = METHODS.index(config.interference.ieta_method)
         self.monitor = InterferenceMonitor(self.pairs, len(self.anchors), config.interference.eps_e_m,
                                            config.interference.eps_r_m)
         self.committed: dict[int, Commitment] = {}  # pair -> release committed on a prediction
+        self._wraps = (-1, [])  # the contacts' arguments of _wrapped_into, per platform, at a monitor version
         self.step = config.interference.max_tension_rate_n_s * config.control.period_s
         self.fe = config.control.rate_hz
         self.margin_steps = config.interference.commit_margin_s * self.fe
@@ -343,31 +442,32 @@ class InterferenceManager:
         """W at ``pose`` with each of the platform's released cables in contact
         pulling along its real direction: from its attachment point to the
         interference point on its straight support (section III-A,
-        :mod:`~cdli_hil.kinematics.wrap`; the contact at eps_e between axes)."""
+        :mod:`~cdli_hil.kinematics.wrap`; the contact at eps_e between axes), by
+        :func:`_wrapped_into`."""
+        if self._wraps[0] != self.monitor.version:
+            self._wraps = (self.monitor.version, [self._platform_contacts(p) for p in range(len(self.config.platforms))])
+        contacts = self._wraps[1][platform]
+        if contacts is None:
+            return wrench_matrix
+        w = np.array(wrench_matrix, dtype=float)
+        _wrapped_into(np.ascontiguousarray(pose, dtype=float), self.attachments[platform],
+                      self.anchors[platform * CABLES_PER_PLATFORM:(platform + 1) * CABLES_PER_PLATFORM], *contacts,
+                      self.config.interference.eps_e_m, w)
+        return w
+
+    def _platform_contacts(self, platform: int):
+        """The arguments of :func:`_wrapped_into` for ``platform``'s contacts
+        between its own cables, None for none: released and support cables
+        (the platform's indices), whether the released one is its pair's first,
+        the sides."""
         contacts = [c for c in self.monitor.contacts.values()
                     if self.platform_of[c.released] == platform == self.platform_of[c.support]]
         if not contacts:
-            return wrench_matrix
-        w = wrench_matrix.copy()
-        r = self.attachments[platform] @ rotation_matrix(pose[3:]).T
-        points = pose[:3] + r
-        point = np.empty(3)
-        for c in contacts:
-            i, j = c.released % CABLES_PER_PLATFORM, c.support % CABLES_PER_PLATFORM
-            first, second = (i, j) if self.pairs.first[c.pair] == c.released else (j, i)
-            offset = platform * CABLES_PER_PLATFORM
-            n_first = points[first] - self.anchors[offset + first]
-            n_second = points[second] - self.anchors[offset + second]
-            # L_md's direction n_c2 x n_c1 turns continuously through a crossing; its sign before the contact
-            # says on which side of the support the released cable came.
-            side = np.cross(n_second / np.linalg.norm(n_second), n_first / np.linalg.norm(n_first)) * c.side
-            if first == i:
-                side = -side
-            wrap_into(self.anchors[c.released], points[i], self.anchors[c.support], points[j],
-                      self.config.interference.eps_e_m, side, point)
-            u = (point - points[i]) / np.linalg.norm(point - points[i])
-            w[:3, i], w[3:, i] = u, np.cross(r[i], u)
-        return w
+            return None
+        return (np.array([c.released % CABLES_PER_PLATFORM for c in contacts], dtype=np.int64),
+                np.array([c.support % CABLES_PER_PLATFORM for c in contacts], dtype=np.int64),
+                np.array([self.pairs.first[c.pair] == c.released for c in contacts]),
+                np.array([c.side for c in contacts], dtype=float))
 
     # -- Fig. 3 --------------------------------------------------------------------
     def keeps_workspace(self, cable: int, wrench_matrix: np.ndarray, wrench: np.ndarray, states: np.ndarray) -> bool:
@@ -444,20 +544,17 @@ class InterferenceManager:
         every pair of ``near`` (they drive the releases); per platform, every
         method for its closest pair of its own cables, (platforms, 4) NaN where
         none (the log, for the comparison of section V); and per platform the
-        steps until the first of its interferences ends (eq. 6)."""
+        steps until the first of its interferences ends (eq. 6). One compiled
+        call (:func:`_ieta_of_cycle`)."""
         ending = _NO_CONTACTS
         if self.monitor.contacts:
             contacts = [c for c in self.monitor.contacts.values() if self.pair_platform[c.pair] >= 0]
             ending = (np.array([c.pair for c in contacts], dtype=np.int64), np.array([c.side for c in contacts], float))
-        paper = self.chosen if self.chosen < PAPER_METHODS else -1
-        steps, logged, ends = self._ieta_steps(near, l_md, estimates, paper, False, ending)
-        model = self._model_steps(near, future)
-        ieta = np.column_stack((logged, np.full(len(logged), np.nan)))
-        for p in range(len(ieta)):
-            own = np.flatnonzero(self.pair_platform[near] == p)
-            if len(own):
-                ieta[p, _MODEL] = model[own[np.argmin(np.abs(l_md[near[own]]))]]
-        return (model if self.chosen == _MODEL else steps[:, self.chosen]), ieta, ends
+        i = self.config.interference
+        return _ieta_of_cycle(estimates, future, self.attachments, self.anchors, self.pose_fit.extrapolate,
+                              self.pose_fit.fit, self.pairs.first, self.pairs.second, self.pair_platform, near, l_md,
+                              self.chosen, *ending, i.eps_e_m, self.distance_fit.extrapolate, self.distance_fit.fit,
+                              self.fe, _COPLANAR_ORDERS)
 
     # -- one cycle -------------------------------------------------------------------
     def update(self, cycle: int, views: list[PlatformView]) -> ManagementResult:
@@ -519,7 +616,7 @@ class InterferenceManager:
         events = []
         t_min = self.config.tension.min_n
         for pair, to_contact, distance in zip(pairs.tolist(), steps.tolist(), distances.tolist()):
-            predicted = self._predicted_matrices(to_contact, views)
+            predicted = self._predicted_matrices(to_contact, views, self.pair_cables_platforms[pair])
             held = self.committed.get(pair)
             if held is not None:
                 p = self.platform_of[held.cable]
@@ -549,20 +646,24 @@ class InterferenceManager:
                 events.append(Event("lapse", self.pair_name(pair), cable_label(held.cable), np.nan))
         return events
 
-    def _predicted_matrices(self, steps: float, views) -> list[np.ndarray]:
-        """The wrench matrices at the poses predicted ``steps`` ahead, where
+    def _predicted_matrices(self, steps: float, views, platforms: tuple[int, ...]) -> list[np.ndarray | None]:
+        """The wrench matrices of ``platforms`` (the others None: Fig. 3 looks
+        only at the pair's) at the poses predicted ``steps`` ahead, where
         Fig. 3 judges a release: eq. (14) on the estimate, or the model's
         predicted poses (linear between the horizon's steps)."""
+        matrices: list[np.ndarray | None] = [None] * len(views)
         if self.chosen == _MODEL:
             whole = min(int(steps), len(views[0].future) - 2)
             frac = steps - whole
-            poses = [(1.0 - frac) * v.future[whole] + frac * v.future[whole + 1] for v in views]
         else:
             t_hat = steps / self.fe
             powers = t_hat ** np.arange(len(self._factorials)) / self._factorials  # Taylor weights t^k / k!
-            poses = [powers @ v.estimate for v in views]
-        return [wrench_matrix_at(pose, platform.anchors, platform.attachments)
-                for pose, platform in zip(poses, self.config.platforms)]
+        for p in platforms:
+            v, platform = views[p], self.config.platforms[p]
+            pose = ((1.0 - frac) * v.future[whole] + frac * v.future[whole + 1] if self.chosen == _MODEL
+                    else powers @ v.estimate)
+            matrices[p] = wrench_matrix_at(pose, platform.anchors, platform.attachments)
+        return matrices
 
     def _bounds(self, cycle: int, views, states):
         """Lower and upper bounds, with the committed releases' ramps; per
@@ -575,16 +676,8 @@ class InterferenceManager:
         if not self.config.interference.ieta_enabled:
             upper = np.where(released, t.min_n, t.max_n)
             return np.full((n, CABLES_PER_PLATFORM), t.min_n), upper, np.zeros(n, bool), np.zeros(n, bool)
-        ramp = np.full((n, CABLES_PER_PLATFORM), np.inf)
-        pause = self.config.interference.ramp_pause_slack_n
-        for held in self.committed.values():
-            p, c = divmod(held.cable, CABLES_PER_PLATFORM)
-            prev = previous[p, c]
-            # Linear to the minimum a margin before the predicted contact, never
-            # above the last setpoint: a monotone decrease. Held where it is while
-            # equilibrium gave way by more than the pause's slack: beyond that the
-            # platform's control, not the ramp, would be lost.
-            steps = max(held.steps_left(cycle) - self.margin_steps, 1.0)
-            ramp[p, c] = prev if views[p].slack > pause else prev - (prev - t.min_n) / steps
-        return (*_bounds_with_ramps(previous, released, ramp, t.min_n, t.max_n, self.step),
-                np.isfinite(ramp).any(axis=1))
+        held = self.committed.values()
+        return _bounds_with_ramps(previous, released, np.array([h.cable for h in held], dtype=np.int64),
+                                  np.array([h.steps_left(cycle) for h in held], dtype=float),
+                                  np.array([v.slack for v in views], dtype=float), self.margin_steps,
+                                  self.config.interference.ramp_pause_slack_n, t.min_n, t.max_n, self.step)

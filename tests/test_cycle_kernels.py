@@ -1,0 +1,301 @@
+"""The cycle's compiled kernels against the straightforward numpy formulas they
+replace, on random inputs: the same numbers, bit for bit (the default trial's
+log hash rests on it)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from math import comb
+
+import numpy as np
+import pytest
+
+from cdli_hil.control.dynamics import ClosedLoopPredictor
+from cdli_hil.control.estimation import ORDER
+from cdli_hil.control.gait import _RAMP, GaitTrajectory, _derivatives_into, _fourier_into, _poses_into
+from cdli_hil.interference import manager as mgr
+from cdli_hil.interference.distances import pair_check
+from cdli_hil.interference.manager import InterferenceManager
+from cdli_hil.kinematics.geometry import rotation_matrix, wrench_matrix_at
+from cdli_hil.kinematics.wrap import wrap_into
+
+
+def _progress(x, length):
+    return np.clip(x / length, 0.0, 1.0) if length > 0.0 else np.where(x > 0.0, 1.0, 0.0)
+
+
+def _ramp(x, sign, order, length):
+    s = float(_progress(x, length))
+    if s in (0.0, 1.0):
+        return np.eye(order + 1)[0] * s
+    return np.array([_RAMP.deriv(j)(s) * (sign / length) ** j for j in range(order + 1)])
+
+
+def _leibniz(a, b):
+    out = np.zeros(b.shape)
+    for j in range(len(a)):
+        for i in range(j + 1):
+            out[j] += comb(j, i) * a[i] * b[j - i]
+    return out
+
+
+def _series(gait, times, order):
+    """The Fourier series and its time derivatives, (len(times), order+1, 6), in numpy."""
+    t = np.asarray(times)[:, None] + gait.phase_offset * gait.params.stride_s
+    out = np.zeros((len(t), order + 1, 6))
+    for k, w in enumerate(gait._omega):
+        for j in range(order + 1):
+            c, s = np.cos(w * t + j * np.pi / 2), np.sin(w * t + j * np.pi / 2)
+            out[:, j] += w ** j * (c * gait._cos[k] + s * gait._sin[k])
+    return out
+
+
+def _numpy_derivatives(gait, t, order):
+    g = _series(gait, [t], order)[0]
+    ramp_s, duration = gait.params.ramp_s, gait.duration_s
+    if ramp_s < t < duration - ramp_s:
+        return g + np.eye(order + 1)[:, :1] * gait.home
+    out = _leibniz(_leibniz(_ramp(t, 1.0, order, ramp_s), _ramp(duration - t, -1.0, order, ramp_s)), g)
+    out[0] += gait.home
+    if gait._start_offset is not None:
+        fade = _ramp(t, 1.0, order, min(ramp_s, duration))
+        out[0] += (1.0 - fade[0]) * gait._start_offset
+        out[1:] -= fade[1:, None] * gait._start_offset
+    return out
+
+
+def _numpy_poses(gait, times):
+    ramp_s, duration = gait.params.ramp_s, gait.duration_s
+    out = _series(gait, times, 0)[:, 0] + gait.home
+    if ramp_s < times.min() and times.max() < duration - ramp_s:
+        return out
+    amplitude = _RAMP(_progress(times, ramp_s)) * _RAMP(_progress(duration - times, ramp_s))
+    out = (out - gait.home) * amplitude[:, None] + gait.home
+    if gait._start_offset is not None:
+        out += (1.0 - _RAMP(_progress(times, min(ramp_s, duration))))[:, None] * gait._start_offset
+    return out
+
+
+def _gaits(config, rng):
+    for duration in (10.0, 0.3):
+        for index in range(2):
+            gait = GaitTrajectory.of_platform(config.with_duration(duration), index)
+            yield gait
+            yield gait.starting_at(gait.home + rng.normal(0.0, 0.01, 6))
+    yield GaitTrajectory(replace(config.gait, ramp_s=0.0), config.platforms[0].home, 0.0, 1.0, 2.0)
+
+
+def test_the_gait_kernels_are_the_series_times_the_ramps(config):
+    """Derivatives (Leibniz over the two ramps, the start offset faded) and the
+    horizon's poses (scaled about home unless all between the ramps): the
+    series here is the derivatives' closed form, so the match is to round-off;
+    the ramp arithmetic on the same series is exact."""
+    rng = np.random.default_rng(5)
+    for gait in _gaits(config, rng):
+        for t in np.r_[rng.uniform(-0.1, gait.duration_s + 0.1, 60), 0.0, gait.params.ramp_s, gait.duration_s]:
+            for order in (0, 3):
+                np.testing.assert_allclose(gait.derivatives(t, order), _numpy_derivatives(gait, t, order),
+                                           rtol=1e-9, atol=1e-9)
+            times = t + np.arange(21) * 0.01
+            np.testing.assert_allclose(gait.poses(times), _numpy_poses(gait, times), rtol=1e-12, atol=1e-12)
+
+
+def test_the_gait_ramps_are_numpys_polynomials_bit_for_bit(config):
+    """The compiled ramp and Leibniz sums on the kernel's own series: exactly
+    numpy's Polynomial and the binomial expansion."""
+    rng = np.random.default_rng(6)
+    for gait in _gaits(config, rng):
+        args = gait._kernel_args()
+        for t in rng.uniform(-0.1, gait.duration_s + 0.1, 40):
+            g = np.empty((4, 6))
+            _fourier_into(gait._omega, gait._cos, gait._sin, t + args[3], g)
+            expected = _numpy_derivatives_on(gait, t, g)
+            got = np.empty((4, 6))
+            _derivatives_into(*args, t, got)
+            np.testing.assert_array_equal(got, expected)
+            times = t + np.arange(21) * 0.01
+            series = np.array([_series_row(gait, x) for x in times])
+            expected = series + gait.home
+            ramp_s, duration = gait.params.ramp_s, gait.duration_s
+            if not (ramp_s < times.min() and times.max() < duration - ramp_s):
+                amplitude = _RAMP(_progress(times, ramp_s)) * _RAMP(_progress(duration - times, ramp_s))
+                expected = (expected - gait.home) * amplitude[:, None] + gait.home
+                if gait._start_offset is not None:
+                    expected += (1.0 - _RAMP(_progress(times, min(ramp_s, duration))))[:, None] * gait._start_offset
+            got = np.empty((21, 6))
+            _poses_into(*args, times, got)
+            np.testing.assert_array_equal(got, expected)
+
+
+def _series_row(gait, t):
+    out = np.empty((1, 6))
+    _fourier_into(gait._omega, gait._cos, gait._sin, t + gait.phase_offset * gait.params.stride_s, out)
+    return out[0]
+
+
+def _numpy_derivatives_on(gait, t, g):
+    ramp_s, duration = gait.params.ramp_s, gait.duration_s
+    if ramp_s < t < duration - ramp_s:
+        out = g.copy()
+        out[0] += gait.home
+        return out
+    out = _leibniz(_leibniz(_ramp(t, 1.0, 3, ramp_s), _ramp(duration - t, -1.0, 3, ramp_s)), g)
+    out[0] += gait.home
+    if gait._start_offset is not None:
+        fade = _ramp(t, 1.0, 3, min(ramp_s, duration))
+        out[0] += (1.0 - fade[0]) * gait._start_offset
+        for j in range(1, 4):
+            out[j] -= fade[j] * gait._start_offset
+    return out
+
+
+def test_the_predictor_kernel_is_the_closed_loop_formula(config):
+    rng = np.random.default_rng(7)
+    predictor = ClosedLoopPredictor(config.control.period_s, config.horizon_steps, config.impedance)
+    for _ in range(50):
+        desired, deviation, rate = rng.normal(size=(len(predictor.times), 6)), rng.normal(size=6), rng.normal(size=6)
+        np.testing.assert_array_equal(predictor.poses(desired, deviation, rate),
+                                      desired + predictor._position * deviation + predictor._rate * rate)
+
+
+def _numpy_wrapped(manager, platform, pose, wrench_matrix):
+    """The wrapped W as numpy computes it: W's columns of the released cables
+    along the cable to its interference point."""
+    w = wrench_matrix.copy()
+    r = manager.attachments[platform] @ rotation_matrix(pose[3:]).T
+    points = pose[:3] + r
+    point = np.empty(3)
+    offset = platform * 8
+    for c in manager.monitor.contacts.values():
+        i, j = c.released % 8, c.support % 8
+        first, second = (i, j) if manager.pairs.first[c.pair] == c.released else (j, i)
+        n_first = points[first] - manager.anchors[offset + first]
+        n_second = points[second] - manager.anchors[offset + second]
+        side = np.cross(n_second / np.linalg.norm(n_second), n_first / np.linalg.norm(n_first)) * c.side
+        if first == i:
+            side = -side
+        wrap_into(manager.anchors[c.released], points[i], manager.anchors[c.support], points[j],
+                  manager.config.interference.eps_e_m, side, point)
+        with np.errstate(invalid="ignore"):  # a random contact may put C on the attachment: NaN both ways
+            u = (point - points[i]) / np.linalg.norm(point - points[i])
+        w[:3, i], w[3:, i] = u, np.cross(r[i], u)
+    return w
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_wrapped_wrench_matrix_kernel_is_numpys_bit_for_bit(config, seed):
+    """W with released cables along their wrapped direction, on random poses and
+    contacts of one platform's own pairs (either cable released, either side)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(30):
+        manager = InterferenceManager(config, ORDER)
+        platform = int(rng.integers(2))
+        own = np.flatnonzero(manager.pair_platform == platform)
+        manager.monitor._previous[:] = rng.choice([-1.0, 1.0], len(manager.pairs))
+        used = set()
+        for pair in rng.choice(own, 3, replace=False):
+            cable = int(manager.pairs.first[pair] if rng.random() < 0.5 else manager.pairs.second[pair])
+            if cable not in used:
+                manager.monitor.begin(0, int(pair), cable)
+                used.add(cable)
+        pose = config.platforms[platform].home + rng.normal(0.0, [0.05] * 3 + [0.1] * 3)
+        wm = wrench_matrix_at(pose, config.platforms[platform].anchors, config.platforms[platform].attachments)
+        np.testing.assert_array_equal(manager.wrapped(platform, pose, wm), _numpy_wrapped(manager, platform, pose, wm))
+        assert manager.wrapped(1 - platform, pose, wm) is wm  # no contacts of the other platform: W as it is
+
+
+def _numpy_model_steps(future, manager, first, second, eps_e):
+    """Eqs (1)-(5) at every horizon step, then each pair's first step within eps_e, linearly."""
+    horizon = future.shape[1]
+    checks = [pair_check(future[:, j], manager.attachments, manager.anchors, first, second) for j in range(horizon)]
+    l_md, inside = np.array([c[0] for c in checks]), np.array([c[1] for c in checks])
+    out = np.full(len(first), np.nan)
+    for q in range(len(first)):
+        side = 1.0 if l_md[0, q] >= 0.0 else -1.0
+        for j in range(1, horizon):
+            now = side * l_md[j, q]
+            if now <= eps_e and inside[j, q]:
+                before = side * l_md[j - 1, q]
+                out[q] = j - 1 + (before - eps_e) / (before - now) if before > eps_e else j - 1.0
+                break
+    return out
+
+
+def _moving_future(config, rng, horizon):
+    homes = np.array([p.home for p in config.platforms])
+    velocity = rng.normal(0.0, [0.3] * 3 + [0.5] * 3, (2, 6))
+    taus = np.arange(horizon + 1) * config.control.period_s
+    return homes[:, None] + rng.normal(0.0, 0.02, (2, 1, 6)) + taus[None, :, None] * velocity[:, None]
+
+
+def test_the_model_steps_stop_early_with_the_same_steps(config):
+    rng = np.random.default_rng(8)
+    manager = InterferenceManager(config, ORDER)
+    eps_e = 0.05  # wide: many pairs meet within the horizon, some do not
+    found = 0
+    for _ in range(40):
+        future = _moving_future(config, rng, config.horizon_steps)
+        pairs = rng.choice(len(manager.pairs), 12, replace=False)
+        first, second = manager.pairs.first[pairs], manager.pairs.second[pairs]
+        got = mgr._model_steps(future, manager.attachments, manager.anchors, first, second, eps_e)
+        np.testing.assert_array_equal(got, _numpy_model_steps(future, manager, first, second, eps_e))
+        found += np.isfinite(got).sum()
+    assert 0 < found < 40 * 12
+
+
+def test_the_cycles_ieta_kernel_is_its_parts(config):
+    """One call for the cycle's IETA: the paper's methods (_ieta_cycle) and the
+    model's (_model_steps), the logged closest pairs chosen as numpy would."""
+    rng = np.random.default_rng(9)
+    for method in mgr.METHODS:
+        cfg = replace(config, interference=replace(config.interference, ieta_method=method))
+        manager = InterferenceManager(cfg, ORDER)
+        for _ in range(10):
+            future = _moving_future(config, rng, config.horizon_steps)
+            estimates = np.zeros((2, ORDER + 1, 6))
+            estimates[:, 0], estimates[:, 1] = future[:, 0], (future[:, 1] - future[:, 0]) / config.control.period_s
+            near = np.sort(rng.choice(len(manager.pairs), 9, replace=False)).astype(np.int64)
+            l_md = rng.uniform(-0.03, 0.03, len(manager.pairs))
+            ending = (np.array([int(np.flatnonzero(manager.pair_platform == 0)[0])], dtype=np.int64), np.array([1.0]))
+            steps, ieta, ends = mgr._ieta_of_cycle(
+                estimates, future, manager.attachments, manager.anchors, manager.pose_fit.extrapolate,
+                manager.pose_fit.fit, manager.pairs.first, manager.pairs.second, manager.pair_platform, near, l_md,
+                manager.chosen, *ending, cfg.interference.eps_e_m, manager.distance_fit.extrapolate,
+                manager.distance_fit.fit, manager.fe, mgr._COPLANAR_ORDERS)
+            paper = manager.chosen if manager.chosen < mgr.PAPER_METHODS else -1
+            e_steps, logged, e_ends = manager._ieta_steps(near, l_md, estimates, paper, False, ending)
+            model = manager._model_steps(near, future)
+            expected = np.column_stack((logged, np.full(len(logged), np.nan)))
+            for p in range(2):
+                own = np.flatnonzero(manager.pair_platform[near] == p)
+                if len(own):
+                    expected[p, mgr._MODEL] = model[own[np.argmin(np.abs(l_md[near[own]]))]]
+            np.testing.assert_array_equal(ieta, expected)
+            np.testing.assert_array_equal(ends, e_ends)
+            np.testing.assert_array_equal(steps, model if manager.chosen == mgr._MODEL else e_steps[:, manager.chosen])
+
+
+def test_the_bounds_kernel_is_the_ramp_loop(config):
+    """The committed ramps inside the bounds' kernel: what the loop over the
+    commitments in numpy gave, then the step limit and the releases."""
+    rng = np.random.default_rng(10)
+    t, step, margin, pause = config.tension, 150.0, 2.0, 1.0
+    for _ in range(200):
+        previous = rng.uniform(t.min_n, t.max_n, (2, 8))
+        released = rng.random((2, 8)) < 0.1
+        cables = rng.choice(16, int(rng.integers(0, 4)), replace=True).astype(np.int64)
+        steps_left = rng.uniform(-3.0, 20.0, len(cables))
+        slacks = rng.choice([0.0, 5.0], 2)
+        ramp = np.full((2, 8), np.inf)
+        for cable, left in zip(cables, steps_left):
+            p, c = divmod(int(cable), 8)
+            prev = previous[p, c]
+            ramp[p, c] = prev if slacks[p] > pause else prev - (prev - t.min_n) / max(left - margin, 1.0)
+        low = np.maximum(t.min_n, previous - step)
+        wanted = np.minimum(np.where(released, t.min_n, np.minimum(t.max_n, previous + step)), ramp)
+        lower, upper, limited, ramped = mgr._bounds_with_ramps(previous, released, cables, steps_left, slacks, margin,
+                                                              pause, t.min_n, t.max_n, step)
+        np.testing.assert_array_equal(lower, low)
+        np.testing.assert_array_equal(upper, np.maximum(wanted, low))
+        np.testing.assert_array_equal(limited, (wanted < low - 1e-9).any(axis=1))
+        np.testing.assert_array_equal(ramped, np.isfinite(ramp).any(axis=1))
