@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit
 
 from ..kinematics.geometry import rodrigues_into
+from ..kinematics.wrap import cable_gap
 
 __all__ = [
     "CablePairs", "Contact", "FREE", "InterferenceMonitor", "Observation", "RELEASED", "SUPPORT",
@@ -95,22 +96,42 @@ def pair_check(poses: np.ndarray, attachments: np.ndarray, anchors: np.ndarray, 
 
 @njit(cache=True)
 def pair_check_into(poses, attachments, anchors, first, second, l_md, inside):
+    points, directions, lengths = np.empty((len(anchors), 3)), np.empty((len(anchors), 3)), np.empty(len(anchors))
+    cables_into(poses, attachments, anchors, np.ones(len(anchors), np.bool_), points, directions, lengths)
+    pairs_into(anchors, directions, lengths, first, second, l_md, inside)
+
+
+@njit(cache=True)
+def cables_into(poses, attachments, anchors, needed, points, directions, lengths):
+    """The ``needed`` stacked cables of P platforms at ``poses``: attachment
+    points, unit directions from the anchors and lengths, into the given
+    arrays (each cable's once, for all its pairs; the others left as they are)."""
     m = attachments.shape[1]
-    points = np.empty((len(anchors), 3))
-    lengths = np.empty(len(anchors))
     rot = np.empty((3, 3))
     for p in range(len(poses)):
+        if not needed[p * m:(p + 1) * m].any():
+            continue
         rodrigues_into(poses[p, 3], poses[p, 4], poses[p, 5], rot)
         for i in range(m):
             c = p * m + i
+            if not needed[c]:
+                continue
             for a in range(3):
                 points[c, a] = poses[p, a] + rot[a, 0] * attachments[p, i, 0] + rot[a, 1] * attachments[p, i, 1] \
                     + rot[a, 2] * attachments[p, i, 2]
             v0, v1, v2 = points[c, 0] - anchors[c, 0], points[c, 1] - anchors[c, 1], points[c, 2] - anchors[c, 2]
             lengths[c] = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            directions[c, 0], directions[c, 1], directions[c, 2] = v0 / lengths[c], v1 / lengths[c], v2 / lengths[c]
+
+
+@njit(cache=True)
+def pairs_into(anchors, directions, lengths, first, second, l_md, inside):
+    """L_md (eq. 2) and condition (4) of the pairs (``first``, ``second``) of
+    the cables of :func:`cables_into`: the arithmetic of :func:`_perpendicular`
+    on each cable's direction, indexed, without array views."""
     for q in range(len(first)):
         i, j = first[q], second[q]
-        l_c1, l_c2, l_md[q] = _perpendicular(anchors[i], points[i], anchors[j], points[j])
+        l_c1, l_c2, l_md[q] = cable_gap(anchors, directions, i, j)
         inside[q] = 0.0 < l_c1 < lengths[i] and 0.0 < l_c2 < lengths[j]
 
 

@@ -41,7 +41,16 @@ from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..kinematics.geometry import TaylorFit, attachment_derivatives_into, rodrigues_into, wrench_matrix_at
 from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
 from ..kinematics.wrap import wrap_into
-from .distances import RELEASED, SUPPORT, CablePairs, InterferenceMonitor, pair_check, pair_check_into, pair_distances_into
+from .distances import (
+    RELEASED,
+    SUPPORT,
+    CablePairs,
+    InterferenceMonitor,
+    cables_into,
+    pair_check,
+    pair_distances_into,
+    pairs_into,
+)
 from .ieta import INVERSE_FACTORIALS, coplanar_steps_into, distance_steps_into
 from .selection import Candidate, Case, select_release
 
@@ -268,12 +277,16 @@ def _model_steps(future, attachments, anchors, first, second, eps_e):
     if k == 0:
         return out
     poses = np.empty((future.shape[0], future.shape[2]))
+    points, directions, lengths = np.empty((len(anchors), 3)), np.empty((len(anchors), 3)), np.empty(len(anchors))
+    needed = np.zeros(len(anchors), np.bool_)  # the pairs' cables: the others' geometry is not used
+    needed[first], needed[second] = True, True
     l_md, inside = np.empty(k), np.empty(k, np.bool_)
     before, side = np.empty(k), np.empty(k)
     pending = k  # the pairs still without a contact: once none is left, the later steps change nothing
     for j in range(horizon):
         poses[:, :] = future[:, j]
-        pair_check_into(poses, attachments, anchors, first, second, l_md, inside)
+        cables_into(poses, attachments, anchors, needed, points, directions, lengths)
+        pairs_into(anchors, directions, lengths, first, second, l_md, inside)
         for q in range(k):
             if j == 0:
                 side[q] = 1.0 if l_md[q] >= 0.0 else -1.0

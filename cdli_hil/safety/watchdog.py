@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 import numpy as np
+from numba import njit
 
 from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..cycle.data import CycleInputs
@@ -39,6 +40,62 @@ class Reason(IntEnum):
     BRAKE_UNCOMMANDED = 17
     POSE_IMPLAUSIBLE = 18
     WRENCH_FROZEN = 19
+
+
+# What :func:`_input_verdict` found, in the order the checks are made.
+_INPUTS_OK, _NON_FINITE, _SATURATED, _WINCH_FAULT, _BRAKE = range(5)
+
+
+@njit(cache=True)
+def _input_verdict(lengths, foot_wrench, saturated, faults, brakes, fresh):
+    """The per-reading checks of one cycle's inputs in one pass: the first of
+    non-finite lengths or wrench readings, a saturated sensor, a winch fault,
+    a brake engaged on a fresh reading; _INPUTS_OK for none."""
+    if not (np.isfinite(lengths).all() and np.isfinite(foot_wrench).all()):
+        return _NON_FINITE
+    if saturated.any():
+        return _SATURATED
+    if faults.any():
+        return _WINCH_FAULT
+    if (brakes & fresh).any():
+        return _BRAKE
+    return _INPUTS_OK
+
+
+@njit(cache=True)
+def _deviation_step(tensions, setpoints, fresh, runs, limit_n, cycles):
+    """Count in ``runs`` (in place) the cycles in a row each fresh tension lay
+    more than ``limit_n`` from its setpoint (a held one keeps its count);
+    the first cable (row-major) whose run reached ``cycles``, or -1."""
+    first = -1
+    for p in range(runs.shape[0]):
+        for i in range(runs.shape[1]):
+            if fresh[p, i]:
+                runs[p, i] = runs[p, i] + 1 if abs(tensions[p, i] - setpoints[p, i]) > limit_n else 0
+            if first < 0 and runs[p, i] >= cycles:
+                first = p * runs.shape[1] + i
+    return first
+
+
+@njit(cache=True)
+def _pose_verdict(poses, converged, homes, low, high, last_poses, last_cycles, k, period, max_speed, max_angular):
+    """The converged DKP poses against the safe box, then against the last
+    converged ones at the speed limits: (1 out of the box or 2 jumped, the
+    platform), (0, -1) for neither. The norms are BLAS's, as numpy's."""
+    for p in range(len(poses)):
+        if not converged[p]:
+            continue
+        offset = poses[p] - homes[p]
+        if (offset < low).any() or (offset > high).any():
+            return 1, p
+        if last_poses.shape[0]:
+            step = np.abs(poses[p] - last_poses[p])
+            elapsed = (k - last_cycles[p]) * period
+            linear, angular = np.ascontiguousarray(step[:3]), np.ascontiguousarray(step[3:])
+            if (np.sqrt(np.dot(linear, linear)) > max_speed * elapsed
+                    or np.sqrt(np.dot(angular, angular)) > max_angular * elapsed):
+                return 2, p
+    return 0, -1
 
 
 class ResetRefused(RuntimeError):
@@ -76,16 +133,28 @@ class Watchdog:
     _missing_runs: dict[str, int] = field(default_factory=dict)
     _otd_failures: dict[int, int] = field(default_factory=dict)
     _last_setpoints: np.ndarray | None = None
-    _deviation_runs: np.ndarray = field(default_factory=lambda: np.zeros((2, 8), int))
+    _deviation_runs: np.ndarray = field(default_factory=lambda: np.zeros((2, 8), dtype=np.int64))
     # Per platform, the last converged DKP pose and its cycle (a skipped or failed
     # DKP holds an older pose: the next one is judged against the time since).
     _last_poses: np.ndarray | None = None
     _last_pose_cycles: np.ndarray | None = None
     _inputs: CycleInputs | None = None  # the cycle's inputs, judged with its update
     _plausibility: Plausibility = field(init=False)
+    _homes: np.ndarray = field(init=False)
+    _no_poses: np.ndarray = field(init=False)  # the last poses and their cycles before the first judgement
+    _no_cycles: np.ndarray = field(init=False)
 
     def __post_init__(self):
         self._plausibility = Plausibility(self.config)
+        self._homes = np.array([p.home for p in self.config.platforms], dtype=float)
+        self._no_poses, self._no_cycles = np.zeros((0, 6)), np.zeros(0, dtype=np.int64)
+        # Load the kernels now (a compile or a cache load takes longer than a period), on scratch arrays.
+        shape, safety = self._deviation_runs.shape, self.config.safety
+        none = np.zeros(shape, np.bool_)
+        _input_verdict(np.zeros(shape), np.zeros((shape[0], 6)), none[:, 0].copy(), none, none, none)
+        _deviation_step(np.zeros(shape), np.zeros(shape), none, np.zeros(shape, dtype=np.int64), 1.0, 1)
+        _pose_verdict(self._homes, np.ones(len(self._homes), np.bool_), self._homes, safety.safe_box_low,
+                      safety.safe_box_high, self._homes, np.zeros(len(self._homes), dtype=np.int64), 1, 1.0, 1.0, 1.0)
 
     @property
     def state(self) -> str:
@@ -123,26 +192,35 @@ class Watchdog:
             return self.trip
         self._inputs = inputs
         k = inputs.cycle
-        for name in list(self._missing_runs):
-            if name not in inputs.missing:
-                del self._missing_runs[name]
-        for name in inputs.missing:
-            self._missing_runs[name] = self._missing_runs.get(name, 0) + 1
-        limit = self.config.safety.missing_frames_trip
-        late = sorted(n for n, run in self._missing_runs.items() if run >= limit)
+        late = ()
+        if self._missing_runs or inputs.missing:
+            for name in list(self._missing_runs):
+                if name not in inputs.missing:
+                    del self._missing_runs[name]
+            for name in inputs.missing:
+                self._missing_runs[name] = self._missing_runs.get(name, 0) + 1
+            limit = self.config.safety.missing_frames_trip
+            late = sorted(n for n, run in self._missing_runs.items() if run >= limit)
+        # Contiguous and of one dtype each, whatever the rig made: the kernel is the one loaded when built.
+        fresh = np.ascontiguousarray(inputs.lengths_fresh, dtype=np.bool_)
+        verdict = _input_verdict(np.ascontiguousarray(inputs.lengths, dtype=float),
+                                 np.ascontiguousarray(inputs.foot_wrench, dtype=float),
+                                 np.ascontiguousarray(inputs.wrench_saturated, dtype=np.bool_),
+                                 np.ascontiguousarray(inputs.winch_faults, dtype=np.bool_),
+                                 np.ascontiguousarray(inputs.brakes, dtype=np.bool_), fresh)
         if inputs.bus_off:
             self.trip = Trip(k, Reason.BUS_OFF, "the CAN controller reported bus-off")
         elif late:
             self.trip = Trip(k, Reason.MISSING_FRAMES,
                              f"{len(late)} message(s) missing {limit} cycles in a row: {', '.join(late[:4])}")
-        elif not (np.all(np.isfinite(inputs.lengths)) and np.all(np.isfinite(inputs.foot_wrench))):
+        elif verdict == _NON_FINITE:
             self.trip = Trip(k, Reason.NON_FINITE_INPUT, "non-finite or never received cable length or wrench reading")
-        elif inputs.wrench_saturated.any():
+        elif verdict == _SATURATED:
             self.trip = Trip(k, Reason.WRENCH_SATURATED,
                              f"wrench sensor saturated on platform(s) {np.flatnonzero(inputs.wrench_saturated).tolist()}")
-        elif inputs.winch_faults.any():
+        elif verdict == _WINCH_FAULT:
             self.trip = Trip(k, Reason.WINCH_FAULT, f"winch fault flags {np.argwhere(inputs.winch_faults).tolist()}")
-        elif (inputs.brakes & inputs.lengths_fresh).any():
+        elif verdict == _BRAKE:
             # Another node's brake command (an emergency stop) or the winch's own
             # protection: the cable no longer follows its setpoint.
             braked = [cable_label(c) for c in np.flatnonzero(inputs.brakes & inputs.lengths_fresh)]
@@ -155,12 +233,11 @@ class Watchdog:
             # held from an earlier frame (lost or stale) is the missing frames'
             # to judge: against a setpoint that moved on by up to the step limit
             # (above the deviation limit) it would read as a cable fault.
-            far = np.abs(inputs.tensions - self._last_setpoints) > self.config.safety.tension_deviation_n
-            runs = np.where(far, self._deviation_runs + 1, 0)
-            self._deviation_runs = np.where(inputs.lengths_fresh, runs, self._deviation_runs)
-            bad = self._deviation_runs >= self.config.safety.tension_deviation_cycles
-            if bad.any():
-                p, i = np.argwhere(bad)[0]
+            bad = _deviation_step(np.ascontiguousarray(inputs.tensions, dtype=float), self._last_setpoints, fresh,
+                                  self._deviation_runs,
+                                  self.config.safety.tension_deviation_n, self.config.safety.tension_deviation_cycles)
+            if bad >= 0:
+                p, i = divmod(bad, CABLES_PER_PLATFORM)
                 self.trip = Trip(k, Reason.TENSION_DEVIATION,
                                  f"cable {cable_label(p * CABLES_PER_PLATFORM + i)}: measured {inputs.tensions[p, i]:.0f} N, "
                                  f"setpoint {self._last_setpoints[p, i]:.0f} N")
@@ -176,26 +253,25 @@ class Watchdog:
             self.trip = Trip(k, reason, managed.fault)
             return self.trip
         safety = self.config.safety
-        period = self.config.control.period_s
-        for p, rec in enumerate(update.platforms):
-            if not rec.dkp.converged:
-                continue  # judged below
-            pose = rec.dkp.pose
-            offset = pose - self.config.platforms[p].home
-            if np.any(offset < safety.safe_box_low) or np.any(offset > safety.safe_box_high):
-                self.trip = Trip(k, Reason.POSE_OUT_OF_BOX, f"platform {p}: pose offset {np.round(offset, 3).tolist()}")
-                return self.trip
-            if self._last_poses is not None:
-                step = np.abs(pose - self._last_poses[p])
-                cycles = k - self._last_pose_cycles[p]  # several after a skipped DKP or skipped cycles
-                elapsed = cycles * period
-                if (np.linalg.norm(step[:3]) > safety.max_speed_m_s * elapsed
-                        or np.linalg.norm(step[3:]) > safety.max_angular_speed_rad_s * elapsed):
-                    self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} "
-                                                         f"in {cycles} cycle(s)")
-                    return self.trip
+        poses = np.array([r.dkp.pose for r in update.platforms])
+        converged = np.array([r.dkp.converged for r in update.platforms])
+        # The last converged poses and their cycles (several back after a skipped DKP or skipped cycles).
+        verdict, p = _pose_verdict(poses, converged, self._homes, safety.safe_box_low, safety.safe_box_high,
+                                   self._no_poses if self._last_poses is None else self._last_poses,
+                                   self._no_cycles if self._last_pose_cycles is None else self._last_pose_cycles,
+                                   k, self.config.control.period_s, safety.max_speed_m_s,
+                                   safety.max_angular_speed_rad_s)
+        if verdict == 1:
+            offset = poses[p] - self._homes[p]
+            self.trip = Trip(k, Reason.POSE_OUT_OF_BOX, f"platform {p}: pose offset {np.round(offset, 3).tolist()}")
+            return self.trip
+        if verdict == 2:
+            step, cycles = np.abs(poses[p] - self._last_poses[p]), k - self._last_pose_cycles[p]
+            self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} "
+                                                 f"in {cycles} cycle(s)")
+            return self.trip
         if self._last_poses is None:
-            self._last_poses = np.array([r.dkp.pose for r in update.platforms])
+            self._last_poses = poses.copy()
             self._last_pose_cycles = np.full(len(update.platforms), k)
         for p, rec in enumerate(update.platforms):
             if rec.dkp.converged:
