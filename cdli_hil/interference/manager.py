@@ -627,10 +627,12 @@ class InterferenceManager:
         renewed prediction and keeps its cable while releasing it still keeps
         the workspace at the newly predicted pose; else Fig. 3 again."""
         events = []
-        t_min = self.config.tension.min_n
         for pair, to_contact, distance in zip(pairs.tolist(), steps.tolist(), distances.tolist()):
-            predicted = self._predicted_matrices(to_contact, views, self.pair_cables_platforms[pair])
             held = self.committed.get(pair)
+            if held is None and to_contact > max(self._ramp_need(tensions, int(self.pairs.first[pair])),
+                                                 self._ramp_need(tensions, int(self.pairs.second[pair]))):
+                continue  # not yet due, whichever cable Fig. 3 would choose: no need to choose it
+            predicted = self._predicted_matrices(to_contact, views, self.pair_cables_platforms[pair])
             if held is not None:
                 p = self.platform_of[held.cable]
                 if self.keeps_workspace(held.cable, predicted[p], views[p].wrench, states):
@@ -642,10 +644,14 @@ class InterferenceManager:
             if held is not None:
                 self.committed[pair] = Commitment(cable, to_contact, cycle, held.distance)
                 events.append(Event("recommit", self.pair_name(pair), cable_label(cable), to_contact))
-            elif to_contact <= (tensions[cable] - t_min) / self.ramp_step + self.margin_steps:
+            elif to_contact <= self._ramp_need(tensions, cable):
                 self.committed[pair] = Commitment(cable, to_contact, cycle, distance)
                 events.append(Event("commit", self.pair_name(pair), cable_label(cable), to_contact))
         return events
+
+    def _ramp_need(self, tensions: np.ndarray, cable: int) -> float:
+        """The steps ``cable``'s ramp needs from its last setpoint to the minimum, plus the commit margin."""
+        return (tensions[cable] - self.config.tension.min_n) / self.ramp_step + self.margin_steps
 
     def _lapse(self, near: np.ndarray, l_md: np.ndarray) -> list[Event]:
         """Commitments whose pair clearly separated before touching: beyond
