@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit
 
 from ..kinematics.geometry import rodrigues_into
+from ..kinematics.wrap import cable_gap
 
 __all__ = [
     "CablePairs", "Contact", "FREE", "InterferenceMonitor", "Observation", "RELEASED", "SUPPORT",
@@ -95,22 +96,42 @@ def pair_check(poses: np.ndarray, attachments: np.ndarray, anchors: np.ndarray, 
 
 @njit(cache=True)
 def pair_check_into(poses, attachments, anchors, first, second, l_md, inside):
+    points, directions, lengths = np.empty((len(anchors), 3)), np.empty((len(anchors), 3)), np.empty(len(anchors))
+    cables_into(poses, attachments, anchors, np.ones(len(anchors), np.bool_), points, directions, lengths)
+    pairs_into(anchors, directions, lengths, first, second, l_md, inside)
+
+
+@njit(cache=True)
+def cables_into(poses, attachments, anchors, needed, points, directions, lengths):
+    """The ``needed`` stacked cables of P platforms at ``poses``: attachment
+    points, unit directions from the anchors and lengths, into the given
+    arrays (each cable's once, for all its pairs; the others left as they are)."""
     m = attachments.shape[1]
-    points = np.empty((len(anchors), 3))
-    lengths = np.empty(len(anchors))
     rot = np.empty((3, 3))
     for p in range(len(poses)):
+        if not needed[p * m:(p + 1) * m].any():
+            continue
         rodrigues_into(poses[p, 3], poses[p, 4], poses[p, 5], rot)
         for i in range(m):
             c = p * m + i
+            if not needed[c]:
+                continue
             for a in range(3):
                 points[c, a] = poses[p, a] + rot[a, 0] * attachments[p, i, 0] + rot[a, 1] * attachments[p, i, 1] \
                     + rot[a, 2] * attachments[p, i, 2]
             v0, v1, v2 = points[c, 0] - anchors[c, 0], points[c, 1] - anchors[c, 1], points[c, 2] - anchors[c, 2]
             lengths[c] = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            directions[c, 0], directions[c, 1], directions[c, 2] = v0 / lengths[c], v1 / lengths[c], v2 / lengths[c]
+
+
+@njit(cache=True)
+def pairs_into(anchors, directions, lengths, first, second, l_md, inside):
+    """L_md (eq. 2) and condition (4) of the pairs (``first``, ``second``) of
+    the cables of :func:`cables_into`: the arithmetic of :func:`_perpendicular`
+    on each cable's direction, indexed, without array views."""
     for q in range(len(first)):
         i, j = first[q], second[q]
-        l_c1, l_c2, l_md[q] = _perpendicular(anchors[i], points[i], anchors[j], points[j])
+        l_c1, l_c2, l_md[q] = cable_gap(anchors, directions, i, j)
         inside[q] = 0.0 < l_c1 < lengths[i] and 0.0 < l_c2 < lengths[j]
 
 
@@ -198,23 +219,32 @@ class InterferenceMonitor:
         self.eps_e = eps_e
         self.eps_r = eps_r
         self.contacts: dict[int, Contact] = {}
+        self.version = 0  # counts the changes of ``contacts``: what depends on them is derived anew
+        self._states = np.full(cables, FREE)
         self._previous = np.full(len(pairs), np.nan)  # L_md of the last cycle; NaN before the first: no crossing
 
     @property
     def states(self) -> np.ndarray:
-        """S per cable: 0 free, 1 released, 2 support (released wins if both)."""
+        """S per cable: 0 free, 1 released, 2 support (released wins if both).
+        Derived when the contacts change, shared until they change again: read only."""
+        return self._states
+
+    def _changed(self) -> None:
         s = np.full(self.cables, FREE)
         for c in self.contacts.values():
             s[c.support] = SUPPORT
         for c in self.contacts.values():
             s[c.released] = RELEASED
-        return s
+        self._states = s
+        self.version += 1
 
     def observe(self, l_md: np.ndarray, inside: np.ndarray) -> Observation:
         ended = []
         for pair, contact in list(self.contacts.items()):
             if not inside[pair] or contact.side * l_md[pair] > self.eps_e:
                 ended.append(self.contacts.pop(pair))
+        if ended:
+            self._changed()
         crossed, touching, near = _classify(l_md, inside, self._previous, np.array(list(self.contacts), dtype=np.int64),
                                             self.eps_e, self.eps_r)
         touching = touching.tolist()
@@ -234,6 +264,7 @@ class InterferenceMonitor:
         side = float(np.sign(self._previous[pair])) or 1.0
         contact = Contact(pair, released, second if released == first else first, cycle, side)
         self.contacts[pair] = contact
+        self._changed()
         return contact
 
 
