@@ -18,9 +18,12 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
+import re
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
 from ..cycle.data import CONTACT_FIELDS, CycleInputs, CycleUpdate
@@ -31,6 +34,42 @@ AXES = ("x", "y", "z", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
 CONTACT = ("released", "support", "depth_mm", "tension_n", "age_s", "loaded")  # CONTACT_FIELDS as logged, and the flag
 _RELEASED, _DEPTH, _TENSION = (CONTACT_FIELDS.index(f) for f in ("released", "depth_m", "tension_n"))
+
+
+# orjson writes a float's shortest round-trip digits, as ``repr`` does (both
+# correctly rounded: Ryu's, David Gay's), ~15 times faster, but spells some
+# otherwise: NaN and infinities as null, exponents bare ("1e-7", "1e16": repr
+# "1e-07", "1e+16"), and 1e-5 <= |x| < 1e-4 positional ("0.00001": repr "1e-05").
+# Each pattern starts with a literal, which re finds by a fast search: one
+# pattern of both, or starting with a class, is tried at every byte (slower than str).
+_EXPONENT = re.compile(rb"e(-?)(\d+)")
+_FIFTH_DECIMAL = re.compile(rb",(-?)0\.0000([1-9])(\d*)")  # a value whose first digit is in the fifth decimal
+
+
+def _repr_exponent(m: re.Match) -> bytes:
+    return b"e" + (m[1] or b"+") + m[2].rjust(2, b"0")
+
+
+def _repr_fifth_decimal(m: re.Match) -> bytes:
+    return b"," + m[1] + m[2] + (b"." + m[3] if m[3] else b"") + b"e-05"
+
+
+def format_row(row: list[float | int]) -> bytes:
+    """``",".join(map(str, row))`` of Python floats and ints, encoded: the very
+    bytes, from orjson's float formatting respelled as ``repr`` spells it (a
+    row with an infinity, which orjson cannot tell from NaN, or a value orjson
+    does not take, a numpy scalar, by ``str`` itself). Not for bools (orjson: "true")."""
+    if math.inf in row or -math.inf in row:
+        return ",".join(map(str, row)).encode()
+    try:
+        text = orjson.dumps(row)
+    except TypeError:
+        return ",".join(map(str, row)).encode()
+    text = _EXPONENT.sub(_repr_exponent, text.replace(b"null", b"nan"))
+    text = b"," + text[1:-1]  # each value after a comma, for the pattern
+    if b",0.0000" in text or b",-0.0000" in text:
+        text = _FIFTH_DECIMAL.sub(_repr_fifth_decimal, text)
+    return text[1:]
 
 
 def _columns() -> list[str]:
@@ -57,16 +96,16 @@ class CycleLog:
         self.loaded_contact_n = loaded_contact_n
         self.columns = _columns()
         self.cycles_heard = 0  # cycles in which the rig reported at least one cable length
-        self._file = open(path, "w", newline="")
-        self._file.write(",".join(self.columns) + "\n")
+        self._file = open(path, "wb")
+        self._file.write((",".join(self.columns) + "\n").encode())
         self._file.flush()
         self._events = open(path.with_name("events.csv"), "w", newline="")
         self._events.write("cycle,kind,pair,cable,steps\n")
 
     def record(self, t: float, inputs: CycleInputs, update: CycleUpdate | None,
                safety_code: int, wall_cycle_us: float, wall_update_us: float, wall_late_us: float) -> None:
-        # Python floats and ints (``tolist``), written by str: the shortest
-        # round-trip form, as repr, without a conversion per value.
+        # Python floats and ints (``tolist``), written as str writes them (the
+        # shortest round-trip form, as repr), all at once (:func:`format_row`).
         row: list[float] = [inputs.cycle, t]
         self.cycles_heard += bool(inputs.lengths_fresh.any())
         for p in range(len(SIDES)):
@@ -89,7 +128,7 @@ class CycleLog:
             row += self._contact(inputs.contacts[p])
         row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
                 float(wall_late_us)]
-        self._file.write(",".join(map(str, row)) + "\n")
+        self._file.write(format_row(row) + b"\n")
         self._file.flush()
         if update is not None and update.management.events:
             for e in update.management.events:
