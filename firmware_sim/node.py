@@ -84,8 +84,13 @@ class FirmwareNodes:
         self._setpoint_values = np.zeros(setpoint_layout.size)
         # frame id -> (its row in the block, its codec); per row the setpoints it carries: (platform, cable, index)
         self._setpoints = {m.frame_id: (row, m.codec) for row, m in enumerate(binding.setpoints)}
-        self._setpoint_cells = [tuple((s.platform, s.index, setpoint_layout.index(s)) for s in m.slots)
+        # Per row the winches whose setpoint it carries and where: platforms, cables, indices in the values.
+        self._setpoint_cells = [tuple(np.array(column, np.int64) for column in
+                                      zip(*((s.platform, s.index, setpoint_layout.index(s)) for s in m.slots)))
                                 for m in binding.setpoints]
+        winches = [(p, i) for platforms, cables, _ in self._setpoint_cells for p, i in zip(platforms, cables)]
+        if len(set(winches)) != len(winches):  # applied at once, a winch's setpoint must come in one message
+            raise ValueError(f"{config.dbc_path}: a winch's setpoint is carried by more than one message")
         self._arrived_rows: list[int] = []
         self._arrived_frames: list[bytes] = []
         # The readings of one answer, all in one vector, coded whole: the simulator's frames, then the answers.
@@ -145,10 +150,10 @@ class FirmwareNodes:
         values = self._setpoint_values
         self._setpoint_block.decode_into(rows, self._arrived_frames, values)
         now = self.elapsed if self.lockstep else time.monotonic()
-        for row in dict.fromkeys(rows):
-            for p, i, index in self._setpoint_cells[row]:
-                self.prototype.apply_setpoint(p, i, values[index])
-                self._last_setpoint[p, i] = now
+        cells = [self._setpoint_cells[row] for row in dict.fromkeys(rows)]
+        platforms, cables, indices = (np.concatenate(column) for column in zip(*cells))
+        self.prototype.apply_setpoints(platforms, cables, values[indices])
+        self._last_setpoint[platforms, cables] = now
         rows.clear()
         self._arrived_frames.clear()
 

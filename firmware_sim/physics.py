@@ -154,6 +154,27 @@ def foot_wrench_into(rotation, force, cop, wrench):
 
 
 @njit(cache=True)
+def deepest_into(platform, first, second, released, depth, touched_at, tension, t, report):
+    """:meth:`firmware_sim.prototype.ContactStates.deepest` into ``report`` (platforms, 5),
+    zero where a platform has no contact in progress: per platform the pair of the
+    greatest depth (the first of equals), its released and support cable (from 1),
+    depth, the released cable's tension and ``t`` less the time of the touch."""
+    for p in range(report.shape[0]):
+        q = -1
+        for n in range(len(platform)):
+            if platform[n] == p and released[n] >= 0 and (q < 0 or depth[n] > depth[q]):
+                q = n
+        if q < 0:
+            continue
+        r = released[q]
+        report[p, 0] = r + 1
+        report[p, 1] = (second[q] if r == first[q] else first[q]) + 1
+        report[p, 2] = depth[q]
+        report[p, 3] = tension[p, r]
+        report[p, 4] = t - touched_at[q]
+
+
+@njit(cache=True)
 def sensors_into(true_lengths, rotation, force, cop, draws, noise, full_scale, resolution, lengths, wrench, saturated):
     """What the sensors of both platforms read, into the given arrays: the
     encoders' cable lengths (2, 8), the ``true_lengths`` (folded where a cable

@@ -24,7 +24,7 @@ from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector, wrench_matrix_at
-from firmware_sim.physics import cables_into, integrate, sensors_into
+from firmware_sim.physics import cables_into, deepest_into, integrate, sensors_into
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
@@ -44,7 +44,11 @@ class PlatformStates:
     @property
     def poses(self) -> np.ndarray:
         """(2, 6): position and rotation vector."""
-        return np.array([np.concatenate((x, rotation_vector(r))) for x, r in zip(self.position, self.rotation)])
+        poses = np.empty((len(self.position), 6))
+        poses[:, :3] = self.position
+        for p, r in enumerate(self.rotation):
+            poses[p, 3:] = rotation_vector(r)
+        return poses
 
 
 @dataclass
@@ -103,15 +107,8 @@ class ContactStates:
         released and the support cable's numbers (from 1; 0 0 for none), the
         depth (m), the released cable's tension (N) and the time since the touch (s)."""
         report = np.zeros((platforms, 5))
-        if self.released.max() < 0:  # no contact: the common case
-            return report
-        for p in range(platforms):
-            live = np.flatnonzero((self.platform == p) & (self.released >= 0))
-            if len(live):
-                q = live[np.argmax(self.depth[live])]
-                r = self.released[q]
-                support = self.second[q] if r == self.first[q] else self.first[q]
-                report[p] = (r + 1, support + 1, self.depth[q], tension[p, r], t - self.touched_at[q])
+        deepest_into(self.platform, self.first, self.second, self.released, self.depth, self.touched_at, tension, t,
+                     report)
         return report
 
 
@@ -184,6 +181,14 @@ class Prototype:
             w.tension[platform, cable] = tension
             w.pretensioned[platform, cable] = True
         w.setpoint[platform, cable] = tension
+
+    def apply_setpoints(self, platforms: np.ndarray, cables: np.ndarray, tensions: np.ndarray) -> None:
+        """:meth:`apply_setpoint` of each (platform, cable, tension), at once; each winch at most once."""
+        w = self.winches
+        fresh = ~w.pretensioned[platforms, cables]
+        w.tension[platforms[fresh], cables[fresh]] = tensions[fresh]
+        w.pretensioned[platforms, cables] = True
+        w.setpoint[platforms, cables] = tensions
 
     def engage_brakes(self, mask: np.ndarray | None = None) -> None:
         w = self.winches
@@ -271,6 +276,7 @@ class Prototype:
         s = self.states
         sensors_into(np.ones((2, 8)), s.rotation, force[0], cop[0], np.zeros((2, 6)), self._noise, self._range, 1.0,
                      np.empty((2, 8)), np.empty((2, 6)), np.empty(2, bool))
+        self.contacts.deepest(len(self.anchors), self.winches.tension, 0.0)
 
     def cables(self) -> tuple[np.ndarray, np.ndarray]:
         """The true cable lengths (2, 8) and wrench matrices W (2, 6, 8) now, the

@@ -201,6 +201,7 @@ class RigIO(Rig):
         self._heartbeat_gaps = 0
         bus_off, self._bus_off = self._bus_off, False
         recv, accept, clock = self.port.recv, self._accept, time.perf_counter
+        handlers, rows, frames, alive = self._handlers, self._accepted_rows, self._accepted_frames, alive_for(k)
         sync_id = self._sync.frame_id if self.listen_only else None
         while pending:
             remaining = deadline - clock()
@@ -218,7 +219,19 @@ class RigIO(Rig):
                 if self._next_sync is not None:
                     break  # the next cycle began: this one's frames are all in
                 continue
-            pending.discard(accept(msg, k))
+            entry = handlers.get(msg.arbitration_id)
+            if entry is not None and type(entry[2]) is int:
+                # _accept's check of a frame decoded with the block, inline: most of a cycle's frames
+                name, codec, row, stamped = entry
+                data = msg.data
+                if codec.intact(data) and (not stamped or frame_alive(data) == alive):
+                    rows.append(row)
+                    frames.append(data)
+                    pending.discard(name)
+                else:
+                    self._rejected += 1
+            elif entry is not None:
+                pending.discard(accept(msg, k))
         self._block.decode_into(self._accepted_rows, self._accepted_frames, self._values)
         self._accepted_rows.clear()
         self._accepted_frames.clear()
