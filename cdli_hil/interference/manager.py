@@ -439,17 +439,23 @@ class InterferenceManager:
 
     def warm_up(self) -> None:
         """Compile the kernels that run only near an interference, or load them
-        from numba's cache, before the first cycle: IETA (eqs 6 and 11, the model's) and Fig.
-        3's step 1, once each on the first pair at the home poses, so that the
-        first approach of two cables does not wait for them. Changes no state."""
+        from numba's cache, before the first cycle: IETA (eqs 6 and 11, the model's; the cycle's
+        call and each method's), Fig. 3's step 1 and the wrapped W, once each on the first pair
+        at the home poses, so that the first approach or contact of two cables does not wait
+        for them. Changes no state."""
         homes = np.array([p.home for p in self.config.platforms])
         estimates = np.zeros((len(homes), len(self._factorials), homes.shape[1]))
         estimates[:, 0] = homes
         future = np.repeat(homes[:, None], self.config.horizon_steps + 1, axis=1)
         self.ieta_all_methods(np.zeros(1, dtype=np.int64), estimates, future)
+        self._ieta(np.zeros(1, dtype=np.int64), np.zeros(len(self.pairs)), estimates, future)
         left = self.config.platforms[0]
-        self.keeps_workspace(0, wrench_matrix_at(left.home, left.anchors, left.attachments),
-                             np.zeros(homes.shape[1]), self.monitor.states)
+        home_matrix = wrench_matrix_at(left.home, left.anchors, left.attachments)
+        self.keeps_workspace(0, home_matrix, np.zeros(homes.shape[1]), self.monitor.states)
+        one = np.zeros(1, dtype=np.int64)  # L1 folded over L2, on a copy of W
+        _wrapped_into(np.ascontiguousarray(left.home, dtype=float), self.attachments[0],
+                      self.anchors[:CABLES_PER_PLATFORM], one, one + 1, np.ones(1, np.bool_), np.ones(1),
+                      self.config.interference.eps_e_m, home_matrix)
 
     def wrapped(self, platform: int, pose: np.ndarray, wrench_matrix: np.ndarray) -> np.ndarray:
         """W at ``pose`` with each of the platform's released cables in contact
