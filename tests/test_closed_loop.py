@@ -116,9 +116,10 @@ def test_silent_firmware_trips_the_watchdog(tmp_path, config):
     finally:
         sim.start_firmware = original
     assert outcome.exit_code == 2
-    assert outcome.summary["safety_state"] in ("non_finite_input", "missing_frames")
+    assert outcome.summary["safety_state"] == "missing_frames"
     log = load_log(tmp_path / "cycles.csv")
-    assert log["safety"][0] != 0  # no setpoint is ever computed from frames that never came
+    first_trip = int(np.flatnonzero(log["safety"])[0])
+    assert first_trip == config.safety.missing_frames_trip - 1  # the run of missing frames, from cycle 0
     frames = list(can.LogReader(str(tmp_path / "can.log")))
     assert not any(0x100 <= f.arbitration_id < 0x110 for f in frames)
     assert any(f.arbitration_id == 0x010 for f in frames)

@@ -85,10 +85,10 @@ def test_no_value_that_failed_its_check_is_used(config, codec, plan):
                     assert abs(inputs.foot_wrench[p, 0] - _genuine(force, accepted[force])[f"{force}_Fx"]) < 1e-9
             assert set(inputs.missing) == {n for n in names if missing_run[n] > 0}
             trip = dog.judge_inputs(inputs)
-            must_trip = any(run >= config.safety.missing_frames_trip for run in missing_run.values()) or any(
-                v is None for v in accepted.values())
+            # A reading never received is held as NaN and judged as missing, like one lost.
+            must_trip = any(run >= config.safety.missing_frames_trip for run in missing_run.values())
             if must_trip:
-                assert trip is not None and trip.reason in (Reason.MISSING_FRAMES, Reason.NON_FINITE_INPUT)
+                assert trip is not None and trip.reason == Reason.MISSING_FRAMES
                 break
             assert trip is None
     finally:

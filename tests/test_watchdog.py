@@ -121,3 +121,24 @@ def test_every_node_silent_trips_on_the_missing_frames_not_on_a_held_reading(con
         assert dog.judge_inputs(silent) is None
     trip = dog.judge_inputs(silent)
     assert trip is not None and trip.reason == Reason.MISSING_FRAMES
+
+
+def test_lengths_never_received_are_the_missing_frames_to_judge(config):
+    """The first answers a little late (lengths still NaN, not fresh): no trip
+    until their run reaches the limit; a fresh NaN length, or a NaN wrench,
+    trips at once."""
+    names = tuple(f"WINCH_L{i}_FB" for i in range(1, 9))
+    unheard = np.ones((2, 8))
+    unheard[0] = np.nan
+    fresh = np.ones((2, 8), bool)
+    fresh[0] = False
+    late = replace(_inputs(), lengths=unheard, lengths_fresh=fresh, missing=names)
+    dog = Watchdog(config)
+    for _ in range(config.safety.missing_frames_trip - 1):
+        assert dog.judge_inputs(late) is None
+    assert dog.judge_inputs(late).reason == Reason.MISSING_FRAMES
+    fresh_nan = replace(_inputs(), lengths=unheard)
+    assert Watchdog(config).judge_inputs(fresh_nan).reason == Reason.NON_FINITE_INPUT
+    wrench = np.zeros((2, 6))
+    wrench[1, 4] = np.nan
+    assert Watchdog(config).judge_inputs(replace(_inputs(), foot_wrench=wrench)).reason == Reason.NON_FINITE_INPUT

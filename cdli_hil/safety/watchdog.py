@@ -49,10 +49,17 @@ _INPUTS_OK, _NON_FINITE, _SATURATED, _WINCH_FAULT, _BRAKE = range(5)
 @njit(cache=True)
 def _input_verdict(lengths, foot_wrench, saturated, faults, brakes, fresh):
     """The per-reading checks of one cycle's inputs in one pass: the first of
-    non-finite lengths or wrench readings, a saturated sensor, a winch fault,
-    a brake engaged on a fresh reading; _INPUTS_OK for none."""
-    if not (np.isfinite(lengths).all() and np.isfinite(foot_wrench).all()):
+    a non-finite fresh length or wrench reading, a saturated sensor, a winch
+    fault, a brake engaged on a fresh reading; _INPUTS_OK for none. A length
+    not fresh is held from an earlier frame, or was never received (NaN):
+    that is the missing frames' to judge, after their run (the rig stays held
+    until a complete reading), not a trip on a first answer a little late."""
+    if not np.isfinite(foot_wrench).all():
         return _NON_FINITE
+    for p in range(lengths.shape[0]):
+        for i in range(lengths.shape[1]):
+            if fresh[p, i] and not np.isfinite(lengths[p, i]):
+                return _NON_FINITE
     if saturated.any():
         return _SATURATED
     if faults.any():
@@ -214,7 +221,7 @@ class Watchdog:
             self.trip = Trip(k, Reason.MISSING_FRAMES,
                              f"{len(late)} message(s) missing {limit} cycles in a row: {', '.join(late[:4])}")
         elif verdict == _NON_FINITE:
-            self.trip = Trip(k, Reason.NON_FINITE_INPUT, "non-finite or never received cable length or wrench reading")
+            self.trip = Trip(k, Reason.NON_FINITE_INPUT, "non-finite cable length or wrench reading")
         elif verdict == _SATURATED:
             self.trip = Trip(k, Reason.WRENCH_SATURATED,
                              f"wrench sensor saturated on platform(s) {np.flatnonzero(inputs.wrench_saturated).tolist()}")
