@@ -78,6 +78,13 @@ class PoseEstimator:
                 self._steady = ((np.eye(len(kf.x)) - kf.K @ kf.H) @ kf.F, kf.K.copy())
         return self.derivatives
 
+    def warm_up(self) -> None:
+        """Load the settled step's kernel now, on scratch arrays: it first runs
+        some cycles in, when the gain has settled, and a cache load there (4 ms
+        seen) would overrun a real-time cycle."""
+        size = len(self._kf.x)
+        _steady_step(np.eye(size), np.zeros((size, 6)), self._kf.x.copy(), np.zeros(6), np.empty((self._order, 6)))
+
     @property
     def derivatives(self) -> np.ndarray:
         """The current estimate: rows pose, velocity, acceleration, jerk (4, 6)."""

@@ -164,7 +164,8 @@ class Controller:
         rather than in the first cycles: a load, let alone a compile, takes longer
         than a control period and would overrun a real-time cycle. One update of a
         throwaway controller at the home poses (this one's state stays as built),
-        then the interference manager's kernels that only run near an interference."""
+        then the kernels that run only later: the estimator's settled step and
+        the interference manager's, near an interference."""
         scratch = Controller(self.config, load_kernels=False)
         lengths = np.array([cable_lengths(p.home, p.anchors, p.attachments) for p in self.config.platforms])
         fresh, none = np.ones(lengths.shape, bool), np.zeros(lengths.shape, bool)
@@ -172,4 +173,5 @@ class Controller:
         inputs = CycleInputs(0, lengths, fresh, np.zeros(lengths.shape), none, none, np.zeros((platforms, 6)),
                              np.zeros(platforms, bool), np.full((platforms, 6), np.nan), (), 0)
         scratch.update(0.0, inputs)
+        scratch.platforms[0].estimator.warm_up()
         scratch.management.warm_up()
