@@ -45,3 +45,21 @@ def test_steady_state_steps_match_the_full_equations(config):
         if k in (301, 501):
             assert not fast.steady_state, f"cycle {k}: the gap must return the filter to the full equations"
     assert steady_cycles > 700  # the shortcut did run
+
+
+def test_a_restarted_filter_steps_as_one_built_at_its_pose(config):
+    """Restarted at a pose after 300 settled steps elsewhere, the filter gives,
+    step for step and to the bit, what a filter built at that pose gives."""
+    e, dt = config.estimator, config.control.period_s
+    start = config.platforms[0].home + np.array([0.03, -0.01, 0.02, 0.01, 0.0, -0.02])
+    used = _estimator(config)
+    for k in range(300):
+        used.step(config.platforms[0].home + 1e-4 * np.sin(k * dt))
+    assert used.steady_state
+    used.restart(start)
+    fresh = PoseEstimator(dt, start, e.jerk_noise_translation, e.jerk_noise_rotation, e.measurement_std_m,
+                          e.measurement_std_rad)
+    assert not used.steady_state
+    for k in range(200):
+        pose = start + np.array([0.01, 0.0, 0.005, 0.0, 0.002, 0.0]) * np.sin(3 * k * dt)
+        np.testing.assert_array_equal(used.step(pose), fresh.step(pose))

@@ -46,11 +46,18 @@ class PoseEstimator:
             Q_discrete_white_noise(n, dt=dt, var=jerk_noise_rotation, block_size=3),
         )
         kf.R = np.diag([measurement_std_m**2] * 3 + [measurement_std_rad**2] * 3)
-        kf.x = np.zeros((6 * n, 1))
-        kf.x[np.arange(6) * n, 0] = initial_pose
-        kf.P = np.diag(np.tile([1e-6, 1e-4, 1e-2, 1.0], 6))
         self._kf = kf
         self._order = n
+        self.restart(initial_pose)
+
+    def restart(self, pose: np.ndarray) -> None:
+        """Start afresh at rest at ``pose``, as a filter built there would: the
+        state and its covariance anew, the settled gain forgotten (F, Q, R,
+        which building them costs milliseconds, stay)."""
+        kf, n = self._kf, self._order
+        kf.x = np.zeros((6 * n, 1))
+        kf.x[np.arange(6) * n, 0] = pose
+        kf.P = np.diag(np.tile([1e-6, 1e-4, 1e-2, 1.0], 6))
         self._steady: tuple[np.ndarray, np.ndarray] | None = None  # ((I - K H) F, K) once the gain settled
         self._last_gain: np.ndarray | None = None
 

@@ -49,7 +49,9 @@ class PlatformController:
         self.config = config
         self.anchors = platform.anchors
         self.attachments = platform.attachments
-        self.estimator = self._estimator(platform.home)
+        est = config.estimator
+        self.estimator = PoseEstimator(config.control.period_s, platform.home, est.jerk_noise_translation,
+                                       est.jerk_noise_rotation, est.measurement_std_m, est.measurement_std_rad)
         self.trajectory = GaitTrajectory.of_platform(config, index)
         self.distributor = TensionDistributor(
             len(self.anchors), config.tension.min_n, config.tension.max_n,
@@ -66,17 +68,12 @@ class PlatformController:
         self.last_t: float | None = None
         self.started = False  # synchronised with the rig: its first converged DKP
 
-    def _estimator(self, pose: np.ndarray) -> PoseEstimator:
-        est = self.config.estimator
-        return PoseEstimator(self.config.control.period_s, pose, est.jerk_noise_translation, est.jerk_noise_rotation,
-                             est.measurement_std_m, est.measurement_std_rad)
-
     def _start(self, pose: np.ndarray, tensions: np.ndarray) -> None:
         """Take the rig as it is: a held platform is at rest where the last run
         (or the power-up) left it, not necessarily at home. The estimate starts
         there at rest, the gait from there, and the step limit from the
         tensions the winches hold."""
-        self.estimator = self._estimator(pose)
+        self.estimator.restart(pose)
         self.trajectory = self.trajectory.starting_at(pose)
         tension = self.config.tension
         self.last_setpoints = np.clip(tensions, tension.min_n, tension.max_n)
