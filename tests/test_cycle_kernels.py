@@ -13,6 +13,7 @@ import pytest
 from cdli_hil.control.dynamics import ClosedLoopPredictor
 from cdli_hil.control.estimation import ORDER
 from cdli_hil.control.gait import _RAMP, GaitTrajectory, _derivatives_into, _fourier_into, _poses_into
+from cdli_hil.control.impedance import impedance_wrench
 from cdli_hil.interference import manager as mgr
 from cdli_hil.interference.distances import pair_check
 from cdli_hil.interference.manager import InterferenceManager
@@ -105,7 +106,7 @@ def test_the_gait_ramps_are_numpys_polynomials_bit_for_bit(config):
     numpy's Polynomial and the binomial expansion."""
     rng = np.random.default_rng(6)
     for gait in _gaits(config, rng):
-        args = gait._kernel_args()
+        args = gait.kernel_args()
         for t in rng.uniform(-0.1, gait.duration_s + 0.1, 40):
             g = np.empty((4, 6))
             _fourier_into(gait._omega, gait._cos, gait._sin, t + args[3], g)
@@ -299,3 +300,24 @@ def test_the_bounds_kernel_is_the_ramp_loop(config):
         np.testing.assert_array_equal(upper, np.maximum(wanted, low))
         np.testing.assert_array_equal(limited, (wanted < low - 1e-9).any(axis=1))
         np.testing.assert_array_equal(ramped, np.isfinite(ramp).any(axis=1))
+
+
+def test_the_command_kernel_is_the_gait_impedance_and_predictor_calls(config):
+    """ClosedLoopPredictor.command, one compiled call: the gait's derivatives,
+    impedance_wrench on them and the predictor on the gait's horizon poses,
+    each checked above against its formula, bit for bit."""
+    rng = np.random.default_rng(8)
+    predictor = ClosedLoopPredictor(config.control.period_s, config.horizon_steps, config.impedance)
+    body = config.body
+    inertia = np.ascontiguousarray(body.inertia_kg_m2, dtype=float)
+    for gait in _gaits(config, rng):
+        for t in np.r_[rng.uniform(-0.1, gait.duration_s + 0.1, 30), 0.0, gait.params.ramp_s, gait.duration_s]:
+            estimate = gait.derivatives(t, ORDER) + rng.normal(scale=[[0.01], [0.1], [1.0], [10.0]], size=(4, 6))
+            foot = rng.normal(scale=50.0, size=6)
+            desired, wrench, future = predictor.command(gait, t, estimate, foot, body.mass_kg, inertia)
+            expected = gait.derivatives(t, 3)
+            np.testing.assert_array_equal(desired, expected)
+            np.testing.assert_array_equal(
+                wrench, impedance_wrench(estimate, expected, foot, body.mass_kg, body.inertia_kg_m2, config.impedance))
+            np.testing.assert_array_equal(future, predictor.poses(gait.poses(t + predictor.times),
+                                                                  estimate[0] - expected[0], estimate[1] - expected[1]))

@@ -31,6 +31,8 @@ from numba import njit
 from scipy.linalg import expm
 
 from ..config import ImpedanceConfig
+from .gait import GaitTrajectory, _derivatives_into, _poses_into
+from .impedance import _impedance_into
 
 
 class ClosedLoopPredictor:
@@ -47,6 +49,23 @@ class ClosedLoopPredictor:
             system = np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]])
             for j, tau in enumerate(self.times):
                 self._position[j, axis], self._rate[j, axis] = expm(system * tau)[0]
+        # The impedance law's gains as its kernel takes them (rad/s, ratio).
+        self._gains = (2 * np.pi * gains.translation_natural_hz, gains.translation_damping_ratio,
+                       2 * np.pi * gains.rotation_natural_hz, gains.rotation_damping_ratio)
+
+    def command(self, trajectory: GaitTrajectory, t: float, estimate: np.ndarray, foot_wrench: np.ndarray,
+                mass_kg: float, inertia_body: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One platform's cycle from its ``estimate`` (4, 6) at ``t``: the desired
+        gait's derivatives (4, 6) (:meth:`GaitTrajectory.derivatives`), the
+        impedance law's wrench (6,) under the measured ``foot_wrench``
+        (:func:`~cdli_hil.control.impedance.impedance_wrench`) and the poses the
+        model predicts over the horizon (H+1, 6) (:meth:`poses` on the gait's
+        poses at ``t`` + the horizon's times): as those three, bit for bit, in
+        one compiled call (:func:`_command_into`)."""
+        desired, wrench, future = np.empty((4, 6)), np.empty(6), np.empty(self._position.shape)
+        _command_into(*trajectory.kernel_args(), float(t), estimate, foot_wrench, float(mass_kg), inertia_body,
+                      *self._gains, self.times, self._position, self._rate, desired, wrench, future)
+        return desired, wrench, future
 
     def poses(self, desired: np.ndarray, deviation: np.ndarray, deviation_rate: np.ndarray) -> np.ndarray:
         """(H+1, 6): the ``desired`` poses at the horizon's steps plus the
@@ -66,3 +85,16 @@ def _closed_loop_into(desired, position, rate, deviation, deviation_rate, out):
         for axis in range(out.shape[1]):
             out[j, axis] = (desired[j, axis] + position[j, axis] * deviation[axis]
                             + rate[j, axis] * deviation_rate[axis])
+
+
+@njit(cache=True)
+def _command_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, t,
+                  estimate, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, horizon, position, rate,
+                  desired, wrench, future):
+    """:meth:`ClosedLoopPredictor.command` into ``desired``, ``wrench`` and ``future``."""
+    _derivatives_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, t,
+                      desired)
+    _impedance_into(estimate, desired, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, wrench)
+    _poses_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration,
+                t + horizon, future)
+    _closed_loop_into(future, position, rate, estimate[0] - desired[0], estimate[1] - desired[1], future)

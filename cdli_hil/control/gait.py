@@ -148,7 +148,7 @@ class GaitTrajectory:
         ramp_s = self.params.ramp_s
         return _RAMP(self._progress(t, ramp_s)) * _RAMP(self._progress(self.duration_s - t, ramp_s))
 
-    def _kernel_args(self):
+    def kernel_args(self) -> tuple:
         """The compiled evaluations' arguments: series, phase shift, home, start offset, ramp, trial."""
         offset = self._start_offset
         return (self._omega, self._cos, self._sin, self.phase_offset * self.params.stride_s, self.home,
@@ -165,7 +165,7 @@ class GaitTrajectory:
         compiled call (:func:`_derivatives_into`).
         """
         out = np.empty((order + 1, 6))
-        _derivatives_into(*self._kernel_args(), float(t), out)
+        _derivatives_into(*self.kernel_args(), float(t), out)
         return out
 
     def poses(self, times: np.ndarray) -> np.ndarray:
@@ -174,7 +174,7 @@ class GaitTrajectory:
         (:func:`_poses_into`)."""
         times = np.ascontiguousarray(times, dtype=float)
         out = np.empty((len(times), 6))
-        _poses_into(*self._kernel_args(), times, out)
+        _poses_into(*self.kernel_args(), times, out)
         return out
 
 

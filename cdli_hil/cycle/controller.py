@@ -20,7 +20,6 @@ from ..config import Config
 from ..control.dynamics import ClosedLoopPredictor
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
-from ..control.impedance import impedance_wrench
 from ..control.otd import TensionDistributor
 from ..interference.distances import RELEASED
 from ..interference.manager import InterferenceManager, PlatformView
@@ -59,6 +58,7 @@ class PlatformController:
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
         self.predictor = ClosedLoopPredictor(config.control.period_s, config.horizon_steps,
                                              config.impedance)
+        self.inertia = np.ascontiguousarray(config.body.inertia_kg_m2, dtype=float)
         self.last_pose = platform.home.copy()
         self.last_wrench_matrix = wrench_matrix_at(platform.home, self.anchors, self.attachments)
         self.last_setpoints = self.reference.copy()
@@ -109,12 +109,9 @@ class PlatformController:
         periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / self.config.control.period_s))
         self.last_t = t
         estimate = self.estimator.step(dkp.pose if dkp.converged else None, periods)
-        desired = self.trajectory.derivatives(t, order=3)
-        body = self.config.body
-        wrench = impedance_wrench(estimate, desired, foot_wrench_sensor, body.mass_kg, body.inertia_kg_m2,
-                                  self.config.impedance)
-        future = self.predictor.poses(self.trajectory.poses(t + self.predictor.times), estimate[0] - desired[0],
-                                      estimate[1] - desired[1])
+        desired, wrench, future = self.predictor.command(self.trajectory, t, estimate,
+                                                         np.ascontiguousarray(foot_wrench_sensor, dtype=float),
+                                                         self.config.body.mass_kg, self.inertia)
         return _Sensed(dkp, estimate, future, desired, wrench)
 
     def view(self, sensed: _Sensed) -> PlatformView:
