@@ -49,6 +49,7 @@ class RigIO(Rig):
         self._reported = {q: layout.view(self._values, q) for q in layout.offsets}  # each quantity's part of it
         self._reported[Quantity.LENGTH][:] = self._reported[Quantity.TRUTH][:] = np.nan
         self._reported[Quantity.CONTACT][:] = np.nan  # truth too, logged only
+        self._all_fresh = np.ones(self._reported[Quantity.LENGTH].shape, bool)  # each cycle's lengths_fresh starts so
         heartbeat_s = binding.heartbeat_period_s
         self._heartbeat_every = max(1, int(round(heartbeat_s / period_s)))
         self._heartbeat_slot: int | None = None
@@ -236,7 +237,7 @@ class RigIO(Rig):
         self._accepted_rows.clear()
         self._accepted_frames.clear()
         reported = self._reported
-        fresh = np.ones(reported[Quantity.LENGTH].shape, bool)
+        fresh = self._all_fresh.copy()
         for name in pending:
             fresh.flat[self._length_cells[name]] = False
         return CycleInputs(

@@ -221,6 +221,7 @@ class InterferenceMonitor:
         self.contacts: dict[int, Contact] = {}
         self.version = 0  # counts the changes of ``contacts``: what depends on them is derived anew
         self._states = np.full(cables, FREE)
+        self._in_contact = np.zeros(0, dtype=np.int64)  # the pairs of ``contacts``, derived with the states
         self._previous = np.full(len(pairs), np.nan)  # L_md of the last cycle; NaN before the first: no crossing
 
     @property
@@ -236,6 +237,7 @@ class InterferenceMonitor:
         for c in self.contacts.values():
             s[c.released] = RELEASED
         self._states = s
+        self._in_contact = np.array(list(self.contacts), dtype=np.int64)
         self.version += 1
 
     def observe(self, l_md: np.ndarray, inside: np.ndarray) -> Observation:
@@ -245,7 +247,7 @@ class InterferenceMonitor:
                 ended.append(self.contacts.pop(pair))
         if ended:
             self._changed()
-        crossed, touching, near = _classify(l_md, inside, self._previous, np.array(list(self.contacts), dtype=np.int64),
+        crossed, touching, near = _classify(l_md, inside, self._previous, self._in_contact,
                                             self.eps_e, self.eps_r)
         touching = touching.tolist()
         uid = []

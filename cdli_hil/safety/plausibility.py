@@ -136,7 +136,7 @@ class Plausibility:
             fresh_wrench = self._wrench_fresh(p, inputs) and not inputs.wrench_saturated[p]
             converged = rec.dkp.converged and not rec.dkp.skipped
             tensions = inputs.tensions[p]
-            following = setpoints is None or float(np.max(np.abs(tensions - setpoints[p]))) <= self.deviation_n
+            following = setpoints is None or float(np.abs(tensions - setpoints[p]).max()) <= self.deviation_n
             if converged and fresh_wrench and following and inputs.lengths_fresh[p].all():
                 history.count = history.count + 1 if history.last_cycle == k - 1 else 1
                 history.last_cycle = k
