@@ -29,17 +29,65 @@ import threading
 import time
 
 import numpy as np
+from numba import njit
 
 from cdli_hil.config import Config
 from cdli_hil.drivers.binding import READINGS, WINCH, DbcBinding, MessageBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.codec import E2EError, FrameCodec
 from firmware_sim.faults import BUS_KINDS, Fault, FaultyBus, SimulatorFaults
+from firmware_sim.physics import AT_LENGTH, AT_SATURATED, AT_TENSION, AT_WRENCH
 from firmware_sim.prototype import Prototype
 
 RIG = "RIG"  # the target of faults acting on the whole rig
 MAX_SKIPPED_CYCLES = 1000  # a longer SYNC gap is a restarted controller
 STATE_OPERATIONAL, STATE_BRAKED = 1, 2
+SENSOR_FAULTS = ("encoder_freeze", "encoder_jump", "tension_drift", "wrench_saturation", "wrench_nan", "wrench_freeze")
+PHYSICS_FAULTS = ("estop", "cable_break", "winch_stuck")
+
+
+@njit(cache=True)
+def saturate_into(readings, low, high, at, fault_at, flags, max_tension, brake, faulty):
+    """The answer's ``readings`` (laid out as :func:`~firmware_sim.physics.readings_into`
+    writes them) saturated in place to the DBC range of their signals, ``low`` ..
+    ``high`` (a NaN, which no integer signal can carry, is sent as 0 and flagged):
+    a winch whose length or tension its frame cannot carry raises its fault flag
+    (written from ``readings[fault_at]``, with the injected ``flags``), a sensor
+    whose wrench it cannot its saturation flag. ``faulty`` (platforms, cables):
+    the winches that brake on their own faults, their fault flag or over-tension;
+    returns whether one of them is not braked yet."""
+    n_platforms, n_cables = flags.shape
+    beyond = np.empty(readings.shape[0], np.bool_)
+    for j in range(readings.shape[0]):
+        value = readings[j]
+        beyond[j] = np.isnan(value) or value < low[j] or value > high[j]
+        if beyond[j]:
+            readings[j] = min(max(0.0 if np.isnan(value) else value, low[j]), high[j])
+    newly = False
+    for p in range(n_platforms):
+        for i in range(n_cables):
+            c = p * n_cables + i
+            flag = flags[p, i] or beyond[at[AT_LENGTH] + c] or beyond[at[AT_TENSION] + c]
+            readings[fault_at + c] = 1.0 if flag else 0.0
+            # a tension saturated here is flagged already: the one compared is the one read
+            faulty[p, i] = flag or readings[at[AT_TENSION] + c] >= max_tension
+            newly |= faulty[p, i] and not brake[p, i]
+        for a in range(6):
+            if beyond[at[AT_WRENCH] + p * 6 + a]:
+                readings[at[AT_SATURATED] + p] = 1.0
+    return newly
+
+
+@njit(cache=True)
+def stale_into(now, last, limit, brake, stale):
+    """``stale``: the winches whose last setpoint (``last``, NaN for none yet) is
+    more than ``limit`` older than ``now``; returns whether one of them is not braked yet."""
+    newly = False
+    for p in range(last.shape[0]):
+        for i in range(last.shape[1]):
+            stale[p, i] = now - last[p, i] > limit
+            newly |= stale[p, i] and not brake[p, i]
+    return newly
 
 
 class FirmwareNodes:
@@ -93,12 +141,32 @@ class FirmwareNodes:
             raise ValueError(f"{config.dbc_path}: a winch's setpoint is carried by more than one message")
         self._arrived_rows: list[int] = []
         self._arrived_frames: list[bytes] = []
+        # A cycle's setpoints as they usually come, every message once in order: its cells concatenated once.
+        self._every_row = list(range(len(binding.setpoints)))
+        self._every_cell = tuple(np.concatenate(column) for column in zip(*self._setpoint_cells))
         # The readings of one answer, all in one vector, coded whole: the simulator's frames, then the answers.
         self._layout = layout = binding.layout(*READINGS)
         self._readings = np.zeros(layout.size)
-        self._into = {q: layout.view(self._readings, q) for q in layout.offsets}  # each quantity's part of it
+        # Where the prototype writes each reading (physics.readings_into's AT_* order) and where the flags go.
+        self._at = np.array([layout.offsets[q] for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.BRAKE,
+                                                         Quantity.WRENCH, Quantity.FORCE_SATURATED, Quantity.TRUTH,
+                                                         Quantity.CONTACT)], np.int64)
+        self._fault_at = layout.offsets[Quantity.FAULT]
+        # The readings the sensor faults act on (views into them).
+        self._lengths, self._tensions, self._wrench, self._saturated = (
+            layout.view(self._readings, q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH,
+                                                     Quantity.FORCE_SATURATED))
+        shape = self._last_setpoint.shape
+        self._flags = np.zeros(shape, bool)  # the injected winch fault flags (winch_fault_flag)
+        self._faulty, self._stale = np.zeros(shape, bool), np.zeros(shape, bool)
+        self._max_tension = float(config.firmware.winch_max_tension_n)
+        # The checks of each group of faults run only where the scenario has one.
+        self._physics_faults = not self.faults.kinds.isdisjoint(PHYSICS_FAULTS)
+        self._sensor_faults = not self.faults.kinds.isdisjoint(SENSOR_FAULTS)
         self._answers = (*binding.truth, *binding.answers)
         self._answer_block = binding.block(self._answers, layout)
+        self._answer_sends = [(m.frame_id, m.codec.fd) for m in self._answers]
+        self._counters = np.zeros(len(self._answers), np.int64)
         # The DBC's range of each reading's signals: what a node cannot encode it saturates and flags.
         self._low, self._high = np.full(layout.size, -np.inf), np.full(layout.size, np.inf)
         for quantity in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH, Quantity.CONTACT):
@@ -112,6 +180,16 @@ class FirmwareNodes:
         # echo a node's own frames, its own) is filtered before any decoding.
         port.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
                               for i in (self._sync_id, self._brake_id, *self._setpoints)])
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load the nodes' kernels (the prototype loads its own) before the first
+        SYNC: a numba cache load inside a real-time SYNC takes milliseconds. On
+        scratch copies, with arguments of the types of every later call."""
+        brake = self.prototype.winches.brake
+        saturate_into(self._readings.copy(), self._low, self._high, self._at, self._fault_at, self._flags,
+                      self._max_tension, brake, self._faulty.copy())
+        stale_into(0.0, self._last_setpoint, 0.0, brake, self._stale.copy())
 
     # -- one frame in ------------------------------------------------------------
     def handle(self, frame_id: int, data: bytes) -> None:
@@ -150,17 +228,20 @@ class FirmwareNodes:
         values = self._setpoint_values
         self._setpoint_block.decode_into(rows, self._arrived_frames, values)
         now = self.elapsed if self.lockstep else time.monotonic()
-        cells = [self._setpoint_cells[row] for row in dict.fromkeys(rows)]
-        platforms, cables, indices = (np.concatenate(column) for column in zip(*cells))
+        if rows == self._every_row:
+            platforms, cables, indices = self._every_cell
+        else:
+            cells = [self._setpoint_cells[row] for row in dict.fromkeys(rows)]
+            platforms, cables, indices = (np.concatenate(column) for column in zip(*cells))
         self.prototype.apply_setpoints(platforms, cables, values[indices])
         self._last_setpoint[platforms, cables] = now
         rows.clear()
         self._arrived_frames.clear()
 
-    def _brake_stale_winches(self, elapsed: np.ndarray, limit: float) -> None:
-        stale = elapsed > limit  # NaN (no setpoint yet) compares False
-        newly = stale & ~self.prototype.winches.brake
-        if np.any(newly):
+    def _brake_stale_winches(self, now: float, limit: float) -> None:
+        stale, brake = self._stale, self.prototype.winches.brake
+        if stale_into(now, self._last_setpoint, limit, brake, stale):
+            newly = stale & ~brake
             self.prototype.engage_brakes(stale)
             if not self.lockstep:
                 # No SYNC may ever come again (the controller died): report the
@@ -188,61 +269,38 @@ class FirmwareNodes:
         self.cycle, self.elapsed = k, elapsed
         if self.lockstep:
             # Counted in whole cycles, so the limit does not hang on round-off.
-            self._brake_stale_winches(self.elapsed - self._last_setpoint, round(self.timeout / self.period))
+            self._brake_stale_winches(float(self.elapsed), float(round(self.timeout / self.period)))
         t = self.elapsed * self.period
         stamp = t if self.lockstep else None
-        self._apply_physics_faults(t)
-        sample = self.prototype.sample()
-        self._apply_sensor_faults(t, sample)
-        into = self._into
-        into[Quantity.LENGTH][:] = sample.lengths
-        into[Quantity.TENSION][:] = sample.tensions
-        into[Quantity.BRAKE][:] = sample.brakes
-        into[Quantity.WRENCH][:] = sample.foot_wrench
-        into[Quantity.TRUTH][:] = sample.true_poses  # the simulator's node has no flag to raise
-        into[Quantity.CONTACT][:] = sample.contacts
-        beyond, view = self._saturate(self._readings), self._layout.view
-        # A winch whose reading its frame cannot carry says so with its fault flag, a sensor with its saturation flag.
-        flagged = self._fault_flags(t) | view(beyond, Quantity.LENGTH) | view(beyond, Quantity.TENSION)
-        self._brake_faulty_winches(flagged, sample)
-        into[Quantity.FAULT][:] = flagged
-        into[Quantity.FORCE_SATURATED][:, 0] = sample.saturated | view(beyond, Quantity.WRENCH).any(axis=1)
-        counters, silenced = np.full(len(self._answers), k, np.int64), ()
+        if self._physics_faults:
+            self._apply_physics_faults(t)
+        readings, brake = self._readings, self.prototype.winches.brake
+        self.prototype.sample_into(readings, self._at)  # the true poses too: the simulator's node has no flag to raise
+        if self._sensor_faults:
+            self._apply_sensor_faults(t)
+        if "winch_fault_flag" in self.faults.kinds:
+            for p, i, node in self._winches:
+                self._flags[p, i] = self.faults.active("winch_fault_flag", node, t) is not None
+        # A winch whose reading its frame cannot carry says so with its fault flag, a sensor with its saturation
+        # flag; a winch brakes on its own faults: its fault flag, or over-tension.
+        if saturate_into(readings, self._low, self._high, self._at, self._fault_at, self._flags, self._max_tension,
+                         brake, self._faulty):
+            self.prototype.engage_brakes(self._faulty)
+        counters, silenced = self._counters, ()
+        counters[:] = k
         if self.faults.kinds:
             faulted = [self._faulted(message, k, heartbeat=False) for message in self._answers]
             silenced = {m for m, alive in enumerate(faulted) if alive is None}
             counters[:] = [k if alive is None else alive for alive in faulted]
-        for m, (message, data) in enumerate(zip(self._answers, self._answer_block.encode(self._readings, counters))):
+        send = self.port.send  # as _put sends, less its call per frame
+        for m, ((frame_id, fd), data) in enumerate(zip(self._answer_sends, self._answer_block.encode(readings,
+                                                                                                     counters))):
             if m not in silenced:
-                self._put(message, data, stamp)
+                send(frame_id, data, stamp, fd)
         slot = k // self._heartbeat_every
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
-
-    def _saturate(self, readings: np.ndarray) -> np.ndarray:
-        """``readings`` saturated in place to the DBC range of their signals;
-        returns the mask of those it held beyond (a NaN, which no integer signal
-        can carry, is sent as 0 and flagged)."""
-        low, high = self._low, self._high
-        nan = np.isnan(readings)
-        beyond = nan | (readings < low) | (readings > high)
-        np.clip(np.where(nan, 0.0, readings), low, high, out=readings)
-        return beyond
-
-    def _fault_flags(self, t: float) -> np.ndarray:
-        """The winches whose fault flag is up (an injected ``winch_fault_flag``), (platforms, cables)."""
-        flagged = np.zeros(self._last_setpoint.shape, bool)
-        if "winch_fault_flag" in self.faults.kinds:
-            for p, i, node in self._winches:
-                flagged[p, i] = self.faults.active("winch_fault_flag", node, t) is not None
-        return flagged
-
-    def _brake_faulty_winches(self, flagged: np.ndarray, sample) -> None:
-        """A winch brakes on its own faults: its fault flag, or over-tension."""
-        faulty = flagged | (sample.tensions >= self.config.firmware.winch_max_tension_n)
-        if np.any(faulty & ~self.prototype.winches.brake):
-            self.prototype.engage_brakes(faulty)
 
     def _apply_physics_faults(self, t: float) -> None:
         faults = self.faults
@@ -255,29 +313,30 @@ class FirmwareNodes:
             for p, i, node in self._winches:
                 self.prototype.winches.stuck[p, i] = faults.active("winch_stuck", node, t) is not None
 
-    def _apply_sensor_faults(self, t: float, sample) -> None:
-        faults = self.faults
+    def _apply_sensor_faults(self, t: float) -> None:
+        """The sensor faults, on the readings just sampled (before their saturation)."""
+        faults, lengths, wrench = self.faults, self._lengths, self._wrench
         if not faults.kinds.isdisjoint(("encoder_freeze", "encoder_jump")):
             for p, i, node in self._winches:
                 if faults.active("encoder_freeze", node, t):
-                    sample.lengths[p, i] = self._frozen.setdefault((p, i), sample.lengths[p, i])
+                    lengths[p, i] = self._frozen.setdefault((p, i), lengths[p, i])
                 jump = faults.active("encoder_jump", node, t)
                 if jump:
-                    sample.lengths[p, i] += jump.value
+                    lengths[p, i] += jump.value
         if "tension_drift" in faults.kinds:
             for p, i, node in self._winches:
                 drift = faults.active("tension_drift", node, t)
                 if drift:
-                    sample.tensions[p, i] += drift.value * (t - drift.start_s)
+                    self._tensions[p, i] += drift.value * (t - drift.start_s)
         if not faults.kinds.isdisjoint(("wrench_saturation", "wrench_nan", "wrench_freeze")):
             for p, node in enumerate(self._sensors):
                 if faults.active("wrench_freeze", node, t):
-                    sample.foot_wrench[p] = self._frozen_wrench.setdefault(p, sample.foot_wrench[p].copy())
+                    wrench[p] = self._frozen_wrench.setdefault(p, wrench[p].copy())
                 if faults.active("wrench_nan", node, t):
-                    sample.foot_wrench[p] = np.nan
+                    wrench[p] = np.nan
                 if faults.active("wrench_saturation", node, t):
-                    sample.foot_wrench[p, 2] = -self.config.firmware.force_range_n
-                    sample.saturated[p] = True
+                    wrench[p, 2] = -self.config.firmware.force_range_n
+                    self._saturated[p] = 1.0
 
     def _send_heartbeats(self, stamp: float | None, winches: np.ndarray | None = None) -> None:
         """Every node's heartbeat, or only those carrying a state of ``winches``
@@ -324,7 +383,7 @@ class FirmwareNodes:
                     self.handle(msg.arbitration_id, bytes(msg.data))
                 if not self.lockstep:
                     now = time.monotonic()
-                    self._brake_stale_winches(now - self._last_setpoint, self.timeout)
+                    self._brake_stale_winches(now, float(self.timeout))
                     # Heartbeats on the node's own clock, SYNC or not, as a CANopen
                     # heartbeat producer: check-bus hears the rig before any controller runs.
                     slot = int((now - started) / self.binding.heartbeat_period_s)

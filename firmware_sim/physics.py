@@ -195,6 +195,54 @@ def sensors_into(true_lengths, rotation, force, cop, draws, noise, full_scale, r
 
 
 @njit(cache=True)
+def setpoints_into(platforms, cables, tensions, tension, setpoint, pretensioned):
+    """Winch (``platforms[j]``, ``cables[j]``)'s setpoint is ``tensions[j]``, each
+    winch at most once; one not yet pretensioned is pretensioned to it (its tension starts there)."""
+    for j in range(platforms.shape[0]):
+        p, i = platforms[j], cables[j]
+        if not pretensioned[p, i]:
+            tension[p, i] = tensions[j]
+            pretensioned[p, i] = True
+        setpoint[p, i] = tensions[j]
+
+
+# Where readings_into writes each reading in the flat vector: its ``at`` entries.
+AT_LENGTH, AT_TENSION, AT_BRAKE, AT_WRENCH, AT_SATURATED, AT_TRUTH, AT_CONTACT = range(7)
+
+
+@njit(cache=True)
+def readings_into(t, touching, position, rotation, anchors, attachments, tension, brake, poses,
+                  pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
+                  force, cop, draws, noise, full_scale, resolution, at, readings):
+    """Every sensor's reading at ``t``, into the flat vector ``readings``, each
+    (platforms, columns) array row by row from ``readings[at[AT_...]]``: the
+    cables and contacts brought up to the present pose (:func:`cables_into`), the
+    encoders and wrench sensors (:func:`sensors_into`), tensions, brakes (1/0),
+    the saturation flags (one per platform), the true ``poses`` (platforms, 6)
+    and each platform's deepest contact (:func:`deepest_into`)."""
+    n_platforms, n_cables = tension.shape
+    lengths, ws = np.empty((n_platforms, n_cables)), np.empty((n_platforms, 6, n_cables))
+    cables_into(t, touching, position, rotation, anchors, attachments, tension, pair_platform, pair_first,
+                pair_second, side, gap, gap_time, released, touched_at, depth, point, lengths, ws)
+    encoders, wrench, saturated = np.empty((n_platforms, n_cables)), np.empty((n_platforms, 6)), np.empty(
+        n_platforms, np.bool_)
+    sensors_into(lengths, rotation, force, cop, draws, noise, full_scale, resolution, encoders, wrench, saturated)
+    report = np.zeros((n_platforms, 5))
+    deepest_into(pair_platform, pair_first, pair_second, released, depth, touched_at, tension, t, report)
+    for p in range(n_platforms):
+        for i in range(n_cables):
+            readings[at[AT_LENGTH] + p * n_cables + i] = encoders[p, i]
+            readings[at[AT_TENSION] + p * n_cables + i] = tension[p, i]
+            readings[at[AT_BRAKE] + p * n_cables + i] = 1.0 if brake[p, i] else 0.0
+        for a in range(6):
+            readings[at[AT_WRENCH] + p * 6 + a] = wrench[p, a]
+            readings[at[AT_TRUTH] + p * 6 + a] = poses[p, a]
+        readings[at[AT_SATURATED] + p] = 1.0 if saturated[p] else 0.0
+        for a in range(5):
+            readings[at[AT_CONTACT] + p * 5 + a] = report[p, a]
+
+
+@njit(cache=True)
 def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, in_flight):
     """The winch loops of one step (before the braked drums' springs)."""
     delay = in_flight.shape[0]

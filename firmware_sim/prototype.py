@@ -24,12 +24,16 @@ from cdli_hil.config import Config
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector, wrench_matrix_at
-from firmware_sim.physics import cables_into, deepest_into, integrate, sensors_into
+from firmware_sim.physics import cables_into, integrate, readings_into, setpoints_into
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
 LOAD_BLOCK_STEPS = 1024  # the walker's load is tabulated this many physics steps ahead
 NOISE_BLOCK_SAMPLES = 1024  # the wrench sensors' noise is drawn this many samples ahead
+# Where Prototype.sample lays its readings out for readings_into: lengths, tensions, brakes (2 x 8 each),
+# wrench (2 x 6), saturated (2), true poses (2 x 6), contacts (2 x 5).
+SAMPLE_AT = (0, 16, 32, 48, 60, 62, 74)
+SAMPLE_SIZE = 84
 
 
 @dataclass
@@ -102,15 +106,6 @@ class ContactStates:
     def state(self) -> tuple[np.ndarray, ...]:
         return self.side, self.gap, self.gap_time, self.released, self.touched_at, self.depth, self.point
 
-    def deepest(self, platforms: int, tension: np.ndarray, t: float) -> np.ndarray:
-        """Per platform the deepest contact in progress, (platforms, 5): the
-        released and the support cable's numbers (from 1; 0 0 for none), the
-        depth (m), the released cable's tension (N) and the time since the touch (s)."""
-        report = np.zeros((platforms, 5))
-        deepest_into(self.platform, self.first, self.second, self.released, self.depth, self.touched_at, tension, t,
-                     report)
-        return report
-
 
 @dataclass(frozen=True)
 class FootLoad:
@@ -134,7 +129,10 @@ class Sample:
     foot_wrench: np.ndarray  # (2, 6) sensor reading, platform frame
     saturated: np.ndarray  # (2,) bool
     true_poses: np.ndarray  # (2, 6)
-    contacts: np.ndarray  # (2, 5) the deepest contact per platform (ContactStates.deepest)
+    # (2, 5) per platform the deepest contact in progress (physics.deepest_into): the released and the
+    # support cable's numbers (from 1; 0 0 for none), the depth (m), the released cable's tension (N)
+    # and the time since the touch (s)
+    contacts: np.ndarray
 
 
 class Prototype:
@@ -173,6 +171,7 @@ class Prototype:
         self._draws, self._drawn = np.empty((0, 2, 6)), 0  # drawn ahead, and how many of them used
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
+        self._sample_at = np.array(SAMPLE_AT, np.int64)
         self.warm_up()
 
     def apply_setpoint(self, platform: int, cable: int, tension: float) -> None:
@@ -183,12 +182,10 @@ class Prototype:
         w.setpoint[platform, cable] = tension
 
     def apply_setpoints(self, platforms: np.ndarray, cables: np.ndarray, tensions: np.ndarray) -> None:
-        """:meth:`apply_setpoint` of each (platform, cable, tension), at once; each winch at most once."""
+        """:meth:`apply_setpoint` of each (platform, cable, tension), at once (one compiled
+        call; int64 and float64 arrays); each winch at most once."""
         w = self.winches
-        fresh = ~w.pretensioned[platforms, cables]
-        w.tension[platforms[fresh], cables[fresh]] = tensions[fresh]
-        w.pretensioned[platforms, cables] = True
-        w.setpoint[platforms, cables] = tensions
+        setpoints_into(platforms, cables, tensions, w.tension, w.setpoint, w.pretensioned)
 
     def engage_brakes(self, mask: np.ndarray | None = None) -> None:
         w = self.winches
@@ -246,16 +243,23 @@ class Prototype:
         self.steps += steps
 
     def sample(self) -> Sample:
-        s = self.states
+        r = np.empty(SAMPLE_SIZE)
+        self.sample_into(r, self._sample_at)
+        return Sample(lengths=r[0:16].reshape(2, 8), tensions=r[16:32].reshape(2, 8), brakes=r[32:48].reshape(2, 8) != 0,
+                      foot_wrench=r[48:60].reshape(2, 6), saturated=r[60:62] != 0, true_poses=r[62:74].reshape(2, 6),
+                      contacts=r[74:84].reshape(2, 5))
+
+    def sample_into(self, readings: np.ndarray, at: np.ndarray) -> None:
+        """What the sensors read now, into ``readings`` where ``at`` says
+        (:func:`~firmware_sim.physics.readings_into`: one compiled call)."""
+        self._readings_into(readings, at, self._next_draws())
+
+    def _readings_into(self, readings: np.ndarray, at: np.ndarray, draws: np.ndarray) -> None:
+        s, w, c = self.states, self.winches, self.contacts
         force, cop = self._foot_load(self.steps, 1)
-        lengths, _ = self.cables()
-        sample = Sample(lengths=np.empty((2, 8)), tensions=self.winches.tension.copy(),
-                        brakes=self.winches.brake.copy(), foot_wrench=np.empty((2, 6)),
-                        saturated=np.empty(2, bool), true_poses=s.poses,
-                        contacts=self.contacts.deepest(len(lengths), self.winches.tension, self.steps * self.dt))
-        sensors_into(lengths, s.rotation, force[0], cop[0], self._next_draws(), self._noise, self._range,
-                     self.config.firmware.encoder_resolution_m, sample.lengths, sample.foot_wrench, sample.saturated)
-        return sample
+        readings_into(self.steps * self.dt, self.touching, s.position, s.rotation, self.anchors, self.attachments,
+                      w.tension, w.brake, s.poses, *c.pairs, *c.state, force[0], cop[0], draws, self._noise,
+                      self._range, self.config.firmware.encoder_resolution_m, at, readings)
 
     def _next_draws(self) -> np.ndarray:
         """The sensors' next standard normal draws (2, 6), drawn a block at a time:
@@ -272,11 +276,9 @@ class Prototype:
         contacts' look at the present pose is the one the first step takes)."""
         self.advance(0.0)
         self.cables()
-        force, cop = self._foot_load(0, 1)
-        s = self.states
-        sensors_into(np.ones((2, 8)), s.rotation, force[0], cop[0], np.zeros((2, 6)), self._noise, self._range, 1.0,
-                     np.empty((2, 8)), np.empty((2, 6)), np.empty(2, bool))
-        self.contacts.deepest(len(self.anchors), self.winches.tension, 0.0)
+        self._readings_into(np.empty(SAMPLE_SIZE), self._sample_at, np.zeros((2, 6)))  # no draw used
+        none = np.zeros(0, np.int64)
+        self.apply_setpoints(none, none, np.zeros(0))
 
     def cables(self) -> tuple[np.ndarray, np.ndarray]:
         """The true cable lengths (2, 8) and wrench matrices W (2, 6, 8) now, the

@@ -263,8 +263,30 @@ def _compile(message: cantools.database.can.Message, protected: bool) -> tuple[S
 # The columns of a block's signal table (float64: every integer in it is far below 2**53).
 _ROW, _INDEX, _START, _LENGTH, _SIGNED, _SCALE, _OFFSET, _LO, _HI, _RAW_LO, _RAW_HI = range(11)
 # The columns of its message table: the payload's first byte in the block, its
-# length, the alive counter's first bit (-1: not protected).
-_FIRST_BYTE, _BYTES, _ALIVE_BIT = range(3)
+# length, the alive counter's first bit (-1: not protected), its E2E data ID (the frame ID).
+_FIRST_BYTE, _BYTES, _ALIVE_BIT, _DATA_ID = range(4)
+E2E_P01_POLYNOMIAL = 0x1D  # CRC-8 SAE J1850
+
+
+@njit(cache=True)
+def _crc8_byte(crc, byte):
+    """CRC-8 SAE J1850 (polynomial 0x1D, MSB first) of ``crc`` extended by ``byte``."""
+    crc ^= byte
+    for _ in range(8):
+        crc = ((crc << 1) ^ E2E_P01_POLYNOMIAL) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc
+
+
+@njit(cache=True)
+def _p01_crc(data, first_byte, length, data_id):
+    """E2E Profile 1's CRC of the frame at ``first_byte`` (data ID mode BOTH, as
+    ``e2e.p01.e2e_p01_protect`` computes it): start value 0, no final XOR, over
+    the data ID's low and high byte, then the payload after the CRC byte."""
+    crc = _crc8_byte(0, data_id & 0xFF)
+    crc = _crc8_byte(crc, (data_id >> 8) & 0xFF)
+    for b in range(first_byte + 1, first_byte + length):
+        crc = _crc8_byte(crc, np.int64(data[b]))
+    return crc
 
 
 @njit(cache=True)
@@ -295,9 +317,10 @@ def _get_bits(data, first_byte, start, length):
 
 @njit(cache=True)
 def _pack_block(values, alive, signals, messages, out, bad):
-    """Every message's payload into ``out`` (back to back), ``values[index]`` per
-    signal as :func:`_pack` does it; ``bad[m]``: a value of message m that the
-    tables cannot vouch for (out of range, NaN, beyond its bits)."""
+    """Every message's frame into ``out`` (back to back), ``values[index]`` per
+    signal as :func:`_pack` does it, E2E protected as :meth:`MessageCodec.encode`
+    protects it; ``bad[m]``: a value of message m that the tables cannot vouch
+    for (out of range, NaN, beyond its bits). Returns how many such messages."""
     out[:] = 0
     for m in range(messages.shape[0]):
         bad[m] = False
@@ -314,6 +337,13 @@ def _pack_block(values, alive, signals, messages, out, bad):
             bad[m] = True
             continue
         _put_bits(out, messages[m, _FIRST_BYTE], int(signals[s, _START]), int(signals[s, _LENGTH]), np.int64(raw))
+    n_bad = 0
+    for m in range(messages.shape[0]):
+        n_bad += bad[m]
+        if messages[m, _ALIVE_BIT] >= 0 and not bad[m]:
+            first = messages[m, _FIRST_BYTE]
+            out[first] = _p01_crc(out, first, messages[m, _BYTES], messages[m, _DATA_ID])
+    return n_bad
 
 
 @njit(cache=True)
@@ -356,13 +386,13 @@ class FrameBlock:
                 raise ValueError(f"message {codec.name} has no signal {', '.join(sorted(unknown))}")
         self.compiled = all(c.signals is not None and all(s.arithmetic for s in c.signals) for c in self.codecs)
         lengths = np.array([c.length for c in self.codecs], np.int64)
-        self._ends = np.cumsum(lengths).tolist()
-        self._starts = [0, *self._ends[:-1]]
-        self._protected = [(n, c.frame_id) for n, c in enumerate(self.codecs) if c.protected]
+        ends = np.cumsum(lengths).tolist()
+        starts = [0, *ends[:-1]]
+        self._bounds = tuple(zip(starts, ends))
         if not self.compiled:
             return
-        self._messages = np.stack([self._starts, lengths, [c._alive_start if c.protected else -1 for c in self.codecs]],
-                                  axis=1).astype(np.int64)
+        self._messages = np.stack([starts, lengths, [c._alive_start if c.protected else -1 for c in self.codecs],
+                                   [c.frame_id for c in self.codecs]], axis=1).astype(np.int64)
         self._encode_table = self._table(encode=True)
         self._decode_table = self._table(encode=False)
         rows = self._decode_table[:, _ROW].astype(np.int64)
@@ -394,20 +424,18 @@ class FrameBlock:
         _unpack_block(np.frombuffer(bytes(1), np.uint8), alive[:0], self._decode_table, self._first, self._count,
                       self._messages, values)
 
-    def encode(self, values: np.ndarray, alive: np.ndarray) -> list[bytearray]:
+    def encode(self, values: np.ndarray, alive: np.ndarray) -> list[bytes]:
         """Every message's frame, from ``values`` (float64) with ``alive[m]`` the
-        alive counter's source of message m (an int64 array; ignored where not protected)."""
+        alive counter's source of message m (an int64 array; ignored where not protected).
+        Compiled, the frames' bytes are built in one pass, CRCs included, and cut from one buffer."""
         if not self.compiled:
-            return [bytearray(c.encode(self._values_of(m, values), int(alive[m]))) for m, c in enumerate(self.codecs)]
-        _pack_block(values, alive, self._encode_table, self._messages, self._out, self._bad)
+            return [c.encode(self._values_of(m, values), int(alive[m])) for m, c in enumerate(self.codecs)]
+        bad = _pack_block(values, alive, self._encode_table, self._messages, self._out, self._bad)
         raw = self._out.tobytes()
-        frames = [bytearray(raw[a:b]) for a, b in zip(self._starts, self._ends)]
-        for m, frame_id in self._protected:
-            e2e.p01.e2e_p01_protect(frames[m], frame_id, increment_counter=False)
-        if self._bad.any():
+        frames = [raw[a:b] for a, b in self._bounds]
+        if bad:
             for m in np.flatnonzero(self._bad).tolist():
-                codec = self.codecs[m]
-                frames[m] = bytearray(codec.encode(self._values_of(m, values), int(alive[m])))
+                frames[m] = self.codecs[m].encode(self._values_of(m, values), int(alive[m]))
         return frames
 
     def _values_of(self, m: int, values: np.ndarray) -> dict[str, float]:
