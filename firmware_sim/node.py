@@ -185,10 +185,15 @@ class FirmwareNodes:
     def _warm_up(self) -> None:
         """Load the nodes' kernels (the prototype loads its own) before the first
         SYNC: a numba cache load inside a real-time SYNC takes milliseconds. On
-        scratch copies, with arguments of the types of every later call."""
-        brake = self.prototype.winches.brake
-        saturate_into(self._readings.copy(), self._low, self._high, self._at, self._fault_at, self._flags,
-                      self._max_tension, brake, self._faulty.copy())
+        scratch copies, with arguments of the types of every later call; the
+        prototype's state and its noise are left as they were."""
+        brake, readings = self.prototype.winches.brake, self._readings.copy()
+        # One answer's path through, but the noise and the sending: the first SYNC finds it warm (its
+        # first calls cost several times the later ones: rotation_vector's, each kernel's, the block's).
+        self.prototype.dry_sample_into(readings, self._at)
+        saturate_into(readings, self._low, self._high, self._at, self._fault_at, self._flags, self._max_tension,
+                      brake, self._faulty.copy())
+        self._answer_block.encode(readings, self._counters)
         stale_into(0.0, self._last_setpoint, 0.0, brake, self._stale.copy())
 
     # -- one frame in ------------------------------------------------------------
@@ -297,6 +302,7 @@ class FirmwareNodes:
                                                                                                      counters))):
             if m not in silenced:
                 send(frame_id, data, stamp, fd)
+        self.prototype.draw_ahead()  # the answer is out: the next one's noise now
         slot = k // self._heartbeat_every
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot

@@ -169,6 +169,7 @@ class Prototype:
         self._load = self._tabulate_load(0, LOAD_BLOCK_STEPS)
         self._rng = np.random.default_rng(fw.seed)
         self._draws, self._drawn = np.empty((0, 2, 6)), 0  # drawn ahead, and how many of them used
+        self.draw_ahead()
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
         self._sample_at = np.array(SAMPLE_AT, np.int64)
@@ -254,6 +255,11 @@ class Prototype:
         (:func:`~firmware_sim.physics.readings_into`: one compiled call)."""
         self._readings_into(readings, at, self._next_draws())
 
+    def dry_sample_into(self, readings: np.ndarray, at: np.ndarray) -> None:
+        """:meth:`sample_into` without noise, drawing none: a warm-up's (the
+        contacts' look at the present pose is the one the next step takes)."""
+        self._readings_into(readings, at, np.zeros((2, 6)))
+
     def _readings_into(self, readings: np.ndarray, at: np.ndarray, draws: np.ndarray) -> None:
         s, w, c = self.states, self.winches, self.contacts
         force, cop = self._foot_load(self.steps, 1)
@@ -261,11 +267,16 @@ class Prototype:
                       w.tension, w.brake, s.poses, *c.pairs, *c.state, force[0], cop[0], draws, self._noise,
                       self._range, self.config.firmware.encoder_resolution_m, at, readings)
 
-    def _next_draws(self) -> np.ndarray:
-        """The sensors' next standard normal draws (2, 6), drawn a block at a time:
-        the generator gives a block the very numbers it gives draw by draw."""
+    def draw_ahead(self) -> None:
+        """Draw the sensors' next block of noise once this one is used up: the nodes
+        call it after an answer went out, so that no answer waits for a block
+        (~0.3 ms); the generator gives a block the very numbers it gives draw by draw."""
         if self._drawn == len(self._draws):
             self._draws, self._drawn = self._rng.normal(0.0, 1.0, (NOISE_BLOCK_SAMPLES, 2, 6)), 0
+
+    def _next_draws(self) -> np.ndarray:
+        """The sensors' next standard normal draws (2, 6)."""
+        self.draw_ahead()  # when no one drew ahead
         self._drawn += 1
         return self._draws[self._drawn - 1]
 
@@ -276,7 +287,7 @@ class Prototype:
         contacts' look at the present pose is the one the first step takes)."""
         self.advance(0.0)
         self.cables()
-        self._readings_into(np.empty(SAMPLE_SIZE), self._sample_at, np.zeros((2, 6)))  # no draw used
+        self.dry_sample_into(np.empty(SAMPLE_SIZE), self._sample_at)
         none = np.zeros(0, np.int64)
         self.apply_setpoints(none, none, np.zeros(0))
 
