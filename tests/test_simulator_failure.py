@@ -9,20 +9,21 @@ from cdli_hil.cli import main
 from cdli_hil.runtime.exitcode import ExitCode
 from firmware_sim.prototype import Prototype
 
-FAILS_AT = 30  # the simulator's sample of this cycle raises
+FAILS_AT = 30  # the simulator's sampling in this SYNC raises
 
 
 def _failing_sample(monkeypatch):
-    original = Prototype.sample
+    """The nodes' sampling (one call per SYNC) raises after FAILS_AT calls."""
+    original = Prototype.sample_into
     calls = {"n": 0}
 
-    def failing(self):
+    def failing(self, readings, at):
         calls["n"] += 1
         if calls["n"] > FAILS_AT:
             raise FloatingPointError("the physics diverged\nat step 3001")
-        return original(self)
+        return original(self, readings, at)
 
-    monkeypatch.setattr(Prototype, "sample", failing)
+    monkeypatch.setattr(Prototype, "sample_into", failing)
 
 
 def test_an_error_in_the_simulator_ends_the_run_in_one_line(tmp_path, monkeypatch, capsys):
