@@ -19,6 +19,7 @@ from .kinematics.geometry import cable_vectors, wrench_matrix
 from .kinematics.workspace import closure_margin
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+MODEL_SAMPLE_S = 0.01  # the IETA model's poses at most this far apart (Config.model_stride)
 DEFAULT_CONFIG = CONFIG_DIR / "cdli.toml"
 FD_CONFIG = CONFIG_DIR / "cdli_fd.toml"  # the same rig on CAN FD, for rates the classic bus cannot carry
 CABLES_PER_PLATFORM = 8
@@ -329,6 +330,20 @@ class Config:
     def horizon_steps(self) -> int:
         """IETA's horizon in control steps at this rate (at least one)."""
         return max(1, round(self.interference.horizon_s * self.control.rate_hz))
+
+    @property
+    def model_stride(self) -> int:
+        """Control steps between the IETA model's predicted poses: one at the
+        paper's 100 Hz, and at higher rates as many as keep them MODEL_SAMPLE_S
+        apart. A contact is found between two samples by interpolation either
+        way, and the gait is smooth at that scale, while the horizon's every
+        sample costs the cycle (200 steps at 1 kHz would be 10 times 100 Hz's)."""
+        return max(1, round(MODEL_SAMPLE_S * self.control.rate_hz))
+
+    @property
+    def model_samples(self) -> int:
+        """The model's samples after the present one, covering the horizon."""
+        return -(-self.horizon_steps // self.model_stride)
 
     def with_rate(self, rate_hz: float) -> Config:
         rate_hz = _check_rate(self.path, rate_hz)

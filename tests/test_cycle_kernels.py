@@ -205,8 +205,9 @@ def test_the_wrapped_wrench_matrix_kernel_is_numpys_bit_for_bit(config, seed):
         assert manager.wrapped(1 - platform, pose, wm) is wm  # no contacts of the other platform: W as it is
 
 
-def _numpy_model_steps(future, manager, first, second, eps_e):
-    """Eqs (1)-(5) at every horizon step, then each pair's first step within eps_e, linearly."""
+def _numpy_model_steps(future, manager, first, second, eps_e, stride=1):
+    """Eqs (1)-(5) at every sample of the horizon, then each pair's first sample within eps_e,
+    linearly, in steps (``stride`` a sample)."""
     horizon = future.shape[1]
     checks = [pair_check(future[:, j], manager.attachments, manager.anchors, first, second) for j in range(horizon)]
     l_md, inside = np.array([c[0] for c in checks]), np.array([c[1] for c in checks])
@@ -217,7 +218,7 @@ def _numpy_model_steps(future, manager, first, second, eps_e):
             now = side * l_md[j, q]
             if now <= eps_e and inside[j, q]:
                 before = side * l_md[j - 1, q]
-                out[q] = j - 1 + (before - eps_e) / (before - now) if before > eps_e else j - 1.0
+                out[q] = stride * (j - 1 + (before - eps_e) / (before - now) if before > eps_e else j - 1.0)
                 break
     return out
 
@@ -229,7 +230,8 @@ def _moving_future(config, rng, horizon):
     return homes[:, None] + rng.normal(0.0, 0.02, (2, 1, 6)) + taus[None, :, None] * velocity[:, None]
 
 
-def test_the_model_steps_stop_early_with_the_same_steps(config):
+@pytest.mark.parametrize("stride", [1, 5])
+def test_the_model_steps_stop_early_with_the_same_steps(config, stride):
     rng = np.random.default_rng(8)
     manager = InterferenceManager(config, ORDER)
     eps_e = 0.05  # wide: many pairs meet within the horizon, some do not
@@ -238,8 +240,8 @@ def test_the_model_steps_stop_early_with_the_same_steps(config):
         future = _moving_future(config, rng, config.horizon_steps)
         pairs = rng.choice(len(manager.pairs), 12, replace=False)
         first, second = manager.pairs.first[pairs], manager.pairs.second[pairs]
-        got = mgr._model_steps(future, manager.attachments, manager.anchors, first, second, eps_e)
-        np.testing.assert_array_equal(got, _numpy_model_steps(future, manager, first, second, eps_e))
+        got = mgr._model_steps(future, manager.attachments, manager.anchors, first, second, eps_e, stride)
+        np.testing.assert_array_equal(got, _numpy_model_steps(future, manager, first, second, eps_e, stride))
         found += np.isfinite(got).sum()
     assert 0 < found < 40 * 12
 
@@ -262,7 +264,7 @@ def test_the_cycles_ieta_kernel_is_its_parts(config):
                 estimates, future, manager.attachments, manager.anchors, manager.pose_fit.extrapolate,
                 manager.pose_fit.fit, manager.pairs.first, manager.pairs.second, manager.pair_platform, near, l_md,
                 manager.chosen, *ending, cfg.interference.eps_e_m, manager.distance_fit.extrapolate,
-                manager.distance_fit.fit, manager.fe, mgr._COPLANAR_ORDERS)
+                manager.distance_fit.fit, manager.fe, mgr._COPLANAR_ORDERS, cfg.model_stride)
             paper = manager.chosen if manager.chosen < mgr.PAPER_METHODS else -1
             e_steps, logged, e_ends = manager._ieta_steps(near, l_md, estimates, paper, False, ending)
             model = manager._model_steps(near, future)
@@ -321,3 +323,32 @@ def test_the_command_kernel_is_the_gait_impedance_and_predictor_calls(config):
                 wrench, impedance_wrench(estimate, expected, foot, body.mass_kg, body.inertia_kg_m2, config.impedance))
             np.testing.assert_array_equal(future, predictor.poses(gait.poses(t + predictor.times),
                                                                   estimate[0] - expected[0], estimate[1] - expected[1]))
+
+
+def test_the_model_sampled_every_ten_steps_at_1khz_finds_the_contacts_of_every_step(config):
+    """At 1 kHz the model's poses are 10 steps (MODEL_SAMPLE_S) apart. Where
+    |L_md| crosses eps_e between two samples, the interpolated contact is the
+    one found step by step to hundredths of a step; where the perpendicular's
+    feet reach the cables between them it is found at a sample, within one of
+    the step-by-step time, as 100 Hz finds it within one step."""
+    fast = config.with_rate(1000.0)
+    stride = fast.model_stride
+    assert (stride, fast.model_samples, fast.horizon_steps) == (10, 20, 200) and config.model_stride == 1
+    rng = np.random.default_rng(11)
+    manager = InterferenceManager(fast, ORDER)
+    first, second = manager.pairs.first, manager.pairs.second
+    eps_e, errors = 0.004, []
+    for _ in range(60):
+        homes = np.array([p.home for p in fast.platforms])
+        velocity = rng.normal(0.0, [0.3] * 3 + [0.5] * 3, (2, 6))
+        taus = np.arange(fast.horizon_steps + 1) * fast.control.period_s
+        every = homes[:, None] + rng.normal(0.0, 0.02, (2, 1, 6)) + taus[None, :, None] * velocity[:, None]
+        step_by_step = mgr._model_steps(every, manager.attachments, manager.anchors, first, second, eps_e, 1)
+        sampled = mgr._model_steps(np.ascontiguousarray(every[:, ::stride]), manager.attachments, manager.anchors,
+                                   first, second, eps_e, stride)
+        met = np.isfinite(step_by_step) & np.isfinite(sampled) & (step_by_step > 0)
+        errors.extend(sampled[met] - step_by_step[met])
+    errors = np.array(errors)
+    assert len(errors) > 50
+    assert np.median(np.abs(errors)) < 0.01 and np.mean(np.abs(errors) < 0.5) > 0.9
+    assert np.abs(errors).max() < stride  # within a sample either way

@@ -35,7 +35,7 @@ MIN_LENGTHS_FOR_DKP = 7
 class _Sensed:
     dkp: DkpResult
     estimate: np.ndarray
-    future: np.ndarray  # (H+1, 6) the poses the rigid-body model under the impedance law predicts
+    future: np.ndarray  # (S+1, 6) the poses the model under the impedance law predicts, Config.model_stride steps apart
     desired: np.ndarray
     wrench: np.ndarray
 
@@ -58,7 +58,7 @@ class PlatformController:
             solver=config.otd.solver,
         )
         self.reference = np.full(len(self.anchors), config.tension.reference_n)
-        self.predictor = ClosedLoopPredictor(config.control.period_s, config.horizon_steps,
+        self.predictor = ClosedLoopPredictor(config.control.period_s * config.model_stride, config.model_samples,
                                              config.impedance)
         self.inertia = np.ascontiguousarray(config.body.inertia_kg_m2, dtype=float)
         self.last_pose = platform.home.copy()

@@ -67,7 +67,7 @@ class PlatformView:
 
     pose: np.ndarray  # (6,) DKP pose
     estimate: np.ndarray  # (4, 6) pose and derivatives
-    future: np.ndarray  # (H+1, 6) the poses the rigid-body model predicts at the horizon's steps 0..H
+    future: np.ndarray  # (S+1, 6) the poses the rigid-body model predicts, Config.model_stride steps apart
     wrench: np.ndarray  # (6,) commanded cable wrench
     wrench_matrix: np.ndarray  # (6, 8) at the DKP pose
     previous: np.ndarray  # (8,) last setpoints
@@ -240,7 +240,7 @@ def _closest_rows(near, l_md, pair_platform, platforms):
 @njit(cache=True)
 def _ieta_of_cycle(estimates, future, attachments, anchors, pose_extrapolate, pose_fit, first, second, pair_platform,
                    near, l_md, chosen, ending, ending_sides, eps_e, distance_extrapolate, distance_fit, fe,
-                   coplanar_orders):
+                   coplanar_orders, stride):
     """The cycle's IETA in one call: :func:`_ieta_cycle` (the paper's methods:
     the ``chosen`` one on every pair of ``near``, all three on each platform's
     closest pair) and :func:`_model_steps` on the pairs that need the model
@@ -254,7 +254,7 @@ def _ieta_of_cycle(estimates, future, attachments, anchors, pose_extrapolate, po
                                       ending_sides, eps_e, distance_extrapolate, distance_fit, fe, coplanar_orders)
     closest = _closest_rows(near, l_md, pair_platform, platforms)
     rows = np.arange(len(near)) if chosen == _MODEL else closest[closest >= 0]
-    model = _model_steps(future, attachments, anchors, first[near[rows]], second[near[rows]], eps_e)
+    model = _model_steps(future, attachments, anchors, first[near[rows]], second[near[rows]], eps_e, stride)
     ieta = np.full((platforms, 4), np.nan)
     found = 0
     for p in range(platforms):
@@ -266,12 +266,12 @@ def _ieta_of_cycle(estimates, future, attachments, anchors, pose_extrapolate, po
 
 
 @njit(cache=True)
-def _model_steps(future, attachments, anchors, first, second, eps_e):
-    """Eqs (1)-(5) along the poses the model predicts, ``future`` (P, H+1, 6):
-    for each pair (``first``, ``second``) the steps until |L_md| first comes
-    within eps_e on the side it has now (or changes sign), both feet of the
-    perpendicular on the cables; linear between the horizon's steps, NaN if
-    not within the horizon."""
+def _model_steps(future, attachments, anchors, first, second, eps_e, stride):
+    """Eqs (1)-(5) along the poses the model predicts, ``future`` (P, S+1, 6),
+    ``stride`` control steps apart: for each pair (``first``, ``second``) the
+    steps until |L_md| first comes within eps_e on the side it has now (or
+    changes sign), both feet of the perpendicular on the cables; linear
+    between the samples, NaN if not within the horizon."""
     horizon, k = future.shape[1], len(first)
     out = np.full(k, np.nan)
     if k == 0:
@@ -293,7 +293,8 @@ def _model_steps(future, attachments, anchors, first, second, eps_e):
             elif out[q] != out[q]:
                 now = side[q] * l_md[q]
                 if now <= eps_e and inside[q]:
-                    out[q] = j - 1 + (before[q] - eps_e) / (before[q] - now) if before[q] > eps_e else j - 1.0
+                    out[q] = stride * (j - 1 + (before[q] - eps_e) / (before[q] - now) if before[q] > eps_e
+                                       else j - 1.0)
                     pending -= 1
             before[q] = side[q] * l_md[q]
         if pending == 0:
@@ -446,7 +447,7 @@ class InterferenceManager:
         homes = np.array([p.home for p in self.config.platforms])
         estimates = np.zeros((len(homes), len(self._factorials), homes.shape[1]))
         estimates[:, 0] = homes
-        future = np.repeat(homes[:, None], self.config.horizon_steps + 1, axis=1)
+        future = np.repeat(homes[:, None], self.config.model_samples + 1, axis=1)
         self.ieta_all_methods(np.zeros(1, dtype=np.int64), estimates, future)
         self._ieta(np.zeros(1, dtype=np.int64), np.zeros(len(self.pairs)), estimates, future)
         left = self.config.platforms[0]
@@ -542,7 +543,7 @@ class InterferenceManager:
         (len(pairs), 4) in the order of METHODS (NaN: none predicted): eq. (6),
         and eq. (11) with n = 2 and n = 3, on the cables extrapolated from the
         platforms' ``estimates`` (P, n+1, 6) by eq. (9); and the model's, along
-        its predicted poses ``future`` (P, H+1, 6; NaN without them). The cycle
+        its predicted poses ``future`` (P, S+1, 6; NaN without them). The cycle
         runs the configured method on every pair within eps_r and all of them
         only on the logged ones; this is all of them on any pairs, to compare or
         time them."""
@@ -556,7 +557,8 @@ class InterferenceManager:
 
     def _model_steps(self, pairs: np.ndarray, future: np.ndarray) -> np.ndarray:
         return _model_steps(np.ascontiguousarray(future, dtype=float), self.attachments, self.anchors,
-                            self.pairs.first[pairs], self.pairs.second[pairs], self.config.interference.eps_e_m)
+                            self.pairs.first[pairs], self.pairs.second[pairs], self.config.interference.eps_e_m,
+                            self.config.model_stride)
 
     def _ieta(self, near: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, future: np.ndarray):
         """IETA of the cycle: the configured method's steps to the contact for
@@ -573,7 +575,7 @@ class InterferenceManager:
         return _ieta_of_cycle(estimates, future, self.attachments, self.anchors, self.pose_fit.extrapolate,
                               self.pose_fit.fit, self.pairs.first, self.pairs.second, self.pair_platform, near, l_md,
                               self.chosen, *ending, i.eps_e_m, self.distance_fit.extrapolate, self.distance_fit.fit,
-                              self.fe, _COPLANAR_ORDERS)
+                              self.fe, _COPLANAR_ORDERS, self.config.model_stride)
 
     # -- one cycle -------------------------------------------------------------------
     def update(self, cycle: int, views: list[PlatformView]) -> ManagementResult:
@@ -675,11 +677,12 @@ class InterferenceManager:
         """The wrench matrices of ``platforms`` (the others None: Fig. 3 looks
         only at the pair's) at the poses predicted ``steps`` ahead, where
         Fig. 3 judges a release: eq. (14) on the estimate, or the model's
-        predicted poses (linear between the horizon's steps)."""
+        predicted poses (linear between its samples)."""
         matrices: list[np.ndarray | None] = [None] * len(views)
         if self.chosen == _MODEL:
-            whole = min(int(steps), len(views[0].future) - 2)
-            frac = steps - whole
+            samples = steps / self.config.model_stride
+            whole = min(int(samples), len(views[0].future) - 2)
+            frac = samples - whole
         else:
             t_hat = steps / self.fe
             powers = t_hat ** np.arange(len(self._factorials)) / self._factorials  # Taylor weights t^k / k!
