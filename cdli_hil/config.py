@@ -338,7 +338,7 @@ class Config:
         apart. A contact is found between two samples by interpolation either
         way, and the gait is smooth at that scale, while the horizon's every
         sample costs the cycle (200 steps at 1 kHz would be 10 times 100 Hz's)."""
-        return max(1, round(MODEL_SAMPLE_S * self.control.rate_hz))
+        return max(1, int(MODEL_SAMPLE_S * self.control.rate_hz + 1e-9))  # floored: never further apart
 
     @property
     def model_samples(self) -> int:
