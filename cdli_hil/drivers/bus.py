@@ -141,11 +141,11 @@ def bus_failure(interface: str | None, channel: str | None, exc: BaseException) 
     return f"cannot open CAN interface '{interface}' channel '{channel}': {exc}{hint}"
 
 
-def _copy(msg: can.Message, cls: type[can.Message] = can.Message) -> can.Message:
+def _copy(msg: can.Message) -> can.Message:
     """A copy of ``msg`` as deep as ``copy.deepcopy`` makes it (the data is
     copied, the rest is immutable), built field by field: no ``Message.__init__``
     and its keyword handling, no deepcopy dispatch (docs/performance.md)."""
-    copy = object.__new__(cls)  # its fields set below, each as it is in msg
+    copy = object.__new__(can.Message)  # its fields set below, each as it is in msg
     copy.timestamp = msg.timestamp
     copy.arbitration_id = msg.arbitration_id
     copy.is_extended_id = msg.is_extended_id
