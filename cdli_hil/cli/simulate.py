@@ -25,6 +25,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_trial(p, "runs/simulate")
     p.add_argument("--wall-clock", action="store_true",
                    help="the simulator in a thread on the wall clock instead of lock-step (a quick look only)")
+    p.add_argument("--any-cpu", action="store_true",
+                   help="lock-step threads wherever the kernel puts them (default: both on the CPU it starts on, "
+                        "which hands over faster; docs/performance.md)")
     p.add_argument("--realtime", nargs=0, action=_RenamedToWallClock, help=argparse.SUPPRESS)
     p.add_argument("--scenario", help="inject the faults of config/scenarios/NAME.toml (or a path)")
     return p
@@ -42,4 +45,5 @@ def handle(args) -> ExitCode:
         if args.duration is None:
             config = config.with_duration(scenario.duration_s)
     return print_trial(simulate(config, Path(args.out), lockstep=not args.wall_clock, show_progress=not args.quiet,
-                                faults=faults, can_log=args.can_log, ignore_bus_load=args.ignore_bus_load))
+                                faults=faults, can_log=args.can_log, ignore_bus_load=args.ignore_bus_load,
+                                any_cpu=args.any_cpu))

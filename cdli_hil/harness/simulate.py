@@ -23,6 +23,7 @@ from ..cycle.data import CycleInputs
 from ..cycle.rig import Rig, RigError
 from ..drivers.bus import BusOptions
 from ..drivers.nodes import open_dbc_rig
+from ..runtime.affinity import one_cpu
 from ..runtime.trial import TrialOutcome, admit_schedule, run_trial
 
 SIM_CHANNEL = "cdli-sim"
@@ -80,13 +81,16 @@ def start_firmware(name: str, config: Config, options: BusOptions, lockstep: boo
 
 def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bool = True,
              firmware: str = "sim", faults: tuple[dict, ...] = (), on_cycle: Callable[[int], None] | None = None,
-             can_log: str = "can.log", ignore_bus_load: bool = False) -> TrialOutcome:
+             can_log: str = "can.log", ignore_bus_load: bool = False, any_cpu: bool = False) -> TrialOutcome:
     """Run one trial and write the run folder ``out``; ``faults`` (a scenario's)
     are handed to the firmware backend; ``on_cycle`` as for :func:`run_trial`;
     ``can_log``'s suffix picks the CAN log's python-can format (.log, .blf, .asc...).
     The virtual bus carries anything, so the schedule is judged against the
     configured bus, as ``run`` judges it (:func:`admit_schedule`; ``ignore_bus_load``
     runs one over the limit, with a warning).
+    In lock-step the controller's and the simulator's threads share the CPU
+    this one runs on (:func:`~cdli_hil.runtime.affinity.one_cpu`; ``any_cpu``:
+    wherever the kernel puts them), recorded as ``cpu`` in the summary.
     Raises :class:`SimulatorError` when the simulator stopped on an error
     (the run folder is written all the same)."""
     bus_load = admit_schedule(config, ignore_bus_load)  # before the run folder: a refused run leaves none
@@ -94,23 +98,25 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     mode = "lock-step" if lockstep else "real-time"
     rig = open_dbc_rig(config, options, mode, out / can_log)  # a DBC lacking a message fails here, before anything starts
-    try:
-        firmware_nodes = start_firmware(firmware, config, options, lockstep, faults)
-    except BaseException:
-        rig.close()
-        raise
-    switch_interval = sys.getswitchinterval()
-    if not lockstep:
-        # Controller and simulator threads share one interpreter: hand it over
-        # every 0.5 ms instead of 5 ms, or frames miss a 10 ms period's deadline.
-        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-    watched = _WatchedRig(rig, firmware_nodes)
-    try:
-        outcome = run_trial(config, out, watched, mode, show_progress, extra_summary={"bus_load": bus_load},
-                            on_cycle=on_cycle)
-    finally:
-        sys.setswitchinterval(switch_interval)
-        firmware_nodes.stop()
+    # The simulator's thread, started in the block, inherits the CPU.
+    with one_cpu(lockstep and not any_cpu) as cpu:
+        try:
+            firmware_nodes = start_firmware(firmware, config, options, lockstep, faults)
+        except BaseException:
+            rig.close()
+            raise
+        switch_interval = sys.getswitchinterval()
+        if not lockstep:
+            # Controller and simulator threads share one interpreter: hand it over
+            # every 0.5 ms instead of 5 ms, or frames miss a 10 ms period's deadline.
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        watched = _WatchedRig(rig, firmware_nodes)
+        try:
+            outcome = run_trial(config, out, watched, mode, show_progress,
+                                extra_summary={"bus_load": bus_load, "cpu": cpu}, on_cycle=on_cycle)
+        finally:
+            sys.setswitchinterval(switch_interval)
+            firmware_nodes.stop()
     error = getattr(firmware_nodes, "error", None)
     if error is not None:
         at = "" if watched.failed_at is None else f" before cycle {watched.failed_at}"
