@@ -206,11 +206,14 @@ def test_bench_json_has_the_baselines(tmp_path, capsys):
     assert set(b["targets"]) == {"otd_10x_slsqp", "otd_p99_under_60us", "dkp_10x_least_squares", "cycle_p99_under_500us"}
     sim = result["simulation"]
     assert set(sim) == {"100", "1000"} and "simulator thread" in printed and "hand-over" in printed
+    assert "one CPU" in printed and "any CPU" in printed
     for s in sim.values():
         # one thread's CPU time cannot exceed the wall time it ran in, nor the process's
         assert 0 < s["controller_update_us"] and 0 < s["controller_thread_us"] <= 1.01 * s["wall_us_per_cycle"]
-        assert 0 < s["simulator_thread_us"] <= 1.01 * s["wall_us_per_cycle"]
+        assert 0 < s["simulator_thread_us"] <= 1.01 * s["wall_us_per_cycle"] and s["other_threads_us"] >= -1.0
         assert s["met"] == (s["x_realtime"] >= s["target_x"])
+        assert s["any_cpu"]["x_realtime"] > 0
+        assert s["one_cpu_speedup"] == pytest.approx(s["any_cpu"]["wall_us_per_cycle"] / s["wall_us_per_cycle"])
     # the same poses for every DKP solver, all at the least-squares optimum
     dkp = b["dkp"]["methods"]
     assert all(m["converged_share"] == 1.0 for m in dkp.values())

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import resource
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,6 +73,7 @@ OTD_TARGET_X = 10.0
 OTD_TARGET_US = 60.0  # p99 per platform
 DKP_TARGET_X = 10.0
 SIM_TARGET_X = {100.0: 10.0, 1000.0: 1.0}  # lock-step simulation, x real time
+SIM_THREAD = "firmware-sim"  # the in-process simulator's thread (firmware_sim.node), timed by its CPU clock
 # Extra cables of the scaled geometries: a default cable's anchor and attachment
 # moved by up to these amounts (m), kept within the default's bounding boxes.
 ANCHOR_SPREAD = np.array([0.05, 0.15, 0.30])
@@ -546,45 +548,63 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
 def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, float]]:
     """Lock-step simulation, firmware physics and CAN included, at each bench
     rate over ``seconds`` of the trial: the multiple of real time, and where a
-    cycle's wall time goes. The simulator runs in a thread of this process: of
-    the process's CPU time, the controller thread's own (its update, the
-    logged ``wall_update_us``, CAN I/O, watchdog and logs) and the rest, the
-    simulator thread's; the wall time neither ran is the hand-overs between
-    them (a thread woken, the other waiting for it) and whatever else the
-    machine ran meanwhile. The interpreter lock lets one thread run at a time,
-    so the three add up to the wall time."""
-    from .simulate import simulate
-
+    cycle's wall time goes. The simulator runs in a thread of this process:
+    the controller thread's CPU time (its update, the logged ``wall_update_us``,
+    CAN I/O, watchdog and logs), the simulator thread's, and the wall time
+    neither ran, the hand-overs between them (a thread woken, the other waiting
+    for it) and whatever else the machine ran meanwhile. The interpreter lock
+    lets one thread run at a time, so the three add up to the wall time. Both
+    threads share one CPU, as ``simulate`` runs them; the same trial with the
+    threads on any CPU (``any_cpu``) is run right after, side by side."""
     result = {}
     for rate in RATES_HZ:
         cfg = config.with_rate(rate).with_duration(seconds)
-        cycles = int(round(seconds * rate))
-        first = max(1, cycles // 10)  # past the first cycles' one-off costs
-        marks: dict[str, tuple[int, float, float, float]] = {}
-
-        def mark(done: int, first: int = first, marks: dict = marks) -> None:
-            now = (done, time.perf_counter(), time.thread_time(), time.process_time())
-            if done == first:
-                marks["start"] = now
-            marks["end"] = now  # the last cycle run, also of a trial that tripped
-
-        with tempfile.TemporaryDirectory() as tmp:
-            # The simulator's speed on this config's frames, at rates its bus would not carry (1 kHz classic).
-            outcome = simulate(cfg, Path(tmp), show_progress=False, on_cycle=mark, ignore_bus_load=True)
-            with open(Path(tmp) / "cycles.csv") as log:
-                column = log.readline().rstrip("\n").split(",").index("wall_update_us")
-                update = [float(row.split(",")[column]) for row in log.readlines()[first:]]
-        start, end = marks.get("start", marks["end"]), marks["end"]
-        timed = max(end[0] - start[0], 1)
-        wall, controller, process = (1e6 * (b - a) / timed for a, b in zip(start[1:], end[1:]))
+        one = _simulation_timed(cfg, any_cpu=False)
+        anywhere = _simulation_timed(cfg, any_cpu=True)
         result[str(int(rate))] = {
-            "x_realtime": outcome.summary["sim_speed_x_realtime"], "wall_us_per_cycle": wall,
-            "target_x": SIM_TARGET_X[rate], "met": bool(outcome.summary["sim_speed_x_realtime"] >= SIM_TARGET_X[rate]),
+            **one, "target_x": SIM_TARGET_X[rate], "met": bool(one["x_realtime"] >= SIM_TARGET_X[rate]),
             "budget_us_per_cycle": 1e6 / (rate * SIM_TARGET_X[rate]),
-            "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if update else float("nan"),
-            "simulator_thread_us": process - controller, "handover_us": wall - process,
+            "any_cpu": {k: anywhere[k] for k in ("x_realtime", "wall_us_per_cycle")},
+            "one_cpu_speedup": anywhere["wall_us_per_cycle"] / one["wall_us_per_cycle"],
         }
     return result
+
+
+def _simulation_timed(config: Config, any_cpu: bool) -> dict[str, float]:
+    """One lock-step trial of :func:`simulation_speed`, timed past its first tenth:
+    the controller's thread by its CPU clock, the simulator's (the backend's
+    ``firmware-sim`` thread) by its own, and whatever else the process ran
+    (numerical libraries' helper threads) apart."""
+    from .simulate import simulate
+
+    cycles = int(round(config.trial.duration_s * config.control.rate_hz))
+    first = max(1, cycles // 10)  # past the first cycles' one-off costs
+    marks: dict[str, tuple[int, float, float, float, float]] = {}
+    clocks: list[int] = []
+
+    def mark(done: int) -> None:
+        if not clocks:
+            clocks.extend(time.pthread_getcpuclockid(t.ident) for t in threading.enumerate() if t.name == SIM_THREAD)
+        simulator = sum(time.clock_gettime(c) for c in clocks)
+        now = (done, time.perf_counter(), time.thread_time(), simulator, time.process_time())
+        if done == first:
+            marks["start"] = now
+        marks["end"] = now  # the last cycle run, also of a trial that tripped
+
+    with tempfile.TemporaryDirectory() as tmp:
+        # The simulator's speed on this config's frames, at rates its bus would not carry (1 kHz classic).
+        outcome = simulate(config, Path(tmp), show_progress=False, on_cycle=mark, ignore_bus_load=True,
+                           any_cpu=any_cpu)
+        with open(Path(tmp) / "cycles.csv") as log:
+            column = log.readline().rstrip("\n").split(",").index("wall_update_us")
+            update = [float(row.split(",")[column]) for row in log.readlines()[first:]]
+    start, end = marks.get("start", marks["end"]), marks["end"]
+    timed = max(end[0] - start[0], 1)
+    wall, controller, simulator, process = (1e6 * (b - a) / timed for a, b in zip(start[1:], end[1:]))
+    return {"x_realtime": outcome.summary["sim_speed_x_realtime"], "wall_us_per_cycle": wall,
+            "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if update else float("nan"),
+            "simulator_thread_us": simulator, "other_threads_us": process - controller - simulator,
+            "handover_us": wall - controller - simulator}
 
 
 def _resident_mib() -> float:
@@ -691,11 +711,17 @@ def format_bench(result: dict) -> str:
               f"{'yes' if tg['dkp_10x_least_squares']['same_final_error'] else 'no'}",
               f"  {'whole cycle p99 us, worst rate':<32}{verdict['cycle_p99_under_500us']}"]
     sim = result["simulation"]
-    lines += ["", "lock-step simulation, firmware physics included; us per cycle, mean (one thread runs at a time)",
+    lines += ["", "lock-step simulation, firmware physics included, both threads on one CPU; us per cycle, mean "
+              "(one thread runs at a time)",
               f"{'rate':<10}{'x real time':>12}{'target':>8}{'wall':>8}{'budget':>8}{'controller thread':>19}"
-              f"{'of it update':>14}{'simulator thread':>18}{'hand-over':>11}"]
+              f"{'of it update':>14}{'simulator thread':>18}{'hand-over':>11}{'other threads':>15}"]
     for rate, r in sim.items():
         lines.append(f"{rate + ' Hz':<10}{r['x_realtime']:>12.2f}{r['target_x']:>8g}{r['wall_us_per_cycle']:>8.0f}"
                      f"{r['budget_us_per_cycle']:>8.0f}{r['controller_thread_us']:>19.0f}{r['controller_update_us']:>14.0f}"
-                     f"{r['simulator_thread_us']:>18.0f}{r['handover_us']:>11.0f}   {'met' if r['met'] else 'NOT met'}")
+                     f"{r['simulator_thread_us']:>18.0f}{r['handover_us']:>11.0f}{r['other_threads_us']:>15.0f}"
+                     f"   {'met' if r['met'] else 'NOT met'}")
+    lines += ["the same trials with the threads on any CPU (simulate --any-cpu), run right after:"]
+    for rate, r in sim.items():
+        lines.append(f"{rate + ' Hz':<10}{r['any_cpu']['x_realtime']:>12.2f}{'':>8}{r['any_cpu']['wall_us_per_cycle']:>8.0f}"
+                     f"   one CPU {r['one_cpu_speedup']:.2f} x faster")
     return "\n".join(lines)
