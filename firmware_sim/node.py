@@ -197,7 +197,7 @@ class FirmwareNodes:
         stale_into(0.0, self._last_setpoint, 0.0, brake, self._stale.copy())
 
     # -- one frame in ------------------------------------------------------------
-    def handle(self, frame_id: int, data: bytes) -> None:
+    def handle(self, frame_id: int, data: bytes | bytearray) -> None:
         setpoint = self._setpoints.get(frame_id)
         if setpoint is not None:
             row, codec = setpoint
@@ -386,7 +386,7 @@ class FirmwareNodes:
             while not self._stop.is_set():
                 msg = self.port.recv(timeout=poll_s)
                 if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
-                    self.handle(msg.arbitration_id, bytes(msg.data))
+                    self.handle(msg.arbitration_id, msg.data)  # a received frame's data: no one changes it
                 if not self.lockstep:
                     now = time.monotonic()
                     self._brake_stale_winches(now, float(self.timeout))

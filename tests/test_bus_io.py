@@ -2,6 +2,8 @@
 ``CandumpWriter`` writes the lines python-can's candump writer writes."""
 
 import io
+import threading
+import time
 
 import can
 import pytest
@@ -120,6 +122,31 @@ def test_filters_match_as_python_cans(filters):
             sender.shutdown()
             receiver.shutdown()
     assert heard[LocalVirtualBus] == heard[can.interfaces.virtual.VirtualBus]
+
+
+@pytest.mark.parametrize("filters", [FILTERS[0], None], ids=["filtered here", "no filters"])
+def test_recv_waits_its_timeout_for_a_frame_that_passes(filters):
+    """recv(timeout) skips frames its filters refuse, returns the first that
+    passes as soon as it comes, and None once the timeout is over in all."""
+    sender, receiver = can.Bus(interface="virtual", channel="io-wait"), LocalVirtualBus(channel="io-wait")
+    try:
+        receiver.set_filters(filters)
+        assert receiver.recv(0) is None and receiver.recv(0.0) is None
+        if filters is not None:
+            for _ in range(3):
+                sender.send(can.Message(arbitration_id=0x200, is_extended_id=False, data=b""))
+            t0 = time.monotonic()
+            assert receiver.recv(0.05) is None
+            assert 0.04 < time.monotonic() - t0 < 1.0
+        later = threading.Timer(0.05, lambda: sender.send(can.Message(arbitration_id=0x101, is_extended_id=False,
+                                                                      data=b"\x01")))
+        later.start()
+        msg = receiver.recv(None)  # waits for ever: until the frame comes
+        later.join()
+        assert (msg.arbitration_id, bytes(msg.data)) == (0x101, b"\x01")
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
 
 
 def test_bounded_queue_and_own_messages():

@@ -8,6 +8,7 @@ a python-can format chosen by the file suffix (``.log`` is candump's format).
 from __future__ import annotations
 
 import argparse
+import logging
 import queue
 import time
 from dataclasses import dataclass, field, replace
@@ -19,6 +20,8 @@ import can.interfaces.virtual
 import can.io.canutils
 
 from ..config import BusConfig
+
+_BUS_LOG = logging.getLogger("can.bus")  # BusABC.recv's logger: a received frame logged where it would log it
 
 CANFD_MTU = 72  # linux/can.h: a SocketCAN link that carries CAN FD frames; a classic one has 16
 FD_PROTOCOLS = (can.CanProtocol.CAN_FD, can.CanProtocol.CAN_FD_NON_ISO)
@@ -174,7 +177,7 @@ class _Frame(can.Message):
 
 class LocalVirtualBus(can.interfaces.virtual.VirtualBus):
     """python-can's ``virtual`` bus, on its channels and with its frames, less
-    three costs per frame that are pure overhead in one process (the lock-step
+    four costs per frame that are pure overhead in one process (the lock-step
     simulation hands ~45 frames a cycle across it):
 
     - the receive queue is a ``queue.SimpleQueue`` (C) instead of a ``queue.Queue``
@@ -184,7 +187,9 @@ class LocalVirtualBus(can.interfaces.virtual.VirtualBus):
     - filters that name exact identifiers under one mask, as the simulator's nodes
       set, are matched in ``_recv_internal`` against a set, the hook python-can
       gives an interface that filters itself (it then skips ``BusABC``'s loop over
-      the filter dicts); any other filters are left to ``BusABC``.
+      the filter dicts); any other filters are left to ``BusABC``;
+    - ``recv`` is ``BusABC.recv``'s loop and this ``_recv_internal`` in one call
+      where the filters are matched here or there are none.
 
     Plain ``VirtualBus`` instances on the same channel send to it and receive from
     it as from one of their own. ``__init__`` is ``VirtualBus.__init__`` but for the
@@ -226,6 +231,26 @@ class LocalVirtualBus(can.interfaces.virtual.VirtualBus):
             return msg, False
         # Filtered out: None, and BusABC.recv waits again for what is left of the timeout.
         return (msg if (msg.arbitration_id & self._mask, msg.is_extended_id) in ids else None), True
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """``BusABC.recv`` in one call where no filters are set or they are
+        matched here: the next frame that passes, waiting up to ``timeout`` in
+        all (None: for ever), or None. Other filters: ``BusABC.recv`` itself."""
+        ids = self._ids
+        if ids is None and self._filters is not None:
+            return super().recv(timeout)
+        self._check_if_open()
+        get, mask, now = self.queue.get, self._mask, time.monotonic
+        end = None if timeout is None else now() + timeout
+        while True:
+            try:
+                msg = get(True, None if end is None else max(end - now(), 0.0))
+            except queue.Empty:
+                return None
+            if ids is None or (msg.arbitration_id & mask, msg.is_extended_id) in ids:
+                if _BUS_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
+                    _BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+                return msg
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """``VirtualBus.send``: a copy of ``msg`` to every other bus on the channel."""

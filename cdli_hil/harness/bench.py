@@ -30,6 +30,7 @@ issue's targets are judged from them.
 from __future__ import annotations
 
 import math
+import os
 import resource
 import tempfile
 import threading
@@ -564,7 +565,7 @@ def simulation_speed(config: Config, seconds: float) -> dict[str, dict[str, floa
         result[str(int(rate))] = {
             **one, "target_x": SIM_TARGET_X[rate], "met": bool(one["x_realtime"] >= SIM_TARGET_X[rate]),
             "budget_us_per_cycle": 1e6 / (rate * SIM_TARGET_X[rate]),
-            "any_cpu": {k: anywhere[k] for k in ("x_realtime", "wall_us_per_cycle")},
+            "any_cpu": {k: anywhere[k] for k in ("x_realtime", "wall_us_per_cycle", "steal_share")},
             "one_cpu_speedup": anywhere["wall_us_per_cycle"] / one["wall_us_per_cycle"],
         }
     return result
@@ -582,14 +583,18 @@ def _simulation_timed(config: Config, any_cpu: bool) -> dict[str, float]:
     marks: dict[str, tuple[int, float, float, float, float]] = {}
     clocks: list[int] = []
 
+    steal: dict[str, dict[int, int]] = {}
+
     def mark(done: int) -> None:
         if not clocks:
             clocks.extend(time.pthread_getcpuclockid(t.ident) for t in threading.enumerate() if t.name == SIM_THREAD)
         simulator = sum(time.clock_gettime(c) for c in clocks)
         now = (done, time.perf_counter(), time.thread_time(), simulator, time.process_time())
         if done == first:
-            marks["start"] = now
+            marks["start"], steal["start"] = now, _steal_ticks()
         marks["end"] = now  # the last cycle run, also of a trial that tripped
+        if done == cycles:
+            steal["end"] = _steal_ticks()
 
     with tempfile.TemporaryDirectory() as tmp:
         # The simulator's speed on this config's frames, at rates its bus would not carry (1 kHz classic).
@@ -601,10 +606,27 @@ def _simulation_timed(config: Config, any_cpu: bool) -> dict[str, float]:
     start, end = marks.get("start", marks["end"]), marks["end"]
     timed = max(end[0] - start[0], 1)
     wall, controller, simulator, process = (1e6 * (b - a) / timed for a, b in zip(start[1:], end[1:]))
+    # The CPUs the trial ran on: the one it was pinned to, or all.
+    cpus = steal.get("end", {}).keys() if outcome.summary["cpu"] is None else [outcome.summary["cpu"]]
+    stolen = sum(steal["end"][c] - steal["start"][c] for c in cpus) if "start" in steal and cpus else None
     return {"x_realtime": outcome.summary["sim_speed_x_realtime"], "wall_us_per_cycle": wall,
             "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if update else float("nan"),
             "simulator_thread_us": simulator, "other_threads_us": process - controller - simulator,
-            "handover_us": wall - controller - simulator}
+            "handover_us": wall - controller - simulator,
+            "steal_share": None if stolen is None else
+            stolen / (os.sysconf("SC_CLK_TCK") * len(cpus) * (end[1] - start[1]))}
+
+
+def _steal_ticks() -> dict[int, int]:
+    """Per CPU, the clock ticks its hypervisor has run something else on it
+    (Linux /proc/stat, "steal"; empty elsewhere): on a shared virtual machine,
+    time a benchmark waited without running."""
+    try:
+        lines = Path("/proc/stat").read_text().splitlines()
+    except OSError:
+        return {}
+    return {int(f[0][3:]): int(f[8]) for f in (line.split() for line in lines)
+            if f[0].startswith("cpu") and f[0] != "cpu" and len(f) > 8}
 
 
 def _resident_mib() -> float:
@@ -642,6 +664,10 @@ def format_soak(result: dict) -> str:
 
 
 # -- the table -------------------------------------------------------------------------------
+
+
+def _share(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:.0f}%"
 
 
 def _row(name: str, t: dict, *extra: str, width: int = 34) -> str:
@@ -714,14 +740,16 @@ def format_bench(result: dict) -> str:
     lines += ["", "lock-step simulation, firmware physics included, both threads on one CPU; us per cycle, mean "
               "(one thread runs at a time)",
               f"{'rate':<10}{'x real time':>12}{'target':>8}{'wall':>8}{'budget':>8}{'controller thread':>19}"
-              f"{'of it update':>14}{'simulator thread':>18}{'hand-over':>11}{'other threads':>15}"]
+              f"{'of it update':>14}{'simulator thread':>18}{'hand-over':>11}{'other threads':>15}{'stolen':>8}"]
     for rate, r in sim.items():
         lines.append(f"{rate + ' Hz':<10}{r['x_realtime']:>12.2f}{r['target_x']:>8g}{r['wall_us_per_cycle']:>8.0f}"
                      f"{r['budget_us_per_cycle']:>8.0f}{r['controller_thread_us']:>19.0f}{r['controller_update_us']:>14.0f}"
                      f"{r['simulator_thread_us']:>18.0f}{r['handover_us']:>11.0f}{r['other_threads_us']:>15.0f}"
-                     f"   {'met' if r['met'] else 'NOT met'}")
+                     f"{_share(r['steal_share']):>8}   {'met' if r['met'] else 'NOT met'}")
     lines += ["the same trials with the threads on any CPU (simulate --any-cpu), run right after:"]
     for rate, r in sim.items():
         lines.append(f"{rate + ' Hz':<10}{r['any_cpu']['x_realtime']:>12.2f}{'':>8}{r['any_cpu']['wall_us_per_cycle']:>8.0f}"
-                     f"   one CPU {r['one_cpu_speedup']:.2f} x faster")
+                     f"   one CPU {r['one_cpu_speedup']:.2f} x faster; stolen {_share(r['any_cpu']['steal_share'])}")
+    lines.append("stolen: the share of the timed wall time the host ran something else on the trial's CPUs "
+                 "(/proc/stat steal)")
     return "\n".join(lines)
