@@ -302,7 +302,8 @@ class FirmwareNodes:
                                                                                                      counters))):
             if m not in silenced:
                 send(frame_id, data, stamp, fd)
-        self.prototype.draw_ahead()  # the answer is out: the next one's noise now
+        self.prototype.draw_ahead()  # the answer is out: the next one's noise and the walker's load now
+        self.prototype.load_ahead()
         slot = k // self._heartbeat_every
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot

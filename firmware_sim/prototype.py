@@ -165,6 +165,7 @@ class Prototype:
             in_flight=np.zeros((max(int(round(fw.winch_latency_s / self.dt)), 0), *shape)),
         )
         self._wn = 2 * np.pi * fw.winch_natural_hz
+        self._period_steps = max(1, int(round(config.control.period_s / self.dt)))  # physics steps a SYNC runs
         self.walker_from: int | None = 0  # the physics step the walker stepped on at (None: not yet)
         self._load = self._tabulate_load(0, LOAD_BLOCK_STEPS)
         self._rng = np.random.default_rng(fw.seed)
@@ -205,7 +206,9 @@ class Prototype:
         self.winches.brake[:] = False
         if held:
             self.walker_from = self.steps
-            self._load = self._tabulate_load(self.steps, LOAD_BLOCK_STEPS)
+            # Only the next period's load: on the wall clock the next SYNC is a period away,
+            # and the nodes tabulate the rest once they have answered it (load_ahead).
+            self._load = self._tabulate_load(self.steps, self._period_steps + 1)
 
     def hold_at_rest(self) -> None:
         """The rig as it powers up: each platform at rest where it is, its cables
@@ -266,6 +269,15 @@ class Prototype:
         readings_into(self.steps * self.dt, self.touching, s.position, s.rotation, self.anchors, self.attachments,
                       w.tension, w.brake, s.poses, *c.pairs, *c.state, force[0], cop[0], draws, self._noise,
                       self._range, self.config.firmware.encoder_resolution_m, at, readings)
+
+    def load_ahead(self) -> None:
+        """Tabulate the walker's load ahead when the next period's is not yet
+        (~0.7 ms for a block of both feet): the nodes call it after an answer
+        went out, so that no answer waits for it. The load at a step does not
+        depend on the block it is tabulated in (numpy computes it element by
+        element), so a block begun here is the one a later call would begin."""
+        if not self._load.covers(self.steps, self._period_steps + 1):  # the period's steps and its sample
+            self._load = self._tabulate_load(self.steps, LOAD_BLOCK_STEPS)
 
     def draw_ahead(self) -> None:
         """Draw the sensors' next block of noise once this one is used up: the nodes

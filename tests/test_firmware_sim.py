@@ -239,6 +239,27 @@ def test_physics_does_not_depend_on_how_its_steps_are_grouped(config):
     np.testing.assert_array_equal(whole.winches.tension, split.winches.tension)
 
 
+def test_the_walker_load_tabulated_ahead_is_the_load_tabulated_when_needed(config):
+    """After an answer the nodes tabulate the walker's load ahead (load_ahead):
+    from the release on, the next period's load is then always there before
+    its SYNC (no answer waits for it), and the physics is bit for bit the one
+    that tabulates each block when a step first needs it."""
+    ahead, needed = Prototype(config), Prototype(config)
+    for proto in (ahead, needed):
+        proto.hold_at_rest()
+        proto.release_brakes()  # the walker steps on: the table is tabulated at the release
+    period = config.control.period_s
+    for _ in range(3 * LOAD_BLOCK_STEPS // ahead._period_steps):  # across several blocks
+        for proto in (ahead, needed):
+            proto.advance(period)
+        ahead.load_ahead()
+        assert ahead._load.covers(ahead.steps, ahead._period_steps + 1)  # the next period and its sample
+    for name in ("position", "velocity", "rotation", "omega"):
+        np.testing.assert_array_equal(getattr(ahead.states, name), getattr(needed.states, name), err_msg=name)
+    np.testing.assert_array_equal(ahead.winches.tension, needed.winches.tension)
+    np.testing.assert_array_equal(ahead.sample().foot_wrench, needed.sample().foot_wrench)
+
+
 def test_winch_answers_a_setpoint_after_the_drive_latency(config):
     """A new setpoint reaches the tension loop ``winch_latency_s`` later: until
     then a winch at rest holds its tension exactly."""
