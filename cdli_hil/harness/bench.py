@@ -606,9 +606,10 @@ def _simulation_timed(config: Config, any_cpu: bool) -> dict[str, float]:
     start, end = marks.get("start", marks["end"]), marks["end"]
     timed = max(end[0] - start[0], 1)
     wall, controller, simulator, process = (1e6 * (b - a) / timed for a, b in zip(start[1:], end[1:]))
-    # The CPUs the trial ran on: the one it was pinned to, or all.
+    # The CPUs the trial ran on: the one it was pinned to, or all. A trial that
+    # tripped before its last cycle has no steal figure at its end: no share then.
     cpus = steal.get("end", {}).keys() if outcome.summary["cpu"] is None else [outcome.summary["cpu"]]
-    stolen = sum(steal["end"][c] - steal["start"][c] for c in cpus) if "start" in steal and cpus else None
+    stolen = sum(steal["end"][c] - steal["start"][c] for c in cpus) if len(steal) == 2 and cpus else None
     return {"x_realtime": outcome.summary["sim_speed_x_realtime"], "wall_us_per_cycle": wall,
             "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if update else float("nan"),
             "simulator_thread_us": simulator, "other_threads_us": process - controller - simulator,

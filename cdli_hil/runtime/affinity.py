@@ -6,7 +6,8 @@ two CPUs every hand-over wakes a thread on the other CPU (in a virtual machine,
 a halted virtual CPU) and moves the interpreter's working set between caches;
 on one CPU it is a context switch with warm caches. Nothing runs in parallel
 either way (one interpreter lock), so one CPU loses nothing and saves most of a
-cycle's hand-over cost (docs/performance.md: 1.6-1.9 x faster on this machine).
+cycle's hand-over cost (docs/performance.md: 1.0-1.8 x faster on the development
+machine, the more the faster it ran at the time).
 """
 
 from __future__ import annotations
