@@ -4,19 +4,21 @@ affinity as it was afterwards, the CPU named in the summary; ``any_cpu`` and
 the wall clock pin nothing."""
 
 import os
+import subprocess
+import sys
 import threading
 
 import pytest
 
 from cdli_hil.config import load_config
 from cdli_hil.harness.simulate import simulate
-from cdli_hil.runtime.affinity import current_cpu, one_cpu
+from cdli_hil.runtime.affinity import current_cpu, one_cpu, pinned_elsewhere
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
                                 reason="needs CPU affinity and two CPUs allowed")
 
 
-def test_one_cpu_pins_the_cpu_it_runs_on_and_restores():
+def test_one_cpu_pins_one_cpu_and_restores():
     before = os.sched_getaffinity(0)
     with one_cpu() as cpu:
         assert os.sched_getaffinity(0) == {cpu}
@@ -29,6 +31,22 @@ def test_one_cpu_pins_the_cpu_it_runs_on_and_restores():
     assert os.sched_getaffinity(0) == before
     with one_cpu(enabled=False) as cpu:
         assert cpu is None and os.sched_getaffinity(0) == before
+
+
+def test_a_cpu_another_process_is_pinned_to_is_left_to_it():
+    """Two trials at once (a campaign's workers) take a CPU each: a process
+    pinned to the CPU this one runs on makes it pick another."""
+    cpu = current_cpu()
+    other = subprocess.Popen([sys.executable, "-c", f"import os, time; os.sched_setaffinity(0, {{{cpu}}}); "
+                              "print('pinned', flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert other.stdout.readline().strip() == "pinned"
+        assert pinned_elsewhere()[cpu] >= 1
+        with one_cpu() as chosen:
+            assert chosen != cpu and os.sched_getaffinity(0) == {chosen}
+    finally:
+        other.kill()
+        other.wait()
 
 
 def _affinities_during(tmp_path, **kwargs):

@@ -26,7 +26,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--wall-clock", action="store_true",
                    help="the simulator in a thread on the wall clock instead of lock-step (a quick look only)")
     p.add_argument("--any-cpu", action="store_true",
-                   help="lock-step threads wherever the kernel puts them (default: both on the CPU it starts on, "
+                   help="lock-step threads wherever the kernel puts them (default: both on one CPU, "
                         "which hands over faster; docs/performance.md)")
     p.add_argument("--realtime", nargs=0, action=_RenamedToWallClock, help=argparse.SUPPRESS)
     p.add_argument("--scenario", help="inject the faults of config/scenarios/NAME.toml (or a path)")

@@ -88,8 +88,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     The virtual bus carries anything, so the schedule is judged against the
     configured bus, as ``run`` judges it (:func:`admit_schedule`; ``ignore_bus_load``
     runs one over the limit, with a warning).
-    In lock-step the controller's and the simulator's threads share the CPU
-    this one runs on (:func:`~cdli_hil.runtime.affinity.one_cpu`; ``any_cpu``:
+    In lock-step the controller's and the simulator's threads share one CPU
+    (:func:`~cdli_hil.runtime.affinity.one_cpu`; ``any_cpu``:
     wherever the kernel puts them), recorded as ``cpu`` in the summary.
     Raises :class:`SimulatorError` when the simulator stopped on an error
     (the run folder is written all the same)."""

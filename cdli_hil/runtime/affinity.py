@@ -13,6 +13,7 @@ machine, the more the faster it ran at the time).
 from __future__ import annotations
 
 import os
+from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -31,10 +32,33 @@ def current_cpu() -> int | None:
     return int(fields[PROCESSOR_FIELD - 3])
 
 
+def pinned_elsewhere() -> Counter[int]:
+    """Per CPU, the threads of other processes pinned to it alone (Linux; kernel
+    threads, pinned to every CPU alike, left out): such as another lock-step
+    trial's, a campaign's other worker."""
+    counts: Counter[int] = Counter()
+    me = str(os.getpid())
+    for status in Path("/proc").glob("[0-9]*/task/[0-9]*/status"):
+        if status.parts[2] == me:
+            continue
+        try:
+            fields = dict(line.split(":\t", 1) for line in status.read_text().splitlines() if ":\t" in line)
+        except OSError:
+            continue  # ended meanwhile
+        if fields.get("Kthread", "0") != "0":
+            continue
+        allowed = fields.get("Cpus_allowed_list", "").strip()
+        if allowed.isdigit():
+            counts[int(allowed)] += 1
+    return counts
+
+
 @contextmanager
 def one_cpu(enabled: bool = True) -> Iterator[int | None]:
     """Pin the calling thread, and so every thread it starts in the block (they
-    inherit it), to the CPU it runs on now; its own affinity is restored after.
+    inherit it), to one allowed CPU: the one it runs on now, unless another
+    process has more threads pinned there than on another CPU (two trials at
+    once take a CPU each); its own affinity is restored after.
     Yields the CPU, or None where nothing was pinned: disabled, a platform
     without affinity, or a single allowed CPU."""
     allowed = os.sched_getaffinity(0) if enabled and hasattr(os, "sched_setaffinity") else set()
@@ -42,6 +66,8 @@ def one_cpu(enabled: bool = True) -> Iterator[int | None]:
     if cpu not in allowed:
         yield None
         return
+    taken = pinned_elsewhere()
+    cpu = min(sorted(allowed), key=lambda c: (taken[c], c != cpu))
     os.sched_setaffinity(0, {cpu})
     try:
         yield cpu
