@@ -1,7 +1,7 @@
 """A lock-step simulation runs its controller and simulator threads on one CPU
 (cdli_hil.runtime.affinity): both threads pinned while it runs, the caller's
-affinity as it was afterwards, the CPU named in the summary; ``any_cpu`` and
-the wall clock pin nothing."""
+affinity as it was afterwards, the CPU named in the summary, a CPU another
+process is pinned to left to it; ``any_cpu`` and the wall clock pin nothing."""
 
 import os
 import subprocess
