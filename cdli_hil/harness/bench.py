@@ -581,12 +581,11 @@ def _simulation_timed(config: Config, any_cpu: bool) -> dict[str, float]:
     cycles = int(round(config.trial.duration_s * config.control.rate_hz))
     first = max(1, cycles // 10)  # past the first cycles' one-off costs
     marks: dict[str, tuple[int, float, float, float, float]] = {}
-    clocks: list[int] = []
-
+    clocks: list[int] = []  # the simulator thread's CPU clock, looked up at the first cycle
     steal: dict[str, dict[int, int]] = {}
 
     def mark(done: int) -> None:
-        if not clocks:
+        if done == 1:
             clocks.extend(time.pthread_getcpuclockid(t.ident) for t in threading.enumerate() if t.name == SIM_THREAD)
         simulator = sum(time.clock_gettime(c) for c in clocks)
         now = (done, time.perf_counter(), time.thread_time(), simulator, time.process_time())

@@ -427,6 +427,7 @@ class InterferenceManager:
         self._wraps = (-1, [])  # the contacts' arguments of _wrapped_into, per platform, at a monitor version
         self.step = config.interference.max_tension_rate_n_s * config.control.period_s
         self.fe = config.control.rate_hz
+        self.stride = config.model_stride  # control steps between the model's predicted poses
         self.margin_steps = config.interference.commit_margin_s * self.fe
         self.ramp_step = config.interference.release_ramp_rate_n_s * config.control.period_s
         i = config.interference
@@ -558,7 +559,7 @@ class InterferenceManager:
     def _model_steps(self, pairs: np.ndarray, future: np.ndarray) -> np.ndarray:
         return _model_steps(np.ascontiguousarray(future, dtype=float), self.attachments, self.anchors,
                             self.pairs.first[pairs], self.pairs.second[pairs], self.config.interference.eps_e_m,
-                            self.config.model_stride)
+                            self.stride)
 
     def _ieta(self, near: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, future: np.ndarray):
         """IETA of the cycle: the configured method's steps to the contact for
@@ -575,7 +576,7 @@ class InterferenceManager:
         return _ieta_of_cycle(estimates, future, self.attachments, self.anchors, self.pose_fit.extrapolate,
                               self.pose_fit.fit, self.pairs.first, self.pairs.second, self.pair_platform, near, l_md,
                               self.chosen, *ending, i.eps_e_m, self.distance_fit.extrapolate, self.distance_fit.fit,
-                              self.fe, _COPLANAR_ORDERS, self.config.model_stride)
+                              self.fe, _COPLANAR_ORDERS, self.stride)
 
     # -- one cycle -------------------------------------------------------------------
     def update(self, cycle: int, views: list[PlatformView]) -> ManagementResult:
@@ -680,7 +681,7 @@ class InterferenceManager:
         predicted poses (linear between its samples)."""
         matrices: list[np.ndarray | None] = [None] * len(views)
         if self.chosen == _MODEL:
-            samples = steps / self.config.model_stride
+            samples = steps / self.stride
             whole = min(int(samples), len(views[0].future) - 2)
             frac = samples - whole
         else:
