@@ -16,10 +16,10 @@ from ..cycle.rig import RigError
 from ..drivers.bus import BusError
 from ..drivers.codec import DbcError
 from ..safety.latch import Latched
-from . import bench, bus_load, campaign, check_bus, experiment, faults, replay, reset, run, simulate, workspace
+from . import bench, brake_test, bus_load, campaign, check_bus, experiment, faults, replay, reset, run, simulate, workspace
 from .common import ExitCode, fail
 
-COMMANDS = (simulate, run, reset, check_bus, workspace, experiment, faults, bench, replay, bus_load, campaign)
+COMMANDS = (simulate, run, reset, check_bus, workspace, experiment, faults, bench, replay, bus_load, campaign, brake_test)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,0 +1,117 @@
+"""The brake test of commissioning: every winch must release its reel brake on
+``BRAKE_CMD`` RELEASE and engage it on ``BRAKE_CMD`` ENGAGE, each frame built
+and sent as a run sends it (:meth:`Rig.release`, :meth:`Rig.brake`).
+
+The rig powers up held, so an ENGAGE alone proves nothing: the test first
+judges the rig fit as a run does before its release (:func:`judge_rig`), then
+releases, holding every cable at the tension it reads back, then engages.
+Setpoints keep coming until every brake reports engaged, so that a winch's
+own setpoint timeout (``firmware.setpoint_timeout_s``) cannot stand in for the
+command. Each cycle's inputs are judged as a running controller's are; a trip
+brakes the rig at once. A winch has ``safety.brake_confirm_cycles`` to report
+each change, the cycles the controller waits after a trip.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import Config, cable_label
+from ..cycle.rig import Rig
+from .latch import judge_rig
+from .release import unheld
+from .watchdog import Trip, Watchdog
+
+HOLD_REASON = 0  # BRAKE_CMD_Reason of the ENGAGE: a hold, as at a run's normal end
+
+
+@dataclass(frozen=True)
+class WinchBrake:
+    """One winch: the cycles after the first RELEASE (ENGAGE) until its answer
+    reported the brake released (engaged); None: not within the limit."""
+
+    name: str
+    released_after: int | None
+    engaged_after: int | None
+
+
+@dataclass(frozen=True)
+class BrakeTest:
+    """The outcome: every winch's answers, and a trip that ended the test early."""
+
+    winches: tuple[WinchBrake, ...]
+    period_s: float
+    limit_cycles: int
+    trip: Trip | None
+
+    @property
+    def passed(self) -> bool:
+        return self.trip is None and all(w.released_after is not None and w.engaged_after is not None
+                                         for w in self.winches)
+
+
+def winch_name(cable: int) -> str:
+    """The DBC's node name of the winch of cable ``cable`` (both platforms' in order)."""
+    return f"WINCH_{cable_label(cable)}"
+
+
+def brake_test(rig: Rig, config: Config, judge_cycles: int) -> BrakeTest:
+    """Judge ``rig`` fit for ``judge_cycles`` cycles (raises ResetRefused while
+    a cause persists, nothing released), then release and engage its brakes;
+    the rig is left braked (by the command, or by the winches' own setpoint
+    timeout once the setpoints stop)."""
+    control, limit = config.control, config.safety.brake_confirm_cycles
+    judge_rig(rig, Watchdog(config), judge_cycles)
+    watchdog, trip, engaging = Watchdog(config), None, False
+    start = time.perf_counter() - judge_cycles * control.period_s
+    k = release_at = engage_at = judge_cycles
+    while True:
+        delay = start + k * control.period_s - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        inputs = rig.read(k, time.perf_counter() + control.lockstep_timeout_s)
+        if k == release_at:  # the tensions the fit rig reads back, clipped to the setpoint bounds, are held
+            hold = np.clip(inputs.tensions, config.tension.min_n, config.tension.max_n)
+            released, engaged = np.full(inputs.brakes.shape, -1), np.full(inputs.brakes.shape, -1)
+        trip = watchdog.judge_inputs(unheld(inputs))
+        if trip is not None:
+            rig.brake(k, int(trip.reason))
+            break
+        if not engaging:
+            released[(released < 0) & ~inputs.brakes] = k - release_at
+            if (released < 0).any() and k - release_at >= limit:
+                rig.brake(k, HOLD_REASON)  # hold those that did release again
+                break
+            engaging, engage_at = (released >= 0).all(), k
+        else:
+            engaged[(engaged < 0) & inputs.brakes] = k - engage_at
+            if (engaged >= 0).all() or k - engage_at >= limit:
+                break
+        rig.write(k, hold)
+        if engaging:
+            rig.brake(k, HOLD_REASON)
+        else:
+            rig.release(k)
+        k += 1
+    rig.flush()
+    winches = tuple(WinchBrake(winch_name(c), None if r < 0 else int(r), None if e < 0 else int(e))
+                    for c, (r, e) in enumerate(zip(released.flat, engaged.flat)))
+    return BrakeTest(winches, control.period_s, limit, trip)
+
+
+def format_brake_test(test: BrakeTest) -> str:
+    """One line per winch, then the verdict."""
+    ms = 1000.0 * test.period_s
+
+    def after(cycles: int | None) -> str:
+        return f"{cycles} cycles ({cycles * ms:g} ms)" if cycles is not None else f"not within {test.limit_cycles} cycles"
+
+    lines = [f"{'winch':<10}{'released after':<26}engaged after"]
+    lines += [f"{w.name:<10}{after(w.released_after):<26}{after(w.engaged_after)}" for w in test.winches]
+    if test.trip is not None:
+        trip = test.trip
+        lines.append(f"stopped at cycle {trip.cycle}: {trip.reason.name.lower()}: {trip.detail} (BRAKE_CMD ENGAGE sent)")
+    return "\n".join(lines)
