@@ -69,7 +69,7 @@ def test_every_winch_releases_then_engages_as_its_frames_report(tmp_path, capsys
     assert released > 0 and all(all(s.values()) for s in states[:released])  # held before the release
     assert all(states[-1].values()) and braked  # engaged again at the end, as the simulator has them
     for winch in WINCHES:
-        assert f"{winch:<10}1 cycles (10 ms)" in out  # each change in the next answer
+        assert f"{winch:<10}1 cycle (10 ms)" in out  # each change in the next answer
     assert "brake test passed: 16 winches" in out
 
 

@@ -107,7 +107,9 @@ def format_brake_test(test: BrakeTest) -> str:
     ms = 1000.0 * test.period_s
 
     def after(cycles: int | None) -> str:
-        return f"{cycles} cycles ({cycles * ms:g} ms)" if cycles is not None else f"not within {test.limit_cycles} cycles"
+        if cycles is None:
+            return f"not within {test.limit_cycles} cycles"
+        return f"{cycles} cycle{'' if cycles == 1 else 's'} ({cycles * ms:g} ms)"
 
     lines = [f"{'winch':<10}{'released after':<26}engaged after"]
     lines += [f"{w.name:<10}{after(w.released_after):<26}{after(w.engaged_after)}" for w in test.winches]
