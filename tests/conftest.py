@@ -1,6 +1,7 @@
 """Fixtures shared by the test modules: the default configuration, its left
 platform, its codec, and copies of the configuration file with some keys changed.
 
+Every test has its own state folder (``state_dir``: where the rigs' latches are kept).
 The configuration and the codec are built once per session. The config
 dataclasses are frozen but hold numpy arrays, which are not: the session ends
 by checking that no test wrote into the shared configuration.
@@ -18,6 +19,7 @@ import pytest
 
 from cdli_hil.config import DEFAULT_CONFIG, Config, PlatformConfig, load_config
 from cdli_hil.drivers.codec import FrameCodec
+from cdli_hil.safety.latch import STATE_DIR_ENV
 
 
 def _assert_same(a, b, where: str = "config") -> None:
@@ -29,6 +31,15 @@ def _assert_same(a, b, where: str = "config") -> None:
             _assert_same(x, y, f"{where}[{i}]")
     else:
         np.testing.assert_array_equal(a, b, err_msg=f"a test changed the shared {where} in place")
+
+
+@pytest.fixture(autouse=True)
+def state_dir(tmp_path_factory, monkeypatch) -> Path:
+    """Each test's own state folder (the rigs' latches), its subprocesses' too:
+    a test's trip never latches the user's rig, nor another test's."""
+    path = tmp_path_factory.mktemp("state")
+    monkeypatch.setenv(STATE_DIR_ENV, str(path))
+    return path
 
 
 @pytest.fixture(scope="session")

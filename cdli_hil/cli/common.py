@@ -25,7 +25,8 @@ from ..drivers.bus import BusOptions
 from ..runtime.exitcode import ExitCode
 
 __all__ = ["ExitCode", "add_bus", "add_config", "add_json", "add_out", "add_quiet", "add_rate", "add_trial",
-           "bus_options", "command_config", "count", "fail", "number", "out_folder", "print_trial", "write_json"]
+           "bus_options", "command_config", "count", "fail", "number", "out_folder", "overwrites", "print_trial",
+           "write_json"]
 
 
 def number(low: float = 0.0, high: float = math.inf, above: bool = True, unit: str = "") -> Callable[[str], float]:
@@ -114,10 +115,16 @@ def add_json(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument("--json", help=f"also write the {what} as JSON")
 
 
-def add_trial(parser: argparse.ArgumentParser, out: str) -> None:
-    """The options of a trial that ``simulate`` and ``run`` both start."""
+def add_trial(parser: argparse.ArgumentParser, out: str, scratch: bool = False) -> None:
+    """The options of a trial that ``simulate`` and ``run`` both start; with
+    ``scratch``, the default folder ``out`` is the command's own, replaced by
+    each run (:func:`overwrites`)."""
     add_config(parser)
     add_out(parser, out)
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the run the folder holds already (its files only: other files stay); without "
+                             "it, a folder holding a run is refused" + (f", {out} excepted" if scratch else ""))
+    parser.set_defaults(scratch_out=out if scratch else None)
     parser.add_argument("--duration", type=number(unit="s"), help="trial length in seconds (default: from config)")
     add_rate(parser)
     add_quiet(parser)
@@ -127,6 +134,13 @@ def add_trial(parser: argparse.ArgumentParser, out: str) -> None:
     parser.add_argument("--ignore-bus-load", action="store_true",
                         help="run a schedule over the bus-load limit (docs/bus-load.md) anyway, with a warning; "
                              "summary.json records it")
+
+
+def overwrites(args: argparse.Namespace) -> bool:
+    """Whether the trial replaces a run its folder holds: ``--overwrite``, or
+    the command's own scratch folder (:func:`add_trial`), however it is spelt."""
+    scratch = args.scratch_out
+    return args.overwrite or (scratch is not None and Path(args.out).resolve() == Path(scratch).resolve())
 
 
 def add_bus(parser: argparse.ArgumentParser) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_bus, add_trial, bus_options, command_config, count, print_trial
+from .common import ExitCode, add_bus, add_trial, bus_options, command_config, count, overwrites, print_trial
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -32,4 +32,5 @@ def handle(args) -> ExitCode:
     mode = "listen-only" if args.listen_only else "lock-step" if args.lockstep else "real-time"
     return print_trial(run(command_config(args), Path(args.out), bus_options(args), mode,
                            realtime_priority=args.priority if args.realtime else None, show_progress=not args.quiet,
-                           can_log=args.can_log, ignore_bus_load=args.ignore_bus_load))
+                           can_log=args.can_log, ignore_bus_load=args.ignore_bus_load,
+                           overwrite=overwrites(args)))

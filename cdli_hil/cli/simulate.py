@@ -3,7 +3,9 @@
 Lock-step by default. ``--wall-clock`` runs the simulator in a thread on the wall
 clock; it was ``--realtime``, which ``run`` uses for SCHED_FIFO, locked memory and a
 frozen garbage collector, so the old spelling is refused with the new name rather
-than left to mean two things.
+than left to mean two things. Its default folder, ``runs/simulate``, is its
+scratch folder, replaced by each run (the README's first command is run again
+and again); any other folder holding a run is refused unless ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_trial, command_config, print_trial
+from .common import ExitCode, add_trial, command_config, overwrites, print_trial
 
 
 class _RenamedToWallClock(argparse.Action):
@@ -22,7 +24,7 @@ class _RenamedToWallClock(argparse.Action):
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="closed loop against the simulated prototype on python-can's virtual bus")
-    add_trial(p, "runs/simulate")
+    add_trial(p, "runs/simulate", scratch=True)
     p.add_argument("--wall-clock", action="store_true",
                    help="the simulator in a thread on the wall clock instead of lock-step (a quick look only)")
     p.add_argument("--any-cpu", action="store_true",
@@ -46,4 +48,4 @@ def handle(args) -> ExitCode:
             config = config.with_duration(scenario.duration_s)
     return print_trial(simulate(config, Path(args.out), lockstep=not args.wall_clock, show_progress=not args.quiet,
                                 faults=faults, can_log=args.can_log, ignore_bus_load=args.ignore_bus_load,
-                                any_cpu=args.any_cpu))
+                                any_cpu=args.any_cpu, overwrite=overwrites(args)))

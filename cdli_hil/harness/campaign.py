@@ -265,9 +265,10 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
 
 
 def trial_command(trial: Trial) -> list[str]:
-    """The plain ``simulate`` that writes the trial's run folder."""
+    """The plain ``simulate`` that writes the trial's run folder, replacing the
+    run of an earlier attempt or campaign there (the trial's config.toml and trial.json stay)."""
     command = [sys.executable, "-m", "cdli_hil", "simulate", "--config", str(trial.folder / "config.toml"),
-               "--out", str(trial.folder), "--duration", repr(trial.duration_s), "--quiet"]
+               "--out", str(trial.folder), "--duration", repr(trial.duration_s), "--quiet", "--overwrite"]
     return command + (["--scenario", str(trial.scenario.path)] if trial.scenario is not None else [])
 
 

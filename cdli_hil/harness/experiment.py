@@ -130,7 +130,7 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
     runs = {}
     for name, enabled in (("ieta_off", False), ("ieta_on", True)):
         cfg = replace(config, interference=replace(config.interference, ieta_enabled=enabled))
-        runs[name] = simulate(cfg, out / name, show_progress=False)
+        runs[name] = simulate(cfg, out / name, show_progress=False, overwrite=True)  # the experiment's own folders
     logs = {name: load_log(out / name / "cycles.csv") for name in runs}
     found = {name: touches(out / name, config) for name in runs}
     horizon = config.horizon_steps

@@ -21,7 +21,7 @@ def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
     """One scenario's row; a simulator that stopped on an error fails it, with the error."""
     cfg = config.with_duration(scenario.duration_s)
     try:
-        outcome = simulate(cfg, out / scenario.name, show_progress=False, faults=scenario.faults)
+        outcome = simulate(cfg, out / scenario.name, show_progress=False, faults=scenario.faults, overwrite=True)
     except SimulatorError as exc:
         return {"scenario": scenario.name, "fault": scenario.description, "expected": scenario.expected,
                 "state": "simulator_error", "detected_after_cycles": None, "brakes_after_cycles": None,

@@ -230,9 +230,11 @@ def _recorded_summary(log: Path) -> dict:
 
 def replay_config(log: Path, config_path: str | None = None, rate_hz: float | None = None) -> Config:
     """The recorded run's configuration: ``--config``/``--rate`` where given,
-    else the config and rate in the ``summary.json`` beside the log, else the defaults."""
+    else the config and rate in the ``summary.json`` beside the log (its
+    ``config``: the run folder's copy, or an older run's absolute path), else the defaults."""
     summary = _recorded_summary(log)
-    config = load_config(config_path or summary.get("config") or DEFAULT_CONFIG)
+    recorded = summary.get("config")
+    config = load_config(config_path or (log.parent / recorded if recorded else DEFAULT_CONFIG))
     rate = rate_hz if rate_hz is not None else summary.get("rate_hz")
     return config if rate is None else config.with_rate(float(rate))
 

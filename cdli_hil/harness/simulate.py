@@ -24,7 +24,7 @@ from ..cycle.rig import Rig, RigError
 from ..drivers.bus import BusOptions
 from ..drivers.nodes import open_dbc_rig
 from ..runtime.affinity import one_cpu
-from ..runtime.trial import TrialOutcome, admit_schedule, run_trial
+from ..runtime.trial import TrialOutcome, admit_schedule, prepare_run_folder, run_trial
 
 SIM_CHANNEL = "cdli-sim"
 REALTIME_SWITCH_INTERVAL_S = 0.0005
@@ -81,7 +81,8 @@ def start_firmware(name: str, config: Config, options: BusOptions, lockstep: boo
 
 def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bool = True,
              firmware: str = "sim", faults: tuple[dict, ...] = (), on_cycle: Callable[[int], None] | None = None,
-             can_log: str = "can.log", ignore_bus_load: bool = False, any_cpu: bool = False) -> TrialOutcome:
+             can_log: str = "can.log", ignore_bus_load: bool = False, any_cpu: bool = False,
+             overwrite: bool = False) -> TrialOutcome:
     """Run one trial and write the run folder ``out``; ``faults`` (a scenario's)
     are handed to the firmware backend; ``on_cycle`` as for :func:`run_trial`;
     ``can_log``'s suffix picks the CAN log's python-can format (.log, .blf, .asc...).
@@ -91,10 +92,12 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     In lock-step the controller's and the simulator's threads share one CPU
     (:func:`~cdli_hil.runtime.affinity.one_cpu`; ``any_cpu``:
     wherever the kernel puts them), recorded as ``cpu`` in the summary.
+    A run already in ``out`` is refused unless ``overwrite`` (:func:`prepare_run_folder`).
+    The simulated rig is never latched: the latch is a real rig's (``cdli-hil run``).
     Raises :class:`SimulatorError` when the simulator stopped on an error
     (the run folder is written all the same)."""
     bus_load = admit_schedule(config, ignore_bus_load)  # before the run folder: a refused run leaves none
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_run_folder(out, overwrite, can_log)
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     mode = "lock-step" if lockstep else "real-time"
     rig = open_dbc_rig(config, options, mode, out / can_log)  # a DBC lacking a message fails here, before anything starts
@@ -113,7 +116,7 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
         watched = _WatchedRig(rig, firmware_nodes)
         try:
             outcome = run_trial(config, out, watched, mode, show_progress,
-                                extra_summary={"bus_load": bus_load, "cpu": cpu}, on_cycle=on_cycle)
+                                extra_summary={"bus_load": bus_load, "cpu": cpu, "can_log": can_log}, on_cycle=on_cycle)
         finally:
             sys.setswitchinterval(switch_interval)
             firmware_nodes.stop()

@@ -5,7 +5,8 @@ is reached through the bus alone, by the rig driver the config names
 (:mod:`cdli_hil.cycle.rig`; the DBC's by default). Cycles run on the wall clock with the period
 from the config. Listen-only is the commissioning mode: it follows another
 controller's SYNC frames, decodes, estimates and computes, and sends nothing.
-A run that ends in the safe state latches the rig until :func:`reset`.
+A run that ends in the safe state latches the rig until :func:`reset`: the
+latch is the rig's (:class:`~cdli_hil.safety.latch.Latch`), whatever the run folder.
 """
 
 from __future__ import annotations
@@ -22,26 +23,28 @@ from ..safety.latch import Latch, judge_rig
 from ..safety.watchdog import Watchdog
 from .exitcode import ExitCode
 from .realtime import realtime
-from .trial import TrialOutcome, admit_schedule, run_trial
+from .trial import TrialOutcome, admit_schedule, prepare_run_folder, run_trial
 
 
 def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
         realtime_priority: int | None = None, show_progress: bool = True, can_log: str = "can.log",
-        ignore_bus_load: bool = False) -> TrialOutcome:
+        ignore_bus_load: bool = False, overwrite: bool = False) -> TrialOutcome:
     """One trial on the bus ``options`` names; ``mode`` is ``real-time``,
     ``lock-step`` (over a real bus, for emulated or slow machines: the simulator
     must then run ``--lockstep`` too) or ``listen-only``; ``realtime_priority`` asks for SCHED_FIFO
     at that priority, locked memory and a frozen garbage collector; ``can_log``'s
     suffix picks the CAN log's python-can format; ``ignore_bus_load`` runs a
-    schedule over the bus-load limit (with a warning) instead of refusing it."""
-    latch = Latch.beside(out)
-    bus_load = None  # listen-only sends nothing
+    schedule over the bus-load limit (with a warning) instead of refusing it;
+    ``overwrite`` replaces a run already in ``out`` (:func:`prepare_run_folder`)."""
+    # Listen-only sends nothing: it neither latches the rig nor is refused by its latch.
+    latch = bus_load = None
     if mode != "listen-only":
+        latch = Latch.of_rig(options)
         latch.refuse_start()
         # The schedule must fit the bus before the first frame goes out.
         bus_load = admit_schedule(config, ignore_bus_load, bitrate=options.bitrate, fd=options.fd or None,
                                   data_bitrate=options.data_bitrate)
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_run_folder(out, overwrite, can_log)
     # The controller's kernels load before the bus opens: meanwhile the rig's heartbeats
     # would fill the interface's receive buffer (udp_multicast's overflows within
     # seconds), and the first cycle's answers would find it full.
@@ -57,6 +60,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
                     "fd": options.fd, "data_bitrate": options.data_bitrate},
             "realtime": None if grant is None else asdict(grant),
             "bus_load": bus_load,
+            "can_log": can_log,
         }
         outcome = run_trial(config, out, rig, mode, show_progress, extra_summary=extra, controller=controller)
     if outcome.summary["cycles_heard"] == 0 and outcome.exit_code == ExitCode.SAFE_STATE:
@@ -65,7 +69,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
         return replace(outcome, exit_code=ExitCode.ERROR, message=(
             f"error: nothing heard on {options.interface} channel {options.channel!r} in {outcome.summary['cycles']} "
             f"cycles (no winch reported a cable length): run 'cdli-hil check-bus' with the same bus options first"))
-    if mode != "listen-only" and outcome.summary["safety_state"] not in ("ok", "interrupted"):
+    if latch is not None and outcome.summary["safety_state"] not in ("ok", "interrupted"):
         latch.engage(out, outcome.summary["safety_state"], outcome.summary["trip"])
     return outcome
 

@@ -1,24 +1,33 @@
 """One trial of the controller on an open CAN port, written to a run folder.
 
 Shared by ``simulate`` (the simulator on the virtual bus), ``replay`` and
-``run`` (any rig): the scheduler's loop with SIGINT/SIGTERM turned into a safe
-stop, every file closed on every exit path, then ``summary.json``, ``trip.json``
-(when tripped) and the plots.
+``run`` (any rig): the run folder made ready (:func:`prepare_run_folder`: a
+folder holding a run is never written into unless told to replace it), the
+configuration as run (``resolved_config.toml``), the scheduler's loop with
+SIGINT/SIGTERM turned into a safe stop, every file closed on every exit path,
+then ``summary.json`` (with what explains the run: the software's version, the
+start, the host, the DBC's hash), ``trip.json`` (when tripped) and the plots.
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import signal
+import socket
 import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+import tomli_w
 from tqdm import tqdm
 
-from ..config import Config
+from ..config import SCHEMA, Config
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
 from ..drivers.busload import BusLoadError, check_bus_load, describe_bus
@@ -31,6 +40,15 @@ from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, S
 # counted as missed, and how long to wait for the first one.
 SYNC_SILENCE_PERIODS = 10
 FIRST_SYNC_TIMEOUT_S = 10.0
+CONFIG_COPY = "resolved_config.toml"
+# Every file a trial writes under a fixed name; its CAN log is named by --can-log
+# (summary.json's "can_log"). A folder holding either of the first two holds a run.
+RUN_FILES = ("summary.json", "cycles.csv", "events.csv", "trip.json", "reset.json", "tensions.png", "tracking.png",
+             CONFIG_COPY)
+
+
+class RunFolderTaken(FileExistsError):
+    """The run folder holds a run already: one line naming the folder and the way out."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +80,68 @@ def admit_schedule(config: Config, ignore: bool = False, bitrate: int | None = N
             "load": load.load, "rig_load": verdict.rig.load, "simulator_load": verdict.simulator_load,
             "limit": load.bus.load_limit, "accepted": verdict.accepted, "ignored": ignored,
             "max_rate_hz": None if verdict.max_rate_hz == float("inf") else verdict.max_rate_hz}
+
+
+def prepare_run_folder(out: Path, overwrite: bool, can_log: str) -> None:
+    """Make ``out`` ready for one run's files, never mixing two runs': created
+    where missing; a folder that holds a run already (its ``summary.json`` or,
+    after a crash, its ``cycles.csv``) is refused with :class:`RunFolderTaken`
+    unless ``overwrite``, which removes that run's files (:data:`RUN_FILES`, the
+    CAN log its summary names and ``can_log``) and nothing else: a campaign's
+    ``config.toml`` and ``trial.json``, or a note beside them, stay."""
+    held = [name for name in RUN_FILES[:2] if (out / name).exists()]
+    if held and not overwrite:
+        raise RunFolderTaken(errno.EEXIST, f"holds a run already ({held[0]}): give --overwrite to replace it, "
+                                           "or another --out", str(out))
+    if held:
+        for name in {*RUN_FILES, can_log, *_recorded_can_log(out)}:
+            (out / name).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _recorded_can_log(out: Path) -> list[str]:
+    """The CAN log's name that the run in ``out`` recorded in its summary (none
+    where the summary is unreadable, names none, or names a path)."""
+    try:
+        name = json.loads((out / "summary.json").read_text()).get("can_log")
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [name] if isinstance(name, str) and name and Path(name).name == name else []
+
+
+def resolved_config(config: Config) -> dict:
+    """``config`` as the TOML it loads from again, every key written out (the
+    include chain merged, the command line's --rate and --duration and a
+    caller's changes applied) and the DBC by its absolute path, so that the copy
+    in the run folder loads alone to the very Config that ran."""
+    sections = {"bus": config.bus, "control": config.control, "tension": config.tension, "body": config.body,
+                "dkp": config.dkp, "estimator": config.estimator, "impedance": config.impedance,
+                "interference": config.interference, "safety": config.safety, "firmware": config.firmware,
+                "walker": config.gait, "trial": config.trial, "otd": config.otd,
+                **{f"platform.{p.name}": p for p in config.platforms}}
+    own = {"bus.dbc": str(config.dbc_path), "rig.driver": config.rig_driver}  # not a section's field
+    tables: dict = {}
+    for name, keys in SCHEMA.items():
+        table = tables
+        for part in name.split("."):
+            table = table.setdefault(part, {})
+        for key in keys:
+            value = own[f"{name}.{key}"] if f"{name}.{key}" in own else getattr(sections[name], key)
+            table[key] = value.tolist() if hasattr(value, "tolist") else value
+    return tables
+
+
+def provenance(config: Config) -> dict:
+    """What ``summary.json`` says of where a run came from: the software's
+    version, the start (UTC), the host, the DBC's hash, the configuration's copy."""
+    try:
+        software = version("cdli-hil")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        software = None
+    return {"version": software,
+            "started_utc": datetime.now(UTC).isoformat(timespec="seconds").replace("+00:00", "Z"),
+            "host": socket.gethostname(), "dbc_sha256": hashlib.sha256(config.dbc_path.read_bytes()).hexdigest(),
+            "config": CONFIG_COPY, "config_source": str(config.path.resolve())}
 
 
 def make_clock(config: Config, mode: str, rig: Rig):
@@ -102,6 +182,10 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     log = None
     try:
+        started = provenance(config)
+        (out / CONFIG_COPY).write_text(f"# {config.path} as this run ran it: every key, the includes merged, the "
+                                       f"command line applied (cdli-hil ... --config {CONFIG_COPY})\n\n"
+                                       + tomli_w.dumps(resolved_config(config)))
         log = CycleLog(out / "cycles.csv", 2.0 * config.tension.min_n)
         # Building the controller loads (or compiles) its kernels: a signal meanwhile
         # stops the trial at its first cycle, through the safe state like any other.
@@ -128,7 +212,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         "overruns": result.overruns,
         "trip_cycle": None if scheduler.watchdog.trip is None else scheduler.watchdog.trip.cycle,
         "brakes_engaged_cycle": result.brakes_confirmed_cycle,
-        "config": str(config.path),
+        **started,
         "cycles_heard": log.cycles_heard,
         **(extra_summary or {}),
     })

@@ -1,28 +1,64 @@
-"""The safe state outlives the controller's process.
+"""The safe state outlives the controller's process, and belongs to the rig.
 
 When a run ends in the safe state, the rig stays braked and a latch file records
-why (next to the run folders, ``latch.json``). ``cdli-hil run`` refuses to start
-while it exists; ``cdli-hil reset`` removes it only after a fresh look at the rig
-(:func:`judge_rig`) finds no cause left, and files the reset in the tripped run's
-folder. A latch file that cannot be read (corrupt, empty, of the wrong shape,
-unreadable) counts as latched: it says no less than that a run tripped, and
-``cdli-hil reset`` clears it after the same fresh look.
+why. The file is the rig's, not a run folder's: one per rig, in the state folder
+(:func:`state_dir`, ``latch/``), named after the bus the rig is reached on (its
+python-can interface and channel, :func:`rig_identity`), so that every ``--out``
+and every run folder, deleted or not, finds the same latch. ``cdli-hil run``
+refuses to start while it exists; ``cdli-hil reset`` with the same bus options
+removes it only after a fresh look at the rig (:func:`judge_rig`) finds no cause
+left, and files the reset in the tripped run's folder. A latch file that cannot
+be read (corrupt, empty, of the wrong shape, unreadable) counts as latched: it
+says no less than that a run tripped, and ``cdli-hil reset`` clears it after the
+same fresh look.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
+
+import can
 
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
+from ..drivers.bus import BusError, BusOptions, bus_failure
 from .release import judge_pretension, unheld
 from .watchdog import ResetRefused, Watchdog
 
-LATCH_NAME = "latch.json"
+STATE_DIR_ENV = "CDLI_HIL_STATE_DIR"  # overrides the state folder (tests, a lab's shared disk)
+LATCH_FOLDER = "latch"  # in the state folder: one file per rig
 LATCH_FIELDS = ("run", "reason", "since")  # the text fields every record has; "detail" may be null
+
+
+def state_dir() -> Path:
+    """Where what outlives a process is kept: ``$CDLI_HIL_STATE_DIR``, else
+    ``$XDG_STATE_HOME/cdli-hil``, else ``~/.local/state/cdli-hil`` (the XDG
+    base directory specification's default; a relative XDG_STATE_HOME is ignored, as it says)."""
+    if os.environ.get(STATE_DIR_ENV):
+        return Path(os.environ[STATE_DIR_ENV])
+    xdg = os.environ.get("XDG_STATE_HOME", "")
+    return (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".local" / "state") / "cdli-hil"
+
+
+def rig_identity(options: BusOptions) -> tuple[str, str]:
+    """The rig's interface and channel as the bus will be opened on them: the
+    command line's, else (unless ``ignore_config``) python-can's configuration
+    files and environment, as ``can.Bus`` resolves them. Raises :class:`BusError`
+    where python-can refuses them (an unknown interface), as opening would."""
+    interface, channel = options.interface, options.channel
+    if not options.ignore_config:
+        given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v is not None}
+        try:
+            resolved = can.util.load_config(config=given)
+        except (can.CanError, ValueError, OSError) as exc:
+            raise BusError(bus_failure(interface, channel, exc)) from None
+        interface, channel = resolved.get("interface"), resolved.get("channel")
+    return str(interface or ""), "" if channel is None else str(channel)
 
 
 class Latched(RuntimeError):
@@ -35,14 +71,21 @@ class LatchUnreadable(Latched):
 
 @dataclass(frozen=True)
 class Latch:
-    """The latch file of a folder of runs: engaged when a run ends in its safe
-    state, checked before the next run starts, released by ``cdli-hil reset``."""
+    """The latch file of one rig (``rig``: its interface and channel, in words):
+    engaged when a run ends in its safe state, checked before the next run
+    starts, released by ``cdli-hil reset``."""
 
     path: Path
+    rig: str
 
     @classmethod
-    def beside(cls, run_folder: Path) -> Latch:
-        return cls(run_folder.resolve().parent / LATCH_NAME)
+    def of_rig(cls, options: BusOptions) -> Latch:
+        """The latch of the rig on the bus ``options`` names; the file name
+        keeps interface and channel apart and readable (``socketcan+vcan0.json``),
+        any character but letters, digits and ``_.-~`` percent-encoded."""
+        interface, channel = rig_identity(options)
+        name = f"{quote(interface, safe='')}+{quote(channel, safe='')}.json"
+        return cls(state_dir() / LATCH_FOLDER / name, f"{interface or '?'} channel {channel!r}")
 
     def read(self) -> dict | None:
         """The latch record, None when not latched; raises :class:`LatchUnreadable`
@@ -61,19 +104,31 @@ class Latch:
         return record
 
     def _unreadable(self, why: str) -> LatchUnreadable:
-        return LatchUnreadable(f"latch file {self.path} cannot be read ({why}): treated as latched; check the rig, "
-                               f"then 'cdli-hil reset --runs {self.path.parent}' with the same bus options clears it")
+        return LatchUnreadable(f"latch file {self.path} of the rig ({self.rig}) cannot be read ({why}): treated as "
+                               f"latched; check the rig, then 'cdli-hil reset' with the same bus options clears it")
 
     def engage(self, run_folder: Path, reason: str, detail: str | None) -> None:
+        # Written in place, not replaced atomically: a write cut short leaves a
+        # corrupt file, which counts as latched, where a rename never made leaves none.
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.path.write_text(json.dumps({"run": str(run_folder.resolve()), "reason": reason, "detail": detail,
-                                         "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=2) + "\n")
+                                         "since": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "rig": self.rig},
+                                        indent=2) + "\n")
 
     def refuse_start(self) -> None:
+        """Raise :class:`Latched` while the rig is latched, and an OSError where
+        the latch could not be engaged at the end of the run (the state folder
+        cannot be created or written): a trip must never go unlatched."""
         latched = self.read()
         if latched is not None:
-            raise Latched(f"the rig is latched in its safe state since {latched['since']}: {latched['reason']} "
-                          f"({latched['detail']}; run folder {latched['run']}); remove the cause, then "
-                          f"'cdli-hil reset' with the same bus options (latch file {self.path})")
+            raise Latched(f"the rig ({self.rig}) is latched in its safe state since {latched['since']}: "
+                          f"{latched['reason']} ({latched['detail']}; run folder {latched['run']}); remove the cause, "
+                          f"then 'cdli-hil reset' with the same bus options (latch file {self.path})")
+        folder = self.path.parent
+        folder.mkdir(parents=True, exist_ok=True)
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise PermissionError(13, f"not writable: a trip could not latch the rig (set {STATE_DIR_ENV} to a "
+                                      "writable folder)", str(folder))
 
     def release(self, judged_cycles: int) -> dict:
         """Remove the latch file (an unreadable one too) and file the reset in
