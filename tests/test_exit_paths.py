@@ -157,7 +157,7 @@ def test_a_trip_before_the_first_setpoint_exits_2_with_its_summary(tmp_path, cod
     assert not _frames_named(codec, out / "can.log", "SETPOINT") and _frames_named(codec, out / "can.log", "BRAKE_CMD")
 
 
-def test_a_run_hearing_nothing_says_so_and_exits_1_unlatched(tmp_path, config_file, codec, capsys):
+def test_a_run_hearing_nothing_says_so_and_exits_1_unlatched(tmp_path, config_file, codec, state_dir, capsys):
     """No simulator on the channel: one line naming it, no latch (nothing is known
     of the rig), no setpoint sent."""
     path = config_file(lockstep_timeout_s="0.02")
@@ -167,6 +167,6 @@ def test_a_run_hearing_nothing_says_so_and_exits_1_unlatched(tmp_path, config_fi
                                "--duration", "0.05", "-i", "virtual", "-c", channel], capsys)
     assert code == 1, err
     assert len(err.splitlines()) == 1 and f"nothing heard on virtual channel '{channel}'" in err and "check-bus" in err
-    assert "none sent" in stdout and not (tmp_path / "runs" / "latch.json").exists()
+    assert "none sent" in stdout and not list(state_dir.rglob("*.json"))  # no latch
     assert not _frames_named(codec, out / "can.log", "SETPOINT")
     assert json.loads((out / "summary.json").read_text())["cycles_heard"] == 0

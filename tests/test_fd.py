@@ -25,6 +25,7 @@ from cdli_hil.drivers.bus import BusError, BusOptions, open_bus
 from cdli_hil.harness.replay import replay
 from cdli_hil.harness.simulate import simulate
 from cdli_hil.runtime.exitcode import ExitCode
+from cdli_hil.safety.latch import Latch
 from firmware_sim.node import start_in_process
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -135,10 +136,11 @@ def _udp(tmp_path) -> list[str]:
 def test_every_program_refuses_a_classic_bus_for_the_fd_config(tmp_path, capsys):
     bus = _udp(tmp_path)
     channel = bus[bus.index("-c") + 1]
-    for argv in (["run", "--out", str(tmp_path / "run"), "--quiet"], ["check-bus", "--seconds", "0.1"],
-                 ["reset", "--runs", str(tmp_path)]):
-        if argv[0] == "reset":
-            (tmp_path / "latch.json").write_text("{}")  # a reset reads the rig only while latched
+    for argv in (["run", "--out", str(tmp_path / "run"), "--quiet"], ["check-bus", "--seconds", "0.1"], ["reset"]):
+        if argv[0] == "reset":  # a reset reads the rig only while latched
+            latch = Latch.of_rig(BusOptions(interface="udp_multicast", channel=channel))
+            latch.path.parent.mkdir(parents=True, exist_ok=True)
+            latch.path.write_text("{}")
         code = main([*argv, "--config", str(FD_CONFIG), *bus, "--ignore-config"])
         err = capsys.readouterr().err
         assert code == ExitCode.ERROR, (argv, err)

@@ -20,7 +20,9 @@ import pytest
 
 from cdli_hil.cli import main
 from cdli_hil.config import DEFAULT_CONFIG
+from cdli_hil.drivers.bus import BusOptions
 from cdli_hil.runtime.exitcode import ExitCode
+from cdli_hil.safety.latch import Latch
 
 ROOT = Path(__file__).resolve().parent.parent
 DBC = (DEFAULT_CONFIG.parent / "cdli.dbc").read_text()
@@ -253,7 +255,7 @@ ARG_CASES = [
     ("run --priority 100 -i virtual -c unused", "--priority", "1..99"),
     ("reset --seconds nan", "--seconds", "finite"),
     ("reset --seconds 0", "--seconds", "> 0"),
-    ("reset --runs {file}", "--runs", "not a folder"),
+    ("reset --runs {file}", "--runs", "is gone"),
     ("check-bus --seconds -3", "--seconds", "> 0"),
     ("workspace --step 0", "--step", "> 0"),
     ("workspace --step inf", "--step", "finite"),
@@ -299,9 +301,16 @@ LATCH_CASES = [
 ]
 
 
+def _latch_file(channel: str) -> Path:
+    """Where the latch of the rig on the virtual ``channel`` is kept (the test's state folder), its folder made."""
+    path = Latch.of_rig(BusOptions(interface="virtual", channel=channel)).path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 @pytest.mark.parametrize("content, word", [c[1:] for c in LATCH_CASES], ids=[c[0] for c in LATCH_CASES])
 def test_an_unreadable_latch_file_keeps_the_rig_latched(content, word, tmp_path, capsys):
-    latch = tmp_path / "latch.json"
+    latch = _latch_file("unused")
     latch.write_bytes(content)
     code, out, err = _cli(["run", "--out", str(tmp_path / "run"), "--quiet", "-i", "virtual", "-c", "unused"], capsys)
     _assert_one_line(code, err, ExitCode.SAFE_STATE, str(latch), "treated as latched", "cdli-hil reset", word)
@@ -309,16 +318,17 @@ def test_an_unreadable_latch_file_keeps_the_rig_latched(content, word, tmp_path,
 
 
 def test_a_latch_file_that_is_a_folder_keeps_the_rig_latched(tmp_path, capsys):
-    (tmp_path / "latch.json").mkdir()
+    latch = _latch_file("unused")
+    latch.mkdir()
     code, out, err = _cli(["run", "--out", str(tmp_path / "run"), "--quiet", "-i", "virtual", "-c", "unused"], capsys)
-    _assert_one_line(code, err, ExitCode.SAFE_STATE, str(tmp_path / "latch.json"), "treated as latched")
+    _assert_one_line(code, err, ExitCode.SAFE_STATE, str(latch), "treated as latched")
 
 
 def test_a_reset_does_not_clear_an_unreadable_latch_while_the_rig_is_silent(config_file, tmp_path, capsys):
-    latch = tmp_path / "latch.json"
+    latch = _latch_file(f"silent-{tmp_path.name}")
     latch.write_text("{")
     config = config_file(lockstep_timeout_s="0.02")
-    code, out, err = _cli(["reset", "--config", str(config), "--runs", str(tmp_path), "--seconds", "0.01",
+    code, out, err = _cli(["reset", "--config", str(config), "--seconds", "0.01",
                            "-i", "virtual", "-c", f"silent-{tmp_path.name}"], capsys)
     _assert_one_line(code, err, ExitCode.SAFE_STATE, "reset refused", "no complete set of frames")
     assert latch.read_text() == "{"
@@ -330,7 +340,8 @@ SUBPROCESS_CASES = [
     ("unknown key", ["simulate", "--config", "{unknown}"], ExitCode.ERROR, "[control.rate]"),
     ("--duration inf", ["simulate", "--duration", "inf"], ExitCode.ERROR, "--duration"),
     ("--can-log suffix", ["simulate", "--can-log", "x.xyz"], ExitCode.ERROR, "--can-log"),
-    ("corrupt latch", ["run", "-i", "virtual", "-c", "unused", "--out", "{tmp}/runs/run"], ExitCode.SAFE_STATE, "latch.json"),
+    ("corrupt latch", ["run", "-i", "virtual", "-c", "unused", "--out", "{tmp}/runs/run"], ExitCode.SAFE_STATE,
+     "virtual+unused.json"),
     ("DBC missing a signal", ["simulate", "--config", "{dbc}"], ExitCode.ERROR, "WINCH_L3_FB_Tension"),
 ]
 
@@ -341,7 +352,7 @@ def test_no_traceback_reaches_the_terminal(argv, expected, word, config_file, tm
     (tmp_path / "bad.dbc").write_text(DBC_CASES[0][1])
     dbc = config_file(dbc=f'"{tmp_path / "bad.dbc"}"').rename(tmp_path / "dbc.toml")
     (tmp_path / "runs").mkdir()
-    (tmp_path / "runs" / "latch.json").write_text("")
+    _latch_file("unused").write_text("")  # in the state folder the subprocess inherits
     argv = [a.format(tmp=tmp_path, unknown=unknown, dbc=dbc) for a in argv]
     if "--out" not in argv:
         argv += ["--out", str(tmp_path / "runs" / "run")]

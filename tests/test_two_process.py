@@ -221,18 +221,19 @@ def test_realtime_tuning_is_granted_or_refused_with_a_reason_and_undone():
     assert gc.isenabled() and os.sched_getscheduler(0) == policy
 
 
-def test_a_tripped_run_latches_the_rig_until_a_reset_that_finds_no_cause(tmp_path):
+def test_a_tripped_run_latches_the_rig_until_a_reset_that_finds_no_cause(tmp_path, state_dir):
     """The safe state outlives the controller: the next run is refused, and the
     reset is refused while the winch still reports its fault."""
     bus = LocalBus.new()
     runs = tmp_path / "runs"
-    reset = [sys.executable, "-m", "cdli_hil.cli", "reset", "--runs", str(runs), *bus.args, "--ignore-config"]
+    latch_file = state_dir / "latch" / f"udp_multicast+{bus.group.replace(':', '%3A')}.json"
+    reset = [sys.executable, "-m", "cdli_hil.cli", "reset", *bus.args, "--ignore-config"]
     firmware = _firmware(bus, "--lockstep", "--scenario", "winch_fault_flag_R8")
     try:
         tripped = _controller(bus, runs / "first", "--lockstep", "--duration", "2.2")
         output, _ = tripped.communicate(timeout=300)
         assert tripped.returncode == 2, output
-        latch = json.loads((runs / "latch.json").read_text())
+        latch = json.loads(latch_file.read_text())
         assert latch["reason"] == "winch_fault" and latch["run"].endswith("first")
 
         again = _controller(bus, runs / "second", "--lockstep", "--duration", "0.1")
@@ -242,7 +243,7 @@ def test_a_tripped_run_latches_the_rig_until_a_reset_that_finds_no_cause(tmp_pat
 
         refused = subprocess.run(reset, capture_output=True, text=True, timeout=60)
         assert refused.returncode == 2 and "cause persists: winch_fault" in refused.stderr
-        assert (runs / "latch.json").exists()
+        assert latch_file.exists()
     finally:
         _stop(firmware)
     firmware = _firmware(bus)  # the faulty winch replaced
@@ -251,7 +252,7 @@ def test_a_tripped_run_latches_the_rig_until_a_reset_that_finds_no_cause(tmp_pat
     finally:
         _stop(firmware)
     assert accepted.returncode == 0, accepted.stdout + accepted.stderr
-    assert not (runs / "latch.json").exists()
+    assert not latch_file.exists()
     assert json.loads((runs / "first" / "reset.json").read_text())["reason"] == "winch_fault"
 
 

@@ -8,14 +8,13 @@ kept between the runs as a lab's rig is.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from cdli_hil.cli import main
 from cdli_hil.drivers.bus import BusOptions
 from cdli_hil.drivers.nodes import open_dbc_rig
 from cdli_hil.runtime.runlog import load_log
 from cdli_hil.runtime.trial import run_trial
-from cdli_hil.safety.latch import LATCH_NAME, Latch
+from cdli_hil.safety.latch import Latch
 from firmware_sim.node import start_in_process
 
 
@@ -93,26 +92,26 @@ def test_the_default_trial_twice_on_one_simulator_the_second_from_where_the_firs
             assert run.summary["platforms"][name]["tracking_error_mm"]["max"] < 10.0
 
 
-@pytest.fixture
-def latched(tmp_path):
-    runs = tmp_path / "runs"
-    (runs / "tripped").mkdir(parents=True)
-    latch = Latch(runs / LATCH_NAME)
-    latch.engage(runs / "tripped", "uid", "cycle 0: L2-L6")
+def _latched(tmp_path, channel: str) -> Latch:
+    """The rig on the virtual ``channel``, latched by a run in ``tmp_path``."""
+    (tmp_path / "tripped").mkdir()
+    latch = Latch.of_rig(BusOptions(interface="virtual", channel=channel))
+    latch.engage(tmp_path / "tripped", "uid", "cycle 0: L2-L6")
     return latch
 
 
-def _reset(runs, channel: str) -> int:
-    return main(["reset", "--runs", str(runs), "-i", "virtual", "-c", channel, "--ignore-config", "--seconds", "0.2"])
+def _reset(channel: str) -> int:
+    return main(["reset", "-i", "virtual", "-c", channel, "--ignore-config", "--seconds", "0.2"])
 
 
-def test_reset_refuses_a_held_rig_outside_its_safe_box(latched, config, capsys):
+def test_reset_refuses_a_held_rig_outside_its_safe_box(tmp_path, config, capsys):
     """Every input is fine and the brakes hold; the pose is not: 30 cm below home."""
+    latched = _latched(tmp_path, "reset-out-of-box")
     nodes = _nodes(config, "reset-out-of-box")
     nodes.prototype.states.position[0, 2] -= 0.3
     nodes.prototype.hold_at_rest()
     try:
-        code = _reset(latched.path.parent, "reset-out-of-box")
+        code = _reset("reset-out-of-box")
     finally:
         nodes.stop()
     err = capsys.readouterr().err
@@ -121,10 +120,11 @@ def test_reset_refuses_a_held_rig_outside_its_safe_box(latched, config, capsys):
     assert latched.read() is not None
 
 
-def test_reset_accepts_the_held_rig_at_power_up(latched, config, capsys):
+def test_reset_accepts_the_held_rig_at_power_up(tmp_path, config, capsys):
+    latched = _latched(tmp_path, "reset-fit")
     nodes = _nodes(config, "reset-fit")
     try:
-        code = _reset(latched.path.parent, "reset-fit")
+        code = _reset("reset-fit")
     finally:
         nodes.stop()
     assert code == 0, capsys.readouterr().err
