@@ -61,12 +61,14 @@ def test_run_refuses_a_folder_holding_a_crashed_run_before_the_bus(tmp_path, cap
     assert sorted(p.name for p in out.iterdir()) == ["cycles.csv"]
 
 
-def test_overwrite_removes_the_previous_run_and_nothing_else(tmp_path, capsys):
-    """The first run trips (trip.json) and logs to BLF; the second, with
-    --overwrite, ends ok: no stale trip.json nor the other log beside its "ok"."""
+def test_overwrite_removes_the_previous_run_and_nothing_else(tmp_path, state_dir, capsys):
+    """The first run trips (trip.json; the simulated rig is not latched) and logs
+    to BLF; the second, with --overwrite, ends ok: no stale trip.json nor the
+    other log beside its "ok"."""
     out = tmp_path / "s1"
     code, _ = _simulate(capsys, "--out", str(out), "--scenario", str(_trip_scenario(tmp_path)), "--can-log", "first.blf")
     assert code == ExitCode.SAFE_STATE and (out / "trip.json").exists() and (out / "first.blf").exists()
+    assert not list(state_dir.rglob("*"))
     (out / "notes.txt").write_text("R8 replaced\n")
     code, err = _simulate(capsys, "--out", str(out), "--overwrite")
     assert code == ExitCode.OK, err

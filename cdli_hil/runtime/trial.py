@@ -1,12 +1,13 @@
 """One trial of the controller on an open CAN port, written to a run folder.
 
 Shared by ``simulate`` (the simulator on the virtual bus), ``replay`` and
-``run`` (any rig): the run folder made ready (:func:`prepare_run_folder`: a
-folder holding a run is never written into unless told to replace it), the
-configuration as run (``resolved_config.toml``), the scheduler's loop with
-SIGINT/SIGTERM turned into a safe stop, every file closed on every exit path,
-then ``summary.json`` (with what explains the run: the software's version, the
-start, the host, the DBC's hash), ``trip.json`` (when tripped) and the plots.
+``run`` (any rig): the configuration as run (``resolved_config.toml``), the
+scheduler's loop with SIGINT/SIGTERM turned into a safe stop, every file closed
+on every exit path, then ``summary.json`` (with what explains the run: the
+software's version, the start, the host, the DBC's hash), ``trip.json`` (when
+tripped) and the plots. ``simulate`` and ``run`` make their folder ready first
+(:func:`prepare_run_folder`: a folder holding a run is never written into
+unless told to replace it).
 """
 
 from __future__ import annotations
