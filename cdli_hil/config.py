@@ -13,6 +13,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
 from .kinematics.geometry import cable_vectors, wrench_matrix
@@ -28,6 +29,10 @@ CABLES_PER_PLATFORM = 8
 NOMINAL_BITRATE_RANGE = (10_000, 1_000_000)
 MAX_DATA_BITRATE = 12_000_000
 PLATFORM_NAMES = ("left", "right")
+# [bus.timing]'s keys: python-can's, as its config files and --timing take them (can.typechecking)
+CLASSIC_TIMING_KEYS = tuple(can.typechecking.BitTimingDict.__annotations__)  # f_clock, brp, tseg1, tseg2, sjw, nof_samples
+FD_TIMING_KEYS = tuple(can.typechecking.BitTimingFdDict.__annotations__)  # f_clock, nom_brp, ..., data_sjw
+TIMING_KEYS = tuple(dict.fromkeys(CLASSIC_TIMING_KEYS + FD_TIMING_KEYS))
 
 
 def platform_side(name: str) -> str:
@@ -138,6 +143,8 @@ class BusConfig:
     fd: bool  # CAN FD controller and bus
     data_bitrate: int  # CAN FD data phase bit rate (bit-rate switch); used only with fd
     load_limit: float  # largest worst-case share of bus time a schedule may take
+    # [bus.timing]: the adapter's bit timing, python-can's timing= (PCAN and Kvaser in CAN FD mode need it)
+    timing: can.BitTiming | can.BitTimingFd | None = None
 
 
 @dataclass(frozen=True)
@@ -368,6 +375,8 @@ SCHEMA: dict[str, dict[str, _Key]] = {
             "fd": _Key("flag", default=False, optional=True),
             "data_bitrate": _int(NOMINAL_BITRATE_RANGE[0], MAX_DATA_BITRATE, optional=True),  # absent: the bitrate
             "load_limit": _num(0.01, 1.0, default=0.70)},
+    # python-can's timing keys (can.BitTiming's, can.BitTimingFd's): which set is checked in _bus_timing
+    "bus.timing": {key: _int(0 if key == "nof_samples" else 1, optional=True) for key in TIMING_KEYS},
     "rig": {"driver": _Key("name", default="dbc", optional=True)},
     "control": {"rate_hz": _num(1.0, 1000.0, unit="Hz"), "deadline_fraction": _num(0.05, 1.0),
                 "lockstep_timeout_s": _num(0.01, 60.0, unit="s")},
@@ -407,7 +416,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     "trial": {"duration_s": _pos("s")},
     **{f"platform.{name}": _PLATFORM for name in PLATFORM_NAMES},
 }
-OPTIONAL_TABLES = frozenset({"rig", "otd"})
+OPTIONAL_TABLES = frozenset({"rig", "otd", "bus.timing"})
 INCLUDE_KEY = "include"  # top level: the config file this one is read on top of
 
 
@@ -642,6 +651,7 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
         bus["data_bitrate"] = bus["bitrate"]
     elif bus["data_bitrate"] < bus["bitrate"]:
         raise error("bus.data_bitrate", f"must be >= bitrate ({bus['bitrate']} bit/s), got {bus['data_bitrate']}")
+    bus["timing"] = _bus_timing(path, bus, v["bus.timing"])
     firmware = FirmwareConfig(**v["firmware"])
     _check_physics_step(path, control.period_s, firmware.physics_dt_s)
     safety = SafetyConfig(**v["safety"])
@@ -657,7 +667,7 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
     return Config(
         path=path,
         dbc_path=dbc_path,
-        bus=BusConfig(**{k: bus[k] for k in ("bitrate", "fd", "data_bitrate", "load_limit")}),
+        bus=BusConfig(**{k: bus[k] for k in ("bitrate", "fd", "data_bitrate", "load_limit", "timing")}),
         platforms=tuple(platforms),
         body=body,
         tension=tension,
@@ -673,6 +683,35 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
         rig_driver=_rig_driver(path, v["rig"]["driver"]),
         otd=OtdConfig(**v["otd"]),
     )
+
+
+def _bus_timing(path: Path, bus: dict[str, Any], keys: dict[str, int | None]) -> can.BitTiming | can.BitTimingFd | None:
+    """``[bus.timing]`` as python-can's timing (None: the table is absent): every key of
+    can.BitTimingFd's on a CAN FD bus, of can.BitTiming's (``nof_samples`` optional) on a
+    classic one, giving the ``[bus]`` bit rates exactly: the schedule is judged at those."""
+    given = {key: value for key, value in keys.items() if value is not None}
+    if not given:
+        return None
+    fd = bus["fd"]
+    wanted = FD_TIMING_KEYS if fd else CLASSIC_TIMING_KEYS
+    kind = "CAN FD" if fd else "classic CAN"
+    stray = [key for key in given if key not in wanted]
+    if stray:
+        raise ConfigError(path, f"bus.timing.{stray[0]}", f"not a {kind} timing key ([bus] fd = {str(fd).lower()}): "
+                                                          f"[bus.timing] takes {', '.join(wanted)}")
+    missing = [key for key in wanted if key not in given and key != "nof_samples"]
+    if missing:
+        raise ConfigError(path, "bus.timing", f"missing {', '.join(missing)}: a {kind} timing takes {', '.join(wanted)}")
+    try:
+        timing = (can.BitTimingFd if fd else can.BitTiming)(**given)
+    except ValueError as exc:
+        raise ConfigError(path, "bus.timing", str(exc)) from None
+    rates = [("bitrate", timing.nom_bitrate if fd else timing.bitrate)] + ([("data_bitrate", timing.data_bitrate)] if fd else [])
+    for key, rate in rates:
+        if rate != bus[key]:
+            raise ConfigError(path, "bus.timing", f"gives {rate} bit/s (f_clock / (brp x (1 + tseg1 + tseg2))), "
+                                                  f"[bus] {key} is {bus[key]}")
+    return timing
 
 
 def _rig_driver(path: Path, name: str) -> str:

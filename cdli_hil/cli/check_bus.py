@@ -28,7 +28,7 @@ def handle(args) -> ExitCode:
     config = command_config(args)
     codec = FrameCodec(config.dbc_path)
     DbcBinding.build(codec, config)  # the DBC against the config (its platforms, its bus), before the bus opens
-    bus = open_bus(bus_options(args).on(config.bus))  # a CAN FD one where the config says so: FD frames are heard
+    bus = open_bus(bus_options(args, config))  # a CAN FD one where the config says so: FD frames are heard
     try:
         check = check_bus(bus, codec, args.seconds)
     finally:

@@ -135,10 +135,10 @@ def add_bus(parser: argparse.ArgumentParser) -> None:
     can.cli.add_bus_arguments(parser)
 
 
-def bus_options(args: argparse.Namespace) -> BusOptions:
-    """The options of :func:`add_bus` as BusOptions (python-can leaves out of
-    ``args`` the ones not given)."""
-    return BusOptions.from_args(args)
+def bus_options(args: argparse.Namespace, config: Config) -> BusOptions:
+    """The options of :func:`add_bus` (python-can leaves out of ``args`` the ones not
+    given) for ``config``'s bus, checked before anything opens (``BusOptions.on``)."""
+    return BusOptions.from_args(args).on(config.bus)
 
 
 def command_config(args: argparse.Namespace) -> Config:

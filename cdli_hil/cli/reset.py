@@ -30,7 +30,7 @@ def handle(args) -> ExitCode:
     latch = Latch(Path(args.runs) / LATCH_NAME)
     cycles = max(1, int(round(args.seconds * config.control.rate_hz)))
     try:
-        record = reset(config, bus_options(args), latch, cycles)
+        record = reset(config, bus_options(args, config), latch, cycles)
     except ResetRefused as exc:
         return fail(str(exc), ExitCode.SAFE_STATE)
     if record is None:

@@ -30,6 +30,7 @@ def handle(args) -> ExitCode:
     from ..runtime.run import run
 
     mode = "listen-only" if args.listen_only else "lock-step" if args.lockstep else "real-time"
-    return print_trial(run(command_config(args), Path(args.out), bus_options(args), mode,
+    config = command_config(args)
+    return print_trial(run(config, Path(args.out), bus_options(args, config), mode,
                            realtime_priority=args.priority if args.realtime else None, show_progress=not args.quiet,
                            can_log=args.can_log, ignore_bus_load=args.ignore_bus_load))

@@ -8,9 +8,14 @@ a python-can format chosen by the file suffix (``.log`` is candump's format).
 from __future__ import annotations
 
 import argparse
+import ipaddress
+import json
 import logging
 import queue
+import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -18,6 +23,8 @@ from typing import Any
 import can
 import can.interfaces.virtual
 import can.io.canutils
+import can.typechecking
+import can.util
 
 from ..config import BusConfig
 
@@ -31,15 +38,51 @@ class BusError(RuntimeError):
     """A bus could not be opened: names the interface and channel, with a hint."""
 
 
+# Buses without a bit rate: python-can's virtual (one process) and udp_multicast (IP) buses
+# take no bitrate= (BusABC drops it), so none is passed. SocketCAN's is the link's, set by
+# `ip link`: python-can drops bitrate= there too, and open_bus compares the link's instead.
+NO_BITRATE = frozenset({"virtual", "udp_multicast"})
+LINK_BITRATE = frozenset({"socketcan"})
+# python-can's in-process virtual bus is the one interface whose default channel is no guess:
+# both ends are in this process, on the same default. Every other default reaches past it:
+# udp_multicast's group (ff15:..., site scope) leaves the machine, socketcan's "" binds every
+# CAN link, pcan's PCAN_USBBUS1 is whichever USB adapter came first, and kvaser, vector and
+# most others have none (their constructor's TypeError). So those need -c (or python-can's config).
+DEFAULT_CHANNEL_OK = frozenset({"virtual"})
+# udp_multicast groups kept to this machine (IPv6 scope 1) or its link (scope 2, never routed,
+# for a simulator on another PC of the bench); IPv4 has no such scope (224.0.0.x goes on the wire).
+MULTICAST_SCOPES = {1: "interface-local", 2: "link-local"}
+# What a backend whose library is missing needs installed (python-can's own message names the
+# others' Python package); python-can's interface pages: PYTHON_CAN_DOCS.format(interface).
+LIBRARIES = {
+    "kvaser": "Kvaser CANlib (Kvaser's 'Linux Drivers and SDK', which installs libcanlib.so; canlib32.dll on Windows)",
+    "pcan": "PEAK's PCAN-Basic library (PCAN-Basic for Linux, libpcanbasic.so; PCANBasic.dll on Windows), "
+            "or use PEAK's SocketCAN driver (peak_usb, in the kernel) with -i socketcan",
+    "vector": "Vector's XL Driver Library (vxlapi64.dll, Windows only)",
+    "ixxat": "HMS's IXXAT VCI driver (Windows only; on Linux HMS's SocketCAN driver, with -i socketcan)",
+}
+PYTHON_CAN_DOCS = "https://python-can.readthedocs.io/en/stable/interfaces/{}.html"
+TIMING_HINT = "[bus.timing] in the config or --timing (docs/deploy.md, Bit rates and timing)"
+
+
+def _timing_rates(timing: can.BitTiming | can.BitTimingFd | None) -> tuple[int | None, int | None]:
+    """A python-can timing's nominal and data bit rates (None where it gives none)."""
+    if isinstance(timing, can.BitTimingFd):
+        return timing.nom_bitrate, timing.data_bitrate
+    return (timing.bitrate, None) if isinstance(timing, can.BitTiming) else (None, None)
+
+
 @dataclass(frozen=True)
 class BusOptions:
-    """python-can's standard bus options (``-i/-c/-b/--fd/--data-bitrate/--bus-kwargs``)."""
+    """python-can's standard bus options (``-i/-c/-b/--fd/--data-bitrate/--timing/--bus-kwargs``);
+    :meth:`on` gives them for the configured bus, what :func:`open_bus` opens."""
 
-    interface: str = "virtual"
-    channel: str = "cdli"
+    interface: str | None = "virtual"
+    channel: Any = "cdli"
     bitrate: int | None = None
     fd: bool = False
     data_bitrate: int | None = None
+    timing: can.BitTiming | can.BitTimingFd | None = None
     kwargs: dict[str, Any] = field(default_factory=dict)
     ignore_config: bool = True
 
@@ -47,31 +90,216 @@ class BusOptions:
     def from_args(cls, args: argparse.Namespace) -> BusOptions:
         """python-can's command-line bus options (``can.cli.add_bus_arguments``;
         it leaves out of ``args`` the ones not given)."""
-        kwargs = dict(getattr(args, "bus_kwargs", None) or {})
-        if getattr(args, "timing", None) is not None:
-            kwargs["timing"] = args.timing
         return cls(interface=getattr(args, "interface", None), channel=getattr(args, "channel", None),
                    bitrate=getattr(args, "bitrate", None), fd=bool(getattr(args, "fd", False)),
-                   data_bitrate=getattr(args, "data_bitrate", None), kwargs=kwargs,
+                   data_bitrate=getattr(args, "data_bitrate", None), timing=getattr(args, "timing", None),
+                   kwargs=dict(getattr(args, "bus_kwargs", None) or {}),
                    ignore_config=getattr(args, "ignore_config", True))
 
     def on(self, bus: BusConfig) -> BusOptions:
-        """These options for the configured bus: CAN FD where the config (or
-        ``--fd``) says so, then with the config's bit rates where the command
-        line gives none, for the adapters that take them (SocketCAN's are the link's)."""
-        if not (self.fd or bus.fd):
-            return self
-        return replace(self, fd=True, bitrate=self.bitrate or bus.bitrate,
-                       data_bitrate=self.data_bitrate or bus.data_bitrate)
+        """These options for the configured bus, checked before anything opens (:class:`BusError`):
+        the interface and channel, python-can's configuration's where it is read and the command
+        line names none, the channel no guess (:data:`DEFAULT_CHANNEL_OK`, :data:`MULTICAST_SCOPES`);
+        CAN FD where the config (or ``--fd``, or an FD ``--timing``) says so; the bit rates and
+        timing of the command line, else of python-can's configuration, else the config's
+        (``[bus.timing]`` only while no bit rate of it is overridden). They describe the bus
+        (bus load, bit-rate switch) on every interface; :meth:`adapter_kwargs` passes them on."""
+        options = self if self.ignore_config else self._python_can_config()
+        options._check_channel()
+        timing = options.timing
+        fd = options.fd or bus.fd or isinstance(timing, can.BitTimingFd)
+        if fd and isinstance(timing, can.BitTiming):
+            raise BusError(f"{options._where()}: the timing is a classic CAN one (f_clock, brp, tseg1, tseg2, sjw) "
+                           "and this bus is CAN FD: give nom_brp, nom_tseg1, nom_tseg2, nom_sjw, data_brp, data_tseg1, "
+                           "data_tseg2, data_sjw with f_clock")
+        nominal, data = _timing_rates(timing)
+        bitrate, data_bitrate = options.bitrate or nominal, options.data_bitrate or data
+        if timing is None and bus.timing is not None and fd == bus.fd and bitrate in (None, bus.bitrate) and (
+                not fd or data_bitrate in (None, bus.data_bitrate)):
+            timing = bus.timing
+        bitrate = bitrate or bus.bitrate
+        if fd:
+            data_bitrate = data_bitrate or bus.data_bitrate
+        nominal, data = _timing_rates(timing)
+        for what, wanted, given in (("bit rate", bitrate, nominal), ("data bit rate", data_bitrate, data)):
+            if given is not None and given != wanted:
+                raise BusError(f"{options._where()}: the timing gives a {what} of {given} bit/s, the bus runs at "
+                               f"{wanted} (-b/--data-bitrate, else [bus]): give a timing for {wanted}, or drop the option")
+        return replace(options, fd=fd, bitrate=bitrate, data_bitrate=data_bitrate, timing=timing)
+
+    def _python_can_config(self) -> BusOptions:
+        """These options over python-can's configuration (``can.util.load_config``: its files,
+        ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``/``CAN_CONFIG``), as ``can.Bus`` reads it:
+        what the command line leaves out, its own keys passed to the adapter."""
+        given = {key: value for key, value in (("interface", self.interface), ("channel", self.channel))
+                 if value is not None}
+        try:
+            found = dict(can.util.load_config(config=given))
+        except (can.CanInterfaceNotImplementedError, ValueError, TypeError) as exc:
+            what = "no CAN interface: name one with -i, or in" if "interface" not in given else "in"
+            raise BusError(f"{what} python-can's configuration (~/can.conf, /etc/can.conf, CAN_INTERFACE): {exc}") from None
+        if found.get("timing") is not None:  # built from these keys, which would otherwise reach the adapter too
+            for key in (*can.typechecking.BitTimingDict.__annotations__, *can.typechecking.BitTimingFdDict.__annotations__):
+                found.pop(key, None)
+        interface, channel = found.pop("interface", None), found.pop("channel", None)
+        bitrate, data_bitrate = found.pop("bitrate", None), found.pop("data_bitrate", None)
+        fd, timing = bool(found.pop("fd", False)), found.pop("timing", None)
+        return replace(self, interface=interface, channel=channel, bitrate=self.bitrate or bitrate,
+                       fd=self.fd or fd, data_bitrate=self.data_bitrate or data_bitrate,
+                       timing=self.timing or timing, kwargs={**found, **self.kwargs})
+
+    def _where(self) -> str:
+        return f"CAN interface '{self.interface}' channel '{self.channel}'"
+
+    def _check_channel(self) -> None:
+        """Refuse an interface or channel that would be python-can's guess, and a
+        udp_multicast group that reaches past this machine's link."""
+        config = "" if self.ignore_config else " (or in python-can's configuration: ~/can.conf, CAN_INTERFACE)"
+        if self.interface is None:
+            raise BusError(f"no CAN interface given: name one with -i{config}, e.g. -i socketcan -c can0")
+        if self.channel in (None, "") and self.interface not in DEFAULT_CHANNEL_OK:
+            raise BusError(f"CAN interface '{self.interface}' needs its channel named with -c{config}: python-can's "
+                           f"default would be a guess (udp_multicast's leaves the machine, socketcan's binds every CAN "
+                           f"link, pcan's is the first USB adapter)")
+        if self.interface == "udp_multicast":
+            try:
+                group = ipaddress.ip_address(str(self.channel))
+            except ValueError:
+                return  # not an address: python-can's own error when it opens
+            scope = group.packed[1] & 0x0F if group.version == 6 and group.is_multicast else None
+            if scope not in MULTICAST_SCOPES:
+                raise BusError(f"{self._where()}: the group reaches past this machine's link (IPv4, or an IPv6 scope "
+                               f"wider than link-local): use an interface-local group ff11::/16 (this machine) or a "
+                               f"link-local one ff12::/16 (its link), e.g. -c ff11::1")
 
     @property
     def bitrate_switch(self) -> bool:
         """CAN FD frames go with the bit-rate switch: the data phase is faster than the arbitration."""
         return self.fd and (self.data_bitrate or 0) > (self.bitrate or 0)
 
+    def adapter_kwargs(self, lockstep: bool = False) -> dict[str, Any]:
+        """The keywords python-can's bus gets besides interface and channel: ``--bus-kwargs``
+        (and python-can's configuration's keys), ``fd``, and the bit rates and timing for
+        an adapter that takes them (none for :data:`NO_BITRATE` and :data:`LINK_BITRATE`)."""
+        kwargs: dict[str, Any] = dict(self.kwargs)
+        takes_bitrate = self.interface not in NO_BITRATE | LINK_BITRATE
+        if takes_bitrate and self.bitrate is not None:
+            kwargs["bitrate"] = self.bitrate
+        if self.fd:
+            kwargs.setdefault("fd", True)  # --bus-kwargs fd=false stays, and is refused by open_bus
+            if takes_bitrate and self.data_bitrate is not None:
+                kwargs["data_bitrate"] = self.data_bitrate
+        if takes_bitrate and self.timing is not None:
+            kwargs["timing"] = self.timing
+        if self.interface == "virtual":
+            kwargs.setdefault("preserve_timestamps", lockstep)
+            if self.fd:
+                kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)  # python-can's virtual bus takes no fd
+        return kwargs
+
+    def record(self) -> dict[str, Any]:
+        """``summary.json``'s ``bus``: interface and channel, CAN FD or not, and the bit rates and
+        timing the adapter was opened with: those passed to python-can; a SocketCAN link's own
+        (None where unreadable, see :func:`link_bitrates`); None on a bus without bit rates."""
+        kwargs = self.adapter_kwargs()
+        bitrate, data_bitrate, timing = kwargs.get("bitrate"), kwargs.get("data_bitrate"), kwargs.get("timing")
+        if self.interface in LINK_BITRATE:
+            bitrate, data_bitrate = link_bitrates(str(self.channel)) or (None, None)
+        return {"interface": self.interface, "channel": self.channel, "fd": self.fd, "bitrate": bitrate,
+                "data_bitrate": data_bitrate if self.fd else None, "timing": None if timing is None else dict(timing)}
+
+
+def link_bitrates(channel: str) -> tuple[int, int | None] | None:
+    """A SocketCAN link's bit rate and data bit rate (None on a classic link), as
+    ``ip -details -json link show`` reports them: the kernel gives them by netlink
+    only, not in sysfs. None where they cannot be read: no ``ip``, no such link, a
+    link without bit timing (vcan, or a CAN link never set up)."""
+    try:
+        shown = subprocess.run(["ip", "-details", "-json", "link", "show", "dev", channel], capture_output=True,
+                               text=True, timeout=5, check=False)
+        info = json.loads(shown.stdout)[0]["linkinfo"]["info_data"]
+    except (OSError, subprocess.SubprocessError, ValueError, LookupError, TypeError):
+        return None
+
+    def rate(name: str) -> int | None:
+        # iproute2 names a fixed-bit-rate controller's <name>_bitrate, beside its bitrate_const list
+        timing = info.get(name)
+        value = timing.get("bitrate") if isinstance(timing, dict) else info.get(f"{name}_bitrate")
+        return value if isinstance(value, int) and value > 0 else None
+
+    bitrate = rate("bittiming") if isinstance(info, dict) else None
+    return None if bitrate is None else (bitrate, rate("data_bittiming"))
+
+
+def _check_link(options: BusOptions) -> None:
+    """Refuse a SocketCAN link whose bit rates, where readable, are not the bus's."""
+    link = link_bitrates(str(options.channel))
+    if link is None:
+        return
+    ch = options.channel
+    wanted = [("bit rate", link[0], options.bitrate)]
+    if options.fd and link[1] is not None:
+        wanted.append(("data bit rate", link[1], options.data_bitrate))
+    fd = f" dbitrate {options.data_bitrate} fd on" if options.fd else ""
+    for what, runs, bus in wanted:
+        if bus is not None and runs != bus:
+            raise BusError(f"{options._where()}: the link runs at a {what} of {runs} bit/s, this bus at {bus} "
+                           f"([bus] in the config, or -b/--data-bitrate) (hint: 'sudo ip link set {ch} down && "
+                           f"sudo ip link set {ch} up type can bitrate {options.bitrate}{fd}')")
+
+
+def _pcan_problem(options: BusOptions) -> str | None:
+    """What python-can's pcan backend would open other than asked for: it takes CAN FD bit
+    rates from a timing only (bitrate= and data_bitrate= are ignored there), and opens a
+    classic bit rate outside its table at 500 kbit/s."""
+    if options.timing is not None:
+        return None
+    kwargs = options.kwargs
+    if options.fd:
+        clock = "f_clock" in kwargs or "f_clock_mhz" in kwargs
+        if clock and all(key in kwargs for key in can.typechecking.BitTimingFdDict.__annotations__ if key != "f_clock"):
+            return None  # python-can's own pcan keywords, by --bus-kwargs
+        return f"python-can's pcan opens CAN FD only with a bit timing (f_clock and segments): give {TIMING_HINT}"
+    from can.interfaces.pcan.basic import PCAN_BITRATES
+
+    if options.bitrate is not None and options.bitrate not in PCAN_BITRATES:
+        return (f"python-can's pcan opens classic CAN at {', '.join(map(str, sorted(PCAN_BITRATES)))} bit/s only "
+                f"(at 500000 for another): give {TIMING_HINT}, f_clock 8000000")
+    return None
+
+
+class _HeldWarnings(logging.Handler):
+    """python-can's warnings while a bus opens (a backend's library not found: "Kvaser canlib is
+    unavailable."), held where nothing else would log them but logging's last resort: a
+    failure's one line quotes them; after a success they go to the last resort as they would have."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+@contextmanager
+def _held_warnings() -> Iterator[_HeldWarnings]:
+    held = _HeldWarnings()
+    logger = logging.getLogger("can")
+    hold = not logger.hasHandlers()  # an application's own handlers take python-can's warnings as they come
+    if hold:
+        logger.addHandler(held)
+    try:
+        yield held
+    finally:
+        if hold:
+            logger.removeHandler(held)
+
 
 def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
-    """Open a python-can bus, turning every failure into a :class:`BusError`;
+    """Open a python-can bus as :meth:`BusOptions.on` gave it (which reads python-can's
+    configuration where it is to be read), turning every failure into a :class:`BusError`:
+    a SocketCAN link at other bit rates, what python-can's pcan would open at others
+    (:func:`_pcan_problem`), a backend whose library is missing (:func:`bus_failure`);
     with ``options.fd``, a bus that carries classic frames only is one too.
 
     In lock-step on the virtual bus the sender's (simulated) timestamps are kept,
@@ -80,25 +308,23 @@ def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
     python-can's configuration files are to be read (``ignore_config`` false):
     then ``can.Bus`` opens python-can's own, as it opens every other interface.
     """
-    kwargs: dict[str, Any] = dict(options.kwargs)
-    if options.bitrate is not None:
-        kwargs["bitrate"] = options.bitrate
-    if options.fd:
-        kwargs.setdefault("fd", True)  # --bus-kwargs fd=false stays, and is refused below
-        if options.data_bitrate is not None:
-            kwargs["data_bitrate"] = options.data_bitrate
-    if options.interface == "virtual":
-        kwargs.setdefault("preserve_timestamps", lockstep)
-        if options.fd:
-            kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)  # python-can's virtual bus takes no fd
-    try:
-        if options.interface == "virtual" and options.ignore_config:
-            bus = LocalVirtualBus(channel=options.channel, **kwargs)
-        else:
-            bus = can.Bus(interface=options.interface, channel=options.channel, ignore_config=options.ignore_config,
-                          **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
-        raise BusError(bus_failure(options.interface, options.channel, exc)) from None
+    kwargs = options.adapter_kwargs(lockstep)
+    if options.interface in LINK_BITRATE:
+        _check_link(options)
+    with _held_warnings() as held:
+        problem = _pcan_problem(options) if options.interface == "pcan" else None
+        if problem is not None:
+            raise BusError(f"{options._where()}: {problem}")
+        try:
+            if options.interface == "virtual" and options.ignore_config:
+                bus = LocalVirtualBus(channel=options.channel, **kwargs)
+            else:  # python-can's configuration is in the options already (BusOptions.on)
+                bus = can.Bus(interface=options.interface, channel=options.channel, ignore_config=True, **kwargs)
+        except (can.CanError, OSError, ValueError, ImportError, NotImplementedError, NameError) as exc:
+            said = [record.getMessage() for record in held.records]
+            raise BusError(bus_failure(options.interface, options.channel, exc, said)) from None
+    for record in held.records:
+        logging.lastResort.handle(record)
     classic = _classic_only(bus) if options.fd else None
     if classic is not None:
         bus.shutdown()
@@ -134,14 +360,25 @@ def _fd_hint(options: BusOptions) -> str:
             "or the classic configuration config/cdli.toml)")
 
 
-def bus_failure(interface: str | None, channel: str | None, exc: BaseException) -> str:
-    """The message for a bus that would not open, with a hint for SocketCAN."""
+def bus_failure(interface: str | None, channel: Any, exc: BaseException, said: list[str] = ()) -> str:
+    """The message for a bus that would not open (``said``: python-can's warnings meanwhile),
+    with a hint for SocketCAN and for a backend whose library is missing: python-can raises
+    NameError (kvaser: its canlib functions are never defined), OSError (pcan: no
+    libpcanbasic), ImportError or CanInterfaceNotImplementedError (a Python package, a
+    Windows-only driver)."""
+    where = f"cannot open CAN interface '{interface}' channel '{channel}'"
+    details = "; ".join((*(text.rstrip(".") for text in said),
+                         f"{type(exc).__name__}: {exc}" if isinstance(exc, NameError) else str(exc)))
+    if isinstance(exc, (NameError, ImportError, can.CanInterfaceNotImplementedError)) or (
+            interface == "pcan" and isinstance(exc, OSError)):
+        needs = LIBRARIES.get(interface, f"what python-can's page on it names, {PYTHON_CAN_DOCS.format(interface)}")
+        return f"{where}: python-can's {interface} backend could not load its library ({details}): install {needs}"
     hint = ""
     if interface == "socketcan":
         hint = (f" (hint: create it with 'sudo ip link add dev {channel} type vcan && "
                 f"sudo ip link set up {channel}' for a virtual bus, or "
                 f"'sudo ip link set {channel} up type can bitrate 1000000' for an adapter)")
-    return f"cannot open CAN interface '{interface}' channel '{channel}': {exc}{hint}"
+    return f"{where}: {details}{hint}"
 
 
 def _copy(msg: can.Message) -> can.Message:

@@ -53,8 +53,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
             for refusal in grant.refused:
                 print(f"cdli-hil: warning: real-time request refused: {refusal}")
         extra = {
-            "bus": {"interface": options.interface, "channel": options.channel, "bitrate": options.bitrate,
-                    "fd": options.fd, "data_bitrate": options.data_bitrate},
+            "bus": options.on(config.bus).record(),  # what the adapter was opened with
             "realtime": None if grant is None else asdict(grant),
             "bus_load": bus_load,
         }
