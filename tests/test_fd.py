@@ -100,7 +100,8 @@ def test_a_bad_include_is_refused_naming_the_file(tmp_path, include, word):
 
 def test_bus_options_for_a_configured_bus(config, fd_config):
     plain = BusOptions(interface="virtual", channel="x")
-    assert plain.on(config.bus) == plain and not plain.bitrate_switch  # classic: as given
+    classic = plain.on(config.bus)
+    assert (classic.fd, classic.bitrate, classic.data_bitrate, classic.bitrate_switch) == (False, 1_000_000, None, False)
     fd = plain.on(fd_config.bus)
     assert (fd.fd, fd.bitrate, fd.data_bitrate, fd.bitrate_switch) == (True, 1_000_000, 5_000_000, True)
     given = BusOptions(interface="virtual", channel="x", data_bitrate=2_000_000).on(fd_config.bus)

@@ -45,13 +45,15 @@ NO_BITRATE = frozenset({"virtual", "udp_multicast"})
 LINK_BITRATE = frozenset({"socketcan"})
 # python-can's in-process virtual bus is the one interface whose default channel is no guess:
 # both ends are in this process, on the same default. Every other default reaches past it:
-# udp_multicast's group (ff15:..., site scope) leaves the machine, socketcan's "" binds every
+# udp_multicast's group (of IPv6 site scope) leaves the machine, socketcan's "" binds every
 # CAN link, pcan's PCAN_USBBUS1 is whichever USB adapter came first, and kvaser, vector and
 # most others have none (their constructor's TypeError). So those need -c (or python-can's config).
 DEFAULT_CHANNEL_OK = frozenset({"virtual"})
-# udp_multicast groups kept to this machine (IPv6 scope 1) or its link (scope 2, never routed,
-# for a simulator on another PC of the bench); IPv4 has no such scope (224.0.0.x goes on the wire).
-MULTICAST_SCOPES = {1: "interface-local", 2: "link-local"}
+# udp_multicast is a bus between the processes of this machine: its group must be an IPv6
+# interface-local one (scope 1, ff11::/16), which the kernel never puts on a wire. Any other
+# reaches the network: IPv4 has no such scope (even 224.0.0.x goes out), IPv6 scope 2 and
+# wider leave through the network interface. A bench of two PCs takes a CAN adapter instead.
+INTERFACE_LOCAL = 1
 # What a backend whose library is missing needs installed (python-can's own message names the
 # others' Python package); python-can's interface pages: PYTHON_CAN_DOCS.format(interface).
 LIBRARIES = {
@@ -99,7 +101,7 @@ class BusOptions:
     def on(self, bus: BusConfig) -> BusOptions:
         """These options for the configured bus, checked before anything opens (:class:`BusError`):
         the interface and channel, python-can's configuration's where it is read and the command
-        line names none, the channel no guess (:data:`DEFAULT_CHANNEL_OK`, :data:`MULTICAST_SCOPES`);
+        line names none, the channel no guess (:data:`DEFAULT_CHANNEL_OK`, :data:`INTERFACE_LOCAL`);
         CAN FD where the config (or ``--fd``, or an FD ``--timing``) says so; the bit rates and
         timing of the command line, else of python-can's configuration, else the config's
         (``[bus.timing]`` only while no bit rate of it is overridden). They describe the bus
@@ -153,7 +155,7 @@ class BusOptions:
 
     def _check_channel(self) -> None:
         """Refuse an interface or channel that would be python-can's guess, and a
-        udp_multicast group that reaches past this machine's link."""
+        udp_multicast group that leaves this machine."""
         config = "" if self.ignore_config else " (or in python-can's configuration: ~/can.conf, CAN_INTERFACE)"
         if self.interface is None:
             raise BusError(f"no CAN interface given: name one with -i{config}, e.g. -i socketcan -c can0")
@@ -167,10 +169,10 @@ class BusOptions:
             except ValueError:
                 return  # not an address: python-can's own error when it opens
             scope = group.packed[1] & 0x0F if group.version == 6 and group.is_multicast else None
-            if scope not in MULTICAST_SCOPES:
-                raise BusError(f"{self._where()}: the group reaches past this machine's link (IPv4, or an IPv6 scope "
-                               f"wider than link-local): use an interface-local group ff11::/16 (this machine) or a "
-                               f"link-local one ff12::/16 (its link), e.g. -c ff11::1")
+            if scope != INTERFACE_LOCAL:
+                raise BusError(f"{self._where()}: the group's frames would leave this machine (an IPv4 group, or an "
+                               f"IPv6 one wider than interface-local): use an interface-local group ff11::/16, "
+                               f"e.g. -c ff11::1")
 
     @property
     def bitrate_switch(self) -> bool:
@@ -263,8 +265,8 @@ def _pcan_problem(options: BusOptions) -> str | None:
     from can.interfaces.pcan.basic import PCAN_BITRATES
 
     if options.bitrate is not None and options.bitrate not in PCAN_BITRATES:
-        return (f"python-can's pcan opens classic CAN at {', '.join(map(str, sorted(PCAN_BITRATES)))} bit/s only "
-                f"(at 500000 for another): give {TIMING_HINT}, f_clock 8000000")
+        return (f"python-can's pcan opens classic CAN at {', '.join(map(str, sorted(PCAN_BITRATES)))} bit/s only, "
+                f"{options.bitrate} at 500000: give a timing for it, {TIMING_HINT}, f_clock 8000000")
     return None
 
 
