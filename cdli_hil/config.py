@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import can.typechecking
 import numpy as np
 
 from .kinematics.geometry import cable_vectors, wrench_matrix

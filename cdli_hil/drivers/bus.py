@@ -23,10 +23,9 @@ from typing import Any
 import can
 import can.interfaces.virtual
 import can.io.canutils
-import can.typechecking
 import can.util
 
-from ..config import BusConfig
+from ..config import FD_TIMING_KEYS, TIMING_KEYS, BusConfig
 
 _BUS_LOG = logging.getLogger("can.bus")  # BusABC.recv's logger: a received frame logged where it would log it
 
@@ -141,7 +140,7 @@ class BusOptions:
             what = "no CAN interface: name one with -i, or in" if "interface" not in given else "in"
             raise BusError(f"{what} python-can's configuration (~/can.conf, /etc/can.conf, CAN_INTERFACE): {exc}") from None
         if found.get("timing") is not None:  # built from these keys, which would otherwise reach the adapter too
-            for key in (*can.typechecking.BitTimingDict.__annotations__, *can.typechecking.BitTimingFdDict.__annotations__):
+            for key in TIMING_KEYS:
                 found.pop(key, None)
         interface, channel = found.pop("interface", None), found.pop("channel", None)
         bitrate, data_bitrate = found.pop("bitrate", None), found.pop("data_bitrate", None)
@@ -156,13 +155,15 @@ class BusOptions:
     def _check_channel(self) -> None:
         """Refuse an interface or channel that would be python-can's guess, and a
         udp_multicast group that leaves this machine."""
-        config = "" if self.ignore_config else " (or in python-can's configuration: ~/can.conf, CAN_INTERFACE)"
+        def config(variable: str) -> str:
+            return "" if self.ignore_config else f" (or in python-can's configuration: ~/can.conf, {variable})"
+
         if self.interface is None:
-            raise BusError(f"no CAN interface given: name one with -i{config}, e.g. -i socketcan -c can0")
+            raise BusError(f"no CAN interface given: name one with -i{config('CAN_INTERFACE')}, e.g. -i socketcan -c can0")
         if self.channel in (None, "") and self.interface not in DEFAULT_CHANNEL_OK:
-            raise BusError(f"CAN interface '{self.interface}' needs its channel named with -c{config}: python-can's "
-                           f"default would be a guess (udp_multicast's leaves the machine, socketcan's binds every CAN "
-                           f"link, pcan's is the first USB adapter)")
+            raise BusError(f"CAN interface '{self.interface}' needs its channel named with -c{config('CAN_CHANNEL')}: "
+                           f"python-can's default would be a guess (udp_multicast's leaves the machine, socketcan's "
+                           f"binds every CAN link, pcan's is the first USB adapter)")
         if self.interface == "udp_multicast":
             try:
                 group = ipaddress.ip_address(str(self.channel))
@@ -259,7 +260,7 @@ def _pcan_problem(options: BusOptions) -> str | None:
     kwargs = options.kwargs
     if options.fd:
         clock = "f_clock" in kwargs or "f_clock_mhz" in kwargs
-        if clock and all(key in kwargs for key in can.typechecking.BitTimingFdDict.__annotations__ if key != "f_clock"):
+        if clock and all(key in kwargs for key in FD_TIMING_KEYS if key != "f_clock"):
             return None  # python-can's own pcan keywords, by --bus-kwargs
         return f"python-can's pcan opens CAN FD only with a bit timing (f_clock and segments): give {TIMING_HINT}"
     from can.interfaces.pcan.basic import PCAN_BITRATES
@@ -325,7 +326,7 @@ def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
         except (can.CanError, OSError, ValueError, ImportError, NotImplementedError, NameError) as exc:
             said = [record.getMessage() for record in held.records]
             raise BusError(bus_failure(options.interface, options.channel, exc, said)) from None
-    for record in held.records:
+    for record in held.records if logging.lastResort is not None else ():
         logging.lastResort.handle(record)
     classic = _classic_only(bus) if options.fd else None
     if classic is not None:
