@@ -9,17 +9,17 @@ so (exit 1) instead of passing on brakes that were never released.
 
 from __future__ import annotations
 
-import json
-
 import can
 import cantools
 import pytest
 
 from cdli_hil.cli import main
 from cdli_hil.config import DEFAULT_CONFIG, FD_CONFIG, load_config
+from cdli_hil.drivers.bus import BusOptions
 from cdli_hil.drivers.codec import MessageCodec
 from cdli_hil.runtime.exitcode import ExitCode
 from cdli_hil.safety.braketest import winch_name
+from cdli_hil.safety.latch import Latch
 from firmware_sim.node import start_in_process
 
 WINCHES = [winch_name(c) for c in range(16)]
@@ -33,7 +33,7 @@ def _brake_test(tmp_path, config, capsys) -> tuple[int, str, str, list[dict[str,
     log = tmp_path / "brake-test.log"
     nodes = start_in_process(str(config), "virtual", channel, True, load_config(config).control.rate_hz)
     try:
-        code = main(["brake-test", "--config", str(config), "--runs", str(tmp_path / "runs"), "--lockstep",
+        code = main(["brake-test", "--config", str(config), "--lockstep",
                      "--seconds", "0.1", "--can-log", str(log), "--ignore-config", "-i", "virtual", "-c", channel])
     finally:
         nodes.stop()
@@ -89,10 +89,8 @@ def test_a_brake_command_with_a_wrong_crc_releases_nothing_and_fails(tmp_path, c
 
 
 def test_a_latched_rig_is_not_released(tmp_path, capsys):
-    runs = tmp_path / "runs"
-    runs.mkdir()
-    (runs / "latch.json").write_text(json.dumps({"run": str(runs / "run"), "reason": "missing_frames",
-                                                 "detail": "WINCH_L1_FB", "since": "2026-12-24T00:00:00+0000"}))
-    code = main(["brake-test", "--runs", str(runs), "--ignore-config", "-i", "virtual", "-c", f"latched-{tmp_path.name}"])
+    channel = f"latched-{tmp_path.name}"
+    Latch.of_rig(BusOptions("virtual", channel)).engage(tmp_path / "run", "missing_frames", "WINCH_L1_FB")
+    code = main(["brake-test", "--ignore-config", "-i", "virtual", "-c", channel])
     err = capsys.readouterr().err
     assert code == ExitCode.SAFE_STATE and len(err.splitlines()) == 1 and "latched" in err

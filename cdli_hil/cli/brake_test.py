@@ -13,15 +13,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import ExitCode, add_bus, add_config, bus_options, command_config, fail, number, out_folder
+from .common import ExitCode, add_bus, add_config, bus_options, command_config, fail, number
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("brake-test", help="release and engage every reel brake with BRAKE_CMD; report each winch")
     add_config(p)
-    p.add_argument("--runs", type=out_folder, default="runs",
-                   help="the folder holding the run folders and latch.json: a latched rig is not released "
-                        "(default: %(default)s)")
     p.add_argument("--seconds", type=number(unit="s"), default=0.5,
                    help="how long the rig is judged fit before the release (default: %(default)s)")
     p.add_argument("--can-log", type=Path, help="also record every frame to this file (its suffix picks the python-can format)")
@@ -34,14 +31,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def handle(args) -> ExitCode:
     from ..cycle.rig import rig_factory
     from ..safety.braketest import brake_test, format_brake_test
-    from ..safety.latch import LATCH_NAME, Latch
+    from ..safety.latch import Latch
     from ..safety.watchdog import ResetRefused
 
     config = command_config(args)
-    Latch(Path(args.runs) / LATCH_NAME).refuse_start()
+    options = bus_options(args, config)
+    Latch.of_rig(options).refuse_start()  # a latched rig is not released
     cycles = max(1, int(round(args.seconds * config.control.rate_hz)))
-    rig = rig_factory(config.rig_driver)(config, bus_options(args), "lock-step" if args.lockstep else "real-time",
-                                         args.can_log)
+    rig = rig_factory(config.rig_driver)(config, options, "lock-step" if args.lockstep else "real-time", args.can_log)
     try:
         test = brake_test(rig, config, cycles)
     except ResetRefused as exc:

@@ -36,7 +36,7 @@ def handle(args) -> ExitCode:
     from ..safety.watchdog import ResetRefused
 
     config = command_config(args)
-    options = bus_options(args)
+    options = bus_options(args, config)
     latch = Latch.of_rig(options)
     cycles = max(1, int(round(args.seconds * config.control.rate_hz)))
     try:
