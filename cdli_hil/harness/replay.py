@@ -2,34 +2,54 @@
 
 A replay node stands in for the rig on python-can's virtual bus. It answers
 each SYNC(k) the controller sends with the frames the recorded controller
-received in cycle k (those logged after SYNC(k) and before SYNC(k+1)), raw, so
-E2E protection, alive counters, corrupted, stale and foreign frames reach the
-controller exactly as they did. It captures what the controller sends in cycle
-k (setpoints, brake commands, heartbeat) and compares it byte for byte with
-what the recorded controller sent in that cycle. The controller runs in
-``simulate``'s trial loop (:func:`cdli_hil.runtime.trial.run_trial`, lock-step: Scheduler,
-RigIO, Controller, Watchdog); nothing but CAN frames crosses between it and
-the replay node.
+received in cycle k (those logged after it sent SYNC(k) and before it sent the
+next SYNC), raw, so E2E protection, alive counters, corrupted, stale and
+foreign frames reach the controller exactly as they did. It captures what the
+controller sends in cycle k (setpoints, brake commands, heartbeat) and
+compares it byte for byte with what the recorded controller sent in that
+cycle. The controller runs in ``simulate``'s trial loop
+(:func:`cdli_hil.runtime.trial.run_trial`: Scheduler, RigIO, Controller,
+Watchdog) on a :class:`ReplayClock`; nothing but CAN frames crosses between it
+and the replay node.
 
-Which logged frames the controller sent is told by the DBC: the messages whose
-sender is the node that sends SYNC. The log must be a controller port's log
-(``can.log`` of a run folder) of a run without skipped cycles: SYNC cycles
-0, 1, 2, ... in order. Frames logged before the first SYNC cannot have been
-read by the controller's loop and are left out; the last cycle runs to the
-end of the log.
+The log is a controller port's log (``can.log``, or any name ``run
+--can-log`` gives it) of any run, real time included, because the port logs
+each frame when the controller sends it or reads it:
 
-Every recorded cycle is compared, a cycle in which neither controller sent
-anything matching too. The replayed controller runs as many cycles as were
-recorded; where it trips and the recorded one did not (or the reverse), the
-first divergence is its BRAKE_CMD against the recorded setpoint (or the
-reverse), with a note saying so, and the cycles it no longer ran after
-confirming its brakes diverge too. Exit status: 0 all match, 3 a divergence.
+- which frames the controller sent is told by the DBC (the messages of SYNC's
+  sender) and, where the log records it (candump's ``T``/``R``, BLF's and
+  ASC's direction), by the direction: a received frame of the controller's
+  own is the bus's echo of it (``udp_multicast`` delivers each program's
+  frames back to it), fed to the replayed controller as it was read, never
+  taken for one it sent;
+- the frames read in a cycle are those its read took before its deadline; a
+  frame that came later was read, and rejected as stale, in the next cycle,
+  after that cycle's SYNC: the log's order is what the run accepted;
+- the frames read before the first SYNC are those the rig took in while the
+  controller was built (:meth:`~cdli_hil.cycle.rig.Rig.prepare`): sent first;
+- the cycles a real-time run skipped after an overrun are skipped again: the
+  cycles are those of the log's SYNC frames, at ``t = k`` periods as in the
+  run, and the skipped periods after the last one (``overruns`` in the
+  ``summary.json`` beside the log) end the replay as they ended the run;
+- a signal (SIGINT, SIGTERM) is taken before the cycle whose brake command
+  gives reason ``interrupted``, as the run took it; the log then ends before
+  the trial, and the replay with the last cycle recorded.
+
+A cycle the recorded controller read to its deadline, some frames missing,
+takes the replay the lock-step timeout: the replay cannot tell that nothing
+more would have come. Every recorded cycle is compared, a cycle in which
+neither controller sent anything matching too. Where the replayed controller
+trips and the recorded one did not (or the reverse), the first divergence is
+its BRAKE_CMD against the recorded setpoint (or the reverse), with a note
+saying so, and the cycles it no longer ran after confirming its brakes
+diverge too. Exit status: 0 all match, 3 a divergence.
 """
 
 from __future__ import annotations
 
 import json
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,6 +92,23 @@ class RecordedCycle:
 
 
 @dataclass(frozen=True)
+class Recording:
+    """A controller's CAN log by cycle: the frames its rig read before the
+    first cycle, the cycles its SYNC frames name (in order, with the gaps of
+    the skipped ones), and the cycle a signal stopped it in (None: none did)."""
+
+    prelude: tuple[can.Message, ...]
+    cycles: tuple[RecordedCycle, ...]
+    interrupted: int | None
+
+    @property
+    def skipped(self) -> int:
+        """Periods skipped between the recorded cycles (overruns)."""
+        ks = [rc.cycle for rc in self.cycles]
+        return ks[-1] - ks[0] + 1 - len(ks)
+
+
+@dataclass(frozen=True)
 class Divergence:
     """The first frame the replayed controller sent differently (None: no frame there)."""
 
@@ -88,7 +125,8 @@ class Divergence:
 class ReplayResult:
     """A replayed CAN log against its recording: cycles and frames compared,
     the first divergence (None: every setpoint matched) and how the replayed
-    controller ended."""
+    controller ended; how the recorded run was driven (skipped periods, the
+    signal that stopped it, its trial's length)."""
 
     log: Path
     config: Path
@@ -102,6 +140,10 @@ class ReplayResult:
     trip: str | None
     out: Path
     summary: dict = field(repr=False)
+    last_cycle: int = 0  # the recording's last cycle
+    trial_cycles: int = 0  # the recorded trial's length, cycles (the last one + 1 for a bare log)
+    skipped: int = 0  # periods the recorded run skipped after overruns, between its cycles
+    interrupted: int | None = None  # the cycle a signal stopped the recorded run in
 
     @property
     def matched(self) -> bool:
@@ -117,11 +159,13 @@ def controller_frame_ids(binding: DbcBinding) -> frozenset[int]:
     return frozenset(m.frame_id for m in binding.codec.db.messages if binding.control.node in m.senders)
 
 
-def read_recording(path: Path, binding: DbcBinding) -> tuple[RecordedCycle, ...]:
-    """Split a controller's CAN log into cycles at its SYNC frames."""
+def read_recording(path: Path, binding: DbcBinding) -> Recording:
+    """Split a controller's CAN log into cycles at the SYNC frames it sent."""
     codec, sync = binding.codec, binding.control.sync
     ours = controller_frame_ids(binding)
+    prelude: list[can.Message] = []
     cycles: list[tuple[int, list[can.Message], list[Frame]]] = []
+    directed: bool | None = None  # the log tells sent frames from received ones: its first of ours is sent
     count = 0
     if not path.is_file():
         raise ReplayError(f"{path}: no such file")
@@ -129,15 +173,16 @@ def read_recording(path: Path, binding: DbcBinding) -> tuple[RecordedCycle, ...]
         with can.LogReader(str(path)) as reader:
             for count, msg in enumerate(reader, 1):
                 plain = not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id)
-                if plain and msg.arbitration_id == sync.frame_id:
+                own = plain and msg.arbitration_id in ours
+                if own and directed is None:
+                    directed = not msg.is_rx
+                if not own or (directed and msg.is_rx):  # received, an echo of ours included
+                    (cycles[-1][1] if cycles else prelude).append(msg)
+                elif msg.arbitration_id == sync.frame_id:
                     last = cycles[-1][0] if cycles else None
                     cycles.append((_sync_cycle(path, count, binding, msg, last), [], []))
-                elif not cycles:
-                    continue  # before the first SYNC: no cycle read it
-                elif plain and msg.arbitration_id in ours:
+                elif cycles:  # a controller sends nothing before its first SYNC
                     cycles[-1][2].append(Frame(codec.by_id(msg.arbitration_id).name, bytes(msg.data)))
-                else:
-                    cycles[-1][1].append(msg)
     except ReplayError:
         raise
     except Exception as exc:  # noqa: BLE001 - each python-can reader fails its own way
@@ -145,30 +190,80 @@ def read_recording(path: Path, binding: DbcBinding) -> tuple[RecordedCycle, ...]
     if count == 0:
         raise ReplayError(f"{path}: empty CAN log (no frames)")
     if not cycles:
-        raise ReplayError(f"{path}: no SYNC frames (ID 0x{sync.frame_id:03X}) among its {count} frames: "
+        raise ReplayError(f"{path}: no SYNC frames (ID 0x{sync.frame_id:03X}) sent among its {count} frames: "
                           "not the CAN log of a controller's run")
-    return tuple(RecordedCycle(k, tuple(r), tuple(s)) for k, r, s in cycles)
+    recorded = tuple(RecordedCycle(k, tuple(r), tuple(s)) for k, r, s in cycles)
+    return Recording(tuple(prelude), recorded, _interrupted(recorded, binding))
 
 
 def _sync_cycle(path: Path, index: int, binding: DbcBinding, msg: can.Message, last: int | None) -> int:
-    """The cycle of a logged SYNC, which must be the next one due."""
+    """The cycle of a logged SYNC: cycle 0 first, then any later one (a
+    real-time run skips the cycles an overrun missed)."""
     try:
         k = binding.unwrap_sync(binding.read_sync(bytes(msg.data)), last)
     except E2EError as exc:
         raise ReplayError(f"{path}: frame {index}: SYNC fails its check ({exc})") from None
-    due = 0 if last is None else last + 1
-    if k != due:
-        raise ReplayError(f"{path}: frame {index}: SYNC of cycle {k} where cycle {due} was due; replay needs "
-                          "a run's log from cycle 0 without skipped cycles")
+    if last is None and k != 0:
+        raise ReplayError(f"{path}: frame {index}: SYNC of cycle {k} where cycle 0 was due; replay needs "
+                          "a run's log from its first cycle")
+    if last is not None and k == last:
+        raise ReplayError(f"{path}: frame {index}: a second SYNC of cycle {k}, taken for sent (the log does not "
+                          "say which frames were received): an echo of the bus cannot be told from it")
     return k
 
 
-class ReplayNode:
-    """The rig's stand-in: answers SYNC(k) with cycle k's recorded frames and
-    keeps what the controller sends, per cycle, in :attr:`sent`."""
+def _interrupted(cycles: tuple[RecordedCycle, ...], binding: DbcBinding) -> int | None:
+    """The cycle of the recorded controller's first brake command, where it
+    gives reason ``interrupted``: a signal stopped the run there."""
+    control = binding.control
+    for rc in cycles:
+        for frame in rc.sent:
+            if frame.name != control.brake.name:
+                continue
+            try:
+                values = control.brake.decode(frame.data)
+            except E2EError:
+                continue  # not a command the winches took
+            if values[control.brake_engage]:
+                return rc.cycle if int(values[control.brake_reason]) == Reason.INTERRUPTED else None
+    return None
 
-    def __init__(self, recording: tuple[RecordedCycle, ...], binding: DbcBinding, bus: can.BusABC):
+
+class ReplayClock:
+    """The recorded run's cycles: its first, then after cycle k the one its
+    log has next (an overrun's skipped periods counted in ``overruns``, as the
+    real-time clock counts them), then ``end`` after its last. Cycle k is at k
+    periods, as in every clock, and its frames are awaited for up to
+    ``timeout_s`` of wall time, as in lock-step."""
+
+    late = 0.0  # as recorded or not, wake-up lateness is the wall clock's
+
+    def __init__(self, cycles: tuple[int, ...], end: int, period_s: float, timeout_s: float):
+        self.period, self.timeout = period_s, timeout_s
+        self._first = cycles[0]
+        self._next = dict(zip(cycles, (*cycles[1:], end)))
+        self.overruns = 0
+
+    def first_cycle(self) -> int:
+        return self._first
+
+    def start_cycle(self, k: int) -> tuple[float, float]:
+        return k * self.period, time.perf_counter() + self.timeout
+
+    def next_cycle(self, k: int) -> int:
+        nxt = self._next[k]
+        self.overruns += nxt - (k + 1)
+        return nxt
+
+
+class ReplayNode:
+    """The rig's stand-in: sends the frames read before the first cycle, then
+    answers SYNC(k) with cycle k's recorded frames, and keeps what the
+    controller sends, per cycle, in :attr:`sent`."""
+
+    def __init__(self, recording: Recording, binding: DbcBinding, bus: can.BusABC):
         self.recording, self.bus = recording, bus
+        self._received = {rc.cycle: rc.received for rc in recording.cycles}
         self._binding = binding
         self._sync_id = binding.control.sync.frame_id
         self.sent: dict[int, list[Frame]] = {}
@@ -184,15 +279,17 @@ class ReplayNode:
             binding = self._binding
             k = self._cycle = binding.unwrap_sync(binding.read_sync(bytes(msg.data)), self._cycle)
             self.sent[k] = []
-            if k < len(self.recording):
-                for frame in self.recording[k].received:
-                    self.bus.send(frame)
+            for frame in self._received.get(k, ()):
+                self.bus.send(frame)
         elif self._cycle is not None:
             # The controller sends DBC messages only.
             self.sent[self._cycle].append(Frame(self._binding.codec.by_id(msg.arbitration_id).name, bytes(msg.data)))
 
     def _serve(self) -> None:
         try:
+            # Queued before the controller's rig takes them in (its prepare), as they were.
+            for frame in self.recording.prelude:
+                self.bus.send(frame)
             while not self._stop.is_set():
                 msg = self.bus.recv(timeout=POLL_S)
                 if msg is not None:
@@ -300,32 +397,54 @@ def _kind(name: str) -> str:
     return "SETPOINT" if name.startswith("SETPOINT_") else name
 
 
+def _signal_name(summary: dict, cycle: int) -> str:
+    """The signal that stopped the recorded run in ``cycle``, as its summary names it."""
+    trip = summary.get("trip")
+    if summary.get("trip_cycle") == cycle and isinstance(trip, str) and ": " in trip:
+        return trip.split(": ", 1)[1]
+    return "a signal (recorded)"
+
+
 def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> ReplayResult:
     """Replay ``log`` against the controller configured by ``config``; the
     replay's own run folder (``can.log``, ``cycles.csv``, ``summary.json``, ...) is ``out``."""
     codec = FrameCodec(config.dbc_path)
     binding = DbcBinding.build(codec, config)
     recording = read_recording(log, binding)
+    recorded_summary = _recorded_summary(log)
+    period = config.control.period_s
+    ks = tuple(rc.cycle for rc in recording.cycles)
+    last = ks[-1]
+    # The periods skipped after the last cycle (the run's overruns less those between its
+    # cycles) end the replay as they ended the run: at its trial's end, or in an overrun's trip.
+    end = last + 1 + max(int(recorded_summary.get("overruns") or 0) - recording.skipped, 0)
+    # The recorded trial's length times the gait's end ramp: the summary's, else (a bare log) the
+    # recording's, which is the trial's unless it ended early.
+    duration = recorded_summary.get("duration_s") or (last + 1) * period
+    trial_cycles = max(int(round(duration / period)), last + 1)
+    interrupt = None
+    if recording.interrupted is not None:
+        interrupt = (ks.index(recording.interrupted), _signal_name(recorded_summary, recording.interrupted))
     out.mkdir(parents=True, exist_ok=True)
     options = BusOptions(interface="virtual", channel=REPLAY_CHANNEL)
     # Both buses exist before the first SYNC, so the node's queue holds it.
     node = ReplayNode(recording, binding, open_bus(options.on(config.bus), lockstep=True))  # FD as the rig's
     rig = open_dbc_rig(config, options, "lock-step", out / "can.log")
-    # The recorded trial's length times the gait's end ramp: the summary's, else (a bare log) the
-    # recording's, which is the trial's unless it ended early.
-    duration = _recorded_summary(log).get("duration_s") or len(recording) * config.control.period_s
+    clock = ReplayClock(ks, end, period, config.control.lockstep_timeout_s)
     node.start()
     try:
-        # simulate's trial loop, as many cycles as recorded (it closes the rig).
-        trial = run_trial(config.with_duration(duration), out, rig, "lock-step", show_progress, cycles=len(recording))
+        # simulate's trial loop on the recorded cycles (it closes the rig).
+        trial = run_trial(config.with_duration(duration), out, rig, "lock-step", show_progress,
+                          cycles=min(trial_cycles, end), clock=clock, interrupt=interrupt)
     finally:
         node.stop()
     summary = trial.summary
-    divergence, diverging = compare(recording, node.sent, codec, summary["trip"], summary["safety_state"])
-    frames = Counter(_kind(f.name) for rc in recording for f in rc.sent)
+    divergence, diverging = compare(recording.cycles, node.sent, codec, summary["trip"], summary["safety_state"])
+    frames = Counter(_kind(f.name) for rc in recording.cycles for f in rc.sent)
     summary["mode"] = "replay"
     summary["replay"] = {
-        "log": str(log), "cycles": len(recording), "frames": dict(frames),
+        "log": str(log), "cycles": len(ks), "last_cycle": last, "trial_cycles": trial_cycles,
+        "skipped_periods": recording.skipped, "interrupted_cycle": recording.interrupted, "frames": dict(frames),
         "matched": divergence is None, "diverging_cycles": diverging,
         "first_divergence": None if divergence is None else {
             "cycle": divergence.cycle, "message": divergence.message, "note": divergence.note,
@@ -333,8 +452,9 @@ def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> 
         },
     }
     write_summary(out, summary)
-    return ReplayResult(log, config.path, config.control.rate_hz, len(recording), summary["cycles"], dict(frames),
-                        divergence, diverging, summary["safety_state"], summary["trip"], out, summary)
+    return ReplayResult(log, config.path, config.control.rate_hz, len(ks), summary["cycles"], dict(frames),
+                        divergence, diverging, summary["safety_state"], summary["trip"], out, summary,
+                        last, trial_cycles, recording.skipped, recording.interrupted)
 
 
 def _describe(frame: Frame | None, values: dict[str, float] | None) -> str:
@@ -346,13 +466,20 @@ def _describe(frame: Frame | None, values: dict[str, float] | None) -> str:
 
 def format_replay(result: ReplayResult) -> str:
     lines = [f"replay of {result.log}: {result.cycles} cycles at {result.rate_hz:g} Hz, config {result.config}"]
+    if result.skipped:
+        lines.append(f"the recorded run skipped {result.skipped} periods after overruns: replayed on its cycles")
+    if result.interrupted is not None:
+        lines.append(f"the recorded run was stopped by a signal in cycle {result.interrupted}: its log ends with "
+                     f"cycle {result.last_cycle}, before its trial's end (cycle {result.trial_cycles}), and so does "
+                     "the replay")
     d = result.divergence
     if d is None:
         others = "".join(f", {n} {kind}" for kind, n in sorted(result.frames.items()) if kind != "SETPOINT")
         lines.append(f"all {result.cycles} cycles match: {result.frames.get('SETPOINT', 0)} setpoint frames{others}, "
                      "byte for byte")
         if result.trip is not None:
-            lines.append(f"both controllers tripped alike: {result.trip}")
+            lines.append(f"both controllers {'stopped' if result.interrupted is not None else 'tripped'} alike: "
+                         f"{result.trip}")
     else:
         lines.append(f"first divergence: cycle {d.cycle} (t = {d.cycle / result.rate_hz:.3f} s), {d.message}")
         lines.append(f"  recorded  {_describe(d.recorded, d.recorded_values)}")

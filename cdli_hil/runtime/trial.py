@@ -75,7 +75,8 @@ def make_clock(config: Config, mode: str, rig: Rig):
 
 def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: bool = True,
               extra_summary: dict | None = None, on_cycle: Callable[[int], None] | None = None,
-              cycles: int | None = None, controller: Controller | None = None) -> TrialOutcome:
+              cycles: int | None = None, controller: Controller | None = None, clock=None,
+              interrupt: tuple[int, str] | None = None) -> TrialOutcome:
     """Run ``config``'s trial on ``rig`` (closed by the time this returns).
 
     ``mode`` is ``lock-step``, ``real-time`` or ``listen-only``. ``on_cycle`` is
@@ -84,7 +85,9 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
     end, as a replay of a recording that ended early (a trip) does.
     ``controller``: one built before ``rig`` was opened (its kernels load in
     seconds, and an open bus meanwhile queues frames: a full receive buffer
-    drops the first cycle's answers); built here otherwise.
+    drops the first cycle's answers); built here otherwise. ``clock``
+    replaces the mode's (a replay's, on the recorded cycles); ``interrupt``
+    ``(n, name)`` is a replay's recorded signal, taken once ``n`` cycles are done.
     """
     period = config.control.period_s
     if cycles is None:
@@ -106,12 +109,16 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         # Building the controller loads (or compiles) its kernels: a signal meanwhile
         # stops the trial at its first cycle, through the safe state like any other.
         scheduler = Scheduler(config, rig, controller or Controller(config), Watchdog(config), log,
-                              make_clock(config, mode, rig))
+                              clock or make_clock(config, mode, rig))
+        if interrupt is not None and interrupt[0] == 0:
+            requested.append(interrupt[1])
         if requested:
             scheduler.request_stop(requested[0])
         with tqdm(total=cycles, unit="cycle", disable=not show_progress, leave=False) as bar:
             def progress(done: int) -> None:
                 bar.update(1)
+                if interrupt is not None and done == interrupt[0]:
+                    scheduler.request_stop(interrupt[1])
                 if on_cycle is not None:
                     on_cycle(done)
             result = scheduler.run(cycles, progress=progress)
