@@ -176,3 +176,19 @@ def test_a_run_that_tripped_replays_with_the_gait_of_its_whole_trial(tmp_path, c
     result = replay(log, replay_config(log), tmp_path / "replay", show_progress=False)
     assert result.matched, result.divergence
     assert result.safety_state == "winch_fault" and result.summary["log_sha256"] == recorded["log_sha256"]
+
+
+def test_an_echo_in_a_log_that_records_no_direction_is_named(recorded, codec, tmp_path, capsys):
+    """python-can's CSV format keeps no direction: a SYNC echoed by the bus
+    (udp_multicast) reads as a second one sent, and is refused as such."""
+    log = tmp_path / "bad" / "can.csv"
+    log.parent.mkdir()
+    with can.Logger(str(log)) as logger:
+        for msg in can.LogReader(str(recorded / "can.log")):
+            logger(msg)
+            if msg.arbitration_id == codec["SYNC"].frame_id:
+                logger(msg)  # its echo
+    code = main(["replay", str(log), "--out", str(tmp_path / "replay"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and str(log) in err and "a second SYNC of cycle 0" in err
+    assert len(err.splitlines()) == 1

@@ -140,10 +140,10 @@ class ReplayResult:
     trip: str | None
     out: Path
     summary: dict = field(repr=False)
-    last_cycle: int = 0  # the recording's last cycle
-    trial_cycles: int = 0  # the recorded trial's length, cycles (the last one + 1 for a bare log)
-    skipped: int = 0  # periods the recorded run skipped after overruns, between its cycles
-    interrupted: int | None = None  # the cycle a signal stopped the recorded run in
+    last_cycle: int  # the recording's last cycle
+    trial_cycles: int  # the recorded trial's length, cycles (the last one + 1 for a bare log)
+    skipped: int  # periods the recorded run skipped after overruns, between its cycles
+    interrupted: int | None  # the cycle a signal stopped the recorded run in
 
     @property
     def matched(self) -> bool:
@@ -236,7 +236,7 @@ class ReplayClock:
     periods, as in every clock, and its frames are awaited for up to
     ``timeout_s`` of wall time, as in lock-step."""
 
-    late = 0.0  # as recorded or not, wake-up lateness is the wall clock's
+    late = 0.0  # the recorded cycles, not the wall clock: never late
 
     def __init__(self, cycles: tuple[int, ...], end: int, period_s: float, timeout_s: float):
         self.period, self.timeout = period_s, timeout_s
