@@ -17,13 +17,19 @@ from ..control.otd import OtdResult
 from ..interference.manager import ManagementResult
 from ..kinematics.dkp import DkpResult
 
-__all__ = ["CONTACT_FIELDS", "CycleInputs", "CycleUpdate", "PlatformCycle", "no_contacts"]
+__all__ = ["CONTACT_FIELDS", "REJECTIONS", "CycleInputs", "CycleUpdate", "PlatformCycle", "no_contacts"]
 
 # A platform's deepest cable-cable contact as the simulator reports it (truth, never
 # a control input): the released and the support cable's numbers (0: none), the
 # straight released cable's depth inside the touching distance (m), its tension (N)
 # and the time since the cables touched (s).
 CONTACT_FIELDS = ("released", "support", "depth_m", "tension_n", "age_s")
+
+# Why a frame of the rig was rejected: stamped for an earlier cycle (within half
+# the alive counter's range: it came after its cycle's deadline), its CRC (or
+# another message's data ID), its length (DLC), or an alive counter of no
+# earlier cycle (ahead, or a heartbeat repeating its predecessor's).
+REJECTIONS = ("late", "crc", "length", "counter")
 
 
 def no_contacts() -> np.ndarray:
@@ -50,6 +56,7 @@ class CycleInputs:
     bus_off: bool = False  # an error frame reported the controller's bus off
     heartbeat_gaps: int = 0  # heartbeats that repeated or skipped alive counters
     contacts: np.ndarray = field(default_factory=no_contacts)  # (2, 5) CONTACT_FIELDS, NaN unless a simulator reports them
+    rejections: tuple[tuple[str, str], ...] = ()  # (message, one of REJECTIONS) per rejected frame, where the rig tells
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from ..cycle.data import CycleInputs
 from ..cycle.rig import Rig
 from .binding import READINGS, DbcBinding, MessageBinding, Quantity
 from .bus import BusOptions, CanPort, open_bus
-from .codec import E2EError, FrameCodec, MessageCodec, alive_for, frame_alive
+from .codec import ALIVE_MODULO, E2EError, FrameCodec, MessageCodec, alive_for, frame_alive
 
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h
 HEARTBEAT_TIMEOUT_PERIODS = 3.5  # by default a node silent this many heartbeat periods is lost
@@ -55,6 +55,7 @@ class RigIO(Rig):
         self._heartbeat_slot: int | None = None
         self._brake_alive = 0
         self._rejected = 0  # frames failing their check in the cycle being read
+        self._rejections: list[tuple[str, str]] = []  # and of which message, why (REJECTIONS)
         self._bus_off = False  # a bus-off error frame taken in before the first cycle
         self._next_sync: int | None = None  # listen-only: a SYNC seen while reading the cycle before
         # The answers and the simulator's frames, decoded in one call per cycle:
@@ -156,19 +157,31 @@ class RigIO(Rig):
             return None  # frames of other nodes
         name, codec, handler, stamped = entry
         data = msg.data
-        if not codec.intact(data):
-            self._rejected += 1
-            return None
-        if stamped and (k is None or frame_alive(data) != alive_for(k)):
-            self._rejected += 1  # stale or early: not a frame for cycle k
+        if not codec.intact(data) or (stamped and (k is None or frame_alive(data) != alive_for(k))):
+            self._reject(name, codec, data, k)  # or stale or early: not a frame for cycle k
             return None
         if type(handler) is int:
             self._accepted_rows.append(handler)
             self._accepted_frames.append(data)
         elif handler(codec.decode(bytes(data))) is False:  # heartbeats judge their own alive counter
-            self._rejected += 1
+            self._reject(name, codec, data, None)
             return None
         return name
+
+    def _reject(self, name: str, codec: MessageCodec, data: bytearray, k: int | None) -> None:
+        """Count a rejected frame of ``name`` and why (:data:`~cdli_hil.cycle.data.REJECTIONS`):
+        judged again here, off the accepted frames' path. A counter up to half the
+        counter's range behind cycle ``k``'s is an earlier cycle's frame, late."""
+        self._rejected += 1
+        if len(data) != codec.length:
+            kind = "length"
+        elif not codec.intact(data):
+            kind = "crc"
+        elif k is not None and 0 < (alive_for(k) - frame_alive(data)) % ALIVE_MODULO <= ALIVE_MODULO // 2:
+            kind = "late"
+        else:
+            kind = "counter"
+        self._rejections.append((name, kind))
 
     def prepare(self) -> None:
         """Before the first cycle, off the clock: take in the frames that queued
@@ -199,6 +212,7 @@ class RigIO(Rig):
         self._cycle = k
         pending = set(self.required)
         self._rejected = 0
+        self._rejections.clear()
         self._heartbeat_gaps = 0
         bus_off, self._bus_off = self._bus_off, False
         recv, accept, clock = self.port.recv, self._accept, time.perf_counter
@@ -230,7 +244,7 @@ class RigIO(Rig):
                     frames.append(data)
                     pending.discard(name)
                 else:
-                    self._rejected += 1
+                    self._reject(name, codec, data, k)
             elif entry is not None:
                 pending.discard(accept(msg, k))
         self._block.decode_into(self._accepted_rows, self._accepted_frames, self._values)
@@ -252,6 +266,7 @@ class RigIO(Rig):
             true_poses=reported[Quantity.TRUTH].copy(),
             missing=tuple(sorted(pending)),
             rejected=self._rejected,
+            rejections=tuple(self._rejections) if self._rejections else (),
             silent_nodes=tuple(n for n in self._nodes if k - self._heard[n] > self._heartbeat_limit),
             bus_off=bus_off,
             heartbeat_gaps=self._heartbeat_gaps,

@@ -20,13 +20,14 @@ import hashlib
 import json
 import math
 import re
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import orjson
 
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
-from ..cycle.data import CONTACT_FIELDS, CycleInputs, CycleUpdate
+from ..cycle.data import CONTACT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
 
 CABLES = range(1, CABLES_PER_PLATFORM + 1)  # cable numbers, from 1
@@ -96,6 +97,10 @@ class CycleLog:
         self.loaded_contact_n = loaded_contact_n
         self.columns = _columns()
         self.cycles_heard = 0  # cycles in which the rig reported at least one cable length
+        # Per message, the cycles it was missing in and its rejected frames by kind: the
+        # log's columns count them per cycle, summary.json names them (frame_report).
+        self._missing: Counter[str] = Counter()
+        self._rejections: Counter[tuple[str, str]] = Counter()
         self._file = open(path, "wb")
         self._file.write((",".join(self.columns) + "\n").encode())
         self._file.flush()
@@ -128,12 +133,31 @@ class CycleLog:
             row += self._contact(inputs.contacts[p])
         row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
                 float(wall_late_us)]
+        if inputs.missing:
+            self._missing.update(inputs.missing)
+        if inputs.rejections:
+            self._rejections.update(inputs.rejections)
         self._file.write(format_row(row) + b"\n")
         self._file.flush()
         if update is not None and update.management.events:
             for e in update.management.events:
                 self._events.write(f"{inputs.cycle},{e.kind},{e.pair},{e.cable},{e.steps!r}\n")
             self._events.flush()
+
+    def frame_report(self) -> dict:
+        """``summary.json``'s frames by message: the cycles each was missing in, its
+        rejected frames by kind (:data:`~cdli_hil.cycle.data.REJECTIONS`), the
+        worst first, and the rejected frames of all messages by kind."""
+        rejected: dict[str, Counter[str]] = {}
+        for (message, kind), count in self._rejections.items():
+            rejected.setdefault(message, Counter())[kind] = count
+        worst = sorted(rejected, key=lambda m: (-rejected[m].total(), m))
+        return {
+            "frames_missing_by_message": dict(sorted(self._missing.items(), key=lambda item: (-item[1], item[0]))),
+            "frames_rejected_by_kind": {kind: sum(c[kind] for c in rejected.values()) for kind in REJECTIONS},
+            "frames_rejected_by_message": {m: {kind: rejected[m][kind] for kind in REJECTIONS if rejected[m][kind]}
+                                           for m in worst},
+        }
 
     def _contact(self, contact: np.ndarray) -> list[float]:
         """A platform's contact columns: its fields (depth in mm) and the loaded flag."""
@@ -290,11 +314,40 @@ def format_summary(summary: dict) -> str:
     if summary["mode"] == "lock-step":
         lines.append(f"{'simulation speed':<28}{_figure(summary['sim_speed_x_realtime'], '.1f', ' x real time')}")
     else:
-        late = summary["wakeup_lateness_us"]
-        lines.append(f"{'wake-up lateness':<28}{_figures(late, '.0f', ' us')}; {summary['overruns']} overrun cycles")
+        lines.append(f"{'wake-up lateness':<28}{_figures(summary['wakeup_lateness_us'], '.0f', ' us')}")
+    overruns = summary.get("overruns") or 0
+    lines.append(f"{'overruns':<28}" + (f"{overruns} cycle(s) skipped" if overruns else "none"))
+    lines += _frame_lines(summary)
     lines.append(f"{'safety state':<28}{summary['safety_state']}" + (f" ({summary['trip']})" if summary["trip"] else ""))
     lines.append(f"{'log sha256':<28}{summary['log_sha256'][:16]}...")
     return "\n".join(lines)
+
+
+WORST_SHOWN = 3  # messages named per line of the printed table
+
+
+def _worst(counts: dict[str, int]) -> str:
+    """``40: WINCH_L6_FB 20, WINCH_R1_FB 20``: the total and the worst messages, or "none"."""
+    shown = [f"{m} {n}" for m, n in sorted(counts.items(), key=lambda item: (-item[1], item[0])) if n]
+    if not shown:
+        return "none"
+    more = f", and {len(shown) - WORST_SHOWN} more" if len(shown) > WORST_SHOWN else ""
+    return f"{sum(counts.values())}: {', '.join(shown[:WORST_SHOWN])}{more}"
+
+
+def _frame_lines(summary: dict) -> list[str]:
+    """The table's frames missing, late and otherwise rejected, by message; a
+    summary from a rig that names no rejections gives their count alone."""
+    by_message = summary["frames_rejected_by_message"]
+    late = {m: kinds.get("late", 0) for m, kinds in by_message.items()}
+    other = {f"{m} {kind}": n for m, kinds in by_message.items() for kind, n in kinds.items() if kind != "late"}
+    named = sum(summary["frames_rejected_by_kind"].values())
+    lines = [f"{'frames missing':<28}{_worst(summary['frames_missing_by_message'])}",
+             f"{'frames late':<28}{_worst(late)}",
+             f"{'frames rejected (not late)':<28}{_worst(other)}"]
+    if summary["frames_rejected"] > named:
+        lines.append(f"{'frames rejected, unnamed':<28}{summary['frames_rejected'] - named} (the rig names no message)")
+    return lines
 
 
 def write_summary(out: Path, summary: dict) -> None:

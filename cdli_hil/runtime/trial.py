@@ -130,6 +130,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         "brakes_engaged_cycle": result.brakes_confirmed_cycle,
         "config": str(config.path),
         "cycles_heard": log.cycles_heard,
+        **log.frame_report(),
         **(extra_summary or {}),
     })
     summary["wall_s"] = result.wall_s

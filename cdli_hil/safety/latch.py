@@ -99,7 +99,7 @@ def judge_rig(rig: Rig, watchdog: Watchdog, cycles: int) -> None:
     control = watchdog.config.control
     # Inputs and computation judged apart: the computed setpoints are never
     # sent, so the held tensions must not be judged against them.
-    probe, computation = Watchdog(watchdog.config), Watchdog(watchdog.config)
+    probe, computation = (Watchdog(watchdog.config, names=watchdog.names) for _ in range(2))
     controller = Controller(watchdog.config)
     last = update = None
     start = time.perf_counter()

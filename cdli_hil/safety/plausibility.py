@@ -34,6 +34,7 @@ from ..config import SIDES, Config
 from ..control.gait import GRAVITY
 from ..cycle.data import CycleInputs
 from ..drivers.binding import SENSOR
+from ..drivers.names import DbcNames
 from ..kinematics.geometry import geometry_into, rodrigues_into
 
 WINDOW_CYCLES = 3  # the prediction's horizon: a common-mode fault shows within the 3-cycle budget
@@ -103,9 +104,11 @@ class _Platform:
 
 class Plausibility:
     """The common-mode checks of both platforms (see the module); fed each
-    cycle's inputs and update by the watchdog, it returns what it found."""
+    cycle's inputs and update by the watchdog, it returns what it found,
+    naming the platform and sensor as ``names`` (the DBC's) do."""
 
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, names: DbcNames):
+        self.names = names
         safety = config.safety
         self.period = config.control.period_s
         self.mass = config.body.mass_kg
@@ -149,7 +152,7 @@ class Plausibility:
             if found is None and error > self.limit_m:
                 steps = min(history.count - 2, WINDOW_CYCLES)
                 found = ("pose_implausible",
-                         f"platform {p}: DKP pose {error * 1e3:.1f} mm from where the measured tensions and foot "
+                         f"{self.names.platform(p)}: DKP pose {error * 1e3:.1f} mm from where the measured tensions and foot "
                          f"wrench put it over {steps} cycle(s)")
             if fresh_wrench and converged and found is None:
                 found = self._frozen(p, history, inputs.foot_wrench[p], rec.dkp.pose)
@@ -164,6 +167,7 @@ class Plausibility:
         moved = pose - history.pose_at_reading
         if (history.repeats + 1 >= self.frozen_cycles
                 and (np.linalg.norm(moved[:3]) > MOVED_M or np.linalg.norm(moved[3:]) > MOVED_RAD)):
-            return ("wrench_frozen", f"platform {p}: the same wrench reading, bit for bit, {history.repeats + 1} "
+            return ("wrench_frozen", f"{self.names.sensor(p)} on {self.names.platform(p)}: the same wrench "
+                                     f"reading, bit for bit, {history.repeats + 1} "
                                      f"cycles in a row while the platform moved {np.linalg.norm(moved[:3]) * 1e3:.1f} mm")
         return None

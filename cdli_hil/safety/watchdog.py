@@ -13,8 +13,10 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
-from ..config import CABLES_PER_PLATFORM, Config, cable_label
+from ..config import CABLES_PER_PLATFORM, Config
 from ..cycle.data import CycleInputs
+from ..drivers.binding import Quantity
+from ..drivers.names import DbcNames
 from .plausibility import Plausibility
 
 
@@ -105,6 +107,12 @@ def _pose_verdict(poses, converged, homes, low, high, last_poses, last_cycles, k
     return 0, -1
 
 
+def _listed(items: list[str], shown: int = 4) -> str:
+    """The first ``shown`` of ``items``, and how many more."""
+    more = f"; and {len(items) - shown} more" if len(items) > shown else ""
+    return "; ".join(items[:shown]) + more
+
+
 class ResetRefused(RuntimeError):
     """A reset asked while the cause of the trip persists."""
 
@@ -112,7 +120,7 @@ class ResetRefused(RuntimeError):
 @dataclass(frozen=True)
 class Trip:
     """The cause of the safe state: its cycle, reason (sent in BRAKE_CMD_Reason)
-    and what was seen."""
+    and what was seen, in the DBC's node, message and signal names."""
 
     cycle: int
     reason: Reason
@@ -132,11 +140,14 @@ class Watchdog:
     against the dynamics, a frozen wrench sensor). The first trip is latched in
     ``trip`` until :meth:`reset` finds no cause left. Owns the counters of the
     faults that trip only after a run of cycles (``config.safety``) and the
-    last poses and setpoints they are judged against.
+    last poses and setpoints they are judged against. ``names``: the DBC's
+    names a trip's detail gives (:class:`~cdli_hil.drivers.names.DbcNames`),
+    by default those of the config's DBC.
     """
 
     config: Config
     trip: Trip | None = None
+    names: DbcNames | None = None
     _missing_runs: dict[str, int] = field(default_factory=dict)
     _otd_failures: dict[int, int] = field(default_factory=dict)
     _last_setpoints: np.ndarray | None = None
@@ -152,7 +163,9 @@ class Watchdog:
     _no_cycles: np.ndarray = field(init=False)
 
     def __post_init__(self):
-        self._plausibility = Plausibility(self.config)
+        if self.names is None:
+            self.names = DbcNames.load(self.config)
+        self._plausibility = Plausibility(self.config, self.names)
         self._homes = np.array([p.home for p in self.config.platforms], dtype=float)
         self._no_poses, self._no_cycles = np.zeros((0, 6)), np.zeros(0, dtype=np.int64)
         # Load the kernels now (a compile or a cache load takes longer than a period), on scratch arrays.
@@ -170,7 +183,7 @@ class Watchdog:
     def reset(self, inputs: CycleInputs, update=None) -> None:
         """Leave the safe state on an operator's request: judged afresh on this
         cycle's inputs (and computation), refused while anything still trips."""
-        probe = Watchdog(self.config)
+        probe = Watchdog(self.config, names=self.names)
         # The brakes are the safe state itself, not a cause.
         trip = probe.judge_inputs(replace(inputs, brakes=np.zeros_like(inputs.brakes)))
         if trip is None and update is not None:
@@ -184,7 +197,7 @@ class Watchdog:
         self._last_setpoints = None
         self._last_poses = self._last_pose_cycles = None
         self._inputs = None
-        self._plausibility = Plausibility(self.config)
+        self._plausibility = Plausibility(self.config, self.names)
 
     def latch(self, k: int, reason: Reason, detail: str) -> Trip:
         """Trip for a cause found outside the judgements (a signal, an error);
@@ -215,26 +228,29 @@ class Watchdog:
                                  np.ascontiguousarray(inputs.wrench_saturated, dtype=np.bool_),
                                  np.ascontiguousarray(inputs.winch_faults, dtype=np.bool_),
                                  np.ascontiguousarray(inputs.brakes, dtype=np.bool_), fresh)
+        names = self.names
         if inputs.bus_off:
             self.trip = Trip(k, Reason.BUS_OFF, "the CAN controller reported bus-off")
         elif late:
-            self.trip = Trip(k, Reason.MISSING_FRAMES,
-                             f"{len(late)} message(s) missing {limit} cycles in a row: {', '.join(late[:4])}")
+            self.trip = Trip(k, Reason.MISSING_FRAMES, f"{len(late)} message(s) missing {limit} cycles in a row: "
+                                                       f"{_listed([self._missing(n, inputs) for n in late])}")
         elif verdict == _NON_FINITE:
-            self.trip = Trip(k, Reason.NON_FINITE_INPUT, "non-finite cable length or wrench reading")
+            self.trip = Trip(k, Reason.NON_FINITE_INPUT, f"non-finite reading: {self._non_finite(inputs, fresh)}")
         elif verdict == _SATURATED:
-            self.trip = Trip(k, Reason.WRENCH_SATURATED,
-                             f"wrench sensor saturated on platform(s) {np.flatnonzero(inputs.wrench_saturated).tolist()}")
+            self.trip = Trip(k, Reason.WRENCH_SATURATED, "wrench sensor saturated: " + _listed([
+                names.reading(Quantity.FORCE_SATURATED, p, 0, 1, also=Quantity.TORQUE_SATURATED)
+                for p in np.flatnonzero(inputs.wrench_saturated)]))
         elif verdict == _WINCH_FAULT:
-            self.trip = Trip(k, Reason.WINCH_FAULT, f"winch fault flags {np.argwhere(inputs.winch_faults).tolist()}")
+            self.trip = Trip(k, Reason.WINCH_FAULT,
+                             "winch fault: " + names.readings(Quantity.FAULT, np.argwhere(inputs.winch_faults), 1))
         elif verdict == _BRAKE:
             # Another node's brake command (an emergency stop) or the winch's own
             # protection: the cable no longer follows its setpoint.
-            braked = [cable_label(c) for c in np.flatnonzero(inputs.brakes & inputs.lengths_fresh)]
-            self.trip = Trip(k, Reason.BRAKE_UNCOMMANDED,
-                             f"brake engaged without the controller's command: {', '.join(braked[:4])}")
+            self.trip = Trip(k, Reason.BRAKE_UNCOMMANDED, "brake engaged without the controller's command: "
+                             + names.readings(Quantity.BRAKE, np.argwhere(inputs.brakes & fresh), 1))
         elif inputs.silent_nodes:
-            self.trip = Trip(k, Reason.HEARTBEAT_LOSS, f"no heartbeat from {', '.join(inputs.silent_nodes[:4])}")
+            self.trip = Trip(k, Reason.HEARTBEAT_LOSS,
+                             f"no heartbeat from {_listed([names.node(n) for n in inputs.silent_nodes])}")
         elif self._last_setpoints is not None:
             # Measured tension against what was asked the cycle before. A tension
             # held from an earlier frame (lost or stale) is the missing frames'
@@ -246,9 +262,23 @@ class Watchdog:
             if bad >= 0:
                 p, i = divmod(bad, CABLES_PER_PLATFORM)
                 self.trip = Trip(k, Reason.TENSION_DEVIATION,
-                                 f"cable {cable_label(p * CABLES_PER_PLATFORM + i)}: measured {inputs.tensions[p, i]:.0f} N, "
-                                 f"setpoint {self._last_setpoints[p, i]:.0f} N")
+                                 f"{names.reading(Quantity.TENSION, p, i, inputs.tensions[p, i])}, setpoint "
+                                 f"{names.signal(Quantity.SETPOINT, p, i)} = {self._last_setpoints[p, i]:.0f} N")
         return self.trip
+
+    def _missing(self, name: str, inputs: CycleInputs) -> str:
+        """A missing message, its sender, and the frames of it this cycle rejected, by kind."""
+        kinds = [kind for message, kind in inputs.rejections if message == name]
+        counted = ", ".join(f"{kinds.count(kind)} {kind}" for kind in dict.fromkeys(kinds))
+        return self.names.message(name) + (f" (rejected this cycle: {counted})" if counted else "")
+
+    def _non_finite(self, inputs: CycleInputs, fresh: np.ndarray) -> str:
+        """The non-finite readings that tripped, by their signals: the wrench's, the fresh lengths'."""
+        found = [self.names.reading(Quantity.WRENCH, p, a, inputs.foot_wrench[p, a])
+                 for p, a in np.argwhere(~np.isfinite(inputs.foot_wrench))]
+        found += [self.names.reading(Quantity.LENGTH, p, i, inputs.lengths[p, i])
+                  for p, i in np.argwhere(fresh & ~np.isfinite(inputs.lengths))]
+        return _listed(found)
 
     def judge_update(self, k: int, update) -> Trip | None:
         """Judge the controller's computation for this cycle; latch and return a trip."""
@@ -270,11 +300,12 @@ class Watchdog:
                                    safety.max_angular_speed_rad_s)
         if verdict == 1:
             offset = poses[p] - self._homes[p]
-            self.trip = Trip(k, Reason.POSE_OUT_OF_BOX, f"platform {p}: pose offset {np.round(offset, 3).tolist()}")
+            self.trip = Trip(k, Reason.POSE_OUT_OF_BOX,
+                             f"{self.names.platform(p)}: pose offset {np.round(offset, 3).tolist()}")
             return self.trip
         if verdict == 2:
             step, cycles = np.abs(poses[p] - self._last_poses[p]), k - self._last_pose_cycles[p]
-            self.trip = Trip(k, Reason.DKP_JUMP, f"platform {p}: pose moved {np.round(step, 4).tolist()} "
+            self.trip = Trip(k, Reason.DKP_JUMP, f"{self.names.platform(p)}: pose moved {np.round(step, 4).tolist()} "
                                                  f"in {cycles} cycle(s)")
             return self.trip
         if self._last_poses is None:
@@ -288,7 +319,8 @@ class Watchdog:
                 pass  # too few lengths this cycle: the missing frames are judged (and bridged) as such
             elif not rec.dkp.converged:
                 self.trip = Trip(k, Reason.DKP_NOT_CONVERGED,
-                                 f"platform {p}: {rec.dkp.iterations} iterations, residual {rec.dkp.residual_rms_m:.3g} m")
+                                 f"{self.names.platform(p)}: {rec.dkp.iterations} iterations, "
+                                 f"residual {rec.dkp.residual_rms_m:.3g} m")
             elif rec.otd.solved:
                 self._otd_failures[p] = 0
             else:
@@ -296,7 +328,8 @@ class Watchdog:
                 self._otd_failures[p] = self._otd_failures.get(p, 0) + 1
                 if self._otd_failures[p] >= self.config.safety.otd_failures_trip:
                     self.trip = Trip(k, Reason.OTD_INFEASIBLE,
-                                     f"platform {p}: OTD {rec.otd.status} {self._otd_failures[p]} cycles in a row")
+                                     f"{self.names.platform(p)}: OTD {rec.otd.status} "
+                                     f"{self._otd_failures[p]} cycles in a row")
             if self.trip is not None:
                 break
         if self.trip is None and self._inputs is not None and self._inputs.cycle == k:
