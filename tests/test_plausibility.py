@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from cdli_hil.cycle.data import CycleInputs
+from cdli_hil.drivers.names import DbcNames
 from cdli_hil.safety.plausibility import Plausibility
 from firmware_sim.prototype import Prototype
 
@@ -46,7 +47,7 @@ def _run(config, cycles, pose_of=lambda k, sample: sample.true_poses, wrench_of=
     """Judge ``cycles`` cycles of the prototype with the DKP poses ``pose_of``
     gives (``braked``: hanging on its locked cables); returns the first finding
     and its cycle, and the largest error."""
-    proto, check = _moving_prototype(config), Plausibility(config)
+    proto, check = _moving_prototype(config), Plausibility(config, DbcNames.load(config))
     if braked:
         proto.engage_brakes()
     largest = 0.0
@@ -78,7 +79,7 @@ def test_a_frozen_pose_disagrees_with_the_dynamics_within_3_cycles(config):
         return poses
 
     k, found, _ = _run(config, 80, pose_of)
-    assert found is not None and found[0] == "pose_implausible" and "platform 0" in found[1]
+    assert found is not None and found[0] == "pose_implausible" and "platform L" in found[1]
     assert 40 <= k <= 43
 
 
@@ -92,7 +93,7 @@ def test_a_bit_frozen_wrench_reading_is_caught_while_the_platform_moves(config):
         return wrench
 
     k, found, _ = _run(config, 80, wrench_of=wrench_of)
-    assert found is not None and found[0] == "wrench_frozen" and "platform 1" in found[1]
+    assert found is not None and found[0] == "wrench_frozen" and "FTS_R" in found[1] and "platform R" in found[1]
     assert k == 40 + config.safety.wrench_frozen_cycles - 1
 
 

@@ -117,7 +117,7 @@ def test_reset_refuses_a_held_rig_outside_its_safe_box(latched, config, capsys):
         nodes.stop()
     err = capsys.readouterr().err
     assert code == 2 and len(err.splitlines()) == 1
-    assert "reset refused" in err and "pose_out_of_box: platform 0" in err
+    assert "reset refused" in err and "pose_out_of_box: platform L" in err
     assert latched.read() is not None
 
 

@@ -30,7 +30,7 @@ def test_a_failed_tension_solve_is_bridged_and_a_run_of_them_trips(config):
     for k in range(limit - 1):
         assert dog.judge_update(10 + k, _update(config, (True, False))) is None
     trip = dog.judge_update(20, _update(config, (True, False)))
-    assert trip is not None and trip.reason == Reason.OTD_INFEASIBLE and "platform 1" in trip.detail
+    assert trip is not None and trip.reason == Reason.OTD_INFEASIBLE and "platform R" in trip.detail
     assert dog.judge_update(21, _update(config)) is trip  # latched
 
 
