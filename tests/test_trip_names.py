@@ -85,8 +85,6 @@ INPUT_TRIPS = [
     (dict(foot_wrench=_nan_wrench()), Reason.NON_FINITE_INPUT,
      {"classic": ["FTS_R reported FTS_R_TORQUE_My = nan", "in FTS_R_TORQUE"],
       "fd": ["FTS_R reported FTS_R_TORQUE_My = nan", "in FTS_R"]}),
-    (dict(silent_nodes=("WINCH_L4",)), Reason.HEARTBEAT_LOSS,
-     {"classic": ["WINCH_L4 (HB_WINCH_L4)"], "fd": ["WINCH_L4"]}),
 ]
 
 
@@ -99,6 +97,13 @@ def test_every_input_trip_names_the_dbc_signals_it_judged(dbc, changes, reason, 
     for name in names[dbc]:
         assert name in trip.detail
     assert "[" not in trip.detail  # no array indices
+
+
+@pytest.mark.parametrize("dbc, node", [("classic", "WINCH_L4 (HB_WINCH_L4)"), ("fd", "WINCH_L (HB_WINCH_L)")])
+def test_a_heartbeat_loss_names_the_node_and_its_heartbeat_message(dbc, node):
+    dog = Watchdog(load_config(DEFAULT_CONFIG if dbc == "classic" else FD_CONFIG))
+    trip = dog.judge_inputs(_inputs(silent_nodes=(node.split()[0],)))
+    assert trip is not None and trip.reason == Reason.HEARTBEAT_LOSS and f"no heartbeat from {node}" in trip.detail
 
 
 @pytest.mark.parametrize("dbc, sender", [("classic", "WINCH_L6_FB from WINCH_L6"), ("fd", "WINCH_L_FB from WINCH_L")])
