@@ -48,9 +48,8 @@ def test_the_rig_tells_late_frames_from_crc_length_and_counter_errors(config, co
 
 
 def _simulate(tmp_path, capsys, scenario: str) -> tuple[dict, str]:
-    out = tmp_path / scenario
-    main(["simulate", "--scenario", scenario, "--out", str(out), "--quiet"])
-    return json.loads((out / "summary.json").read_text()), capsys.readouterr().out
+    main(["simulate", "--scenario", scenario, "--out", str(tmp_path / scenario), "--quiet"])
+    return json.loads((tmp_path / scenario / "summary.json").read_text()), capsys.readouterr().out
 
 
 def _line(table: str, label: str) -> str:
@@ -75,6 +74,8 @@ def test_a_bus_fault_is_counted_per_message_and_kind_and_printed(tmp_path, capsy
     else:
         assert (late, other) == ("none", f"{rejected}: {message} {kind} {rejected}")
     assert _line(table, "overruns") == "none"
+    trip = json.loads((tmp_path / scenario / "trip.json").read_text())  # the trip's cycle: one frame, and why
+    assert trip["inputs"]["rejections"] == [[message, kind]]
 
 
 def test_a_clean_run_says_none_and_a_real_time_one_prints_its_overruns(tmp_path, capsys):

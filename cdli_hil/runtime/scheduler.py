@@ -145,7 +145,8 @@ def _trip_record(trip, inputs, update) -> dict:
             "tensions_n": inputs.tensions.tolist(), "brakes": inputs.brakes.tolist(),
             "winch_faults": inputs.winch_faults.tolist(), "foot_wrench": inputs.foot_wrench.tolist(),
             "wrench_saturated": inputs.wrench_saturated.tolist(), "missing": list(inputs.missing),
-            "rejected": inputs.rejected, "silent_nodes": list(inputs.silent_nodes),
+            "rejected": inputs.rejected, "rejections": [list(r) for r in inputs.rejections],
+            "silent_nodes": list(inputs.silent_nodes),
             "heartbeat_gaps": inputs.heartbeat_gaps,
         },
     }
