@@ -158,7 +158,7 @@ class RigIO(Rig):
         name, codec, handler, stamped = entry
         data = msg.data
         if not codec.intact(data) or (stamped and (k is None or frame_alive(data) != alive_for(k))):
-            self._reject(name, codec, data, k)  # or stale or early: not a frame for cycle k
+            self._reject(name, codec, data, k)  # failed its check, or not stamped for cycle k
             return None
         if type(handler) is int:
             self._accepted_rows.append(handler)
