@@ -6,10 +6,13 @@ printed table names the worst messages, and overruns, or says none."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 
 import can
 import pytest
+from test_two_process import LocalBus, _firmware, _stop
 
 from cdli_hil.cli import main
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
@@ -94,3 +97,25 @@ def test_a_clean_run_says_none_and_a_real_time_one_prints_its_overruns(tmp_path,
     assert _line(table, "frames missing") == "24: WINCH_L1_FB 12, FTS_L_FORCE 8, WINCH_R2_FB 3, and 1 more"
     assert _line(table, "frames late") == "20: WINCH_L1_FB 5, WINCH_L2_FB 5, WINCH_L3_FB 5, and 1 more"
     assert _line(table, "frames rejected (not late)") == "1: WINCH_R2_FB counter 1"
+
+
+def test_a_real_time_run_over_udp_multicast_prints_what_its_summary_counts(tmp_path):
+    """Two programs on the wall clock: however many cycles overran and frames came late on
+    this machine (typically some), the table gives each count, and the rig named every rejection."""
+    bus = LocalBus.new()
+    firmware = _firmware(bus, "--ignore-config", "--duration", "3")
+    try:
+        run = subprocess.run([sys.executable, "-m", "cdli_hil.cli", "run", *bus.args, "--ignore-config", "--quiet",
+                              "--duration", "3", "--out", str(tmp_path / "rt")], capture_output=True, text=True,
+                             timeout=600)
+    finally:
+        _stop(firmware)
+    summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
+    table, kinds = run.stdout, summary["frames_rejected_by_kind"]
+    assert sum(kinds.values()) == summary["frames_rejected"]
+    overruns = summary["overruns"]
+    assert _line(table, "overruns") == (f"{overruns} cycle(s) skipped" if overruns else "none")
+    for label, count in (("frames missing", summary["frames_missing"]), ("frames late", kinds["late"]),
+                         ("frames rejected (not late)", summary["frames_rejected"] - kinds["late"])):
+        shown = _line(table, label)
+        assert (shown == "none") if count == 0 else shown.startswith(f"{count}: ")
