@@ -6,9 +6,11 @@ inconsistent configuration stops the stack before anything moves.
 
 from __future__ import annotations
 
+import logging
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from importlib import resources
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,11 @@ import numpy as np
 from .kinematics.geometry import cable_vectors, wrench_matrix
 from .kinematics.workspace import closure_margin
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+_LOG = logging.getLogger(__name__)
+
+# The repository's config/, which the package carries as its data (cdli_hil/defaults, a
+# symlink to it in a checkout, the files themselves in a wheel): found wherever the package is.
+CONFIG_DIR = Path(str(resources.files(__package__) / "defaults")).resolve()
 MODEL_SAMPLE_S = 0.01  # the IETA model's poses at most this far apart (Config.model_stride)
 DEFAULT_CONFIG = CONFIG_DIR / "cdli.toml"
 FD_CONFIG = CONFIG_DIR / "cdli_fd.toml"  # the same rig on CAN FD, for rates the classic bus cannot carry
@@ -578,6 +584,11 @@ def read_source(path: Path | str, _chain: tuple[Path, ...] = ()) -> ConfigSource
     if not isinstance(include, str) or not include:
         raise ConfigError(path, INCLUDE_KEY, f"must be a config file name in quotes, got {include!r}")
     included = (path.parent / include).resolve()
+    if not included.exists() and Path(include).name == include and (CONFIG_DIR / include).is_file():
+        # a config copied out of config/ alone, that includes one of the package's
+        _LOG.warning("%s: [%s] %s is not beside this config: using the package's %s", path, INCLUDE_KEY, include,
+                     CONFIG_DIR / include)
+        included = CONFIG_DIR / include
     if included in (*_chain, path.resolve()):
         cycle = " -> ".join(map(str, (*_chain, path.resolve(), included)))
         raise ConfigError(path, INCLUDE_KEY, f"include cycle: {cycle}" if _chain else f"{included} is this file itself")
@@ -595,7 +606,10 @@ def load_config(path: Path | str = DEFAULT_CONFIG) -> Config:
     :func:`read_source`) against :data:`SCHEMA`, then the relations between
     its keys; raises :class:`ConfigError` naming the file that set the key."""
     path = Path(path)
-    source = read_source(path)
+    return _loaded(path, read_source(path))
+
+
+def _loaded(path: Path, source: ConfigSource) -> Config:
     try:
         return _load(path, source.raw)
     except ConfigError as exc:
@@ -634,9 +648,7 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
                                            f"got {tension.reference_n}")
 
     control = ControlConfig(**v["control"])
-    dbc_path = (path.parent / v["bus"]["dbc"]).resolve()
-    if not dbc_path.is_file():
-        raise error("bus.dbc", f"DBC file {dbc_path} not found" if not dbc_path.exists() else f"{dbc_path} is not a file")
+    dbc_path = _dbc_path(path, v["bus"]["dbc"])
     bus = v["bus"]
     if bus["data_bitrate"] is None:
         bus["data_bitrate"] = bus["bitrate"]
@@ -673,6 +685,51 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
         rig_driver=_rig_driver(path, v["rig"]["driver"]),
         otd=OtdConfig(**v["otd"]),
     )
+
+
+def _dbc_path(path: Path, name: str) -> Path:
+    """``bus.dbc``, relative to the config file; a bare name of one of the
+    package's DBCs that is not beside it (a config copied out of ``config/``
+    alone) is the package's, with a warning."""
+    dbc = (path.parent / name).resolve()
+    if dbc.is_file():
+        return dbc
+    if dbc.exists():
+        raise ConfigError(path, "bus.dbc", f"{dbc} is not a file")
+    shipped = CONFIG_DIR / name
+    if Path(name).name == name and shipped.is_file():
+        _LOG.warning("%s: [bus.dbc] %s is not beside this config: using the package's %s", path, name, shipped)
+        return shipped
+    raise ConfigError(path, "bus.dbc", f"DBC file {dbc} not found (give its path relative to this config or absolute; "
+                                       f"a config changing a few keys can start with include = \"{DEFAULT_CONFIG}\")")
+
+
+@dataclass(frozen=True)
+class ResolvedKey:
+    """One key of the configuration as read: its value (as validated, defaults
+    filled in; ``bus.dbc`` the DBC's path) and the file that set it (None: the default)."""
+
+    key: str
+    value: Any
+    origin: Path | None
+    note: str = ""  # how the value differs from the one the file gives
+
+
+def resolved_keys(path: Path | str = DEFAULT_CONFIG) -> tuple[Config, ConfigSource, list[ResolvedKey]]:
+    """Every key of :data:`SCHEMA` as the config file ``path`` and the files it
+    includes set it, once the whole configuration is valid (raises
+    :class:`ConfigError` as :func:`load_config` does); with the config and its source."""
+    path = Path(path)
+    source = read_source(path)
+    config = _loaded(path, source)
+    values = _validated(source.raw, path)
+    values["bus"].update(dbc=str(config.dbc_path), data_bitrate=config.bus.data_bitrate)  # as _load resolves them
+    given = (source.origins["bus.dbc"].parent / source.raw["bus"]["dbc"]).resolve()
+    notes = {"bus.dbc": "" if given == config.dbc_path else f"not beside it: the package's {given.name}",
+             "bus.data_bitrate": "the bitrate" if "bus.data_bitrate" not in source.origins else ""}
+    return config, source, [ResolvedKey(f"{table}.{key}", value, source.origins.get(f"{table}.{key}"),
+                                        notes.get(f"{table}.{key}", ""))
+                            for table, keys in values.items() for key, value in keys.items()]
 
 
 def _rig_driver(path: Path, name: str) -> str:

@@ -103,6 +103,8 @@ class FirmwareNodes:
         self.prototype.hold_at_rest()  # powered up: pretensioned, braked until a controller releases it
         self.period = config.control.period_s
         self.cycle: int | None = None  # the last SYNC's cycle number (unwrapped), None before the first
+        self.first_elapsed: int | None = None  # the first SYNC's elapsed periods: a trial's cycles count from it
+        self.commanded_hold = False  # the last BRAKE_CMD engaged the brakes
         self.elapsed = 0  # simulated time in periods (the cycle number, unless a new controller restarted it)
         # A fault on WINCH_<side> acts on every winch of that platform.
         self.faults = SimulatorFaults(list(faults), {WINCH.format(side=side, cable=""): row
@@ -218,7 +220,8 @@ class FirmwareNodes:
         if frame_id == self._sync_id:
             self._on_sync(int(values[self.binding.control.sync_cycle]))
         elif frame_id == self._brake_id:
-            if values[self.binding.control.brake_engage] == 1:
+            self.commanded_hold = values[self.binding.control.brake_engage] == 1
+            if self.commanded_hold:
                 self.prototype.engage_brakes()
             else:
                 self.prototype.release_brakes()
@@ -258,6 +261,7 @@ class FirmwareNodes:
         controller skipped overrun cycles, or SYNC was lost), then answer stamped for k."""
         if self.cycle is None:
             k, elapsed = sync_cycle, sync_cycle
+            self.first_elapsed = elapsed
         else:
             gap = self.binding.unwrap_sync(sync_cycle, self.cycle) - self.cycle
             if gap > MAX_SKIPPED_CYCLES:
@@ -375,19 +379,33 @@ class FirmwareNodes:
         self.port.send(message.frame_id, data, stamp, message.codec.fd)
 
     # -- the node's own loop -----------------------------------------------------
-    def serve(self, poll_s: float = 0.05) -> None:
-        """Handle frames until :meth:`stop` is called. An exception stops the
-        nodes (they fall silent, as crashed firmware would) and is kept in
-        ``self.error``."""
+    def trial_over(self, cycles: int, quiet_s: float) -> bool:
+        """Whether a controller's trial of ``cycles`` cycles has ended: its last
+        cycle served and then its brake command (the normal end), or, after a
+        trip, its brake command and the bus quiet since for longer than a
+        lock-step exchange may take (``quiet_s``)."""
+        if self.cycle is None or not self.commanded_hold:
+            return False
+        return self.elapsed - self.first_elapsed >= cycles - 1 or quiet_s > self.config.control.lockstep_timeout_s
+
+    def serve(self, poll_s: float = 0.05, cycles: int | None = None) -> None:
+        """Handle frames until :meth:`stop` is called, or with ``cycles`` until
+        a trial of that many cycles is over (:meth:`trial_over`). An exception
+        stops the nodes (they fall silent, as crashed firmware would) and is
+        kept in ``self.error``."""
         try:
             # Fine enough that a stale setpoint brakes within timeout + one period.
             poll_s = min(poll_s, self.timeout / 4, self.period / 4)
             self._serving.set()
-            started = time.monotonic()
+            started = heard = time.monotonic()
             while not self._stop.is_set():
                 msg = self.port.recv(timeout=poll_s)
                 if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
                     self.handle(msg.arbitration_id, msg.data)  # a received frame's data: no one changes it
+                if cycles is not None:
+                    heard = time.monotonic() if msg is not None else heard
+                    if self.trial_over(cycles, time.monotonic() - heard):
+                        return
                 if not self.lockstep:
                     now = time.monotonic()
                     self._brake_stale_winches(now, float(self.timeout))
@@ -399,6 +417,17 @@ class FirmwareNodes:
                         self._send_heartbeats(None)
         except Exception as exc:  # noqa: BLE001 - reported by stop()
             self.error = exc
+
+    def request_stop(self) -> None:
+        """Ask :meth:`serve` to return after the frame in hand (a signal handler may)."""
+        self._stop.set()
+
+    def hold(self) -> None:
+        """Engage every brake and report it in every node's heartbeat, as the
+        rig's firmware does when it shuts down."""
+        self._apply_setpoints()  # those that came before: the log shows them applied, then the hold
+        self.prototype.engage_brakes()
+        self._send_heartbeats(self.elapsed * self.period if self.lockstep else None)
 
     def start(self) -> None:
         """Serve in a thread; returns once the nodes listen (no SYNC is lost)."""

@@ -11,15 +11,17 @@ from __future__ import annotations
 import argparse
 import traceback
 
+from .. import __version__
 from ..config import ConfigError
 from ..cycle.rig import RigError
 from ..drivers.bus import BusError
 from ..drivers.codec import DbcError
+from ..runtime.logs import log_to_stderr
 from ..safety.latch import Latched
-from . import bench, bus_load, campaign, check_bus, experiment, faults, replay, reset, run, simulate, workspace
+from . import bench, bus_load, campaign, check_bus, config_cmd, experiment, faults, replay, reset, run, simulate, workspace
 from .common import ExitCode, fail
 
-COMMANDS = (simulate, run, reset, check_bus, workspace, experiment, faults, bench, replay, bus_load, campaign)
+COMMANDS = (simulate, run, reset, check_bus, workspace, experiment, faults, bench, replay, bus_load, campaign, config_cmd)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -31,16 +33,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(ExitCode.ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _add_verbose(parser: argparse.ArgumentParser, default) -> None:
+    parser.add_argument("-v", "--verbose", action="count", default=default,
+                        help="log the stack's progress on stderr (bus opened, trial begun and ended, safe state); "
+                             "-vv also its debugging messages")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    _add_verbose(parser, 0)
     sub = parser.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
-        command.add_parser(sub).set_defaults(handle=command.handle)
+        p = command.add_parser(sub)
+        p.set_defaults(handle=command.handle)
+        _add_verbose(p, argparse.SUPPRESS)  # after the command too; absent there, the one before it stands
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    log_to_stderr("cdli-hil", args.verbose)
     try:
         return args.handle(args)
     except Latched as exc:

@@ -21,6 +21,7 @@ import can.io.canutils
 
 from ..config import BusConfig
 
+_LOG = logging.getLogger(__name__)
 _BUS_LOG = logging.getLogger("can.bus")  # BusABC.recv's logger: a received frame logged where it would log it
 
 CANFD_MTU = 72  # linux/can.h: a SocketCAN link that carries CAN FD frames; a classic one has 16
@@ -105,7 +106,18 @@ def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
         raise BusError(f"CAN interface '{options.interface}' channel '{options.channel}' carries classic CAN frames "
                        f"only ({classic}), and this configuration sends CAN FD frames ([bus] fd = true, or --fd)"
                        f"{_fd_hint(options)}")
+    _LOG.info("bus opened: %s%s", bus_name(options), ", CAN FD" if options.fd else "")
     return bus
+
+
+def bus_name(options: BusOptions) -> str:
+    """The interface and channel a bus of ``options`` opens on: with python-can's
+    config files read, as ``can.Bus`` resolves them (many buses' ``channel_info`` says "unknown")."""
+    given = {"interface": options.interface, "channel": options.channel}
+    if not options.ignore_config:
+        given = can.util.load_config(config={k: v for k, v in given.items() if v is not None})
+    channel = given.get("channel")
+    return f"interface {given.get('interface')}, channel {'its default' if channel is None else channel}"
 
 
 def _classic_only(bus: can.BusABC) -> str | None:

@@ -17,6 +17,7 @@ that ends normally holds the rig again (the brake command, reason 0).
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +31,8 @@ from ..drivers.bus import BusError
 from ..safety.release import converged, judge_pretension, unheld
 from ..safety.watchdog import Reason, Watchdog
 from .runlog import CycleLog
+
+_LOG = logging.getLogger(__name__)
 
 
 class LockStepClock:
@@ -209,6 +212,7 @@ class Scheduler:
                     trip = judge_pretension(self.watchdog, inputs)    # fit to be released?
             if trip is not None and self.trip_record is None:
                 self.trip_record = _trip_record(trip, inputs, update)
+                _LOG.info("safe state at cycle %d: %s (%s); braking", trip.cycle, trip.reason.name.lower(), trip.detail)
             if trip is not None:
                 self.rig.brake(k, int(trip.reason))
             elif update is not None and (started is not None or converged(update)):

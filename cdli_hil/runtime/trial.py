@@ -9,6 +9,7 @@ stop, every file closed on every exit path, then ``summary.json``, ``trip.json``
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import sys
 import threading
@@ -29,6 +30,7 @@ from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, S
 
 # Listen-only: how long without another controller's SYNC before a cycle is
 # counted as missed, and how long to wait for the first one.
+_LOG = logging.getLogger(__name__)
 SYNC_SILENCE_PERIODS = 10
 FIRST_SYNC_TIMEOUT_S = 10.0
 
@@ -101,6 +103,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
     if threading.current_thread() is threading.main_thread():
         handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     log = None
+    _LOG.info("trial: %d cycles at %g Hz, %s, into %s", cycles, config.control.rate_hz, mode, out)
     try:
         log = CycleLog(out / "cycles.csv", 2.0 * config.tension.min_n)
         # Building the controller loads (or compiles) its kernels: a signal meanwhile
@@ -138,6 +141,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
     if scheduler.trip_record is not None:
         (out / "trip.json").write_text(json.dumps(scheduler.trip_record, indent=2, default=float) + "\n")
     plot_run(out, out / "cycles.csv")
+    _LOG.info("trial ended after %d cycles: %s", result.cycles, summary["safety_state"])
     return TrialOutcome(summary, exit_code(result, scheduler.stop_reason), out)
 
 

@@ -12,6 +12,7 @@ unreadable) counts as latched: it says no less than that a run tripped, and
 from __future__ import annotations
 
 import json
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,7 @@ from ..cycle.rig import Rig
 from .release import judge_pretension, unheld
 from .watchdog import ResetRefused, Watchdog
 
+_LOG = logging.getLogger(__name__)
 LATCH_NAME = "latch.json"
 LATCH_FIELDS = ("run", "reason", "since")  # the text fields every record has; "detail" may be null
 
@@ -67,6 +69,7 @@ class Latch:
     def engage(self, run_folder: Path, reason: str, detail: str | None) -> None:
         self.path.write_text(json.dumps({"run": str(run_folder.resolve()), "reason": reason, "detail": detail,
                                          "since": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=2) + "\n")
+        _LOG.info("rig latched in its safe state (%s): %s; 'cdli-hil reset' clears it", reason, self.path)
 
     def refuse_start(self) -> None:
         latched = self.read()
