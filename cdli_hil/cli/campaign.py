@@ -28,7 +28,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_workers, default=os.cpu_count() or 1,
                    help="processes of the local pool (default: the number of cores, %(default)s)")
     p.add_argument("--scheduler", help="address of a dask.distributed scheduler (tcp://HOST:PORT) to run the trials on "
-                                       "instead; its workers must see this checkout and the --out folder")
+                                       "instead (pip install 'cdli-hil[dask]'); its workers must see this checkout "
+                                       "and the --out folder")
     add_quiet(p)
     return p
 

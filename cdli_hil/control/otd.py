@@ -467,11 +467,9 @@ class TensionDistributor:
         """Tensions with ``W t = wrench`` closest to ``reference`` within
         ``lower``/``upper`` (defaults: the configured limits); if none exists and
         the distributor is elastic, the elastic optimum with its slack."""
-        w_mat, wrench, reference = (np.ascontiguousarray(wrench_matrix, dtype=float),
-                                    np.ascontiguousarray(wrench, dtype=float),
-                                    np.ascontiguousarray(reference, dtype=float))
-        lower = self.t_min if lower is None else np.ascontiguousarray(lower, dtype=float)
-        upper = self.t_max if upper is None else np.ascontiguousarray(upper, dtype=float)
+        w_mat, wrench, reference = _array(wrench_matrix), _array(wrench), _array(reference)
+        lower = self.t_min if lower is None else _array(lower)
+        upper = self.t_max if upper is None else _array(upper)
         problem = (w_mat, wrench, reference, lower, upper)
         # The last elastic answer's direction may still prove this problem infeasible.
         known = self._elastic is not None and self._direction is not None and \
@@ -503,6 +501,14 @@ class TensionDistributor:
             if strict.residual is not None:
                 return _result(strict, iterations, elastic=False)
         return _result(elastic, iterations, elastic=True)
+
+
+def _array(x) -> np.ndarray:
+    """``x`` as the solvers take it: C-contiguous floats, and writable (DAQP's
+    typed memoryviews refuse a read-only buffer, as np.frombuffer gives): a copy
+    only of what is not so already."""
+    a = np.ascontiguousarray(x, dtype=float)
+    return a if a.flags.writeable else a.copy()
 
 
 def _result(checked: _Checked, iterations: int, elastic: bool) -> OtdResult:

@@ -411,8 +411,11 @@ def open_executor(workers: int, scheduler: str | None, retries: int) -> Iterator
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         return
-    from distributed import Client
-
+    try:
+        from distributed import Client
+    except ImportError:  # an optional dependency: the extra names it
+        raise CampaignError(f"--scheduler {scheduler}: needs dask.distributed, which is not installed: "
+                            "pip install 'cdli-hil[dask]'") from None
     try:
         client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
     except (OSError, TimeoutError, ValueError) as exc:

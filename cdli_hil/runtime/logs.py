@@ -6,9 +6,22 @@ stderr, as the programs' other lines: ``cdli-hil: warning: ...`` always, and wit
 from __future__ import annotations
 
 import logging
+import sys
 
 LOGGERS = ("cdli_hil", "firmware_sim")
 LEVELS = (logging.WARNING, logging.INFO, logging.DEBUG)  # by the number of -v
+
+
+class _Stderr(logging.StreamHandler):
+    """stderr as it is at each record, as logging's own last resort writes to
+    (a redirection since, a test's capture), not the one at set-up."""
+
+    def __init__(self):
+        logging.Handler.__init__(self)
+
+    @property
+    def stream(self):
+        return sys.stderr
 
 
 class _Lines(logging.Formatter):
@@ -32,7 +45,7 @@ def log_to_stderr(prog: str, verbosity: int = 0) -> None:
         logger = logging.getLogger(name)
         for old in [h for h in logger.handlers if isinstance(h.formatter, _Lines)]:
             logger.removeHandler(old)
-        handler = logging.StreamHandler()  # the stderr of now
+        handler = _Stderr()
         handler.setFormatter(_Lines(prog))
         logger.addHandler(handler)
         logger.setLevel(LEVELS[min(verbosity, len(LEVELS) - 1)])
