@@ -19,8 +19,6 @@ import shutil
 import time
 from pathlib import Path
 
-__version__ = "0.1.0"  # the package's version, read by pyproject.toml (setuptools' dynamic version) and --version
-
 _KEPT_CACHES = 3  # source versions whose compiled kernels stay on disk
 # Older ones go only once unused this long: two checkouts of different versions
 # running at once must not delete each other's kernels mid-compile.

@@ -19,7 +19,7 @@ from cdli_hil.runtime.exitcode import ExitCode
 
 ROOT = Path(__file__).resolve().parent.parent
 COMMANDS = ["simulate", "run", "reset", "check-bus", "workspace", "experiment", "faults", "bench", "replay", "bus-load",
-            "campaign"]
+            "campaign", "config"]
 
 
 def _cdli_hil(*args: str, module: str = "cdli_hil") -> subprocess.Popen:

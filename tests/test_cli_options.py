@@ -5,10 +5,10 @@ progress messages on stderr (before or after the command), none without it;
 from __future__ import annotations
 
 import sys
+from importlib import metadata
 
 import pytest
 
-import cdli_hil
 from cdli_hil.cli import main
 from cdli_hil.config import DEFAULT_CONFIG
 from cdli_hil.runtime.exitcode import ExitCode
@@ -18,7 +18,7 @@ def test_version(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--version"])
     assert exc.value.code == 0
-    assert capsys.readouterr().out.strip() == f"cdli-hil {cdli_hil.__version__}"
+    assert capsys.readouterr().out.strip() == f"cdli-hil {metadata.version('cdli-hil')}"
 
 
 @pytest.mark.parametrize("argv", [["-v", "simulate"], ["simulate", "--verbose"]], ids=["before", "after"])

@@ -182,7 +182,8 @@ def test_anchors_not_numbers(tmp_path):
 
 
 def test_missing_dbc_file(tmp_path):
-    path = write_config(tmp_path, TOML_TEXT, with_dbc=False)
+    """Neither beside the config nor one of the package's DBCs (those it finds: tests/test_config_show.py)."""
+    path = write_config(tmp_path, replace_once(TOML_TEXT, 'dbc = "cdli.dbc"', 'dbc = "lab.dbc"'), with_dbc=False)
     _assert_config_error(path, "bus.dbc", ("not found",))
 
 

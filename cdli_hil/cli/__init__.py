@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import argparse
 import traceback
+from importlib import metadata
 
-from .. import __version__
 from ..config import ConfigError
 from ..cycle.rig import RigError
 from ..drivers.bus import BusError
@@ -33,6 +33,14 @@ class _Parser(argparse.ArgumentParser):
         self.exit(ExitCode.ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _version() -> str:
+    """The installed distribution's version (pip and pipx install its metadata with it)."""
+    try:
+        return metadata.version("cdli-hil")
+    except metadata.PackageNotFoundError:
+        return "(not installed: no version)"
+
+
 def _add_verbose(parser: argparse.ArgumentParser, default) -> None:
     parser.add_argument("-v", "--verbose", action="count", default=default,
                         help="log the stack's progress on stderr (bus opened, trial begun and ended, safe state); "
@@ -41,7 +49,7 @@ def _add_verbose(parser: argparse.ArgumentParser, default) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     _add_verbose(parser, 0)
     sub = parser.add_subparsers(dest="command", required=True)
     for command in COMMANDS:
