@@ -15,6 +15,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import json
+import logging
 import signal
 import socket
 import sys
@@ -39,6 +40,7 @@ from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, S
 
 # Listen-only: how long without another controller's SYNC before a cycle is
 # counted as missed, and how long to wait for the first one.
+_LOG = logging.getLogger(__name__)
 SYNC_SILENCE_PERIODS = 10
 FIRST_SYNC_TIMEOUT_S = 10.0
 CONFIG_COPY = "resolved_config.toml"
@@ -185,6 +187,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
     if threading.current_thread() is threading.main_thread():
         handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     log = None
+    _LOG.info("trial: %d cycles at %g Hz, %s, into %s", cycles, config.control.rate_hz, mode, out)
     try:
         started = provenance(config)
         (out / CONFIG_COPY).write_text(f"# {config.path} as this run ran it: every key, the includes merged, the "
@@ -231,6 +234,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
     if scheduler.trip_record is not None:
         (out / "trip.json").write_text(json.dumps(scheduler.trip_record, indent=2, default=float) + "\n")
     plot_run(out, out / "cycles.csv")
+    _LOG.info("trial ended after %d cycles: %s", result.cycles, summary["safety_state"])
     return TrialOutcome(summary, exit_code(result, scheduler.stop_reason), out)
 
 

@@ -16,6 +16,7 @@ same fresh look.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ from ..drivers.bus import BusError, BusOptions, bus_failure
 from .release import judge_pretension, unheld
 from .watchdog import ResetRefused, Watchdog
 
+_LOG = logging.getLogger(__name__)
 STATE_DIR_ENV = "CDLI_HIL_STATE_DIR"  # overrides the state folder (tests, a lab's shared disk)
 LATCH_FOLDER = "latch"  # in the state folder: one file per rig
 LATCH_FIELDS = ("run", "reason", "since")  # the text fields every record has; "detail" may be null
@@ -114,6 +116,7 @@ class Latch:
         self.path.write_text(json.dumps({"run": str(run_folder.resolve()), "reason": reason, "detail": detail,
                                          "since": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "rig": self.rig},
                                         indent=2) + "\n")
+        _LOG.info("rig latched in its safe state (%s): %s; 'cdli-hil reset' clears it", reason, self.path)
 
     def refuse_start(self) -> None:
         """Raise :class:`Latched` while the rig is latched, and an OSError where
