@@ -9,6 +9,8 @@ so (exit 1) instead of passing on brakes that were never released.
 
 from __future__ import annotations
 
+import re
+
 import can
 import cantools
 import pytest
@@ -18,11 +20,10 @@ from cdli_hil.config import DEFAULT_CONFIG, FD_CONFIG, load_config
 from cdli_hil.drivers.bus import BusOptions
 from cdli_hil.drivers.codec import MessageCodec
 from cdli_hil.runtime.exitcode import ExitCode
-from cdli_hil.safety.braketest import winch_name
 from cdli_hil.safety.latch import Latch
 from firmware_sim.node import start_in_process
 
-WINCHES = [winch_name(c) for c in range(16)]
+WINCHES = [f"WINCH_{side}{cable}" for side in "LR" for cable in range(1, 9)]  # the signals' prefixes in both DBCs
 
 
 def _brake_test(tmp_path, config, capsys) -> tuple[int, str, str, list[dict[str, int]], bool]:
@@ -68,8 +69,8 @@ def test_every_winch_releases_then_engages_as_its_frames_report(tmp_path, capsys
     released = next(i for i, s in enumerate(states) if not any(s.values()))  # all released in one answer
     assert released > 0 and all(all(s.values()) for s in states[:released])  # held before the release
     assert all(states[-1].values()) and braked  # engaged again at the end, as the simulator has them
-    for winch in WINCHES:
-        assert f"{winch:<10}1 cycle (10 ms)" in out  # each change in the next answer
+    for winch in WINCHES:  # each change in the next answer; named by its node, or on the FD set by its signal
+        assert re.search(rf"\b{winch}(_FB_BrakeEngaged)?\s+1 cycle \(10 ms\)\s+1 cycle \(10 ms\)$", out, re.M), out
     assert "brake test passed: 16 winches" in out
 
 
@@ -85,7 +86,7 @@ def test_a_brake_command_with_a_wrong_crc_releases_nothing_and_fails(tmp_path, c
     assert code == ExitCode.ERROR
     assert len(err.splitlines()) == 1 and "did not report the commanded brake state" in err
     assert reported and all(all(values.values()) for values in reported) and braked  # never released
-    assert all(f"{winch:<10}not within 10 cycles" in out for winch in WINCHES)
+    assert all(re.search(rf"^{winch}\s+not within 10 cycles", out, re.M) for winch in WINCHES), out
 
 
 def test_a_latched_rig_is_not_released(tmp_path, capsys):

@@ -19,8 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import Config, cable_label
+from ..config import Config
 from ..cycle.rig import Rig
+from ..drivers.binding import Quantity
+from ..drivers.names import DbcNames
 from .latch import judge_rig
 from .release import unheld
 from .watchdog import Trip, Watchdog
@@ -53,9 +55,14 @@ class BrakeTest:
                                          for w in self.winches)
 
 
-def winch_name(cable: int) -> str:
-    """The DBC's node name of the winch of cable ``cable`` (both platforms' in order)."""
-    return f"WINCH_{cable_label(cable)}"
+def winch_names(names: DbcNames, cables_per_platform: int) -> tuple[str, ...]:
+    """Each winch as the DBC reports its brake (both platforms' in order): its
+    node, and the brake flag's signal where one node answers for several winches
+    (the packed CAN FD set)."""
+    signals = [names.signals[Quantity.BRAKE, c // cables_per_platform, c % cables_per_platform]
+               for c in range(len(names.sides) * cables_per_platform)]
+    shared = len({s.node for s in signals}) < len(signals)
+    return tuple(f"{s.node} {s.name}" if shared else s.node for s in signals)
 
 
 def brake_test(rig: Rig, config: Config, judge_cycles: int) -> BrakeTest:
@@ -97,8 +104,9 @@ def brake_test(rig: Rig, config: Config, judge_cycles: int) -> BrakeTest:
             rig.release(k)
         k += 1
     rig.flush()
-    winches = tuple(WinchBrake(winch_name(c), None if r < 0 else int(r), None if e < 0 else int(e))
-                    for c, (r, e) in enumerate(zip(released.flat, engaged.flat)))
+    names = winch_names(watchdog.names, released.shape[1])
+    winches = tuple(WinchBrake(name, None if r < 0 else int(r), None if e < 0 else int(e))
+                    for name, r, e in zip(names, released.flat, engaged.flat))
     return BrakeTest(winches, control.period_s, limit, trip)
 
 
@@ -111,8 +119,9 @@ def format_brake_test(test: BrakeTest) -> str:
             return f"not within {test.limit_cycles} cycles"
         return f"{cycles} cycle{'' if cycles == 1 else 's'} ({cycles * ms:g} ms)"
 
-    lines = [f"{'winch':<10}{'released after':<26}engaged after"]
-    lines += [f"{w.name:<10}{after(w.released_after):<26}{after(w.engaged_after)}" for w in test.winches]
+    width = max(len("winch"), *(len(w.name) for w in test.winches)) + 2
+    lines = [f"{'winch':<{width}}{'released after':<26}engaged after"]
+    lines += [f"{w.name:<{width}}{after(w.released_after):<26}{after(w.engaged_after)}" for w in test.winches]
     if test.trip is not None:
         trip = test.trip
         lines.append(f"stopped at cycle {trip.cycle}: {trip.reason.name.lower()}: {trip.detail} (BRAKE_CMD ENGAGE sent)")
