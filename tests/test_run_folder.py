@@ -132,3 +132,18 @@ def test_the_config_copy_is_the_config_that_ran_not_its_file(tmp_path, config):
     path = tmp_path / "off.toml"
     path.write_text(tomli_w.dumps(resolved_config(off)))
     _assert_same_config(load_config(path), off)
+
+
+def test_the_config_copy_keeps_the_bus_timing(tmp_path):
+    """``[bus.timing]`` (a table of python-can's keys beside ``[bus]``) is in the copy, and reloads."""
+    import tomli_w
+
+    with_timing = tmp_path / "timing.toml"
+    with_timing.write_text(f'include = "{FD_CONFIG}"\n\n[bus.timing]\nf_clock = 80000000\nnom_brp = 1\n'
+                           "nom_tseg1 = 63\nnom_tseg2 = 16\nnom_sjw = 16\ndata_brp = 1\ndata_tseg1 = 11\n"
+                           "data_tseg2 = 4\ndata_sjw = 4\n")
+    ran = load_config(with_timing)
+    assert ran.bus.timing is not None
+    copy = tmp_path / "copy.toml"
+    copy.write_text(tomli_w.dumps(resolved_config(ran)))
+    _assert_same_config(load_config(copy), ran)

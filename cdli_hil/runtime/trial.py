@@ -38,9 +38,9 @@ from .exitcode import ExitCode
 from .runlog import CycleLog, plot_run, summarise, write_summary
 from .scheduler import LockStepClock, ObservedClock, RealTimeClock, RunResult, Scheduler
 
+_LOG = logging.getLogger(__name__)
 # Listen-only: how long without another controller's SYNC before a cycle is
 # counted as missed, and how long to wait for the first one.
-_LOG = logging.getLogger(__name__)
 SYNC_SILENCE_PERIODS = 10
 FIRST_SYNC_TIMEOUT_S = 10.0
 CONFIG_COPY = "resolved_config.toml"
@@ -125,6 +125,10 @@ def resolved_config(config: Config) -> dict:
     own = {"bus.dbc": str(config.dbc_path), "rig.driver": config.rig_driver}  # not a section's field
     tables: dict = {}
     for name, keys in SCHEMA.items():
+        if name == "bus.timing":  # python-can's timing, its keys those of its kind (classic or FD); absent: none
+            if config.bus.timing is not None:
+                tables["bus"]["timing"] = dict(config.bus.timing)
+            continue
         table = tables
         for part in name.split("."):
             table = table.setdefault(part, {})
