@@ -112,7 +112,7 @@ def test_reset_refuses_the_old_runs_option_in_one_line(tmp_path, capsys):
     assert "--runs is gone" in err and "-i, -c" in err
 
 
-def test_the_latch_is_named_by_interface_and_channel_however_they_are_given(monkeypatch):
+def test_the_latch_is_named_by_interface_and_channel_however_they_are_given(monkeypatch, config):
     """Distinct channels give distinct files, whatever characters they hold, and
     python-can's environment names the same rig as the command line does."""
     channels = ["ff11::1", "ff11__1", "ff11%3A%3A1", "a+b", "a", "+b", "vcan0", "0"]
@@ -122,7 +122,7 @@ def test_the_latch_is_named_by_interface_and_channel_however_they_are_given(monk
     assert Latch.of_rig(BusOptions("virtual", "vcan0")).path != Latch.of_rig(BusOptions("socketcan", "vcan0")).path
     monkeypatch.setenv("CAN_INTERFACE", "socketcan")
     monkeypatch.setenv("CAN_CHANNEL", "vcan0")
-    from_config = Latch.of_rig(BusOptions(interface=None, channel=None, ignore_config=False))
+    from_config = Latch.of_rig(BusOptions(interface=None, channel=None, ignore_config=False).on(config.bus))
     assert from_config.path == Latch.of_rig(BusOptions("socketcan", "vcan0")).path
 
 

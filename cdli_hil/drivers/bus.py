@@ -340,13 +340,9 @@ def open_bus(options: BusOptions, lockstep: bool = False) -> can.BusABC:
 
 
 def bus_name(options: BusOptions) -> str:
-    """The interface and channel a bus of ``options`` opens on: with python-can's
-    config files read, as ``can.Bus`` resolves them (many buses' ``channel_info`` says "unknown")."""
-    given = {"interface": options.interface, "channel": options.channel}
-    if not options.ignore_config:
-        given = can.util.load_config(config={k: v for k, v in given.items() if v is not None})
-    channel = given.get("channel")
-    return f"interface {given.get('interface')}, channel {'its default' if channel is None else channel}"
+    """The interface and channel a bus of ``options`` (as :meth:`BusOptions.on` gives
+    them) opens on: many buses' ``channel_info`` says "unknown"."""
+    return f"interface {options.interface}, channel {'its default' if options.channel is None else options.channel}"
 
 
 def _classic_only(bus: can.BusABC) -> str | None:

@@ -3,7 +3,7 @@
 When a run ends in the safe state, the rig stays braked and a latch file records
 why. The file is the rig's, not a run folder's: one per rig, in the state folder
 (:func:`state_dir`, ``latch/``), named after the bus the rig is reached on (its
-python-can interface and channel, :func:`rig_identity`), so that every ``--out``
+python-can interface and channel, :meth:`Latch.of_rig`), so that every ``--out``
 and every run folder, deleted or not, finds the same latch. ``cdli-hil run``
 refuses to start while it exists; ``cdli-hil reset`` with the same bus options
 removes it only after a fresh look at the rig (:func:`judge_rig`) finds no cause
@@ -23,11 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
-import can
-
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
-from ..drivers.bus import BusError, BusOptions, bus_failure
+from ..drivers.bus import BusOptions
 from .release import judge_pretension, unheld
 from .watchdog import ResetRefused, Watchdog
 
@@ -45,22 +43,6 @@ def state_dir() -> Path:
         return Path(os.environ[STATE_DIR_ENV])
     xdg = os.environ.get("XDG_STATE_HOME", "")
     return (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".local" / "state") / "cdli-hil"
-
-
-def rig_identity(options: BusOptions) -> tuple[str, str]:
-    """The rig's interface and channel as the bus will be opened on them: the
-    command line's, else (unless ``ignore_config``) python-can's configuration
-    files and environment, as ``can.Bus`` resolves them. Raises :class:`BusError`
-    where python-can refuses them (an unknown interface), as opening would."""
-    interface, channel = options.interface, options.channel
-    if not options.ignore_config:
-        given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v is not None}
-        try:
-            resolved = can.util.load_config(config=given)
-        except (can.CanError, ValueError, OSError) as exc:
-            raise BusError(bus_failure(interface, channel, exc)) from None
-        interface, channel = resolved.get("interface"), resolved.get("channel")
-    return str(interface or ""), "" if channel is None else str(channel)
 
 
 class Latched(RuntimeError):
@@ -82,10 +64,11 @@ class Latch:
 
     @classmethod
     def of_rig(cls, options: BusOptions) -> Latch:
-        """The latch of the rig on the bus ``options`` names; the file name
-        keeps interface and channel apart and readable (``socketcan+vcan0.json``),
-        any character but letters, digits and ``_.-~`` percent-encoded."""
-        interface, channel = rig_identity(options)
+        """The latch of the rig on the bus ``options`` names, as :meth:`BusOptions.on`
+        resolves them (python-can's configuration's interface and channel where it is
+        read); the file name keeps interface and channel apart and readable
+        (``socketcan+vcan0.json``), any character but letters, digits and ``_.-~`` percent-encoded."""
+        interface, channel = str(options.interface or ""), "" if options.channel is None else str(options.channel)
         name = f"{quote(interface, safe='')}+{quote(channel, safe='')}.json"
         return cls(state_dir() / LATCH_FOLDER / name, f"{interface or '?'} channel {channel!r}")
 
