@@ -147,3 +147,22 @@ def test_the_config_copy_keeps_the_bus_timing(tmp_path):
     copy = tmp_path / "copy.toml"
     copy.write_text(tomli_w.dumps(resolved_config(ran)))
     _assert_same_config(load_config(copy), ran)
+
+
+def test_replay_writes_only_into_a_folder_of_its_own(tmp_path, capsys):
+    """The replay's folder follows the same rule, and is never the recorded run's,
+    whose log it reads: that is refused in one line, the recording left as it was."""
+    recorded = tmp_path / "rec"
+    assert _simulate(capsys, "--out", str(recorded))[0] == ExitCode.OK
+    before = {p.name: p.read_bytes() for p in recorded.iterdir()}
+    log = str(recorded / "can.log")
+    assert main(["replay", log, "--quiet", "--out", str(recorded)]) == ExitCode.ERROR
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "the recorded run's" in err
+    assert {p.name: p.read_bytes() for p in recorded.iterdir()} == before
+    out = tmp_path / "replay"
+    assert main(["replay", log, "--quiet", "--out", str(out)]) == ExitCode.OK
+    assert main(["replay", log, "--quiet", "--out", str(out)]) == ExitCode.ERROR
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "--overwrite" in err
+    assert main(["replay", log, "--quiet", "--out", str(out), "--overwrite"]) == ExitCode.OK

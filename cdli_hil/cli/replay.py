@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from ..config import DEFAULT_CONFIG
-from .common import ExitCode, add_config, add_out, add_quiet, add_rate, fail
+from .common import ExitCode, add_config, add_out, add_quiet, add_rate, fail, overwrites
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -21,6 +21,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_config(p, None, f"the one in summary.json beside LOG, else {DEFAULT_CONFIG}")
     add_rate(p, "summary.json beside LOG, else config")
     add_out(p, "runs/replay", "the replay's own run folder")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run the folder holds already; without it, a folder holding a run is refused, "
+                        "runs/replay excepted")
+    p.set_defaults(scratch_out="runs/replay")
     add_quiet(p)
     return p
 
@@ -30,7 +34,7 @@ def handle(args) -> ExitCode:
 
     try:
         config = replay_config(Path(args.log), args.config, args.rate)
-        result = replay(Path(args.log), config, Path(args.out), show_progress=not args.quiet)
+        result = replay(Path(args.log), config, Path(args.out), show_progress=not args.quiet, overwrite=overwrites(args))
     except ReplayError as exc:
         return fail(f"error: {exc}")
     print(format_replay(result))

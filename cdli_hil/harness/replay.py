@@ -63,7 +63,7 @@ from ..drivers.codec import E2EError, FrameCodec
 from ..drivers.nodes import open_dbc_rig
 from ..runtime.exitcode import ExitCode
 from ..runtime.runlog import write_summary
-from ..runtime.trial import run_trial
+from ..runtime.trial import prepare_run_folder, run_trial
 from ..safety.watchdog import Reason
 
 REPLAY_CHANNEL = "cdli-replay"
@@ -407,9 +407,14 @@ def _signal_name(summary: dict, cycle: int) -> str:
     return "a signal (recorded)"
 
 
-def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> ReplayResult:
+def replay(log: Path, config: Config, out: Path, show_progress: bool = True, overwrite: bool = False) -> ReplayResult:
     """Replay ``log`` against the controller configured by ``config``; the
-    replay's own run folder (``can.log``, ``cycles.csv``, ``summary.json``, ...) is ``out``."""
+    replay's own run folder (``can.log``, ``cycles.csv``, ``summary.json``, ...) is ``out``,
+    never the recorded run's, and holding a run already only with ``overwrite``
+    (:func:`~cdli_hil.runtime.trial.prepare_run_folder`)."""
+    if out.resolve() == log.resolve().parent:
+        raise ReplayError(f"{out}: the replay's run folder is the recorded run's, whose files it would replace: "
+                          "give another --out")
     codec = FrameCodec(config.dbc_path)
     binding = DbcBinding.build(codec, config)
     recording = read_recording(log, binding)
@@ -427,7 +432,7 @@ def replay(log: Path, config: Config, out: Path, show_progress: bool = True) -> 
     interrupt = None
     if recording.interrupted is not None:
         interrupt = (ks.index(recording.interrupted), _signal_name(recorded_summary, recording.interrupted))
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_run_folder(out, overwrite, "can.log")
     options = BusOptions(interface="virtual", channel=REPLAY_CHANNEL)
     # Both buses exist before the first SYNC, so the node's queue holds it.
     node = ReplayNode(recording, binding, open_bus(options.on(config.bus), lockstep=True))  # FD as the rig's
