@@ -86,4 +86,4 @@ def test_simulate_runs_from_another_directory_off_the_installed_wheel(wheel, tmp
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((elsewhere / "run" / "summary.json").read_text())
     assert summary["cycles"] == 100 and summary["safety_state"] == "ok"
-    assert Path(summary["config"]) == Path(where, "cdli.toml")
+    assert Path(summary["config_source"]) == Path(where, "cdli.toml")

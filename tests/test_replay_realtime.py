@@ -106,7 +106,7 @@ def _assert_replayed_as_run(log: Path, recorded: dict, out: Path) -> tuple[str, 
 def _tampered(log: Path, dst_dir: Path, codec: FrameCodec, cycle: int) -> tuple[Path, str]:
     """A copy of the run folder's ``log`` (same format) with the first setpoint
     the controller sent in ``cycle`` raised by 1 N (CRC recomputed, alive
-    counter kept), beside a copy of its summary.json; and that setpoint's message."""
+    counter kept), beside copies of its summary.json and configuration; and that setpoint's message."""
     sync = codec["SYNC"]
     frames = list(can.LogReader(str(log)))
     k = None
@@ -124,7 +124,8 @@ def _tampered(log: Path, dst_dir: Path, codec: FrameCodec, cycle: int) -> tuple[
     else:
         raise AssertionError(f"no setpoint sent in cycle {cycle}")
     dst_dir.mkdir(parents=True)
-    shutil.copy(log.parent / "summary.json", dst_dir / "summary.json")
+    for name in ("summary.json", "resolved_config.toml"):
+        shutil.copy(log.parent / name, dst_dir / name)
     dst = dst_dir / log.name
     with can.Logger(str(dst)) as logger:
         for msg in frames:

@@ -166,3 +166,11 @@ def test_replay_writes_only_into_a_folder_of_its_own(tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "--overwrite" in err
     assert main(["replay", log, "--quiet", "--out", str(out), "--overwrite"]) == ExitCode.OK
+    alone = tmp_path / "alone"  # the log and its summary copied without the configuration they name
+    alone.mkdir()
+    for name in ("can.log", "summary.json"):
+        (alone / name).write_bytes((recorded / name).read_bytes())
+    capsys.readouterr()
+    assert main(["replay", str(alone / "can.log"), "--quiet", "--out", str(tmp_path / "r2")]) == ExitCode.ERROR
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "resolved_config.toml is not beside it" in err and "--config" in err

@@ -331,6 +331,9 @@ def replay_config(log: Path, config_path: str | None = None, rate_hz: float | No
     ``config``: the run folder's copy, or an older run's absolute path), else the defaults."""
     summary = _recorded_summary(log)
     recorded = summary.get("config")
+    if config_path is None and recorded and not (log.parent / recorded).is_file():
+        raise ReplayError(f"{log.parent / 'summary.json'}: the run's configuration {recorded} is not beside it: copy it "
+                          f"with the log, or give --config")
     config = load_config(config_path or (log.parent / recorded if recorded else DEFAULT_CONFIG))
     rate = rate_hz if rate_hz is not None else summary.get("rate_hz")
     return config if rate is None else config.with_rate(float(rate))
