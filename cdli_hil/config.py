@@ -772,6 +772,32 @@ def resolved_keys(path: Path | str = DEFAULT_CONFIG) -> tuple[Config, ConfigSour
                             for table, keys in values.items() for key, value in keys.items()]
 
 
+def resolved_config(config: Config) -> dict:
+    """``config`` as the TOML it loads from again, every key written out (the
+    include chain merged, the command line's --rate and --duration and a
+    caller's changes applied) and the DBC by its absolute path, so that the copy
+    in the run folder loads alone to the very Config that ran."""
+    sections = {"bus": config.bus, "control": config.control, "tension": config.tension, "body": config.body,
+                "dkp": config.dkp, "estimator": config.estimator, "impedance": config.impedance,
+                "interference": config.interference, "safety": config.safety, "firmware": config.firmware,
+                "walker": config.gait, "trial": config.trial, "otd": config.otd,
+                **{f"platform.{p.name}": p for p in config.platforms}}
+    own = {"bus.dbc": str(config.dbc_path), "rig.driver": config.rig_driver}  # not a section's field
+    tables: dict = {}
+    for name, keys in SCHEMA.items():
+        if name == "bus.timing":  # python-can's timing, its keys those of its kind (classic or FD); absent: none
+            if config.bus.timing is not None:
+                tables["bus"]["timing"] = dict(config.bus.timing)
+            continue
+        table = tables
+        for part in name.split("."):
+            table = table.setdefault(part, {})
+        for key in keys:
+            value = own[f"{name}.{key}"] if f"{name}.{key}" in own else getattr(sections[name], key)
+            table[key] = value.tolist() if hasattr(value, "tolist") else value
+    return tables
+
+
 def _rig_driver(path: Path, name: str) -> str:
     """``[rig] driver``: the name of an installed rig implementation (the
     ``cdli_hil.rig`` entry points; ``dbc`` when the table is absent)."""

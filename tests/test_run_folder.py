@@ -20,9 +20,8 @@ from importlib.metadata import version
 import numpy as np
 
 from cdli_hil.cli import main
-from cdli_hil.config import FD_CONFIG, load_config
+from cdli_hil.config import FD_CONFIG, load_config, resolved_config
 from cdli_hil.runtime.exitcode import ExitCode
-from cdli_hil.runtime.trial import resolved_config
 
 
 def _simulate(capsys, *argv: str) -> tuple[int, str]:

@@ -29,7 +29,8 @@ from .trial import TrialOutcome, admit_schedule, prepare_run_folder, run_trial
 def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
         realtime_priority: int | None = None, show_progress: bool = True, can_log: str = "can.log",
         ignore_bus_load: bool = False, overwrite: bool = False) -> TrialOutcome:
-    """One trial on the bus ``options`` names; ``mode`` is ``real-time``,
+    """One trial on the bus ``options`` names (as :meth:`BusOptions.on` gives them for
+    ``config``'s bus: what the adapter is opened with); ``mode`` is ``real-time``,
     ``lock-step`` (over a real bus, for emulated or slow machines: the simulator
     must then run ``--lockstep`` too) or ``listen-only``; ``realtime_priority`` asks for SCHED_FIFO
     at that priority, locked memory and a frozen garbage collector; ``can_log``'s
@@ -56,7 +57,7 @@ def run(config: Config, out: Path, options: BusOptions, mode: str = "real-time",
             for refusal in grant.refused:
                 print(f"cdli-hil: warning: real-time request refused: {refusal}")
         extra = {
-            "bus": options.on(config.bus).record(),  # what the adapter was opened with
+            "bus": options.record(),  # what the adapter was opened with
             "realtime": None if grant is None else asdict(grant),
             "bus_load": bus_load,
             "can_log": can_log,

@@ -29,7 +29,7 @@ from pathlib import Path
 import tomli_w
 from tqdm import tqdm
 
-from ..config import SCHEMA, Config
+from ..config import Config, resolved_config
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
 from ..drivers.busload import BusLoadError, check_bus_load, describe_bus
@@ -110,32 +110,6 @@ def _recorded_can_log(out: Path) -> list[str]:
     except (OSError, ValueError, AttributeError):
         return []
     return [name] if isinstance(name, str) and name and Path(name).name == name else []
-
-
-def resolved_config(config: Config) -> dict:
-    """``config`` as the TOML it loads from again, every key written out (the
-    include chain merged, the command line's --rate and --duration and a
-    caller's changes applied) and the DBC by its absolute path, so that the copy
-    in the run folder loads alone to the very Config that ran."""
-    sections = {"bus": config.bus, "control": config.control, "tension": config.tension, "body": config.body,
-                "dkp": config.dkp, "estimator": config.estimator, "impedance": config.impedance,
-                "interference": config.interference, "safety": config.safety, "firmware": config.firmware,
-                "walker": config.gait, "trial": config.trial, "otd": config.otd,
-                **{f"platform.{p.name}": p for p in config.platforms}}
-    own = {"bus.dbc": str(config.dbc_path), "rig.driver": config.rig_driver}  # not a section's field
-    tables: dict = {}
-    for name, keys in SCHEMA.items():
-        if name == "bus.timing":  # python-can's timing, its keys those of its kind (classic or FD); absent: none
-            if config.bus.timing is not None:
-                tables["bus"]["timing"] = dict(config.bus.timing)
-            continue
-        table = tables
-        for part in name.split("."):
-            table = table.setdefault(part, {})
-        for key in keys:
-            value = own[f"{name}.{key}"] if f"{name}.{key}" in own else getattr(sections[name], key)
-            table[key] = value.tolist() if hasattr(value, "tolist") else value
-    return tables
 
 
 def provenance(config: Config) -> dict:
