@@ -192,7 +192,7 @@ def test_a_run_stopped_by_sigint_replays_to_its_last_cycle(tmp_path, codec, conf
     with the log's last cycle and says so."""
     log, recorded = _record(tmp_path, codec, _forgiving(config_file), "2",
                             act=lambda controller: controller.send_signal(signal.SIGINT))
-    assert recorded["safety_state"] == "interrupted" and recorded["trip"].endswith(": SIGINT")
+    assert recorded["safety_state"] == "interrupted" and recorded["stop_signal"] == "SIGINT"
     last = _sent_cycles(log, codec)[-1][0]
     assert last + 1 < 200  # the log ends before the trial's 2 s
     printed, summary = _assert_replayed_as_run(log, recorded, tmp_path / "replay")

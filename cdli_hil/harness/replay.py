@@ -404,10 +404,8 @@ def _kind(name: str) -> str:
 
 def _signal_name(summary: dict, cycle: int) -> str:
     """The signal that stopped the recorded run in ``cycle``, as its summary names it."""
-    trip = summary.get("trip")
-    if summary.get("trip_cycle") == cycle and isinstance(trip, str) and ": " in trip:
-        return trip.split(": ", 1)[1]
-    return "a signal (recorded)"
+    name = summary.get("stop_signal")
+    return name if summary.get("trip_cycle") == cycle and isinstance(name, str) else "a signal (recorded)"
 
 
 def replay(log: Path, config: Config, out: Path, show_progress: bool = True, overwrite: bool = False) -> ReplayResult:

@@ -198,6 +198,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         "mode": mode,
         "duration_s": config.trial.duration_s,
         "trip": result.trip_detail,
+        "stop_signal": scheduler.stop_reason if result.safety_state == "interrupted" else None,
         "overruns": result.overruns,
         "trip_cycle": None if scheduler.watchdog.trip is None else scheduler.watchdog.trip.cycle,
         "brakes_engaged_cycle": result.brakes_confirmed_cycle,
