@@ -30,8 +30,9 @@ CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
 LOAD_BLOCK_STEPS = 1024  # the walker's load is tabulated this many physics steps ahead
 NOISE_BLOCK_SAMPLES = 1024  # the wrench sensors' noise is drawn this many samples ahead
-# Where Prototype.sample lays its readings out for readings_into: lengths, tensions, brakes (2 x 8 each),
-# wrench (2 x 6), saturated (2), true poses (2 x 6), contacts (2 x 5).
+# readings_into's vector with its blocks back to back (the warm-up's scratch; the nodes lay out their
+# answer's): lengths, tensions, brakes (2 x 8 each), wrench (2 x 6), saturated (2), true poses (2 x 6),
+# contacts (2 x 5, physics.deepest_into's).
 SAMPLE_AT = (0, 16, 32, 48, 60, 62, 74)
 SAMPLE_SIZE = 84
 
@@ -119,22 +120,6 @@ class FootLoad:
         return self.first <= first and first + count <= self.first + len(self.force)
 
 
-@dataclass(frozen=True)
-class Sample:
-    """What the prototype's sensors read at one instant (before CAN encoding)."""
-
-    lengths: np.ndarray  # (2, 8) quantised encoder lengths
-    tensions: np.ndarray  # (2, 8)
-    brakes: np.ndarray  # (2, 8) bool
-    foot_wrench: np.ndarray  # (2, 6) sensor reading, platform frame
-    saturated: np.ndarray  # (2,) bool
-    true_poses: np.ndarray  # (2, 6)
-    # (2, 5) per platform the deepest contact in progress (physics.deepest_into): the released and the
-    # support cable's numbers (from 1; 0 0 for none), the depth (m), the released cable's tension (N)
-    # and the time since the touch (s)
-    contacts: np.ndarray
-
-
 class Prototype:
     """Physics of both platforms and their winches."""
 
@@ -173,19 +158,12 @@ class Prototype:
         self.draw_ahead()
         self._noise = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
         self._range = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
-        self._sample_at = np.array(SAMPLE_AT, np.int64)
         self.warm_up()
 
-    def apply_setpoint(self, platform: int, cable: int, tension: float) -> None:
-        w = self.winches
-        if not w.pretensioned[platform, cable]:
-            w.tension[platform, cable] = tension
-            w.pretensioned[platform, cable] = True
-        w.setpoint[platform, cable] = tension
-
     def apply_setpoints(self, platforms: np.ndarray, cables: np.ndarray, tensions: np.ndarray) -> None:
-        """:meth:`apply_setpoint` of each (platform, cable, tension), at once (one compiled
-        call; int64 and float64 arrays); each winch at most once."""
+        """Winch (``platforms[j]``, ``cables[j]``)'s setpoint is ``tensions[j]``, each winch at most
+        once (int64 and float64 arrays, one compiled call: :func:`~firmware_sim.physics.setpoints_into`);
+        one not yet pretensioned is pretensioned to it."""
         w = self.winches
         setpoints_into(platforms, cables, tensions, w.tension, w.setpoint, w.pretensioned)
 
@@ -246,13 +224,6 @@ class Prototype:
                   w.locked_length, w.in_flight)
         self.steps += steps
 
-    def sample(self) -> Sample:
-        r = np.empty(SAMPLE_SIZE)
-        self.sample_into(r, self._sample_at)
-        return Sample(lengths=r[0:16].reshape(2, 8), tensions=r[16:32].reshape(2, 8), brakes=r[32:48].reshape(2, 8) != 0,
-                      foot_wrench=r[48:60].reshape(2, 6), saturated=r[60:62] != 0, true_poses=r[62:74].reshape(2, 6),
-                      contacts=r[74:84].reshape(2, 5))
-
     def sample_into(self, readings: np.ndarray, at: np.ndarray) -> None:
         """What the sensors read now, into ``readings`` where ``at`` says
         (:func:`~firmware_sim.physics.readings_into`: one compiled call)."""
@@ -276,8 +247,13 @@ class Prototype:
         went out, so that no answer waits for it. The load at a step does not
         depend on the block it is tabulated in (numpy computes it element by
         element), so a block begun here is the one a later call would begin."""
-        if not self._load.covers(self.steps, self._period_steps + 1):  # the period's steps and its sample
+        if not self.next_period_loaded:
             self._load = self._tabulate_load(self.steps, LOAD_BLOCK_STEPS)
+
+    @property
+    def next_period_loaded(self) -> bool:
+        """Whether the walker's load is tabulated for the next period's steps and its sample."""
+        return self._load.covers(self.steps, self._period_steps + 1)
 
     def draw_ahead(self) -> None:
         """Draw the sensors' next block of noise once this one is used up: the nodes
@@ -299,7 +275,7 @@ class Prototype:
         contacts' look at the present pose is the one the first step takes)."""
         self.advance(0.0)
         self.cables()
-        self.dry_sample_into(np.empty(SAMPLE_SIZE), self._sample_at)
+        self.dry_sample_into(np.empty(SAMPLE_SIZE), np.array(SAMPLE_AT, np.int64))
         none = np.zeros(0, np.int64)
         self.apply_setpoints(none, none, np.zeros(0))
 

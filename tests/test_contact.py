@@ -12,6 +12,7 @@ import re
 
 import numpy as np
 import pytest
+from prototype_io import read_sensors, set_setpoint
 from scipy.optimize import brentq, minimize_scalar
 
 from cdli_hil.config import DEFAULT_CONFIG, load_config
@@ -186,7 +187,7 @@ def _drive(config, tension_2: float, tension_6: float, until_s: float = 1.0) -> 
     proto.release_brakes()
     for cable, tension in ((L2, tension_2), (L6, tension_6)):
         proto.winches.tension[0, cable] = tension
-        proto.apply_setpoint(0, cable, tension)
+        set_setpoint(proto, 0, cable, tension)
     gaits = [GaitTrajectory.of_platform(config, p) for p in range(2)]
     anchors, dt = config.platforms[0].anchors, proto.dt
     records = {k: [] for k in ("times", "poses", "contacts", "lengths", "encoders", "wrench", "tensions", "gaps")}
@@ -194,7 +195,7 @@ def _drive(config, tension_2: float, tension_6: float, until_s: float = 1.0) -> 
         t = k * dt
         for p, gait in enumerate(gaits):
             _put(proto, p, gait.derivatives(t, 0)[0])
-        sample = proto.sample()
+        sample = read_sensors(proto)
         lengths, wrench = proto.cables()
         pose = gaits[0].derivatives(t, 0)[0]
         ends = pose[:3] + config.platforms[0].attachments @ rotation_matrix(pose[3:]).T
@@ -293,7 +294,7 @@ def _released_at(config, crossing, k: int) -> Prototype:
     proto.hold_at_rest()
     proto.release_brakes()
     proto.winches.tension[0, L2] = 20.0
-    proto.apply_setpoint(0, L2, 20.0)
+    set_setpoint(proto, 0, L2, 20.0)
     gait, dt = GaitTrajectory.of_platform(config, 0), proto.dt
     for step in range(k):
         _put(proto, 0, gait.derivatives(step * dt, 0)[0])
@@ -334,7 +335,7 @@ def test_a_braked_drum_locks_the_folded_length(config, crossing):
     mask[0, L2] = True
     proto.engage_brakes(mask)
     proto.advance(dt)
-    assert proto.winches.brake[0, L2] and proto.sample().contacts[0, 0] == 2
+    assert proto.winches.brake[0, L2] and read_sensors(proto).contacts[0, 0] == 2
     assert proto.winches.tension[0, L2] == pytest.approx(held, abs=1e-6)
     excess = crossing.lengths[k, L2] - np.linalg.norm(_ends(config, crossing.poses[k])[L2] - config.platforms[0].anchors[L2])
     assert excess > 0.4e-3 and held < CABLE_STIFFNESS_N_M * excess  # straight, the spring would be slack

@@ -9,16 +9,20 @@ from math import comb
 
 import numpy as np
 import pytest
+from numpy.polynomial import Polynomial
+from reference import impedance_wrench
+from scipy.linalg import expm
 
 from cdli_hil.control.dynamics import ClosedLoopPredictor
 from cdli_hil.control.estimation import ORDER
-from cdli_hil.control.gait import _RAMP, GaitTrajectory, _derivatives_into, _fourier_into, _poses_into
-from cdli_hil.control.impedance import impedance_wrench
+from cdli_hil.control.gait import GaitTrajectory
 from cdli_hil.interference import manager as mgr
 from cdli_hil.interference.distances import pair_check
 from cdli_hil.interference.manager import InterferenceManager
 from cdli_hil.kinematics.geometry import rotation_matrix, wrench_matrix_at
 from cdli_hil.kinematics.wrap import wrap_into
+
+RAMP = Polynomial([0, 0, 0, 0, 35, -84, 70, -20])  # the gait's amplitude ramp: 0 -> 1, flat to the jerk at both ends
 
 
 def _progress(x, length):
@@ -29,7 +33,7 @@ def _ramp(x, sign, order, length):
     s = float(_progress(x, length))
     if s in (0.0, 1.0):
         return np.eye(order + 1)[0] * s
-    return np.array([_RAMP.deriv(j)(s) * (sign / length) ** j for j in range(order + 1)])
+    return np.array([RAMP.deriv(j)(s) * (sign / length) ** j for j in range(order + 1)])
 
 
 def _leibniz(a, b):
@@ -42,48 +46,70 @@ def _leibniz(a, b):
 
 def _series(gait, times, order):
     """The Fourier series and its time derivatives, (len(times), order+1, 6), in numpy."""
+    series = gait.series
     t = np.asarray(times)[:, None] + gait.phase_offset * gait.params.stride_s
     out = np.zeros((len(t), order + 1, 6))
-    for k, w in enumerate(gait._omega):
+    for k, w in enumerate(series.omega):
         for j in range(order + 1):
             c, s = np.cos(w * t + j * np.pi / 2), np.sin(w * t + j * np.pi / 2)
-            out[:, j] += w ** j * (c * gait._cos[k] + s * gait._sin[k])
+            out[:, j] += w ** j * (c * series.cos[k] + s * series.sin[k])
     return out
 
 
-def _numpy_derivatives(gait, t, order):
-    g = _series(gait, [t], order)[0]
+def _numpy_derivatives(gait, offset, t, order, g=None):
+    """The derivatives of ``gait`` started ``offset`` off home (None: at home) from the
+    series' rows ``g`` at ``t`` (numpy's series unless given)."""
+    g = _series(gait, [t], order)[0] if g is None else g
     ramp_s, duration = gait.params.ramp_s, gait.duration_s
     if ramp_s < t < duration - ramp_s:
-        return g + np.eye(order + 1)[:, :1] * gait.home
+        out = g.copy()
+        out[0] += gait.home
+        return out
     out = _leibniz(_leibniz(_ramp(t, 1.0, order, ramp_s), _ramp(duration - t, -1.0, order, ramp_s)), g)
     out[0] += gait.home
-    if gait._start_offset is not None:
+    if offset is not None:
         fade = _ramp(t, 1.0, order, min(ramp_s, duration))
-        out[0] += (1.0 - fade[0]) * gait._start_offset
-        out[1:] -= fade[1:, None] * gait._start_offset
+        out[0] += (1.0 - fade[0]) * offset
+        for j in range(1, order + 1):
+            out[j] -= fade[j] * offset
     return out
 
 
-def _numpy_poses(gait, times):
+def _numpy_poses(gait, offset, times, series=None):
+    """The poses at ``times`` from the series' values there (numpy's unless given)."""
     ramp_s, duration = gait.params.ramp_s, gait.duration_s
-    out = _series(gait, times, 0)[:, 0] + gait.home
+    out = (_series(gait, times, 0)[:, 0] if series is None else series) + gait.home
     if ramp_s < times.min() and times.max() < duration - ramp_s:
         return out
-    amplitude = _RAMP(_progress(times, ramp_s)) * _RAMP(_progress(duration - times, ramp_s))
+    amplitude = RAMP(_progress(times, ramp_s)) * RAMP(_progress(duration - times, ramp_s))
     out = (out - gait.home) * amplitude[:, None] + gait.home
-    if gait._start_offset is not None:
-        out += (1.0 - _RAMP(_progress(times, min(ramp_s, duration))))[:, None] * gait._start_offset
+    if offset is not None:
+        out += (1.0 - RAMP(_progress(times, min(ramp_s, duration))))[:, None] * offset
     return out
 
 
-def _gaits(config, rng):
+def _started_gaits(config, rng):
+    """Gaits of both platforms, long and shorter than two ramps, each also started
+    off home, and one without ramps; with the start's offset from home (or None)."""
     for duration in (10.0, 0.3):
         for index in range(2):
             gait = GaitTrajectory.of_platform(config.with_duration(duration), index)
-            yield gait
-            yield gait.starting_at(gait.home + rng.normal(0.0, 0.01, 6))
-    yield GaitTrajectory(replace(config.gait, ramp_s=0.0), config.platforms[0].home, 0.0, 1.0, 2.0)
+            yield gait, None
+            start = gait.home + rng.normal(0.0, 0.01, 6)
+            yield gait.starting_at(start), start - gait.home
+    yield GaitTrajectory(replace(config.gait, ramp_s=0.0), config.platforms[0].home, 0.0, 1.0, 2.0), None
+
+
+def _gaits(config, rng):
+    for gait, _ in _started_gaits(config, rng):
+        yield gait
+
+
+def _bare(gait):
+    """The very series of ``gait`` alone: the same gait without ramps about a zero
+    home, over an endless trial. Its derivatives and poses at any time after 0 are
+    the compiled series' values, to the bit (plus 0)."""
+    return GaitTrajectory(replace(gait.params, ramp_s=0.0), np.zeros(6), gait.phase_offset, gait.lateral_sign, np.inf)
 
 
 def test_the_gait_kernels_are_the_series_times_the_ramps(config):
@@ -92,71 +118,49 @@ def test_the_gait_kernels_are_the_series_times_the_ramps(config):
     series here is the derivatives' closed form, so the match is to round-off;
     the ramp arithmetic on the same series is exact."""
     rng = np.random.default_rng(5)
-    for gait in _gaits(config, rng):
+    for gait, offset in _started_gaits(config, rng):
         for t in np.r_[rng.uniform(-0.1, gait.duration_s + 0.1, 60), 0.0, gait.params.ramp_s, gait.duration_s]:
             for order in (0, 3):
-                np.testing.assert_allclose(gait.derivatives(t, order), _numpy_derivatives(gait, t, order),
+                np.testing.assert_allclose(gait.derivatives(t, order), _numpy_derivatives(gait, offset, t, order),
                                            rtol=1e-9, atol=1e-9)
             times = t + np.arange(21) * 0.01
-            np.testing.assert_allclose(gait.poses(times), _numpy_poses(gait, times), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(gait.poses(times), _numpy_poses(gait, offset, times), rtol=1e-12, atol=1e-12)
 
 
 def test_the_gait_ramps_are_numpys_polynomials_bit_for_bit(config):
-    """The compiled ramp and Leibniz sums on the kernel's own series: exactly
-    numpy's Polynomial and the binomial expansion."""
+    """The compiled ramp and Leibniz sums on the kernel's own series (the bare
+    gait's, so after the trial's start): exactly numpy's Polynomial and the
+    binomial expansion."""
     rng = np.random.default_rng(6)
-    for gait in _gaits(config, rng):
-        args = gait.kernel_args()
-        for t in rng.uniform(-0.1, gait.duration_s + 0.1, 40):
-            g = np.empty((4, 6))
-            _fourier_into(gait._omega, gait._cos, gait._sin, t + args[3], g)
-            expected = _numpy_derivatives_on(gait, t, g)
-            got = np.empty((4, 6))
-            _derivatives_into(*args, t, got)
-            np.testing.assert_array_equal(got, expected)
+    for gait, offset in _started_gaits(config, rng):
+        bare = _bare(gait)
+        for t in rng.uniform(1e-3, gait.duration_s + 0.1, 40):
+            np.testing.assert_array_equal(gait.derivatives(t, 3), _numpy_derivatives(gait, offset, t, 3,
+                                                                                    bare.derivatives(t, 3)))
             times = t + np.arange(21) * 0.01
-            series = np.array([_series_row(gait, x) for x in times])
-            expected = series + gait.home
-            ramp_s, duration = gait.params.ramp_s, gait.duration_s
-            if not (ramp_s < times.min() and times.max() < duration - ramp_s):
-                amplitude = _RAMP(_progress(times, ramp_s)) * _RAMP(_progress(duration - times, ramp_s))
-                expected = (expected - gait.home) * amplitude[:, None] + gait.home
-                if gait._start_offset is not None:
-                    expected += (1.0 - _RAMP(_progress(times, min(ramp_s, duration))))[:, None] * gait._start_offset
-            got = np.empty((21, 6))
-            _poses_into(*args, times, got)
-            np.testing.assert_array_equal(got, expected)
+            np.testing.assert_array_equal(gait.poses(times), _numpy_poses(gait, offset, times, bare.poses(times)))
 
 
-def _series_row(gait, t):
-    out = np.empty((1, 6))
-    _fourier_into(gait._omega, gait._cos, gait._sin, t + gait.phase_offset * gait.params.stride_s, out)
-    return out[0]
-
-
-def _numpy_derivatives_on(gait, t, g):
-    ramp_s, duration = gait.params.ramp_s, gait.duration_s
-    if ramp_s < t < duration - ramp_s:
-        out = g.copy()
-        out[0] += gait.home
-        return out
-    out = _leibniz(_leibniz(_ramp(t, 1.0, 3, ramp_s), _ramp(duration - t, -1.0, 3, ramp_s)), g)
-    out[0] += gait.home
-    if gait._start_offset is not None:
-        fade = _ramp(t, 1.0, 3, min(ramp_s, duration))
-        out[0] += (1.0 - fade[0]) * gait._start_offset
-        for j in range(1, 4):
-            out[j] -= fade[j] * gait._start_offset
-    return out
+def _closed_loop_decay(gains, times):
+    """a(tau), b(tau) per axis (len(times), 6) each: the first row of exp(A tau),
+    A = [[0, 1], [-w^2, -2 z w]], of each axis's natural frequency and damping."""
+    a, b = np.empty((len(times), 6)), np.empty((len(times), 6))
+    axes = [(gains.translation_natural_hz, gains.translation_damping_ratio)] * 3 + \
+           [(gains.rotation_natural_hz, gains.rotation_damping_ratio)] * 3
+    for axis, (hz, zeta) in enumerate(axes):
+        w = 2 * np.pi * hz
+        for j, tau in enumerate(times):
+            a[j, axis], b[j, axis] = expm(np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]]) * tau)[0]
+    return a, b
 
 
 def test_the_predictor_kernel_is_the_closed_loop_formula(config):
     rng = np.random.default_rng(7)
     predictor = ClosedLoopPredictor(config.control.period_s, config.horizon_steps, config.impedance)
+    a, b = _closed_loop_decay(config.impedance, predictor.times)
     for _ in range(50):
         desired, deviation, rate = rng.normal(size=(len(predictor.times), 6)), rng.normal(size=6), rng.normal(size=6)
-        np.testing.assert_array_equal(predictor.poses(desired, deviation, rate),
-                                      desired + predictor._position * deviation + predictor._rate * rate)
+        np.testing.assert_array_equal(predictor.poses(desired, deviation, rate), desired + a * deviation + b * rate)
 
 
 def _numpy_wrapped(manager, platform, pose, wrench_matrix):
@@ -305,9 +309,10 @@ def test_the_bounds_kernel_is_the_ramp_loop(config):
 
 
 def test_the_command_kernel_is_the_gait_impedance_and_predictor_calls(config):
-    """ClosedLoopPredictor.command, one compiled call: the gait's derivatives,
-    impedance_wrench on them and the predictor on the gait's horizon poses,
-    each checked above against its formula, bit for bit."""
+    """ClosedLoopPredictor.command, one compiled call: the gait's derivatives
+    and the predictor on the gait's horizon poses, each checked above against
+    its formula, bit for bit; the impedance law on them, to round-off against
+    its numpy formula (tests/reference.py)."""
     rng = np.random.default_rng(8)
     predictor = ClosedLoopPredictor(config.control.period_s, config.horizon_steps, config.impedance)
     body = config.body
@@ -319,8 +324,8 @@ def test_the_command_kernel_is_the_gait_impedance_and_predictor_calls(config):
             desired, wrench, future = predictor.command(gait, t, estimate, foot, body.mass_kg, inertia)
             expected = gait.derivatives(t, 3)
             np.testing.assert_array_equal(desired, expected)
-            np.testing.assert_array_equal(
-                wrench, impedance_wrench(estimate, expected, foot, body.mass_kg, body.inertia_kg_m2, config.impedance))
+            np.testing.assert_allclose(wrench, impedance_wrench(estimate, expected, foot, body.mass_kg, inertia,
+                                                                config.impedance), rtol=1e-12, atol=1e-9)
             np.testing.assert_array_equal(future, predictor.poses(gait.poses(t + predictor.times),
                                                                   estimate[0] - expected[0], estimate[1] - expected[1]))
 

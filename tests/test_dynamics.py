@@ -8,7 +8,6 @@ import pytest
 
 from cdli_hil.control.dynamics import ClosedLoopPredictor
 from cdli_hil.control.gait import GRAVITY, GaitTrajectory
-from cdli_hil.control.impedance import impedance_wrench
 from cdli_hil.kinematics.geometry import rotation_matrix
 
 
@@ -28,14 +27,15 @@ def test_the_predicted_motion_is_the_rigid_body_under_the_impedance_law(config):
     predicted = predictor.poses(gait.poses(t0 + predictor.times), deviation, rate)
     foot = np.array([30.0, -10.0, -600.0, 0.0, 0.0, 0.0])  # a foot load, compensated by the law
     mass, substeps = config.body.mass_kg, 500
+    inertia = np.ascontiguousarray(config.body.inertia_kg_m2, dtype=float)
     dt = period / substeps
     position, velocity = state[0, :3].copy(), state[1, :3].copy()
     for step in range(horizon):
         for sub in range(substeps):
             t = t0 + step * period + sub * dt
             d = gait.derivatives(t, order=2)
-            estimate = np.vstack((np.r_[position, d[0, 3:]], np.r_[velocity, d[1, 3:]], np.zeros(6)))
-            force = impedance_wrench(estimate, d, foot, mass, config.body.inertia_kg_m2, config.impedance)[:3]
+            estimate = np.vstack((np.r_[position, d[0, 3:]], np.r_[velocity, d[1, 3:]], np.zeros((2, 6))))
+            force = predictor.command(gait, t, estimate, foot, mass, inertia)[1][:3]  # the impedance law's
             # The platform turns with the gait: the sensor's force in frame axes.
             foot_world = rotation_matrix(d[0, 3:]) @ foot[:3]
             velocity += (force + foot_world - [0.0, 0.0, mass * GRAVITY]) / mass * dt

@@ -127,9 +127,9 @@ def test_an_fd_bus_is_opened_for_fd_and_a_classic_one_refused_naming_it():
 
 def _udp(tmp_path) -> list[str]:
     """A udp_multicast bus of this test alone on an interface-local ff11:: group
-    (tests/test_two_process.py), opened classic only: python-can's fd=False."""
+    (tests/twoprocess.py), opened classic only: python-can's fd=False."""
     pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
-    from test_two_process import LocalBus
+    from twoprocess import LocalBus
 
     return [*LocalBus.new().args, "fd=False"]
 
@@ -174,16 +174,16 @@ def test_two_processes_at_1_khz_on_can_fd_reproduce_the_in_process_run(tmp_path,
     1 kHz: accepted by the bus-load check, FD frames with the bit-rate switch,
     and the in-process simulate's very log."""
     pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
-    from test_two_process import LocalBus, _controller, _firmware, _stop
+    from twoprocess import LocalBus, spawn_controller, spawn_firmware, stop_process
 
     bus = LocalBus.new()
     options = ["--config", str(FD_CONFIG), "--lockstep", "--rate", "1000", "--duration", "0.3"]
-    firmware = _firmware(bus, *options)
+    firmware = spawn_firmware(bus, *options)
     try:
-        controller = _controller(bus, tmp_path / "two", *options)
+        controller = spawn_controller(bus, tmp_path / "two", *options)
         output, _ = controller.communicate(timeout=300)
     finally:
-        _stop(firmware)
+        stop_process(firmware)
     assert controller.returncode == 0, output
     two = json.loads((tmp_path / "two" / "summary.json").read_text())
     assert two["safety_state"] == "ok" and two["cycles"] == 300

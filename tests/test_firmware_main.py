@@ -4,7 +4,7 @@ engaged and reported, its CAN log closed, exit 130 or 143), and with
 ``--duration`` it ends by itself with the controller's trial (exit 0).
 
 Over python-can's udp_multicast bus, on an interface-local group of the test's
-own (tests/test_two_process.py's LocalBus): a test's frames never leave this machine.
+own (tests/twoprocess.py's LocalBus): a test's frames never leave this machine.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from cdli_hil.runtime.exitcode import ExitCode
 
 pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
 
-from test_two_process import LocalBus, _controller  # noqa: E402 - after the skip, as they need msgpack
+from twoprocess import LocalBus, spawn_controller  # noqa: E402 - after the skip, as they need msgpack
 
 WAIT_S = 120.0  # for the program to come up or end on a loaded machine; never a measured time
 STATE_OPERATIONAL, STATE_BRAKED = 1, 2  # HB_WINCH_*_State (firmware_sim.node)
@@ -95,7 +95,7 @@ def test_with_duration_it_ends_by_itself_with_the_controllers_trial(tmp_path, co
     controller = None
     try:
         assert "serving on interface udp_multicast" in line, line
-        controller = _controller(bus, tmp_path / "run", *options)
+        controller = spawn_controller(bus, tmp_path / "run", *options)
         output, _ = controller.communicate(timeout=WAIT_S * 2)
         assert controller.returncode == 0, output
         assert proc.wait(timeout=WAIT_S) == ExitCode.OK, proc.stderr.read()

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from prototype_io import read_sensors, set_setpoint, set_setpoints
 
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
 from firmware_sim.node import FirmwareNodes
@@ -216,9 +217,7 @@ def test_a_faulty_winch_brakes_itself(config, codec):
 
 
 def _hung(proto, tension=300.0):
-    for p in range(2):
-        for i in range(8):
-            proto.apply_setpoint(p, i, tension)
+    set_setpoints(proto, tension)
     return proto
 
 
@@ -230,7 +229,7 @@ def test_physics_does_not_depend_on_how_its_steps_are_grouped(config):
     dt = whole.dt
     for k in range(LOAD_BLOCK_STEPS // 10 + 20):  # past the first block of the load table
         for proto in (whole, split):
-            proto.apply_setpoint(0, k % 8, 300.0 + 5.0 * (k % 3))
+            set_setpoint(proto, 0, k % 8, 300.0 + 5.0 * (k % 3))
         whole.advance(10 * dt)
         for _ in range(10):
             split.advance(dt)
@@ -249,15 +248,15 @@ def test_the_walker_load_tabulated_ahead_is_the_load_tabulated_when_needed(confi
         proto.hold_at_rest()
         proto.release_brakes()  # the walker steps on: the table is tabulated at the release
     period = config.control.period_s
-    for _ in range(3 * LOAD_BLOCK_STEPS // ahead._period_steps):  # across several blocks
+    for _ in range(3 * LOAD_BLOCK_STEPS // round(period / ahead.dt)):  # across several blocks
         for proto in (ahead, needed):
             proto.advance(period)
         ahead.load_ahead()
-        assert ahead._load.covers(ahead.steps, ahead._period_steps + 1)  # the next period and its sample
+        assert ahead.next_period_loaded
     for name in ("position", "velocity", "rotation", "omega"):
         np.testing.assert_array_equal(getattr(ahead.states, name), getattr(needed.states, name), err_msg=name)
     np.testing.assert_array_equal(ahead.winches.tension, needed.winches.tension)
-    np.testing.assert_array_equal(ahead.sample().foot_wrench, needed.sample().foot_wrench)
+    np.testing.assert_array_equal(read_sensors(ahead).foot_wrench, read_sensors(needed).foot_wrench)
 
 
 def test_winch_answers_a_setpoint_after_the_drive_latency(config):
@@ -265,7 +264,7 @@ def test_winch_answers_a_setpoint_after_the_drive_latency(config):
     then a winch at rest holds its tension exactly."""
     proto = _hung(Prototype(config))
     proto.advance(proto.dt)
-    proto.apply_setpoint(0, 0, 400.0)
+    set_setpoint(proto, 0, 0, 400.0)
     for _ in range(round(config.firmware.winch_latency_s / proto.dt)):
         proto.advance(proto.dt)
         assert proto.winches.tension[0, 0] == 300.0
@@ -288,7 +287,7 @@ def test_the_foot_load_the_platform_takes_is_the_sensors_reading(config):
     proto.advance(steps * proto.dt)
     expected = walker.foot_wrench(steps * proto.dt, proto.states.rotation[0])
     assert np.linalg.norm(expected[:3]) > 500.0
-    np.testing.assert_allclose(proto.sample().foot_wrench[0], expected, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(read_sensors(proto).foot_wrench[0], expected, rtol=1e-12, atol=1e-9)
 
 
 def test_the_wrench_noise_is_drawn_sample_by_sample_as_the_seed_gives_it(config):
@@ -303,7 +302,7 @@ def test_the_wrench_noise_is_drawn_sample_by_sample_as_the_seed_gives_it(config)
     sigma = np.array([fw.force_noise_n] * 3 + [fw.torque_noise_nm] * 3)
     full_scale = np.array([fw.force_range_n] * 3 + [fw.torque_range_nm] * 3)
     for _ in range(NOISE_BLOCK_SAMPLES + 5):
-        sample = proto.sample()
+        sample = read_sensors(proto)
         np.testing.assert_array_equal(sample.foot_wrench, np.clip(rng.normal(0.0, 1.0, (2, 6)) * sigma,
                                                                   -full_scale, full_scale))
     res = fw.encoder_resolution_m

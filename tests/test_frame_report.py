@@ -12,7 +12,7 @@ import time
 
 import can
 import pytest
-from test_two_process import LocalBus, _firmware, _stop
+from twoprocess import LocalBus, spawn_firmware, stop_process
 
 from cdli_hil.cli import main
 from cdli_hil.drivers.bus import BusOptions, CanPort, open_bus
@@ -103,13 +103,13 @@ def test_a_real_time_run_over_udp_multicast_prints_what_its_summary_counts(tmp_p
     """Two programs on the wall clock: however many cycles overran and frames came late on
     this machine (typically some), the table gives each count, and the rig named every rejection."""
     bus = LocalBus.new()
-    firmware = _firmware(bus, "--ignore-config", "--duration", "3")
+    firmware = spawn_firmware(bus, "--ignore-config", "--duration", "3")
     try:
         run = subprocess.run([sys.executable, "-m", "cdli_hil.cli", "run", *bus.args, "--ignore-config", "--quiet",
                               "--duration", "3", "--out", str(tmp_path / "rt")], capture_output=True, text=True,
                              timeout=600)
     finally:
-        _stop(firmware)
+        stop_process(firmware)
     summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
     table, kinds = run.stdout, summary["frames_rejected_by_kind"]
     assert sum(kinds.values()) == summary["frames_rejected"]

@@ -1,13 +1,15 @@
 """The impedance law (section II): gravity and the foot wrench compensated,
-the spring-damper scaled by the platform's mass and inertia."""
+the spring-damper scaled by the platform's mass and inertia. The law as the
+cycle commands it (ClosedLoopPredictor.command), about a desired pose at rest:
+the gait about that pose before its trial begins."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cdli_hil.control.gait import GRAVITY
-from cdli_hil.control.impedance import impedance_wrench
+from cdli_hil.control.dynamics import ClosedLoopPredictor
+from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 
 
 def _state(pose) -> np.ndarray:
@@ -15,6 +17,17 @@ def _state(pose) -> np.ndarray:
     rows = np.zeros((4, 6))
     rows[0] = pose
     return rows
+
+
+def _commanded_wrench(config, estimate, desired_pose, foot, gains=None) -> np.ndarray:
+    """The wrench commanded from ``estimate`` (4, 6) with the platform desired at rest at ``desired_pose``."""
+    gait = GaitTrajectory(config.gait, desired_pose, 0.0, 1.0, config.trial.duration_s)
+    predictor = ClosedLoopPredictor(config.control.period_s, 1, gains or config.impedance)
+    body = config.body
+    desired, wrench, _ = predictor.command(gait, -1.0, estimate, foot, body.mass_kg,
+                                           np.ascontiguousarray(body.inertia_kg_m2, dtype=float))
+    np.testing.assert_array_equal(desired, _state(desired_pose))
+    return wrench
 
 
 def test_at_rest_on_the_path_the_cables_carry_the_weight_and_the_foot(config):
@@ -25,7 +38,7 @@ def test_at_rest_on_the_path_the_cables_carry_the_weight_and_the_foot(config):
     rotvec = np.array([0.1, -0.2, np.pi / 2])
     pose = np.r_[0.1, 0.2, 0.3, rotvec]
     foot = np.array([30.0, -40.0, -500.0, 5.0, -3.0, 2.0])  # sensor frame
-    wrench = impedance_wrench(_state(pose), _state(pose), foot, body.mass_kg, body.inertia_kg_m2, config.impedance)
+    wrench = _commanded_wrench(config, _state(pose), pose, foot)
     rot = Rotation.from_rotvec(rotvec).as_matrix()
     expected = np.r_[np.array([0.0, 0.0, body.mass_kg * GRAVITY]) - rot @ foot[:3], -rot @ foot[3:]]
     np.testing.assert_allclose(wrench, expected, atol=1e-9)
@@ -35,10 +48,9 @@ def test_a_position_error_pulls_back_with_the_configured_stiffness(config):
     """K = m w_p^2 on a position error, D = 2 z m w_p on a velocity error."""
     body, gains = config.body, config.impedance
     w_p = 2 * np.pi * gains.translation_natural_hz
-    desired = _state(np.zeros(6))
     estimate = _state(np.r_[0.01, -0.02, 0.005, 0.0, 0.0, 0.0])
     estimate[1, :3] = [0.1, 0.0, -0.2]
-    wrench = impedance_wrench(estimate, desired, np.zeros(6), body.mass_kg, body.inertia_kg_m2, gains)
+    wrench = _commanded_wrench(config, estimate, np.zeros(6), np.zeros(6), gains)
     spring = -body.mass_kg * w_p**2 * estimate[0, :3]
     damper = -2 * gains.translation_damping_ratio * w_p * body.mass_kg * estimate[1, :3]
     np.testing.assert_allclose(wrench[:3], spring + damper + [0.0, 0.0, body.mass_kg * GRAVITY], rtol=1e-12)

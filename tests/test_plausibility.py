@@ -10,6 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from prototype_io import read_sensors, set_setpoints
 
 from cdli_hil.cycle.data import CycleInputs
 from cdli_hil.drivers.names import DbcNames
@@ -36,9 +37,7 @@ def _moving_prototype(config):
     through each other (no radius) keep the rigid body of straight cables the
     check predicts."""
     proto = Prototype(dataclasses.replace(config, firmware=dataclasses.replace(config.firmware, cable_radius_m=0.0)))
-    for p in range(2):
-        for i in range(8):
-            proto.apply_setpoint(p, i, 200.0 + 15.0 * i)
+    set_setpoints(proto, 200.0 + 15.0 * np.arange(8))
     return proto
 
 
@@ -54,7 +53,7 @@ def _run(config, cycles, pose_of=lambda k, sample: sample.true_poses, wrench_of=
     for k in range(cycles):
         if k:
             proto.advance(config.control.period_s)
-        sample = proto.sample()
+        sample = read_sensors(proto)
         found = check.judge(_inputs(k, sample, wrench_of(k, sample), missing), _update(pose_of(k, sample)), None)
         largest = max(largest, check.last_errors.max())
         if found is not None:

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import can
-from test_two_process import LocalBus, _controller, _firmware, _stop
+from twoprocess import LocalBus, spawn_controller, spawn_firmware, stop_process
 
 from cdli_hil.config import DEFAULT_CONFIG
 from cdli_hil.drivers.codec import FrameCodec
@@ -66,9 +66,9 @@ def _record(tmp_path: Path, codec: FrameCodec, config: Path, duration: str, can_
     bus = LocalBus.new()
     out = tmp_path / "run"
     common = ("--config", str(config), "--duration", duration)
-    firmware = _firmware(bus, *common, *(() if scenario is None else ("--scenario", str(scenario))))
+    firmware = spawn_firmware(bus, *common, *(() if scenario is None else ("--scenario", str(scenario))))
     try:
-        controller = _controller(bus, out, *common, "--can-log", can_log)
+        controller = spawn_controller(bus, out, *common, "--can-log", can_log)
         if act is not None:
             limit = time.monotonic() + BUILD_LIMIT_S
             while (controller.poll() is None and time.monotonic() < limit
@@ -77,7 +77,7 @@ def _record(tmp_path: Path, codec: FrameCodec, config: Path, duration: str, can_
             act(controller)
         output, _ = controller.communicate(timeout=BUILD_LIMIT_S)
     finally:
-        _stop(firmware)
+        stop_process(firmware)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "real-time", output
     return out / can_log, summary

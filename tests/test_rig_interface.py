@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from prototype_io import read_sensors, set_setpoints
 
 from cdli_hil.config import ConfigError, load_config
 from cdli_hil.cycle.data import CycleInputs
@@ -39,7 +40,7 @@ class PrototypeRig(Rig):
         if self.last_cycle is not None:
             self.prototype.advance((k - self.last_cycle) * self.period)
         self.last_cycle = k
-        s = self.prototype.sample()
+        s = read_sensors(self.prototype)
         faults = np.zeros((2, 8), bool)
         if self.fault_at is not None and k >= self.fault_at:
             faults[0, 0] = True
@@ -48,9 +49,7 @@ class PrototypeRig(Rig):
                            wrench_saturated=s.saturated, true_poses=s.true_poses, missing=(), rejected=0)
 
     def write(self, k: int, setpoints: np.ndarray) -> None:
-        for p, row in enumerate(setpoints):
-            for i, tension in enumerate(row):
-                self.prototype.apply_setpoint(p, i, float(tension))
+        set_setpoints(self.prototype, setpoints)
 
     def brake(self, k: int, reason: int) -> None:
         self.brake_calls.append((k, reason))

@@ -2,26 +2,22 @@
 
 python-can's ``udp_multicast`` interface joins processes of this machine without
 kernel CAN support; the same programs run on vcan0 in tests/test_vcan.py. The
-traffic stays on this machine: see :class:`LocalBus`.
+traffic stays on this machine: see :class:`twoprocess.LocalBus`.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import can
 import numpy as np
-import pytest
+from twoprocess import LocalBus, spawn_controller, spawn_firmware, stop_process
 
 from cdli_hil.config import load_config
 from cdli_hil.drivers.bus import BusOptions
@@ -29,75 +25,17 @@ from cdli_hil.harness.simulate import SIM_CHANNEL, simulate
 from cdli_hil.runtime.run import run
 from cdli_hil.runtime.runlog import load_log
 
-pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
-
-
-_BUSES = itertools.count()
-
-
-@dataclass(frozen=True)
-class LocalBus:
-    """A ``udp_multicast`` bus of one test alone, whose frames never leave this
-    machine. The group is IPv6 interface-local (scope 1, ff11::/16): Linux loops
-    its datagrams back to the members on this machine and drops them before
-    they reach a network device, where an IPv4 group (239.x) goes out on the
-    network with TTL 1. The UDP port is the test's own too: Linux hands a
-    multicast datagram to every socket bound to its port, whichever group that
-    socket joined (IPV6_MULTICAST_ALL is on by default and python-can leaves it
-    on), so a group alone does not keep two runs at once apart."""
-
-    group: str
-    port: int
-
-    @classmethod
-    def new(cls) -> LocalBus:
-        with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as probe:
-            probe.bind(("::", 0))  # a UDP port no socket of this machine uses now
-            port = probe.getsockname()[1]
-        pid = os.getpid()
-        return cls(f"ff11::cd11:{pid >> 16:x}:{pid & 0xFFFF:x}:{next(_BUSES):x}", port)
-
-    @property
-    def args(self) -> list[str]:
-        """The bus options of firmware_sim and cdli_hil.cli."""
-        return ["-i", "udp_multicast", "-c", self.group, "--bus-kwargs", f"port={self.port}"]
-
-    def open(self) -> can.BusABC:
-        return can.Bus(interface="udp_multicast", channel=self.group, port=self.port, ignore_config=True)
-
-
-def _firmware(bus: LocalBus, *extra: str) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim", *bus.args, *extra],
-                            stderr=subprocess.PIPE, text=True)
-    assert "serving" in proc.stderr.readline()  # listening before the controller's first SYNC
-    return proc
-
-
-def _controller(bus: LocalBus, out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "cdli_hil.cli", "run", *bus.args, "--ignore-config", "--quiet",
-                             "--out", str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-
 
 def test_two_processes_in_lockstep_reproduce_the_in_process_run(tmp_path, config):
     """Over a bus between processes the closed loop is the same, bit for bit,
     as the in-process one: nothing but frames crosses, and nothing is lost."""
     bus = LocalBus.new()
-    firmware = _firmware(bus, "--lockstep", "--duration", "1")  # the walker's trial ends with the controller's
+    firmware = spawn_firmware(bus, "--lockstep", "--duration", "1")  # the walker's trial ends with the controller's
     try:
-        controller = _controller(bus, tmp_path / "two", "--lockstep", "--duration", "1")
+        controller = spawn_controller(bus, tmp_path / "two", "--lockstep", "--duration", "1")
         output, _ = controller.communicate(timeout=300)
     finally:
-        _stop(firmware)
+        stop_process(firmware)
     assert controller.returncode == 0, output
     two = json.loads((tmp_path / "two" / "summary.json").read_text())
     one = simulate(config.with_duration(1.0), tmp_path / "one", show_progress=False).summary
@@ -132,9 +70,9 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
 
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
-    firmware = _firmware(bus, "--config", str(path), "--duration", "60")
+    firmware = spawn_firmware(bus, "--config", str(path), "--duration", "60")
     try:
-        controller = _controller(bus, tmp_path / "run", "--config", str(path), "--lockstep", "--duration", "60")
+        controller = spawn_controller(bus, tmp_path / "run", "--config", str(path), "--lockstep", "--duration", "60")
         deadline = time.monotonic() + 120
         while sum(m.arbitration_id in setpoint_ids for _, m in frames) < 16 * 50 and time.monotonic() < deadline:
             time.sleep(0.01)  # fifty cycles of setpoints
@@ -146,7 +84,7 @@ def test_killed_controller_leaves_every_winch_braked_within_timeout_plus_one_per
         stop.set()
         listener.join()
         observer.shutdown()
-        _stop(firmware)
+        stop_process(firmware)
     commands = [brake_cmd.decode(bytes(m.data))["BRAKE_CMD_Engage"] for _, m in frames if m.arbitration_id == brake_cmd.frame_id]
     assert commands == [0], "the controller released the held rig once, and never braked before it was killed"
     last_setpoint = {w: max(t for t, m in frames if setpoint_ids.get(m.arbitration_id) == w) for w in setpoint_ids.values()}
@@ -228,15 +166,15 @@ def test_a_tripped_run_latches_the_rig_until_a_reset_that_finds_no_cause(tmp_pat
     runs = tmp_path / "runs"
     latch_file = state_dir / "latch" / f"udp_multicast+{bus.group.replace(':', '%3A')}.json"
     reset = [sys.executable, "-m", "cdli_hil.cli", "reset", *bus.args, "--ignore-config"]
-    firmware = _firmware(bus, "--lockstep", "--scenario", "winch_fault_flag_R8")
+    firmware = spawn_firmware(bus, "--lockstep", "--scenario", "winch_fault_flag_R8")
     try:
-        tripped = _controller(bus, runs / "first", "--lockstep", "--duration", "2.2")
+        tripped = spawn_controller(bus, runs / "first", "--lockstep", "--duration", "2.2")
         output, _ = tripped.communicate(timeout=300)
         assert tripped.returncode == 2, output
         latch = json.loads(latch_file.read_text())
         assert latch["reason"] == "winch_fault" and latch["run"].endswith("first")
 
-        again = _controller(bus, runs / "second", "--lockstep", "--duration", "0.1")
+        again = spawn_controller(bus, runs / "second", "--lockstep", "--duration", "0.1")
         output, _ = again.communicate(timeout=60)
         assert again.returncode == 2 and "latched in its safe state" in output and "cdli-hil reset" in output
         assert not (runs / "second").exists()  # refused before anything was opened or sent
@@ -245,12 +183,12 @@ def test_a_tripped_run_latches_the_rig_until_a_reset_that_finds_no_cause(tmp_pat
         assert refused.returncode == 2 and "cause persists: winch_fault" in refused.stderr
         assert latch_file.exists()
     finally:
-        _stop(firmware)
-    firmware = _firmware(bus)  # the faulty winch replaced
+        stop_process(firmware)
+    firmware = spawn_firmware(bus)  # the faulty winch replaced
     try:
         accepted = subprocess.run(reset, capture_output=True, text=True, timeout=60)
     finally:
-        _stop(firmware)
+        stop_process(firmware)
     assert accepted.returncode == 0, accepted.stdout + accepted.stderr
     assert not latch_file.exists()
     assert json.loads((runs / "first" / "reset.json").read_text())["reason"] == "winch_fault"

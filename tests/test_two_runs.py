@@ -8,6 +8,7 @@ kept between the runs as a lab's rig is.
 from __future__ import annotations
 
 import numpy as np
+from prototype_io import read_sensors
 
 from cdli_hil.cli import main
 from cdli_hil.drivers.bus import BusOptions
@@ -59,7 +60,7 @@ def test_the_default_trial_twice_on_one_simulator_the_second_from_where_the_firs
     try:
         for name in ("first", "second"):
             runs.append(_trial(config, options, tmp_path / name))
-            foot_at_end.append(nodes.prototype.sample().foot_wrench.copy())
+            foot_at_end.append(read_sensors(nodes.prototype).foot_wrench.copy())
     finally:
         nodes.stop()
     assert [r.exit_code for r in runs] == [0, 0], [r.summary["trip"] for r in runs]

@@ -58,7 +58,7 @@ class ClosedLoopPredictor:
         """One platform's cycle from its ``estimate`` (4, 6) at ``t``: the desired
         gait's derivatives (4, 6) (:meth:`GaitTrajectory.derivatives`), the
         impedance law's wrench (6,) under the measured ``foot_wrench``
-        (:func:`~cdli_hil.control.impedance.impedance_wrench`) and the poses the
+        (:mod:`~cdli_hil.control.impedance`) and the poses the
         model predicts over the horizon (H+1, 6) (:meth:`poses` on the gait's
         poses at ``t`` + the horizon's times): as those three, bit for bit, in
         one compiled call (:func:`_command_into`)."""

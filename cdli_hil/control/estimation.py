@@ -97,19 +97,6 @@ class PoseEstimator:
         """The current estimate: rows pose, velocity, acceleration, jerk (4, 6)."""
         return self._kf.x[:, 0].reshape(6, self._order).T.copy()
 
-    @property
-    def steady_state(self) -> bool:
-        """True while the gain has settled: the next step with a pose, one
-        period on, is the steady-state product instead of the full equations."""
-        return self._steady is not None
-
-    @property
-    def kalman_filter(self) -> KalmanFilter:
-        """The filterpy filter that holds the state (F, H, Q, R, x, P). While
-        :attr:`steady_state` holds, steps update its x alone and its P stays the
-        covariance at which the gain settled."""
-        return self._kf
-
 
 @njit(cache=True)
 def _steady_step(transition, gain, x, pose, estimate):

@@ -14,6 +14,7 @@ load on the platform is the simulator's business (:mod:`cdli_hil.harness.walker`
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -46,6 +47,16 @@ def _stride_profile(p: GaitParams, phase: np.ndarray) -> np.ndarray:
     pitch_swing = to + (hs - to) * _min_jerk(np.clip(s_sw, 0, 1))
     out[:, 4] = np.where(stance, pitch_stance, pitch_swing)
     return out
+
+
+@dataclass(frozen=True)
+class FourierSeries:
+    """The truncated Fourier series of one stride's offsets from home, per axis:
+    sum_k cos[k] cos(omega[k] t) + sin[k] sin(omega[k] t)."""
+
+    omega: np.ndarray  # (K,) the stride's harmonics, rad/s
+    cos: np.ndarray  # (K, 6)
+    sin: np.ndarray  # (K, 6)
 
 
 @njit(cache=True)
@@ -104,9 +115,8 @@ class GaitTrajectory:
         # The least-squares truncated Fourier series on a uniform grid of one
         # period is the DFT's (the basis is orthogonal there): X_k = N/2 (a_k - i b_k).
         spectrum = np.fft.rfft(target, axis=0)[k] * (2.0 / _SAMPLES)
-        self._cos = np.ascontiguousarray(spectrum.real)
-        self._sin = np.ascontiguousarray(-spectrum.imag)
-        self._omega = 2 * np.pi * k / params.stride_s
+        self.series = FourierSeries(2 * np.pi * k / params.stride_s, np.ascontiguousarray(spectrum.real),
+                                    np.ascontiguousarray(-spectrum.imag))
         # The ramp polynomial's derivatives as rows of coefficients (lowest first, zero-padded, which
         # Horner's rule adds exactly), built once; the last row (zero) stands for all higher ones.
         degree = _RAMP.degree()
@@ -150,8 +160,8 @@ class GaitTrajectory:
 
     def kernel_args(self) -> tuple:
         """The compiled evaluations' arguments: series, phase shift, home, start offset, ramp, trial."""
-        offset = self._start_offset
-        return (self._omega, self._cos, self._sin, self.phase_offset * self.params.stride_s, self.home,
+        offset, series = self._start_offset, self.series
+        return (series.omega, series.cos, series.sin, self.phase_offset * self.params.stride_s, self.home,
                 self._no_offset if offset is None else offset, offset is not None, self._ramp_coef, self.params.ramp_s,
                 self.duration_s)
 

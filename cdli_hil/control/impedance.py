@@ -23,36 +23,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..config import ImpedanceConfig
 from ..kinematics.geometry import angular_velocity_map_into, rodrigues_into, rotation_vector_into
 from .gait import GRAVITY
 
 
-def impedance_wrench(
-    estimate: np.ndarray,
-    desired: np.ndarray,
-    foot_wrench_platform: np.ndarray,
-    mass_kg: float,
-    inertia_body: np.ndarray,
-    gains: ImpedanceConfig,
-) -> np.ndarray:
-    """Commanded cable wrench ``[f, n]`` (frame axes, moment about the platform origin).
-
-    ``estimate`` and ``desired`` hold rows pose, velocity, acceleration (at least 3);
-    ``foot_wrench_platform`` is the sensor's [f, n] in the platform frame.
-    """
-    out = np.empty(6)
-    _impedance_into(
-        np.ascontiguousarray(estimate[:3], dtype=float), np.ascontiguousarray(desired[:3], dtype=float),
-        np.ascontiguousarray(foot_wrench_platform, dtype=float), float(mass_kg),
-        np.ascontiguousarray(inertia_body, dtype=float),
-        2 * np.pi * gains.translation_natural_hz, gains.translation_damping_ratio,
-        2 * np.pi * gains.rotation_natural_hz, gains.rotation_damping_ratio, out)
-    return out
-
-
 @njit(cache=True)
 def _impedance_into(estimate, desired, foot_platform, mass, inertia_body, w_p, z_p, w_r, z_r, out):
+    """The commanded cable wrench ``[f, n]`` (frame axes, moment about the platform
+    origin) into ``out`` (6,): ``estimate`` and ``desired`` hold rows pose,
+    velocity, acceleration (at least 3), ``foot_platform`` is the sensor's
+    ``[f, n]`` in the platform frame, the gains in rad/s and ratios. The cycle
+    runs it inside :meth:`~cdli_hil.control.dynamics.ClosedLoopPredictor.command`."""
     pose, vel = estimate[0], estimate[1]
     pose_d, vel_d, acc_d = desired[0], desired[1], desired[2]
     rot, rot_d = np.empty((3, 3)), np.empty((3, 3))
