@@ -11,7 +11,6 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from importlib import resources
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +20,7 @@ import numpy as np
 
 from .kinematics.geometry import cable_vectors, wrench_matrix
 from .kinematics.workspace import closure_margin
+from .plugins import RIG, PluginError, entry_point
 
 _LOG = logging.getLogger(__name__)
 
@@ -801,8 +801,8 @@ def resolved_config(config: Config) -> dict:
 def _rig_driver(path: Path, name: str) -> str:
     """``[rig] driver``: the name of an installed rig implementation (the
     ``cdli_hil.rig`` entry points; ``dbc`` when the table is absent)."""
-    installed = {e.name for e in entry_points(group="cdli_hil.rig")}
-    if name not in installed:
-        raise ConfigError(path, "rig.driver", f"no rig driver '{name}' installed (entry-point group cdli_hil.rig; "
-                                              f"installed: {', '.join(sorted(installed)) or 'none'})")
+    try:
+        entry_point(RIG, name)
+    except PluginError as exc:
+        raise ConfigError(path, "rig.driver", str(exc)) from None
     return name

@@ -3,28 +3,45 @@
 ``PrototypeRig`` is the minimal rig a lab would write for its own firmware: it
 drives the simulated prototype's physics directly (no frames, no DBC), so the
 controller, watchdog, scheduler and run log see the rig only through
-:class:`cdli_hil.cycle.rig.Rig`.
+:class:`cdli_hil.cycle.rig.Rig`. It writes only its protocol
+(:meth:`~cdli_hil.cycle.rig.RigBase.collect`: which readings came, with their
+values, and which heartbeats): what is missing, which lengths are fresh, which
+nodes are silent and the heartbeats' gaps it gains from the base.
 """
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
-from cdli_hil.config import ConfigError, load_config
-from cdli_hil.cycle.data import CycleInputs
-from cdli_hil.cycle.rig import Rig, RigError, rig_factory
+from cdli_hil.config import CABLES_PER_PLATFORM, SIDES, ConfigError, load_config
+from cdli_hil.cycle.rig import RigBase, RigError, rig_factory
+from cdli_hil.drivers.bus import BusOptions
 from cdli_hil.drivers.nodes import open_dbc_rig
+from cdli_hil.harness.simulate import start_firmware
+from cdli_hil.plugins import PluginError
 from cdli_hil.runtime.trial import run_trial
 from cdli_hil.safety.watchdog import Reason
-from firmware_sim.prototype import Prototype
+from firmware_sim.prototype import SAMPLE_AT, SAMPLE_SIZE, Prototype
+
+WINCHES = tuple(f"WINCH_{side}{i + 1}" for side in SIDES for i in range(CABLES_PER_PLATFORM))  # cell p * 8 + i
+SENSORS = tuple(f"FTS_{side}" for side in SIDES)
+ALIVE_MODULO = 16  # the heartbeats' alive counter, 4 bits
 
 
-class PrototypeRig(Rig):
+class PrototypeRig(RigBase):
     """The prototype's physics behind the rig interface, powered up held by its
-    brakes; ``fault_at`` raises winch L1's fault flag from that cycle on."""
+    brakes. Each winch reports its length, tension, brake and fault, each
+    wrench sensor its wrench and saturation, and each of them is a node with a
+    heartbeat every cycle; ``fault_at`` raises winch L1's fault flag from that
+    cycle on. :meth:`arrives` and :meth:`alive` say what comes in a cycle."""
 
     def __init__(self, config, fault_at: int | None = None):
+        super().__init__({**{name: [cell] for cell, name in enumerate(WINCHES)}, **dict.fromkeys(SENSORS, [])},
+                         (*WINCHES, *SENSORS), config.control.period_s, config.safety.heartbeat_timeout_s,
+                         ALIVE_MODULO)
         self.prototype = Prototype(config)
         self.prototype.hold_at_rest()
         self.release_calls: list[int] = []
@@ -34,23 +51,47 @@ class PrototypeRig(Rig):
         self.brake_calls: list[tuple[int, int]] = []
         self.flushes = 0
         self.closed = False
+        self._sampled = np.empty(SAMPLE_SIZE)
+        self._at = np.array(SAMPLE_AT, np.int64)
+        self._platforms, self._cables = (a.astype(np.int64) for a in np.divmod(np.arange(len(WINCHES)),
+                                                                               CABLES_PER_PLATFORM))
 
-    def read(self, k: int, deadline: float) -> CycleInputs:
+    def arrives(self, report: str, k: int) -> bool:
+        """Whether ``report`` (a winch's or a sensor's) comes in cycle ``k``: always."""
+        return True
+
+    def alive(self, node: str, k: int) -> int | None:
+        """The alive counter of ``node``'s heartbeat in cycle ``k`` (None: none sent)."""
+        return k % ALIVE_MODULO
+
+    def collect(self, k: int, deadline: float, pending: set[str]) -> None:
         if self.last_cycle is not None:
             self.prototype.advance((k - self.last_cycle) * self.period)
         self.last_cycle = k
-        s = self.prototype.sample()
-        faults = np.zeros((2, 8), bool)
+        self.prototype.sample_into(self._sampled, self._at)
+        lengths, tensions, brakes, wrench, saturated, truth, contacts = np.split(self._sampled, SAMPLE_AT[1:])
+        held, shape = self.held, self.held.lengths.shape
+        faults = np.zeros(shape)
         if self.fault_at is not None and k >= self.fault_at:
-            faults[0, 0] = True
-        return CycleInputs(cycle=k, lengths=s.lengths, lengths_fresh=np.ones((2, 8), bool), tensions=s.tensions,
-                           brakes=s.brakes, winch_faults=faults, foot_wrench=s.foot_wrench,
-                           wrench_saturated=s.saturated, true_poses=s.true_poses, missing=(), rejected=0)
+            faults[0, 0] = 1.0
+        came = [name for name in (*WINCHES, *SENSORS) if self.arrives(name, k)]
+        winches = np.isin(WINCHES, came).reshape(shape)
+        for into, value in ((held.lengths, lengths), (held.tensions, tensions), (held.brakes, brakes),
+                            (held.winch_faults, faults)):
+            into[winches] = value.reshape(shape)[winches]
+        sensors = np.isin(SENSORS, came)
+        held.foot_wrench[sensors] = wrench.reshape(held.foot_wrench.shape)[sensors]
+        held.wrench_saturated[sensors] = saturated[sensors]
+        held.true_poses[:] = truth.reshape(held.true_poses.shape)
+        held.contacts[:] = contacts.reshape(held.contacts.shape)
+        pending.difference_update(came)
+        for node in self.nodes:
+            alive = self.alive(node, k)
+            if alive is not None:
+                self.report_heartbeat(node, alive)
 
     def write(self, k: int, setpoints: np.ndarray) -> None:
-        for p, row in enumerate(setpoints):
-            for i, tension in enumerate(row):
-                self.prototype.apply_setpoint(p, i, float(tension))
+        self.prototype.apply_setpoints(self._platforms, self._cables, np.ascontiguousarray(setpoints, float).ravel())
 
     def brake(self, k: int, reason: int) -> None:
         self.brake_calls.append((k, reason))
@@ -101,12 +142,16 @@ def test_a_fault_the_rig_reports_trips_and_brakes_through_the_interface(tmp_path
     assert rig.prototype.winches.brake.all() and rig.closed
 
 
-def test_the_rig_driver_is_found_by_its_entry_point(config_file):
+def test_the_rig_driver_and_the_firmware_are_found_by_their_entry_points_with_one_error(config, config_file):
     assert rig_factory("dbc") is open_dbc_rig
-    with pytest.raises(RigError, match="no rig driver 'mylab'.*installed: .*dbc"):
+    refused = r"no rig driver 'mylab' installed \(entry-point group cdli_hil\.rig; installed: .*dbc.*\)"
+    with pytest.raises(PluginError, match=refused):
         rig_factory("mylab")
-    with pytest.raises(ConfigError, match="rig.driver.*mylab"):
+    with pytest.raises(ConfigError, match=r"rig\.driver.*" + refused):
         load_config(config_file(driver='"mylab"'))
+    with pytest.raises(PluginError, match=r"no firmware backend 'mylab' installed \(entry-point group cdli_hil\.firmware; "
+                                          r"installed: .*sim.*\)"):
+        start_firmware("mylab", config, BusOptions(interface="virtual", channel="no-firmware"), lockstep=True)
 
 
 def test_a_rig_that_cannot_listen_refuses_listen_only(config):
@@ -138,3 +183,64 @@ def test_a_held_rig_out_of_its_safe_box_is_not_released(tmp_path, short):
     outcome = run_trial(short, tmp_path, rig, "lock-step", show_progress=False)
     assert outcome.exit_code == 2 and outcome.summary["safety_state"] == "pose_out_of_box"
     assert outcome.summary["trip_cycle"] == 0 and rig.release_calls == []
+
+
+class WithholdingRig(PrototypeRig):
+    """A rig whose winch L3 reports nothing from cycle ``lost`` on, and whose
+    wrench sensor FTS_R heartbeats with counters skipped and repeated."""
+
+    lost = 4
+
+    def arrives(self, report: str, k: int) -> bool:
+        return report != "WINCH_L3" or k < self.lost
+
+    def alive(self, node: str, k: int) -> int | None:
+        if node == "FTS_R":
+            return {2: 3, 3: 3}.get(k, k % ALIVE_MODULO)  # 0 1 3 3 4 5...: cycle 2 skips one, cycle 3 repeats it
+        return super().alive(node, k)
+
+
+def _reads(rig, cycles):
+    return [rig.read(k, time.perf_counter()) for k in range(cycles)]
+
+
+def test_a_reading_the_rig_withholds_is_missing_held_and_not_fresh(config):
+    """The rig only left the report out: the base names it, holds its values and marks its length stale."""
+    rig = WithholdingRig(config)
+    reads = _reads(rig, rig.lost + 2)
+    before, *after = reads[rig.lost - 1:]
+    assert all(r.missing == () for r in reads[:rig.lost]) and before.lengths_fresh.all()
+    for inputs in after:
+        assert inputs.missing == ("WINCH_L3",)
+        stale = ~inputs.lengths_fresh
+        assert stale[0, 2] and stale.sum() == 1  # L3's length only, platform L cable 3
+        assert inputs.lengths[0, 2] == before.lengths[0, 2] and inputs.tensions[0, 2] == before.tensions[0, 2]
+    assert np.isfinite(reads[0].lengths).all() and np.isnan(PrototypeRig(config).held.lengths).all()  # none before the first
+
+
+def test_heartbeats_skipping_or_repeating_their_counter_are_gaps_and_a_repeat_is_rejected(config):
+    gaps = [(r.heartbeat_gaps, r.rejected, r.rejections) for r in _reads(WithholdingRig(config), 5)]
+    assert gaps == [(0, 0, ()), (0, 0, ()), (1, 0, ()), (1, 1, (("FTS_R", "counter"),)), (0, 0, ())]
+
+
+class SilencedRig(PrototypeRig):
+    """A rig whose winch R6 stops its heartbeat after cycle ``last_heard``; its readings still come."""
+
+    last_heard = 50
+
+    def alive(self, node: str, k: int) -> int | None:
+        return None if node == "WINCH_R6" and k > self.last_heard else super().alive(node, k)
+
+
+def test_a_node_that_stops_its_heartbeat_is_silent_once_overdue_and_trips(tmp_path, short):
+    reads = _reads(SilencedRig(short), 100)
+    silent = [r.cycle for r in reads if r.silent_nodes]
+    assert all(reads[k].silent_nodes == ("WINCH_R6",) for k in silent) and silent == list(range(silent[0], 100))
+    # Unheard longer than the timeout, by at most two periods (one rounding it up to whole cycles).
+    period, timeout = short.control.period_s, short.safety.heartbeat_timeout_s
+    assert timeout < (silent[0] - SilencedRig.last_heard) * period <= timeout + 2 * period + 1e-12
+    rig = SilencedRig(short)
+    outcome = run_trial(short, tmp_path, rig, "lock-step", show_progress=False)
+    assert outcome.exit_code == 2 and outcome.summary["safety_state"] == "heartbeat_loss"
+    assert outcome.summary["trip_cycle"] == silent[0] and rig.brake_calls[0] == (silent[0], int(Reason.HEARTBEAT_LOSS))
+    assert "WINCH_R6" in outcome.summary["trip"]

@@ -16,6 +16,7 @@ from ..config import ConfigError
 from ..cycle.rig import RigError
 from ..drivers.bus import BusError
 from ..drivers.codec import DbcError
+from ..plugins import PluginError
 from ..runtime.logs import log_to_stderr
 from ..safety.latch import Latched
 from . import (
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.handle(args)
     except Latched as exc:
         return fail(str(exc), ExitCode.SAFE_STATE)
-    except (ConfigError, DbcError, BusError, RigError) as exc:
+    except (ConfigError, DbcError, BusError, RigError, PluginError) as exc:
         return fail(f"error: {exc}")
     except OSError as exc:
         return fail(f"error: {exc.filename}: {exc.strerror}" if exc.filename else f"error: {exc}")

@@ -1,9 +1,10 @@
 """The controller's view of the rig's nodes: the encoders and tension sensors of
 16 winches, two wrench sensors, the winch setpoint inputs and the brakes.
 
-``RigIO.read`` sends SYNC(k) and gathers the frames stamped for k until the set
-is complete or the deadline passes; a missing frame keeps its last value and is
-reported, so the watchdog can bridge a single loss and trip on a run of them.
+``RigIO.collect`` sends SYNC(k) and gathers the frames stamped for k until the set
+is complete or the deadline passes; the base's read (:class:`~cdli_hil.cycle.rig.RigBase`)
+reports a missing frame, its readings held at their last values, so the watchdog
+can bridge a single loss and trip on a run of them.
 ``RigIO.brake`` and ``RigIO.release`` send ``BRAKE_CMD`` ENGAGE and RELEASE.
 Listen-only (commissioning) sends nothing at all: another controller's SYNC
 frames pace the cycles (:meth:`RigIO.await_cycle`).
@@ -17,20 +18,20 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config
-from ..cycle.data import CycleInputs
-from ..cycle.rig import Rig
+from ..cycle.rig import Held, RigBase
 from .binding import READINGS, DbcBinding, MessageBinding, Quantity
 from .bus import BusOptions, CanPort, open_bus
 from .codec import ALIVE_MODULO, E2EError, FrameCodec, MessageCodec, alive_for, frame_alive
 
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h
-HEARTBEAT_TIMEOUT_PERIODS = 3.5  # by default a node silent this many heartbeat periods is lost
+HEARTBEAT_TIMEOUT_PERIODS = 3.5  # without a configured timeout, a node silent this many heartbeat periods is lost
 
 
-class RigIO(Rig):
+class RigIO(RigBase):
     """The rig over one CAN port, all through the DBC's binding (:mod:`.binding`):
-    whatever messages carry the signals. The :class:`Rig` of the prototype's
-    firmware and of ``firmware_sim``."""
+    whatever messages carry the signals. The rig of the prototype's
+    firmware and of ``firmware_sim``: its reports are the DBC's answer messages,
+    its nodes those of the DBC's heartbeats, their alive counters E2E Profile 1's."""
 
     def __init__(self, codec: FrameCodec, port: CanPort, period_s: float, lockstep: bool,
                  heartbeat_timeout_s: float | None = None, listen_only: bool = False, binding: DbcBinding | None = None):
@@ -42,21 +43,24 @@ class RigIO(Rig):
         self.period = period_s
         self.lockstep = lockstep
         self.listen_only = listen_only
-        # What the rig reported last, all in one vector (a missing frame leaves
-        # its values as they were): no length or true pose before the first.
+        # What the rig reported last, all in one vector the answers decode into
+        # (a missing frame leaves its values as they were), held by the base.
         layout = binding.layout(*READINGS)
         self._values = np.zeros(layout.size)
-        self._reported = {q: layout.view(self._values, q) for q in layout.offsets}  # each quantity's part of it
-        self._reported[Quantity.LENGTH][:] = self._reported[Quantity.TRUTH][:] = np.nan
-        self._reported[Quantity.CONTACT][:] = np.nan  # truth too, logged only
-        self._all_fresh = np.ones(self._reported[Quantity.LENGTH].shape, bool)  # each cycle's lengths_fresh starts so
+        reported = {q: layout.view(self._values, q) for q in layout.offsets}  # each quantity's part of it
         heartbeat_s = binding.heartbeat_period_s
+        timeout = HEARTBEAT_TIMEOUT_PERIODS * heartbeat_s if heartbeat_timeout_s is None else heartbeat_timeout_s
+        super().__init__(
+            # Per required message, the cells of the lengths it carries (fresh when it came).
+            {m.name: [s.cell for s in m.slots if s.quantity is Quantity.LENGTH] for m in binding.answers},
+            binding.nodes, period_s, timeout, ALIVE_MODULO,
+            Held(lengths=reported[Quantity.LENGTH], tensions=reported[Quantity.TENSION], brakes=reported[Quantity.BRAKE],
+                 winch_faults=reported[Quantity.FAULT], foot_wrench=reported[Quantity.WRENCH],
+                 wrench_saturated=reported[Quantity.FORCE_SATURATED][:, 0], true_poses=reported[Quantity.TRUTH],
+                 contacts=reported[Quantity.CONTACT]))
         self._heartbeat_every = max(1, int(round(heartbeat_s / period_s)))
         self._heartbeat_slot: int | None = None
         self._brake_alive = 0
-        self._rejected = 0  # frames failing their check in the cycle being read
-        self._rejections: list[tuple[str, str]] = []  # and of which message, why (REJECTIONS)
-        self._bus_off = False  # a bus-off error frame taken in before the first cycle
         self._next_sync: int | None = None  # listen-only: a SYNC seen while reading the cycle before
         # The answers and the simulator's frames, decoded in one call per cycle:
         # each accepted frame waits with its row of the block until the cycle's read ends.
@@ -68,18 +72,6 @@ class RigIO(Rig):
         self._handlers: dict[int, tuple[str, MessageCodec, object, bool]] = {}
         for row, message in enumerate(rows):
             self._register(message, row, stamped=row < len(binding.answers))
-        self.required = tuple(m.name for m in binding.answers)
-        # Per required message, the cells of the lengths it carries (fresh when it came).
-        self._length_cells = {m.name: [s.cell for s in m.slots if s.quantity is Quantity.LENGTH]
-                              for m in binding.answers}
-        # Heartbeats of the rig's nodes: the cycle each was last heard in.
-        self._nodes = binding.nodes
-        self._heard = {node: 0 for node in self._nodes}
-        self._heartbeat_alive: dict[str, int] = {}
-        self._heartbeat_gaps = 0  # this cycle's heartbeats that repeated or skipped alive counters
-        timeout = HEARTBEAT_TIMEOUT_PERIODS * heartbeat_s if heartbeat_timeout_s is None else heartbeat_timeout_s
-        self._heartbeat_limit = int(np.ceil(timeout / period_s))
-        self._cycle = 0
         for message in binding.heartbeats:
             self._register(message, self._heartbeat_handler(message), stamped=False)
         self._setpoints = binding.setpoints  # in the order sent, coded whole
@@ -95,19 +87,11 @@ class RigIO(Rig):
         self._handlers[message.frame_id] = (message.name, message.codec, handler, stamped)
 
     def _heartbeat_handler(self, message: MessageBinding):
-        codec, node = message.codec, message.node
+        codec, node, name, report = message.codec, message.node, message.name, self.report_heartbeat
 
-        def handle(values: dict) -> bool:
-            """A heartbeat repeating its predecessor's alive counter is a stale
-            copy (not heard); one skipping counters is heard, the gap counted."""
-            alive, last = codec.alive(values), self._heartbeat_alive.get(node)
-            self._heartbeat_alive[node] = alive
-            if last is not None and alive != alive_for(last + 1):
-                self._heartbeat_gaps += 1
-                if alive == last:
-                    return False
-            self._heard[node] = self._cycle
-            return True
+        def handle(values: dict) -> None:
+            """The base judges its alive counter (a stale copy rejected, a gap counted)."""
+            report(node, codec.alive(values), name)
         return handle
 
     def _stamp(self, k: int) -> float | None:
@@ -150,8 +134,9 @@ class RigIO(Rig):
 
     def _accept(self, msg, k: int | None) -> str | None:
         """Check one frame and keep it for the cycle's decoding (a heartbeat is
-        judged at once); returns the message's name, or None when it is not
-        ours or fails its check (E2E, or not stamped for cycle ``k``)."""
+        reported at once, its alive counter judged by the base); returns the
+        message's name, or None when it is not ours or fails its check (E2E, or
+        not stamped for cycle ``k``)."""
         entry = self._handlers.get(msg.arbitration_id)
         if entry is None:
             return None  # frames of other nodes
@@ -163,16 +148,14 @@ class RigIO(Rig):
         if type(handler) is int:
             self._accepted_rows.append(handler)
             self._accepted_frames.append(data)
-        elif handler(codec.decode(bytes(data))) is False:  # heartbeats judge their own alive counter
-            self._reject(name, codec, data, None)
-            return None
+        else:
+            handler(codec.decode(bytes(data)))
         return name
 
     def _reject(self, name: str, codec: MessageCodec, data: bytearray, k: int | None) -> None:
-        """Count a rejected frame of ``name`` and why (:data:`~cdli_hil.cycle.data.REJECTIONS`):
+        """Report a rejected frame of ``name`` and why (:data:`~cdli_hil.cycle.data.REJECTIONS`):
         judged again here, off the accepted frames' path. A counter up to half the
         counter's range behind cycle ``k``'s is an earlier cycle's frame, late."""
-        self._rejected += 1
         if len(data) != codec.length:
             kind = "length"
         elif not codec.intact(data):
@@ -181,7 +164,7 @@ class RigIO(Rig):
             kind = "late"
         else:
             kind = "counter"
-        self._rejections.append((name, kind))
+        self.report_rejected(name, kind)
 
     def prepare(self) -> None:
         """Before the first cycle, off the clock: take in the frames that queued
@@ -196,25 +179,21 @@ class RigIO(Rig):
         budget = time.perf_counter() + self.period
         while time.perf_counter() < budget and (msg := self.port.recv(timeout=0)) is not None:
             if msg.is_error_frame:
-                self._bus_off = self._bus_off or bool(msg.arbitration_id & CAN_ERR_BUSOFF)
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    self.report_bus_off()
             elif not msg.is_remote_frame:
                 self._accept(msg, None)  # heartbeats are heard; the rest is no cycle's
 
-    def read(self, k: int, deadline: float) -> CycleInputs:
+    def collect(self, k: int, deadline: float, pending: set[str]) -> None:
         """Send SYNC(k) (unless listening only) and gather the frames for k until
-        ``deadline`` (perf_counter)."""
+        each of ``pending`` came or ``deadline`` (perf_counter) passed; decode them
+        into the held readings in one call."""
         if not self.listen_only:
             self._send(self._sync, {self._sync_cycle: self.binding.sync_counter(k)}, k, k)
             slot = k // self._heartbeat_every
             if slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
                 self._heartbeat_slot = slot
                 self._send(self._hb_ctrl, {self._hb_state: 1}, slot, k)
-        self._cycle = k
-        pending = set(self.required)
-        self._rejected = 0
-        self._rejections.clear()
-        self._heartbeat_gaps = 0
-        bus_off, self._bus_off = self._bus_off, False
         recv, accept, clock = self.port.recv, self._accept, time.perf_counter
         handlers, rows, frames, alive = self._handlers, self._accepted_rows, self._accepted_frames, alive_for(k)
         sync_id = self._sync.frame_id if self.listen_only else None
@@ -227,7 +206,8 @@ class RigIO(Rig):
                 continue
             if msg.is_error_frame:
                 # SocketCAN error frames carry their class in the ID (CAN_ERR_BUSOFF).
-                bus_off = bus_off or bool(msg.arbitration_id & CAN_ERR_BUSOFF)
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    self.report_bus_off()
                 continue
             if msg.arbitration_id == sync_id:  # listen-only
                 self._next_sync = self._sync_counter(msg)
@@ -250,28 +230,6 @@ class RigIO(Rig):
         self._block.decode_into(self._accepted_rows, self._accepted_frames, self._values)
         self._accepted_rows.clear()
         self._accepted_frames.clear()
-        reported = self._reported
-        fresh = self._all_fresh.copy()
-        for name in pending:
-            fresh.flat[self._length_cells[name]] = False
-        return CycleInputs(
-            cycle=k,
-            lengths=reported[Quantity.LENGTH].copy(),
-            lengths_fresh=fresh,
-            tensions=reported[Quantity.TENSION].copy(),
-            brakes=reported[Quantity.BRAKE] != 0,
-            winch_faults=reported[Quantity.FAULT] != 0,
-            foot_wrench=reported[Quantity.WRENCH].copy(),
-            wrench_saturated=reported[Quantity.FORCE_SATURATED][:, 0] != 0,
-            true_poses=reported[Quantity.TRUTH].copy(),
-            missing=tuple(sorted(pending)),
-            rejected=self._rejected,
-            rejections=tuple(self._rejections) if self._rejections else (),
-            silent_nodes=tuple(n for n in self._nodes if k - self._heard[n] > self._heartbeat_limit),
-            bus_off=bus_off,
-            heartbeat_gaps=self._heartbeat_gaps,
-            contacts=reported[Quantity.CONTACT].copy(),
-        )
 
     def write(self, k: int, setpoints: np.ndarray) -> None:
         """Send the tension setpoints (platforms, cables) for cycle k (listen-only: nothing)."""

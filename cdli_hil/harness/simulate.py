@@ -15,7 +15,6 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from importlib.metadata import entry_points
 from pathlib import Path
 
 from ..config import Config
@@ -23,6 +22,7 @@ from ..cycle.data import CycleInputs
 from ..cycle.rig import Rig, RigError
 from ..drivers.bus import BusOptions
 from ..drivers.nodes import open_dbc_rig
+from ..plugins import FIRMWARE, entry_point
 from ..runtime.affinity import one_cpu
 from ..runtime.trial import TrialOutcome, admit_schedule, prepare_run_folder, run_trial
 
@@ -70,11 +70,7 @@ class _WatchedRig(Rig):
 
 
 def start_firmware(name: str, config: Config, options: BusOptions, lockstep: bool, faults: tuple[dict, ...] = ()):
-    found = entry_points(group="cdli_hil.firmware", name=name)
-    if not found:
-        raise RuntimeError(f"no firmware backend '{name}' installed (entry-point group cdli_hil.firmware); "
-                           "install the project with pip install -e .")
-    start = next(iter(found)).load()
+    start = entry_point(FIRMWARE, name).load()  # raises PluginError, naming what is installed
     return start(str(config.path), options.interface, options.channel, lockstep, config.control.rate_hz, list(faults),
                  config.trial.duration_s)
 
