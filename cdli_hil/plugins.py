@@ -1,6 +1,6 @@
-"""The stack's plug-ins: what an installed package registers under the
-stack's entry-point groups, found by group and name, with one error when
-it is not there.
+"""What is installed: the stack's own version, and its plug-ins (what an
+installed package registers under the stack's entry-point groups, found by
+group and name, with one error when it is not there).
 
 A rig implementation (``cdli_hil.rig``: ``[rig] driver`` in the config, see
 :mod:`cdli_hil.cycle.rig`) and a firmware backend (``cdli_hil.firmware``: the
@@ -13,9 +13,9 @@ its ``pyproject.toml``::
 
 from __future__ import annotations
 
-from importlib.metadata import EntryPoint, entry_points
+from importlib.metadata import EntryPoint, PackageNotFoundError, entry_points, version
 
-__all__ = ["FIRMWARE", "GROUPS", "RIG", "PluginError", "entry_point"]
+__all__ = ["FIRMWARE", "GROUPS", "RIG", "PluginError", "entry_point", "installed_version"]
 
 RIG = "cdli_hil.rig"
 FIRMWARE = "cdli_hil.firmware"
@@ -34,3 +34,12 @@ def entry_point(group: str, name: str) -> EntryPoint:
         installed = ", ".join(sorted(e.name for e in entry_points(group=group))) or "none"
         raise PluginError(f"no {GROUPS[group]} '{name}' installed (entry-point group {group}; installed: {installed})")
     return next(iter(found))
+
+
+def installed_version() -> str | None:
+    """The installed distribution's version (pip and pipx install its metadata
+    with it); None for a checkout that was never installed."""
+    try:
+        return version("cdli-hil")
+    except PackageNotFoundError:
+        return None

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import argparse
 import traceback
-from importlib import metadata
 
 from ..config import ConfigError
 from ..cycle.rig import RigError
 from ..drivers.bus import BusError
 from ..drivers.codec import DbcError
-from ..plugins import PluginError
+from ..plugins import PluginError, installed_version
 from ..runtime.logs import log_to_stderr
 from ..safety.latch import Latched
 from . import (
@@ -49,14 +48,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(ExitCode.ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _version() -> str:
-    """The installed distribution's version (pip and pipx install its metadata with it)."""
-    try:
-        return metadata.version("cdli-hil")
-    except metadata.PackageNotFoundError:
-        return "(not installed: no version)"
-
-
 def _add_verbose(parser: argparse.ArgumentParser, default) -> None:
     parser.add_argument("-v", "--verbose", action="count", default=default,
                         help="log the stack's progress on stderr (bus opened, trial begun and ended, safe state); "
@@ -65,7 +56,7 @@ def _add_verbose(parser: argparse.ArgumentParser, default) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cdli-hil", description="Hardware-in-the-loop stack of a cable-driven locomotion interface")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {installed_version() or '(not installed: no version)'}")
     _add_verbose(parser, 0)
     sub = parser.add_subparsers(dest="command", required=True)
     for command in COMMANDS:

@@ -23,7 +23,6 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import tomli_w
@@ -33,6 +32,7 @@ from ..config import Config, resolved_config
 from ..cycle.controller import Controller
 from ..cycle.rig import Rig
 from ..drivers.busload import BusLoadError, check_bus_load, describe_bus
+from ..plugins import installed_version
 from ..safety.watchdog import Watchdog
 from .exitcode import ExitCode
 from .runlog import CycleLog, plot_run, summarise, write_summary
@@ -115,11 +115,7 @@ def _recorded_can_log(out: Path) -> list[str]:
 def provenance(config: Config) -> dict:
     """What ``summary.json`` says of where a run came from: the software's
     version, the start (UTC), the host, the DBC's hash, the configuration's copy."""
-    try:
-        software = version("cdli-hil")
-    except PackageNotFoundError:  # run from a checkout that was never installed
-        software = None
-    return {"version": software,
+    return {"version": installed_version(),
             "started_utc": datetime.now(UTC).isoformat(timespec="seconds").replace("+00:00", "Z"),
             "host": socket.gethostname(), "dbc_sha256": hashlib.sha256(config.dbc_path.read_bytes()).hexdigest(),
             "config": CONFIG_COPY, "config_source": str(config.path.resolve())}
