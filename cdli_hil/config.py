@@ -7,8 +7,6 @@ inconsistent configuration stops the stack before anything moves.
 from __future__ import annotations
 
 import logging
-import tomllib
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from importlib import resources
 from importlib.metadata import entry_points
@@ -21,6 +19,7 @@ import numpy as np
 
 from .kinematics.geometry import cable_vectors, wrench_matrix
 from .kinematics.workspace import closure_margin
+from .tomlfile import ConfigError, Key, check, check_keys, read_toml
 
 _LOG = logging.getLogger(__name__)
 
@@ -55,45 +54,8 @@ def cable_label(index: int) -> str:
     return f"{SIDES[index // CABLES_PER_PLATFORM]}{index % CABLES_PER_PLATFORM + 1}"
 
 
-class ConfigError(ValueError):
-    """A configuration problem: ``file: [key] reason``."""
-
-    def __init__(self, path: Path | str, key: str, reason: str):
-        super().__init__(f"{path}: [{key}] {reason}")
-        self.path, self.key, self.reason = str(path), key, reason
-
-
-@dataclass(frozen=True)
-class _Key:
-    """What one config key may hold: its kind (``number``, ``integer``, ``flag``,
-    ``name``, ``choice``, ``array``), its range (``low`` inclusive, or exclusive
-    with ``above``), shape or choices, and a default (None: required)."""
-
-    kind: str
-    low: float | None = None
-    high: float | None = None
-    above: bool = False
-    shape: tuple[int, ...] = ()
-    choices: tuple[str, ...] = ()
-    default: Any = None
-    optional: bool = False  # absent: the default
-    unit: str = ""
-
-    def allowed(self) -> str:
-        """The range in words, as the error messages quote it."""
-        def num(x: float) -> str:
-            return str(int(x)) if float(x).is_integer() else f"{x:g}"
-
-        unit = f" {self.unit}" if self.unit else ""
-        if self.low is not None and self.high is not None and not self.above:
-            return f"within {num(self.low)}..{num(self.high)}{unit}"
-        parts = [f"{'>' if self.above else '>='} {num(self.low)}{unit}"] if self.low is not None else []
-        parts += [f"<= {num(self.high)}{unit}"] if self.high is not None else []
-        return " and ".join(parts)
-
-
 def _num(low=None, high=None, above=False, default=None, unit=""):
-    return _Key("number", low, high, above, default=default, optional=default is not None, unit=unit)
+    return Key("number", low, high, above, default=default, optional=default is not None, unit=unit)
 
 
 def _pos(unit="", default=None):
@@ -102,11 +64,11 @@ def _pos(unit="", default=None):
 
 
 def _int(low=1, high=None, default=None, optional=False):
-    return _Key("integer", low, high, default=default, optional=optional or default is not None)
+    return Key("integer", low, high, default=default, optional=optional or default is not None)
 
 
 def _arr(*shape):
-    return _Key("array", shape=shape)
+    return Key("array", shape=shape)
 
 
 @dataclass(frozen=True)
@@ -370,21 +332,21 @@ class Config:
         return replace(self, trial=TrialConfig(float(duration_s)))
 
 
-_FLAG, _NAME = _Key("flag"), _Key("name")
+_FLAG, _NAME = Key("flag"), Key("name")
 _PLATFORM = {"home": _arr(6), "anchors": _arr(CABLES_PER_PLATFORM, 3), "attachments": _arr(CABLES_PER_PLATFORM, 3)}
 
 # Every table and key the file may hold, with what each may hold: anything else
 # is refused by name. Tables absent from the file altogether: OPTIONAL_TABLES.
 # Relations between keys (the tension order, the physics step dividing the
 # period, wrench closure at home...) are checked where the sections are built.
-SCHEMA: dict[str, dict[str, _Key]] = {
+SCHEMA: dict[str, dict[str, Key]] = {
     "bus": {"dbc": _NAME, "bitrate": _int(*NOMINAL_BITRATE_RANGE, default=1_000_000),
-            "fd": _Key("flag", default=False, optional=True),
+            "fd": Key("flag", default=False, optional=True),
             "data_bitrate": _int(NOMINAL_BITRATE_RANGE[0], MAX_DATA_BITRATE, optional=True),  # absent: the bitrate
             "load_limit": _num(0.01, 1.0, default=0.70)},
     # python-can's timing keys (can.BitTiming's, can.BitTimingFd's): which set is checked in _bus_timing
     "bus.timing": {key: _int(0 if key == "nof_samples" else 1, optional=True) for key in TIMING_KEYS},
-    "rig": {"driver": _Key("name", default="dbc", optional=True)},
+    "rig": {"driver": Key("name", default="dbc", optional=True)},
     "control": {"rate_hz": _num(1.0, 1000.0, unit="Hz"), "deadline_fraction": _num(0.05, 1.0),
                 "lockstep_timeout_s": _num(0.01, 60.0, unit="s")},
     "tension": {"min_n": _num(0.0, unit="N"), "max_n": _pos("N"), "reference_n": _num(0.0, unit="N")},
@@ -395,13 +357,13 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     "impedance": {"translation_natural_hz": _pos("Hz"), "translation_damping_ratio": _pos(),
                   "rotation_natural_hz": _pos("Hz"), "rotation_damping_ratio": _pos()},
     "interference": {"eps_e_m": _num(0.0, unit="m"), "eps_r_m": _pos("m"), "horizon_s": _pos("s"),
-                     "ieta_enabled": _FLAG, "ieta_method": _Key("choice", choices=IETA_METHODS),
+                     "ieta_enabled": _FLAG, "ieta_method": Key("choice", choices=IETA_METHODS),
                      "max_tension_rate_n_s": _pos("N/s"), "elastic_penalty": _pos(),
                      "slack_tolerance_n": _num(0.0, unit="N"), "release_margin_force_n": _arr(3),
                      "release_margin_moment_nm": _num(0.0, unit="N m"), "commit_margin_s": _num(0.0, 1.0, unit="s"),
                      "release_ramp_rate_n_s": _pos("N/s"), "ramp_pause_slack_n": _pos("N"),
                      "release_lapse_m": _pos("m")},
-    "otd": {"solver": _Key("choice", choices=OTD_SOLVERS, default=OtdConfig.solver, optional=True)},
+    "otd": {"solver": Key("choice", choices=OTD_SOLVERS, default=OtdConfig.solver, optional=True)},
     "safety": {"missing_frames_trip": _int(1), "brake_confirm_cycles": _int(1), "otd_failures_trip": _int(1),
                "overrun_cycles_trip": _int(1), "tension_deviation_n": _pos("N"), "tension_deviation_cycles": _int(1),
                "pretension_min_n": _num(0.0, unit="N"), "heartbeat_timeout_s": _pos("s"), "max_speed_m_s": _pos("m/s"),
@@ -433,73 +395,17 @@ def _subtables(name: str) -> list[str]:
     return sorted({t.split(".")[depth] for t in SCHEMA if (not name or t.startswith(name + ".")) and t != name})
 
 
-def _value(path: Path, name: str, key: str, spec: _Key, value: Any) -> Any:
-    """``value`` checked against ``spec``: a float, int, bool, str or array."""
-    def error(reason: str) -> ConfigError:
-        return ConfigError(path, f"{name}.{key}", reason)
-
-    if value is None:
-        if not spec.optional:
-            raise error("missing")
-        return spec.default
-    if spec.kind == "flag":
-        if not isinstance(value, bool):
-            raise error(f"must be true or false, got {value!r}")
-        return value
-    if spec.kind == "name":
-        if not isinstance(value, str) or not value:
-            raise error(f"must be a name in quotes, got {value!r}")
-        return value
-    if spec.kind == "choice":
-        if value not in spec.choices:
-            raise error(f"must be one of {', '.join(spec.choices)}, got {value!r}")
-        return value
-    if spec.kind == "array":
-        return _array(value, spec.shape, error)
-    if isinstance(value, bool) or not isinstance(value, int if spec.kind == "integer" else (int, float)):
-        raise error(f"must be {'an integer' if spec.kind == 'integer' else 'a number'}, got {value!r}")
-    if isinstance(value, float) and not np.isfinite(value):
-        raise error(f"must be finite, {spec.allowed()}, got {value}")
-    if (spec.low is not None and (value <= spec.low if spec.above else value < spec.low)) or \
-            (spec.high is not None and value > spec.high):
-        raise error(f"must be {spec.allowed()}, got {value}")
-    return value if spec.kind == "integer" else float(value)
-
-
-def _array(value: Any, shape: tuple[int, ...], error: Callable[[str], ConfigError]) -> np.ndarray:
-    def numbers(v) -> bool:
-        if isinstance(v, list):
-            return all(map(numbers, v))
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-    if not isinstance(value, list) or not numbers(value):
-        raise error(f"must be an array of numbers of shape {shape}")
-    try:
-        arr = np.array(value, dtype=float)
-    except ValueError:  # rows of different lengths
-        raise error(f"must have shape {shape}, got rows of different lengths") from None
-    if arr.shape != shape:
-        raise error(f"must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise error("must be finite")
-    return arr
-
-
 def _validated(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
     """Every table of :data:`SCHEMA`, its keys checked and defaults filled in;
     a table or key the schema does not know is refused."""
     def walk(table: dict[str, Any], name: str) -> None:
-        known_keys, known_tables = SCHEMA.get(name, {}), _subtables(name)
-        for key, value in table.items():
-            full = f"{name}.{key}" if name else key
-            if key in known_tables:
-                if not isinstance(value, dict):
-                    raise ConfigError(path, full, f"must be a table, got {value!r}")
-                walk(value, full)
-            elif key not in known_keys:
-                kind = "table" if isinstance(value, dict) else "key"
-                known = ", ".join(sorted(known_keys) or known_tables)
-                raise ConfigError(path, full, f"unknown {kind} (known here: {known})")
+        prefix, known_tables = f"{name}." if name else "", _subtables(name)
+        check_keys(path, table, [*sorted(SCHEMA.get(name, {})), *known_tables], prefix)
+        for key in known_tables:
+            if key in table:
+                if not isinstance(table[key], dict):
+                    raise ConfigError(path, f"{prefix}{key}", f"must be a table, got {table[key]!r}")
+                walk(table[key], f"{prefix}{key}")
 
     walk(raw, "")
     values = {}
@@ -511,7 +417,7 @@ def _validated(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
             if name not in OPTIONAL_TABLES:
                 raise ConfigError(path, name, "missing table")
             table = {}
-        values[name] = {key: _value(path, name, key, spec, table.get(key)) for key, spec in keys.items()}
+        values[name] = {key: check(path, f"{name}.{key}", spec, table.get(key)) for key, spec in keys.items()}
     return values
 
 
@@ -532,22 +438,6 @@ def _check_duration(path: Path, duration_s: float, period_s: float) -> None:
     if not (np.isfinite(duration_s) and duration_s > 0 and round(duration_s / period_s) >= 1):
         raise ConfigError(path, "trial.duration_s", f"must be finite and give at least one control cycle "
                                                     f"(> {period_s / 2:g} s), got {duration_s}")
-
-
-def _read(path: Path) -> dict[str, Any]:
-    """The file's TOML; every way it cannot be read is one ConfigError."""
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(path, "-", "file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(path, "-", "is a directory, not a config file") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(path, "-", f"not UTF-8 text (byte {exc.start}): not a TOML file") from None
-    except OSError as exc:
-        raise ConfigError(path, "-", f"cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -587,7 +477,7 @@ def read_source(path: Path | str, _chain: tuple[Path, ...] = ()) -> ConfigSource
     (relative to it; that file may include another). A ``bus.dbc`` that an
     included file sets is relative to that file. Raises :class:`ConfigError`."""
     path = Path(path)
-    raw = _read(path)
+    raw = read_toml(path)
     include = raw.pop(INCLUDE_KEY, None)
     if include is None:
         return ConfigSource(raw, {key: path for key in _leaves(raw)}, (path,))

@@ -10,6 +10,7 @@ import csv
 import json
 import socket
 import tomllib
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,7 @@ from cdli_hil.config import DEFAULT_CONFIG
 from cdli_hil.harness import campaign as cp
 from cdli_hil.harness.simulate import simulate
 from cdli_hil.runtime.exitcode import ExitCode
+from cdli_hil.runtime.runfolder import RunFolder
 
 SEED = 20260101  # the base config's firmware.seed
 FREEZE = """description = "Encoder of winch L3 freezes, early"
@@ -65,7 +67,10 @@ def test_a_campaign_on_the_process_pool_records_a_failure_and_resumes(tmp_path, 
     plain = rows["none"]
     assert (plain["status"], plain["exit_code"], plain["safety_state"]) == ("done", ExitCode.OK, "ok")
     assert plain["log_sha256"] == plain_sha  # the very log of a plain simulate
-    assert plain["touches"] > 0 and all(c["tension_n"] is not None for c in plain["touch_tensions"])
+    # The simulator's physical touches, each its released cable's tension: those of the trial's own run folder.
+    found = RunFolder(out / plain["trial"]).touches
+    assert plain["touches"] == len(found) > 0 and plain["touch_tensions"] == [asdict(t) for t in found]
+    assert plain["touch_tension_max_n"] == max(t.tension_at_touch_n for t in found)
     freeze = rows["freeze_early"]
     assert (freeze["status"], freeze["exit_code"], freeze["safety_state"]) == ("done", ExitCode.SAFE_STATE, "dkp_not_converged")
     assert freeze["onset_cycle"] == 50 and 0 <= freeze["detected_after_cycles"] <= 3 and freeze["passed"]
@@ -134,6 +139,21 @@ def test_a_bad_spec_is_one_line_naming_file_and_key(tmp_path, capsys, body, key,
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert f"{spec}: [{key}]" in err and reason in err, err
+
+
+@pytest.mark.parametrize("content, key, word", [
+    (None, "-", "is a directory"),
+    (b'description = "caf\xe9"\n', "-", "not UTF-8"),
+    (b"description = \n", "-", "malformed TOML"),
+    (b"retries = -1\n", "retries", "must be >= 0"),
+], ids=["directory", "encoding", "toml", "key"])
+def test_a_spec_that_cannot_be_read_is_one_line(tmp_path, capsys, content, key, word):
+    spec = tmp_path / "spec.toml"
+    spec.mkdir() if content is None else spec.write_bytes(content)
+    assert main(["campaign", str(spec), "--out", str(tmp_path / "out"), "--quiet"]) == ExitCode.ERROR
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{spec}: [{key}]" in err and word in err, err
 
 
 def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys, monkeypatch):

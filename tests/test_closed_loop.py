@@ -161,13 +161,13 @@ def test_every_touch_finds_the_released_cable_at_its_minimum(default_run, config
     simulator's contact truth), the one released is already at minimum
     tension, its measured tension at most twice [tension] min_n; from the
     commit to the contact its setpoint only fell; no commitment lapsed."""
-    from cdli_hil.harness.experiment import touches
+    from cdli_hil.harness.experiment import scored_touches
 
-    found = touches(default_run.out, config)
+    found = scored_touches(default_run.out)
     assert len(found) >= 14  # two a stride on each platform
-    assert all(t.tension_at_touch_n <= 2 * config.tension.min_n for t in found), found
-    assert all(t.commit is not None and not t.setpoint_rose for t in found), found
-    assert all(t.loaded_contact_s == 0.0 for t in found)
+    assert all(t["tension_at_touch_n"] <= 2 * config.tension.min_n for t in found), found
+    assert all(t["commit"] is not None and not t["setpoint_rose"] for t in found), found
+    assert all(t["loaded_contact_s"] == 0.0 for t in found)
     with open(default_run.out / "events.csv") as f:
         assert ",lapse," not in f.read()
 

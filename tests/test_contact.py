@@ -23,6 +23,7 @@ from cdli_hil.harness.simulate import simulate
 from cdli_hil.interference.distances import common_perpendicular  # eq. 2 as the controller solves it
 from cdli_hil.kinematics.geometry import rotation_matrix
 from cdli_hil.kinematics.wrap import interference_point
+from cdli_hil.runtime.runfolder import platform_touches, touches
 from cdli_hil.runtime.runlog import CycleLog, load_log, summarise
 from firmware_sim.prototype import CABLE_STIFFNESS_N_M, Prototype
 
@@ -464,6 +465,36 @@ def test_the_summary_counts_contacts_and_their_loaded_time(tmp_path):
     assert platforms["left"]["max_depth_mm"] == pytest.approx(3.0) and platforms["right"]["max_depth_mm"] is None
 
 
+def test_a_touch_is_the_simulators_contact_with_one_age_rule(tmp_path):
+    """The touches the summary counts, the campaign lists and the experiment
+    scores (one reader, ``runtime/runfolder.py``): where a contact begins, a
+    new one where its age fell though the pair stayed the same; each at its
+    first sample less that sample's age, the released cable's tension there
+    interpolated, its duration its last age."""
+    none = [0.0, 0.0, 0.0, 0.0, 0.0]
+    left = [none, [2, 6, 1e-3, 20.0, 0.004], [2, 6, 2e-3, 45.0, 0.014], [2, 6, 3e-3, 60.0, 0.024],
+            [2, 6, 1e-3, 20.0, 0.034], none, [6, 2, 1e-3, 20.0, 0.006], [6, 2, 1e-3, 20.0, 0.003], none]
+    log = CycleLog(tmp_path / "cycles.csv", loaded_contact_n=40.0)
+    for k, contact in enumerate(left):
+        measured = np.zeros((2, 8))
+        measured[0, [1, 5]] = 10.0 * k, 5.0 * k  # cables L2 and L6 measured rising 10 N and 5 N a cycle
+        inputs = dataclasses.replace(_inputs(k, np.array([contact, none], float)), tensions=measured)
+        log.record(0.01 * k, inputs, None, 0, 0.0, 0.0, 0.0)
+    log.close()
+    columns = load_log(tmp_path / "cycles.csv")
+    found = platform_touches(columns, "L", 0.01)
+    assert [(t.pair, t.released, t.first, t.until, t.loaded_cycles) for t in found] == [
+        ("L2-L6", "L2", 1, 5, 2), ("L2-L6", "L6", 6, 7, 0), ("L2-L6", "L6", 7, 8, 0)]
+    assert [t.at for t in found] == pytest.approx([0.6, 5.4, 6.7])
+    assert [t.tension_at_touch_n for t in found] == pytest.approx([6.0, 27.0, 33.5])
+    assert [t.duration_s for t in found] == pytest.approx([0.034, 0.006, 0.003])
+    assert [t.max_depth_mm for t in found] == pytest.approx([3.0, 1.0, 1.0])
+    assert platform_touches(columns, "R", 0.01) == [] and touches(columns, 0.01) == found
+    left_summary = summarise(tmp_path / "cycles.csv", 100.0, "ok")["platforms"]["left"]
+    assert left_summary["contacts"] == len(found)
+    assert left_summary["contact_s"] == pytest.approx(sum(t.duration_s for t in found))
+
+
 def test_a_rig_reporting_no_contacts_logs_nan_and_summarises_none(tmp_path):
     log = CycleLog(tmp_path / "cycles.csv", loaded_contact_n=40.0)
     for k in range(3):
@@ -472,3 +503,4 @@ def test_a_rig_reporting_no_contacts_logs_nan_and_summarises_none(tmp_path):
     assert np.all(np.isnan(load_log(tmp_path / "cycles.csv")["contact_R_loaded"]))
     summary = summarise(tmp_path / "cycles.csv", 100.0, "ok")
     assert summary["platforms"]["left"]["contacts"] is None and summary["platforms"]["right"]["contact_s"] is None
+    assert touches(load_log(tmp_path / "cycles.csv"), 0.01) is None

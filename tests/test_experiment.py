@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from cdli_hil.config import load_config
-from cdli_hil.harness.experiment import run_ieta_experiment, touches
+from cdli_hil.harness.experiment import run_ieta_experiment
 from cdli_hil.harness.simulate import simulate
 from cdli_hil.interference.manager import METHODS
+from cdli_hil.runtime.runfolder import RunFolder
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,7 @@ def test_a_late_commitment_shows_as_a_loaded_touch(tmp_path, config_file):
     released cable still loaded (the winch lags its setpoint)."""
     late = load_config(config_file(horizon_s="0.03", release_ramp_rate_n_s="15000.0", commit_margin_s="0.0"))
     simulate(late.with_duration(2.5), tmp_path, show_progress=False)
-    found = touches(tmp_path, late)
+    found = RunFolder(tmp_path).touches
     assert found
     assert max(t.tension_at_touch_n for t in found) > 2 * late.tension.min_n
     assert np.isfinite([t.at for t in found]).all()

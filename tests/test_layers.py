@@ -21,7 +21,7 @@ PACKAGE = ROOT / "cdli_hil"
 
 # Bottom to top; names on one level are peers.
 LAYERS = [
-    ("kinematics",),
+    ("kinematics", "tomlfile"),
     ("config",),
     ("control", "interference"),
     ("cycle",),

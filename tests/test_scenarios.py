@@ -75,6 +75,26 @@ def test_the_new_faults_are_expressible():
         assert fault in kinds
 
 
+UNREADABLE = [  # (file name, its bytes (None: a folder), the key and a word the line names)
+    ("folder.toml", None, "-", "is a directory"),
+    ("latin1.toml", HEAD.encode().replace(b"a fault", b"caf\xe9"), "-", "not UTF-8"),
+    ("bad.toml", b"description = \n", "-", "malformed TOML"),
+    ("key.toml", (HEAD + 'detect_within = 3\n[[faults]]\nkind = "cable_break"\ntarget = "WINCH_L1"\n').encode(),
+     "detect_within", "unknown key"),
+]
+
+
+@pytest.mark.parametrize("name, content, key, word", UNREADABLE, ids=[u[3] for u in UNREADABLE])
+def test_a_scenario_file_that_cannot_be_read_is_one_line(tmp_path, capsys, name, content, key, word):
+    path = tmp_path / name
+    path.mkdir() if content is None else path.write_bytes(content)
+    code = main(["simulate", "--scenario", str(path), "--out", str(tmp_path / "run"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == ExitCode.ERROR and err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{path}: [{key}]" in err and word in err, err
+    assert not (tmp_path / "run" / "can.log").exists()
+
+
 # ------------------------------------------------------------ targets on another message set
 
 

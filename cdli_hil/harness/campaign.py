@@ -40,19 +40,19 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import tomli_w
 from tqdm import tqdm
 
-from ..config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config, read_source
+from ..config import CONFIG_DIR, DEFAULT_CONFIG, SCHEMA, load_config, read_source
 from ..runtime.exitcode import ExitCode
-from ..runtime.runlog import load_log
+from ..runtime.runfolder import RunFolder
+from ..tomlfile import ConfigError, Key, check, check_keys, read_toml
 from .scenarios import SCENARIO_DIR, Scenario, load_scenario
 
 CAMPAIGN_DIR = CONFIG_DIR / "campaigns"
@@ -66,8 +66,13 @@ SHORTCUTS = {
     "ieta": ("ieta", "interference.ieta_enabled"),
     **{name: (name, f"walker.{name}") for name in ("walker_mass_kg", "cadence_steps_per_min", "speed_m_s")},
 }
-SPEC_KEYS = ("description", "config", "timeout_s", "retries", "duration_s", "axes")
 DEFAULT_TIMEOUT_S = 300.0
+# The spec's keys but its axes.
+SPEC = {"description": Key("text", default="", optional=True),
+        "config": Key("name", default=str(DEFAULT_CONFIG), optional=True),
+        "timeout_s": Key("number", low=0.01, default=DEFAULT_TIMEOUT_S, optional=True, unit="s"),
+        "retries": Key("integer", low=0, default=1, optional=True),
+        "duration_s": Key("number", low=0.01, optional=True, unit="s")}  # absent: the scenario's, else the config's
 TERM_GRACE_S = 10.0  # after SIGTERM, how long a timed-out trial gets to brake and close its logs
 SCHEDULER_TIMEOUT_S = 10.0
 MANIFEST = "trial.json"
@@ -119,36 +124,17 @@ def _flat(table: dict, prefix: str = "") -> dict[str, object]:
     return flat
 
 
-def _kind(value) -> str:
-    if isinstance(value, bool):
-        return "true or false"
-    if isinstance(value, int):
-        return "an integer"
-    if isinstance(value, (int, float)):
-        return "a number"
-    return "a string" if isinstance(value, str) else "an array"
-
-
-def _check_value(spec: Path, key: str, base, value) -> None:
-    """``value`` has the type of the base config's ``base`` (an integer where it has one)."""
-    want, got = _kind(base), _kind(value)
-    if want != got and not (want == "a number" and got == "an integer"):
-        raise ConfigError(spec, key, f"must be {want} like the config's, got {value!r}")
+def _axis_key(dotted: str) -> Key | None:
+    """What the config key ``dotted`` may hold (its :data:`~cdli_hil.config.SCHEMA` entry); None: no such key."""
+    table, _, key = dotted.rpartition(".")
+    return SCHEMA.get(table, {}).get(key)
 
 
 def _set(raw: dict, dotted: str, value) -> None:
     *tables, key = dotted.split(".")
     for name in tables:
-        raw = raw[name]
+        raw = raw.setdefault(name, {})  # an optional table the base config leaves out
     raw[key] = value
-
-
-def _lookup(raw: dict, dotted: str):
-    for name in dotted.split("."):
-        if not isinstance(raw, dict) or name not in raw:
-            raise KeyError(dotted)
-        raw = raw[name]
-    return raw
 
 
 def _scenarios(spec: Path, values) -> list[Scenario | None]:
@@ -170,13 +156,6 @@ def _scenarios(spec: Path, values) -> list[Scenario | None]:
     return found
 
 
-def _number(spec: Path, raw: dict, key: str, default, low: float, integer: bool = False):
-    value = raw.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)) or value < low:
-        raise ConfigError(spec, key, f"must be {'an integer' if integer else 'a number'} >= {low}, got {value!r}")
-    return value
-
-
 def load_campaign(path: Path | str, out: Path) -> Campaign:
     """Read and check a spec, derive and check every trial's configuration
     (written into its folder under ``out``); raises :class:`ConfigError` naming
@@ -184,31 +163,16 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
     path = Path(path)
     if not path.suffix and not path.exists():
         path = CAMPAIGN_DIR / f"{path}.toml"
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(path, "-", "no such campaign spec") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
-    for key in raw:
-        if key not in SPEC_KEYS:
-            raise ConfigError(path, key, f"unknown key (known: {', '.join(SPEC_KEYS)})")
-    description = raw.get("description", "")
-    if not isinstance(description, str):
-        raise ConfigError(path, "description", "must be a string")
-    base_name = raw.get("config", str(DEFAULT_CONFIG))
-    if not isinstance(base_name, str):
-        raise ConfigError(path, "config", f"must be a file name, got {base_name!r}")
-    base_path = (path.parent / base_name).resolve()
+    raw = read_toml(path, "campaign spec", missing="no such campaign spec")
+    check_keys(path, raw, (*SPEC, "axes"))
+    spec = {key: check(path, key, takes, raw.get(key)) for key, takes in SPEC.items()}
+    base_path = (path.parent / spec["config"]).resolve()
     if not base_path.is_file():
         raise ConfigError(path, "config", f"{base_path} not found")
     base = load_config(base_path)  # a bad base config is named by its own file and key
     source = read_source(base_path)  # with the file it includes, if any: the derived config stands alone
     base_text = "".join(f.read_text() for f in source.files)
     base_raw = source.raw
-    timeout_s = float(_number(path, raw, "timeout_s", DEFAULT_TIMEOUT_S, 0.01))
-    retries = _number(path, raw, "retries", 1, 0, integer=True)
-    duration_s = None if "duration_s" not in raw else float(_number(path, raw, "duration_s", None, 0.01))
 
     axes_raw = raw.get("axes", {})
     if not isinstance(axes_raw, dict):
@@ -218,15 +182,14 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
     spec_keys: dict[str, str] = {}  # config key -> the spec's key that sets it
     for key, values in _flat({k: v for k, v in axes_raw.items() if k != "scenarios"}).items():
         column, dotted = SHORTCUTS.get(key, (key, key))
-        try:
-            base_value = _lookup(base_raw, dotted)
-        except KeyError:
+        takes = _axis_key(dotted)
+        if takes is None:
             raise ConfigError(path, f"axes.{key}", "unknown axis (shortcuts: scenarios, " + ", ".join(SHORTCUTS)
-                                                   + "; or a key of the config, such as walker.swing_height_m)") from None
+                                                   + "; or a key of the config, such as walker.swing_height_m)")
         if not isinstance(values, list) or not values:
             raise ConfigError(path, f"axes.{key}", f"must be a non-empty array, got {values!r}")
         for value in values:
-            _check_value(path, f"axes.{key}", base_value, value)
+            check(path, f"axes.{key}", takes, value)  # the config's own check of the key, named by the spec's key
         columns[column] = (dotted, values)
         spec_keys[dotted] = f"axes.{key}"
     if "scenarios" in axes_raw:
@@ -241,7 +204,7 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
         for (dotted, _), value in zip(columns.values(), point):
             _set(trial_raw, dotted, value)
         text = tomli_w.dumps(trial_raw)  # floats by repr: the derived config holds exactly the base's numbers
-        duration = duration_s or (scenario.duration_s if scenario is not None else base.trial.duration_s)
+        duration = spec["duration_s"] or (scenario.duration_s if scenario is not None else base.trial.duration_s)
         digest = hashlib.sha256(json.dumps({
             "base": base_digest, "params": params, "duration_s": duration,
             "scenario": None if scenario is None else hashlib.sha256(scenario.path.read_bytes()).hexdigest(),
@@ -258,7 +221,7 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
             checked.add(text)
         trials.append(Trial(name, params, digest, folder, scenario, duration))
     axes = {"scenario": [t.name if t else NO_SCENARIO for t in scenarios]} | {c: v for c, (_, v) in columns.items()}
-    return Campaign(path, description, timeout_s, retries, axes, tuple(trials))
+    return Campaign(path, spec["description"], spec["timeout_s"], spec["retries"], axes, tuple(trials))
 
 
 # --- one trial, in a process of its own ----------------------------------------------------------------------------
@@ -339,57 +302,35 @@ def is_complete(trial: Trial) -> bool:
 # --- the table ------------------------------------------------------------------------------------------------------
 
 
-def touches(folder: Path) -> list[dict]:
-    """Each contact (``begin`` in ``events.csv``): the released cable and the
-    tension it carried, as measured in that cycle (before the cycle's setpoints)."""
-    try:
-        with open(folder / "events.csv", newline="") as f:
-            begins = [row for row in csv.DictReader(f) if row["kind"] == "begin"]
-    except FileNotFoundError:
-        return []
-    if not begins:
-        return []
-    log = load_log(folder / "cycles.csv")
-    found = []
-    for row in begins:
-        k = int(row["cycle"])
-        rows = np.flatnonzero(log["cycle"] == k)
-        tension = float(log[f"meas_{row['cable']}"][rows[0]]) if len(rows) else None
-        found.append({"cycle": k, "pair": row["pair"], "cable": row["cable"], "tension_n": tension})
-    return found
-
-
 def trial_row(trial: Trial, resumed: bool = False) -> dict:
     """The table's row of a trial, from its folder (``trial.json``, ``summary.json``, the logs)."""
     manifest = json.loads((trial.folder / MANIFEST).read_text())
     row = {"trial": trial.name, **trial.params, "duration_s": trial.duration_s, "status": manifest["status"],
            "exit_code": manifest["exit_code"], "reason": manifest["reason"], "attempts": manifest["attempts"],
            "wall_s": manifest["wall_s"], "resumed": resumed}
+    run = RunFolder(trial.folder)
     try:
-        s = json.loads((trial.folder / "summary.json").read_text())
+        s = run.summary
     except (FileNotFoundError, json.JSONDecodeError):
         return row
     sc = trial.scenario
-    onset = None if sc is None else round(sc.onset_s * s["rate_hz"])
-    detected = None if s["trip_cycle"] is None or onset is None else s["trip_cycle"] - onset
-    braked = None if s["brakes_engaged_cycle"] is None or s["trip_cycle"] is None else s["brakes_engaged_cycle"] - s["trip_cycle"]
-    passed = None
-    if sc is not None:  # the judgement of ``cdli-hil faults``
-        passed = s["safety_state"] == "ok" if sc.expected == "ok" else (
-            s["safety_state"] == sc.expected and detected is not None and 0 <= detected <= sc.detect_within_cycles
-            and braked is not None and braked <= sc.brake_within_cycles)
-    contacts = touches(trial.folder)
-    tensions = [c["tension_n"] for c in contacts if c["tension_n"] is not None]
+    verdict = None if sc is None else sc.judge(s)  # the judgement of ``cdli-hil faults``
+    found = run.touches  # physical: the simulator's truth (None: the rig reports no contacts)
+    tensions = [t.tension_at_touch_n for t in found or () if np.isfinite(t.tension_at_touch_n)]
     tracking = {name: p["tracking_error_mm"] for name, p in s["platforms"].items()}
     row.update({
         "reason": row["reason"] or (s["trip"] or ""),
         "safety_state": s["safety_state"], "trip_cycle": s["trip_cycle"], "trip": s["trip"],
-        "expected": None if sc is None else sc.expected, "onset_cycle": onset,
-        "detected_after_cycles": detected, "brakes_after_cycles": braked, "passed": passed,
+        "expected": None if sc is None else sc.expected,
+        "onset_cycle": None if verdict is None else verdict.onset_cycle,
+        "detected_after_cycles": None if verdict is None else verdict.detected_after_cycles,
+        "brakes_after_cycles": None if verdict is None else verdict.brakes_after_cycles,
+        "passed": None if verdict is None else verdict.passed,
         **{f"tracking_rms_mm_{name}": t["rms"] for name, t in tracking.items()},
         "tracking_max_mm": max((t["max"] for t in tracking.values() if t["max"] is not None), default=None),
         "max_setpoint_step_n": s["max_tension_step_n"],
-        "touches": len(contacts), "touch_tension_max_n": max(tensions, default=None), "touch_tensions": contacts,
+        "touches": None if found is None else len(found), "touch_tension_max_n": max(tensions, default=None),
+        "touch_tensions": [asdict(t) for t in found or ()],
         "sim_speed_x_realtime": s["sim_speed_x_realtime"], "cycles": s["cycles"], "log_sha256": s["log_sha256"],
     })
     return row
@@ -470,9 +411,9 @@ def write_table(campaign: Campaign, out: Path, rows: list[dict]) -> None:
         writer.writeheader()
         for row in rows:
             flat = dict(row)
-            if "touch_tensions" in row:  # cable@cycle:tension N, per touch
-                flat["touch_tensions"] = " ".join(f"{c['cable']}@{c['cycle']}:{_fmt(c['tension_n'], '.1f')}"
-                                                  for c in row["touch_tensions"])
+            if "touch_tensions" in row:  # released cable@touch's cycle:its tension N, per touch
+                flat["touch_tensions"] = " ".join(f"{t['released']}@{t['at']:.1f}:{t['tension_at_touch_n']:.1f}"
+                                                  for t in row["touch_tensions"])
             writer.writerow({k: "" if v is None else v for k, v in flat.items()})
 
 
@@ -537,7 +478,7 @@ def plot_campaign(campaign: Campaign, path: Path, rows: list[dict]) -> None:
     groups: dict[str, list[float]] = {}
     for r in rows:
         label = ", ".join(f"{a}={r[a]}" for a in walker_axes) or "all trials"
-        groups.setdefault(label, []).extend(c["tension_n"] for c in r.get("touch_tensions", []) if c["tension_n"] is not None)
+        groups.setdefault(label, []).extend(t["tension_at_touch_n"] for t in r.get("touch_tensions", []))
     for x, tensions in enumerate(groups.values()):
         ax_touch.scatter(np.full(len(tensions), x), tensions, color="C1", s=14, alpha=0.6)
     ax_touch.set_xticks(range(len(groups)), list(groups), rotation=30, ha="right", fontsize=7)

@@ -4,8 +4,8 @@ scored against the simulator's physics.
 Runs the trial twice, IETA off (a cable is released at contact, Fig. 6) and on
 (committed releases ramp down, Fig. 8). Every physical touch of two cables
 comes from the simulator's contact truth (``contact_<side>_*``: which cable
-wraps over which, the time since they touched), never from the controller's own
-model. Per touch:
+wraps over which, the time since they touched; :mod:`cdli_hil.runtime.runfolder`
+reads them), never from the controller's own model. Per touch:
 
 - the released cable's measured tension at the touch (the purpose: at most twice
   the minimum) and the time it then spent loaded in contact;
@@ -23,9 +23,8 @@ the paper's Figs 5-8, one of the released cable's tension around each touch, and
 
 from __future__ import annotations
 
-import csv
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,63 +32,44 @@ import numpy as np
 from ..config import SIDES, Config
 from ..interference.distances import RELEASED
 from ..interference.manager import METHODS
-from ..runtime.runlog import load_log
+from ..runtime.runfolder import RunFolder, Touch
 from .simulate import simulate
 
 WINDOW = 10  # cycles around a touch searched for its tension steps
 FIG9_SPAN = (-25, 10)  # cycles around the touch in the tension figure
 
 
-@dataclass(frozen=True)
-class Touch:
-    """One physical touch of two cables of a platform, from the simulator's truth."""
-
-    side: str
-    pair: str  # e.g. "L2-L6", as the events name it
-    released: str  # the cable the simulator wrapped over the other, e.g. "L2"
-    at: float  # the touch in cycles, continuous (the row of the first contact sample less its age)
-    until: int  # the first cycle out of contact
-    tension_at_touch_n: float  # the released cable's measured tension at the touch (interpolated)
-    loaded_contact_s: float  # time in contact with the released cable above twice the minimum
-    commit: int | None  # the cycle its release was committed in (None: not committed before the touch)
-    setpoint_rose: bool  # the released cable's setpoint rose between the commit and the touch
+def _commit(touch: Touch, events: list[dict]) -> int | None:
+    """The cycle the release of the touch's pair was committed in, before the
+    touch and not ended or lapsed since (None: not committed before the touch)."""
+    commits = [int(e["cycle"]) for e in events if e["kind"] == "commit" and e["pair"] == touch.pair
+               and int(e["cycle"]) <= touch.first and not any(x["kind"] in ("end", "lapse") and x["pair"] == touch.pair
+                                                              and int(e["cycle"]) <= int(x["cycle"]) < touch.first
+                                                              for x in events)]
+    return min(commits) if commits else None
 
 
-def _events(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+def _found(run: RunFolder) -> list[Touch]:
+    found = run.touches
+    if found is None:
+        raise ValueError(f"{run.path / 'cycles.csv'}: no contact_<side>_* columns: the rig reports no contacts")
+    return found
 
 
-def touches(out: Path, config: Config) -> list[Touch]:
-    """The physical touches of a run folder's trial, in time order: where the
-    simulator's ``contact_<side>_released`` turns to a cable (or to another one)."""
-    log = load_log(out / "cycles.csv")
-    events = _events(out / "events.csv")
-    cycles = np.arange(len(log["t"]))
-    period = 1.0 / config.control.rate_hz
-    found = []
-    for side in SIDES:
-        released, support = log[f"contact_{side}_released"], log[f"contact_{side}_support"]
-        if not np.isfinite(released).any():
-            raise ValueError(f"{out / 'cycles.csv'}: no contact_{side}_* columns: the rig reports no contacts")
-        on = np.nan_to_num(released) > 0
-        for k in np.flatnonzero(on):
-            if k > 0 and on[k - 1] and released[k - 1] == released[k] and support[k - 1] == support[k]:
-                continue  # the same contact going on
-            until = k + int(np.argmax(~on[k:])) if (~on[k:]).any() else len(on)
-            cable, other = int(released[k]), int(support[k])
-            pair = f"{side}{min(cable, other)}-{side}{max(cable, other)}"
-            at = k - log[f"contact_{side}_age_s"][k] / period
-            commits = [int(e["cycle"]) for e in events if e["kind"] == "commit" and e["pair"] == pair
-                       and int(e["cycle"]) <= k and not any(x["kind"] in ("end", "lapse") and x["pair"] == pair
-                                                            and int(e["cycle"]) <= int(x["cycle"]) < k for x in events)]
-            commit = min(commits) if commits else None
-            setpoints = log[f"sp_{side}{cable}"]
-            rose = commit is not None and bool(np.any(np.diff(setpoints[commit:k + 1]) > 1e-9))
-            found.append(Touch(side, pair, f"{side}{cable}", float(at), int(until),
-                               float(np.interp(at, cycles, log[f"meas_{side}{cable}"])),
-                               float(np.nansum(log[f"contact_{side}_loaded"][k:until]) * period), commit, rose))
-    return sorted(found, key=lambda t: t.at)
+def _scored(touch: Touch, run: RunFolder) -> dict:
+    commit = _commit(touch, run.events)
+    setpoints = run.log[f"sp_{touch.released}"]
+    return {**asdict(touch), "loaded_contact_s": touch.loaded_cycles * run.period_s, "commit": commit,
+            "setpoint_rose": commit is not None and bool(np.any(np.diff(setpoints[commit:touch.first + 1]) > 1e-9))}
+
+
+def scored_touches(out: Path) -> list[dict]:
+    """The physical touches of run folder ``out`` (:class:`~cdli_hil.runtime.runfolder.Touch`'s
+    fields), each with the time its released cable was loaded in contact, the
+    cycle its release was committed in (None: not before the touch) and whether
+    its setpoint rose between the commit and the touch."""
+    run = RunFolder(out)
+    return [_scored(t, run) for t in _found(run)]
 
 
 def _largest_step(log: dict, side: str, first: int, last: int) -> float:
@@ -98,13 +78,13 @@ def _largest_step(log: dict, side: str, first: int, last: int) -> float:
     return float(np.nanmax(np.abs(np.diff(sp[lo - 1:hi + 1], axis=0)))) if hi > lo else float("nan")
 
 
-def _prediction(log: dict, touch: Touch, horizon: int) -> dict[str, dict]:
+def _prediction(log: dict, touch: Touch, commit: int | None, horizon: int) -> dict[str, dict]:
     """Each method's error (predicted minus true steps to the touch) at the
     commit, and the largest over the cycles from the commit to the touch or to
     the controller's own contact (at eps_e: from then on the pair is no longer
     IETA's), whichever is first."""
     out = {}
-    first = touch.commit if touch.commit is not None else max(int(touch.at) - horizon, 0)
+    first = commit if commit is not None else max(int(touch.at) - horizon, 0)
     released = np.flatnonzero(log[f"state_{touch.released}"][first:] == RELEASED)
     last = min(int(np.ceil(touch.at)), first + int(released[0]) if len(released) else len(log["t"]))
     for m in METHODS:
@@ -118,8 +98,8 @@ def _prediction(log: dict, touch: Touch, horizon: int) -> dict[str, dict]:
             else:
                 errors.append(predicted[k] - (touch.at - k))
         at_commit = None
-        if touch.commit is not None and np.isfinite(predicted[touch.commit]) and predicted[touch.commit] < horizon:
-            at_commit = float(predicted[touch.commit] - (touch.at - touch.commit))
+        if commit is not None and np.isfinite(predicted[commit]) and predicted[commit] < horizon:
+            at_commit = float(predicted[commit] - (touch.at - commit))
         out[m] = {"error_at_commit_steps": at_commit, "largest_error_steps": float(np.max(np.abs(errors))) if errors else None,
                   "missed_cycles": missed, "out_of_horizon_cycles": beyond}
     return out
@@ -131,21 +111,24 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
     for name, enabled in (("ieta_off", False), ("ieta_on", True)):
         cfg = replace(config, interference=replace(config.interference, ieta_enabled=enabled))
         runs[name] = simulate(cfg, out / name, show_progress=False, overwrite=True)  # the experiment's own folders
-    logs = {name: load_log(out / name / "cycles.csv") for name in runs}
-    found = {name: touches(out / name, config) for name in runs}
-    horizon = config.horizon_steps
+    folders = {name: RunFolder(out / name) for name in runs}
+    logs = {name: folder.log for name, folder in folders.items()}
+    found = {name: _found(folder) for name, folder in folders.items()}
+    horizon, events = config.horizon_steps, folders["ieta_on"].events
     rows = []
     for touch in found["ieta_on"]:
         twins = [t for t in found["ieta_off"] if t.pair == touch.pair]
         twin = min(twins, key=lambda t: abs(t.at - touch.at)) if twins else None
+        scored = _scored(touch, folders["ieta_on"])
+        commit = scored["commit"]
         rows.append({
-            **asdict(touch),
-            "lead_steps": None if touch.commit is None else touch.at - touch.commit,
+            **scored,
+            "lead_steps": None if commit is None else touch.at - commit,
             "max_step_with_ieta_n": _largest_step(logs["ieta_on"], touch.side, int(touch.at), touch.until),
             "max_step_without_ieta_n": None if twin is None else _largest_step(logs["ieta_off"], twin.side,
                                                                                int(twin.at), twin.until),
             "tension_at_touch_without_ieta_n": None if twin is None else twin.tension_at_touch_n,
-            "prediction": _prediction(logs["ieta_on"], touch, horizon),
+            "prediction": _prediction(logs["ieta_on"], touch, commit, horizon),
         })
     on, chosen = logs["ieta_on"], config.interference.ieta_method
     at_commit = [abs(r["prediction"][chosen]["error_at_commit_steps"]) for r in rows
@@ -161,21 +144,21 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
                         "touches": len(found[name]),
                         "loaded_touches": sum(t.tension_at_touch_n > 2 * config.tension.min_n for t in found[name]),
                         "max_tension_at_touch_n": max((t.tension_at_touch_n for t in found[name]), default=None),
-                        "loaded_contact_s": sum(t.loaded_contact_s for t in found[name]),
+                        "loaded_contact_s": sum(t.loaded_cycles for t in found[name]) * folders[name].period_s,
                         "trip": r.summary["trip"]} for name, r in runs.items()},
         "wrench_residual_with_ieta_n": {s: float(np.nanmax(on[f"wres_{s}"])) for s in SIDES},
         "cycles_step_limit_won": {s: int(np.nansum(on[f"step_limited_{s}"])) for s in SIDES},
         "cycles_equilibrium_yielded": {s: int(np.nansum(on[f"eq_yielded_{s}"])) for s in SIDES},
         "touches": rows,
         "grazes": [{"cycle": int(e["cycle"]), "pair": e["pair"], "cable": e["cable"]}
-                   for e in _events(out / "ieta_on" / "events.csv") if e["kind"] == "lapse"],
+                   for e in events if e["kind"] == "lapse"],
     }
     (out / "ieta_report.json").write_text(json.dumps(report, indent=2) + "\n")
-    _figures(out, logs, found, config)
+    _figures(out, logs, found, events, config)
     return report
 
 
-def _figures(out: Path, logs: dict, found: dict, config: Config) -> None:
+def _figures(out: Path, logs: dict, found: dict, events: list[dict], config: Config) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -183,7 +166,6 @@ def _figures(out: Path, logs: dict, found: dict, config: Config) -> None:
 
     on, off = logs["ieta_on"], logs["ieta_off"]
     horizon, labels = config.horizon_steps, ("quadratic (6)", "quartic (11)", "sextic (11)", "model")
-    events = _events(out / "ieta_on" / "events.csv")
 
     # Fig. 5: every touch, every method, from before the commit to the touch, the horizon drawn.
     touched = found["ieta_on"]
@@ -191,14 +173,15 @@ def _figures(out: Path, logs: dict, found: dict, config: Config) -> None:
     rows = max(1, -(-len(touched) // cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.6 * rows), squeeze=False)
     for ax, touch in zip(axes.ravel(), touched):
-        first = (touch.commit if touch.commit is not None else int(touch.at) - horizon) - 5
+        commit = _commit(touch, events)
+        first = (commit if commit is not None else int(touch.at) - horizon) - 5
         k = np.arange(max(first, 0), int(np.ceil(touch.at)))
         for m, label in zip(METHODS, labels):
             ax.plot(k, on[f"ieta_{m}_{touch.side}"][k], marker=".", lw=1, label=label)
         ax.plot(k, touch.at - k, "k--", lw=1, label="true (simulator)")
         ax.axhline(horizon, color="grey", lw=0.8, ls=":", label="horizon")
-        if touch.commit is not None:
-            ax.axvline(touch.commit, color="tab:green", lw=0.8, label="commit")
+        if commit is not None:
+            ax.axvline(commit, color="tab:green", lw=0.8, label="commit")
         begins = [int(e["cycle"]) for e in events if e["kind"] == "begin" and e["pair"] == touch.pair
                   and abs(int(e["cycle"]) - touch.at) < 3]
         for b in begins:

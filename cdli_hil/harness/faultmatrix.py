@@ -29,20 +29,13 @@ def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
                 "frames_missing": None, "frames_rejected": None, "passed": False, "trip": str(exc),
                 "mapped": list(scenario.mapped)}
     s = outcome.summary
-    onset = round(scenario.onset_s * cfg.control.rate_hz)
-    detected = None if s["trip_cycle"] is None else s["trip_cycle"] - onset
-    braked = None if s["brakes_engaged_cycle"] is None or s["trip_cycle"] is None else s["brakes_engaged_cycle"] - s["trip_cycle"]
-    if scenario.expected == "ok":
-        passed = s["safety_state"] == "ok"
-    else:
-        passed = (s["safety_state"] == scenario.expected and detected is not None
-                  and 0 <= detected <= scenario.detect_within_cycles
-                  and braked is not None and braked <= scenario.brake_within_cycles)
+    verdict = scenario.judge(s)
     return {
         "scenario": scenario.name, "fault": scenario.description, "expected": scenario.expected,
-        "state": s["safety_state"], "detected_after_cycles": detected, "brakes_after_cycles": braked,
+        "state": s["safety_state"], "detected_after_cycles": verdict.detected_after_cycles,
+        "brakes_after_cycles": verdict.brakes_after_cycles,
         "detect_budget": scenario.detect_within_cycles, "brake_budget": scenario.brake_within_cycles,
-        "frames_missing": s["frames_missing"], "frames_rejected": s["frames_rejected"], "passed": bool(passed),
+        "frames_missing": s["frames_missing"], "frames_rejected": s["frames_rejected"], "passed": verdict.passed,
         "trip": s["trip"], "mapped": list(scenario.mapped),
     }
 

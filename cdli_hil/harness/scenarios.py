@@ -28,14 +28,14 @@ nothing of is refused.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import CONFIG_DIR, Config, ConfigError, load_config
+from ..config import CONFIG_DIR, Config, load_config
 from ..drivers.binding import WINCH, DbcBinding, Quantity
 from ..drivers.codec import FrameCodec
 from ..safety.watchdog import Reason
+from ..tomlfile import ConfigError, Key, check, check_keys, read_toml
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
@@ -71,8 +71,15 @@ FAULT_KINDS: dict[str, tuple[str, str | None]] = {
     "babble": (NO_TARGET, "frames per cycle"),
     "bus_off": (NO_TARGET, None),
 }
-SCENARIO_KEYS = ("description", "expected", "detect_within_cycles", "brake_within_cycles", "duration_s", "faults")
+# What a scenario's keys but its [[faults]] may hold, and those of a fault (its end_s, after its start_s: in _fault).
+SCENARIO = {"description": Key("text"), "expected": Key("choice", choices=("ok", *(r.name.lower() for r in Reason))),
+            "detect_within_cycles": Key("integer", low=0, default=3, optional=True),
+            "brake_within_cycles": Key("integer", low=0, default=2, optional=True),
+            "duration_s": Key("number", low=0.0, above=True, default=3.0, optional=True, unit="s")}
 FAULT_KEYS = ("kind", "target", "start_s", "end_s", "value")
+_KIND, _TARGET = Key("choice", choices=tuple(FAULT_KINDS)), Key("text", default="", optional=True)
+_START = Key("number", low=0.0, default=0.0, optional=True, unit="s")
+_VALUE, _BABBLE = Key("number"), Key("integer", low=1)
 
 
 @dataclass(frozen=True)
@@ -94,6 +101,35 @@ class Scenario:
     @property
     def onset_s(self) -> float:
         return min(f["start_s"] for f in self.faults)
+
+    def judge(self, summary: dict) -> Verdict:
+        """The reaction of a trial of this scenario (its ``summary.json``)
+        against what the scenario owes: a bridged fault (``ok``) passes without
+        a trip; any other, in the expected safety state, detected within its
+        budget after the onset and every brake within its budget after the trip."""
+        onset = round(self.onset_s * summary["rate_hz"])
+        trip, braked_at = summary["trip_cycle"], summary["brakes_engaged_cycle"]
+        detected = None if trip is None else trip - onset
+        braked = None if braked_at is None or trip is None else braked_at - trip
+        if self.expected == "ok":
+            passed = summary["safety_state"] == "ok"
+        else:
+            passed = (summary["safety_state"] == self.expected and detected is not None
+                      and 0 <= detected <= self.detect_within_cycles
+                      and braked is not None and braked <= self.brake_within_cycles)
+        return Verdict(onset, detected, braked, passed)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A scenario's trial judged (:meth:`Scenario.judge`): the fault's onset
+    cycle, the trip in cycles after it, every brake in cycles after the trip
+    (None: no trip, no brakes), and whether the reaction is the one owed."""
+
+    onset_cycle: int
+    detected_after_cycles: int | None
+    brakes_after_cycles: int | None
+    passed: bool
 
 
 _WINCH_PARTS = frozenset({Quantity.LENGTH, Quantity.TENSION, Quantity.BRAKE, Quantity.FAULT, Quantity.WINCH_STATE})
@@ -141,38 +177,6 @@ class _Targets:
         return ()
 
 
-def _number(path: Path, key: str, value, low: float | None = None, above: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(path, key, f"must be a number, got {value!r}")
-    if not math.isfinite(value) and not (value == math.inf and key.endswith("end_s")):
-        raise ConfigError(path, key, f"must be finite, got {value!r}")
-    if low is not None and value < low:
-        raise ConfigError(path, key, f"must be >= {low:g}, got {value:g}")
-    if above is not None and value <= above:
-        raise ConfigError(path, key, f"must be > {above:g}, got {value:g}")
-    return float(value)
-
-
-def _integer(path: Path, key: str, value, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(path, key, f"must be an integer, got {value!r}")
-    if value < low:
-        raise ConfigError(path, key, f"must be >= {low}, got {value}")
-    return value
-
-
-def _string(path: Path, key: str, value) -> str:
-    if not isinstance(value, str):
-        raise ConfigError(path, key, f"must be a string, got {value!r}")
-    return value
-
-
-def _unknown_keys(path: Path, where: str, table: dict, known: tuple[str, ...]) -> None:
-    for key in table:
-        if key not in known:
-            raise ConfigError(path, f"{where}{key}", f"unknown key (known: {', '.join(known)})")
-
-
 def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> tuple[list[dict], str | None]:
     """One ``[[faults]]`` table checked and made plain: kind, target, start_s,
     end_s, value (floats; end_s inf and value 0 where not given); one such
@@ -181,14 +185,10 @@ def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> tup
     where = f"faults[{n}]."
     if not isinstance(raw, dict):
         raise ConfigError(path, f"faults[{n}]", "must be a table")
-    _unknown_keys(path, where, raw, FAULT_KEYS)
-    if "kind" not in raw:
-        raise ConfigError(path, f"{where}kind", "missing")
-    kind = _string(path, f"{where}kind", raw["kind"])
-    if kind not in FAULT_KINDS:
-        raise ConfigError(path, f"{where}kind", f"unknown fault kind {kind!r} (known: {', '.join(FAULT_KINDS)})")
+    check_keys(path, raw, FAULT_KEYS, where)
+    kind = check(path, f"{where}kind", _KIND, raw.get("kind"))
     takes, value_is = FAULT_KINDS[kind]
-    target = _string(path, f"{where}target", raw.get("target", ""))
+    target = check(path, f"{where}target", _TARGET, raw.get("target"))
     known = targets.known[takes]
     names = targets.resolve(takes, target)
     if not names:
@@ -201,21 +201,21 @@ def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> tup
                                                   f"(known: {', '.join(shown)})")
     mapped = None if names == (target,) else \
         f"faults[{n}] {kind} {target} acts on {takes} {', '.join(names)}, which carries it in {targets.dbc}"
-    start = _number(path, f"{where}start_s", raw.get("start_s", 0.0), low=0.0)
+    start = check(path, f"{where}start_s", _START, raw.get("start_s"))
     if start >= duration_s:
         raise ConfigError(path, f"{where}start_s", f"{start:g} s is not before the scenario ends (duration_s {duration_s:g}): "
                                                    "the fault never happens")
-    end = _number(path, f"{where}end_s", raw.get("end_s", math.inf), above=start)
+    end = raw.get("end_s", math.inf)  # infinite: active to the end
+    if end != math.inf:
+        end = check(path, f"{where}end_s", Key("number", low=start, above=True), end)
     if value_is is None:
         if "value" in raw:
             raise ConfigError(path, f"{where}value", f"{kind} takes no value")
         value = 0.0
     elif "value" not in raw:
         raise ConfigError(path, f"{where}value", f"missing: {kind} needs its {value_is}")
-    elif kind == "babble":
-        value = float(_integer(path, f"{where}value", raw["value"], low=1))
     else:
-        value = _number(path, f"{where}value", raw["value"])
+        value = float(check(path, f"{where}value", _BABBLE if kind == "babble" else _VALUE, raw["value"]))
         if value == 0.0:
             raise ConfigError(path, f"{where}value", f"a {value_is} of 0 does nothing")
     return [{"kind": kind, "target": name, "start_s": start, "end_s": end, "value": value} for name in names], mapped
@@ -227,33 +227,16 @@ def _path(name_or_path: str | Path) -> Path:
 
 
 def _load(path: Path, targets: _Targets) -> Scenario:
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        known = ", ".join(p.stem for p in sorted(SCENARIO_DIR.glob("*.toml")))
-        raise ConfigError(path, "-", f"no such scenario (known: {known})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "-", f"malformed TOML: {exc}") from None
-    _unknown_keys(path, "", raw, SCENARIO_KEYS)
-    for key in ("description", "expected"):
-        if key not in raw:
-            raise ConfigError(path, key, "missing")
-    expected = _string(path, "expected", raw["expected"])
-    states = ["ok", *(r.name.lower() for r in Reason)]
-    if expected not in states:
-        raise ConfigError(path, "expected", f"unknown safety state {expected!r} (known: {', '.join(states)})")
-    duration = _number(path, "duration_s", raw.get("duration_s", 3.0), above=0.0)
+    known = ", ".join(p.stem for p in sorted(SCENARIO_DIR.glob("*.toml")))
+    raw = read_toml(path, "scenario", missing=f"no such scenario (known: {known})")
+    check_keys(path, raw, (*SCENARIO, "faults"))
+    values = {key: check(path, key, spec, raw.get(key)) for key, spec in SCENARIO.items()}
     faults = raw.get("faults")
     if not isinstance(faults, list) or not faults:
         raise ConfigError(path, "faults", "must be a non-empty array of tables, each with a kind")
-    checked = [_fault(path, n, f, targets, duration) for n, f in enumerate(faults)]
-    return Scenario(
-        name=path.stem, path=path, description=_string(path, "description", raw["description"]), expected=expected,
-        detect_within_cycles=_integer(path, "detect_within_cycles", raw.get("detect_within_cycles", 3), low=0),
-        brake_within_cycles=_integer(path, "brake_within_cycles", raw.get("brake_within_cycles", 2), low=0),
-        duration_s=duration, faults=tuple(f for made, _ in checked for f in made),
-        mapped=tuple(m for _, m in checked if m is not None),
-    )
+    checked = [_fault(path, n, f, targets, values["duration_s"]) for n, f in enumerate(faults)]
+    return Scenario(name=path.stem, path=path, **values, faults=tuple(f for made, _ in checked for f in made),
+                    mapped=tuple(m for _, m in checked if m is not None))
 
 
 def load_scenario(name_or_path: str | Path, config: Config | None = None) -> Scenario:

@@ -1,4 +1,4 @@
-"""The run folder: per-cycle log, summary and plots.
+"""The run folder written: per-cycle log, summary and plots (read back: :mod:`.runfolder`).
 
 ``cycles.csv`` is written and flushed row by row (a crash loses at most the
 cycle in progress). Columns whose names start with ``wall_`` hold wall-clock
@@ -10,7 +10,8 @@ deepest cable-cable contact (``SIM_CONTACT``; NaN from a rig that reports
 none): the released and the support cable (0 for none), depth (mm), the
 released cable's tension (N), the time since its cables touched (s), and
 ``loaded`` (1 while the released cable pulls more than twice the minimal
-tension: a contact that rubs under load). The controller never sees them.
+tension: a contact that rubs under load). The controller never sees them;
+``summary.json`` counts the touches :mod:`.runfolder` reads from them.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import orjson
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
 from ..cycle.data import CONTACT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
+from .runfolder import contact_summary, load_log
 
 CABLES = range(1, CABLES_PER_PLATFORM + 1)  # cable numbers, from 1
 AXES = ("x", "y", "z", "rx", "ry", "rz")
@@ -172,15 +174,6 @@ class CycleLog:
         self._events.close()
 
 
-def load_log(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        header = next(reader)
-        rows = [list(map(float, r)) for r in reader]
-    data = np.array(rows, dtype=float).reshape(-1, len(header))
-    return {name: data[:, i] for i, name in enumerate(header)}
-
-
 def log_sha256(path: Path) -> str:
     """SHA-256 of the per-cycle log without its wall-clock columns."""
     digest = hashlib.sha256()
@@ -210,27 +203,6 @@ def _finite_min(values: np.ndarray) -> float | None:
     return float(values.min()) if len(values) else None
 
 
-def _contacts(log: dict[str, np.ndarray], side: str, period_s: float) -> dict[str, float | int | None]:
-    """A platform's contacts over the run, from its contact columns (None
-    throughout for a rig that reports none): how many began, their time from
-    the touch to the last cycle that saw them (the sum of their last ages),
-    the cycles they were loaded in times the period, and the deepest."""
-    released, age = log[f"contact_{side}_released"], log[f"contact_{side}_age_s"]
-    heard = np.isfinite(released)
-    if not heard.any():
-        return {"contacts": None, "contact_s": None, "loaded_contact_s": None, "max_depth_mm": None}
-    live = heard & (released > 0)
-    support = log[f"contact_{side}_support"]
-    # A contact begins where none was, another pair's was, or its age fell (it ended and began again unseen).
-    begins = live & ~np.concatenate(([False], live[:-1] & (released[:-1] == released[1:])
-                                     & (support[:-1] == support[1:]) & (age[:-1] <= age[1:])))
-    final = live & ~np.concatenate((live[1:] & ~begins[1:], [False]))  # each contact's last cycle
-    depth = log[f"contact_{side}_depth_mm"][live]
-    return {"contacts": int(begins.sum()), "contact_s": float(age[final].sum()),
-            "loaded_contact_s": float(np.nansum(log[f"contact_{side}_loaded"]) * period_s),
-            "max_depth_mm": float(depth.max()) if len(depth) else None}
-
-
 def _percentiles(values: np.ndarray) -> dict[str, float | None]:
     keys = (("p50", 50), ("p99", 99), ("max", 100))
     return {k: float(np.percentile(values, q)) if len(values) else None for k, q in keys}
@@ -249,7 +221,7 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
             "tracking_error_mm": _stats(err_mm),
             "wrench_residual_n": _stats(log[f"wres_{s}"]),
             "dkp_iterations_max": _finite_max(log[f"dkp_iter_{s}"]),
-            **_contacts(log, s, 1.0 / rate_hz),
+            **contact_summary(log, s, 1.0 / rate_hz),
         }
         setpoints.append(np.column_stack([log[f"sp_{s}{i}"] for i in CABLES]))
         measured.append(np.column_stack([log[f"meas_{s}{i}"] for i in CABLES]))
