@@ -8,6 +8,7 @@ and its summary; a DBC without it."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 
 import numpy as np
@@ -490,6 +491,7 @@ def test_a_touch_is_the_simulators_contact_with_one_age_rule(tmp_path):
     assert [t.duration_s for t in found] == pytest.approx([0.034, 0.006, 0.003])
     assert [t.max_depth_mm for t in found] == pytest.approx([3.0, 1.0, 1.0])
     assert platform_touches(columns, "R", 0.01) == [] and touches(columns, 0.01) == found
+    assert json.loads(json.dumps([dataclasses.asdict(t) for t in found]))[0]["until"] == 5  # plain data, for campaign.json
     left_summary = summarise(tmp_path / "cycles.csv", 100.0, "ok")["platforms"]["left"]
     assert left_summary["contacts"] == len(found)
     assert left_summary["contact_s"] == pytest.approx(sum(t.duration_s for t in found))

@@ -63,13 +63,13 @@ def platform_touches(log: dict[str, np.ndarray], side: str, period_s: float) -> 
     stops = ~live | begins  # where a touch that began before is over
     cycles = np.arange(len(released))
     found = []
-    for k in np.flatnonzero(begins):
+    for k in np.flatnonzero(begins).tolist():
         after = np.flatnonzero(stops[k + 1:])
         until = k + 1 + int(after[0]) if len(after) else len(released)
         cable, other = int(released[k]), int(support[k])
         at = k - age[k] / period_s
         found.append(Touch(
-            side, f"{side}{min(cable, other)}-{side}{max(cable, other)}", f"{side}{cable}", int(k), float(at), until,
+            side, f"{side}{min(cable, other)}-{side}{max(cable, other)}", f"{side}{cable}", k, float(at), until,
             float(age[until - 1]), float(np.interp(at, cycles, log[f"meas_{side}{cable}"])),
             int(np.nansum(log[f"contact_{side}_loaded"][k:until])), float(log[f"contact_{side}_depth_mm"][k:until].max())))
     return found
