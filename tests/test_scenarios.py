@@ -128,3 +128,25 @@ def test_a_target_the_message_set_carries_nothing_of_is_refused(tmp_path):
     message = str(info.value)
     assert "[faults[0].target]" in message and "no message of cdli.dbc carries signals WINCH_L_FB_*" in message
     assert "\n" not in message
+
+
+def test_one_verdict_judges_a_trials_reaction():
+    """``Scenario.judge``, the verdict of ``faults`` and ``campaign`` alike:
+    the expected state, detected within the budget after the onset (never
+    before it), every brake within its budget after the trip; a bridged fault
+    passes only without a trip."""
+    scenario = load_scenario("encoder_freeze_L3")  # dkp_not_converged, onset 2.0 s: cycle 200 at 100 Hz
+    budget, brake = scenario.detect_within_cycles, scenario.brake_within_cycles
+
+    def summary(state="dkp_not_converged", trip=200 + budget, braked=200 + budget + brake):
+        return {"rate_hz": 100.0, "safety_state": state, "trip_cycle": trip, "brakes_engaged_cycle": braked}
+
+    verdict = scenario.judge(summary())
+    assert (verdict.onset_cycle, verdict.detected_after_cycles, verdict.brakes_after_cycles) == (200, budget, brake)
+    assert verdict.passed
+    for late in (summary(trip=201 + budget), summary(trip=199), summary(braked=201 + budget + brake),
+                 summary(braked=None), summary(state="missing_frames")):
+        assert not scenario.judge(late).passed, late
+    bridged = load_scenario("bus_drop_once_L1")
+    assert bridged.expected == "ok" and bridged.judge(summary("ok", None, None)).passed
+    assert not bridged.judge(summary()).passed
