@@ -44,7 +44,7 @@ import numpy as np
 from numba import njit
 
 from cdli_hil.kinematics.geometry import geometry_into, rodrigues_into
-from cdli_hil.kinematics.wrap import cable_gap, wrap_into
+from cdli_hil.kinematics.wrap import cable_gap, wrapped_column_into
 
 
 @njit(cache=True)
@@ -101,29 +101,16 @@ def cables_into(t, touching, position, rotation, anchors, attachments, tension,
         if released[q] < 0 and g != 0.0:
             side[q] = 1.0 if g > 0.0 else -1.0
         gap[q], gap_time[q] = g, t
-    side_vector = np.empty(3)
     for q in range(len(released)):
         r = released[q]
         if r < 0:
             continue
         p, i, j = pair_platform[q], pair_first[q], pair_second[q]
         s = j if r == i else i
-        # From the support to the released cable: sign * n_md towards j, n_md ~ n_c2 x n_c1 = w_j x w_i.
-        sense = side[q] if r == j else -side[q]
-        wi, wj = w[p, :3, i], w[p, :3, j]
-        side_vector[0] = sense * (wj[1] * wi[2] - wj[2] * wi[1])
-        side_vector[1] = sense * (wj[2] * wi[0] - wj[0] * wi[2])
-        side_vector[2] = sense * (wj[0] * wi[1] - wj[1] * wi[0])
         b, c = p * n_cables + r, p * n_cables + s
-        lengths[p, r], depth[q] = wrap_into(stacked[b], ends[b], stacked[c], ends[c], touching, side_vector, point[q])
-        c0, c1, c2 = point[q, 0] - ends[b, 0], point[q, 1] - ends[b, 1], point[q, 2] - ends[b, 2]
-        norm = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-        u0, u1, u2 = c0 / norm, c1 / norm, c2 / norm
-        r0, r1, r2 = ends[b, 0] - position[p, 0], ends[b, 1] - position[p, 1], ends[b, 2] - position[p, 2]
-        w[p, 0, r], w[p, 1, r], w[p, 2, r] = u0, u1, u2
-        w[p, 3, r] = r1 * u2 - r2 * u1
-        w[p, 4, r] = r2 * u0 - r0 * u2
-        w[p, 5, r] = r0 * u1 - r1 * u0
+        # The directions: W's columns as they stand (a support released in another contact: its folded one).
+        lengths[p, r], depth[q] = wrapped_column_into(stacked[b], ends[b], stacked[c], ends[c], w[p, :3, r], w[p, :3, s],
+                                                      side[q], touching, ends[b] - position[p], point[q], w[p], r)
 
 
 @njit(cache=True)

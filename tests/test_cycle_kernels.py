@@ -16,9 +16,11 @@ from cdli_hil.control.gait import _RAMP, GaitTrajectory, _derivatives_into, _fou
 from cdli_hil.control.impedance import impedance_wrench
 from cdli_hil.interference import manager as mgr
 from cdli_hil.interference.distances import pair_check
-from cdli_hil.interference.manager import InterferenceManager
+from cdli_hil.interference.manager import InterferenceManager, PlatformView
+from cdli_hil.interference.predictors import model_steps
+from cdli_hil.interference.ramps import bounds_with_ramps
 from cdli_hil.kinematics.geometry import rotation_matrix, wrench_matrix_at
-from cdli_hil.kinematics.wrap import wrap_into
+from cdli_hil.kinematics.wrap import wrap_into, wrapped_into
 
 
 def _progress(x, length):
@@ -159,26 +161,21 @@ def test_the_predictor_kernel_is_the_closed_loop_formula(config):
                                       desired + predictor._position * deviation + predictor._rate * rate)
 
 
-def _numpy_wrapped(manager, platform, pose, wrench_matrix):
+def _numpy_wrapped(config, platform, pose, wrench_matrix, released, support, sides):
     """The wrapped W as numpy computes it: W's columns of the released cables
     along the cable to its interference point."""
     w = wrench_matrix.copy()
-    r = manager.attachments[platform] @ rotation_matrix(pose[3:]).T
+    attachments, anchors = config.platforms[platform].attachments, config.platforms[platform].anchors
+    r = attachments @ rotation_matrix(pose[3:]).T
     points = pose[:3] + r
     point = np.empty(3)
-    offset = platform * 8
-    for c in manager.monitor.contacts.values():
-        i, j = c.released % 8, c.support % 8
-        first, second = (i, j) if manager.pairs.first[c.pair] == c.released else (j, i)
-        n_first = points[first] - manager.anchors[offset + first]
-        n_second = points[second] - manager.anchors[offset + second]
-        side = np.cross(n_second / np.linalg.norm(n_second), n_first / np.linalg.norm(n_first)) * c.side
-        if first == i:
-            side = -side
-        wrap_into(manager.anchors[c.released], points[i], manager.anchors[c.support], points[j],
-                  manager.config.interference.eps_e_m, side, point)
+    for i, j, sign in zip(released, support, sides):
+        n_i, n_j = points[i] - anchors[i], points[j] - anchors[j]
+        side = np.cross(n_i / np.linalg.norm(n_i), n_j / np.linalg.norm(n_j)) * sign
+        wrap_into(anchors[i], points[i], anchors[j], points[j], config.interference.eps_e_m, side, point)
+        c = point - points[i]
         with np.errstate(invalid="ignore"):  # a random contact may put C on the attachment: NaN both ways
-            u = (point - points[i]) / np.linalg.norm(point - points[i])
+            u = c / np.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
         w[:3, i], w[3:, i] = u, np.cross(r[i], u)
     return w
 
@@ -189,20 +186,31 @@ def test_the_wrapped_wrench_matrix_kernel_is_numpys_bit_for_bit(config, seed):
     contacts of one platform's own pairs (either cable released, either side)."""
     rng = np.random.default_rng(seed)
     for _ in range(30):
-        manager = InterferenceManager(config, ORDER)
         platform = int(rng.integers(2))
-        own = np.flatnonzero(manager.pair_platform == platform)
-        manager.monitor._previous[:] = rng.choice([-1.0, 1.0], len(manager.pairs))
-        used = set()
-        for pair in rng.choice(own, 3, replace=False):
-            cable = int(manager.pairs.first[pair] if rng.random() < 0.5 else manager.pairs.second[pair])
-            if cable not in used:
-                manager.monitor.begin(0, int(pair), cable)
-                used.add(cable)
+        cables = rng.permutation(8)[:6].reshape(3, 2)  # each cable in one contact at most
+        released, support = cables[:, 0].copy(), cables[:, 1].copy()
+        sides = rng.choice([-1.0, 1.0], 3)
         pose = config.platforms[platform].home + rng.normal(0.0, [0.05] * 3 + [0.1] * 3)
         wm = wrench_matrix_at(pose, config.platforms[platform].anchors, config.platforms[platform].attachments)
-        np.testing.assert_array_equal(manager.wrapped(platform, pose, wm), _numpy_wrapped(manager, platform, pose, wm))
-        assert manager.wrapped(1 - platform, pose, wm) is wm  # no contacts of the other platform: W as it is
+        got = wm.copy()
+        wrapped_into(pose, config.platforms[platform].attachments, config.platforms[platform].anchors, released,
+                     support, sides, config.interference.eps_e_m, got)
+        np.testing.assert_array_equal(got, _numpy_wrapped(config, platform, pose, wm, released, support, sides))
+
+
+def test_without_contacts_the_otd_gets_w_as_it_is(config):
+    """The manager's W for the OTD is the DKP's W itself while no cable is in contact."""
+    manager = InterferenceManager(config, ORDER)
+    views = []
+    for p in config.platforms:
+        estimate = np.zeros((ORDER + 1, 6))
+        estimate[0] = p.home
+        views.append(PlatformView(p.home, estimate, np.repeat(p.home[None], config.model_samples + 1, axis=0),
+                                  np.zeros(6), wrench_matrix_at(p.home, p.anchors, p.attachments),
+                                  np.full(8, config.tension.reference_n), 0.0))
+    managed = manager.update(0, views)
+    assert not manager.monitor.contacts and not managed.released.any()
+    assert all(w is v.wrench_matrix for w, v in zip(managed.wrapped, views))
 
 
 def _numpy_model_steps(future, manager, first, second, eps_e, stride=1):
@@ -240,42 +248,44 @@ def test_the_model_steps_stop_early_with_the_same_steps(config, stride):
         future = _moving_future(config, rng, config.horizon_steps)
         pairs = rng.choice(len(manager.pairs), 12, replace=False)
         first, second = manager.pairs.first[pairs], manager.pairs.second[pairs]
-        got = mgr._model_steps(future, manager.attachments, manager.anchors, first, second, eps_e, stride)
+        got = model_steps(future, manager.attachments, manager.anchors, first, second, eps_e, stride)
         np.testing.assert_array_equal(got, _numpy_model_steps(future, manager, first, second, eps_e, stride))
         found += np.isfinite(got).sum()
     assert 0 < found < 40 * 12
 
 
-def test_the_cycles_ieta_kernel_is_its_parts(config):
-    """One call for the cycle's IETA: the paper's methods (_ieta_cycle) and the
-    model's (_model_steps), the logged closest pairs chosen as numpy would."""
+def test_the_cycles_ieta_is_the_chosen_predictor_and_every_one_on_the_closest_pairs(config):
+    """The cycle's IETA: the configured method's steps on every pair near, per
+    platform every method's on its closest pair of its own cables (chosen as
+    numpy would), as each predictor gives them pair by pair; and per platform
+    the first end of its interferences, by eq. (6) on the side each came from."""
     rng = np.random.default_rng(9)
     for method in mgr.METHODS:
         cfg = replace(config, interference=replace(config.interference, ieta_method=method))
-        manager = InterferenceManager(cfg, ORDER)
+        stage = InterferenceManager(cfg, ORDER).ieta
+        pair_platform = stage.cables.pair_platform
         for _ in range(10):
             future = _moving_future(config, rng, config.horizon_steps)
             estimates = np.zeros((2, ORDER + 1, 6))
             estimates[:, 0], estimates[:, 1] = future[:, 0], (future[:, 1] - future[:, 0]) / config.control.period_s
-            near = np.sort(rng.choice(len(manager.pairs), 9, replace=False)).astype(np.int64)
-            l_md = rng.uniform(-0.03, 0.03, len(manager.pairs))
-            ending = (np.array([int(np.flatnonzero(manager.pair_platform == 0)[0])], dtype=np.int64), np.array([1.0]))
-            steps, ieta, ends = mgr._ieta_of_cycle(
-                estimates, future, manager.attachments, manager.anchors, manager.pose_fit.extrapolate,
-                manager.pose_fit.fit, manager.pairs.first, manager.pairs.second, manager.pair_platform, near, l_md,
-                manager.chosen, *ending, cfg.interference.eps_e_m, manager.distance_fit.extrapolate,
-                manager.distance_fit.fit, manager.fe, mgr._COPLANAR_ORDERS, cfg.model_stride)
-            paper = manager.chosen if manager.chosen < mgr.PAPER_METHODS else -1
-            e_steps, logged, e_ends = manager._ieta_steps(near, l_md, estimates, paper, False, ending)
-            model = manager._model_steps(near, future)
-            expected = np.column_stack((logged, np.full(len(logged), np.nan)))
+            near = np.sort(rng.choice(len(pair_platform), 9, replace=False)).astype(np.int64)
+            l_md = rng.uniform(-0.03, 0.03, len(pair_platform))
+            ending = (np.flatnonzero(pair_platform >= 0)[rng.choice(56, 3, replace=False)], rng.choice([-1.0, 1.0], 3))
+            steps, ieta, ends = stage.cycle(near, l_md, estimates, future, ending)
+            every = stage.all_methods(near, estimates, future)
+            np.testing.assert_array_equal(steps, every[:, mgr.METHODS.index(method)])
+            expected, expected_ends = np.full((2, len(mgr.METHODS)), np.nan), np.full(2, np.nan)
+            approach = stage.approach(l_md, estimates, future)
+            end_steps = stage.distance.end_steps(approach, *ending)
             for p in range(2):
-                own = np.flatnonzero(manager.pair_platform[near] == p)
+                own = np.flatnonzero(pair_platform[near] == p)
                 if len(own):
-                    expected[p, mgr._MODEL] = model[own[np.argmin(np.abs(l_md[near[own]]))]]
+                    expected[p] = every[own[np.argmin(np.abs(l_md[near[own]]))]]
+                mine = end_steps[(pair_platform[ending[0]] == p) & np.isfinite(end_steps)]
+                if len(mine):
+                    expected_ends[p] = mine.min()
             np.testing.assert_array_equal(ieta, expected)
-            np.testing.assert_array_equal(ends, e_ends)
-            np.testing.assert_array_equal(steps, model if manager.chosen == mgr._MODEL else e_steps[:, manager.chosen])
+            np.testing.assert_array_equal(ends, expected_ends)
 
 
 def test_the_bounds_kernel_is_the_ramp_loop(config):
@@ -296,8 +306,8 @@ def test_the_bounds_kernel_is_the_ramp_loop(config):
             ramp[p, c] = prev if slacks[p] > pause else prev - (prev - t.min_n) / max(left - margin, 1.0)
         low = np.maximum(t.min_n, previous - step)
         wanted = np.minimum(np.where(released, t.min_n, np.minimum(t.max_n, previous + step)), ramp)
-        lower, upper, limited, ramped = mgr._bounds_with_ramps(previous, released, cables, steps_left, slacks, margin,
-                                                              pause, t.min_n, t.max_n, step)
+        lower, upper, limited, ramped = bounds_with_ramps(previous, released, cables, steps_left, slacks, margin,
+                                                          pause, t.min_n, t.max_n, step)
         np.testing.assert_array_equal(lower, low)
         np.testing.assert_array_equal(upper, np.maximum(wanted, low))
         np.testing.assert_array_equal(limited, (wanted < low - 1e-9).any(axis=1))
@@ -343,9 +353,9 @@ def test_the_model_sampled_every_ten_steps_at_1khz_finds_the_contacts_of_every_s
         velocity = rng.normal(0.0, [0.3] * 3 + [0.5] * 3, (2, 6))
         taus = np.arange(fast.horizon_steps + 1) * fast.control.period_s
         every = homes[:, None] + rng.normal(0.0, 0.02, (2, 1, 6)) + taus[None, :, None] * velocity[:, None]
-        step_by_step = mgr._model_steps(every, manager.attachments, manager.anchors, first, second, eps_e, 1)
-        sampled = mgr._model_steps(np.ascontiguousarray(every[:, ::stride]), manager.attachments, manager.anchors,
-                                   first, second, eps_e, stride)
+        step_by_step = model_steps(every, manager.attachments, manager.anchors, first, second, eps_e, 1)
+        sampled = model_steps(np.ascontiguousarray(every[:, ::stride]), manager.attachments, manager.anchors,
+                              first, second, eps_e, stride)
         met = np.isfinite(step_by_step) & np.isfinite(sampled) & (step_by_step > 0)
         errors.extend(sampled[met] - step_by_step[met])
     errors = np.array(errors)

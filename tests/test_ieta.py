@@ -180,34 +180,35 @@ def test_attachment_point_derivatives_are_those_of_the_moving_platform(left):
 
 
 def test_the_cycles_ieta_is_the_batch_predictors_on_the_extrapolated_cables(config):
-    """The manager's one-call IETA gives, pair by pair, what eq. (6)'s and eq.
+    """The cycle's IETA predictors give, pair by pair, what eq. (6)'s and eq.
     (11)'s batch functions give on the cable vectors' derivatives of eq. (9)."""
     from cdli_hil.control.estimation import ORDER
-    from cdli_hil.interference.manager import InterferenceManager
+    from cdli_hil.interference.predictors import Cables, IetaStage
     from cdli_hil.kinematics.geometry import attachment_derivatives
 
-    manager = InterferenceManager(config, ORDER)
+    cables = Cables.of(config)
+    stage = IetaStage(config, cables, ORDER)
     est = _moving_estimates(np.array([p.home for p in config.platforms]), np.random.default_rng(11))
-    pairs = np.arange(0, len(manager.pairs), 7)
-    steps = manager.ieta_all_methods(pairs, est)
+    pairs = np.arange(0, len(cables.pairs), 7)
+    steps = stage.all_methods(pairs, est)
 
-    d = attachment_derivatives(est, manager.attachments)  # (P, 4, 8, 3)
-    g = d.transpose(0, 2, 1, 3).reshape(len(manager.anchors), 4, 3)
-    g[:, 0] -= manager.anchors
-    i, j = manager.pairs.first[pairs], manager.pairs.second[pairs]
-    eps_e, fe = config.interference.eps_e_m, manager.fe
+    d = attachment_derivatives(est, cables.attachments)  # (P, 4, 8, 3)
+    g = d.transpose(0, 2, 1, 3).reshape(len(cables.anchors), 4, 3)
+    g[:, 0] -= cables.anchors
+    i, j = cables.pairs.first[pairs], cables.pairs.second[pairs]
+    eps_e, fe = config.interference.eps_e_m, config.control.rate_hz
     for column, order in ((1, 2), (2, 3)):
-        expected = ieta_coplanar_batch(manager.anchors[i], g[i], manager.anchors[j], g[j], fe, contact_distance=eps_e,
+        expected = ieta_coplanar_batch(cables.anchors[i], g[i], cables.anchors[j], g[j], fe, contact_distance=eps_e,
                                        orders=np.full(len(pairs), order))
         np.testing.assert_array_equal(steps[:, column], expected)
     assert np.isfinite(steps).any()  # some pairs meet within the time the roots are sought
     # Eq. (6): L_md and its derivatives fitted over +-2 ms of the extrapolated cables.
-    fit = manager.distance_fit
+    fit = stage.distance.fit
     for row, (a, b) in enumerate(zip(i, j)):
         nodes = len(fit.taus)
-        ends_a = manager.anchors[a] + fit.extrapolate @ g[a, :3]  # the cables' platform ends at the fit's instants
-        ends_b = manager.anchors[b] + fit.extrapolate @ g[b, :3]
-        l_md = pair_distances(np.tile(manager.anchors[a], (nodes, 1)), ends_a, np.tile(manager.anchors[b], (nodes, 1)),
+        ends_a = cables.anchors[a] + fit.extrapolate @ g[a, :3]  # the cables' platform ends at the fit's instants
+        ends_b = cables.anchors[b] + fit.extrapolate @ g[b, :3]
+        l_md = pair_distances(np.tile(cables.anchors[a], (nodes, 1)), ends_a, np.tile(cables.anchors[b], (nodes, 1)),
                               ends_b)[2]
         coefficients = fit.fit @ l_md
         coefficients[0] -= np.sign(coefficients[0]) * eps_e

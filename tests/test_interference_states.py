@@ -143,8 +143,9 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
 
     from cdli_hil.harness.simulate import simulate
     from cdli_hil.interference.manager import Commitment, InterferenceManager
+    from cdli_hil.interference.selection import ReleaseSelection
 
-    original_update, original_keeps = InterferenceManager.update, InterferenceManager.keeps_workspace
+    original_update, original_keeps = InterferenceManager.update, ReleaseSelection.keeps_workspace
     l6 = 5  # cable 6 of the left platform
 
     def update(self, cycle, views):
@@ -157,7 +158,7 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
         return l6_keeps_workspace if cable == l6 else original_keeps(self, cable, *args)
 
     monkeypatch.setattr(InterferenceManager, "update", update)
-    monkeypatch.setattr(InterferenceManager, "keeps_workspace", keeps)
+    monkeypatch.setattr(ReleaseSelection, "keeps_workspace", keeps)
     # 1.6 s: the gait's end ramp begins at 0.6 s, after the contact and its outcome.
     outcome = simulate(config.with_duration(1.6), tmp_path, show_progress=False)
     # Releasing L6 here really does lose the platform: why step 1 must be judged again.

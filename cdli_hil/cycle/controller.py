@@ -5,9 +5,10 @@ they bend over their support, so their lengths are not the straight ones),
 estimation (pose and its derivatives), Cartesian impedance control (commanded
 wrench) and the poses the rigid-body model under it predicts over the IETA
 horizon; then for both
-platforms together interference management and IETA (the cycle's tension
-bounds); then per platform OTD with the wrench matrix at the measured pose
-(tension setpoints). Pure computation: no CAN, no clock.
+platforms together interference management and IETA, in one call (the cycle's
+tension bounds, W at the measured pose with the released cables along their
+real direction, and the released cables the next cycle's DKP leaves out); then
+per platform OTD with that W (tension setpoints). Pure computation: no CAN, no clock.
 """
 
 from __future__ import annotations
@@ -16,12 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import Config
+from ..config import CABLES_PER_PLATFORM, Config
 from ..control.dynamics import ClosedLoopPredictor
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
 from ..control.otd import TensionDistributor
-from ..interference.distances import RELEASED
 from ..interference.manager import InterferenceManager, PlatformView
 from ..kinematics.dkp import DkpResult, solve_dkp
 from ..kinematics.geometry import cable_lengths, wrench_matrix_at
@@ -139,18 +139,18 @@ class Controller:
         self.config = config
         self.platforms = [PlatformController(config, i) for i in range(len(config.platforms))]
         self.management = InterferenceManager(config, ORDER)
+        self.released = np.zeros((len(self.platforms), CABLES_PER_PLATFORM), bool)  # the last cycle's released cables
         if load_kernels:
             self.warm_up()
 
     def update(self, t: float, inputs: CycleInputs) -> CycleUpdate:
-        released = (self.management.monitor.states == RELEASED).reshape(len(self.platforms), -1)
         sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p], inputs.tensions[p],
-                           released[p])
+                           self.released[p])
                   for p, pc in enumerate(self.platforms)]
         managed = self.management.update(inputs.cycle, [pc.view(s) for pc, s in zip(self.platforms, sensed)])
-        records = [pc.distribute(s, self.management.wrapped(p, pc.last_pose, pc.last_wrench_matrix), managed.lower[p],
-                                 managed.upper[p], bool(managed.ramped[p]))
+        records = [pc.distribute(s, managed.wrapped[p], managed.lower[p], managed.upper[p], bool(managed.ramped[p]))
                    for p, (pc, s) in enumerate(zip(self.platforms, sensed))]
+        self.released = managed.released
         return CycleUpdate(records, managed)
 
     def warm_up(self) -> None:

@@ -19,7 +19,9 @@ records the controller's own states, on which the baselines are replayed:
   where a ramp yields) is timed in the loop.
 - DKP: :func:`~cdli_hil.kinematics.dkp.solve_dkp` against ``least_squares`` ("lm", "trf"),
   from the previous cycle's DKP pose.
-- interference: the project's compiled pair check against a per-pair numpy loop.
+- interference: the cycle's compiled pair check (the cables at the DKP poses,
+  the 120 common perpendiculars and condition 4 in one pass) against a per-pair
+  numpy loop from the same poses.
 - scaling: DKP + OTD + pair check with 8, 12 and 16 cables per platform, and
   the pair check with IETA (eqs 6-11) on 0, 2, 8 and 32 pairs.
 
@@ -48,8 +50,8 @@ from ..cycle.controller import Controller
 from ..cycle.data import CycleInputs
 from ..drivers.binding import READINGS, DbcBinding, Quantity
 from ..drivers.codec import FrameCodec, frame_alive
-from ..interference.distances import CablePairs, pair_check, pair_distances
-from ..interference.manager import InterferenceManager
+from ..interference.distances import CablePairs, pair_check
+from ..interference.predictors import Cables, IetaStage
 from ..kinematics.dkp import solve_dkp
 from ..kinematics.geometry import attachment_points, cable_vectors, rotation_matrix, rotation_vector, wrench_matrix
 from ..kinematics.workspace import closure_margin
@@ -221,7 +223,7 @@ def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, 
         rec["starts"].append(starts)
         rec["dkp_poses"].append([pc.dkp.pose for pc in result.platforms])
         rec["estimates"].append([pc.estimate for pc in result.platforms])
-        rec["matrices"].append([pc.last_wrench_matrix for pc in controller.platforms])
+        rec["matrices"].append(list(managed.wrapped))
         rec["wrenches"].append([pc.wrench for pc in result.platforms])
         rec["lower"].append(managed.lower)
         rec["upper"].append(managed.upper)
@@ -354,32 +356,34 @@ def _pairs(anchors_per_platform) -> CablePairs:
 
 
 def pair_check_baselines(config: Config, rec: Recorded) -> dict:
-    anchors = np.vstack([p.anchors for p in config.platforms])
-    pairs = _pairs([p.anchors for p in config.platforms])
-    i, j = pairs.first, pairs.second
+    """The cycle's pair check at each recorded DKP pose against the numpy loop
+    from the same poses (the attachment points, then eq. 2 pair by pair); L_md compared."""
+    cables = Cables.of(config)
+    i, j = cables.pairs.first, cables.pairs.second
     vector, loop, worst = [], [], 0.0
     for k in range(min(len(rec.dkp_poses), LOOP_CYCLES)):
-        points = _stacked_points(config, rec.dkp_poses[k])
-        fast, dt = _clocked(pair_distances, anchors[i], points[i], anchors[j], points[j])
+        (l_md, _), dt = _clocked(pair_check, rec.dkp_poses[k], cables.attachments, cables.anchors, i, j)
         vector.append(dt)
-        slow, dt = _clocked(pair_check_loop, anchors, points, i, j)
-        loop.append(dt)
-        worst = max(worst, float(np.max(np.abs(np.array(fast) - np.array(slow)))))
-    return {"pairs": len(pairs), "cycles": len(vector), "project": _percentiles(vector), "loop": _percentiles(loop),
-            "max_difference_m": worst}
+        t0 = time.perf_counter()
+        slow = pair_check_loop(cables.anchors, _stacked_points(config, rec.dkp_poses[k]), i, j)
+        loop.append(time.perf_counter() - t0)
+        worst = max(worst, float(np.max(np.abs(l_md - slow[2]))))
+    return {"pairs": len(cables.pairs), "cycles": len(vector), "project": _percentiles(vector),
+            "loop": _percentiles(loop), "max_difference_m": worst}
 
 
 def ieta_scaling(config: Config, rec: Recorded) -> dict:
     """The pair check followed by IETA on the ``n`` closest pairs, through the
     cycle's own code: eq. (6) on each pair and eq. (11) as quartic and sextic."""
-    manager = InterferenceManager(config, ORDER)
-    first, second = manager.pairs.first, manager.pairs.second
+    cables = Cables.of(config)
+    ieta = IetaStage(config, cables, ORDER)
+    first, second = cables.pairs.first, cables.pairs.second
     cycles = range(min(len(rec.dkp_poses), LOOP_CYCLES))
 
     def one(n: int, k: int) -> None:
-        l_md, _ = pair_check(rec.dkp_poses[k], manager.attachments, manager.anchors, first, second)
+        l_md, _ = pair_check(rec.dkp_poses[k], cables.attachments, cables.anchors, first, second)
         if n:
-            manager.ieta_all_methods(np.argsort(np.abs(l_md))[:n], rec.estimates[k])
+            ieta.all_methods(np.argsort(np.abs(l_md))[:n], rec.estimates[k])
 
     return {str(n): _timed(lambda k, n=n: one(n, k), cycles) for n in IETA_PAIRS}
 
@@ -417,8 +421,8 @@ def _closed_geometry(config: Config, cables: int, poses: np.ndarray, seed: int):
 
 
 def cable_scaling(config: Config, rec: Recorded) -> dict:
-    """Per cycle, for both platforms: DKP (which gives W) and OTD, then the pair
-    check over all pairs of the two platforms' cables."""
+    """Per cycle, for both platforms: DKP (which gives W) and OTD, then the
+    cycle's pair check over all pairs of the two platforms' cables."""
     t = config.tension
     resolution = config.firmware.encoder_resolution_m
     d = config.dkp
@@ -427,6 +431,7 @@ def cable_scaling(config: Config, rec: Recorded) -> dict:
         geometry, margin = _closed_geometry(config, n, rec.true_poses, seed=n)
         pairs = _pairs([a for a, _ in geometry])
         anchors = np.vstack([a for a, _ in geometry])
+        attachments = np.array([b for _, b in geometry])
         i, j = pairs.first, pairs.second
         distributors = [TensionDistributor(n, t.min_n, t.max_n, solver=config.otd.solver) for _ in geometry]
         reference = np.full(n, t.reference_n)
@@ -447,8 +452,7 @@ def cable_scaling(config: Config, rec: Recorded) -> dict:
                 solved.append(otd.solved)
                 cycle += dt + dt2
             t0 = time.perf_counter()
-            points = np.vstack([attachment_points(pose, b) for pose, (_, b) in zip(last, geometry)])
-            pair_distances(anchors[i], points[i], anchors[j], points[j])
+            pair_check(np.array(last), attachments, anchors, i, j)
             dt = time.perf_counter() - t0
             times["pair_check"].append(dt)
             times["total"].append(cycle + dt)

@@ -23,8 +23,6 @@ __all__ = [
     "pair_distances_into",
 ]
 
-_PARALLEL = 1e-12  # |n_c2 x n_c1|^2 below this: no unique common perpendicular
-
 
 def common_perpendicular(
     pm1: np.ndarray, pf1: np.ndarray, pm2: np.ndarray, pf2: np.ndarray
@@ -55,32 +53,25 @@ def pair_distances(
 @njit(cache=True)
 def pair_distances_into(pm1, pf1, pm2, pf2, out):
     """:func:`pair_distances` as one compiled loop over the pairs (a cycle
-    checks 120 of them): ``out`` rows L_c1, L_c2, L_md."""
-    for p in range(len(pm1)):
-        out[0, p], out[1, p], out[2, p] = _perpendicular(pm1[p], pf1[p], pm2[p], pf2[p])
+    checks 120 of them): ``out`` rows L_c1, L_c2, L_md, by the common
+    perpendicular :func:`~cdli_hil.kinematics.wrap.cable_gap` on each pair's
+    anchors and unit directions (pair p's cables rows p and k + p)."""
+    k = len(pm1)
+    anchors, directions = np.empty((2 * k, 3)), np.empty((2 * k, 3))
+    for p in range(k):
+        _cable_into(pm1[p], pf1[p], p, anchors, directions)
+        _cable_into(pm2[p], pf2[p], k + p, anchors, directions)
+    for p in range(k):
+        out[0, p], out[1, p], out[2, p] = cable_gap(anchors, directions, p, k + p)
 
 
 @njit(cache=True)
-def _perpendicular(pm1, pf1, pm2, pf2):
-    """Eq. (2) for one pair of 3-vectors: (L_c1, L_c2, L_md)."""
-    a0, a1, a2 = pf1[0] - pm1[0], pf1[1] - pm1[1], pf1[2] - pm1[2]
+def _cable_into(pm, pf, row, anchors, directions):
+    """The cable from ``pm`` to ``pf``: its anchor and unit direction n_c into ``row``."""
+    a0, a1, a2 = pf[0] - pm[0], pf[1] - pm[1], pf[2] - pm[2]
     norm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm  # n_c1
-    b0, b1, b2 = pf2[0] - pm2[0], pf2[1] - pm2[1], pf2[2] - pm2[2]
-    norm = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-    b0, b1, b2 = b0 / norm, b1 / norm, b2 / norm  # n_c2
-    d0, d1, d2 = pm2[0] - pm1[0], pm2[1] - pm1[1], pm2[2] - pm1[2]
-    c0, c1, c2 = b1 * a2 - b2 * a1, b2 * a0 - b0 * a2, b0 * a1 - b1 * a0  # n_c2 x n_c1
-    cross_sq = c0 * c0 + c1 * c1 + c2 * c2
-    b = a0 * b0 + a1 * b1 + a2 * b2
-    dn1 = d0 * a0 + d1 * a1 + d2 * a2
-    dn2 = d0 * b0 + d1 * b1 + d2 * b2
-    if cross_sq < _PARALLEL:
-        # No unique perpendicular: the one through pm1, the distance of the lines (>= 0).
-        o0, o1, o2 = d0 - dn2 * b0, d1 - dn2 * b1, d2 - dn2 * b2
-        return 0.0, -dn2, np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
-    return ((dn1 - b * dn2) / cross_sq, (b * dn1 - dn2) / cross_sq,
-            (d0 * c0 + d1 * c1 + d2 * c2) / np.sqrt(cross_sq))
+    anchors[row, 0], anchors[row, 1], anchors[row, 2] = pm[0], pm[1], pm[2]
+    directions[row, 0], directions[row, 1], directions[row, 2] = a0 / norm, a1 / norm, a2 / norm
 
 
 def pair_check(poses: np.ndarray, attachments: np.ndarray, anchors: np.ndarray, first: np.ndarray,
@@ -127,8 +118,9 @@ def cables_into(poses, attachments, anchors, needed, points, directions, lengths
 @njit(cache=True)
 def pairs_into(anchors, directions, lengths, first, second, l_md, inside):
     """L_md (eq. 2) and condition (4) of the pairs (``first``, ``second``) of
-    the cables of :func:`cables_into`: the arithmetic of :func:`_perpendicular`
-    on each cable's direction, indexed, without array views."""
+    the cables of :func:`cables_into`: the common perpendicular
+    (:func:`~cdli_hil.kinematics.wrap.cable_gap`) on each cable's direction,
+    indexed, without array views."""
     for q in range(len(first)):
         i, j = first[q], second[q]
         l_c1, l_c2, l_md[q] = cable_gap(anchors, directions, i, j)

@@ -1,8 +1,10 @@
 """Selection of the cable to release (the paper's Fig. 3, steps 1-5, cases 1-4).
 
 Step 1 tests, for each candidate, whether the platform stays in its workspace at
-the pose predicted for the interference (eq. 14) with that cable released; the
-caller supplies that verdict. Step 2 sorts the outcome into four cases:
+the pose predicted for the interference (eq. 14) with that cable released: with
+it released too, the platform can still balance its wrench changed by the
+control margin along each axis, both ways (:meth:`ReleaseSelection.keeps_workspace`,
+the caller giving W at the predicted pose). Step 2 sorts the outcome into four cases:
 
 - case 1, either release keeps the platform in its workspace: steps 3 and 5
   prefer the platform with fewer released cables, step 4 then the cable with
@@ -16,6 +18,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+
+import numpy as np
+from numba import njit
+
+from ..config import CABLES_PER_PLATFORM, Config
+from ..kinematics.workspace import closed_form_feasible, wrench_set_feasible
+from .distances import RELEASED, SUPPORT
 
 
 class Case(IntEnum):
@@ -55,3 +64,82 @@ def select_release(first: Candidate, second: Candidate) -> Selection:
     if second.keeps_workspace:
         return Selection(Case.SECOND_ONLY, second.cable)
     return Selection(Case.UID, None)
+
+
+@njit(cache=True)
+def _release_feasible(wrench_matrix, wrench, released, margin_wrenches, t_min, t_max):
+    """Step 1 in closed form (:func:`~cdli_hil.kinematics.workspace.closed_form_feasible`):
+    1 or 0, or -1 where only an LP can tell (rank-deficient, or 8 active cables)."""
+    active = np.flatnonzero(~released)
+    if not 6 <= len(active) <= 7:
+        return -1
+    w = np.empty((6, len(active)))
+    target = wrench.copy()
+    for i in range(wrench_matrix.shape[1]):
+        if released[i]:
+            target -= wrench_matrix[:, i] * t_min  # released cables still pull with the minimum
+    for k in range(len(active)):
+        w[:, k] = wrench_matrix[:, active[k]]
+    targets = np.empty(margin_wrenches.shape)
+    for r in range(len(targets)):
+        targets[r] = target + margin_wrenches[r]
+    return closed_form_feasible(w, targets, t_min, t_max)
+
+
+@dataclass(frozen=True)
+class ReleaseSelection:
+    """Fig. 3 on the rig's stacked cables: step 1 with the configured control
+    margin, then :func:`select_release`."""
+
+    platform_of: np.ndarray  # (cables,) the platform of each stacked cable
+    margin_wrenches: np.ndarray  # (12, 6): the control margin along each axis, both ways
+    t_min: float
+    t_max: float
+
+    @classmethod
+    def of(cls, config: Config) -> ReleaseSelection:
+        i = config.interference
+        margin = np.r_[i.release_margin_force_n, [i.release_margin_moment_nm] * 3]
+        return cls(np.repeat(np.arange(len(config.platforms)), CABLES_PER_PLATFORM),
+                   np.vstack((np.diag(margin), -np.diag(margin))), config.tension.min_n, config.tension.max_n)
+
+    def keeps_workspace(self, cable: int, wrench_matrix: np.ndarray, wrench: np.ndarray, states: np.ndarray) -> bool:
+        """Step 1: with ``cable`` released too (the cable states S ``states``),
+        can its platform, with W ``wrench_matrix``, still balance its ``wrench``
+        changed by the control margin along each axis, both ways? The feasible
+        wrenches form a convex set, so the whole cross-polytope of these 12
+        wrenches is then available to the controller. Released cables still pull
+        with the minimum tension; a support cable is never released."""
+        if states[cable] == SUPPORT:
+            return False
+        p = self.platform_of[cable]
+        released = states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED
+        released[cable % CABLES_PER_PLATFORM] = True
+        verdict = _release_feasible(np.ascontiguousarray(wrench_matrix), np.ascontiguousarray(wrench), released,
+                                    self.margin_wrenches, self.t_min, self.t_max)
+        if verdict >= 0:
+            return bool(verdict)
+        target = wrench - wrench_matrix[:, released].sum(axis=1) * self.t_min  # rank-deficient or 8 active: the LP
+        return wrench_set_feasible(wrench_matrix, target + self.margin_wrenches, self.t_min, self.t_max, ~released)
+
+    def select(self, first: int, second: int, matrices, wrenches, states: np.ndarray,
+               tensions: np.ndarray) -> int | None:
+        """The cable of the pair (``first``, ``second``) to release, None in
+        case 4 (UID); one already released is released on this contact too
+        (it slides on this cable as well). ``matrices`` and ``wrenches`` per
+        platform (W at the predicted pose, the commanded wrench), ``tensions``
+        the last setpoints per stacked cable."""
+        for cable in (first, second):
+            if states[cable] == RELEASED:
+                return cable
+        candidates = []
+        for cable in (first, second):
+            p = self.platform_of[cable]
+            candidates.append(Candidate(
+                cable=cable,
+                keeps_workspace=self.keeps_workspace(cable, matrices[p], wrenches[p], states),
+                released_on_platform=int(np.sum(states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED)),
+                tension_n=float(tensions[cable]),
+            ))
+        selection = select_release(*candidates)
+        return None if selection.case == Case.UID else selection.released

@@ -1,5 +1,7 @@
 """A released cable folded over its support: the interference point of the
-paper's section III-A, for the simulator (and for the controller to reuse).
+paper's section III-A, and the wrench matrix's column of the folded cable, for
+the simulator and the controller alike; and the common perpendicular of two
+straight cables (eqs 1-2), which both use to tell when cables touch.
 
 In contact a released cable runs from its anchor A to an interference point C on
 the support cable and on to its platform point B; the support stays straight.
@@ -41,6 +43,11 @@ by about d alpha^3 / 30 (5e-8 m at 0.07 rad and d = 4 mm), far below the
 encoder's 5 um; the direction from B to C is the tangent's to within
 d alpha^2 / |CB| (microradians).
 
+In contact the released cable pulls its platform along its real direction,
+from its attachment point B to C: its column of the wrench matrix W is that
+direction and its moment about the platform's centre (:func:`wrapped_column_into`;
+the controller's W of a platform with all its contacts, :func:`wrapped_into`).
+
 The compiled functions (numba, no fastmath) take and return numpy arrays and
 floats; :func:`interference_point` is the documented Python face.
 """
@@ -50,9 +57,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["cable_gap", "interference_point", "wrap_into"]
+from .geometry import rodrigues_into
 
-_PARALLEL = 1e-12  # |u x v|^2 / |v|^2 below this: the cables are parallel, no unique perpendicular
+__all__ = ["cable_gap", "interference_point", "wrap_into", "wrapped_column_into", "wrapped_into"]
+
+_PARALLEL = 1e-12  # |n_c2 x n_c1|^2 (unit directions) below this: the cables are parallel, no unique perpendicular
 _MAX_ITERATIONS = 60  # Newton converges in a handful; bisection alone would need ~50
 _ANGLE_TOLERANCE = 1e-15  # rad: d times this is far below a picometre
 
@@ -99,7 +108,9 @@ def cable_gap(anchors, directions, first, second):
     Parallel cables have no unique perpendicular: the one through the first
     anchor (l1 = 0) with gap >= 0. Indices and directions given, not slices
     and attachments: a kernel's loop over pairs makes no array views and
-    normalises each cable once."""
+    normalises each cable once. The one common perpendicular of the package:
+    the controller's distances (:mod:`cdli_hil.interference.distances`) and the
+    simulator's contacts."""
     a0, a1, a2 = directions[first, 0], directions[first, 1], directions[first, 2]
     b0, b1, b2 = directions[second, 0], directions[second, 1], directions[second, 2]
     d0 = anchors[second, 0] - anchors[first, 0]
@@ -196,3 +207,55 @@ def wrap_into(anchor, attachment, support_anchor, support_attachment, touching, 
         u_a = u0 if a == 0 else u1 if a == 1 else u2
         point[a] = support_anchor[a] + touching * (c * n_a + s * e_a) + z * u_a
     return np.sqrt((da + db) * (da + db) + (zb - za) * (zb - za)), depth
+
+
+@njit(cache=True)
+def wrapped_column_into(anchor, end, support_anchor, support_end, direction, support_direction, side, touching,
+                        lever, point, w, column):
+    """A released cable in contact, from ``anchor`` to its attachment point
+    ``end``, folded over the straight support from ``support_anchor`` to
+    ``support_end`` (:func:`wrap_into`): C into ``point``, and the cable's
+    ``column`` of the wrench matrix ``w`` (6, m) along its real direction, from
+    ``end`` to C, with its moment about the platform's centre (``lever``:
+    ``end`` less the centre). Returns ``(length, depth)``.
+
+    ``direction`` and ``support_direction`` are the two cables' directions
+    (both from anchor to attachment, or both the reverse: the cross product is
+    the same), ``side`` the sign of L_md (eq. 2) before the contact: the
+    released cable came from the side ``side * direction x support_direction``
+    of the support (L_md's direction n_c2 x n_c1 turns continuously through a
+    crossing). ``direction`` may be a view of the column it writes: it is read first."""
+    s = np.empty(3)
+    s[0] = (direction[1] * support_direction[2] - direction[2] * support_direction[1]) * side
+    s[1] = (direction[2] * support_direction[0] - direction[0] * support_direction[2]) * side
+    s[2] = (direction[0] * support_direction[1] - direction[1] * support_direction[0]) * side
+    length, depth = wrap_into(anchor, end, support_anchor, support_end, touching, s, point)
+    c0, c1, c2 = point[0] - end[0], point[1] - end[1], point[2] - end[2]
+    norm = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    u0, u1, u2 = c0 / norm, c1 / norm, c2 / norm
+    w[0, column], w[1, column], w[2, column] = u0, u1, u2
+    w[3, column] = lever[1] * u2 - lever[2] * u1
+    w[4, column] = lever[2] * u0 - lever[0] * u2
+    w[5, column] = lever[0] * u1 - lever[1] * u0
+    return length, depth
+
+
+@njit(cache=True)
+def wrapped_into(pose, attachments, anchors, released, support, sides, touching, w):
+    """W at ``pose`` (given in ``w``, changed in place) of a platform with
+    ``attachments`` and ``anchors`` (m, 3), each released cable in contact
+    (``released`` on ``support``, the platform's cable indices; ``sides`` the
+    sign of L_md before each contact) pulling along its real direction, from
+    its attachment point to the interference point on its straight support
+    (:func:`wrapped_column_into`). The cables' directions and the moment arms
+    are BLAS's products and norms (``@``, ``np.dot``), as numpy's."""
+    rot_t = np.empty((3, 3))
+    rodrigues_into(pose[3], pose[4], pose[5], rot_t)
+    r = attachments @ np.ascontiguousarray(rot_t.T)
+    points = r + pose[:3]
+    point = np.empty(3)
+    for k in range(len(released)):
+        i, j = released[k], support[k]
+        n_i, n_j = points[i] - anchors[i], points[j] - anchors[j]
+        n_i, n_j = n_i / np.sqrt(np.dot(n_i, n_i)), n_j / np.sqrt(np.dot(n_j, n_j))
+        wrapped_column_into(anchors[i], points[i], anchors[j], points[j], n_i, n_j, sides[k], touching, r[i], point, w, i)
