@@ -230,13 +230,12 @@ def wrapped_column_into(anchor, end, support_anchor, support_end, direction, sup
     s[1] = (direction[2] * support_direction[0] - direction[0] * support_direction[2]) * side
     s[2] = (direction[0] * support_direction[1] - direction[1] * support_direction[0]) * side
     length, depth = wrap_into(anchor, end, support_anchor, support_end, touching, s, point)
-    c0, c1, c2 = point[0] - end[0], point[1] - end[1], point[2] - end[2]
-    norm = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-    u0, u1, u2 = c0 / norm, c1 / norm, c2 / norm
-    w[0, column], w[1, column], w[2, column] = u0, u1, u2
-    w[3, column] = lever[1] * u2 - lever[2] * u1
-    w[4, column] = lever[2] * u0 - lever[0] * u2
-    w[5, column] = lever[0] * u1 - lever[1] * u0
+    u = point - end
+    u = u / np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])  # an array's division: C on B gives NaN, not an exception
+    w[0, column], w[1, column], w[2, column] = u[0], u[1], u[2]
+    w[3, column] = lever[1] * u[2] - lever[2] * u[1]
+    w[4, column] = lever[2] * u[0] - lever[0] * u[2]
+    w[5, column] = lever[0] * u[1] - lever[1] * u[0]
     return length, depth
 
 
