@@ -247,9 +247,9 @@ def test_the_model_steps_stop_early_with_the_same_steps(config, stride):
     for _ in range(40):
         future = _moving_future(config, rng, config.horizon_steps)
         pairs = rng.choice(len(manager.pairs), 12, replace=False)
-        first, second = manager.pairs.first[pairs], manager.pairs.second[pairs]
-        got = model_steps(future, manager.attachments, manager.anchors, first, second, eps_e, stride)
-        np.testing.assert_array_equal(got, _numpy_model_steps(future, manager, first, second, eps_e, stride))
+        first, second = manager.pairs.first, manager.pairs.second
+        got = model_steps(future, manager.attachments, manager.anchors, first, second, pairs, eps_e, stride)
+        np.testing.assert_array_equal(got, _numpy_model_steps(future, manager, first[pairs], second[pairs], eps_e, stride))
         found += np.isfinite(got).sum()
     assert 0 < found < 40 * 12
 
@@ -347,15 +347,15 @@ def test_the_model_sampled_every_ten_steps_at_1khz_finds_the_contacts_of_every_s
     rng = np.random.default_rng(11)
     manager = InterferenceManager(fast, ORDER)
     first, second = manager.pairs.first, manager.pairs.second
-    eps_e, errors = 0.004, []
+    pairs, eps_e, errors = np.arange(len(first)), 0.004, []
     for _ in range(60):
         homes = np.array([p.home for p in fast.platforms])
         velocity = rng.normal(0.0, [0.3] * 3 + [0.5] * 3, (2, 6))
         taus = np.arange(fast.horizon_steps + 1) * fast.control.period_s
         every = homes[:, None] + rng.normal(0.0, 0.02, (2, 1, 6)) + taus[None, :, None] * velocity[:, None]
-        step_by_step = model_steps(every, manager.attachments, manager.anchors, first, second, eps_e, 1)
+        step_by_step = model_steps(every, manager.attachments, manager.anchors, first, second, pairs, eps_e, 1)
         sampled = model_steps(np.ascontiguousarray(every[:, ::stride]), manager.attachments, manager.anchors,
-                              first, second, eps_e, stride)
+                              first, second, pairs, eps_e, stride)
         met = np.isfinite(step_by_step) & np.isfinite(sampled) & (step_by_step > 0)
         errors.extend(sampled[met] - step_by_step[met])
     errors = np.array(errors)

@@ -19,15 +19,15 @@ from .base import Approach, Cables, Predictor
 
 
 @njit(cache=True)
-def coplanar_steps(anchors, g, first, second, order, eps_e, fe):
-    """Eq. (11) at Taylor ``order`` (at most that of ``g``) for the pairs
-    (``first``, ``second``) of stacked cables: the steps to the contact at
-    eps_e inside both segments, NaN where none."""
+def coplanar_steps(anchors, g, first, second, pairs, order, eps_e, fe):
+    """Eq. (11) at Taylor ``order`` (at most that of ``g``) for ``pairs``, of
+    the stacked cables (``first``, ``second``) each: the steps to the contact
+    at eps_e inside both segments, NaN where none."""
+    i, j = first[pairs], second[pairs]
     rows = g.shape[1]
-    orders = np.full(len(first), min(order, rows - 1))
-    out = np.full(len(first), np.nan)
-    coplanar_steps_into(anchors[second] - anchors[first], g[first], g[second], orders, INVERSE_FACTORIALS[:rows],
-                        eps_e, fe, out)
+    orders = np.full(len(pairs), min(order, rows - 1))
+    out = np.full(len(pairs), np.nan)
+    coplanar_steps_into(anchors[j] - anchors[i], g[i], g[j], orders, INVERSE_FACTORIALS[:rows], eps_e, fe, out)
     return out
 
 
@@ -40,5 +40,5 @@ class CoplanarPredictor(Predictor):
 
     def steps(self, approach: Approach, pairs: np.ndarray) -> np.ndarray:
         c = self.cables
-        return coplanar_steps(c.anchors, approach.g, c.pairs.first[pairs], c.pairs.second[pairs], self.order,
-                              self.eps_e, self.fe)
+        return coplanar_steps(c.anchors, approach.g, c.pairs.first, c.pairs.second, pairs, self.order, self.eps_e,
+                              self.fe)

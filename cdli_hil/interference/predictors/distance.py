@@ -56,11 +56,12 @@ def _distance_coefficients(anchors, g, first, second, sides, eps_e, extrapolate,
 
 
 @njit(cache=True)
-def distance_steps(anchors, g, first, second, sides, eps_e, extrapolate, fit, fe):
-    """Eq. (6) for the pairs (``first``, ``second``) of stacked cables: the
-    steps to the first root of :func:`_distance_coefficients`' series, NaN where none."""
-    coef = _distance_coefficients(anchors, g, first, second, sides, eps_e, extrapolate, fit)
-    out = np.full(len(first), np.nan)
+def distance_steps(anchors, g, first, second, pairs, sides, eps_e, extrapolate, fit, fe):
+    """Eq. (6) for ``pairs``, of the stacked cables (``first``, ``second``)
+    each: the steps to the first root of :func:`_distance_coefficients`'
+    series, NaN where none."""
+    coef = _distance_coefficients(anchors, g, first[pairs], second[pairs], sides, eps_e, extrapolate, fit)
+    out = np.full(len(pairs), np.nan)
     distance_steps_into(coef, INVERSE_FACTORIALS[:coef.shape[1]], fe, out)
     return out
 
@@ -83,5 +84,5 @@ class DistancePredictor(Predictor):
 
     def _steps(self, approach: Approach, pairs: np.ndarray, sides: np.ndarray) -> np.ndarray:
         c = self.cables
-        return distance_steps(c.anchors, approach.g, c.pairs.first[pairs], c.pairs.second[pairs], sides, self.eps_e,
+        return distance_steps(c.anchors, approach.g, c.pairs.first, c.pairs.second, pairs, sides, self.eps_e,
                               self.fit.extrapolate, self.fit.fit, self.fe)

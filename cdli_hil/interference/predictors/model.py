@@ -17,12 +17,14 @@ from .base import Approach, Cables, Predictor
 
 
 @njit(cache=True)
-def model_steps(future, attachments, anchors, first, second, eps_e, stride):
+def model_steps(future, attachments, anchors, first, second, pairs, eps_e, stride):
     """Eqs (1)-(5) along the poses the model predicts, ``future`` (P, S+1, 6),
-    ``stride`` control steps apart: for each pair (``first``, ``second``) the
-    steps until |L_md| first comes within eps_e on the side it has now (or
-    changes sign), both feet of the perpendicular on the cables; linear
-    between the samples, NaN if not within the horizon."""
+    ``stride`` control steps apart: for each of ``pairs``, of the stacked
+    cables (``first``, ``second``) each, the steps until |L_md| first comes
+    within eps_e on the side it has now (or changes sign), both feet of the
+    perpendicular on the cables; linear between the samples, NaN if not within
+    the horizon."""
+    first, second = first[pairs], second[pairs]
     horizon, k = future.shape[1], len(first)
     out = np.full(k, np.nan)
     if k == 0:
@@ -64,7 +66,7 @@ class ModelPredictor(Predictor):
         if approach.future is None:
             return np.full(len(pairs), np.nan)  # without the model's poses it predicts nothing
         c = self.cables
-        return model_steps(approach.future, c.attachments, c.anchors, c.pairs.first[pairs], c.pairs.second[pairs],
+        return model_steps(approach.future, c.attachments, c.anchors, c.pairs.first, c.pairs.second, pairs,
                            self.eps_e, self.stride)
 
     def pose(self, estimate: np.ndarray, future: np.ndarray, steps: float) -> np.ndarray:

@@ -71,12 +71,13 @@ class IetaStage:
         platforms = len(estimates)
         steps = self.chosen.steps(approach, near) if len(near) else np.zeros(0)
         ieta = np.full((platforms, len(METHODS)), np.nan)
-        closest = closest_rows(near, l_md, self.cables.pair_platform, platforms)
-        found = closest >= 0
-        if found.any():
-            rows = closest[found]
+        closest = closest_rows(near, l_md, self.cables.pair_platform, platforms).tolist()
+        found = [p for p in range(platforms) if closest[p] >= 0]
+        if found:
+            rows = [closest[p] for p in found]
+            logged = near[rows]
             for m, predictor in enumerate(self.predictors):
-                ieta[found, m] = steps[rows] if predictor is self.chosen else predictor.steps(approach, near[rows])
+                ieta[found, m] = steps[rows] if predictor is self.chosen else predictor.steps(approach, logged)
         ends = np.full(platforms, np.nan)
         pairs, sides = ending
         if len(pairs):
