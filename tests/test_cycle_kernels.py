@@ -260,17 +260,19 @@ def test_the_cycles_ieta_is_the_chosen_predictor_and_every_one_on_the_closest_pa
     numpy would), as each predictor gives them pair by pair; and per platform
     the first end of its interferences, by eq. (6) on the side each came from."""
     rng = np.random.default_rng(9)
+    predicted = ended = 0
     for method in mgr.METHODS:
         cfg = replace(config, interference=replace(config.interference, ieta_method=method))
         stage = InterferenceManager(cfg, ORDER).ieta
         pair_platform = stage.cables.pair_platform
+        own_pairs = np.flatnonzero(pair_platform >= 0)
         for _ in range(10):
             future = _moving_future(config, rng, config.horizon_steps)
             estimates = np.zeros((2, ORDER + 1, 6))
             estimates[:, 0], estimates[:, 1] = future[:, 0], (future[:, 1] - future[:, 0]) / config.control.period_s
             near = np.sort(rng.choice(len(pair_platform), 9, replace=False)).astype(np.int64)
             l_md = rng.uniform(-0.03, 0.03, len(pair_platform))
-            ending = (np.flatnonzero(pair_platform >= 0)[rng.choice(56, 3, replace=False)], rng.choice([-1.0, 1.0], 3))
+            ending = (rng.choice(own_pairs, 3, replace=False), rng.choice([-1.0, 1.0], 3))
             steps, ieta, ends = stage.cycle(near, l_md, estimates, future, ending)
             every = stage.all_methods(near, estimates, future)
             np.testing.assert_array_equal(steps, every[:, mgr.METHODS.index(method)])
@@ -286,6 +288,8 @@ def test_the_cycles_ieta_is_the_chosen_predictor_and_every_one_on_the_closest_pa
                     expected_ends[p] = mine.min()
             np.testing.assert_array_equal(ieta, expected)
             np.testing.assert_array_equal(ends, expected_ends)
+            predicted, ended = predicted + np.isfinite(ieta).sum(), ended + np.isfinite(ends).sum()
+    assert predicted and ended  # not NaN alone
 
 
 def test_the_bounds_kernel_is_the_ramp_loop(config):

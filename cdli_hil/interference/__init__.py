@@ -1,6 +1,7 @@
 """Cable-cable interference: distances and the monitor of cable states
-(``distances``, eqs 1-5), IETA (``ieta``, eqs 6-11), the cable selection of Fig. 3
-(``selection``) and one cycle of interference management (``manager``).
+(``distances``, eqs 1-5), IETA (``ieta``, eqs 6-11, and its predictors in the cycle,
+``predictors``), the cable selection of Fig. 3 (``selection``), the OTD bounds with
+the release ramps (``ramps``) and one cycle of interference management (``manager``).
 
 ``cdli_hil.interference`` itself offers the distances, as it did as a module.
 """
