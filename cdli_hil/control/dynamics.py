@@ -31,8 +31,8 @@ from numba import njit
 from scipy.linalg import expm
 
 from ..config import ImpedanceConfig
-from .gait import GaitTrajectory, _derivatives_into, _poses_into
-from .impedance import _impedance_into
+from .gait import GaitTrajectory, derivatives_into, poses_into
+from .impedance import impedance_into
 
 
 class ClosedLoopPredictor:
@@ -92,9 +92,9 @@ def _command_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ra
                   estimate, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, horizon, position, rate,
                   desired, wrench, future):
     """:meth:`ClosedLoopPredictor.command` into ``desired``, ``wrench`` and ``future``."""
-    _derivatives_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, t,
+    derivatives_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, t,
                       desired)
-    _impedance_into(estimate, desired, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, wrench)
-    _poses_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration,
+    impedance_into(estimate, desired, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, wrench)
+    poses_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration,
                 t + horizon, future)
     _closed_loop_into(future, position, rate, estimate[0] - desired[0], estimate[1] - desired[1], future)

@@ -172,19 +172,19 @@ class GaitTrajectory:
         the mean pose of the gait, and the trial starts and ends there at rest;
         started elsewhere, (1 - fade(t)) * (start - home) is added, fade being
         the rising ramp alone (over the whole trial if that is shorter). One
-        compiled call (:func:`_derivatives_into`).
+        compiled call (:func:`derivatives_into`).
         """
         out = np.empty((order + 1, 6))
-        _derivatives_into(*self.kernel_args(), float(t), out)
+        derivatives_into(*self.kernel_args(), float(t), out)
         return out
 
     def poses(self, times: np.ndarray) -> np.ndarray:
         """The desired pose at each of ``times`` (n, 6), as row 0 of
         :meth:`derivatives` gives it, in one compiled pass over the times
-        (:func:`_poses_into`)."""
+        (:func:`poses_into`)."""
         times = np.ascontiguousarray(times, dtype=float)
         out = np.empty((len(times), 6))
-        _poses_into(*self.kernel_args(), times, out)
+        poses_into(*self.kernel_args(), times, out)
         return out
 
 
@@ -242,7 +242,7 @@ def _binomial(n, k):
 
 
 @njit(cache=True)
-def _derivatives_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, t,
+def derivatives_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, t,
                       out):
     """:meth:`GaitTrajectory.derivatives` into ``out`` (order+1, 6): the
     Fourier series at ``t + shift`` times the product of the rising and the
@@ -273,7 +273,7 @@ def _derivatives_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset
 
 
 @njit(cache=True)
-def _poses_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, times, out):
+def poses_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration, times, out):
     """:meth:`GaitTrajectory.poses` into ``out`` (n, 6): the series at each of
     ``times`` plus home; unless every time lies between the ramps, scaled
     about home by the amplitude, plus the faded start offset (in numpy's

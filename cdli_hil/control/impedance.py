@@ -28,7 +28,7 @@ from .gait import GRAVITY
 
 
 @njit(cache=True)
-def _impedance_into(estimate, desired, foot_platform, mass, inertia_body, w_p, z_p, w_r, z_r, out):
+def impedance_into(estimate, desired, foot_platform, mass, inertia_body, w_p, z_p, w_r, z_r, out):
     """The commanded cable wrench ``[f, n]`` (frame axes, moment about the platform
     origin) into ``out`` (6,): ``estimate`` and ``desired`` hold rows pose,
     velocity, acceleration (at least 3), ``foot_platform`` is the sensor's

@@ -55,6 +55,7 @@ from ..interference.predictors import Cables, IetaStage
 from ..kinematics.dkp import solve_dkp
 from ..kinematics.geometry import attachment_points, cable_vectors, rotation_matrix, rotation_vector, wrench_matrix
 from ..kinematics.workspace import closure_margin
+from ..runtime.runfolder import RunFolder
 from .baselines import (
     BOUND_TOLERANCE_N,
     QuadprogDistributor,
@@ -603,9 +604,7 @@ def _simulation_timed(config: Config, any_cpu: bool) -> dict[str, float]:
         # The simulator's speed on this config's frames, at rates its bus would not carry (1 kHz classic).
         outcome = simulate(config, Path(tmp), show_progress=False, on_cycle=mark, ignore_bus_load=True,
                            any_cpu=any_cpu)
-        with open(Path(tmp) / "cycles.csv") as log:
-            column = log.readline().rstrip("\n").split(",").index("wall_update_us")
-            update = [float(row.split(",")[column]) for row in log.readlines()[first:]]
+        update = RunFolder(Path(tmp)).log["wall_update_us"][first:]
     start, end = marks.get("start", marks["end"]), marks["end"]
     timed = max(end[0] - start[0], 1)
     wall, controller, simulator, process = (1e6 * (b - a) / timed for a, b in zip(start[1:], end[1:]))
@@ -614,7 +613,7 @@ def _simulation_timed(config: Config, any_cpu: bool) -> dict[str, float]:
     cpus = steal.get("end", {}).keys() if outcome.summary["cpu"] is None else [outcome.summary["cpu"]]
     stolen = sum(steal["end"][c] - steal["start"][c] for c in cpus) if len(steal) == 2 and cpus else None
     return {"x_realtime": outcome.summary["sim_speed_x_realtime"], "wall_us_per_cycle": wall,
-            "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if update else float("nan"),
+            "controller_thread_us": controller, "controller_update_us": float(np.mean(update)) if len(update) else float("nan"),
             "simulator_thread_us": simulator, "other_threads_us": process - controller - simulator,
             "handover_us": wall - controller - simulator,
             "steal_share": None if stolen is None else

@@ -47,7 +47,6 @@ diverge too. Exit status: 0 all match, 3 a divergence.
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections import Counter
@@ -62,6 +61,7 @@ from ..drivers.bus import BusOptions, open_bus
 from ..drivers.codec import E2EError, FrameCodec
 from ..drivers.nodes import open_dbc_rig
 from ..runtime.exitcode import ExitCode
+from ..runtime.runfolder import RunFolder
 from ..runtime.runlog import write_summary
 from ..runtime.trial import prepare_run_folder, run_trial
 from ..safety.watchdog import Reason
@@ -316,13 +316,13 @@ class ReplayNode:
 
 def _recorded_summary(log: Path) -> dict:
     """The ``summary.json`` beside the log, or {} when there is none."""
-    summary_path = log.parent / "summary.json"
-    if not summary_path.exists():
+    recorded = RunFolder(log.parent)
+    if not (recorded.path / "summary.json").exists():
         return {}
     try:
-        return json.loads(summary_path.read_text())
+        return recorded.summary
     except (OSError, ValueError) as exc:
-        raise ReplayError(f"{summary_path}: cannot read the recorded run's summary: {exc}") from None
+        raise ReplayError(f"{recorded.path / 'summary.json'}: cannot read the recorded run's summary: {exc}") from None
 
 
 def replay_config(log: Path, config_path: str | None = None, rate_hz: float | None = None) -> Config:
