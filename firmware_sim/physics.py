@@ -4,22 +4,26 @@ platforms and their 16 winches in one call, on plain arrays mutated in place.
 One step (semi-implicit Euler, ``dt``):
 
 * the cables at the step's pose, and cable-cable contact (the paper's section
-  III-A, :mod:`cdli_hil.kinematics.wrap`), per pair of cables of one platform
-  (pairs across the platforms keep >= 188 mm apart: the config's geometry):
-  two cables whose axes come closer than the touching distance, the feet of
-  their common perpendicular on both, touch. The one with the lower tension at
-  that instant is released (folded), the other its support; the contact lasts
-  while the straight released cable would be closer than the touching distance
-  on the side the pair approached from, or past it, and its feet stay on both
-  cables. Meanwhile the released cable runs anchor -> C -> attachment: its drum
-  pays out that length (the encoder reads it, a braked drum's spring stretches
-  it) and its tension pulls the platform along attachment -> C. The support
-  stays straight: the contact force it takes, about the released tension times
-  the fold angle (at most 20 N x 0.07 rad = 1.4 N on the default trial), is neglected,
-  as the paper neglects it. A cable is released in one contact at a time (a
-  touch whose two cables are both released elsewhere is not modelled: the rig's
-  geometry has one crossing pair per platform). A touching distance of zero
-  (cables without thickness) never touches: they pass through each other;
+  III-A, :mod:`cdli_hil.kinematics.wrap`), per pair of the 16 cables, those of
+  one platform and those across the platforms alike (the 120 the controller
+  watches): two cables whose axes come closer than the touching distance, the
+  feet of their common perpendicular on both, touch. The one with the lower
+  tension at that instant is released (folded), the other its support; the
+  contact lasts while the straight released cable would be closer than the
+  touching distance on the side the pair approached from, or past it, and its
+  feet stay on both cables. Meanwhile the released cable runs anchor -> C ->
+  attachment: its drum pays out that length (the encoder reads it, a braked
+  drum's spring stretches it) and its tension pulls its own platform along
+  attachment -> C. The support stays straight, whichever platform it belongs
+  to: the contact force it takes, about the released tension times the fold
+  angle (at most 20 N x 0.07 rad = 1.4 N for a released cable at the minimum),
+  is neglected, as the paper neglects it: neither the support's length nor its
+  direction at its platform changes, so a contact across the platforms moves
+  only the released cable's platform. A cable is released in one contact at a
+  time, the pairs taken in order (a platform's own pairs first, then those
+  across); a touch whose two cables are both released elsewhere is not
+  modelled. A touching distance of zero (cables without thickness) never
+  touches: they pass through each other;
 * winch tension loop: ``t'' = wn^2 (command - t) - 2 zeta wn t'``, the command
   being the setpoint ``latency`` steps ago (the current one until that many
   steps have passed); only pretensioned winches that are neither braked nor
@@ -49,51 +53,54 @@ from cdli_hil.kinematics.wrap import cable_gap, wrapped_column_into
 
 @njit(cache=True)
 def cables_into(t, touching, position, rotation, anchors, attachments, tension,
-                pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
+                pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
                 lengths, w):
     """The cables of both platforms at time ``t``: lengths (2, 8) and wrench
     matrices W (2, 6, 8) into ``lengths`` and ``w``, the released cables' along
     their folded path; the contacts updated first (module docstring).
 
-    Per pair (``pair_platform``, ``pair_first``, ``pair_second``), updated in
-    place: ``side`` (+-1, 0 unknown) the sign of the gap (eq. 2's L_md) before a
-    contact, ``gap``/``gap_time`` the last gap and its time (a touch's time is
+    Cables are numbered across both platforms (cable ``p * 8 + i`` is cable i
+    of platform p). Per pair (``pair_first``, ``pair_second``: two such
+    numbers, of one platform or of both), updated in place: ``side`` (+-1, 0
+    unknown) the sign of the gap (eq. 2's L_md) before a contact,
+    ``gap``/``gap_time`` the last gap and its time (a touch's time is
     interpolated from them to the touching distance), ``released`` the cable
-    released in a contact (-1: none), ``touched_at`` its touch's time, ``depth``
-    how far the straight released cable is inside the touching distance and
-    ``point`` the interference point C. A second call at the same time and pose
-    changes nothing.
+    released in a contact (its number; -1: none), ``touched_at`` its touch's
+    time, ``depth`` how far the straight released cable is inside the touching
+    distance and ``point`` the interference point C. A second call at the same
+    time and pose changes nothing.
     """
     n_platforms, n_cables = lengths.shape
+    n = n_platforms * n_cables
     # Both platforms' cables stacked (cable p * n_cables + i): the pair loop indexes, it makes no views.
-    stacked = anchors.reshape((n_platforms * n_cables, 3))
-    ends, directions = np.empty((n_platforms * n_cables, 3)), np.empty((n_platforms * n_cables, 3))
+    stacked, straight, strain = anchors.reshape((n, 3)), lengths.reshape(n), tension.reshape(n)
+    ends, directions = np.empty((n, 3)), np.empty((n, 3))
     for p in range(n_platforms):
         geometry_into(position[p], rotation[p], anchors[p], attachments[p], lengths[p], w[p])
         for i in range(n_cables):
             for a in range(3):
                 directions[p * n_cables + i, a] = -w[p, a, i]  # n_c: anchor to attachment
                 ends[p * n_cables + i, a] = anchors[p, i, a] - lengths[p, i] * w[p, a, i]
-    wrapped = np.zeros((n_platforms, n_cables), dtype=np.bool_)
+    wrapped = np.zeros(n, dtype=np.bool_)
     gaps, inside = np.empty(len(released)), np.empty(len(released), dtype=np.bool_)
     for q in range(len(released)):
-        p, i, j = pair_platform[q], pair_first[q], pair_second[q]
-        l1, l2, gaps[q] = cable_gap(stacked, directions, p * n_cables + i, p * n_cables + j)
-        inside[q] = 0.0 < l1 < lengths[p, i] and 0.0 < l2 < lengths[p, j]
+        i, j = pair_first[q], pair_second[q]
+        l1, l2, gaps[q] = cable_gap(stacked, directions, i, j)
+        inside[q] = 0.0 < l1 < straight[i] and 0.0 < l2 < straight[j]
         if released[q] >= 0:
             if side[q] * gaps[q] >= touching or not inside[q]:
                 released[q] = -1  # cleared on its side, or slid off a cable's end
             else:
-                wrapped[p, released[q]] = True
+                wrapped[released[q]] = True
     for q in range(len(released)):
-        p, i, j, g = pair_platform[q], pair_first[q], pair_second[q], gaps[q]
+        i, j, g = pair_first[q], pair_second[q], gaps[q]
         if released[q] < 0 and inside[q] and abs(g) < touching:
             sign = side[q] if side[q] != 0.0 else (1.0 if g >= 0.0 else -1.0)
-            lower, higher = (j, i) if tension[p, j] < tension[p, i] else (i, j)
-            chosen = lower if not wrapped[p, lower] else higher if not wrapped[p, higher] else -1
+            lower, higher = (j, i) if strain[j] < strain[i] else (i, j)
+            chosen = lower if not wrapped[lower] else higher if not wrapped[higher] else -1
             if chosen >= 0:
                 released[q], side[q] = chosen, sign
-                wrapped[p, chosen] = True
+                wrapped[chosen] = True
                 before, now = sign * gap[q], sign * g
                 touched_at[q] = t
                 if before > touching and gap_time[q] < t:  # the crossing of the touching distance, linearly
@@ -105,12 +112,12 @@ def cables_into(t, touching, position, rotation, anchors, attachments, tension,
         r = released[q]
         if r < 0:
             continue
-        p, i, j = pair_platform[q], pair_first[q], pair_second[q]
-        s = j if r == i else i
-        b, c = p * n_cables + r, p * n_cables + s
+        s = pair_second[q] if r == pair_first[q] else pair_first[q]
+        p, i = r // n_cables, r % n_cables  # the released cable's platform: the one it pulls
         # The directions: W's columns as they stand (a support released in another contact: its folded one).
-        lengths[p, r], depth[q] = wrapped_column_into(stacked[b], ends[b], stacked[c], ends[c], w[p, :3, r], w[p, :3, s],
-                                                      side[q], touching, ends[b] - position[p], point[q], w[p], r)
+        lengths[p, i], depth[q] = wrapped_column_into(stacked[r], ends[r], stacked[s], ends[s], w[p, :3, i],
+                                                      w[s // n_cables, :3, s % n_cables], side[q], touching,
+                                                      ends[r] - position[p], point[q], w[p], i)
 
 
 @njit(cache=True)
@@ -141,23 +148,28 @@ def foot_wrench_into(rotation, force, cop, wrench):
 
 
 @njit(cache=True)
-def deepest_into(platform, first, second, released, depth, touched_at, tension, t, report):
-    """:meth:`firmware_sim.prototype.ContactStates.deepest` into ``report`` (platforms, 5),
-    zero where a platform has no contact in progress: per platform the pair of the
-    greatest depth (the first of equals), its released and support cable (from 1),
-    depth, the released cable's tension and ``t`` less the time of the touch."""
-    for p in range(report.shape[0]):
+def deepest_into(first, second, released, depth, touched_at, tension, t, report):
+    """Each platform's deepest contact in progress into ``report`` (platforms,
+    5), zero where it has none: among the contacts whose released cable is the
+    platform's (a contact across the platforms counts for the released cable's,
+    the one it moves), the greatest depth (the first pair of equals); its
+    released cable's number on the platform (from 1), its support's (1-8: of
+    this platform; 9-16: cable 1-8 of the other one), the depth, the released
+    cable's tension and ``t`` less the time of the touch."""
+    n_platforms, n_cables = tension.shape
+    for p in range(n_platforms):
         q = -1
-        for n in range(len(platform)):
-            if platform[n] == p and released[n] >= 0 and (q < 0 or depth[n] > depth[q]):
+        for n in range(len(first)):
+            if released[n] >= 0 and released[n] // n_cables == p and (q < 0 or depth[n] > depth[q]):
                 q = n
         if q < 0:
             continue
         r = released[q]
-        report[p, 0] = r + 1
-        report[p, 1] = (second[q] if r == first[q] else first[q]) + 1
+        s = second[q] if r == first[q] else first[q]
+        report[p, 0] = r % n_cables + 1
+        report[p, 1] = s % n_cables + 1 + (0 if s // n_cables == p else n_cables)
         report[p, 2] = depth[q]
-        report[p, 3] = tension[p, r]
+        report[p, 3] = tension[p, r % n_cables]
         report[p, 4] = t - touched_at[q]
 
 
@@ -199,7 +211,7 @@ AT_LENGTH, AT_TENSION, AT_BRAKE, AT_WRENCH, AT_SATURATED, AT_TRUTH, AT_CONTACT =
 
 @njit(cache=True)
 def readings_into(t, touching, position, rotation, anchors, attachments, tension, brake, poses,
-                  pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
+                  pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
                   force, cop, draws, noise, full_scale, resolution, at, readings):
     """Every sensor's reading at ``t``, into the flat vector ``readings``, each
     (platforms, columns) array row by row from ``readings[at[AT_...]]``: the
@@ -209,13 +221,13 @@ def readings_into(t, touching, position, rotation, anchors, attachments, tension
     and each platform's deepest contact (:func:`deepest_into`)."""
     n_platforms, n_cables = tension.shape
     lengths, ws = np.empty((n_platforms, n_cables)), np.empty((n_platforms, 6, n_cables))
-    cables_into(t, touching, position, rotation, anchors, attachments, tension, pair_platform, pair_first,
-                pair_second, side, gap, gap_time, released, touched_at, depth, point, lengths, ws)
+    cables_into(t, touching, position, rotation, anchors, attachments, tension, pair_first, pair_second,
+                side, gap, gap_time, released, touched_at, depth, point, lengths, ws)
     encoders, wrench, saturated = np.empty((n_platforms, n_cables)), np.empty((n_platforms, 6)), np.empty(
         n_platforms, np.bool_)
     sensors_into(lengths, rotation, force, cop, draws, noise, full_scale, resolution, encoders, wrench, saturated)
     report = np.zeros((n_platforms, 5))
-    deepest_into(pair_platform, pair_first, pair_second, released, depth, touched_at, tension, t, report)
+    deepest_into(pair_first, pair_second, released, depth, touched_at, tension, t, report)
     for p in range(n_platforms):
         for i in range(n_cables):
             readings[at[AT_LENGTH] + p * n_cables + i] = encoders[p, i]
@@ -257,14 +269,14 @@ def _winch_step(step, dt, wn, zeta, max_tension, tension, tension_rate, setpoint
 @njit(cache=True)
 def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass, gravity, inertia, inertia_inv,
               anchors, attachments, load_force, load_cop, touching,
-              pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
+              pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
               position, velocity, rotation, omega,
               tension, tension_rate, setpoint, pretensioned, brake, stuck, broken, locked_length, in_flight):
     """Integrate ``steps`` physics steps from global step number ``first``.
 
     ``load_force``/``load_cop`` (steps, 2, 3): the walker's load at each step.
     ``touching``: the distance between two cables' axes when they touch;
-    ``pair_platform`` .. ``point`` the pairs and contacts of :func:`cables_into`,
+    ``pair_first`` .. ``point`` the pairs and contacts of :func:`cables_into`,
     updated at the start of each step (arrays one by one: numba types a tuple
     argument at each call, in Python).
     ``in_flight`` (latency steps, 2, 8): the setpoints on their way to the
@@ -280,7 +292,7 @@ def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass,
     for s in range(steps):
         # The cables at this step's pose, before its tensions: as the sensors would sample them.
         cables_into((first + s) * dt, touching, position, rotation, anchors, attachments, tension,
-                    pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
+                    pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
                     lengths, ws)
         _winch_step(first + s, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, in_flight)
         for p in range(n_platforms):

@@ -17,6 +17,7 @@ walker's load, a function of time alone, is tabulated ahead for it in blocks.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 
@@ -73,11 +74,11 @@ class WinchStates:
 
 @dataclass
 class ContactStates:
-    """The cable pairs of each platform and their contacts (the arrays of
-    :func:`firmware_sim.physics.cables_into`), one entry per pair."""
+    """The cable pairs of both platforms and their contacts (the arrays of
+    :func:`firmware_sim.physics.cables_into`), one entry per pair; cables
+    numbered across the platforms (``p * 8 + i``)."""
 
-    platform: np.ndarray  # (n,) int: the pair's platform ...
-    first: np.ndarray  # ... and its two cables (from 0), first < second
+    first: np.ndarray  # (n,) int: the pair's two cables, first < second
     second: np.ndarray
     side: np.ndarray  # +-1: the sign of the gap (L_md) before a contact; 0 before the first look
     gap: np.ndarray  # the gap at the last look, and its time
@@ -89,19 +90,22 @@ class ContactStates:
 
     @classmethod
     def of(cls, anchors: np.ndarray) -> ContactStates:
-        """Every pair of cables of each platform, but those sharing an anchor
-        (their gap is zero by construction)."""
-        pairs = [(p, i, j) for p in range(anchors.shape[0]) for i in range(anchors.shape[1])
-                 for j in range(i + 1, anchors.shape[1]) if not np.allclose(anchors[p, i], anchors[p, j])]
-        platform, first, second = (np.array(column, dtype=np.int64) for column in zip(*pairs))
+        """Every pair of the cables of ``anchors`` (platforms, cables, 3) but those
+        sharing an anchor (their gap is zero by construction): each platform's own
+        pairs first, then those across the platforms (a cable is released in the
+        first of its pairs to touch in a step: the physics' order)."""
+        stacked, per_platform = anchors.reshape(-1, 3), anchors.shape[1]
+        pairs = [(i, j) for i, j in combinations(range(len(stacked)), 2) if not np.allclose(stacked[i], stacked[j])]
+        pairs.sort(key=lambda pair: pair[0] // per_platform != pair[1] // per_platform)  # stable: own pairs first
+        first, second = (np.array(column, dtype=np.int64) for column in zip(*pairs))
         n = len(pairs)
-        return cls(platform, first, second, side=np.zeros(n), gap=np.full(n, np.nan), gap_time=np.full(n, np.nan),
+        return cls(first, second, side=np.zeros(n), gap=np.full(n, np.nan), gap_time=np.full(n, np.nan),
                    released=np.full(n, -1, dtype=np.int64), touched_at=np.full(n, np.nan), depth=np.zeros(n),
                    point=np.zeros((n, 3)))
 
     @property
-    def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.platform, self.first, self.second
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.first, self.second
 
     @property
     def state(self) -> tuple[np.ndarray, ...]:

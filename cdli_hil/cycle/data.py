@@ -20,9 +20,10 @@ from ..kinematics.dkp import DkpResult
 __all__ = ["CONTACT_FIELDS", "REJECTIONS", "CycleInputs", "CycleUpdate", "PlatformCycle", "no_contacts"]
 
 # A platform's deepest cable-cable contact as the simulator reports it (truth, never
-# a control input): the released and the support cable's numbers (0: none), the
-# straight released cable's depth inside the touching distance (m), its tension (N)
-# and the time since the cables touched (s).
+# a control input): the released and the support cable's numbers (0: none; a support
+# 9-16 is cable 1-8 of the other platform), the straight released cable's depth
+# inside the touching distance (m), its tension (N) and the time since the cables
+# touched (s).
 CONTACT_FIELDS = ("released", "support", "depth_m", "tension_n", "age_s")
 
 # Why a frame of the rig was rejected: stamped for an earlier cycle (within half

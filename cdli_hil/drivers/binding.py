@@ -26,7 +26,9 @@ loops index arrays and format no names.
 
 ``SIM_CONTACT`` is the platform's deepest cable-cable contact in progress, as
 the simulator folds the cables (the paper's section III-A): the released and
-the support cable's numbers (0 for none), the depth of the straight released
+the support cable's numbers (0 for none; the released cable is the platform's,
+its support 1-8 the platform's too or 9-16 cable 1-8 of the other platform, a
+contact between both platforms), the depth of the straight released
 cable inside the touching distance (m), the released cable's true tension (N)
 and the time since the cables touched (s), in the order of
 :data:`~cdli_hil.cycle.data.CONTACT_FIELDS`, the columns of

@@ -3,7 +3,8 @@ and the physical touches of its cables.
 
 A touch is the simulator's truth, the ``contact_<side>_*`` columns the rig's
 ``SIM_CONTACT`` frames fill (:mod:`.runlog`), never the controller's own
-events: each platform's deepest contact of two cables begins in a cycle where
+events: each platform's deepest contact of two cables (its own, or one of its
+cables folded over the other platform's: ``support`` 9-16) begins in a cycle where
 there was none, where another pair's was, or where its age fell (it ended and
 began again between two samples), and lasts until the first cycle that is not
 it. It happened at the cycle of its first sample less that sample's age, in
@@ -21,15 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import SIDES
+from ..config import CABLES_PER_PLATFORM, SIDES, cable_label
 
 
 @dataclass(frozen=True)
 class Touch:
-    """One physical touch of two cables of a platform, from the simulator's truth."""
+    """One physical touch of two cables, from the simulator's truth: of a
+    platform's own, or of both platforms (counted for the released cable's)."""
 
-    side: str
-    pair: str  # e.g. "L2-L6", as the events name it
+    side: str  # the platform of the released cable
+    pair: str  # e.g. "L2-L6", or "L2-R6" across the platforms, as the events name it
     released: str  # the cable the simulator wrapped over the other, e.g. "L2"
     first: int  # the cycle of its first sample
     at: float  # the touch in cycles, continuous: ``first`` less that sample's age
@@ -68,11 +70,22 @@ def platform_touches(log: dict[str, np.ndarray], side: str, period_s: float) -> 
         until = k + 1 + int(after[0]) if len(after) else len(released)
         cable, other = int(released[k]), int(support[k])
         at = k - age[k] / period_s
+        ends = sorted((_cable(side, cable), _cable(side, other)))
         found.append(Touch(
-            side, f"{side}{min(cable, other)}-{side}{max(cable, other)}", f"{side}{cable}", k, float(at), until,
+            side, "-".join(map(cable_label, ends)), f"{side}{cable}", k, float(at), until,
             float(age[until - 1]), float(np.interp(at, cycles, log[f"meas_{side}{cable}"])),
             int(np.nansum(log[f"contact_{side}_loaded"][k:until])), float(log[f"contact_{side}_depth_mm"][k:until].max())))
     return found
+
+
+def _cable(side: str, number: int) -> int:
+    """The cable ``number`` of a ``SIM_CONTACT`` of platform ``side`` in both
+    platforms' order (:func:`~cdli_hil.config.cable_label`'s): 1-8 the
+    platform's own, 9-16 cable 1-8 of the other platform."""
+    p = SIDES.index(side)
+    if number > CABLES_PER_PLATFORM:
+        p, number = 1 - p, number - CABLES_PER_PLATFORM
+    return p * CABLES_PER_PLATFORM + number - 1
 
 
 def touches(log: dict[str, np.ndarray], period_s: float) -> list[Touch] | None:

@@ -7,7 +7,8 @@ timings; every other column is a deterministic function of config and seed, and
 
 The ``contact_<side>_*`` columns are the simulator's truth of each platform's
 deepest cable-cable contact (``SIM_CONTACT``; NaN from a rig that reports
-none): the released and the support cable (0 for none), depth (mm), the
+none): the released and the support cable (0 for none; a support 9-16 is
+cable 1-8 of the other platform: a contact between both), depth (mm), the
 released cable's tension (N), the time since its cables touched (s), and
 ``loaded`` (1 while the released cable pulls more than twice the minimal
 tension: a contact that rubs under load). The controller never sees them;
