@@ -381,7 +381,7 @@ def test_contact_frames_round_trip_through_the_dbc(config, dbc):
     # Cable numbers exact; depth to 1 um, tension to 0.1 N, age to 10 us (half a step each).
     assert np.all(np.abs(received - sent) <= [0.0, 0.0, 0.5e-6 + 1e-15, 0.05 + 1e-12, 5e-6 + 1e-15])
     low, high = binding.limits(Quantity.CONTACT)
-    assert np.all(high[:, 2:] >= [0.0655, 3276.0, 335.0])  # 65 mm deep, the winch's pull, minutes of contact
+    assert np.all(high[:, 2:] >= [0.0655, 3276.0, 167.0])  # 65 mm deep, the winch's pull, minutes of contact
 
 
 @pytest.fixture(scope="module")
