@@ -50,6 +50,12 @@ def load_log(path: Path) -> dict[str, np.ndarray]:
     return {name: data[:, i] for i, name in enumerate(header)}
 
 
+def load_events(path: Path) -> list[dict[str, str]]:
+    """``events.csv``'s interference events: cycle, kind, pair, cable, steps (as text)."""
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def platform_touches(log: dict[str, np.ndarray], side: str, period_s: float) -> list[Touch] | None:
     """The touches of platform ``side`` in time order; None from a rig that
     reports no contacts (the columns NaN throughout)."""
@@ -112,9 +118,8 @@ class RunFolder:
 
     @cached_property
     def events(self) -> list[dict[str, str]]:
-        """``events.csv``'s interference events: cycle, kind, pair, cable, steps (as text)."""
-        with open(self.path / "events.csv", newline="") as f:
-            return list(csv.DictReader(f))
+        """``events.csv``'s interference events (:func:`load_events`)."""
+        return load_events(self.path / "events.csv")
 
     @property
     def period_s(self) -> float:

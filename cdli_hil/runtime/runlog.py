@@ -30,7 +30,8 @@ import orjson
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
 from ..cycle.data import CONTACT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
-from .runfolder import contact_summary, load_log
+from .runfolder import contact_summary, load_events, load_log
+from .scoring import TARGETS, haptic_summary
 
 CABLES = range(1, CABLES_PER_PLATFORM + 1)  # cable numbers, from 1
 AXES = ("x", "y", "z", "rx", "ry", "rz")
@@ -208,9 +209,14 @@ def _percentiles(values: np.ndarray) -> dict[str, float | None]:
     return {k: float(np.percentile(values, q)) if len(values) else None for k, q in keys}
 
 
-def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None = None) -> dict:
-    """Build ``summary.json`` content from the per-cycle log."""
+def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None = None,
+              sole_height_m: float | None = None) -> dict:
+    """Build ``summary.json`` content from the per-cycle log and the events beside
+    it; each platform's haptic figures from the simulator's truth (:mod:`.scoring`:
+    the foot's offset needs the platform's ``sole_height_m``, ``[walker]``'s)."""
     log = load_log(path)
+    events_path = path.with_name("events.csv")
+    events = load_events(events_path) if events_path.exists() else None
     platforms = {}
     setpoints, measured = [], []
     for s, name in zip(SIDES, PLATFORM_NAMES):
@@ -222,6 +228,7 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
             "wrench_residual_n": _stats(log[f"wres_{s}"]),
             "dkp_iterations_max": _finite_max(log[f"dkp_iter_{s}"]),
             **contact_summary(log, s, 1.0 / rate_hz),
+            **haptic_summary(log, events, s, 1.0 / rate_hz, sole_height_m),
         }
         setpoints.append(np.column_stack([log[f"sp_{s}{i}"] for i in CABLES]))
         measured.append(np.column_stack([log[f"meas_{s}{i}"] for i in CABLES]))
@@ -275,6 +282,7 @@ def format_summary(summary: dict) -> str:
         if p.get("contacts") is not None:  # only the simulator's SIM_CONTACT frames carry them
             lines.append(f"{name + ' cable contacts':<28}{p['contacts']}, {p['contact_s']:.3f} s in contact, "
                          f"{p['loaded_contact_s']:.3f} s loaded, deepest {_figure(p['max_depth_mm'], '.3f', ' mm')}")
+        lines += _haptic_lines(name, p)
     tn = summary["tension_n"]
     if tn["min"] is None:
         lines.append(f"{'tension setpoints':<28}none sent")
@@ -293,6 +301,31 @@ def format_summary(summary: dict) -> str:
     lines.append(f"{'safety state':<28}{summary['safety_state']}" + (f" ({summary['trip']})" if summary["trip"] else ""))
     lines.append(f"{'log sha256':<28}{summary['log_sha256'][:16]}...")
     return "\n".join(lines)
+
+
+NO_TRUTH = "n/a (no truth: only the simulator's SIM_FOOT frames carry it)"
+
+
+def _haptic_lines(name: str, platform: dict) -> list[str]:
+    """The platform's haptic figures (:mod:`.scoring`), a missed target marked
+    with its limit; "n/a" without the truth."""
+    missed = {t.figure: [] for t in TARGETS}
+    for t in TARGETS:
+        judged = platform["targets"][t.name]
+        if judged["met"] is False:
+            missed[t.figure].append(f"{t.part + ' ' if t.part else ''}> {t.limit:g} {t.unit}")
+    mark = {figure: f"  MISSED ({', '.join(m)})" if m else "" for figure, m in missed.items()}
+    force, offset, drift, felt = (platform[k] for k in ("interaction_force_n", "foot_offset_mm", "walker_drift_m",
+                                                       "release_felt_n"))
+    rows = [("swing force", None if force["swing_rms"] is None else _figures(
+                {"rms": force["swing_rms"], "max": force["swing_max"]}, ".1f", " N"), "interaction_force_n"),
+            ("foot offset", None if offset["rms"] is None else _figures(offset, ".1f", " mm"), "foot_offset_mm"),
+            ("walker drift", _figure(drift, ".3f", " m") if drift is not None else None, "walker_drift_m"),
+            ("release felt", None if felt["count"] is None else
+             (f"max {felt['max']:.1f} N over {felt['count']} release(s)" if felt["count"] else "no release scored")
+             + (f", {felt['skipped']} at a step on or off (not scored)" if felt["skipped"] else ""), "release_felt_n")]
+    return [f"{name + ' ' + label:<28}" + (NO_TRUTH if text is None else text + mark[figure])
+            for label, text, figure in rows]
 
 
 WORST_SHOWN = 3  # messages named per line of the printed table

@@ -202,7 +202,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         "cycles_heard": log.cycles_heard,
         **log.frame_report(),
         **(extra_summary or {}),
-    })
+    }, sole_height_m=config.gait.sole_height_m)
     summary["wall_s"] = result.wall_s
     summary["sim_speed_x_realtime"] = result.cycles * period / result.wall_s if result.wall_s > 0 else None
     write_summary(out, summary)

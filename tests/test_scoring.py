@@ -1,0 +1,180 @@
+"""What the walker feels, scored against the simulator's truth (issue 26's
+"Scoring"): each platform's swing interaction force, foot offset, walker drift
+and felt change at a release in summary.json, the targets they are held to, and
+the printed table; on run folders whose foot and platform motion is known, every
+figure is its known value; without the truth every figure is None and "n/a".
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from cdli_hil.cycle.data import CycleInputs
+from cdli_hil.harness.simulate import simulate
+from cdli_hil.runtime.runlog import CycleLog, format_summary, load_log, summarise
+from cdli_hil.runtime.scoring import TARGETS, felt_change
+
+RATE_HZ = 100.0
+CYCLES = 400
+SOLE_M = 0.055
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+def _inputs(k: int) -> CycleInputs:
+    shape = (2, 8)
+    return CycleInputs(cycle=k, lengths=np.ones(shape), lengths_fresh=np.ones(shape, bool), tensions=np.zeros(shape),
+                       brakes=np.zeros(shape, bool), winch_faults=np.zeros(shape, bool), foot_wrench=np.zeros((2, 6)),
+                       wrench_saturated=np.zeros(2, bool), true_poses=np.zeros((2, 6)), missing=(), rejected=0)
+
+
+def _run_folder(folder, truth: dict[str, np.ndarray], events: list[tuple[int, str, str, str]]):
+    """A run folder of CYCLES cycles as today's log writes it, with the ``truth``
+    columns added (the simulator's SIM_FOOT and the sensor's wrench) and ``events``."""
+    folder.mkdir(exist_ok=True)
+    log = CycleLog(folder / "cycles.csv", loaded_contact_n=40.0)
+    for k in range(CYCLES):
+        log.record(k / RATE_HZ, _inputs(k), None, 0, 0.0, 0.0, 0.0)
+    log.close()
+    columns = load_log(folder / "cycles.csv") | truth
+    with open(folder / "cycles.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        writer.writerows(np.column_stack(list(columns.values())).tolist())
+    with open(folder / "events.csv", "w", newline="") as f:
+        f.write("cycle,kind,pair,cable,steps\n" + "".join(f"{k},{kind},{pair},{cable},nan\n"
+                                                          for k, kind, pair, cable in events))
+    return folder / "cycles.csv"
+
+
+def _walker(side: str, stance: np.ndarray, force: np.ndarray, platform: np.ndarray, foot: np.ndarray,
+            walker_x: np.ndarray) -> dict[str, np.ndarray]:
+    cols = {f"true_{side}_{a}": platform[:, i] for i, a in enumerate(AXES)}
+    cols |= {f"foot_{side}_{a}": foot[:, i] for i, a in enumerate(AXES)}
+    cols |= {f"foot_{side}_stance": stance, f"foot_{side}_walker_x": walker_x}
+    wrench = np.hstack([force, np.zeros((len(force), 3))])
+    return cols | {f"fts_{side}_{a}": wrench[:, i] for i, a in enumerate(("fx", "fy", "fz", "mx", "my", "mz"))}
+
+
+def _line(table: str, label: str) -> str:
+    return next(line for line in table.splitlines() if line.startswith(label + " "))[28:]
+
+
+@pytest.fixture
+def known(tmp_path):
+    """The left foot: swing in cycles 0-99, 200-299 with a known force, stance
+    (800 N borne, not counted) elsewhere; sitting on its tilted platform's sole
+    in the first half, 10 mm above it along the platform's normal in the second;
+    the pelvis going 0.2 m forward and coming back half-way. Releases: L2 in the
+    middle of the stance at 150 (a 4 N transient on a cubic stance force), L6
+    at 197 (the foot steps off at 200 within its span), R2 at 150 (the other platform's)."""
+    k = np.arange(CYCLES)
+    stance = ((k // 100) % 2 == 1).astype(float)
+    force = np.zeros((CYCLES, 3))
+    swing = stance == 0
+    force[swing] = [3.0, 4.0, 0.0]  # 5 N
+    force[250] = [0.0, 0.0, 12.0]  # the largest, in swing
+    s = (k - 150.0) / 10.0
+    force[stance == 1, 2] = (800.0 + 30.0 * s - 4.0 * s**2 + 0.5 * s**3)[stance == 1]  # the walker's own: smooth
+    force[151, 0] += 4.0  # the release's transient, felt
+    force[152, 0] += 2.0
+    platform = np.tile([0.1, 0.15, 0.5, 0.2, -0.1, 0.3], (CYCLES, 1))
+    platform[:, 0] += 0.001 * k  # moving: the sole moves with it
+    sole = platform[:, :3] + Rotation.from_rotvec(platform[:, 3:]).apply([0.0, 0.0, SOLE_M])
+    normal = Rotation.from_rotvec(platform[:, 3:]).apply([0.0, 0.0, 1.0])
+    foot = np.hstack([sole + 0.010 * (k >= CYCLES // 2)[:, None] * normal, platform[:, 3:]])
+    walker_x = 0.4 + np.where(k < 200, 0.2 * k / 200, 0.2 - 0.1 * (k - 200) / 200)
+    truth = _walker("L", stance, force, platform, foot, walker_x)
+    events = [(140, "commit", "L2-L6", "L2"), (150, "begin", "L2-L6", "L2"), (197, "begin", "L2-L6", "L6"),
+              (150, "begin", "R2-R6", "R2"), (160, "end", "L2-L6", "L2")]
+    path = _run_folder(tmp_path, truth, events)
+    return summarise(path, RATE_HZ, "ok", {"mode": "lock-step"}, sole_height_m=SOLE_M), force, swing
+
+
+def test_each_figure_is_the_known_motions_value(known):
+    summary, force, swing = known
+    left = summary["platforms"]["left"]
+    magnitude = np.linalg.norm(force[swing], axis=1)
+    assert left["interaction_force_n"]["swing_rms"] == pytest.approx(math.sqrt(np.mean(magnitude**2)))
+    assert left["interaction_force_n"]["swing_max"] == pytest.approx(12.0)  # the 800 N of stance not among them
+    assert left["foot_offset_mm"]["max"] == pytest.approx(10.0)  # 10 mm above its sole, whatever the tilt
+    assert left["foot_offset_mm"]["rms"] == pytest.approx(math.sqrt(0.5 * 10.0**2), abs=1e-9)  # on its sole: 0
+    assert left["walker_drift_m"] == pytest.approx(0.2)
+    # The cubic stance force is the walker's own: the felt change is the transient's peak alone; the
+    # release at a step off is not scored, the right platform's release not the left's.
+    assert left["release_felt_n"] == {"max": pytest.approx(4.0), "count": 1, "skipped": 1}
+
+
+def test_the_targets_say_which_are_met(known):
+    summary = known[0]
+    judged = summary["platforms"]["left"]["targets"]
+    assert [t.name for t in TARGETS] == list(judged)
+    assert judged["swing_force_max"] == {"value": pytest.approx(12.0), "limit": 30.0, "unit": "N", "met": True}
+    assert judged["walker_drift"]["met"] is True and judged["release_felt_max"]["met"] is True
+    assert judged["foot_offset_max"]["met"] is True  # 10 mm: within 15
+    assert summary["platforms"]["right"]["targets"]["swing_force_rms"]["met"] is None  # no truth of the right foot
+
+
+def test_the_table_marks_a_missed_target(tmp_path):
+    """A foot 20 mm off its sole and a pelvis 0.5 m away: both missed, the limits named."""
+    k = np.arange(CYCLES)
+    platform = np.tile([0.0, 0.15, 0.5, 0.0, 0.0, 0.0], (CYCLES, 1))
+    foot = platform.copy()
+    foot[:, 2] += SOLE_M + 0.020
+    truth = _walker("L", np.zeros(CYCLES), np.zeros((CYCLES, 3)), platform, foot, 0.5 * k / CYCLES)
+    summary = summarise(_run_folder(tmp_path, truth, []), RATE_HZ, "ok", {"mode": "lock-step"}, sole_height_m=SOLE_M)
+    table = format_summary({**summary, "trip": None, "sim_speed_x_realtime": 1.0, "overruns": 0,
+                            "frames_missing_by_message": {}, "frames_rejected_by_message": {},
+                            "frames_rejected_by_kind": {}})
+    assert _line(table, "left foot offset") == "rms 20.0 mm, max 20.0 mm  MISSED (max > 15 mm)"
+    assert _line(table, "left walker drift").endswith("MISSED (> 0.3 m)")
+    assert _line(table, "left swing force") == "rms 0.0 N, max 0.0 N"
+    assert _line(table, "left release felt") == "no release scored"
+    assert _line(table, "right swing force").startswith("n/a")
+
+
+def test_a_transient_on_a_smooth_force_is_felt_at_its_peak():
+    """The bridge takes the walker's own cubic force away, whatever its size: only the transient is felt."""
+    k = np.arange(40.0)
+    force = np.column_stack([np.zeros(40), 50.0 - 2.0 * k, 600.0 + 40.0 * k - 0.9 * k**2 + 0.01 * k**3])
+    assert felt_change(force, 20, 1, 3, 4) == pytest.approx(0.0, abs=1e-6)
+    force[21] += [3.0, 0.0, 4.0]
+    assert felt_change(force, 20, 1, 3, 4) == pytest.approx(5.0)
+    assert math.isnan(felt_change(force, 37, 1, 3, 4))  # its span runs off the log
+
+
+def test_without_the_truth_every_figure_is_none_and_the_table_says_n_a(tmp_path):
+    """Today's log (no SIM_FOOT, no sensor columns), and a log whose truth columns are NaN throughout."""
+    log = CycleLog(tmp_path / "cycles.csv", loaded_contact_n=40.0)
+    for k in range(5):
+        log.record(k / RATE_HZ, _inputs(k), None, 0, 0.0, 0.0, 0.0)
+    log.close()
+    nan = np.full(CYCLES, np.nan)
+    absent = summarise(tmp_path / "cycles.csv", RATE_HZ, "ok", sole_height_m=SOLE_M)
+    blank = summarise(_run_folder(tmp_path / "nan", _walker("L", nan, np.column_stack([nan] * 3), np.zeros((CYCLES, 6)),
+                                                            np.column_stack([nan] * 6), nan),
+                                  [(150, "begin", "L2-L6", "L2")]),
+                      RATE_HZ, "ok", sole_height_m=SOLE_M)
+    for summary in (absent, blank):
+        for p in summary["platforms"].values():
+            assert p["interaction_force_n"] == {"swing_rms": None, "swing_max": None}
+            assert p["foot_offset_mm"] == {"rms": None, "max": None} and p["walker_drift_m"] is None
+            assert p["release_felt_n"] == {"max": None, "count": None, "skipped": None}
+            assert all(t["value"] is None and t["met"] is None for t in p["targets"].values())
+    table = format_summary({**absent, "mode": "lock-step", "trip": None, "sim_speed_x_realtime": 1.0, "overruns": 0,
+                            "frames_missing_by_message": {}, "frames_rejected_by_message": {},
+                            "frames_rejected_by_kind": {}})
+    for label in ("swing force", "foot offset", "walker drift", "release felt"):
+        assert _line(table, f"right {label}").startswith("n/a (no truth")
+
+
+def test_a_simulated_trial_judges_every_target_it_has_a_figure_for(tmp_path, config):
+    """The default trial runs and summarises; each target is judged exactly where its figure is."""
+    summary = simulate(config.with_duration(0.2), tmp_path / "run", show_progress=False).summary
+    for p in summary["platforms"].values():
+        for judged in p["targets"].values():
+            assert (judged["met"] is None) == (judged["value"] is None)
