@@ -23,6 +23,9 @@ RATE_HZ = 100.0
 CYCLES = 400
 SOLE_M = 0.055
 AXES = ("x", "y", "z", "rx", "ry", "rz")
+# What a trial adds to summarise's figures, as far as the table and a campaign's row read it.
+TRIAL = {"mode": "lock-step", "trip": None, "trip_cycle": None, "sim_speed_x_realtime": 1.0, "overruns": 0,
+         "frames_missing_by_message": {}, "frames_rejected_by_message": {}, "frames_rejected_by_kind": {}}
 
 
 def _inputs(k: int) -> CycleInputs:
@@ -92,7 +95,7 @@ def known(tmp_path):
     events = [(140, "commit", "L2-L6", "L2"), (150, "begin", "L2-L6", "L2"), (197, "begin", "L2-L6", "L6"),
               (150, "begin", "R2-R6", "R2"), (160, "end", "L2-L6", "L2")]
     path = _run_folder(tmp_path, truth, events)
-    return summarise(path, RATE_HZ, "ok", {"mode": "lock-step"}, sole_height_m=SOLE_M), force, swing
+    return summarise(path, RATE_HZ, "ok", TRIAL, sole_height_m=SOLE_M), force, swing
 
 
 def test_each_figure_is_the_known_motions_value(known):
@@ -126,10 +129,7 @@ def test_the_table_marks_a_missed_target(tmp_path):
     foot = platform.copy()
     foot[:, 2] += SOLE_M + 0.020
     truth = _walker("L", np.zeros(CYCLES), np.zeros((CYCLES, 3)), platform, foot, 0.5 * k / CYCLES)
-    summary = summarise(_run_folder(tmp_path, truth, []), RATE_HZ, "ok", {"mode": "lock-step"}, sole_height_m=SOLE_M)
-    table = format_summary({**summary, "trip": None, "sim_speed_x_realtime": 1.0, "overruns": 0,
-                            "frames_missing_by_message": {}, "frames_rejected_by_message": {},
-                            "frames_rejected_by_kind": {}})
+    table = format_summary(summarise(_run_folder(tmp_path, truth, []), RATE_HZ, "ok", TRIAL, sole_height_m=SOLE_M))
     assert _line(table, "left foot offset") == "rms 20.0 mm, max 20.0 mm  MISSED (max > 15 mm)"
     assert _line(table, "left walker drift").endswith("MISSED (> 0.3 m)")
     assert _line(table, "left swing force") == "rms 0.0 N, max 0.0 N"
@@ -154,7 +154,7 @@ def test_without_the_truth_every_figure_is_none_and_the_table_says_n_a(tmp_path)
         log.record(k / RATE_HZ, _inputs(k), None, 0, 0.0, 0.0, 0.0)
     log.close()
     nan = np.full(CYCLES, np.nan)
-    absent = summarise(tmp_path / "cycles.csv", RATE_HZ, "ok", sole_height_m=SOLE_M)
+    absent = summarise(tmp_path / "cycles.csv", RATE_HZ, "ok", TRIAL, sole_height_m=SOLE_M)
     blank = summarise(_run_folder(tmp_path / "nan", _walker("L", nan, np.column_stack([nan] * 3), np.zeros((CYCLES, 6)),
                                                             np.column_stack([nan] * 6), nan),
                                   [(150, "begin", "L2-L6", "L2")]),
@@ -165,9 +165,7 @@ def test_without_the_truth_every_figure_is_none_and_the_table_says_n_a(tmp_path)
             assert p["foot_offset_mm"] == {"rms": None, "max": None} and p["walker_drift_m"] is None
             assert p["release_felt_n"] == {"max": None, "count": None, "skipped": None}
             assert all(t["value"] is None and t["met"] is None for t in p["targets"].values())
-    table = format_summary({**absent, "mode": "lock-step", "trip": None, "sim_speed_x_realtime": 1.0, "overruns": 0,
-                            "frames_missing_by_message": {}, "frames_rejected_by_message": {},
-                            "frames_rejected_by_kind": {}})
+    table = format_summary(absent)
     for label in ("swing force", "foot offset", "walker drift", "release felt"):
         assert _line(table, f"right {label}").startswith("n/a (no truth")
 
@@ -178,3 +176,26 @@ def test_a_simulated_trial_judges_every_target_it_has_a_figure_for(tmp_path, con
     for p in summary["platforms"].values():
         for judged in p["targets"].values():
             assert (judged["met"] is None) == (judged["value"] is None)
+
+
+def test_a_campaign_row_carries_each_platforms_figures_and_the_targets_missed(known, tmp_path):
+    """The trial's row (campaign.csv/json) and the per-axis table: the known run's figures, a miss named."""
+    import json
+
+    from cdli_hil.harness import campaign as cp
+
+    summary = known[0]
+    summary["platforms"]["left"]["targets"]["walker_drift"]["met"] = False  # as a run that wandered off
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    (tmp_path / cp.MANIFEST).write_text(json.dumps({"status": cp.DONE, "exit_code": 0, "reason": "", "attempts": 1,
+                                                    "wall_s": 1.0}))
+    trial = cp.Trial("none-0", {"scenario": "none", "seed": 1}, "0", tmp_path, None, CYCLES / RATE_HZ)
+    row = cp.trial_row(trial)
+    assert row["swing_force_max_n_left"] == pytest.approx(12.0) and row["swing_force_max_n_right"] is None
+    assert row["foot_offset_max_mm_left"] == pytest.approx(10.0) and row["walker_drift_m_left"] == pytest.approx(0.2)
+    assert row["release_felt_max_n_left"] == pytest.approx(4.0) and row["releases_scored_left"] == 1
+    assert row["targets_missed"] == "walker_drift/left"
+    campaign = cp.Campaign(tmp_path / "spec.toml", "", 1.0, 0, {"scenario": ["none"], "seed": [1]}, (trial,))
+    line = cp.format_campaign(campaign, [row]).splitlines()[2]  # by scenario:, the header, the trials of "none"
+    values = dict(zip(("swing N", "offset mm", "drift m", "felt N", "missed"), line.split()[-6:-1]))
+    assert values == {"swing N": "12.0", "offset mm": "10.0", "drift m": "0.200", "felt N": "4.0", "missed": "1"}

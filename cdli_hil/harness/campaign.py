@@ -331,9 +331,27 @@ def trial_row(trial: Trial, resumed: bool = False) -> dict:
         "max_setpoint_step_n": s["max_tension_step_n"],
         "touches": None if found is None else len(found), "touch_tension_max_n": max(tensions, default=None),
         "touch_tensions": [asdict(t) for t in found or ()],
+        **haptic_columns(s["platforms"]),
         "sim_speed_x_realtime": s["sim_speed_x_realtime"], "cycles": s["cycles"], "log_sha256": s["log_sha256"],
     })
     return row
+
+
+def haptic_columns(platforms: dict) -> dict:
+    """A trial's haptic figures per platform (``swing_force_max_n_left`` ...,
+    ``summary.json``'s :mod:`~cdli_hil.runtime.scoring`) and the targets it
+    missed (``"foot_offset_max/left ..."``; "" none, None: none judged)."""
+    row = {}
+    platforms = {name: p for name, p in platforms.items() if "targets" in p}  # a summary from before the scoring: none
+    for name, p in platforms.items():
+        force, offset, felt = p["interaction_force_n"], p["foot_offset_mm"], p["release_felt_n"]
+        row |= {f"swing_force_rms_n_{name}": force["swing_rms"], f"swing_force_max_n_{name}": force["swing_max"],
+                f"foot_offset_rms_mm_{name}": offset["rms"], f"foot_offset_max_mm_{name}": offset["max"],
+                f"walker_drift_m_{name}": p["walker_drift_m"], f"release_felt_max_n_{name}": felt["max"],
+                f"releases_scored_{name}": felt["count"]}
+    judged = [(f"{target}/{name}", t["met"]) for name, p in platforms.items() for target, t in p["targets"].items()
+              if t["met"] is not None]
+    return row | {"targets_missed": " ".join(n for n, met in judged if not met) if judged else None}
 
 
 # --- the executors and the run ----------------------------------------------------------------------------------------
@@ -426,12 +444,26 @@ def _fmt(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
+def _worst_platform(row: dict, figure: str) -> float | None:
+    """The larger of a trial's two platforms' ``figure`` (None: neither has it)."""
+    return max((v for k, v in row.items() if k.startswith(figure + "_") and v is not None), default=None)
+
+
+def _missed(group: list[dict]) -> str:
+    """How many trials of ``group`` missed a target, "-" where none was judged."""
+    judged = [r["targets_missed"] for r in group if r.get("targets_missed") is not None]
+    return str(sum(bool(m) for m in judged)) if judged else "-"
+
+
 def format_campaign(campaign: Campaign, rows: list[dict]) -> str:
-    """Per axis, per value: how the trials ended and their figures (means over the trials that have them)."""
+    """Per axis, per value: how the trials ended and their figures (means over the
+    trials that have them; the haptic ones each trial's worse platform), and how
+    many trials missed one of issue 26's targets."""
     shown = {axis: values for axis, values in campaign.axes.items() if len(values) > 1} or campaign.axes
     lines = []
     header = (f"{'':<34}{'trials':>7}{'ok':>5}{'safe':>6}{'failed':>8}{'detect':>8}{'brake':>7}{'track mm':>10}"
-              f"{'step N':>8}{'touch N':>9}{'speed x':>9}")
+              f"{'step N':>8}{'touch N':>9}{'swing N':>9}{'offset mm':>11}{'drift m':>9}{'felt N':>8}{'missed':>8}"
+              f"{'speed x':>9}")
     for axis, values in shown.items():
         lines += [f"by {axis}:", header]
         for value in values:
@@ -447,6 +479,11 @@ def format_campaign(campaign: Campaign, rows: list[dict]) -> str:
                 f"{_fmt(_mean(r.get('brakes_after_cycles') for r in group), '.1f'):>7}"
                 f"{_fmt(_mean(tracking), '.3f'):>10}{_fmt(_mean(r.get('max_setpoint_step_n') for r in group), '.1f'):>8}"
                 f"{_fmt(_mean(r.get('touch_tension_max_n') for r in group), '.1f'):>9}"
+                f"{_fmt(_mean(_worst_platform(r, 'swing_force_max_n') for r in group), '.1f'):>9}"
+                f"{_fmt(_mean(_worst_platform(r, 'foot_offset_max_mm') for r in group), '.1f'):>11}"
+                f"{_fmt(_mean(_worst_platform(r, 'walker_drift_m') for r in group), '.3f'):>9}"
+                f"{_fmt(_mean(_worst_platform(r, 'release_felt_max_n') for r in group), '.1f'):>8}"
+                f"{_missed(group):>8}"
                 f"{_fmt(_mean(r.get('sim_speed_x_realtime') for r in group), '.2f'):>9}")
     failed = [r for r in rows if r["status"] != DONE]
     lines.append(f"{len(rows)} trials: {len(rows) - len(failed)} ran to their end "

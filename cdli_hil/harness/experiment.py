@@ -14,7 +14,11 @@ reads them), never from the controller's own model. Per touch:
 - each IETA method's prediction against the continuous touch time: its error at
   the commit (NaN: no prediction there, listed as missed; at or beyond the
   horizon: out of it), and the largest error over the cycles from the commit on;
-- the largest one-step tension change around it, with IETA and without.
+- the largest one-step tension change around it, with IETA and without;
+- the change of the foot's force the walker felt at the release (the paper: the
+  user must not feel an interference), with IETA and without
+  (:func:`cdli_hil.runtime.scoring.felt_change`; None without the simulator's
+  truth of the foot).
 
 Commitments that lapsed without a touch (grazes) are listed apart. Figures like
 the paper's Figs 5-8, one of the released cable's tension around each touch, and
@@ -33,6 +37,7 @@ from ..config import SIDES, Config
 from ..interference.distances import RELEASED
 from ..interference.manager import METHODS
 from ..runtime.runfolder import RunFolder, Touch
+from ..runtime.scoring import felt_at_releases, release_cycles
 from .simulate import simulate
 
 WINDOW = 10  # cycles around a touch searched for its tension steps
@@ -76,6 +81,18 @@ def _largest_step(log: dict, side: str, first: int, last: int) -> float:
     sp = np.column_stack([log[f"sp_{side}{i}"] for i in range(1, 9)])
     lo, hi = max(first - WINDOW, 1), min(last + WINDOW, len(sp) - 1)
     return float(np.nanmax(np.abs(np.diff(sp[lo - 1:hi + 1], axis=0)))) if hi > lo else float("nan")
+
+
+def _felt(run: RunFolder, touch: Touch) -> float | None:
+    """The felt change at the release of the touch's pair nearest the touch (within
+    WINDOW cycles); None: no such release, or it was not scored (no truth of the
+    foot, a step on or off within its span)."""
+    begins = [k for k in release_cycles([e for e in run.events if e["pair"] == touch.pair], touch.side)
+              if abs(k - touch.at) <= WINDOW]
+    if not begins:
+        return None
+    felt = felt_at_releases(run.log, touch.side, [min(begins, key=lambda k: abs(k - touch.at))], run.period_s)
+    return None if felt is None or not np.isfinite(felt[0]) else felt[0]
 
 
 def _prediction(log: dict, touch: Touch, commit: int | None, horizon: int) -> dict[str, dict]:
@@ -128,6 +145,8 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
             "max_step_without_ieta_n": None if twin is None else _largest_step(logs["ieta_off"], twin.side,
                                                                                int(twin.at), twin.until),
             "tension_at_touch_without_ieta_n": None if twin is None else twin.tension_at_touch_n,
+            "felt_change_n": _felt(folders["ieta_on"], touch),
+            "felt_change_without_ieta_n": None if twin is None else _felt(folders["ieta_off"], twin),
             "prediction": _prediction(logs["ieta_on"], touch, commit, horizon),
         })
     on, chosen = logs["ieta_on"], config.interference.ieta_method
@@ -262,6 +281,10 @@ def _figures(out: Path, logs: dict, found: dict, events: list[dict], config: Con
     plt.close(fig)
 
 
+def _felt_text(felt: float | None) -> str:
+    return "-" if felt is None else f"{felt:.1f}"
+
+
 def format_report(report: dict) -> str:
     lines = [f"{'run':<10}{'safety':<28}{'touches':>8}{'loaded':>8}{'max at touch N':>16}{'max step N':>12}"]
     for name, r in report["runs"].items():
@@ -275,7 +298,7 @@ def format_report(report: dict) -> str:
                  f"{report['commit_margin_steps']:.1f} steps; equilibrium yielded to ramps in "
                  f"{report['cycles_equilibrium_yielded']} cycles")
     lines.append(f"{'pair':<7}{'touch':>8}{'rel':>5}{'lead':>6}{'T on':>7}{'T off':>7}{'step on':>9}{'step off':>9}"
-                 + "".join(f"{'err ' + m[:5]:>11}" for m in METHODS))
+                 f"{'felt on':>9}{'felt off':>9}" + "".join(f"{'err ' + m[:5]:>11}" for m in METHODS))
     for e in report["touches"]:
         lead = "-" if e["lead_steps"] is None else f"{e['lead_steps']:.1f}"
         off = "-" if e["tension_at_touch_without_ieta_n"] is None else f"{e['tension_at_touch_without_ieta_n']:.0f}"
@@ -283,7 +306,8 @@ def format_report(report: dict) -> str:
         errs = "".join(f"{'-' if v['error_at_commit_steps'] is None else format(v['error_at_commit_steps'], '+.2f'):>11}"
                        for v in e["prediction"].values())
         lines.append(f"{e['pair']:<7}{e['at']:>8.1f}{e['released']:>5}{lead:>6}{e['tension_at_touch_n']:>7.0f}{off:>7}"
-                     f"{e['max_step_with_ieta_n']:>9.0f}{step_off:>9}{errs}")
+                     f"{e['max_step_with_ieta_n']:>9.0f}{step_off:>9}{_felt_text(e['felt_change_n']):>9}"
+                     f"{_felt_text(e['felt_change_without_ieta_n']):>9}{errs}")
     if report["grazes"]:
         lines.append("commitments that lapsed without a touch: "
                      + ", ".join(f"{g['pair']} at {g['cycle']}" for g in report["grazes"]))

@@ -140,6 +140,17 @@ def release_felt(force: np.ndarray, stance: np.ndarray, releases: list[int], per
     return felt
 
 
+def felt_at_releases(log: dict[str, np.ndarray], side: str, releases: list[int], period_s: float) -> list[float] | None:
+    """Platform ``side``'s felt change (:func:`release_felt`) at each of the
+    ``releases`` (cycles; NaN: not scored); None without the sensor's wrench or
+    the truth of the foot's stance."""
+    force = _columns(log, [f"fts_{side}_{a}" for a in FORCE])
+    stance = log.get(f"foot_{side}_stance")
+    if force is None or stance is None or not np.isfinite(stance).any():
+        return None
+    return release_felt(force, stance, releases, period_s)
+
+
 def haptic_summary(log: dict[str, np.ndarray], events: list[dict[str, str]] | None, side: str, period_s: float,
                    sole_height_m: float | None) -> dict:
     """Platform ``side``'s haptic figures (the module's), each None where its
@@ -159,11 +170,10 @@ def haptic_summary(log: dict[str, np.ndarray], events: list[dict[str, str]] | No
         if len(distance_mm):
             offset = {"rms": float(np.sqrt(np.mean(distance_mm**2))), "max": float(distance_mm.max())}
     felt = {"max": None, "count": None, "skipped": None}
-    if force is not None and told and events is not None:
-        scored = np.array(release_felt(force, stance, release_cycles(events, side), period_s))
-        done = scored[np.isfinite(scored)]
-        felt = {"max": float(done.max()) if len(done) else None, "count": int(len(done)),
-                "skipped": int(len(scored) - len(done))}
+    scored = None if events is None else felt_at_releases(log, side, release_cycles(events, side), period_s)
+    if scored is not None:
+        done = np.array([f for f in scored if np.isfinite(f)])
+        felt = {"max": float(done.max()) if len(done) else None, "count": len(done), "skipped": len(scored) - len(done)}
     figures = {"interaction_force_n": interaction, "foot_offset_mm": offset,
                "walker_drift_m": drift(walker_x) if walker_x is not None else None, "release_felt_n": felt}
     return {**figures, "targets": targets(figures)}
