@@ -199,3 +199,21 @@ def test_a_campaign_row_carries_each_platforms_figures_and_the_targets_missed(kn
     line = cp.format_campaign(campaign, [row]).splitlines()[2]  # by scenario:, the header, the trials of "none"
     values = dict(zip(("swing N", "offset mm", "drift m", "felt N", "missed"), line.split()[-6:-1]))
     assert values == {"swing N": "12.0", "offset mm": "10.0", "drift m": "0.200", "felt N": "4.0", "missed": "1"}
+
+
+def test_the_experiment_scores_the_felt_change_at_each_touchs_release(known, tmp_path):
+    """A touch of L2-L6 beside the release at 150: its felt change; the other platform's pair, released
+    at 150 too, has no truth of its foot; a pair never released, none."""
+    import json
+
+    from cdli_hil.harness.experiment import felt_at_touch
+    from cdli_hil.runtime.runfolder import RunFolder, Touch
+
+    (tmp_path / "summary.json").write_text(json.dumps(known[0]))
+    run = RunFolder(tmp_path)
+
+    def touch(side: str, pair: str) -> Touch:
+        return Touch(side, pair, pair[:2], 151, 150.4, 155, 0.04, 20.0, 0, 1.0)
+
+    assert felt_at_touch(run, touch("L", "L2-L6")) == pytest.approx(4.0)
+    assert felt_at_touch(run, touch("R", "R2-R6")) is None and felt_at_touch(run, touch("L", "L1-L5")) is None

@@ -83,7 +83,7 @@ def _largest_step(log: dict, side: str, first: int, last: int) -> float:
     return float(np.nanmax(np.abs(np.diff(sp[lo - 1:hi + 1], axis=0)))) if hi > lo else float("nan")
 
 
-def _felt(run: RunFolder, touch: Touch) -> float | None:
+def felt_at_touch(run: RunFolder, touch: Touch) -> float | None:
     """The felt change at the release of the touch's pair nearest the touch (within
     WINDOW cycles); None: no such release, or it was not scored (no truth of the
     foot, a step on or off within its span)."""
@@ -145,8 +145,8 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
             "max_step_without_ieta_n": None if twin is None else _largest_step(logs["ieta_off"], twin.side,
                                                                                int(twin.at), twin.until),
             "tension_at_touch_without_ieta_n": None if twin is None else twin.tension_at_touch_n,
-            "felt_change_n": _felt(folders["ieta_on"], touch),
-            "felt_change_without_ieta_n": None if twin is None else _felt(folders["ieta_off"], twin),
+            "felt_change_n": felt_at_touch(folders["ieta_on"], touch),
+            "felt_change_without_ieta_n": None if twin is None else felt_at_touch(folders["ieta_off"], twin),
             "prediction": _prediction(logs["ieta_on"], touch, commit, horizon),
         })
     on, chosen = logs["ieta_on"], config.interference.ieta_method
