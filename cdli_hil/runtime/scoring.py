@@ -38,8 +38,10 @@ WRENCH = (*FORCE, "mx", "my", "mz")
 # The felt change at a release (:func:`felt_change`), in seconds so that every rate scores alike.
 RELEASE_BEFORE_S = 0.01  # the window starts this long before the release (the end of IETA's ramp)
 RELEASE_AFTER_S = 0.03  # and ends this long after it (the winches and the platform answering the new setpoints)
-BRIDGE_FIT_S = 0.04  # the walker's own force is fitted over this long on each side of the window
-BRIDGE_DEGREE = 3  # a cubic in time: the stance force's curvature, without following the sensor's noise
+BRIDGE_FIT_S = 0.05  # the walker's own force is fitted over this long on each side of the window
+# A quartic in time: on the prescribed-gait trial's stance load at 100 Hz (nothing to feel there: the
+# load is a function of time alone) a cubic bridge read close to the 5 N target, a quartic well below it.
+BRIDGE_DEGREE = 4
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,7 @@ def felt_change(force: np.ndarray, k0: int, before: int, after: int, fit: int) -
     loading, the compliance of its foot); the release's disturbance is a
     transient of the platform, over the cycles the winches answer the new
     setpoints. The walker's own force across the window ``k0 - before`` ..
-    ``k0 + after`` is bridged by a cubic in time fitted (least squares, per axis)
+    ``k0 + after`` is bridged by a polynomial in time (``BRIDGE_DEGREE``) fitted (least squares, per axis)
     to the ``fit`` cycles on each side of it; the felt change is the largest
     magnitude of the measured force less that bridge within the window. A smooth
     force of the walker's scores near the sensor's noise, a transient its peak;
