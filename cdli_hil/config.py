@@ -6,10 +6,12 @@ inconsistent configuration stops the stack before anything moves.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import can
@@ -276,6 +278,71 @@ class TrialConfig:
     duration_s: float
 
 
+# -- [haptic]'s virtual environment (cdli_hil/environment): its engine, the feet and the objects --
+
+ENVIRONMENTS = ("mujoco",)  # [haptic] environment: the engines cdli_hil.environment.make_environment builds
+
+
+@dataclass(frozen=True)
+class ContactLaw:
+    """How hard a surface answers a foot (or the ball): a spring-damper at each
+    contact point, normal to the surface, and Coulomb friction along it."""
+
+    stiffness_n_m: float  # per contact point (a flat sole on a plane touches at 4)
+    damping_n_s_m: float
+    friction: float  # Coulomb coefficient
+
+
+@dataclass(frozen=True)
+class FootConfig:
+    """The virtual foot each platform carries: a box standing on the platform's sole."""
+
+    size_m: np.ndarray  # (3,) length, width, height
+    sole_m: np.ndarray  # (3,) the sole's centre (the box's bottom face) in the platform frame
+
+
+@dataclass(frozen=True)
+class FloorConfig:
+    """The treadmill's floor: a plane at ``height_m`` moving backward at the belt speed."""
+
+    height_m: float
+    contact: ContactLaw
+
+
+@dataclass(frozen=True)
+class BallConfig:
+    """A ball to kick, resting on the floor at ``position_m`` (x, y) at the start."""
+
+    enabled: bool
+    radius_m: float
+    mass_kg: float
+    position_m: np.ndarray  # (2,)
+    contact: ContactLaw
+
+
+@dataclass(frozen=True)
+class StepConfig:
+    """A step: a box on the floor, its centre at ``position_m`` (x, y) at the start."""
+
+    enabled: bool
+    size_m: np.ndarray  # (3,) length, width, height
+    position_m: np.ndarray  # (2,)
+    contact: ContactLaw
+
+
+@dataclass(frozen=True)
+class EnvironmentConfig:
+    """The virtual environment of Fig. 1 (``[haptic] environment`` and its tables):
+    it answers the platforms' poses with the reaction wrench."""
+
+    engine: str
+    timestep_s: float  # the engine's step; it divides the control period
+    foot: FootConfig
+    floor: FloorConfig
+    ball: BallConfig
+    step: StepConfig
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole validated configuration: where it was read from, the DBC the
@@ -299,6 +366,7 @@ class Config:
     firmware: FirmwareConfig
     gait: GaitParams
     trial: TrialConfig
+    environment: EnvironmentConfig
     rig_driver: str = "dbc"  # the rig implementation, by its name in the cdli_hil.rig entry points
     otd: OtdConfig = OtdConfig()
 
@@ -334,6 +402,30 @@ class Config:
 
 _FLAG, _NAME = Key("flag"), Key("name")
 _PLATFORM = {"home": _arr(6), "anchors": _arr(CABLES_PER_PLATFORM, 3), "attachments": _arr(CABLES_PER_PLATFORM, 3)}
+
+def _contact_keys(stiffness: float, damping: float, friction: float) -> dict[str, Key]:
+    return {"stiffness_n_m": _pos("N/m", stiffness), "damping_n_s_m": _num(0.0, default=damping, unit="N s/m"),
+            "friction": _num(0.0, default=friction)}
+
+
+# [haptic]'s virtual environment: every table optional, every key with its default. Its key of
+# [haptic] (ENVIRONMENT_KEYS) joins that table's other keys; its own tables are [haptic.*].
+ENVIRONMENT_KEYS = {"environment": Key("choice", choices=ENVIRONMENTS, default="mujoco", optional=True)}
+ENVIRONMENT_SCHEMA: dict[str, dict[str, Key]] = {
+    "haptic.mujoco": {"timestep_s": _pos("s", 0.001)},
+    "haptic.foot": {"size_m": Key("array", shape=(3,), default=(0.26, 0.10, 0.08), optional=True),
+                    "sole_m": Key("array", shape=(3,), default=(0.0, 0.0, 0.055), optional=True)},
+    "haptic.floor": {"height_m": _num(default=0.555, unit="m"), **_contact_keys(5.0e4, 250.0, 0.8)},
+    "haptic.ball": {"enabled": Key("flag", default=False, optional=True), "radius_m": _pos("m", 0.11),
+                    "mass_kg": _pos("kg", 0.43), "position_m": Key("array", shape=(2,), default=(0.45, 0.15),
+                                                                   optional=True),
+                    **_contact_keys(2.0e4, 20.0, 0.8)},
+    "haptic.step": {"enabled": Key("flag", default=False, optional=True),
+                    "size_m": Key("array", shape=(3,), default=(0.4, 0.8, 0.15), optional=True),
+                    "position_m": Key("array", shape=(2,), default=(1.0, 0.0), optional=True),
+                    **_contact_keys(5.0e4, 250.0, 0.8)},
+}
+ENVIRONMENT_TABLES = frozenset({"haptic", *ENVIRONMENT_SCHEMA})
 
 # Every table and key the file may hold, with what each may hold: anything else
 # is refused by name. Tables absent from the file altogether: OPTIONAL_TABLES.
@@ -384,8 +476,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                "cop_toe_m": _num(-1.0, 1.0, unit="m"), "sole_height_m": _num(0.0, unit="m")},
     "trial": {"duration_s": _pos("s")},
     **{f"platform.{name}": _PLATFORM for name in PLATFORM_NAMES},
+    "haptic": {**ENVIRONMENT_KEYS},
+    **ENVIRONMENT_SCHEMA,
 }
-OPTIONAL_TABLES = frozenset({"rig", "otd", "bus.timing"})
+OPTIONAL_TABLES = frozenset({"rig", "otd", "bus.timing"}) | ENVIRONMENT_TABLES
 INCLUDE_KEY = "include"  # top level: the config file this one is read on top of
 
 
@@ -566,6 +660,7 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
                                             f"got {interference.eps_r_m}")
     trial = TrialConfig(**v["trial"])
     _check_duration(path, trial.duration_s, control.period_s)
+    environment = _environment(path, v)
 
     return Config(
         path=path,
@@ -583,8 +678,33 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
         firmware=firmware,
         gait=GaitParams(**v["walker"]),
         trial=trial,
+        environment=environment,
         rig_driver=_rig_driver(path, v["rig"]["driver"]),
         otd=OtdConfig(**v["otd"]),
+    )
+
+
+def _environment(path: Path, v: dict[str, dict[str, Any]]) -> EnvironmentConfig:
+    """``[haptic]``'s virtual environment: sizes and positions as arrays, every size > 0."""
+    for key in ("haptic.foot.size_m", "haptic.step.size_m"):
+        table, name = key.rsplit(".", 1)
+        if np.any(np.asarray(v[table][name]) <= 0):
+            raise ConfigError(path, key, f"every size must be > 0 m, got {list(v[table][name])}")
+
+    def law(table: str) -> ContactLaw:
+        return ContactLaw(*(v[table][key] for key in ("stiffness_n_m", "damping_n_s_m", "friction")))
+
+    def arrays(table: str, *keys: str) -> dict[str, Any]:
+        return {key: np.array(v[table][key], dtype=float) for key in keys}
+
+    return EnvironmentConfig(
+        engine=v["haptic"]["environment"],
+        timestep_s=v["haptic.mujoco"]["timestep_s"],
+        foot=FootConfig(**arrays("haptic.foot", "size_m", "sole_m")),
+        floor=FloorConfig(v["haptic.floor"]["height_m"], law("haptic.floor")),
+        ball=BallConfig(v["haptic.ball"]["enabled"], v["haptic.ball"]["radius_m"], v["haptic.ball"]["mass_kg"],
+                        contact=law("haptic.ball"), **arrays("haptic.ball", "position_m")),
+        step=StepConfig(v["haptic.step"]["enabled"], contact=law("haptic.step"), **arrays("haptic.step", "size_m", "position_m")),
     )
 
 
@@ -672,7 +792,11 @@ def resolved_config(config: Config) -> dict:
                 "interference": config.interference, "safety": config.safety, "firmware": config.firmware,
                 "walker": config.gait, "trial": config.trial, "otd": config.otd,
                 **{f"platform.{p.name}": p for p in config.platforms}}
-    own = {"bus.dbc": str(config.dbc_path), "rig.driver": config.rig_driver}  # not a section's field
+    env = config.environment
+    sections.update({"haptic.mujoco": env, "haptic.foot": env.foot, "haptic.floor": _flat(env.floor),
+                     "haptic.ball": _flat(env.ball), "haptic.step": _flat(env.step)})
+    own = {"bus.dbc": str(config.dbc_path), "rig.driver": config.rig_driver,  # not a section's field
+           "haptic.environment": env.engine}
     tables: dict = {}
     for name, keys in SCHEMA.items():
         if name == "bus.timing":  # python-can's timing, its keys those of its kind (classic or FD); absent: none
@@ -686,6 +810,12 @@ def resolved_config(config: Config) -> dict:
             value = own[f"{name}.{key}"] if f"{name}.{key}" in own else getattr(sections[name], key)
             table[key] = value.tolist() if hasattr(value, "tolist") else value
     return tables
+
+
+def _flat(section: Any) -> SimpleNamespace:
+    """A section's fields with its contact law's beside them, as its table holds them."""
+    fields = {f.name: getattr(section, f.name) for f in dataclasses.fields(section) if f.name != "contact"}
+    return SimpleNamespace(**fields, **dataclasses.asdict(section.contact))
 
 
 def _rig_driver(path: Path, name: str) -> str:
