@@ -40,7 +40,7 @@ import mujoco
 import numpy as np
 
 from ..config import ContactLaw, EnvironmentConfig
-from ..kinematics.geometry import angular_velocity_map, rotation_matrix
+from ..kinematics.geometry import cross3
 from . import EnvironmentAnswer, VirtualEnvironment
 
 __all__ = ["FOOT_MASS_KG", "SIDES", "SOLIMP_IMPEDANCE", "MujocoEnvironment", "scene_xml"]
@@ -97,6 +97,20 @@ def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross products of (n, 3) arrays (np.cross costs tens of us on small arrays)."""
     return np.stack((a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
                      a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), axis=1)
+
+
+def _body_rate(r: np.ndarray, r_dot: np.ndarray) -> np.ndarray:
+    """Body-axes angular velocity of the rotation vector ``r`` moving at ``r_dot``:
+    the right Jacobian of SO(3), ``R(r)^T J_left(r)`` (geometry.angular_velocity_map),
+    ``r_dot - a r x r_dot + b r x (r x r_dot)``, in scalars (it runs twice a cycle)."""
+    angle_sq = float(r @ r)
+    if angle_sq < 1e-12:
+        a, b = 0.5, 1.0 / 6.0  # the Taylor limits of (1 - cos t) / t^2 and (t - sin t) / t^3
+    else:
+        angle = math.sqrt(angle_sq)
+        a, b = (1.0 - math.cos(angle)) / angle_sq, (angle - math.sin(angle)) / (angle_sq * angle)
+    cross = cross3(r, r_dot)
+    return r_dot - a * cross + b * cross3(r, cross)
 
 
 def _direct_solref(law: ContactLaw, inverse_mass: float) -> list[float]:
@@ -160,8 +174,7 @@ class MujocoEnvironment(VirtualEnvironment):
         for i, (qpos, qvel) in enumerate(zip(self._foot_qpos, self._foot_qvel)):
             pose, rate = poses[i], velocities[i]
             linear = rate[:3] + [belt, 0.0, 0.0]
-            # free joint: angular velocity in the body's axes; the rotation vector's rate mapped (left Jacobian)
-            angular = rotation_matrix(pose[3:]).T @ (angular_velocity_map(pose[3:]) @ rate[3:])
+            angular = _body_rate(pose[3:], rate[3:])  # a free joint's angular velocity is in the body's axes
             d.qpos[qpos:qpos + 3] = pose[:3] + [self.belt_m + belt * span, 0.0, 0.0] - linear * span
             angle = math.sqrt(float(pose[3:] @ pose[3:]))
             mujoco.mju_axisAngle2Quat(self._quat, pose[3:] / angle if angle > 0 else np.array([1.0, 0.0, 0.0]), angle)
@@ -181,17 +194,15 @@ class MujocoEnvironment(VirtualEnvironment):
             if not touching.size:
                 continue
             in_contact[i] = True
-            local = np.empty((touching.size, 6))  # force, torque in each contact's frame
+            local = np.empty((touching.size, 6))  # force, torque in each contact's frame (condim 3: no torque)
             for row, k in enumerate(touching):
                 mujoco.mj_contactForce(m, d, int(k), local[row])
             # contact frame (rows: normal, tangents) to scene axes; the force acts on geom2
-            frames = contacts.frame[touching].reshape(-1, 3, 3)
             sign = np.where(geoms[touching, 1] == foot, 1.0, -1.0)[:, None]
-            force = sign * np.einsum("ki,kij->kj", local[:, :3], frames)
-            torque = sign * np.einsum("ki,kij->kj", local[:, 3:], frames)
+            force = sign * np.einsum("ki,kij->kj", local[:, :3], contacts.frame[touching].reshape(-1, 3, 3))
             arm = contacts.pos[touching] - d.xpos[self._foot_body[i]]
             wrench[i, :3] = force.sum(axis=0)
-            wrench[i, 3:] = (_cross_rows(arm, force) + torque).sum(axis=0)
+            wrench[i, 3:] = _cross_rows(arm, force).sum(axis=0)
         objects = {"belt_m": self.belt_m}
         if self._ball is not None:
             qpos, qvel = self._ball

@@ -25,6 +25,11 @@ records the controller's own states, on which the baselines are replayed:
 - scaling: DKP + OTD + pair check with 8, 12 and 16 cables per platform, and
   the pair check with IETA (eqs 6-11) on 0, 2, 8 and 32 pairs.
 
+- environment: the haptic loop's virtual environment (``[haptic] environment``)
+  stepped through the gait's poses (its stances ``ENVIRONMENT_SINK_M`` into the
+  floor) and estimated velocities, the belt at the walking speed: both feet,
+  the engine's substeps and the answer, per cycle.
+
 Time ratios (baseline over project, more over fewer) are computed here; the
 issue's targets are judged from them.
 """
@@ -50,6 +55,7 @@ from ..cycle.controller import Controller
 from ..cycle.data import CycleInputs
 from ..drivers.binding import READINGS, DbcBinding, Quantity
 from ..drivers.codec import FrameCodec, frame_alive
+from ..environment import make_environment
 from ..interference.distances import CablePairs, pair_check
 from ..interference.predictors import Cables, IetaStage
 from ..kinematics.dkp import solve_dkp
@@ -77,6 +83,7 @@ OTD_TARGET_X = 10.0
 OTD_TARGET_US = 60.0  # p99 per platform
 DKP_TARGET_X = 10.0
 SIM_TARGET_X = {100.0: 10.0, 1000.0: 1.0}  # lock-step simulation, x real time
+ENVIRONMENT_SINK_M = 0.002  # the environment stage's feet: the gait's poses, this much lower, so each stance presses the floor
 SIM_THREAD = "firmware-sim"  # the in-process simulator's thread (firmware_sim.node), timed by its CPU clock
 # Extra cables of the scaled geometries: a default cable's anchor and attachment
 # moved by up to these amounts (m), kept within the default's bounding boxes.
@@ -234,6 +241,18 @@ def run_cycles(config: Config, cycles: int, binding: DbcBinding) -> tuple[dict, 
     recorded = Recorded(poses[warmup:], lengths[warmup:], **{key: np.array(v) for key, v in rec.items()},
                         reference=controller.platforms[0].reference.copy())
     return timing, recorded
+
+
+def environment_step(config: Config, rec: Recorded) -> dict[str, float]:
+    """The virtual environment's step (both platforms, its substeps, the answer) on the
+    gait's poses and estimated velocities, the belt at the walking speed: the
+    cost the haptic loop adds to a cycle."""
+    env = make_environment(config)
+    poses = rec.true_poses - [0.0, 0.0, ENVIRONMENT_SINK_M, 0.0, 0.0, 0.0]
+    velocities = rec.estimates[:, :, 1]
+    env.reset(poses[0])
+    belt, period = config.gait.speed_m_s, config.control.period_s
+    return _timed(lambda k: env.step(k * period, poses[k], velocities[k], belt), range(len(poses)))
 
 
 # -- OTD ---------------------------------------------------------------------------------
@@ -522,6 +541,7 @@ def run_bench(config: Config, cycles: int = 1000, sim_seconds: float = 2.0) -> d
     estimator = PoseEstimator(config.control.period_s, platform.home, est.jerk_noise_translation, est.jerk_noise_rotation,
                               est.measurement_std_m, est.measurement_std_rad)
     stages["estimation"] = _timed(estimator.step, rec.dkp_poses[:, 0])
+    stages["environment"] = environment_step(config, rec)
     coding = _CycleCoding(binding)
     stages["can_decode_cycle"] = _timed(coding.decode, range(cycles))
     stages["can_encode_cycle"] = _timed(lambda k: coding.encode(coding.mid_setpoints, k), range(cycles))
