@@ -32,7 +32,8 @@ def _standing(height_m: float) -> np.ndarray:
     return poses
 
 
-def _settle(env: VirtualEnvironment, poses: np.ndarray, load_n: float, seconds: float = 3.0) -> tuple[np.ndarray, EnvironmentAnswer]:
+def _settle(env: VirtualEnvironment, poses: np.ndarray, load_n: float,
+            seconds: float = 3.0) -> tuple[np.ndarray, EnvironmentAnswer]:
     """Each platform as a mass-damper (15 kg, 300 N s/m: an admittance) pushed
     down by ``load_n`` and up by the environment's answer, until it settles."""
     poses, velocities = poses.copy(), np.zeros((2, 6))
