@@ -124,6 +124,9 @@ class ControlConfig:
     rate_hz: float
     deadline_fraction: float  # share of the period the controller waits for frames
     lockstep_timeout_s: float  # wall-clock limit for one lock-step exchange
+    # "prescribed": the platforms play the [walker] gait (section V); "haptic": Fig. 1's loop, the
+    # walker's action wrench drives the admittance of [haptic] against a virtual environment
+    mode: str = "prescribed"
 
     @property
     def period_s(self) -> float:
@@ -186,6 +189,38 @@ class InterferenceConfig:
 
 
 IETA_METHODS = ("distance", "quartic", "sextic", "model")
+CONTROL_MODES = ("prescribed", "haptic")
+
+
+@dataclass(frozen=True)
+class HapticConfig:
+    """The haptic loop of Fig. 1 (``[control] mode = "haptic"``): the virtual
+    mass-damper the action and reaction wrenches drive, per frame axis
+    (:mod:`cdli_hil.control.admittance`), the virtual environment by name, the
+    self-paced belt that recentres the walker (:mod:`cdli_hil.control.recentring`)
+    and the one thing the controller knows of the walker, its body mass."""
+
+    environment: str  # make_environment's name of the virtual environment
+    body_mass_kg: float  # entered by the operator
+    virtual_mass_kg: np.ndarray  # (3,) x, y, z
+    virtual_inertia_kg_m2: np.ndarray  # (3,) about the frame's x, y, z through the platform origin
+    translation_damping_n_s_m: np.ndarray  # (3,)
+    rotation_damping_n_m_s_rad: np.ndarray  # (3,)
+    substep_s: float  # the admittance and the environment are stepped at most this far apart
+    stance_load_fraction: float  # a foot in contact bearing this share of body weight is in stance
+    recentre_gain_per_s: float  # belt speed per metre the walker is ahead of the frame's centre
+    belt_max_speed_m_s: float
+    belt_max_accel_m_s2: float
+
+    @property
+    def mass(self) -> np.ndarray:
+        """(6,) the virtual mass and inertia, axis by axis."""
+        return np.concatenate((self.virtual_mass_kg, self.virtual_inertia_kg_m2))
+
+    @property
+    def damping(self) -> np.ndarray:
+        """(6,) the virtual damping, axis by axis."""
+        return np.concatenate((self.translation_damping_n_s_m, self.rotation_damping_n_m_s_rad))
 OTD_SOLVERS = ("daqp", "osqp")  # the QP solvers cdli_hil.control.otd sets up
 
 
@@ -301,6 +336,7 @@ class Config:
     trial: TrialConfig
     rig_driver: str = "dbc"  # the rig implementation, by its name in the cdli_hil.rig entry points
     otd: OtdConfig = OtdConfig()
+    haptic: HapticConfig | None = None  # [haptic]; None when the table is absent (prescribed mode only)
 
     @property
     def horizon_steps(self) -> int:
@@ -348,7 +384,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "bus.timing": {key: _int(0 if key == "nof_samples" else 1, optional=True) for key in TIMING_KEYS},
     "rig": {"driver": Key("name", default="dbc", optional=True)},
     "control": {"rate_hz": _num(1.0, 1000.0, unit="Hz"), "deadline_fraction": _num(0.05, 1.0),
-                "lockstep_timeout_s": _num(0.01, 60.0, unit="s")},
+                "lockstep_timeout_s": _num(0.01, 60.0, unit="s"),
+                "mode": Key("choice", choices=CONTROL_MODES, default=ControlConfig.mode, optional=True)},
     "tension": {"min_n": _num(0.0, unit="N"), "max_n": _pos("N"), "reference_n": _num(0.0, unit="N")},
     "body": {"mass_kg": _num(0.1, unit="kg"), "inertia_kg_m2": _arr(3, 3)},
     "dkp": {"max_iterations": _int(1, 10_000), "step_tolerance": _pos(), "residual_limit_m": _pos("m")},
@@ -383,9 +420,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
                "mediolateral_peak_bw": _num(0.0), "cop_heel_m": _num(-1.0, 1.0, unit="m"),
                "cop_toe_m": _num(-1.0, 1.0, unit="m"), "sole_height_m": _num(0.0, unit="m")},
     "trial": {"duration_s": _pos("s")},
+    "haptic": {"environment": _NAME, "body_mass_kg": _num(20.0, 250.0, unit="kg"),
+               "virtual_mass_kg": _arr(3), "virtual_inertia_kg_m2": _arr(3),
+               "translation_damping_n_s_m": _arr(3), "rotation_damping_n_m_s_rad": _arr(3),
+               "substep_s": _pos("s"), "stance_load_fraction": _num(0.0, 1.0, above=True),
+               "recentre_gain_per_s": _num(0.0, unit="1/s"), "belt_max_speed_m_s": _pos("m/s"),
+               "belt_max_accel_m_s2": _pos("m/s^2")},
     **{f"platform.{name}": _PLATFORM for name in PLATFORM_NAMES},
 }
-OPTIONAL_TABLES = frozenset({"rig", "otd", "bus.timing"})
+OPTIONAL_TABLES = frozenset({"rig", "otd", "bus.timing", "haptic"})
 INCLUDE_KEY = "include"  # top level: the config file this one is read on top of
 
 
@@ -416,6 +459,8 @@ def _validated(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
         if table is None:
             if name not in OPTIONAL_TABLES:
                 raise ConfigError(path, name, "missing table")
+            if not all(spec.optional for spec in keys.values()):
+                continue  # a table whose keys have no defaults is absent as a whole ([haptic])
             table = {}
         values[name] = {key: check(path, f"{name}.{key}", spec, table.get(key)) for key, spec in keys.items()}
     return values
@@ -566,6 +611,7 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
                                             f"got {interference.eps_r_m}")
     trial = TrialConfig(**v["trial"])
     _check_duration(path, trial.duration_s, control.period_s)
+    haptic = _haptic(path, v.get("haptic"), control, interference)
 
     return Config(
         path=path,
@@ -585,7 +631,28 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
         trial=trial,
         rig_driver=_rig_driver(path, v["rig"]["driver"]),
         otd=OtdConfig(**v["otd"]),
+        haptic=haptic,
     )
+
+
+def _haptic(path: Path, keys: dict[str, Any] | None, control: ControlConfig,
+            interference: InterferenceConfig) -> HapticConfig | None:
+    """``[haptic]`` (None when absent), which haptic mode needs; there the IETA
+    method cannot be the model's, which predicts from the known gait."""
+    if keys is None:
+        if control.mode == "haptic":
+            raise ConfigError(path, "haptic", 'missing table: [control] mode = "haptic" needs it')
+        return None
+    if control.mode == "haptic" and interference.ieta_method == "model":
+        raise ConfigError(path, "interference.ieta_method", '"model" predicts from the known gait, which [control] '
+                                                            'mode = "haptic" has not: use distance, quartic or sextic')
+    for key in ("virtual_mass_kg", "virtual_inertia_kg_m2"):
+        if not np.all(keys[key] > 0):
+            raise ConfigError(path, f"haptic.{key}", f"must be > 0 on every axis, got {keys[key].tolist()}")
+    for key in ("translation_damping_n_s_m", "rotation_damping_n_m_s_rad"):
+        if not np.all(keys[key] >= 0):
+            raise ConfigError(path, f"haptic.{key}", f"must be >= 0 on every axis, got {keys[key].tolist()}")
+    return HapticConfig(**keys)
 
 
 def _bus_timing(path: Path, bus: dict[str, Any], keys: dict[str, int | None]) -> can.BitTiming | can.BitTimingFd | None:
@@ -670,7 +737,7 @@ def resolved_config(config: Config) -> dict:
     sections = {"bus": config.bus, "control": config.control, "tension": config.tension, "body": config.body,
                 "dkp": config.dkp, "estimator": config.estimator, "impedance": config.impedance,
                 "interference": config.interference, "safety": config.safety, "firmware": config.firmware,
-                "walker": config.gait, "trial": config.trial, "otd": config.otd,
+                "walker": config.gait, "trial": config.trial, "otd": config.otd, "haptic": config.haptic,
                 **{f"platform.{p.name}": p for p in config.platforms}}
     own = {"bus.dbc": str(config.dbc_path), "rig.driver": config.rig_driver}  # not a section's field
     tables: dict = {}
@@ -678,6 +745,8 @@ def resolved_config(config: Config) -> dict:
         if name == "bus.timing":  # python-can's timing, its keys those of its kind (classic or FD); absent: none
             if config.bus.timing is not None:
                 tables["bus"]["timing"] = dict(config.bus.timing)
+            continue
+        if sections.get(name, True) is None:  # an optional table the config has not ([haptic])
             continue
         table = tables
         for part in name.split("."):

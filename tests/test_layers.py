@@ -23,7 +23,7 @@ PACKAGE = ROOT / "cdli_hil"
 LAYERS = [
     ("kinematics", "plugins", "tomlfile"),
     ("config",),
-    ("control", "interference"),
+    ("control", "interference", "environment"),
     ("cycle",),
     ("drivers",),
     ("safety",),

@@ -67,6 +67,20 @@ class ClosedLoopPredictor:
                       *self._gains, self.times, self._position, self._rate, desired, wrench, future)
         return desired, wrench, future
 
+    def track(self, desired: np.ndarray, estimate: np.ndarray, foot_wrench: np.ndarray, mass_kg: float,
+              inertia_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The haptic loop's :meth:`command`: the impedance law's wrench (6,)
+        tracking given ``desired`` rows (4, 6) (the admittance's,
+        :mod:`~cdli_hil.control.admittance`) and the poses over the horizon
+        (H+1, 6): the desired's Taylor series to the jerk (the virtual body
+        under the present wrench, held) plus the deviation the closed loop
+        decays. No gait ahead: a walker's next step is nobody's to know, which is
+        why haptic mode's IETA method is not this model's."""
+        wrench, future = np.empty(6), np.empty(self._position.shape)
+        _track_into(np.ascontiguousarray(desired, dtype=float), estimate, foot_wrench, float(mass_kg), inertia_body,
+                    *self._gains, self.times, self._position, self._rate, wrench, future)
+        return wrench, future
+
     def poses(self, desired: np.ndarray, deviation: np.ndarray, deviation_rate: np.ndarray) -> np.ndarray:
         """(H+1, 6): the ``desired`` poses at the horizon's steps plus the
         deviation now (estimate minus desired pose) and its rate, as the closed
@@ -97,4 +111,17 @@ def _command_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ra
     impedance_into(estimate, desired, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, wrench)
     poses_into(omega, cos_coef, sin_coef, shift, home, offset, has_offset, ramp_coef, ramp_s, duration,
                 t + horizon, future)
+    _closed_loop_into(future, position, rate, estimate[0] - desired[0], estimate[1] - desired[1], future)
+
+
+@njit(cache=True)
+def _track_into(desired, estimate, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, horizon, position, rate,
+                wrench, future):
+    """:meth:`ClosedLoopPredictor.track` into ``wrench`` and ``future``."""
+    impedance_into(estimate, desired, foot_wrench, mass, inertia_body, w_p, z_p, w_r, z_r, wrench)
+    for j in range(len(horizon)):
+        tau = horizon[j]
+        for axis in range(6):
+            future[j, axis] = (desired[0, axis] + tau * (desired[1, axis] + tau / 2 * (desired[2, axis]
+                               + tau / 3 * desired[3, axis])))
     _closed_loop_into(future, position, rate, estimate[0] - desired[0], estimate[1] - desired[1], future)

@@ -2,9 +2,11 @@
 
 For each platform: DKP (pose from cable lengths, the released cables left out:
 they bend over their support, so their lengths are not the straight ones),
-estimation (pose and its derivatives), Cartesian impedance control (commanded
-wrench) and the poses the rigid-body model under it predicts over the IETA
-horizon; then for both
+estimation (pose and its derivatives), the desired motion (the prescribed
+gait; or, in haptic mode, the admittance under the measured action wrench and
+the virtual environment's reaction, both platforms together:
+:class:`HapticLoop`), Cartesian impedance control (commanded wrench) and the
+poses the rigid-body model under it predicts over the IETA horizon; then for both
 platforms together interference management and IETA, in one call (the cycle's
 tension bounds, W at the measured pose with the released cables along their
 real direction, and the released cables the next cycle's DKP leaves out); then
@@ -14,18 +16,24 @@ per platform OTD with that W (tension setpoints). Pure computation: no CAN, no c
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..config import CABLES_PER_PLATFORM, Config
+from ..control.admittance import Admittance, frame_wrench
 from ..control.dynamics import ClosedLoopPredictor
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
 from ..control.otd import TensionDistributor
+from ..control.recentring import SelfPacedBelt
 from ..interference.manager import InterferenceManager, PlatformView
 from ..kinematics.dkp import DkpResult, solve_dkp
 from ..kinematics.geometry import cable_lengths, wrench_matrix_at
 from .data import CycleInputs, CycleUpdate, PlatformCycle
+
+if TYPE_CHECKING:
+    from ..environment import VirtualEnvironment
 
 # DKP with one redundant length, so that a wrong one still shows in the residual.
 MIN_LENGTHS_FOR_DKP = 7
@@ -81,7 +89,26 @@ class PlatformController:
 
     def sense(self, t: float, lengths: np.ndarray, fresh: np.ndarray, foot_wrench_sensor: np.ndarray,
               tensions: np.ndarray, released: np.ndarray) -> _Sensed:
-        """``fresh`` marks the lengths that came in this cycle: DKP uses only those
+        """The prescribed gait's cycle: :meth:`measure`, then the impedance law
+        on the gait's desired motion and the model's poses over the horizon."""
+        dkp, estimate = self.measure(t, lengths, fresh, tensions, released)
+        desired, wrench, future = self.predictor.command(self.trajectory, t, estimate,
+                                                         np.ascontiguousarray(foot_wrench_sensor, dtype=float),
+                                                         self.config.body.mass_kg, self.inertia)
+        return _Sensed(dkp, estimate, future, desired, wrench)
+
+    def follow(self, dkp: DkpResult, estimate: np.ndarray, desired: np.ndarray,
+               foot_wrench_sensor: np.ndarray) -> _Sensed:
+        """The haptic loop's cycle after :meth:`measure`: the impedance law on the
+        admittance's ``desired`` rows (4, 6)."""
+        wrench, future = self.predictor.track(desired, estimate, np.ascontiguousarray(foot_wrench_sensor, dtype=float),
+                                              self.config.body.mass_kg, self.inertia)
+        return _Sensed(dkp, estimate, future, desired, wrench)
+
+    def measure(self, t: float, lengths: np.ndarray, fresh: np.ndarray, tensions: np.ndarray,
+                released: np.ndarray) -> tuple[DkpResult, np.ndarray]:
+        """DKP and the estimator's step: the pose found and the estimate (4, 6).
+        ``fresh`` marks the lengths that came in this cycle: DKP uses only those
         (a lost frame is bridged by the other seven cables, not by a stale length)
         that are not ``released`` (a released cable bends over its support: its
         drum pays out more than the straight length). The first converged DKP
@@ -105,11 +132,7 @@ class PlatformController:
                                        wrench_matrix_at(dkp.pose, self.anchors, self.attachments))
         periods = 1 if self.last_t is None else max(1, round((t - self.last_t) / self.config.control.period_s))
         self.last_t = t
-        estimate = self.estimator.step(dkp.pose if dkp.converged else None, periods)
-        desired, wrench, future = self.predictor.command(self.trajectory, t, estimate,
-                                                         np.ascontiguousarray(foot_wrench_sensor, dtype=float),
-                                                         self.config.body.mass_kg, self.inertia)
-        return _Sensed(dkp, estimate, future, desired, wrench)
+        return dkp, self.estimator.step(dkp.pose if dkp.converged else None, periods)
 
     def view(self, sensed: _Sensed) -> PlatformView:
         return PlatformView(self.last_pose, sensed.estimate, sensed.future, sensed.wrench,
@@ -132,21 +155,78 @@ class PlatformController:
                              self.last_setpoints.copy(), equilibrium_yielded)
 
 
-class Controller:
-    """Both platforms' update step."""
+class HapticLoop:
+    """Fig. 1's loop of both platforms: the admittance's desired motion under the
+    measured action wrench and the virtual environment's reaction, and the
+    self-paced belt the environment's floor runs at."""
 
-    def __init__(self, config: Config, load_kernels: bool = True):
+    def __init__(self, config: Config, environment: VirtualEnvironment):
+        haptic = config.haptic
+        homes = np.array([p.home for p in config.platforms])
+        self.period_s = config.control.period_s
+        self.environment = environment
+        self.admittance = Admittance(haptic.mass, haptic.damping, self.period_s, haptic.substep_s, homes)
+        self.belt = SelfPacedBelt(haptic, float(np.mean(homes[:, 0])))
+        self.started = False
+
+    def desired(self, t: float, platforms: list[PlatformController], estimates: np.ndarray,
+                foot_wrench: np.ndarray) -> np.ndarray:
+        """(2, 4, 6) the platforms' desired rows now; the admittance advanced to
+        the next cycle. Until both platforms have started (their first converged
+        DKP) the virtual bodies wait, at rest where the rig is, and the
+        environment is reset there once they have."""
+        adm = self.admittance
+        if not self.started:
+            if not all(pc.started for pc in platforms):
+                for p, pc in enumerate(platforms):
+                    adm.restart(p, pc.last_pose)
+                return adm.desired(np.zeros_like(adm.poses))
+            for p, pc in enumerate(platforms):
+                adm.restart(p, pc.last_pose)
+            self.environment.reset(adm.poses.copy())
+            self.started = True
+        action = np.array([frame_wrench(w, e[0, 3:]) for w, e in zip(foot_wrench, estimates)])
+        answer = self.environment.step(t, adm.poses.copy(), adm.velocities.copy(), self.belt.speed)
+        desired = adm.desired(action + answer.wrench)
+        # the foot's load on the platform is its force downward (-f_z)
+        stance = self.belt.stance(answer.in_contact, -action[:, 2])
+        speed = self.belt.update(t, self.period_s, estimates[:, 0, 0], stance)
+        adm.advance(t, action, lambda ts, poses, velocities: self.environment.step(
+            ts, poses.copy(), velocities.copy(), speed).wrench, answer.wrench)
+        return desired
+
+
+class Controller:
+    """Both platforms' update step: in ``[control] mode`` "prescribed" on the
+    gait, in "haptic" on the admittance against ``environment`` (the one
+    ``[haptic] environment`` names unless given)."""
+
+    def __init__(self, config: Config, load_kernels: bool = True, environment: VirtualEnvironment | None = None):
         self.config = config
         self.platforms = [PlatformController(config, i) for i in range(len(config.platforms))]
         self.management = InterferenceManager(config, ORDER)
         self.released = np.zeros((len(self.platforms), CABLES_PER_PLATFORM), bool)  # the last cycle's released cables
+        self.haptic: HapticLoop | None = None
+        if config.control.mode == "haptic":
+            if environment is None:
+                # imported here: the physics engine behind it costs the prescribed mode nothing
+                from ..environment import make_environment
+                environment = make_environment(config)
+            self.haptic = HapticLoop(config, environment)
         if load_kernels:
             self.warm_up()
 
     def update(self, t: float, inputs: CycleInputs) -> CycleUpdate:
-        sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p], inputs.tensions[p],
-                           self.released[p])
-                  for p, pc in enumerate(self.platforms)]
+        if self.haptic is None:
+            sensed = [pc.sense(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.foot_wrench[p],
+                               inputs.tensions[p], self.released[p])
+                      for p, pc in enumerate(self.platforms)]
+        else:
+            measured = [pc.measure(t, inputs.lengths[p], inputs.lengths_fresh[p], inputs.tensions[p], self.released[p])
+                        for p, pc in enumerate(self.platforms)]
+            desired = self.haptic.desired(t, self.platforms, np.array([e for _, e in measured]), inputs.foot_wrench)
+            sensed = [pc.follow(dkp, estimate, desired[p], inputs.foot_wrench[p])
+                      for p, (pc, (dkp, estimate)) in enumerate(zip(self.platforms, measured))]
         managed = self.management.update(inputs.cycle, [pc.view(s) for pc, s in zip(self.platforms, sensed)])
         records = [pc.distribute(s, managed.wrapped[p], managed.lower[p], managed.upper[p], bool(managed.ramped[p]))
                    for p, (pc, s) in enumerate(zip(self.platforms, sensed))]
@@ -160,7 +240,8 @@ class Controller:
         throwaway controller at the home poses (this one's state stays as built),
         then the kernels that run only later: the estimator's settled step and
         the interference manager's, near an interference."""
-        scratch = Controller(self.config, load_kernels=False)
+        environment = None if self.haptic is None else self.haptic.environment
+        scratch = Controller(self.config, load_kernels=False, environment=environment)
         lengths = np.array([cable_lengths(p.home, p.anchors, p.attachments) for p in self.config.platforms])
         fresh, none = np.ones(lengths.shape, bool), np.zeros(lengths.shape, bool)
         platforms = len(lengths)
