@@ -9,9 +9,16 @@ per frame axis (the paper's ref. [1], hybrid impedance/admittance control):
 and the impedance law (:mod:`cdli_hil.control.impedance`) tracks its state, pose,
 velocity, acceleration and jerk, as it tracks the prescribed gait. In swing
 h_r = 0 and the platform follows the foot: the walker feels the virtual mass and
-damper, m a + d v. In stance the environment's floor answers the foot's load
-and holds the virtual platform (moving with the belt); the impedance law, which
-compensates the measured foot wrench, holds the real one there.
+damper, M a + D v. The law commands the platform's own mass times the virtual
+body's acceleration, m (h_a + h_r - D x') / M: a force feedback of gain m / M on
+a sensor read one cycle late, through the winches' lag, which the strap's and
+the foot's stiffness close into a loop; M is the lightest the loop keeps stable
+(``config/cdli.toml``). In contact (the environment says so) the virtual body
+takes the platform's own mass and inertia, the gain falls to one, and the
+floor holds it (moving with the belt) as stiff as the environment makes it:
+a light mass on a stiff floor would ring far above what the winches follow.
+The impedance law, which compensates the measured foot wrench, holds the real
+platform where the virtual one is.
 
 The state is integrated between cycles in substeps at most ``substep_s`` apart,
 the environment answering at each, with the measured action held over the
@@ -33,8 +40,8 @@ import numpy as np
 from ..kinematics.geometry import angular_velocity_map, rotation_matrix, rotation_vector
 
 # The environment's answer at one substep: (time, the (2, 6) poses and velocities) -> the (2, 6) reaction
-# wrenches (frame axes, moment about the platform origin).
-Reaction = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+# wrenches (frame axes, moment about the platform origin) and which platforms are in contact (2,).
+Reaction = Callable[[float, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 class Admittance:
@@ -42,9 +49,10 @@ class Admittance:
     (2, 6) position and rotation vector, velocities (2, 6) linear and angular
     (omega, frame axes)."""
 
-    def __init__(self, mass: np.ndarray, damping: np.ndarray, period_s: float, substep_s: float,
-                 poses: np.ndarray):
+    def __init__(self, mass: np.ndarray, damping: np.ndarray, contact_mass: np.ndarray, period_s: float,
+                 substep_s: float, poses: np.ndarray):
         self.mass = np.asarray(mass, float)  # (6,) per frame axis: kg, kg m^2
+        self.contact_mass = np.asarray(contact_mass, float)  # (6,) in contact: the platform's own
         self.damping = np.asarray(damping, float)  # (6,) N s/m, N m s/rad
         self.substeps = max(1, int(np.ceil(period_s / substep_s - 1e-9)))
         self.h = period_s / self.substeps
@@ -56,17 +64,19 @@ class Admittance:
         self.poses[platform] = pose
         self.velocities[platform] = 0.0
 
-    def acceleration(self, wrench: np.ndarray) -> np.ndarray:
-        """(2, 6) x'' = (h - D x') / M under the total ``wrench`` (2, 6)."""
-        return (wrench - self.damping * self.velocities) / self.mass
+    def masses(self, in_contact: np.ndarray) -> np.ndarray:
+        """(2, 6) each platform's virtual mass and inertia: the contact's where ``in_contact`` (2,)."""
+        return np.where(np.asarray(in_contact, bool)[:, None], self.contact_mass, self.mass)
 
-    def desired(self, wrench: np.ndarray) -> np.ndarray:
+    def desired(self, wrench: np.ndarray, in_contact: np.ndarray) -> np.ndarray:
         """(2, 4, 6): each platform's desired pose, velocity, acceleration and jerk
-        now, under the total ``wrench`` (2, 6) (action plus reaction), held: the
-        jerk is the damper's, -D/M x''. Translations as they are; rotations in
-        rotation-vector rates, J(r)^-1 omega and J(r)^-1 alpha."""
-        acc = self.acceleration(wrench)
-        jerk = -self.damping / self.mass * acc
+        now, under the total ``wrench`` (2, 6) (action plus reaction), held,
+        ``in_contact`` (2,) or not: x'' = (h - D x') / M, the jerk the damper's,
+        -D/M x''. Translations as they are; rotations in rotation-vector rates,
+        J(r)^-1 omega and J(r)^-1 alpha."""
+        mass = self.masses(in_contact)
+        acc = (wrench - self.damping * self.velocities) / mass
+        jerk = -self.damping / mass * acc
         rows = np.empty((len(self.poses), 4, 6))
         for p, pose in enumerate(self.poses):
             jac = angular_velocity_map(pose[3:])
@@ -76,20 +86,20 @@ class Admittance:
                 rows[p, row, 3:] = np.linalg.solve(jac, value[3:])
         return rows
 
-    def advance(self, t: float, action: np.ndarray, reaction: Reaction, first: np.ndarray) -> np.ndarray:
+    def advance(self, t: float, action: np.ndarray, reaction: Reaction,
+                first: tuple[np.ndarray, np.ndarray]) -> None:
         """Integrate one control period from ``t`` under the measured ``action``
         (2, 6) held and the environment's ``reaction``, called at each substep
-        but the first, whose answer ``first`` (2, 6) the caller has (at ``t``,
-        the present state). Returns the last answer."""
-        answer = first
+        but the first, whose answer ``first`` (wrench, contact) the caller has
+        (at ``t``, the present state)."""
+        wrench, in_contact = first
         for j in range(self.substeps):
             if j:
-                answer = reaction(t + j * self.h, self.poses, self.velocities)
-            self._substep(action + answer)
-        return answer
+                wrench, in_contact = reaction(t + j * self.h, self.poses, self.velocities)
+            self._substep(action + wrench, self.masses(in_contact))
 
-    def _substep(self, wrench: np.ndarray) -> None:
-        h, m = self.h, self.mass
+    def _substep(self, wrench: np.ndarray, m: np.ndarray) -> None:
+        h = self.h
         # v+ = v + h (F - D v+) / M: the own damping implicit, unconditionally stable
         self.velocities = (self.velocities + h * wrench / m) / (1.0 + h * self.damping / m)
         self.poses[:, :3] += h * self.velocities[:, :3]

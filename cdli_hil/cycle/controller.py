@@ -165,7 +165,8 @@ class HapticLoop:
         homes = np.array([p.home for p in config.platforms])
         self.period_s = config.control.period_s
         self.environment = environment
-        self.admittance = Admittance(haptic.mass, haptic.damping, self.period_s, haptic.substep_s, homes)
+        own = np.concatenate((np.full(3, config.body.mass_kg), np.diag(config.body.inertia_kg_m2)))
+        self.admittance = Admittance(haptic.mass, haptic.damping, own, self.period_s, haptic.substep_s, homes)
         self.belt = SelfPacedBelt(haptic, float(np.mean(homes[:, 0])))
         self.started = False
 
@@ -180,20 +181,25 @@ class HapticLoop:
             if not all(pc.started for pc in platforms):
                 for p, pc in enumerate(platforms):
                     adm.restart(p, pc.last_pose)
-                return adm.desired(np.zeros_like(adm.poses))
+                return adm.desired(np.zeros_like(adm.poses), np.zeros(len(adm.poses), bool))
             for p, pc in enumerate(platforms):
                 adm.restart(p, pc.last_pose)
             self.environment.reset(adm.poses.copy())
             self.started = True
         action = np.array([frame_wrench(w, e[0, 3:]) for w, e in zip(foot_wrench, estimates)])
         answer = self.environment.step(t, adm.poses.copy(), adm.velocities.copy(), self.belt.speed)
-        desired = adm.desired(action + answer.wrench)
+        desired = adm.desired(action + answer.wrench, answer.in_contact)
         # the foot's load on the platform is its force downward (-f_z)
         stance = self.belt.stance(answer.in_contact, -action[:, 2])
         speed = self.belt.update(t, self.period_s, estimates[:, 0, 0], stance)
-        adm.advance(t, action, lambda ts, poses, velocities: self.environment.step(
-            ts, poses.copy(), velocities.copy(), speed).wrench, answer.wrench)
+        adm.advance(t, action, lambda ts, poses, velocities: self._answer(ts, poses, velocities, speed),
+                    (answer.wrench, answer.in_contact))
         return desired
+
+    def _answer(self, t: float, poses: np.ndarray, velocities: np.ndarray,
+                speed: float) -> tuple[np.ndarray, np.ndarray]:
+        answer = self.environment.step(t, poses.copy(), velocities.copy(), speed)
+        return answer.wrench, answer.in_contact
 
 
 class Controller:

@@ -1,0 +1,200 @@
+"""The haptic loop of Fig. 1 (``[control] mode = "haptic"``): the admittance,
+the self-paced belt, and the real Controller closing the loop with a strapped
+foot (test doubles of the walker and the environment: tests/haptic_doubles.py)."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from haptic_doubles import FlatFloor, StrappedFeet
+
+from cdli_hil.config import CONFIG_DIR, ConfigError, load_config
+from cdli_hil.control.admittance import Admittance
+from cdli_hil.control.gait import GRAVITY
+from cdli_hil.control.recentring import SelfPacedBelt
+from cdli_hil.cycle.controller import Controller
+from cdli_hil.harness.simulate import simulate
+
+HAPTIC = CONFIG_DIR / "cdli_haptic.toml"
+
+
+@pytest.fixture(scope="module")
+def haptic():
+    return load_config(HAPTIC)
+
+
+def test_a_constant_force_drives_the_virtual_mass_damper_to_f_over_d_and_no_force_holds_it(haptic):
+    h = haptic.haptic
+    poses = np.array([p.home for p in haptic.platforms])
+    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses)
+    still = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses)
+    wrench = np.zeros((2, 6))
+    wrench[0] = [4.0, -2.0, 1.0, 0.02, -0.01, 0.03]
+    none, free = np.zeros((2, 6)), np.zeros(2, bool)
+    tau = np.max(h.mass / h.damping)  # the slowest axis's time constant M/D
+    for k in range(round(10 * tau / 0.01)):
+        adm.advance(0.01 * k, wrench, lambda t, p, v: (none, free), (none, free))
+        still.advance(0.01 * k, none, lambda t, p, v: (none, free), (none, free))
+    # M x'' + D x' = F: the velocity tends to F / D (10 time constants: within e^-10)
+    np.testing.assert_allclose(adm.velocities[0], wrench[0] / h.damping, rtol=1e-3)
+    np.testing.assert_array_equal(adm.velocities[1], 0.0)
+    np.testing.assert_array_equal(still.poses, poses)
+    np.testing.assert_array_equal(still.velocities, 0.0)
+    rows = adm.desired(wrench, free)
+    # the rows the impedance law tracks: acceleration (F - D v) / M, about zero once steady
+    np.testing.assert_allclose(rows[0, 2, :3], 0.0, atol=1e-3 * np.abs(wrench[0, :3] / h.mass[:3]).max())
+
+
+def test_the_environment_is_stepped_at_every_substep_of_a_period(haptic):
+    h = haptic.haptic
+    poses = np.array([p.home for p in haptic.platforms])
+    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses)
+    floor = FlatFloor(poses[0, 2] + 0.01)  # the soles 1 cm into the floor
+
+    def answer(t, p, v):
+        a = floor.step(t, p, v, 0.0)
+        return a.wrench, a.in_contact
+
+    adm.advance(0.0, np.zeros((2, 6)), answer, answer(0.0, adm.poses, adm.velocities))
+    np.testing.assert_allclose(floor.calls, np.arange(10) * 0.001)
+    assert np.all(adm.velocities[:, 2] > 0)  # pushed up, out of the floor
+
+
+def _swing(homes: np.ndarray, start: float = 0.3, swing: float = 0.45, length: float = 0.6, lift: float = 0.08):
+    """Both feet's intended path: at rest, then a swing, min-jerk forward ``length`` and up and down ``lift``."""
+    def path(t: float) -> np.ndarray:
+        out = homes[:, :3].copy()
+        s = np.clip((t - start) / swing, 0.0, 1.0)
+        out[:, 0] += length * (10 * s**3 - 15 * s**4 + 6 * s**5 - 0.5)
+        out[:, 2] += lift * np.sin(np.pi * s) ** 2
+        return out
+    return path
+
+
+def _closed_loop(config, path, floor, duration, start_offset=(0.0, 0.0, 0.0)):
+    plant = StrappedFeet(config, path)
+    plant.position += start_offset
+    plant.foot = path(0.0).copy()
+    controller = Controller(config, environment=floor)
+    period = config.control.period_s
+    forces = []
+    for k in range(round(duration / period)):
+        update = controller.update(k * period, plant.inputs(k))
+        assert all(pc.otd.solved for pc in update.platforms), k
+        forces.append(plant.run(np.array([pc.setpoints for pc in update.platforms]), period))
+    return plant, controller, np.concatenate(forces)
+
+
+@pytest.mark.parametrize("rate", [100.0, 1000.0])
+def test_in_swing_the_platform_follows_the_foot_with_a_bounded_interaction_force(haptic, rate):
+    """A point foot strapped to each platform (20 kN/m, 150 N s/m), pulled by
+    its leg through a swing of 0.6 m in 0.45 s (17 m/s^2 and 2.5 m/s at its
+    peaks) 8 cm up: the platform follows it, the strap's force no more than the
+    virtual mass and damper need (M a + D v, 20.5 N at most along the path) and
+    what the loop's lag adds, stable at the paper's 100 Hz and at 1 kHz."""
+    config = haptic.with_rate(rate)
+    homes = np.array([p.home for p in config.platforms])
+    path = _swing(homes)
+    plant, _, forces = _closed_loop(config, path, FlatFloor(homes[0, 2] - 0.3), 1.2, (-0.3, 0.0, 0.0))
+    h = config.haptic
+    assert h.virtual_mass_kg[0] * 5.77 * 0.6 / 0.45**2 < 20.5  # M a at the min-jerk's peak acceleration
+    magnitude = np.linalg.norm(forces, axis=2)
+    assert magnitude.max() < 30.0  # the issue's swing maximum
+    assert np.sqrt(np.mean(magnitude[300:750] ** 2)) < 20.0
+    # and the platform ends where the foot's path ended, at rest
+    np.testing.assert_allclose(plant.position, path(1.2), atol=2e-3)
+    assert np.abs(plant.velocity).max() < 0.02
+
+
+def test_in_stance_the_floor_holds_the_platform_under_the_walkers_weight(haptic):
+    """The leg pushes the foot 0.25 m below the floor (3 kN/m: 640 N, less the
+    strap's stretch of 32 mm under it): the
+    environment's floor holds the virtual platform, the impedance law (which
+    compensates the measured foot wrench) the real one, within millimetres of the
+    floor; the environment reports the contact; no step, so the belt stays still."""
+    homes = np.array([p.home for p in haptic.platforms])
+    floor = FlatFloor(homes[0, 2])
+
+    def path(t):
+        out = homes[:, :3].copy()
+        out[:, 2] -= 0.25 * min(t / 0.5, 1.0)
+        return out
+
+    plant, controller, forces = _closed_loop(haptic, path, floor, 1.5)
+    assert np.all(-forces[-1, :, 2] > 600.0)  # the foot's load on each platform
+    assert np.all(plant.position[:, 2] > homes[:, 2] - 0.008)
+    assert np.all(plant.position[:, 2] < homes[:, 2])
+    np.testing.assert_allclose(plant.position[:, :2], homes[:, :2], atol=2e-3)
+    answer = floor.step(1.5, controller.haptic.admittance.poses, controller.haptic.admittance.velocities, 0.0)
+    assert answer.in_contact.all()
+    assert controller.haptic.belt.speed == 0.0 and max(floor.belt) == 0.0
+
+
+def test_the_belt_runs_at_the_walkers_step_speed_and_recentres_it(haptic):
+    """Steps of 0.7 m every 0.55 s, the walker midway between its feet 0.2 m
+    ahead of the centre: the belt reaches 0.7 / 0.55 m/s plus the gain times
+    0.2 m (no faster than its acceleration limit); when the walker stops
+    stepping, the speed estimate decays as L / t and the belt slows down."""
+    h = replace(haptic.haptic, recentre_gain_per_s=0.5, belt_max_accel_m_s2=2.0)
+    belt = SelfPacedBelt(h, 0.0)
+    loaded = belt.stance(np.array([True, True]), np.full(2, h.stance_load_fraction * h.body_mass_kg * GRAVITY))
+    assert loaded.all()
+    assert not belt.stance(np.array([True, False]), np.full(2, 1e4))[1]
+    assert not belt.stance(np.array([True, True]), np.full(2, 10.0)).any()  # touching, bearing no weight: swing
+    period, step_s, length = 0.01, 0.55, 0.7
+    speeds = []
+    for k in range(round(3.3 / period)):
+        t = k * period
+        step, within = divmod(t, step_s)
+        lead = int(step) % 2
+        x = np.empty(2)
+        x[lead], x[1 - lead] = 0.2 + length / 2, 0.2 - length / 2
+        stance = np.ones(2, bool)
+        stance[lead] = within > 0.1  # the leading foot lands 0.1 s into each step
+        speeds.append(belt.update(t, period, x, stance))
+        if belt.touchdown_t == t:
+            seen = belt.walker_x  # at a touchdown: midway between the feet
+    # the speed estimate is the step's, the position midway between the feet, 0.2 m ahead
+    # (the touchdowns are seen at the cycles: the step time within a period)
+    assert belt.walking_speed(3.29) == pytest.approx(length / step_s, rel=period / step_s)
+    assert seen == pytest.approx(0.2, abs=1e-12)
+    # between touchdowns it moves at the walking speed less the belt's (here faster: backwards)
+    assert belt.walker_x == pytest.approx(0.2 + (belt.walking_speed(3.29) - np.mean(speeds[-44:])) * 0.44, abs=0.01)
+    assert speeds[-1] == pytest.approx(belt.walking_speed(3.29) + 0.5 * belt.walker_x, abs=1e-9)
+    assert np.max(np.abs(np.diff(speeds))) <= h.belt_max_accel_m_s2 * period + 1e-12
+    # it stops stepping: both feet stay down; after a step's time the estimate decays
+    stopped = [belt.update(3.3 + k * period, period, x, np.ones(2, bool)) for k in range(300)]
+    assert belt.walking_speed(3.3 + 3.0) < 0.2 * length / step_s
+    assert stopped[-1] < 0.5 * speeds[-1]
+
+
+def test_haptic_mode_refuses_the_model_method_and_needs_its_table(tmp_path, config_file):
+    path = config_file(mode='"haptic"')  # the stock config's ieta_method is "model"
+    with pytest.raises(ConfigError, match=re.escape(f"{path}: [interference.ieta_method]") + r'.*"model" predicts'
+                                          r' from the known gait'):
+        load_config(path)
+    text = path.read_text().replace('ieta_method = "model"', 'ieta_method = "quartic"')
+    bare = tmp_path / "bare.toml"
+    bare.write_text(text[:text.index("\n[haptic]\n")] + text[text.index("[platform.left]"):])
+    with pytest.raises(ConfigError, match=re.escape(f"{bare}: [haptic] missing table")):
+        load_config(bare)
+    (tmp_path / "ok.toml").write_text(text)
+    assert load_config(tmp_path / "ok.toml").control.mode == "haptic"
+    with pytest.raises(ConfigError, match=r"\[haptic\.virtual_mass_kg\] must be > 0"):
+        load_config(config_file(virtual_mass_kg="[1.0, 0.0, 1.0]"))
+
+
+def test_the_prescribed_mode_is_untouched_by_the_haptic_table(tmp_path, config_file):
+    """The default trial's log, with the [haptic] table and without it: the
+    same bits (prescribed mode reads nothing of it)."""
+    with_table = config_file()
+    text = with_table.read_text()
+    without = tmp_path / "without.toml"
+    without.write_text(text[:text.index("\n[haptic]\n")] + text[text.index("[platform.left]"):])
+    runs = [simulate(load_config(p).with_duration(0.5), tmp_path / p.stem, show_progress=False).summary
+            for p in (with_table, without)]
+    assert load_config(without).haptic is None and load_config(with_table).control.mode == "prescribed"
+    assert runs[0]["log_sha256"] == runs[1]["log_sha256"]
