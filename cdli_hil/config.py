@@ -387,6 +387,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
 }
 OPTIONAL_TABLES = frozenset({"rig", "otd", "bus.timing"})
 INCLUDE_KEY = "include"  # top level: the config file this one is read on top of
+# Top level: the simulator's own table (its walker), which only firmware_sim reads and
+# checks; the controller accepts it and never looks inside (issue 26: it knows no gait).
+SIMULATOR_TABLE = "simulator"
 
 
 def _subtables(name: str) -> list[str]:
@@ -400,7 +403,8 @@ def _validated(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
     a table or key the schema does not know is refused."""
     def walk(table: dict[str, Any], name: str) -> None:
         prefix, known_tables = f"{name}." if name else "", _subtables(name)
-        check_keys(path, table, [*sorted(SCHEMA.get(name, {})), *known_tables], prefix)
+        foreign = [SIMULATOR_TABLE] if not name else []
+        check_keys(path, table, [*sorted(SCHEMA.get(name, {})), *known_tables, *foreign], prefix)
         for key in known_tables:
             if key in table:
                 if not isinstance(table[key], dict):

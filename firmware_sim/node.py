@@ -154,6 +154,7 @@ class FirmwareNodes:
                                                          Quantity.WRENCH, Quantity.FORCE_SATURATED, Quantity.TRUTH,
                                                          Quantity.CONTACT)], np.int64)
         self._fault_at = layout.offsets[Quantity.FAULT]
+        self._feet = layout.view(self._readings, Quantity.FOOT)  # the walker's feet (truth), written by the prototype
         # The readings the sensor faults act on (views into them).
         self._lengths, self._tensions, self._wrench, self._saturated = (
             layout.view(self._readings, q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH,
@@ -171,7 +172,8 @@ class FirmwareNodes:
         self._counters = np.zeros(len(self._answers), np.int64)
         # The DBC's range of each reading's signals: what a node cannot encode it saturates and flags.
         self._low, self._high = np.full(layout.size, -np.inf), np.full(layout.size, np.inf)
-        for quantity in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH, Quantity.CONTACT):
+        for quantity in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH, Quantity.TRUTH, Quantity.CONTACT,
+                         Quantity.FOOT):
             layout.view(self._low, quantity)[:], layout.view(self._high, quantity)[:] = binding.limits(quantity)
         # The winches and sensors as faults name them.
         self._winches = [(p, i, name) for p, row in enumerate(binding.winches) for i, name in enumerate(row)]
@@ -193,6 +195,7 @@ class FirmwareNodes:
         # One answer's path through, but the noise and the sending: the first SYNC finds it warm (its
         # first calls cost several times the later ones: rotation_vector's, each kernel's, the block's).
         self.prototype.dry_sample_into(readings, self._at)
+        self.prototype.feet_into(self._feet.copy())
         saturate_into(readings, self._low, self._high, self._at, self._fault_at, self._flags, self._max_tension,
                       brake, self._faulty.copy())
         self._answer_block.encode(readings, self._counters)
@@ -285,6 +288,7 @@ class FirmwareNodes:
             self._apply_physics_faults(t)
         readings, brake = self._readings, self.prototype.winches.brake
         self.prototype.sample_into(readings, self._at)  # the true poses too: the simulator's node has no flag to raise
+        self.prototype.feet_into(self._feet)
         if self._sensor_faults:
             self._apply_sensor_faults(t)
         if "winch_fault_flag" in self.faults.kinds:

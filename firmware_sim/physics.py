@@ -30,8 +30,9 @@ One step (semi-implicit Euler, ``dt``):
   ``k (length - locked) + c (lengthening speed)``, pulling only (the speed of a
   released cable counts its platform end's motion only);
 * each platform: cable wrench ``W t``, gravity, the walker's foot load (a
-  world-frame force at the centre of pressure, fixed in the platform frame);
-  Newton for the centre, Euler with the gyroscopic term ``omega x (I_w omega)``
+  world-frame force at the centre of pressure, fixed in the platform frame),
+  and with the free walker its feet's coupling (:mod:`firmware_sim.walker`, at
+  the step's state); Newton for the centre, Euler with the gyroscopic term ``omega x (I_w omega)``
   for the rotation (``I_w = R I R^T``); velocities first, then position and
   ``R <- exp([omega dt]x) R``.
 
@@ -45,6 +46,7 @@ from numba import njit
 
 from cdli_hil.kinematics.geometry import geometry_into, rodrigues_into
 from cdli_hil.kinematics.wrap import cable_gap, wrapped_column_into
+from firmware_sim.walker import coupling_into
 
 
 @njit(cache=True)
@@ -162,18 +164,25 @@ def deepest_into(platform, first, second, released, depth, touched_at, tension, 
 
 
 @njit(cache=True)
-def sensors_into(true_lengths, rotation, force, cop, draws, noise, full_scale, resolution, lengths, wrench, saturated):
+def sensors_into(true_lengths, rotation, force, cop, draws, noise, full_scale, resolution, lengths, wrench, saturated,
+                 coupling):
     """What the sensors of both platforms read, into the given arrays: the
     encoders' cable lengths (2, 8), the ``true_lengths`` (folded where a cable
     is in contact) quantised to ``resolution``; the wrench sensors' reading
-    (2, 6), the foot load (:func:`foot_wrench_into`) plus ``draws * noise``
+    (2, 6), the foot load (:func:`foot_wrench_into`) and the free walker's
+    ``coupling`` (2, 6: world axes, about the platform origin; zero rows without it) plus ``draws * noise``
     (standard normal draws, per axis standard deviations), clipped to
     ``full_scale`` and ``saturated`` (2,) where it reached it."""
     for p in range(lengths.shape[0]):
         for i in range(lengths.shape[1]):
             lengths[p, i] = np.rint(true_lengths[p, i] / resolution) * resolution
     foot_wrench_into(rotation, force, cop, wrench)
+    part = np.empty(3)
     for p in range(wrench.shape[0]):
+        for half in range(2):
+            _mat_t_vec(rotation[p], coupling[p, 3 * half:3 * half + 3], part)
+            for a in range(3):
+                wrench[p, 3 * half + a] += part[a]
         saturated[p] = False
         for a in range(6):
             reading = wrench[p, a] + draws[p, a] * noise[a]
@@ -200,7 +209,7 @@ AT_LENGTH, AT_TENSION, AT_BRAKE, AT_WRENCH, AT_SATURATED, AT_TRUTH, AT_CONTACT =
 @njit(cache=True)
 def readings_into(t, touching, position, rotation, anchors, attachments, tension, brake, poses,
                   pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
-                  force, cop, draws, noise, full_scale, resolution, at, readings):
+                  force, cop, draws, noise, full_scale, resolution, at, readings, coupling):
     """Every sensor's reading at ``t``, into the flat vector ``readings``, each
     (platforms, columns) array row by row from ``readings[at[AT_...]]``: the
     cables and contacts brought up to the present pose (:func:`cables_into`), the
@@ -213,7 +222,8 @@ def readings_into(t, touching, position, rotation, anchors, attachments, tension
                 pair_second, side, gap, gap_time, released, touched_at, depth, point, lengths, ws)
     encoders, wrench, saturated = np.empty((n_platforms, n_cables)), np.empty((n_platforms, 6)), np.empty(
         n_platforms, np.bool_)
-    sensors_into(lengths, rotation, force, cop, draws, noise, full_scale, resolution, encoders, wrench, saturated)
+    sensors_into(lengths, rotation, force, cop, draws, noise, full_scale, resolution, encoders, wrench, saturated,
+                 coupling)
     report = np.zeros((n_platforms, 5))
     deepest_into(pair_platform, pair_first, pair_second, released, depth, touched_at, tension, t, report)
     for p in range(n_platforms):
@@ -259,7 +269,8 @@ def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass,
               anchors, attachments, load_force, load_cop, touching,
               pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
               position, velocity, rotation, omega,
-              tension, tension_rate, setpoint, pretensioned, brake, stuck, broken, locked_length, in_flight):
+              tension, tension_rate, setpoint, pretensioned, brake, stuck, broken, locked_length, in_flight,
+              foot_rel, foot_rate, foot_stance, foot_share, coupling_gains, sole_height, pelvis):
     """Integrate ``steps`` physics steps from global step number ``first``.
 
     ``load_force``/``load_cop`` (steps, 2, 3): the walker's load at each step.
@@ -269,6 +280,9 @@ def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass,
     argument at each call, in Python).
     ``in_flight`` (latency steps, 2, 8): the setpoints on their way to the
     drives, a ring buffer indexed by step number. Platform and winch arrays are updated in place.
+    ``foot_rel`` .. ``foot_share`` (steps, 2, ...): the free walker's feet, coupled to the
+    platforms each step (:func:`firmware_sim.walker.coupling_into`; no steps: no free walker),
+    ``pelvis`` its position, moved.
     """
     n_platforms, n_cables = tension.shape
     driven = pretensioned & ~brake & ~stuck
@@ -277,12 +291,17 @@ def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass,
     wrench, cop = np.empty(6), np.empty(3)
     momentum, torque, alpha, body, body_out = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     rot_step, rot_new = np.empty((3, 3)), np.empty((3, 3))
+    coupled = foot_rel.shape[0] > 0
+    coupling = np.zeros((n_platforms, 6))
     for s in range(steps):
         # The cables at this step's pose, before its tensions: as the sensors would sample them.
         cables_into((first + s) * dt, touching, position, rotation, anchors, attachments, tension,
                     pair_platform, pair_first, pair_second, side, gap, gap_time, released, touched_at, depth, point,
                     lengths, ws)
         _winch_step(first + s, dt, wn, zeta, max_tension, tension, tension_rate, setpoint, driven, broken, in_flight)
+        if coupled:
+            coupling_into(s, dt, position, velocity, rotation, omega, foot_rel, foot_rate, foot_stance, foot_share,
+                          coupling_gains, sole_height, pelvis, coupling)
         for p in range(n_platforms):
             pos, vel, rot, om = position[p], velocity[p], rotation[p], omega[p]
             w = ws[p]
@@ -303,6 +322,9 @@ def integrate(steps, first, dt, wn, zeta, max_tension, stiffness, damping, mass,
             wrench[3] += cop[1] * f[2] - cop[2] * f[1]
             wrench[4] += cop[2] * f[0] - cop[0] * f[2]
             wrench[5] += cop[0] * f[1] - cop[1] * f[0]
+            if coupled:
+                for a in range(6):
+                    wrench[a] += coupling[p, a]
             # World axes: I_w alpha = moment - omega x (I_w omega), I_w = R I R^T.
             _mat_t_vec(rot, om, body)
             _mat_vec(inertia, body, body_out)

@@ -12,6 +12,11 @@ tension loop, from that tension.
 
 The steps run in the compiled kernel of :mod:`firmware_sim.physics`; the
 walker's load, a function of time alone, is tabulated ahead for it in blocks.
+The walker is the config's ``[simulator.walker] mode``: ``prescribed`` (the
+controller's gait, :class:`cdli_hil.harness.walker.Walker`, the foot held on
+its sole) or ``free`` (:mod:`firmware_sim.walker`: its own gait, its feet
+coupled to the soles at every physics step, so the sensors read that
+interaction plus the weight borne).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from cdli_hil.control.gait import GRAVITY, GaitTrajectory
 from cdli_hil.harness.walker import Walker
 from cdli_hil.kinematics.geometry import rotation_matrix, rotation_vector, wrench_matrix_at
 from firmware_sim.physics import cables_into, integrate, readings_into, setpoints_into
+from firmware_sim.walker import FreeWalker, SimulatorConfig, coupling_into, feet_into, load_simulator
 
 CABLE_STIFFNESS_N_M = 4.0e5  # 4 mm Dyneema, EA ~ 1.2 MN over ~3 m
 CABLE_DAMPING_NS_M = 2.0e3
@@ -108,13 +114,19 @@ class ContactStates:
         return self.side, self.gap, self.gap_time, self.released, self.touched_at, self.depth, self.point
 
 
+NO_FEET = (np.zeros((0, 2, 6)), np.zeros((0, 2, 6)), np.zeros((0, 2)), np.zeros((0, 2)))  # no free walker's feet
+
+
 @dataclass(frozen=True)
 class FootLoad:
-    """The walker's load of both feet over physics steps ``first`` .. ``first + len - 1``."""
+    """The walker's load of both feet over physics steps ``first`` .. ``first + len - 1``;
+    with the free walker on, its feet's intended motion, stance and weight share too
+    (:class:`firmware_sim.walker.WalkerBlock`'s; none otherwise: ``NO_FEET``)."""
 
     first: int
     force: np.ndarray  # (n, 2, 3) on the platform, world frame
     cop: np.ndarray  # (n, 2, 3) centre of pressure, platform frame
+    feet: tuple[np.ndarray, ...] = NO_FEET  # rel, rate (n, 2, 6), stance, share (n, 2)
 
     def covers(self, first: int, count: int) -> bool:
         return self.first <= first and first + count <= self.first + len(self.force)
@@ -123,7 +135,8 @@ class FootLoad:
 class Prototype:
     """Physics of both platforms and their winches."""
 
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, simulator: SimulatorConfig | None = None):
+        """``simulator``: the ``[simulator]`` tables (default: read from ``config.path``)."""
         fw = config.firmware
         self.config = config
         self.dt = fw.physics_dt_s
@@ -141,6 +154,10 @@ class Prototype:
             omega=np.zeros((2, 3)),
         )
         self.walker = [Walker(GaitTrajectory.of_platform(config, i)) for i in range(len(config.platforms))]
+        self.simulator = load_simulator(config.path) if simulator is None else simulator
+        self.free = FreeWalker(self.simulator.free, config) if self.simulator.walker == "free" else None
+        self.sole_height = self.free.params.sole_height_m if self.free else config.gait.sole_height_m
+        self._coupling = np.zeros((2, 6))  # the free walker's coupling wrench at the last sample
         self.steps = 0  # physics steps taken: the time is steps * dt
         shape = (2, 8)
         self.winches = WinchStates(
@@ -184,6 +201,8 @@ class Prototype:
         self.winches.brake[:] = False
         if held:
             self.walker_from = self.steps
+            if self.free is not None:
+                self.free.reset()
             # Only the next period's load: on the wall clock the next SYNC is a period away,
             # and the nodes tabulate the rest once they have answered it (load_ahead).
             self._load = self._tabulate_load(self.steps, self._period_steps + 1)
@@ -214,14 +233,15 @@ class Prototype:
     def advance(self, duration: float) -> None:
         """Integrate ``duration`` seconds (a whole number of physics steps)."""
         steps = int(round(duration / self.dt))
-        force, cop = self._foot_load(self.steps, steps)
+        force, cop, feet = self._foot_load(self.steps, steps)
         fw, s, w = self.config.firmware, self.states, self.winches
+        gains, pelvis = (self.free.gains, self.free.pelvis) if self.free is not None else (np.zeros(4), np.zeros(2))
         integrate(steps, self.steps, self.dt, self._wn, fw.winch_damping_ratio, fw.winch_max_tension_n,
                   CABLE_STIFFNESS_N_M, CABLE_DAMPING_NS_M, self.mass, GRAVITY, self.inertia, self.inertia_inv,
                   self.anchors, self.attachments, force, cop, self.touching, *self.contacts.pairs, *self.contacts.state,
                   s.position, s.velocity, s.rotation, s.omega,
                   w.tension, w.tension_rate, w.setpoint, w.pretensioned, w.brake, w.stuck, w.broken,
-                  w.locked_length, w.in_flight)
+                  w.locked_length, w.in_flight, *feet, gains, self.sole_height, pelvis)
         self.steps += steps
 
     def sample_into(self, readings: np.ndarray, at: np.ndarray) -> None:
@@ -236,10 +256,35 @@ class Prototype:
 
     def _readings_into(self, readings: np.ndarray, at: np.ndarray, draws: np.ndarray) -> None:
         s, w, c = self.states, self.winches, self.contacts
-        force, cop = self._foot_load(self.steps, 1)
+        force, cop, feet = self._foot_load(self.steps, 1)
+        coupling = self._coupling
+        if len(feet[0]):
+            coupling_into(0, 0.0, s.position, s.velocity, s.rotation, s.omega, *feet, self.free.gains,
+                          self.sole_height, self.free.pelvis, coupling)
+        else:
+            coupling[:] = 0.0
         readings_into(self.steps * self.dt, self.touching, s.position, s.rotation, self.anchors, self.attachments,
                       w.tension, w.brake, s.poses, *c.pairs, *c.state, force[0], cop[0], draws, self._noise,
-                      self._range, self.config.firmware.encoder_resolution_m, at, readings)
+                      self._range, self.config.firmware.encoder_resolution_m, at, readings, coupling)
+
+    def feet_into(self, out: np.ndarray) -> None:
+        """Each foot's truth now into ``out`` (platforms, 8: :data:`cdli_hil.cycle.data.FOOT_FIELDS`).
+        The free walker's feet as its plan and pelvis put them (:func:`firmware_sim.walker.feet_into`);
+        the prescribed walker's foot is on its sole (the sole's pose), in stance in its gait's stance
+        phase while it loads the platforms, its pelvis fixed over the homes."""
+        s = self.states
+        _, _, feet = self._foot_load(self.steps, 1)
+        if len(feet[0]):
+            feet_into(0, s.position, s.rotation, s.poses, feet[0], feet[2], self.sole_height, self.free.pelvis, out)
+            return
+        poses = s.poses
+        out[:, :3] = s.position + self.sole_height * s.rotation[:, :, 2]
+        out[:, 3:6] = poses[:, 3:]
+        t = None if self.walker_from is None else (self.steps - self.walker_from) * self.dt
+        for p, walker in enumerate(self.walker):
+            on = t is not None and walker.trajectory.amplitude(t) > 0 and walker.stance_phase(t) is not None
+            out[p, 6] = 1.0 if on else 0.0
+        out[:, 7] = float(np.mean([c.home[0] for c in self.config.platforms]))
 
     def load_ahead(self) -> None:
         """Tabulate the walker's load ahead when the next period's is not yet
@@ -278,6 +323,13 @@ class Prototype:
         self.dry_sample_into(np.empty(SAMPLE_SIZE), np.array(SAMPLE_AT, np.int64))
         none = np.zeros(0, np.int64)
         self.apply_setpoints(none, none, np.zeros(0))
+        self.feet_into(np.empty((2, 8)))
+        if self.free is not None:  # its kernels, called once the walker is on (scratch feet, the pelvis a copy)
+            s, scratch = self.states, (np.zeros((1, 2, 6)), np.zeros((1, 2, 6)), np.zeros((1, 2)), np.zeros((1, 2)))
+            coupling_into(0, 0.0, s.position, s.velocity, s.rotation, s.omega, *scratch, self.free.gains,
+                          self.sole_height, self.free.pelvis.copy(), np.zeros((2, 6)))
+            feet_into(0, s.position, s.rotation, s.poses, scratch[0], scratch[2], self.sole_height,
+                      self.free.pelvis.copy(), np.empty((2, 8)))
 
     def cables(self) -> tuple[np.ndarray, np.ndarray]:
         """The true cable lengths (2, 8) and wrench matrices W (2, 6, 8) now, the
@@ -289,12 +341,14 @@ class Prototype:
                     self.winches.tension, *c.pairs, *c.state, lengths, w)
         return lengths, w
 
-    def _foot_load(self, first: int, count: int) -> tuple[np.ndarray, np.ndarray]:
-        """The walker's load at steps ``first`` .. ``first + count - 1``, (count, 2, 3) each."""
+    def _foot_load(self, first: int, count: int) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """The walker's load at steps ``first`` .. ``first + count - 1``, (count, 2, 3) each, and the
+        free walker's feet over them (none: ``NO_FEET``)."""
         if not self._load.covers(first, count):
             self._load = self._tabulate_load(first, max(count, LOAD_BLOCK_STEPS))
         i = first - self._load.first
-        return self._load.force[i:i + count], self._load.cop[i:i + count]
+        feet = self._load.feet if not len(self._load.feet[0]) else tuple(a[i:i + count] for a in self._load.feet)
+        return self._load.force[i:i + count], self._load.cop[i:i + count], feet
 
     def _tabulate_load(self, first: int, count: int) -> FootLoad:
         force, cop = np.empty((count, 2, 3)), np.empty((count, 2, 3))
@@ -302,6 +356,9 @@ class Prototype:
             force[:], cop[:] = 0.0, 0.0  # no one on the platforms yet
             return FootLoad(first, force, cop)
         times = (first - self.walker_from + np.arange(count)) * self.dt
+        if self.free is not None:
+            block = self.free.block(times)
+            return FootLoad(first, block.force, block.cop, (block.rel, block.rate, block.stance, block.share))
         for p, walker in enumerate(self.walker):
             force[:, p], cop[:, p] = walker.foot_load(times)
         return FootLoad(first, force, cop)

@@ -17,13 +17,20 @@ from ..control.otd import OtdResult
 from ..interference.manager import ManagementResult
 from ..kinematics.dkp import DkpResult
 
-__all__ = ["CONTACT_FIELDS", "REJECTIONS", "CycleInputs", "CycleUpdate", "PlatformCycle", "no_contacts"]
+__all__ = ["CONTACT_FIELDS", "FOOT_FIELDS", "REJECTIONS", "CycleInputs", "CycleUpdate", "PlatformCycle", "no_contacts",
+           "no_feet"]
 
 # A platform's deepest cable-cable contact as the simulator reports it (truth, never
 # a control input): the released and the support cable's numbers (0: none), the
 # straight released cable's depth inside the touching distance (m), its tension (N)
 # and the time since the cables touched (s).
 CONTACT_FIELDS = ("released", "support", "depth_m", "tension_n", "age_s")
+
+# The walker's foot on each platform as the simulator moves it (truth for scoring,
+# never a control input): its sole centre's pose (frame axes, m and rotation
+# vector), 1 while it bears weight on its platform (0 in swing), and the walker's
+# pelvis position along x (m, frame axes: how far it drifted).
+FOOT_FIELDS = ("x", "y", "z", "rx", "ry", "rz", "stance", "walker_x")
 
 # Why a frame of the rig was rejected: stamped for an earlier cycle (within half
 # the alive counter's range: it came after its cycle's deadline), its CRC (or
@@ -35,6 +42,11 @@ REJECTIONS = ("late", "crc", "length", "counter")
 def no_contacts() -> np.ndarray:
     """The contacts of a rig that reports none: NaN, (platforms, fields)."""
     return np.full((len(SIDES), len(CONTACT_FIELDS)), np.nan)
+
+
+def no_feet() -> np.ndarray:
+    """The feet of a rig that reports none: NaN, (platforms, fields)."""
+    return np.full((len(SIDES), len(FOOT_FIELDS)), np.nan)
 
 
 @dataclass(frozen=True)
@@ -57,6 +69,7 @@ class CycleInputs:
     heartbeat_gaps: int = 0  # heartbeats that repeated or skipped alive counters
     contacts: np.ndarray = field(default_factory=no_contacts)  # (2, 5) CONTACT_FIELDS, NaN unless a simulator reports them
     rejections: tuple[tuple[str, str], ...] = ()  # (message, one of REJECTIONS) per rejected frame, where the rig tells
+    feet: np.ndarray = field(default_factory=no_feet)  # (2, 8) FOOT_FIELDS, NaN unless a simulator reports them
 
 
 @dataclass(frozen=True)

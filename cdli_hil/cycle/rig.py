@@ -41,12 +41,12 @@ import numpy as np
 
 from ..config import CABLES_PER_PLATFORM, SIDES
 from ..plugins import RIG, entry_point
-from .data import CONTACT_FIELDS, CycleInputs
+from .data import CONTACT_FIELDS, FOOT_FIELDS, CycleInputs
 
 __all__ = ["RIG_ENTRY_POINTS", "Held", "Rig", "RigBase", "RigError", "rig_factory"]
 
 RIG_ENTRY_POINTS = RIG
-UNREPORTED = ("lengths", "true_poses", "contacts")  # NaN until a rig reports them (a true pose: a simulator's only)
+UNREPORTED = ("lengths", "true_poses", "contacts", "feet")  # NaN until a rig reports them (a true pose: a simulator's only)
 
 
 class RigError(RuntimeError):
@@ -110,7 +110,8 @@ class Held:
     writes each reading into as it comes, so that one that did not come keeps
     its value. (platforms, cables) each but ``foot_wrench`` and ``true_poses``
     (platforms, 6: the sensor frame's [f, m], the true pose), ``wrench_saturated``
-    (platforms,) and ``contacts`` (platforms, CONTACT_FIELDS); a flag is set
+    (platforms,), ``contacts`` (platforms, CONTACT_FIELDS) and ``feet`` (platforms,
+    FOOT_FIELDS); a flag is set
     where nonzero. A rig may hand in views of its own storage (the DBC's: of
     the vector its frames decode into)."""
 
@@ -122,6 +123,7 @@ class Held:
     wrench_saturated: np.ndarray
     true_poses: np.ndarray
     contacts: np.ndarray
+    feet: np.ndarray
 
     @classmethod
     def empty(cls) -> Held:
@@ -130,7 +132,8 @@ class Held:
         return cls(lengths=np.empty((platforms, cables)), tensions=np.empty((platforms, cables)),
                    brakes=np.empty((platforms, cables)), winch_faults=np.empty((platforms, cables)),
                    foot_wrench=np.empty((platforms, 6)), wrench_saturated=np.empty(platforms),
-                   true_poses=np.empty((platforms, 6)), contacts=np.empty((platforms, len(CONTACT_FIELDS))))
+                   true_poses=np.empty((platforms, 6)), contacts=np.empty((platforms, len(CONTACT_FIELDS))),
+                   feet=np.empty((platforms, len(FOOT_FIELDS))))
 
     def clear(self) -> None:
         """Nothing reported yet: NaN lengths, true poses and contacts, the rest 0."""
@@ -238,6 +241,7 @@ class RigBase(Rig):
             bus_off=bus_off,
             heartbeat_gaps=self._heartbeat_gaps,
             contacts=held.contacts.copy(),
+            feet=held.feet.copy(),
         )
 
 

@@ -13,6 +13,7 @@ is bound by its name alone, whatever message carries it::
     FTS_<side>_FORCE_{Fx,Fy,Fz,Saturated}   FTS_<side>_TORQUE_{Mx,My,Mz,Saturated}
     SIM_TRUTH_<side>_POS_{X,Y,Z}   SIM_TRUTH_<side>_ROT_{Rx,Ry,Rz}   (simulator only: optional)
     SIM_CONTACT_<side>_{Released,Support,Depth,Tension,Age}        (simulator only: optional)
+    SIM_FOOT_<side>_{POS_X,POS_Y,POS_Z,ROT_Rx,ROT_Ry,ROT_Rz,Stance,WalkerX}   (simulator only: optional)
     HB_WINCH_<side><cable>_State   HB_FTS_<side>_State
 
 The platforms (sides, in the order the DBC first names them) and the cables
@@ -32,7 +33,11 @@ and the time since the cables touched (s), in the order of
 :data:`~cdli_hil.cycle.data.CONTACT_FIELDS`, the columns of
 :attr:`~cdli_hil.cycle.data.CycleInputs.contacts`. Like the true pose it is
 truth for scoring a run, never an input to control, and either all of it is in
-the DBC or none.
+the DBC or none. So is ``SIM_FOOT``: the walker's foot as the simulator moves it
+(its sole centre's pose, frame axes), whether it bears weight on its platform
+(``Stance``) and the walker's pelvis along x (``WalkerX``: its drift), in the
+order of :data:`~cdli_hil.cycle.data.FOOT_FIELDS`, the columns of
+:attr:`~cdli_hil.cycle.data.CycleInputs.feet`.
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ SENSOR = "FTS_{side}"  # a platform's wrench sensor
 WRENCH_AXES = ("FORCE_Fx", "FORCE_Fy", "FORCE_Fz", "TORQUE_Mx", "TORQUE_My", "TORQUE_Mz")
 POSE_AXES = ("POS_X", "POS_Y", "POS_Z", "ROT_Rx", "ROT_Ry", "ROT_Rz")
 CONTACT_AXES = ("Released", "Support", "Depth", "Tension", "Age")  # CONTACT_FIELDS, as the signals name them
+FOOT_AXES = (*POSE_AXES, "Stance", "WalkerX")  # FOOT_FIELDS, as the signals name them
 
 
 class Quantity(Enum):
@@ -68,6 +74,7 @@ class Quantity(Enum):
     TORQUE_SATURATED = "torque saturated flag"
     TRUTH = "simulator true pose axis"
     CONTACT = "simulator cable contact field"
+    FOOT = "simulator foot truth field"
     WINCH_STATE = "winch heartbeat state"
     SENSOR_STATE = "sensor heartbeat state"
 
@@ -110,6 +117,7 @@ CONVENTIONS = (
     _Convention(Quantity.TORQUE_SATURATED, SENSOR + "_TORQUE_Saturated"),
     _Convention(Quantity.TRUTH, "SIM_TRUTH_{side}_{axis}", POSE_AXES),
     _Convention(Quantity.CONTACT, "SIM_CONTACT_{side}_{axis}", CONTACT_AXES),
+    _Convention(Quantity.FOOT, "SIM_FOOT_{side}_{axis}", FOOT_AXES),
     _Convention(Quantity.WINCH_STATE, "HB_" + WINCH + "_State"),
     _Convention(Quantity.SENSOR_STATE, "HB_" + SENSOR + "_State"),
 )
@@ -120,15 +128,15 @@ ROLES = (
     ("setpoints", (Quantity.SETPOINT,)),
     ("feedback", (Quantity.LENGTH, Quantity.TENSION, Quantity.BRAKE, Quantity.FAULT)),
     ("wrench", (Quantity.WRENCH, Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED)),
-    ("truth", (Quantity.TRUTH, Quantity.CONTACT)),
+    ("truth", (Quantity.TRUTH, Quantity.CONTACT, Quantity.FOOT)),
     ("heartbeats", (Quantity.WINCH_STATE, Quantity.SENSOR_STATE)),
 )
-OPTIONAL = frozenset({Quantity.TRUTH, Quantity.CONTACT})  # each all of it or none: real firmware never sends them
+OPTIONAL = frozenset({Quantity.TRUTH, Quantity.CONTACT, Quantity.FOOT})  # each all of it or none: real firmware never sends them
 # What the rig reports each cycle, as both programs lay it out in one vector of
 # values (:meth:`DbcBinding.layout`); the force and torque frames' saturation
 # flags carry one flag per platform between them.
 READINGS = ((Quantity.LENGTH,), (Quantity.TENSION,), (Quantity.BRAKE,), (Quantity.FAULT,), (Quantity.WRENCH,),
-            (Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED), (Quantity.TRUTH,), (Quantity.CONTACT,))
+            (Quantity.FORCE_SATURATED, Quantity.TORQUE_SATURATED), (Quantity.TRUTH,), (Quantity.CONTACT,), (Quantity.FOOT,))
 
 
 @dataclass(frozen=True, slots=True)

@@ -57,7 +57,7 @@ class RigIO(RigBase):
             Held(lengths=reported[Quantity.LENGTH], tensions=reported[Quantity.TENSION], brakes=reported[Quantity.BRAKE],
                  winch_faults=reported[Quantity.FAULT], foot_wrench=reported[Quantity.WRENCH],
                  wrench_saturated=reported[Quantity.FORCE_SATURATED][:, 0], true_poses=reported[Quantity.TRUTH],
-                 contacts=reported[Quantity.CONTACT]))
+                 contacts=reported[Quantity.CONTACT], feet=reported[Quantity.FOOT]))
         self._heartbeat_every = max(1, int(round(heartbeat_s / period_s)))
         self._heartbeat_slot: int | None = None
         self._brake_alive = 0

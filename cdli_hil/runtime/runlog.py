@@ -12,6 +12,12 @@ released cable's tension (N), the time since its cables touched (s), and
 ``loaded`` (1 while the released cable pulls more than twice the minimal
 tension: a contact that rubs under load). The controller never sees them;
 ``summary.json`` counts the touches :mod:`.runfolder` reads from them.
+
+The ``foot_<side>_*`` columns are the simulator's truth of the walker's foot on
+each platform (``SIM_FOOT``; NaN from a rig that reports none): its sole
+centre's pose (frame axes), ``stance`` (1 while it bears weight on its
+platform) and ``walker_x``, the walker's pelvis along x (its drift), the fields
+of :data:`~cdli_hil.cycle.data.FOOT_FIELDS`. Truth for scoring, like the contacts.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import numpy as np
 import orjson
 
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
-from ..cycle.data import CONTACT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
+from ..cycle.data import CONTACT_FIELDS, FOOT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
 from .runfolder import contact_summary, load_log
 
@@ -85,6 +91,7 @@ def _columns() -> list[str]:
         cols += [f"state_{s}{i}" for i in CABLES] + [f"slack_{s}", f"step_limited_{s}", f"eq_yielded_{s}"]
         cols += [f"ieta_{m}_{s}" for m in METHODS] + [f"ieta_end_{s}"]
         cols += [f"contact_{s}_{c}" for c in CONTACT]
+        cols += [f"foot_{s}_{f}" for f in FOOT_FIELDS]
     cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us", "wall_late_us"]
     return cols
 
@@ -133,6 +140,7 @@ class CycleLog:
                 row += [float(update.platforms[p].otd.slack), int(managed.step_limited[p]),
                         int(update.platforms[p].equilibrium_yielded)] + managed.ieta[p].tolist() + [float(managed.end_steps[p])]
             row += self._contact(inputs.contacts[p])
+            row += inputs.feet[p].tolist()
         row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
                 float(wall_late_us)]
         if inputs.missing:
