@@ -25,6 +25,7 @@ from cdli_hil.harness.scenarios import load_scenario
 from cdli_hil.runtime.exitcode import ExitCode
 from cdli_hil.runtime.logs import log_to_stderr
 from firmware_sim.node import nodes_on_bus
+from firmware_sim.walker import load_simulator
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None:
             config = config.with_duration(args.duration)
         faults = list(load_scenario(args.scenario, config).faults) if args.scenario else []
+        load_simulator(config.path)  # the simulator's own tables ([simulator.walker]): checked before the bus opens
         DbcBinding.build(FrameCodec(config.dbc_path), config)  # a DBC this rig cannot serve fails before the bus opens
         options = BusOptions.from_args(args).on(config.bus)  # CAN FD where the config says so
         bus = open_bus(options, lockstep=args.lockstep)

@@ -1,0 +1,192 @@
+"""The simulator's own walker (``[simulator.walker] mode = "free"``, firmware_sim/walker.py):
+its strides vary as configured and repeat by seed, its weight is what the sensors carry
+in stance, its coupling to a held platform is a spring, its table is checked and the
+controller's package never reads it."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from prototype_io import read_sensors
+
+import cdli_hil
+from cdli_hil.config import DEFAULT_CONFIG, Config, load_config
+from cdli_hil.control.gait import GRAVITY
+from cdli_hil.kinematics.geometry import rotation_matrix
+from cdli_hil.tomlfile import ConfigError
+from firmware_sim.prototype import Prototype
+from firmware_sim.walker import load_simulator, plan_gait
+
+
+def _config_file(tmp_path: Path, walker: str, name: str = "free.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(f'include = "{DEFAULT_CONFIG}"\n\n[simulator.walker]\n{walker}\n')
+    return path
+
+
+def _walking(tmp_path: Path, walker: str = "", duration_s: float | None = None) -> tuple[Config, Path]:
+    path = _config_file(tmp_path, 'mode = "free"\nspeed_profile = [[0.0, 1.0]]\n' + walker)
+    config = load_config(path)
+    return (config if duration_s is None else config.with_duration(duration_s)), path
+
+
+def _cv(x: np.ndarray) -> float:
+    return float(np.std(x) / np.mean(x))
+
+
+def test_the_strides_vary_by_the_configured_amount_and_repeat_by_seed(tmp_path):
+    _, path = _walking(tmp_path, "variability = 0.05\nseed = 7")
+    params = load_simulator(path).free
+    plan = plan_gait(params, 200.0)
+    steady = slice(5, -5)  # past the start, before the stop
+    step_times = np.diff(plan.touchdown)[steady]
+    assert len(step_times) > 300
+    # each step's cadence and height drawn with a 5 % coefficient of variation
+    assert 0.04 < _cv(step_times) < 0.06
+    assert 0.04 < _cv(plan.step_height[steady]) < 0.06
+    # the cadence is the configured one on average: 60 / (steps/min) s a step
+    assert np.mean(step_times) == pytest.approx(60.0 / params.cadence_steps_per_min, rel=0.01)
+    again = plan_gait(params, 200.0)
+    np.testing.assert_array_equal(again.touchdown, plan.touchdown)
+    other = plan_gait(dataclasses.replace(params, seed=8), 200.0)
+    assert not np.array_equal(other.touchdown[:10], plan.touchdown[:10])
+    regular = plan_gait(dataclasses.replace(params, variability=0.0), 200.0)
+    assert _cv(np.diff(regular.touchdown)[steady]) < 1e-9 and _cv(regular.step_height[steady]) < 1e-9
+
+
+def test_the_walker_starts_stops_and_turns_as_configured(tmp_path):
+    _, path = _walking(tmp_path, "turns = [[4.0, 20.0]]\nstop_s = 1.0")
+    params = load_simulator(path).free
+    plan = plan_gait(params, 10.0)
+    # it stands until it stepped on; its speed falls to zero 1 s before the end, and the step
+    # lifted then closes the feet side by side, where it stands
+    assert plan.lift_off[0] >= 1.0
+    assert 9.0 <= plan.lift_off[-1] <= 9.0 + 60.0 / params.cadence_steps_per_min and plan.step_length[-1] < 1e-12
+    assert plan.step_length[-2] > 0.0
+    left = plan.feet[0]
+    landed = left.finish[left.swing]
+    yaws = landed[:, 2]
+    # the turning step: feet landing after 4 s land turned by 20 degrees
+    turned = left.end[left.swing] > 4.6
+    assert np.allclose(yaws[~turned & (left.start[left.swing] < 4.0)], 0.0)
+    assert np.allclose(yaws[turned], np.radians(20.0))
+
+
+def _follow(proto: Prototype, t: float) -> None:
+    """Put both platforms where the free walker's feet intend (sole on foot, its velocity):
+    a controller that follows the foot exactly and carries the stance foot back."""
+    block = proto.free.block(np.array([t]))
+    s, h = proto.states, proto.sole_height
+    for p in range(2):
+        rel, rate = block.rel[0, p], block.rate[0, p]
+        r = rotation_matrix(rel[3:])
+        sole = np.array([*(proto.free.pelvis + rel[:2]), rel[2]])
+        s.rotation[p] = r
+        s.position[p] = sole - h * r[:, 2]
+        s.omega[p] = rate[3:]
+        s.velocity[p] = rate[:3] - np.cross(rate[3:], h * r[:, 2])
+
+
+def test_the_sensors_carry_the_walkers_weight_over_whole_strides(tmp_path):
+    config, path = _walking(tmp_path, "mass_kg = 82.0\nvariability = 0.03", duration_s=12.0)
+    proto = Prototype(config)
+    proto.hold_at_rest()
+    proto.release_brakes()  # the walker steps on
+    dt = proto.dt
+    plan = proto.free.plan
+    times, fz, pelvis = [], [], []
+    for k in range(int(11.0 / dt)):
+        t = k * dt
+        _follow(proto, t)
+        sample = read_sensors(proto)
+        times.append(t)
+        fz.append(sample.foot_wrench[:, 2].sum())  # what the foot presses down: negative
+        pelvis.append(proto.free.pelvis.copy())
+        proto.advance(dt)
+    times, fz = np.array(times), np.array(fz)
+    # whole strides, between the middles of double supports two steps apart (the walk, not its start)
+    start, end = plan.wave_start[2], plan.wave_end[7]
+    window = (times >= start) & (times < end)
+    impulse = -fz[window].sum() * dt
+    weight = 82.0 * GRAVITY
+    assert impulse == pytest.approx(weight * (end - start), rel=0.02)
+    # carried back at the stance foot's speed, the walker stays where it stood
+    assert np.max(np.abs(np.array(pelvis) - proto.free.start)) < 1e-3
+
+
+def test_on_held_platforms_the_coupling_force_is_stiffness_times_offset(tmp_path):
+    config, _ = _walking(tmp_path, "stiffness_n_m = 2000.0\ndamping_ns_m = 0.0\nrotational_damping_nms_rad = 0.0")
+    config = dataclasses.replace(config, firmware=dataclasses.replace(config.firmware, force_noise_n=0.0,
+                                                                      torque_noise_nm=0.0))
+    proto = Prototype(config)
+    proto.hold_at_rest()
+    proto.release_brakes()
+    proto.engage_brakes()  # the platforms held still: the walker walks off them
+    plan = proto.free.plan
+    swing = plan.foot == 0
+    t = 0.5 * (plan.lift_off[swing][1] + plan.touchdown[swing][1])  # mid-swing of the left foot's second step
+    proto.advance(round(t / proto.dt) * proto.dt)
+    feet = np.empty((2, 8))
+    proto.feet_into(feet)
+    sample = read_sensors(proto)
+    s = proto.states
+    assert feet[0, 6] == 0.0  # in swing
+    sole = s.position[0] + proto.sole_height * s.rotation[0][:, 2]
+    offset = feet[0, :3] - sole
+    assert np.linalg.norm(offset) > 0.05  # the foot away from the held sole
+    force = s.rotation[0] @ sample.foot_wrench[0, :3]  # the sensor's force in frame axes
+    np.testing.assert_allclose(force, 2000.0 * offset, rtol=1e-9, atol=1e-9)
+
+
+def test_a_bad_simulator_key_is_one_line_naming_file_and_key(tmp_path):
+    path = _config_file(tmp_path, 'mode = "free"\ncadense = 100.0')
+    with pytest.raises(ConfigError) as error:
+        load_simulator(path)
+    assert str(error.value).startswith(f"{path}: [simulator.walker.cadense] unknown key")
+    bad = _config_file(tmp_path, "variability = 2.0", "bad.toml")
+    with pytest.raises(ConfigError, match=r"\[simulator.walker.variability\] must be within 0..0.2"):
+        load_simulator(bad)
+    with pytest.raises(ConfigError, match=r"\[simulator.walker.mode\] must be one of prescribed, free"):
+        load_simulator(_config_file(tmp_path, 'mode = "scripted"', "mode.toml"))
+    load_config(path)  # the controller accepts the table without looking inside
+    run = subprocess.run([sys.executable, "-m", "firmware_sim", "--config", str(path), "--duration", "0.1"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1
+    assert run.stderr.strip().splitlines() == [f"firmware_sim: error: {path}: [simulator.walker.cadense] unknown key "
+                                               f"(known here: {run.stderr.split('known here: ')[1].strip()}"]
+
+
+def test_the_controllers_package_never_reads_the_simulators_table():
+    """Only config.py names the table, to accept it unread; no field of Config holds it."""
+    package = Path(cdli_hil.__file__).parent
+    named = []
+    for path in sorted(package.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and \
+                    (node.value == "simulator" or node.value.startswith("simulator.")):
+                named.append(path.relative_to(package).as_posix())
+    assert named == ["config.py"]
+    assert not [f.name for f in dataclasses.fields(Config) if "simulator" in f.name or "free" in f.name]
+
+
+def test_the_prescribed_walkers_foot_is_on_its_sole(config):
+    proto = Prototype(config)
+    assert proto.simulator.walker == "prescribed" and proto.free is None
+    proto.hold_at_rest()
+    proto.release_brakes()
+    proto.advance(2.0)
+    feet = np.empty((2, 8))
+    proto.feet_into(feet)
+    s = proto.states
+    np.testing.assert_allclose(feet[:, :3], s.position + config.gait.sole_height_m * s.rotation[:, :, 2])
+    np.testing.assert_allclose(feet[:, 3:6], s.poses[:, 3:])
+    t = 2.0
+    for p, walker in enumerate(proto.walker):
+        assert feet[p, 6] == float(walker.stance_phase(t) is not None)
+    assert np.all(feet[:, 7] == 0.0)  # held over the homes
