@@ -100,8 +100,9 @@ def test_both_dbcs_bind_two_platforms_of_eight_cables_with_the_same_signals():
         low, high = b.limits(Quantity.TENSION)
         assert low.shape == (2, 8) and np.all(low == 0.0) and np.all(high == 3276.75)
     slots = _slots(classic)
-    # Per platform: 8 setpoints, 4 x 8 feedback, 6 wrench axes + 2 flags, 6 true pose axes, 5 contact fields, 8 + 1 states.
-    assert len(slots) == 2 * (8 + 32 + 8 + 6 + 5 + 9)
+    # Per platform: 8 setpoints, 4 x 8 feedback, 6 wrench axes + 2 flags, 6 true pose axes, 5 contact fields,
+    # 8 foot fields, 8 + 1 states.
+    assert len(slots) == 2 * (8 + 32 + 8 + 6 + 5 + 8 + 9)
     # The same signal carries the same thing in both; only the messages holding them differ.
     assert {key: signal for key, (_, signal) in slots.items()} == \
         {key: signal for key, (_, signal) in _slots(fd).items()}
@@ -112,6 +113,8 @@ def test_both_dbcs_bind_two_platforms_of_eight_cables_with_the_same_signals():
         ((Quantity.TORQUE_SATURATED, 0, 0), "FTS_L_TORQUE", "FTS_L"),
         ((Quantity.TRUTH, 1, 3), "SIM_TRUTH_R_ROT", "SIM_TRUTH"),
         ((Quantity.CONTACT, 0, 4), "SIM_CONTACT_L", "SIM_TRUTH"),
+        ((Quantity.FOOT, 0, 7), "SIM_FOOT_L_STATE", "SIM_FOOT"),
+        ((Quantity.FOOT, 1, 2), "SIM_FOOT_R_POS", "SIM_FOOT"),
         ((Quantity.WINCH_STATE, 0, 4), "HB_WINCH_L5", "HB_WINCH_L"),
     ]:
         assert (slots[key][0], _slots(fd)[key][0]) == (per_winch, packed), key

@@ -110,13 +110,13 @@ def test_default_dbc_load_is_the_sum_of_bits_times_rate(config):
         result = schedule.at(rate)
         assert result.load == pytest.approx(sum(m.frames_per_s * m.bits.total for m in result.messages) / 1e6)
     # By hand: per cycle 19 four-byte frames (SYNC, 16 setpoints, the brake command and
-    # its copy, all counted: cdli.dbc has no CdliSendState) and 26 eight-byte frames
-    # (16 winch feedbacks, 4 wrench, 4 simulator truth, 2 simulator contacts); 19 three-byte
-    # heartbeats at 10/s.
-    per_cycle, heartbeats = 19 * 95 + 26 * 135, 19 * 85 * 10
-    assert schedule.at(100).load == pytest.approx((100 * per_cycle + heartbeats) / 1e6)  # 54.77 %
-    assert schedule.at(1000).load == pytest.approx((1000 * per_cycle + heartbeats) / 1e6)  # 533.1 %
-    assert schedule.max_rate_hz() == pytest.approx((0.70e6 - heartbeats) / per_cycle)  # 128.7 Hz
+    # its copy, all counted: cdli.dbc has no CdliSendState) and 32 eight-byte frames
+    # (16 winch feedbacks, 4 wrench, 4 simulator truth, 2 simulator contacts, 6 simulator
+    # feet); 19 three-byte heartbeats at 10/s.
+    per_cycle, heartbeats = 19 * 95 + 32 * 135, 19 * 85 * 10
+    assert schedule.at(100).load == pytest.approx((100 * per_cycle + heartbeats) / 1e6)  # 62.87 %
+    assert schedule.at(1000).load == pytest.approx((1000 * per_cycle + heartbeats) / 1e6)  # 614.1 %
+    assert schedule.max_rate_hz() == pytest.approx((0.70e6 - heartbeats) / per_cycle)  # 111.6 Hz
     assert {m.sent for m in schedule.at(100).messages if m.name.startswith("HB_")} == {"100 ms"}
 
 
@@ -133,8 +133,8 @@ def test_load_grows_with_the_rate_and_the_highest_rate_is_at_the_limit():
 def test_excluding_the_simulator_drops_its_frames():
     full = load_schedule(CLASSIC_DBC, CLASSIC_1M).at(100)
     real = load_schedule(CLASSIC_DBC, CLASSIC_1M, ("SIM",)).at(100)
-    assert full.frames_per_s - real.frames_per_s == 6 * 100  # SIM_TRUTH_* and SIM_CONTACT_*
-    assert full.load - real.load == pytest.approx(6 * 100 * 135 / 1e6)
+    assert full.frames_per_s - real.frames_per_s == 12 * 100  # SIM_TRUTH_*, SIM_CONTACT_* and SIM_FOOT_*
+    assert full.load - real.load == pytest.approx(12 * 100 * 135 / 1e6)
 
 
 # ------------------------------------------------------------ rules from the DBC
@@ -225,7 +225,7 @@ def test_fd_dbc_needs_an_fd_bus():
 
 
 def test_a_schedule_over_the_limit_is_refused_with_what_fits(config):
-    assert check_bus_load(config).accepted  # the configured 100 Hz: 55 %, the rig's frames 46.7 %
+    assert check_bus_load(config).accepted  # the configured 100 Hz: 63 %, the rig's frames 46.7 %
     with pytest.raises(BusLoadError) as err:
         check_bus_load(config, rate_hz=250)
     assert isinstance(err.value, ConfigError) and err.value.key == "bus.load_limit"
@@ -233,15 +233,16 @@ def test_a_schedule_over_the_limit_is_refused_with_what_fits(config):
     assert "the rig's frames 114.2% at 250 Hz" in message and "without the simulator's SIM frames" in message
     assert "limit of 70%" in message and "up to 151 Hz" in message and "cdli_fd.toml" in message
     assert "\n" not in message
-    # The rig's frames reach the limit first: 151.8 Hz, where everything (8.2 % more) takes 83 %.
+    # The rig's frames reach the limit first: 151.8 Hz, where everything (16.2 % more at 100 Hz) takes 95 %.
     verdict = err.value.verdict
     assert verdict.max_rate_hz == pytest.approx(load_schedule(CLASSIC_DBC, CLASSIC_1M, ("SIM",)).max_rate_hz())
     assert verdict.max_rate_hz == pytest.approx(151.80, abs=0.01)
     assert check_bus_load(config, FD_DBC, 500, fd=True).all.load < 0.70
-    fd = check_bus_load(config, FD_DBC, 1000, fd=True)  # everything 76.6 %: the rig's 62.9 % within the limit
+    fd = check_bus_load(config, FD_DBC, 1000, fd=True)  # everything 90.3 %: the rig's 62.9 % within the limit
     assert fd.accepted and not fd.all.fits
-    assert fd.rig.load == pytest.approx(0.6293, abs=1e-4) and fd.simulator_load == pytest.approx(0.1368, abs=1e-4)
-    assert fd.max_rate_hz == pytest.approx(1112.9, abs=0.1)
+    # the simulator's two 48-byte frames (SIM_TRUTH, SIM_FOOT): 13.7 % each at 1 kHz
+    assert fd.rig.load == pytest.approx(0.6293, abs=1e-4) and fd.simulator_load == pytest.approx(0.2736, abs=1e-4)
+    assert fd.max_rate_hz == pytest.approx(1107.9, abs=0.1)  # everything within the bus binds now
     with pytest.raises(BusLoadError, match="faster data phase"):  # 2 Mbit/s data: the rig's frames alone 124 %
         check_bus_load(config, FD_DBC, 1000, fd=True, data_bitrate=2_000_000)
     with pytest.raises(ConfigError, match=r"\[bus.fd\]"):
@@ -260,9 +261,11 @@ def _with_sim_truth_of(length: int, tmp_path) -> Path:
 
 
 def test_the_simulators_frames_must_fit_in_the_share_the_rig_leaves(config, tmp_path):
-    # 16 more bytes of simulator truth (64 in all): 17.1 % at 1 kHz, everything 80 %, accepted.
+    # 16 more bytes of simulator truth (64 in all): 17.1 % at 1 kHz, with SIM_FOOT's 13.7 %
+    # everything 94 %, accepted.
     more = check_bus_load(config, _with_sim_truth_of(64, tmp_path), 1000, fd=True)
-    assert more.accepted and more.simulator_load == pytest.approx(fd_frame_bits(64).seconds(1e6, 5e6) * 1000)
+    assert more.accepted and more.simulator_load == pytest.approx(
+        (fd_frame_bits(64).seconds(1e6, 5e6) + fd_frame_bits(48).seconds(1e6, 5e6)) * 1000)
     # A limit of 95 % at 2 Mbit/s data: the rig's frames alone would fit up to 766 Hz, all of them
     # up to 696 Hz within the bus: the simulator's frames bind.
     loose = replace(config, bus=replace(config.bus, load_limit=0.95))
@@ -310,15 +313,15 @@ def test_bus_load_command_prints_and_writes_json(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "cdli.dbc on classic CAN 1 Mbit/s" in text
     assert "WINCH_L1_FB      0x180     8 CAN  cycle always     135    135.0     1.35%     3.38%    13.50%" in text
-    assert "54.77%   134.49%   533.11%" in text and "46.67%   114.24%   452.11%" in text
-    assert "highest control rate run and simulate accept: 151.8 Hz (every frame within 70%: 128.7 Hz)" in text
+    assert "62.87%   154.74%   614.11%" in text and "46.67%   114.24%   452.11%" in text
+    assert "highest control rate run and simulate accept: 151.8 Hz (every frame within 70%: 111.6 Hz)" in text
     figures = json.loads(out.read_text())
     assert [f["rate_hz"] for f in figures] == [100, 250, 1000] and [f["accepted"] for f in figures] == [True, False, False]
     assert figures[0]["rig_load"] == pytest.approx(0.4667, abs=1e-4) and figures[0]["simulator_node"] == "SIM"
     assert main(["bus-load", "--dbc", str(FD_DBC), "--fd", "--data-bitrate", "5000000", "--rate", "500,1000"]) == 0
     text = capsys.readouterr().out
     assert "CAN FD 1 Mbit/s / 5 Mbit/s data" in text and "(2.39%)" in text  # brake frames not in the worst cycle
-    assert "accepted (rig within 70%, all 100%)" in text and "1112.9 Hz (every frame within 70%: 913.5 Hz)" in text
+    assert "accepted (rig within 70%, all 100%)" in text and "1107.9 Hz (every frame within 70%: 774.7 Hz)" in text
     assert main(["bus-load", "--dbc", str(FD_DBC), "--fd", "--rate", "1000", "--exclude-sender", "SIM"]) == 0
     assert "highest control rate within the limit: 1112.9 Hz" in capsys.readouterr().out
     assert main(["bus-load", "--data-bitrate", "5000000"]) == 1
