@@ -13,6 +13,14 @@ released cable's tension (N), the time since its cables touched (s), and
 ``loaded`` (1 while the released cable pulls more than twice the minimal
 tension: a contact that rubs under load). The controller never sees them;
 ``summary.json`` counts the touches :mod:`.runfolder` reads from them.
+
+The ``foot_<side>_*`` columns are the simulator's truth of the walker's foot on
+each platform (``SIM_FOOT``; NaN from a rig that reports none): its sole
+centre's pose (frame axes), ``stance`` (1 while it bears weight on its
+platform) and ``walker_x``, the walker's pelvis along x (its drift), the fields
+of :data:`~cdli_hil.cycle.data.FOOT_FIELDS`. Truth for scoring, like the contacts.
+The ``fts_<side>_*`` columns are what each wrench sensor measured (sensor frame),
+a control input: what the walker felt, scored against that truth (:mod:`.scoring`).
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ import numpy as np
 import orjson
 
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
-from ..cycle.data import CONTACT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
+from ..cycle.data import CONTACT_FIELDS, FOOT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
 from ..interference.manager import METHODS
 from .runfolder import contact_summary, load_events, load_log
 from .scoring import TARGETS, haptic_summary
@@ -87,6 +95,8 @@ def _columns() -> list[str]:
         cols += [f"state_{s}{i}" for i in CABLES] + [f"slack_{s}", f"step_limited_{s}", f"eq_yielded_{s}"]
         cols += [f"ieta_{m}_{s}" for m in METHODS] + [f"ieta_end_{s}"]
         cols += [f"contact_{s}_{c}" for c in CONTACT]
+        cols += [f"foot_{s}_{f}" for f in FOOT_FIELDS]
+        cols += [f"fts_{s}_{a}" for a in WRENCH]
     cols += ["missing", "rejected", "safety", "wall_cycle_us", "wall_update_us", "wall_late_us"]
     return cols
 
@@ -135,6 +145,8 @@ class CycleLog:
                 row += [float(update.platforms[p].otd.slack), int(managed.step_limited[p]),
                         int(update.platforms[p].equilibrium_yielded)] + managed.ieta[p].tolist() + [float(managed.end_steps[p])]
             row += self._contact(inputs.contacts[p])
+            row += inputs.feet[p].tolist()
+            row += inputs.foot_wrench[p].tolist()
         row += [len(inputs.missing), inputs.rejected, safety_code, float(wall_cycle_us), float(wall_update_us),
                 float(wall_late_us)]
         if inputs.missing:
