@@ -66,21 +66,23 @@ def codec(config: Config) -> FrameCodec:
 def config_file(tmp_path: Path) -> Callable[..., Path]:
     """``config_file(key=value, ...)`` writes the default configuration file to
     ``tmp_path`` with each ``key = ...`` line of the controller's tables (the key
-    must occur once there; the simulator's ``[simulator.*]`` are not the
-    controller's) set to ``value``, the DBC referenced where it is, and returns
+    must occur once there, or be given as ``table.key``; the simulator's
+    ``[simulator.*]`` are not the controller's) set to ``value``, the DBC referenced where it is, and returns
     the new file's path."""
 
     def write(**replacements: str) -> Path:
         text = DEFAULT_CONFIG.read_text().replace('dbc = "cdli.dbc"', f'dbc = "{DEFAULT_CONFIG.parent / "cdli.dbc"}"')
-        # Split at every table header: the simulator's tables keep their keys.
+        # Split at every table header: the simulator's tables keep their keys, and a
+        # key given as "table.key" is set in that table only.
         parts = re.split(r"^(?=\[)", text, flags=re.M)
-        for key, value in replacements.items():
+        for dotted, value in replacements.items():
+            table, _, key = dotted.rpartition(".")
             n = 0
             for i, part in enumerate(parts):
-                if not part.startswith("[simulator"):
+                if not part.startswith("[simulator") and (not table or part.startswith(f"[{table}]")):
                     parts[i], found = re.subn(rf"^{key} = .*$", f"{key} = {value}", part, flags=re.M)
                     n += found
-            assert n == 1, f"{key} occurs {n} times in {DEFAULT_CONFIG}'s controller tables"
+            assert n == 1, f"{dotted} occurs {n} times in {DEFAULT_CONFIG}'s controller tables"
         text = "".join(parts)
         path = tmp_path / "cdli.toml"
         path.write_text(text)

@@ -52,7 +52,8 @@ def _simulate(config: Path, out: Path, *extra: str) -> list[str]:
 
 # ---------------------------------------------------------------- config keys
 
-# (key in config/cdli.toml, new value, the dotted key the error must name, a word of the reason)
+# (key in config/cdli.toml (table.key where the key is in several tables), new value, the dotted key
+# the error must name, a word of the reason)
 KEY_CASES = [
     ("rate_hz", "0.0", "control.rate_hz", "1..1000"),
     ("rate_hz", "-5.0", "control.rate_hz", "1..1000"),
@@ -64,7 +65,7 @@ KEY_CASES = [
     ("min_n", "-1.0", "tension.min_n", ">= 0"),
     ("max_n", "0.0", "tension.max_n", "> 0"),
     ("reference_n", "5000.0", "tension.reference_n", "[min_n, max_n]"),
-    ("mass_kg", "0.0", "body.mass_kg", ">= 0.1"),
+    ("body.mass_kg", "0.0", "body.mass_kg", ">= 0.1"),
     ("inertia_kg_m2", "[[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]", "body.inertia_kg_m2", "positive definite"),
     ("inertia_kg_m2", "[[1.0, 0.0], [0.0, 1.0]]", "body.inertia_kg_m2", "shape (3, 3)"),
     ("max_iterations", "0", "dkp.max_iterations", "1..10000"),
