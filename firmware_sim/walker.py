@@ -226,7 +226,8 @@ BIG_S = 1.0e9  # the open ends of a foot's plan: standing before its first step 
 class FootPlan:
     """One foot's intended motion relative to the pelvis (frame axes) as segments,
     one after the other from -BIG_S to BIG_S: stance (linear, standing where
-    ``begin`` is ``finish``) or swing (cubic Hermite in x, y meeting the stances'
+    ``begin`` is ``finish``; one that starts from standing or ends in it eases
+    from or to rest: ``ease``) or swing (cubic Hermite in x, y meeting the stances'
     rates; a lift of ``height``; the pitch ``swing_pitch_rad`` rolling toe-down
     then heel-down; the yaw turning smoothly)."""
 
@@ -239,12 +240,16 @@ class FootPlan:
     rate1: np.ndarray
     height: np.ndarray  # (n,) a swing's lift
     effort: np.ndarray  # (n,) a stance's length against the nominal one: scales its horizontal ground reaction
+    roll: np.ndarray  # (n, 2) where a stance's centre of pressure starts and ends, 0 heel .. 1 toe
+    ease: np.ndarray  # (n, 2) a stance's rate at its start and end over its mean rate (1: linear; 0: at rest)
 
 
 @dataclass(frozen=True)
 class GaitPlan:
     """Both feet's plans, the left foot's weight share (knots, smoothstep between)
-    and the vertical oscillation's windows (each zero-mean over its window), with
+    and the vertical oscillation's windows (each zero-mean over its window: a
+    cosine whose amplitude runs linearly from the window's start to its end, so
+    that it is continuous from window to window and starts from zero), with
     each step's times for scoring (``foot`` swings from ``lift_off`` to ``touchdown``)."""
 
     feet: tuple[FootPlan, FootPlan]
@@ -252,7 +257,7 @@ class GaitPlan:
     share_left: np.ndarray
     wave_start: np.ndarray
     wave_end: np.ndarray
-    wave_amplitude: np.ndarray
+    wave_amplitude: np.ndarray  # (windows, 2) at the window's start and end
     foot: np.ndarray  # (steps,) 0 left, 1 right
     lift_off: np.ndarray
     touchdown: np.ndarray
@@ -320,8 +325,10 @@ def plan_gait(params: WalkerParams, duration_s: float) -> GaitPlan:
         i, o = swing, 1 - swing
         length = max(v, 0.0) * f * 2.0 * tau * (1.0 + sigma * e_length)
         st = stance[i]
-        exit_xy = _turned(st["pos"][2], -length / 2.0, st["lateral"])
-        exit_pos = (*exit_xy, st["pos"][2])
+        # A stance that ends as it begins (the first step from standing) lifts off where the foot
+        # stands: a swing starting elsewhere would move the foot's intended pose in no time.
+        exit_pos = st["pos"] if st["t"] >= a else (*_turned(st["pos"][2], -length / 2.0, st["lateral"]),
+                                                   st["pos"][2])
         close_stance(i, a, exit_pos)
         b = a + 2.0 * (1.0 - f) * tau
         side = -LEFT_SIGN[i] * params.crossover_m if crossing else lateral[i]
@@ -356,10 +363,14 @@ def plan_gait(params: WalkerParams, duration_s: float) -> GaitPlan:
         feet.append(_foot_plan([s for s in segments[p] if s["end"] > s["start"]], params, nominal_length))
     mids_a, amp_a = np.array(mids, float), np.array(amplitudes, float)
     ok = np.isfinite(mids_a[:-1]) & np.isfinite(mids_a[1:]) if len(mids_a) > 1 else np.zeros(0, bool)
+    # a window after none (the first one after standing) starts from zero
+    first = ~np.concatenate(([False], ok[:-1])) if len(mids_a) > 1 else np.zeros(0, bool)
+    amp_start = np.where(first, 0.0, amp_a[:-1]) if len(mids_a) > 1 else np.zeros(0)
+    windows = np.stack((amp_start, amp_a[1:]), axis=-1)[ok] if len(mids_a) > 1 else np.zeros((0, 2))
     steps_a = np.array(steps, float).reshape(-1, 5)
     return GaitPlan(tuple(feet), np.array(share_t), np.array(share_w),
                     mids_a[:-1][ok] if len(mids_a) > 1 else np.zeros(0), mids_a[1:][ok] if len(mids_a) > 1 else np.zeros(0),
-                    amp_a[:-1][ok] if len(mids_a) > 1 else np.zeros(0),
+                    windows,
                     steps_a[:, 0].astype(np.int64), steps_a[:, 1], steps_a[:, 2], steps_a[:, 3], steps_a[:, 4])
 
 
@@ -371,15 +382,26 @@ def _foot_plan(segments: list[dict], params: WalkerParams, nominal_length: float
     begin = np.array([s["begin"] for s in segments], float).reshape(n, 3)
     finish = np.array([s["finish"] for s in segments], float).reshape(n, 3)
     span = np.where(end - start < BIG_S / 2, end - start, np.inf)
-    rate = (finish - begin) / span[:, None]  # a stance's constant rates (0 standing, or open-ended)
-    rate0, rate1 = rate.copy(), rate.copy()
-    for k in np.flatnonzero(swing):  # a swing meets the stances either side at their rates (x, y; yaw from rest)
-        rate0[k] = rate[k - 1] if k > 0 else 0.0
-        rate1[k] = rate[k + 1] if k + 1 < n else 0.0
-        rate0[k, 2] = rate1[k, 2] = 0.0
+    rate = (finish - begin) / span[:, None]  # a stance's mean rates (0 standing, or open-ended)
     travel = np.hypot(*(finish - begin)[:, :2].T)
     effort = np.where(swing, 0.0, np.clip(travel / nominal_length, 0.0, 1.5))
-    return FootPlan(start, end, swing, begin, finish, rate0, rate1, np.array([s["height"] for s in segments]), effort)
+    # A stance that begins or ends without a swing (from standing: the first step; into it: the
+    # last) starts or ends at rest, and its centre of pressure at mid-foot, where the standing
+    # one is; otherwise it rolls from the heel after a touchdown to the toe before a lift-off.
+    # So the pelvis, which the stance feet carry, never changes speed in no time, nor the
+    # centre of pressure its place under the weight.
+    after_swing = np.concatenate(([False], swing[:-1]))
+    before_swing = np.concatenate((swing[1:], [False]))
+    moving = (effort > 0) & ~swing
+    roll = np.stack((np.where(moving & after_swing, 0.0, 0.5), np.where(moving & before_swing, 1.0, 0.5)), axis=-1)
+    ease = np.stack((np.where(moving & ~after_swing, 0.0, 1.0), np.where(moving & ~before_swing, 0.0, 1.0)), axis=-1)
+    rate0, rate1 = rate * ease[:, :1], rate * ease[:, 1:]
+    for k in np.flatnonzero(swing):  # a swing meets the stances either side at their rates (x, y; yaw from rest)
+        rate0[k] = rate[k - 1] * ease[k - 1, 1] if k > 0 else 0.0
+        rate1[k] = rate[k + 1] * ease[k + 1, 0] if k + 1 < n else 0.0
+        rate0[k, 2] = rate1[k, 2] = 0.0
+    return FootPlan(start, end, swing, begin, finish, rate0, rate1, np.array([s["height"] for s in segments]), effort,
+                    roll, ease)
 
 
 def _smoothstep(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -440,7 +462,9 @@ class FreeWalker:
         if inside.any():
             wi = w[inside]
             phase = (times[inside] - plan.wave_start[wi]) / (plan.wave_end[wi] - plan.wave_start[wi])
-            wave[inside] = plan.wave_amplitude[wi] * np.cos(2.0 * np.pi * phase)
+            # the amplitude linear in the phase: phase cos(2 pi phase) is zero-mean over the window too
+            amplitude = plan.wave_amplitude[wi, 0] + (plan.wave_amplitude[wi, 1] - plan.wave_amplitude[wi, 0]) * phase
+            wave[inside] = amplitude * np.cos(2.0 * np.pi * phase)
         for f, foot in enumerate(plan.feet):
             s = np.clip(np.searchsorted(foot.start, times, side="right") - 1, 0, len(foot.start) - 1)
             duration = foot.end[s] - foot.start[s]
@@ -449,9 +473,13 @@ class FreeWalker:
             on = ~foot.swing[s]
             # stance: linear from begin to finish (standing: begin is finish)
             moving = np.where(duration < BIG_S / 2, duration, np.inf)
-            xy = b[:, :2] + (e[:, :2] - b[:, :2]) * u[:, None]
-            dxy = (e[:, :2] - b[:, :2]) / moving[:, None]
-            yaw, dyaw = b[:, 2] + (e[:, 2] - b[:, 2]) * u, (e[:, 2] - b[:, 2]) / moving
+            # the fraction of the way: cubic Hermite from 0 to 1 with the ease's slopes (both 1: u)
+            s0, s1 = foot.ease[s, 0], foot.ease[s, 1]
+            frac = s0 * (u**3 - 2 * u**2 + u) + (3 * u**2 - 2 * u**3) + s1 * (u**3 - u**2)
+            dfrac = (s0 * (3 * u**2 - 4 * u + 1) + 6 * u * (1 - u) + s1 * (3 * u**2 - 2 * u)) / moving
+            xy = b[:, :2] + (e[:, :2] - b[:, :2]) * frac[:, None]
+            dxy = (e[:, :2] - b[:, :2]) * dfrac[:, None]
+            yaw, dyaw = b[:, 2] + (e[:, 2] - b[:, 2]) * frac, (e[:, 2] - b[:, 2]) * dfrac
             z, dz, pitch, dpitch = np.full(n, self.floor[f]), np.zeros(n), np.zeros(n), np.zeros(n)
             sw = ~on
             if sw.any():
@@ -485,7 +513,7 @@ class FreeWalker:
             force[:, f, 0] = np.where(on, ap * c - ml * si, 0.0)
             force[:, f, 1] = np.where(on, ap * si + ml * c, 0.0)
             force[:, f, 2] = np.where(on, -weight * share[:, f] * (1.0 + wave), 0.0)
-            roll = np.where(foot.effort[s] > 0, u, 0.5)
+            roll = foot.roll[s, 0] + (foot.roll[s, 1] - foot.roll[s, 0]) * u
             cop[:, f, 0] = np.where(on, p.cop_heel_m + (p.cop_toe_m - p.cop_heel_m) * roll, 0.0)
             cop[:, f, 2] = p.sole_height_m
         return WalkerBlock(force, cop, rel, rate, stance, share)
