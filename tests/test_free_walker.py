@@ -21,7 +21,7 @@ from cdli_hil.control.gait import GRAVITY
 from cdli_hil.kinematics.geometry import rotation_matrix
 from cdli_hil.tomlfile import ConfigError
 from firmware_sim.prototype import Prototype
-from firmware_sim.walker import load_simulator, plan_gait
+from firmware_sim.walker import FreeWalker, load_simulator, plan_gait
 
 
 def _config_file(tmp_path: Path, walker: str, name: str = "free.toml") -> Path:
@@ -190,3 +190,29 @@ def test_the_prescribed_walkers_foot_is_on_its_sole(config):
     for p, walker in enumerate(proto.walker):
         assert feet[p, 6] == float(walker.stance_phase(t) is not None)
     assert np.all(feet[:, 7] == 0.0)  # held over the homes
+
+
+def test_the_walkers_feet_pelvis_and_load_never_jump(tmp_path):
+    """From standing to walking and back (the default walker: it starts from rest, speeds
+    up and stops), sampled at 0.5 ms on platforms at rest: no foot moves faster than a
+    swing foot does (a few m/s), the pelvis (which the stance feet carry) changes speed
+    smoothly, and the ground reaction changes by no more than its steady rise allows, its
+    moment about the sole's centre too (the centre of pressure never jumps under load).
+    Before, the first swing started half a step from where the foot stood (80 mm in no time),
+    the pelvis jumped to 0.38 m/s at the first lift-off and the centre of pressure from
+    mid-foot to the heel under the full weight (73 N m)."""
+    path = _config_file(tmp_path, 'mode = "free"\nvariability = 0.03')
+    config = load_config(path)
+    walker = FreeWalker(load_simulator(path).free, config)
+    dt = 5e-4
+    block = walker.block(np.arange(0.0, config.trial.duration_s, dt))
+    assert block.stance.min() == 0.0  # it walked: each foot swung
+    foot_speed = np.abs(np.diff(block.rel[:, :, :3], axis=0)).max() / dt
+    assert foot_speed < 5.0
+    share = block.share
+    pelvis = -(share[:, :, None] * block.rate[:, :, :2]).sum(axis=1) / share.sum(axis=1)[:, None]
+    assert np.abs(np.diff(pelvis, axis=0)).max() < 0.01  # m/s per 0.5 ms: 20 m/s^2 at most
+    weight = load_simulator(path).free.mass_kg * GRAVITY
+    assert np.abs(np.diff(block.force, axis=0)).max() < 0.02 * weight  # 15 N in 0.5 ms: 30 kN/s
+    moment = block.cop[:, :, 0] * block.force[:, :, 2]
+    assert np.abs(np.diff(moment, axis=0)).max() < 2.0  # N m in 0.5 ms

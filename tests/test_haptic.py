@@ -29,8 +29,8 @@ def haptic():
 def test_a_constant_force_drives_the_virtual_mass_damper_to_f_over_d_and_no_force_holds_it(haptic):
     h = haptic.haptic
     poses = np.array([p.home for p in haptic.platforms])
-    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses)
-    still = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses)
+    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
+    still = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
     wrench = np.zeros((2, 6))
     wrench[0] = [4.0, -2.0, 1.0, 0.02, -0.01, 0.03]
     none, free = np.zeros((2, 6)), np.zeros(2, bool)
@@ -48,10 +48,33 @@ def test_a_constant_force_drives_the_virtual_mass_damper_to_f_over_d_and_no_forc
     np.testing.assert_allclose(rows[0, 2, :3], 0.0, atol=1e-3 * np.abs(wrench[0, :3] / h.mass[:3]).max())
 
 
+def test_a_foot_lifting_its_platform_off_the_floor_moves_the_light_body_at_once(haptic):
+    """On the floor at no load (in contact, no reaction: a foot at lift-off) the body is
+    held, with the platform's own mass, while the foot presses or rests on it; once it
+    pulls up by more than lift_force_n the light body follows at once: the foot's first
+    cycle of pull moves it by F T^2 / 2M, not by a fifteenth of that (which would leave the
+    strap stretching, then let go of)."""
+    h = haptic.haptic
+    poses = np.array([p.home for p in haptic.platforms])
+    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
+    touching = np.ones(2, bool)
+    action = np.zeros((2, 6))
+    action[:, 2] = [-300.0, 40.0]  # the left foot stands on its platform, the right one lifts
+    np.testing.assert_array_equal(adm.held(touching, action), [True, False])
+    np.testing.assert_array_equal(adm.held(touching, np.zeros((2, 6))), [True, True])
+    np.testing.assert_array_equal(adm.held(np.zeros(2, bool), action), [False, False])
+    lift = np.zeros((2, 6))
+    lift[:, 2] = 40.0
+    floor = (np.zeros((2, 6)), touching)  # touching, pushing nothing (the sole at its undeflected height)
+    adm.advance(0.0, lift, lambda t, p, v: floor, floor)
+    rise = adm.poses[:, 2] - poses[:, 2]
+    np.testing.assert_allclose(rise, 40.0 * 0.01**2 / (2 * h.virtual_mass_kg[2]), rtol=0.1)
+
+
 def test_the_environment_is_stepped_at_every_substep_of_a_period(haptic):
     h = haptic.haptic
     poses = np.array([p.home for p in haptic.platforms])
-    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses)
+    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
     floor = FlatFloor(poses[0, 2] + 0.01)  # the soles 1 cm into the floor
 
     def answer(t, p, v):

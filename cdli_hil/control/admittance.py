@@ -13,7 +13,8 @@ damper, M a + D v. The law commands the platform's own mass times the virtual
 body's acceleration, m (h_a + h_r - D x') / M: a force feedback of gain m / M on
 a sensor read one cycle late, through the winches' lag, which the strap's and
 the foot's stiffness close into a loop; M is the lightest the loop keeps stable
-(``config/cdli.toml``). In contact (the environment says so) the virtual body
+(``config/cdli.toml``). Held (in the environment's contact, and the foot not
+lifting it: the action's vertical force no more than ``lift_n`` upward) the virtual body
 takes the platform's own mass and inertia, the gain falls to one, and the
 floor holds it (moving with the belt) as stiff as the environment makes it:
 a light mass on a stiff floor would ring far above what the winches follow.
@@ -50,8 +51,9 @@ class Admittance:
     (omega, frame axes)."""
 
     def __init__(self, mass: np.ndarray, damping: np.ndarray, contact_mass: np.ndarray, period_s: float,
-                 substep_s: float, poses: np.ndarray):
+                 substep_s: float, poses: np.ndarray, lift_n: float):
         self.mass = np.asarray(mass, float)  # (6,) per frame axis: kg, kg m^2
+        self.lift_n = lift_n  # an action pulling up by more than this lifts the body off its contact
         self.contact_mass = np.asarray(contact_mass, float)  # (6,) in contact: the platform's own
         self.damping = np.asarray(damping, float)  # (6,) N s/m, N m s/rad
         self.substeps = max(1, int(np.ceil(period_s / substep_s - 1e-9)))
@@ -64,17 +66,23 @@ class Admittance:
         self.poses[platform] = pose
         self.velocities[platform] = 0.0
 
-    def masses(self, in_contact: np.ndarray) -> np.ndarray:
-        """(2, 6) each platform's virtual mass and inertia: the contact's where ``in_contact`` (2,)."""
-        return np.where(np.asarray(in_contact, bool)[:, None], self.contact_mass, self.mass)
+    def held(self, in_contact: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """(2,) bool: the body is held by what it touches, ``in_contact`` (2,) and
+        the ``action`` (2, 6) not lifting it (its vertical force at most ``lift_n``):
+        a foot taking off is in contact, at no load, until it has lifted the body."""
+        return np.asarray(in_contact, bool) & (np.asarray(action)[:, 2] <= self.lift_n)
 
-    def desired(self, wrench: np.ndarray, in_contact: np.ndarray) -> np.ndarray:
+    def masses(self, held: np.ndarray) -> np.ndarray:
+        """(2, 6) each platform's virtual mass and inertia: the contact's where ``held`` (2,)."""
+        return np.where(np.asarray(held, bool)[:, None], self.contact_mass, self.mass)
+
+    def desired(self, wrench: np.ndarray, held: np.ndarray) -> np.ndarray:
         """(2, 4, 6): each platform's desired pose, velocity, acceleration and jerk
         now, under the total ``wrench`` (2, 6) (action plus reaction), held,
-        ``in_contact`` (2,) or not: x'' = (h - D x') / M, the jerk the damper's,
+        ``held`` (2, :meth:`held`) or not: x'' = (h - D x') / M, the jerk the damper's,
         -D/M x''. Translations as they are; rotations in rotation-vector rates,
         J(r)^-1 omega and J(r)^-1 alpha."""
-        mass = self.masses(in_contact)
+        mass = self.masses(held)
         acc = (wrench - self.damping * self.velocities) / mass
         jerk = -self.damping / mass * acc
         rows = np.empty((len(self.poses), 4, 6))
@@ -96,7 +104,7 @@ class Admittance:
         for j in range(self.substeps):
             if j:
                 wrench, in_contact = reaction(t + j * self.h, self.poses, self.velocities)
-            self._substep(action + wrench, self.masses(in_contact))
+            self._substep(action + wrench, self.masses(self.held(in_contact, action)))
 
     def _substep(self, wrench: np.ndarray, m: np.ndarray) -> None:
         h = self.h

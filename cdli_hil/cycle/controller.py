@@ -166,7 +166,8 @@ class HapticLoop:
         self.period_s = config.control.period_s
         self.environment = environment
         own = np.concatenate((np.full(3, config.body.mass_kg), np.diag(config.body.inertia_kg_m2)))
-        self.admittance = Admittance(haptic.mass, haptic.damping, own, self.period_s, haptic.substep_s, homes)
+        self.admittance = Admittance(haptic.mass, haptic.damping, own, self.period_s, haptic.substep_s, homes,
+                                     haptic.lift_force_n)
         self.belt = SelfPacedBelt(haptic, float(np.mean(homes[:, 0])))
         self.started = False
 
@@ -188,7 +189,7 @@ class HapticLoop:
             self.started = True
         action = np.array([frame_wrench(w, e[0, 3:]) for w, e in zip(foot_wrench, estimates)])
         answer = self.environment.step(t, adm.poses.copy(), adm.velocities.copy(), self.belt.speed)
-        desired = adm.desired(action + answer.wrench, answer.in_contact)
+        desired = adm.desired(action + answer.wrench, adm.held(answer.in_contact, action))
         # the foot's load on the platform is its force downward (-f_z)
         stance = self.belt.stance(answer.in_contact, -action[:, 2])
         speed = self.belt.update(t, self.period_s, estimates[:, 0, 0], stance)
