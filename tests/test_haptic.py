@@ -195,7 +195,7 @@ def test_the_belt_runs_at_the_walkers_step_speed_and_recentres_it(haptic):
 
 
 def test_haptic_mode_refuses_the_model_method_and_needs_its_table(tmp_path, config_file):
-    path = config_file(mode='"haptic"')  # the stock config's ieta_method is "model"
+    path = config_file(**{"control.mode": '"haptic"'})  # the stock config's ieta_method is "model"
     with pytest.raises(ConfigError, match=re.escape(f"{path}: [interference.ieta_method]") + r'.*"model" predicts'
                                           r' from the known gait'):
         load_config(path)
