@@ -78,6 +78,7 @@ def _record(tmp_path: Path, codec: FrameCodec, config: Path, duration: str, can_
         output, _ = controller.communicate(timeout=BUILD_LIMIT_S)
     finally:
         stop_process(firmware)
+    assert (out / "summary.json").exists(), output
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "real-time", output
     return out / can_log, summary

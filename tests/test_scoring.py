@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from cdli_hil.cycle.data import CycleInputs
 from cdli_hil.harness.simulate import simulate
 from cdli_hil.runtime.runlog import CycleLog, format_summary, load_log, summarise
-from cdli_hil.runtime.scoring import TARGETS, felt_change
+from cdli_hil.runtime.scoring import TARGETS, felt_at_releases, felt_change
 
 RATE_HZ = 100.0
 CYCLES = 400
@@ -145,6 +145,20 @@ def test_a_transient_on_a_smooth_force_is_felt_at_its_peak():
     force[21] += [3.0, 0.0, 4.0]
     assert felt_change(force, 20, 1, 3, 4) == pytest.approx(5.0)
     assert math.isnan(felt_change(force, 37, 1, 3, 4))  # its span runs off the log
+
+
+def test_releases_are_scored_on_their_cycles_when_the_run_skipped_periods():
+    """A real-time run that skipped cycles 30-39 logs fewer rows than cycles: a
+    release after the gap is scored at its cycle (not at the row of that number),
+    one whose span holds the gap is not, and one after the log's last row neither."""
+    cycles = np.r_[0:30, 40:120].astype(float)
+    step = np.where(cycles >= 80, 5.0, 0.0)  # a 5 N transient in cycle 80 only
+    step[cycles > 80] = 0.0
+    log = {"cycle": cycles, "fts_L_fx": step, "fts_L_fy": np.zeros(len(cycles)),
+           "fts_L_fz": np.full(len(cycles), 600.0), "foot_L_stance": np.ones(len(cycles))}
+    felt = felt_at_releases(log, "L", [80, 35, 200], 0.01)
+    assert felt[0] == pytest.approx(5.0, abs=1e-6)
+    assert math.isnan(felt[1]) and math.isnan(felt[2])
 
 
 def test_without_the_truth_every_figure_is_none_and_the_table_says_n_a(tmp_path):

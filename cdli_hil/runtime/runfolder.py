@@ -69,16 +69,17 @@ def platform_touches(log: dict[str, np.ndarray], side: str, period_s: float) -> 
     going_on = live[:-1] & (released[:-1] == released[1:]) & (support[:-1] == support[1:]) & (age[:-1] <= age[1:])
     begins = live & ~np.concatenate(([False], going_on))
     stops = ~live | begins  # where a touch that began before is over
-    cycles = np.arange(len(released))
+    cycles = log["cycle"]  # a real-time run that skipped periods logs fewer rows than cycles
     found = []
     for k in np.flatnonzero(begins).tolist():
         after = np.flatnonzero(stops[k + 1:])
         until = k + 1 + int(after[0]) if len(after) else len(released)
         cable, other = int(released[k]), int(support[k])
-        at = k - age[k] / period_s
+        at = cycles[k] - age[k] / period_s
         ends = sorted((_cable(side, cable), _cable(side, other)))
         found.append(Touch(
-            side, "-".join(map(cable_label, ends)), f"{side}{cable}", k, float(at), until,
+            side, "-".join(map(cable_label, ends)), f"{side}{cable}", int(cycles[k]), float(at),
+            int(cycles[until]) if until < len(cycles) else int(cycles[-1]) + 1,
             float(age[until - 1]), float(np.interp(at, cycles, log[f"meas_{side}{cable}"])),
             int(np.nansum(log[f"contact_{side}_loaded"][k:until])), float(log[f"contact_{side}_depth_mm"][k:until].max())))
     return found

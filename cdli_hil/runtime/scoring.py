@@ -137,20 +137,29 @@ def release_felt(force: np.ndarray, stance: np.ndarray, releases: list[int], per
     felt = []
     for k0 in releases:
         span = stance[max(k0 - before - fit, 0):k0 + after + fit + 1]
-        steady = bool(np.isfinite(span).all() and np.all(span == span[0]))
+        steady = bool(len(span) and np.isfinite(span).all() and np.all(span == span[0]))
         felt.append(felt_change(force, k0, before, after, fit) if steady else math.nan)
     return felt
 
 
+def on_cycles(cycles: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` (one row per logged cycle ``cycles``) on every cycle from 0 to the
+    last logged, NaN in the periods a real-time run skipped: row k is cycle k."""
+    full = np.full((int(cycles[-1]) + 1 if len(cycles) else 0, *values.shape[1:]), np.nan)
+    full[cycles.astype(int)] = values
+    return full
+
+
 def felt_at_releases(log: dict[str, np.ndarray], side: str, releases: list[int], period_s: float) -> list[float] | None:
     """Platform ``side``'s felt change (:func:`release_felt`) at each of the
-    ``releases`` (cycles; NaN: not scored); None without the sensor's wrench or
-    the truth of the foot's stance."""
+    ``releases`` (cycles; NaN: not scored, as is one whose span holds periods the
+    run skipped); None without the sensor's wrench or the truth of the foot's stance."""
     force = _columns(log, [f"fts_{side}_{a}" for a in FORCE])
     stance = log.get(f"foot_{side}_stance")
     if force is None or stance is None or not np.isfinite(stance).any():
         return None
-    return release_felt(force, stance, releases, period_s)
+    cycles = log["cycle"]
+    return release_felt(on_cycles(cycles, force), on_cycles(cycles, stance), releases, period_s)
 
 
 def haptic_summary(log: dict[str, np.ndarray], events: list[dict[str, str]] | None, side: str, period_s: float,
