@@ -17,6 +17,7 @@ from cdli_hil.control.gait import GRAVITY
 from cdli_hil.control.recentring import SelfPacedBelt
 from cdli_hil.cycle.controller import Controller
 from cdli_hil.harness.simulate import simulate
+from cdli_hil.runtime.runlog import load_log
 
 HAPTIC = CONFIG_DIR / "cdli_haptic.toml"
 
@@ -221,3 +222,27 @@ def test_the_prescribed_mode_is_untouched_by_the_haptic_table(tmp_path, config_f
             for p in (with_table, without)]
     assert load_config(without).haptic is None and load_config(with_table).control.mode == "prescribed"
     assert runs[0]["log_sha256"] == runs[1]["log_sha256"]
+
+
+def test_the_simulators_walker_standing_is_held_by_the_floor(tmp_path):
+    """The simulator's own walker (``mode = "free"``), standing 4 s on the haptic
+    loop over the virtual bus: the run ends ok, the sensors carry its weight
+    once it has stepped on, each platform sinks into the virtual floor by its
+    foot's load over the floor's stiffness (four corners) and does not move
+    along it, the belt still (the walker does not drift)."""
+    path = tmp_path / "standing.toml"
+    path.write_text(f'include = "{HAPTIC}"\n\n[simulator.walker]\nmode = "free"\nspeed_profile = [[0.0, 0.0]]\n')
+    config = load_config(path)
+    run = simulate(config.with_duration(4.0), tmp_path / "run", show_progress=False)
+    assert run.summary["safety_state"] == "ok"
+    log = load_log(tmp_path / "run" / "cycles.csv")
+    stepped_on = log["t"] >= 2.5  # the weight ramps in over the second after the release
+    load_n = {side: -log[f"fts_{side}_fz"][stepped_on] for side in "LR"}  # near-level platforms: the sensors' z is up
+    assert np.mean(load_n["L"] + load_n["R"]) == pytest.approx(75.0 * GRAVITY, rel=0.02)  # mass_kg's default
+    floor_n_m = 4 * config.environment.floor.contact.stiffness_n_m  # a flat sole stands on its corners
+    for side, name in (("L", "left"), ("R", "right")):
+        position = np.column_stack([log[f"true_{side}_{a}"] for a in "xyz"])
+        moved = position - position[0]
+        assert np.abs(moved[:, :2]).max() < 1e-3, side
+        assert -np.mean(moved[stepped_on, 2]) == pytest.approx(np.mean(load_n[side]) / floor_n_m, rel=0.1), side
+        assert run.summary["platforms"][name]["walker_drift_m"] < 0.01
