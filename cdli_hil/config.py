@@ -208,7 +208,7 @@ class HapticConfig:
     translation_damping_n_s_m: np.ndarray  # (3,)
     rotation_damping_n_m_s_rad: np.ndarray  # (3,)
     substep_s: float  # the admittance and the environment are stepped at most this far apart
-    stance_load_fraction: float  # a foot in contact bearing this share of body weight is in stance
+    walking_filter_hz: float  # the belt's estimate of the walker: a low-pass of the platforms' mean x and its rate
     lift_force_n: float  # a foot pulling its platform up by more than this is lifting it off what it touches
     recentre_gain_per_s: float  # belt speed per metre the walker is ahead of the frame's centre
     belt_max_speed_m_s: float
@@ -515,7 +515,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "haptic": {**ENVIRONMENT_KEYS, "body_mass_kg": _num(20.0, 250.0, unit="kg"),
                "virtual_mass_kg": _arr(3), "virtual_inertia_kg_m2": _arr(3),
                "translation_damping_n_s_m": _arr(3), "rotation_damping_n_m_s_rad": _arr(3),
-               "substep_s": _pos("s"), "stance_load_fraction": _num(0.0, 1.0, above=True),
+               "substep_s": _pos("s"), "walking_filter_hz": _pos("Hz"),
                "lift_force_n": _num(0.0, unit="N"),
                "recentre_gain_per_s": _num(0.0, unit="1/s"), "belt_max_speed_m_s": _pos("m/s"),
                "belt_max_accel_m_s2": _pos("m/s^2")},

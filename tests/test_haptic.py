@@ -5,7 +5,6 @@ foot (test doubles of the walker and the environment: tests/haptic_doubles.py)."
 from __future__ import annotations
 
 import re
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -154,45 +153,73 @@ def test_in_stance_the_floor_holds_the_platform_under_the_walkers_weight(haptic)
     np.testing.assert_allclose(plant.position[:, :2], homes[:, :2], atol=2e-3)
     answer = floor.step(1.5, controller.haptic.admittance.poses, controller.haptic.admittance.velocities, 0.0)
     assert answer.in_contact.all()
-    assert controller.haptic.belt.speed == 0.0 and max(floor.belt) == 0.0
+    assert controller.haptic.belt.speed < 1e-3 and max(floor.belt) < 1e-3  # standing: the belt (all but) still
 
 
-def test_the_belt_runs_at_the_walkers_step_speed_and_recentres_it(haptic):
-    """Steps of 0.7 m every 0.55 s, the walker midway between its feet 0.2 m
-    ahead of the centre: the belt reaches 0.7 / 0.55 m/s plus the gain times
-    0.2 m (no faster than its acceleration limit); when the walker stops
-    stepping, the speed estimate decays as L / t and the belt slows down."""
-    h = replace(haptic.haptic, recentre_gain_per_s=0.5, belt_max_accel_m_s2=2.0)
-    belt = SelfPacedBelt(h, 0.0)
-    loaded = belt.stance(np.array([True, True]), np.full(2, h.stance_load_fraction * h.body_mass_kg * GRAVITY))
-    assert loaded.all()
-    assert not belt.stance(np.array([True, False]), np.full(2, 1e4))[1]
-    assert not belt.stance(np.array([True, True]), np.full(2, 10.0)).any()  # touching, bearing no weight: swing
-    period, step_s, length = 0.01, 0.55, 0.7
-    speeds = []
-    for k in range(round(3.3 / period)):
-        t = k * period
+def _walk_on_the_belt(belt: SelfPacedBelt, speed, duration_s: float, period_s: float = 0.01):
+    """A kinematic walker on the belt, closed loop: its pelvis moves through the
+    frame at its ``speed(t)`` less the belt's; steps of 0.55 s, each 0.55 s x its
+    speed long, the swing foot carried from a step behind the pelvis to a step
+    ahead of it in the step's last 0.4 of a stride (minimum jerk), the stance foot
+    carried back by the belt. Returns the pelvis's and the belt's histories."""
+    step_s, swing_s = 0.55, 0.44
+    pelvis, feet = 0.0, np.zeros(2)
+    lift = None  # the swinging foot, where it lifted off, relative to the pelvis
+    history = []
+    for k in range(round(duration_s / period_s)):
+        t = k * period_s
+        v = speed(t)
         step, within = divmod(t, step_s)
-        lead = int(step) % 2
-        x = np.empty(2)
-        x[lead], x[1 - lead] = 0.2 + length / 2, 0.2 - length / 2
-        stance = np.ones(2, bool)
-        stance[lead] = within > 0.1  # the leading foot lands 0.1 s into each step
-        speeds.append(belt.update(t, period, x, stance))
-        if belt.touchdown_t == t:
-            seen = belt.walker_x  # at a touchdown: midway between the feet
-    # the speed estimate is the step's, the position midway between the feet, 0.2 m ahead
-    # (the touchdowns are seen at the cycles: the step time within a period)
-    assert belt.walking_speed(3.29) == pytest.approx(length / step_s, rel=period / step_s)
-    assert seen == pytest.approx(0.2, abs=1e-12)
-    # between touchdowns it moves at the walking speed less the belt's (here faster: backwards)
-    assert belt.walker_x == pytest.approx(0.2 + (belt.walking_speed(3.29) - np.mean(speeds[-44:])) * 0.44, abs=0.01)
-    assert speeds[-1] == pytest.approx(belt.walking_speed(3.29) + 0.5 * belt.walker_x, abs=1e-9)
-    assert np.max(np.abs(np.diff(speeds))) <= h.belt_max_accel_m_s2 * period + 1e-12
-    # it stops stepping: both feet stay down; after a step's time the estimate decays
-    stopped = [belt.update(3.3 + k * period, period, x, np.ones(2, bool)) for k in range(300)]
-    assert belt.walking_speed(3.3 + 3.0) < 0.2 * length / step_s
-    assert stopped[-1] < 0.5 * speeds[-1]
+        swing = int(step) % 2
+        length = v * step_s
+        feet[1 - swing] -= belt.speed * period_s  # the stance foot stays on the floor
+        if within >= step_s - swing_s:
+            if lift is None:
+                lift = feet[swing] - pelvis
+            s = (within - (step_s - swing_s)) / swing_s
+            feet[swing] = pelvis + lift + (length / 2 - lift) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        else:
+            lift = None
+            feet[swing] -= belt.speed * period_s
+        pelvis += (v - belt.speed) * period_s
+        history.append((pelvis, belt.update(period_s, feet)))
+    return np.array(history)
+
+
+def test_the_belt_keeps_a_walker_who_starts_and_stops_in_the_frame(haptic):
+    """A walker who speeds up from standing to 1.2 m/s in 1.5 s, walks, and slows
+    to a stop in 1.5 s: from its feet alone the belt keeps it within 0.2 m of the
+    frame's centre (its feet spend more of a stride behind it than ahead, so it
+    walks a little ahead of where they are on average), runs at its speed while
+    it walks and stops when it stops, never faster than its acceleration limit."""
+    h = haptic.haptic
+    def walking(t: float) -> float:
+        return 1.2 * float(np.clip((t - 0.5) / 1.5, 0.0, 1.0) * np.clip((13.5 - t) / 1.5, 0.0, 1.0))
+
+    history = _walk_on_the_belt(SelfPacedBelt(h, 0.0), walking, 18.0)
+    pelvis, belt = history[:, 0], history[:, 1]
+    assert np.abs(pelvis).max() < 0.2
+    steady = slice(800, 1200)  # 8-12 s: walking at 1.2 m/s
+    assert np.mean(belt[steady]) == pytest.approx(1.2, rel=0.03)
+    assert np.abs(pelvis[steady]).max() < 0.12
+    assert belt[-1] < 0.01 and abs(pelvis[-1]) < 0.1  # stopped, near the centre
+    assert np.abs(np.diff(belt)).max() <= h.belt_max_accel_m_s2 * 0.01 + 1e-12
+
+
+def test_the_belt_recentres_a_standing_walker_and_never_runs_backwards(haptic):
+    """A walker standing 0.2 m ahead of the centre is carried back to it by the
+    gain (past it by less than a third of the way: the filter lags), and the belt
+    stops; one standing behind it is left there (a treadmill's belt does not run
+    backwards)."""
+    ahead = SelfPacedBelt(haptic.haptic, 0.0)
+    x = np.full(2, 0.2)
+    carried = []
+    for _ in range(500):
+        x -= ahead.update(0.01, x) * 0.01
+        carried.append(x[0])
+    assert -0.2 / 3 < min(carried) < 0.0 and ahead.speed == 0.0
+    behind = SelfPacedBelt(haptic.haptic, 0.0)
+    assert max(behind.update(0.01, np.full(2, -0.2)) for _ in range(300)) == 0.0
 
 
 def test_haptic_mode_refuses_the_model_method_and_needs_its_table(tmp_path, config_file):

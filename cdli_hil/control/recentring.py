@@ -4,26 +4,32 @@ The walker walks forward on the virtual floor; the floor runs backward at the
 belt speed and carries the stance foot (its platform) with it, so that the
 walker stays in the frame at whatever speed it walks. The controller knows
 nothing of the walker's gait, so the law estimates the walker from what it
-measures: the platforms' poses, the foot wrench's vertical load and the
-environment's contact. At each touchdown (a foot comes into stance: in contact
-and bearing ``stance_load_fraction`` of the operator-entered body weight, the
-other foot still in stance) the walker is taken to be midway between its feet,
-as at the start of double support, and to walk one step length (leading minus
-trailing platform, along x) per step time (since the last touchdown); between
-touchdowns it moves at that speed less the belt's. The speed estimate holds while the step takes no longer than the last
-one, then decays as L / (time since the touchdown): a walker who stops is seen
-to stop. The belt speed is that walking speed plus ``recentre_gain_per_s`` times
-how far the walker is ahead of the frame's centre (a PD on the walker's
-position: the walking speed is its rate with the belt's taken out), within
-[0, ``belt_max_speed_m_s``] and reached at most at ``belt_max_accel_m_s2``.
+measures, the platforms' positions along x, continuously (no step to wait for):
+
+- Over a stride each foot goes where the body goes, so the mean of the two
+  platforms' x, averaged over a stride, is the walker's position in the frame,
+  and its rate plus the belt's speed is the walker's speed over the belt. Within
+  a stride both swing to and fro at the step frequency (a swing foot passes the
+  stance foot at twice the walking speed); a critically damped low-pass of
+  ``walking_filter_hz`` (two first-order stages) keeps their mean and lets the
+  swing through little.
+- The belt runs at the walking speed so estimated plus ``recentre_gain_per_s``
+  times how far the walker is ahead of the frame's centre (a PD on the walker's
+  position: the walking speed is its rate with the belt's taken out), within
+  [0, ``belt_max_speed_m_s``] and reached at most at ``belt_max_accel_m_s2``.
+
+A walker who starts is seen to speed up as soon as its feet move ahead of the
+centre, one who stops as soon as they stand: both feet carried back at the
+belt's speed is a walking speed of zero.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..config import HapticConfig
-from .gait import GRAVITY
 
 
 class SelfPacedBelt:
@@ -32,40 +38,25 @@ class SelfPacedBelt:
     def __init__(self, haptic: HapticConfig, centre_x: float):
         self.haptic = haptic
         self.centre_x = centre_x  # the frame's centre along x: the homes' mean
-        self.stance_load_n = haptic.stance_load_fraction * haptic.body_mass_kg * GRAVITY
         self.speed = 0.0  # the belt's, m/s
-        self.walker_x = centre_x  # the walker's position at the last touchdown
-        self.step_length = 0.0
-        self.step_s = np.inf
-        self.touchdown_t: float | None = None
-        self.in_stance = np.zeros(2, bool)
+        self.walker_x = centre_x  # the walker's position, filtered (two stages)
+        self.walking_speed = 0.0  # over the belt, filtered (two stages)
+        self._stages = np.array([[centre_x, centre_x], [0.0, 0.0]])  # position and speed, first and second stage
+        self._last_mean_x: float | None = None
 
-    def stance(self, in_contact: np.ndarray, load_n: np.ndarray) -> np.ndarray:
-        """(2,) bool: a foot in the environment's contact bearing the stance load
-        (``load_n`` its downward force on the platform, N)."""
-        return np.asarray(in_contact, bool) & (np.asarray(load_n, float) >= self.stance_load_n)
-
-    def walking_speed(self, t: float) -> float:
-        """The walker's speed over the belt: the last step's length per step time,
-        or less once this step has lasted longer."""
-        if self.touchdown_t is None or not np.isfinite(self.step_s):
-            return 0.0
-        return self.step_length / max(self.step_s, t - self.touchdown_t)
-
-    def update(self, t: float, period_s: float, x: np.ndarray, stance: np.ndarray) -> float:
+    def update(self, period_s: float, x: np.ndarray) -> float:
         """The belt speed for the next period, from the platforms' positions ``x``
-        (2,) along the frame's x and which feet are in ``stance`` (2,) now."""
-        # between touchdowns the walker moves at its walking speed less the belt's
-        self.walker_x += (self.walking_speed(t) - self.speed) * period_s
-        for p in np.flatnonzero(stance & ~self.in_stance):
-            other = 1 - p
-            if self.in_stance[other] and stance[other]:  # a step, not both feet landing at once (standing)
-                self.walker_x = 0.5 * (x[p] + x[other])
-                if self.touchdown_t is not None and t > self.touchdown_t:
-                    self.step_length, self.step_s = max(0.0, x[p] - x[other]), t - self.touchdown_t
-                self.touchdown_t = t
-        self.in_stance = stance.copy()
-        target = self.walking_speed(t) + self.haptic.recentre_gain_per_s * (self.walker_x - self.centre_x)
+        (2,) along the frame's x now."""
+        mean_x = float(np.mean(x))
+        rate = 0.0 if self._last_mean_x is None else (mean_x - self._last_mean_x) / period_s
+        self._last_mean_x = mean_x
+        # the exact discrete first-order step: stable and rate-independent for any period
+        blend = 1.0 - math.exp(-2.0 * math.pi * self.haptic.walking_filter_hz * period_s)
+        raw = np.array([mean_x, rate + self.speed])
+        self._stages[:, 0] += blend * (raw - self._stages[:, 0])
+        self._stages[:, 1] += blend * (self._stages[:, 0] - self._stages[:, 1])
+        self.walker_x, self.walking_speed = (float(v) for v in self._stages[:, 1])
+        target = self.walking_speed + self.haptic.recentre_gain_per_s * (self.walker_x - self.centre_x)
         target = float(np.clip(target, 0.0, self.haptic.belt_max_speed_m_s))
         change = self.haptic.belt_max_accel_m_s2 * period_s
         self.speed += float(np.clip(target - self.speed, -change, change))

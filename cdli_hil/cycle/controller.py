@@ -190,9 +190,7 @@ class HapticLoop:
         action = np.array([frame_wrench(w, e[0, 3:]) for w, e in zip(foot_wrench, estimates)])
         answer = self.environment.step(t, adm.poses.copy(), adm.velocities.copy(), self.belt.speed)
         desired = adm.desired(action + answer.wrench, adm.held(answer.in_contact, action))
-        # the foot's load on the platform is its force downward (-f_z)
-        stance = self.belt.stance(answer.in_contact, -action[:, 2])
-        speed = self.belt.update(t, self.period_s, estimates[:, 0, 0], stance)
+        speed = self.belt.update(self.period_s, estimates[:, 0, 0])
         adm.advance(t, action, lambda ts, poses, velocities: self._answer(ts, poses, velocities, speed),
                     (answer.wrench, answer.in_contact))
         return desired
