@@ -451,7 +451,7 @@ ENVIRONMENT_SCHEMA: dict[str, dict[str, Key]] = {
     "haptic.mujoco": {"timestep_s": _pos("s", 0.001)},
     "haptic.foot": {"size_m": Key("array", shape=(3,), default=(0.26, 0.10, 0.08), optional=True),
                     "sole_m": Key("array", shape=(3,), default=(0.0, 0.0, 0.055), optional=True)},
-    "haptic.floor": {"height_m": _num(default=0.555, unit="m"), **_contact_keys(5.0e4, 250.0, 0.8)},
+    "haptic.floor": {"height_m": _num(default=0.555, unit="m"), **_contact_keys(5.0e4, 900.0, 0.8)},
     "haptic.ball": {"enabled": Key("flag", default=False, optional=True), "radius_m": _pos("m", 0.11),
                     "mass_kg": _pos("kg", 0.43), "position_m": Key("array", shape=(2,), default=(0.45, 0.15),
                                                                    optional=True),

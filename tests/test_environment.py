@@ -35,15 +35,17 @@ def _standing(height_m: float) -> np.ndarray:
 def _settle(env: VirtualEnvironment, poses: np.ndarray, load_n: float,
             seconds: float = 3.0) -> tuple[np.ndarray, EnvironmentAnswer]:
     """Each platform as a mass-damper (15 kg, 300 N s/m: an admittance) pushed
-    down by ``load_n`` and up by the environment's answer, until it settles."""
+    down by ``load_n`` and up by the environment's answer, until it settles;
+    stepped as the haptic loop steps it, ``[haptic] substep_s`` apart (the
+    floor's damping at the control period would be beyond an explicit step)."""
     poses, velocities = poses.copy(), np.zeros((2, 6))
     env.reset(poses)
-    mass, damping = 15.0, 300.0
-    for k in range(round(seconds / PERIOD)):
-        answer = env.step(k * PERIOD, poses, velocities, 0.0)
+    mass, damping, h = 15.0, 300.0, CONFIG.haptic.substep_s
+    for k in range(round(seconds / h)):
+        answer = env.step(k * h, poses, velocities, 0.0)
         accel = (answer.wrench[:, 2] - load_n - damping * velocities[:, 2]) / mass
-        velocities[:, 2] += accel * PERIOD
-        poses[:, 2] += velocities[:, 2] * PERIOD
+        velocities[:, 2] += accel * h
+        poses[:, 2] += velocities[:, 2] * h
     return poses, answer
 
 

@@ -112,22 +112,31 @@ def _closed_loop(config, path, floor, duration, start_offset=(0.0, 0.0, 0.0)):
 
 
 @pytest.mark.parametrize("rate", [100.0, 1000.0])
-def test_in_swing_the_platform_follows_the_foot_with_a_bounded_interaction_force(haptic, rate):
-    """A point foot strapped to each platform (20 kN/m, 150 N s/m), pulled by
-    its leg through a swing of 0.6 m in 0.45 s (17 m/s^2 and 2.5 m/s at its
-    peaks) 8 cm up: the platform follows it, the strap's force no more than the
-    virtual mass and damper need (M a + D v, 20.5 N at most along the path) and
-    what the loop's lag adds, stable at the paper's 100 Hz and at 1 kHz."""
+def test_in_swing_the_platform_follows_the_foot_with_the_virtual_mass_felt(haptic, rate):
+    """A point foot strapped to each platform's origin (20 kN/m, 150 N s/m),
+    pulled by its leg through a swing of 0.6 m in 0.45 s (17 m/s^2 and 2.5 m/s at
+    its peaks) 8 cm up: the platform follows it, the strap's force what the
+    virtual mass and damper need along the path (M a + D v) and what the loop's
+    lag adds, less than half as much again, at the paper's 100 Hz and at 1 kHz;
+    it ends where the foot's path ended, at rest. (A point foot at the origin
+    turns nothing: the simulator's walker, whose foot and ankle turn the platform
+    too, needs 1 kHz: config/cdli_haptic.toml.)"""
     config = haptic.with_rate(rate)
     homes = np.array([p.home for p in config.platforms])
     path = _swing(homes)
     plant, _, forces = _closed_loop(config, path, FlatFloor(homes[0, 2] - 0.3), 1.2, (-0.3, 0.0, 0.0))
     h = config.haptic
-    assert h.virtual_mass_kg[0] * 5.77 * 0.6 / 0.45**2 < 20.5  # M a at the min-jerk's peak acceleration
-    magnitude = np.linalg.norm(forces, axis=2)
-    assert magnitude.max() < 30.0  # the issue's swing maximum
-    assert np.sqrt(np.mean(magnitude[300:750] ** 2)) < 20.0
-    # and the platform ends where the foot's path ended, at rest
+    dt = 1.2 / len(forces)  # the plant's physics steps
+    foot = np.array([path(k * dt)[0] for k in range(len(forces))])
+    velocity = np.gradient(foot, dt, axis=0)
+    needed = np.linalg.norm(h.virtual_mass_kg * np.gradient(velocity, dt, axis=0)
+                            + h.translation_damping_n_s_m * velocity, axis=1)
+    felt = np.linalg.norm(forces, axis=2)
+    swing = slice(round(0.3 / dt), round(0.75 / dt))
+    for side in range(2):
+        assert needed.max() < felt[:, side].max() < 1.5 * needed.max()
+        rms = [np.sqrt(np.mean(f[swing] ** 2)) for f in (needed, felt[:, side])]
+        assert rms[0] < rms[1] < 1.5 * rms[0]
     np.testing.assert_allclose(plant.position, path(1.2), atol=2e-3)
     assert np.abs(plant.velocity).max() < 0.02
 
