@@ -5,7 +5,9 @@ group and name, with one error when it is not there).
 A rig implementation (``cdli_hil.rig``: ``[rig] driver`` in the config, see
 :mod:`cdli_hil.cycle.rig`) and a firmware backend (``cdli_hil.firmware``: the
 simulator ``simulate`` runs against) are each a factory a package names in
-its ``pyproject.toml``::
+its ``pyproject.toml``; a firmware backend may also name, under the same name in
+``cdli_hil.firmware_config``, the checker of its own tables of a config file
+(``path -> anything``, raising ``ConfigError``), which the stack never reads::
 
     [project.entry-points."cdli_hil.rig"]
     mylab = "mylab.rig:open_rig"
@@ -15,11 +17,12 @@ from __future__ import annotations
 
 from importlib.metadata import EntryPoint, PackageNotFoundError, entry_points, version
 
-__all__ = ["FIRMWARE", "GROUPS", "RIG", "PluginError", "entry_point", "installed_version"]
+__all__ = ["FIRMWARE", "FIRMWARE_CONFIG", "GROUPS", "RIG", "PluginError", "entry_point", "installed_version"]
 
 RIG = "cdli_hil.rig"
 FIRMWARE = "cdli_hil.firmware"
-GROUPS = {RIG: "rig driver", FIRMWARE: "firmware backend"}  # each group and what its entries are
+FIRMWARE_CONFIG = "cdli_hil.firmware_config"
+GROUPS = {RIG: "rig driver", FIRMWARE: "firmware backend", FIRMWARE_CONFIG: "firmware config checker"}
 
 
 class PluginError(LookupError):

@@ -124,6 +124,18 @@ def test_the_example_spec_is_the_fault_matrix_twice(tmp_path):
     assert len({t.folder for t in campaign.trials}) == len(campaign.trials)
 
 
+def test_an_axis_of_the_simulators_walker_reaches_each_trials_config_unread_by_the_stack(tmp_path):
+    """The simulator's own tables are set in each trial's config as the axis says
+    (its checker, not the stack's, judging them), and the walker the simulator
+    then reads is that trial's."""
+    from firmware_sim.walker import load_simulator
+
+    spec = _spec(tmp_path, '[axes]\nscenarios = ["none"]\n"simulator.walker.mass_kg" = [60.0, 95.0]\n')
+    campaign = cp.load_campaign(spec, tmp_path / "out")
+    assert [t.params["simulator.walker.mass_kg"] for t in campaign.trials] == [60.0, 95.0]
+    assert [load_simulator(t.folder / "config.toml").free.mass_kg for t in campaign.trials] == [60.0, 95.0]
+
+
 @pytest.mark.parametrize("body, key, reason", [
     ('timeout = 3\n', "timeout", "unknown key"),
     ('[axes]\nseeds = ["one"]\n', "axes.seeds", "must be an integer"),
@@ -132,6 +144,8 @@ def test_the_example_spec_is_the_fault_matrix_twice(tmp_path):
     ('[axes]\nscenarios = ["no_such_scenario"]\n', "axes.scenarios", "no such scenario"),
     ('[axes]\nwalker_mass_kg = 70.0\n', "axes.walker_mass_kg", "non-empty array"),
     ('[axes]\nrate_hz = [5000.0]\n', "axes.rate_hz", "must be within 1..1000 Hz"),
+    ('[axes]\n"simulator.walker.mass_kg" = [70.0, 500.0]\n', "axes.simulator.walker.mass_kg", "must be within"),
+    ('[axes]\n"simulator.walker.no_such_key" = [1.0]\n', "axes.simulator.walker.no_such_key", "unknown key"),
 ])
 def test_a_bad_spec_is_one_line_naming_file_and_key(tmp_path, capsys, body, key, reason):
     spec = _spec(tmp_path, body)

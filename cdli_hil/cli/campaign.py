@@ -37,7 +37,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def handle(args) -> ExitCode:
     from ..harness.campaign import CampaignError, campaign_exit_code, format_campaign, load_campaign, run_campaign
 
-    out = Path(args.out) if args.out else Path("runs/campaign") / Path(args.spec).stem
+    # absolute: each trial's process runs from the package's checkout, not from here
+    out = (Path(args.out) if args.out else Path("runs/campaign") / Path(args.spec).stem).resolve()
     campaign = load_campaign(args.spec, out)
     try:
         rows = run_campaign(campaign, out, args.workers, args.scheduler, show_progress=not args.quiet)

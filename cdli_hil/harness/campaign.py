@@ -12,6 +12,12 @@ whose product is the set of trials::
     seeds = [20260101, 20260102]   # firmware.seed
     ieta = [true, false]           # interference.ieta_enabled; also rate_hz, walker_mass_kg,
                                    # cadence_steps_per_min, speed_m_s, or any config key: walker.swing_height_m
+    "simulator.walker.mass_kg" = [60.0, 90.0]   # or a key of the simulator's own tables (its walker)
+
+A key of the simulator's tables is the simulator's alone: the stack writes it
+into each trial's config unread, and the simulator's checker (the firmware
+backend's entry in ``cdli_hil.firmware_config``) checks every trial's config
+before any trial runs.
 
 Each trial is a run folder exactly as ``simulate`` writes it, written by
 ``python -m cdli_hil simulate`` in a process of its own (a crash or a hang takes
@@ -49,7 +55,8 @@ import numpy as np
 import tomli_w
 from tqdm import tqdm
 
-from ..config import CONFIG_DIR, DEFAULT_CONFIG, SCHEMA, load_config, read_source
+from ..config import CONFIG_DIR, DEFAULT_CONFIG, SCHEMA, SIMULATOR_TABLE, load_config, read_source
+from ..plugins import FIRMWARE_CONFIG, PluginError, entry_point
 from ..runtime.exitcode import ExitCode
 from ..runtime.runfolder import RunFolder
 from ..tomlfile import ConfigError, Key, check, check_keys, read_toml
@@ -130,6 +137,14 @@ def _axis_key(dotted: str) -> Key | None:
     return SCHEMA.get(table, {}).get(key)
 
 
+def _simulator_checker(spec: Path, key: str):
+    """The checker of the simulator's own tables (the trials' firmware backend, ``sim``)."""
+    try:
+        return entry_point(FIRMWARE_CONFIG, "sim").load()
+    except PluginError as exc:
+        raise ConfigError(spec, key, f"cannot be checked before the trials run: {exc}") from None
+
+
 def _set(raw: dict, dotted: str, value) -> None:
     *tables, key = dotted.split(".")
     for name in tables:
@@ -178,18 +193,23 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
     if not isinstance(axes_raw, dict):
         raise ConfigError(path, "axes", "must be a table")
     scenarios: list[Scenario | None] = [None]
+    simulator_check = None  # the simulator's checker, once an axis sets a key of its tables
     columns: dict[str, tuple[str, list]] = {}  # column -> (config key, values)
     spec_keys: dict[str, str] = {}  # config key -> the spec's key that sets it
     for key, values in _flat({k: v for k, v in axes_raw.items() if k != "scenarios"}).items():
         column, dotted = SHORTCUTS.get(key, (key, key))
+        simulators = dotted.startswith(f"{SIMULATOR_TABLE}.")
         takes = _axis_key(dotted)
-        if takes is None:
+        if takes is None and not simulators:
             raise ConfigError(path, f"axes.{key}", "unknown axis (shortcuts: scenarios, " + ", ".join(SHORTCUTS)
-                                                   + "; or a key of the config, such as walker.swing_height_m)")
+                                                   + "; or a key of the config, such as walker.swing_height_m, "
+                                                   + f"or of the simulator's tables, such as {SIMULATOR_TABLE}.walker.mass_kg)")
         if not isinstance(values, list) or not values:
             raise ConfigError(path, f"axes.{key}", f"must be a non-empty array, got {values!r}")
-        for value in values:
+        for value in values if takes is not None else ():
             check(path, f"axes.{key}", takes, value)  # the config's own check of the key, named by the spec's key
+        if simulators:
+            simulator_check = _simulator_checker(path, f"axes.{key}")
         columns[column] = (dotted, values)
         spec_keys[dotted] = f"axes.{key}"
     if "scenarios" in axes_raw:
@@ -216,6 +236,8 @@ def load_campaign(path: Path | str, out: Path) -> Campaign:
         if text not in checked:  # configs differing in the scenario alone are checked once
             try:
                 load_config(folder / "config.toml")
+                if simulator_check is not None:
+                    simulator_check(folder / "config.toml")
             except ConfigError as exc:
                 raise ConfigError(path, spec_keys.get(exc.key, f"axes ({exc.key})"), f"trial {params}: {exc.reason}") from None
             checked.add(text)
