@@ -529,6 +529,14 @@ INCLUDE_KEY = "include"  # top level: the config file this one is read on top of
 SIMULATOR_TABLE = "simulator"
 
 
+def _driver_table(raw: dict[str, Any]) -> list[str]:
+    """Top level: a rig driver's own table, named as the driver (``[rig] driver = "cia402"``,
+    ``[cia402]``), which the driver reads and checks; [] for the DBC's, which has none."""
+    rig = raw.get("rig")
+    driver = rig.get("driver") if isinstance(rig, dict) else None
+    return [driver] if isinstance(driver, str) and driver and driver != "dbc" and driver not in SCHEMA else []
+
+
 def _subtables(name: str) -> list[str]:
     """The tables directly inside table ``name`` ("" the root), by their own key."""
     depth = name.count(".") + 1 if name else 0
@@ -540,7 +548,7 @@ def _validated(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
     a table or key the schema does not know is refused."""
     def walk(table: dict[str, Any], name: str) -> None:
         prefix, known_tables = f"{name}." if name else "", _subtables(name)
-        foreign = [SIMULATOR_TABLE] if not name else []
+        foreign = [SIMULATOR_TABLE, *_driver_table(raw)] if not name else []
         check_keys(path, table, [*sorted(SCHEMA.get(name, {})), *known_tables, *foreign], prefix)
         for key in known_tables:
             if key in table:

@@ -473,11 +473,15 @@ def nodes_on_bus(config: Config, bus, lockstep: bool, faults: list[dict] = (), l
     ``faults`` (plain dicts) include bus faults; their CAN FD frames go with
     the bit-rate switch with ``bitrate_switch``."""
     parsed = [Fault.from_dict(f) for f in faults]
+    nodes_class = FirmwareNodes
+    if config.rig_driver == "cia402":  # the winches are CiA 402 drives (the rig of the same name drives them)
+        from firmware_sim.cia402 import Cia402Nodes
+        nodes_class = Cia402Nodes
     faulty = None
     if any(f.kind in BUS_KINDS for f in parsed):
         frame_ids = {m.name: m.frame_id for m in FrameCodec(config.dbc_path).db.messages}
         bus = faulty = FaultyBus(bus, parsed, frame_ids, now=lambda: 0.0)
-    nodes = FirmwareNodes(config, CanPort(bus, log_path, bitrate_switch), lockstep=lockstep, faults=parsed)
+    nodes = nodes_class(config, CanPort(bus, log_path, bitrate_switch), lockstep=lockstep, faults=parsed)
     if faulty is not None:
         faulty.now = lambda: nodes.elapsed * nodes.period  # the time of the frames being sent
     return nodes

@@ -196,14 +196,18 @@ class Prototype:
         w.locked_length[newly] = self.cables()[0][newly] - w.tension[newly] / CABLE_STIFFNESS_N_M
         w.brake |= mask
 
-    def release_brakes(self) -> None:
-        """Release every reel brake: each winch's loop takes over from the tension the cable has.
+    def release_brakes(self, mask: np.ndarray | None = None) -> None:
+        """Release every reel brake (``mask``: those of its winches, (2, 8) bool): each winch's loop
+        takes over from the tension the cable has.
         Released from a hold (every brake engaged: the power-up, the end of a run), the rig starts a
         new trial: the walker steps on now, its gait and the ramps of its load timed from here as the
         controller's are from the cycle it released in (its first); a repeated RELEASE is no new trial."""
         held = bool(self.winches.brake.all())
-        self.winches.brake[:] = False
-        if held:
+        if mask is None:
+            self.winches.brake[:] = False
+        else:
+            self.winches.brake[mask] = False
+        if held and not self.winches.brake.all():
             self.walker_from = self.steps
             if self.free is not None:
                 self.free.reset()

@@ -59,6 +59,10 @@ class Rig(ABC):
     (cable lengths, tensions, brakes, faults) and wrench sensors. What the
     scheduler drives; an implementation derives from :class:`RigBase`."""
 
+    # What a trip's detail calls the rig's readings, nodes and reports (a
+    # :class:`cdli_hil.drivers.names.DbcNames`, or one answering as it does); None: the config DBC's.
+    names = None
+
     @abstractmethod
     def read(self, k: int, deadline: float) -> CycleInputs:
         """Start cycle ``k`` and return what the rig reports for it, waiting at

@@ -19,9 +19,8 @@ from pathlib import Path
 
 from ..config import Config
 from ..cycle.data import CycleInputs
-from ..cycle.rig import Rig, RigError
+from ..cycle.rig import Rig, RigError, rig_factory
 from ..drivers.bus import BusOptions
-from ..drivers.nodes import open_dbc_rig
 from ..plugins import FIRMWARE, entry_point
 from ..runtime.affinity import one_cpu
 from ..runtime.trial import TrialOutcome, admit_schedule, prepare_run_folder, run_trial
@@ -42,6 +41,7 @@ class _WatchedRig(Rig):
 
     def __init__(self, rig: Rig, firmware):
         self.rig, self.firmware = rig, firmware
+        self.names = rig.names
         self.failed_at: int | None = None  # the first cycle read with the simulator stopped
 
     def read(self, k: int, deadline: float) -> CycleInputs:
@@ -96,7 +96,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     prepare_run_folder(out, overwrite, can_log)
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     mode = "lock-step" if lockstep else "real-time"
-    rig = open_dbc_rig(config, options, mode, out / can_log)  # a DBC lacking a message fails here, before anything starts
+    # The config's rig driver (the DBC's, or the CiA 402 drives'): a DBC lacking a message fails here, before anything starts
+    rig = rig_factory(config.rig_driver)(config, options, mode, out / can_log)
     # The simulator's thread, started in the block, inherits the CPU.
     with one_cpu(lockstep and not any_cpu) as cpu:
         try:

@@ -83,7 +83,7 @@ def reset(config: Config, options: BusOptions, latch: Latch, cycles: int) -> dic
         return None
     rig = rig_factory(config.rig_driver)(config, options, "real-time", None)
     try:
-        judge_rig(rig, Watchdog(config), cycles)
+        judge_rig(rig, Watchdog(config, names=rig.names), cycles)
     finally:
         rig.close()
     return latch.release(cycles)

@@ -170,7 +170,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         log = CycleLog(out / "cycles.csv", 2.0 * config.tension.min_n)
         # Building the controller loads (or compiles) its kernels: a signal meanwhile
         # stops the trial at its first cycle, through the safe state like any other.
-        scheduler = Scheduler(config, rig, controller or Controller(config), Watchdog(config), log,
+        scheduler = Scheduler(config, rig, controller or Controller(config), Watchdog(config, names=rig.names), log,
                               clock or make_clock(config, mode, rig))
         if interrupt is not None and interrupt[0] == 0:
             requested.append(interrupt[1])
