@@ -231,8 +231,6 @@ class Cia402Nodes(FirmwareNodes):
             self._received_torque[j] = record[field_of(TARGET_TORQUE)]
             self._last_setpoint[self._platforms[j], self._cables[j]] = self.elapsed if self.lockstep else \
                 time.monotonic()
-            # The trial is over once every drive was last told to hold (its brake engaged at the next SYNC).
-            self.commanded_hold = not (self._received_word & 0x8F == Command.ENABLE_OPERATION.word).any()
             return
         self.network.notify(frame_id, data, 0.0)
 
@@ -249,6 +247,8 @@ class Cia402Nodes(FirmwareNodes):
         tensions = tension_n(self._received_torque[received], self._mechanics.take(received))
         self.prototype.apply_setpoints(self._platforms[received], self._cables[received], tensions)
         self._received[:] = False
+        # A trial is over once every drive was told to hold (trial_over): none asked to enable.
+        self.commanded_hold = not (self._last_word & 0x8F == Command.ENABLE_OPERATION.word).any()
 
     def _brakes_follow_states(self) -> None:
         """Each drive's brake output as its state sets it."""

@@ -145,7 +145,7 @@ class Cia402Names(DbcNames):
         drive = next((d for d in self.drives.values() if d.winch == node), None)
         if drive is None:
             return super().node(node)
-        return f"{self._who(drive)}, heartbeat COB-ID 0x{0x700 + drive.node_id:03X}"
+        return f"{drive.winch} (CANopen node {drive.node_id}, heartbeat COB-ID 0x{0x700 + drive.node_id:03X})"
 
 
 class _PortNetwork(canopen.Network):
@@ -485,9 +485,14 @@ class Cia402Rig(RigBase):
 
     def brake(self, k: int, reason: int) -> None:
         """Quick stop on a trip (``reason`` > 0); disable operation (Switched on,
-        brake engaged, power on) at the normal end of a run."""
+        brake engaged, power on) at the normal end of a run. A synchronous RPDO
+        acts at the next SYNC: the end's hold, after which no cycle comes, sends
+        that SYNC itself (the drives' answer to it is not read)."""
         self._controlword[:] = Command.QUICK_STOP.word if reason else Command.SWITCH_ON.word
         self._transmit(k)
+        if not reason:
+            self.stamp = (k + 1) * self.period if self.lockstep else None
+            self.network.sync.transmit((k + 1) % SYNC_COUNTER_OVERFLOW + 1)
 
     def flush(self) -> None:
         self.port.flush_log()

@@ -1,0 +1,222 @@
+"""The CiA 402 rig and its simulated drives: what CANopen (CiA 301, CiA 402)
+says the bus must carry, checked on the frames a lock-step trial logged, and
+the drives' own faults (EMCY, a heartbeat lost) tripping the rig with the
+drive named.
+
+The log is read back by python-can's candump reader and every frame of the
+CANopen set judged by the protocol, not by the rig's own code: the NMT
+commands, the boot-ups, SDO's request and answer, SYNC at 0x080 with its
+counter, a TPDO per drive per SYNC and an RPDO per drive per cycle at their
+predefined COB-IDs, heartbeats of one byte carrying the NMT state at the
+period the controller configured, the EMCY's layout. The process data are
+decoded with the object dictionary canopen imports from the shipped EDS.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections import defaultdict
+
+import can
+import canopen
+import numpy as np
+import pytest
+
+from cdli_hil.config import CONFIG_DIR, load_config
+from cdli_hil.drivers.cia402 import State, load_cia402, state_of
+from cdli_hil.harness.simulate import simulate
+from cdli_hil.kinematics.geometry import cable_lengths
+
+CIA402_CONFIG = CONFIG_DIR / "cdli_cia402.toml"
+NODES = range(1, 17)
+SYNC, NMT, EMCY, TPDO1, RPDO1, TSDO, RSDO, HEARTBEAT = 0x080, 0x000, 0x080, 0x180, 0x200, 0x580, 0x600, 0x700
+OPERATIONAL, PRE_OPERATIONAL, BOOT_UP = 0x05, 0x7F, 0x00
+
+
+@pytest.fixture(scope="module")
+def cia_config():
+    return load_config(CIA402_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def trial(cia_config, tmp_path_factory):
+    """A 2 s lock-step trial on the CiA 402 rig: its summary, frames and config."""
+    config = cia_config.with_duration(2.0)
+    out = tmp_path_factory.mktemp("cia402")
+    outcome = simulate(config, out, show_progress=False)
+    frames = list(can.LogReader(str(out / "can.log")))
+    return outcome, frames, config, out
+
+
+def _od(node_id: int):
+    return canopen.import_od(str(load_cia402(load_config(CIA402_CONFIG)).eds), node_id=node_id)
+
+
+def test_canopens_own_import_reads_the_shipped_eds_as_a_cia402_torque_drive():
+    od = _od(5)
+    assert od[0x1000].default & 0xFFFF == 402  # device profile CiA 402
+    assert od[0x6502].default & (1 << 9)  # cyclic synchronous torque among its modes
+    # The predefined connection set, $NODEID resolved by canopen for node 5.
+    assert od[0x1014].default == 0x85 and od[0x1400][1].default == 0x205 and od[0x1800][1].default == 0x185
+    assert od[0x1005].default == SYNC
+    # The default PDO mappings are the process data of cyclic synchronous torque.
+    rpdo = [od[0x1600][i].default >> 16 for i in range(1, od[0x1600][0].default + 1)]
+    tpdo = [od[0x1A00][i].default >> 16 for i in range(1, od[0x1A00][0].default + 1)]
+    assert rpdo == [0x6040, 0x6071] and tpdo == [0x6041, 0x6064, 0x6077]
+    for index in (0x6040, 0x6041, 0x6064, 0x6071, 0x6077):
+        assert od[index].pdo_mappable, hex(index)
+    assert od[0x6071].data_type == canopen.objectdictionary.INTEGER16  # per mille of 0x6076
+
+
+def test_the_cia402_trial_ends_ok_tracking_the_gait_against_the_simulators_truth(trial):
+    outcome, _, _, _ = trial
+    summary = outcome.summary
+    assert outcome.exit_code == 0 and summary["safety_state"] == "ok", summary.get("trip")
+    for name, platform in summary["platforms"].items():
+        assert platform["tracking_error_mm"]["rms"] < 5.0, name
+    assert summary["frames_missing"] == 0 and summary["frames_rejected"] == 0
+
+
+def _by_id(frames):
+    return [(f.arbitration_id, bytes(f.data), f.timestamp, not f.is_rx) for f in frames]
+
+
+def test_nmt_boot_sdo_and_start_come_in_canopens_order(trial):
+    _, frames, _, _ = trial
+    log = _by_id(frames)
+    sent_nmt = [(i, data) for i, (cob, data, _, tx) in enumerate(log) if cob == NMT and tx]
+    # Reset communication of every node, then (after configuration) start of every node.
+    assert [data for _, data in sent_nmt] == [bytes([0x82, 0]), bytes([0x01, 0])]
+    reset_at, start_at = (i for i, _ in sent_nmt)
+    first_sync = next(i for i, (cob, _, _, tx) in enumerate(log) if cob == SYNC and tx)
+    assert reset_at < start_at < first_sync
+    # Each drive boots up after the reset: one byte, 0 (CiA 301's boot-up), before any SDO of it.
+    for node in NODES:
+        boot = [i for i, (cob, data, _, _) in enumerate(log[reset_at:start_at]) if cob == HEARTBEAT + node]
+        assert boot and log[reset_at + boot[0]][1] == bytes([BOOT_UP]), node
+        sdo = [i for i, (cob, _, _, _) in enumerate(log[reset_at:]) if cob in (RSDO + node, TSDO + node)]
+        assert sdo and boot[0] < sdo[0]
+    # SDO: 8-byte requests from the controller, each answered by its node before the next.
+    pending = {}
+    for cob, data, _, tx in log:
+        if RSDO < cob <= RSDO + 0x7F:
+            assert tx and len(data) == 8 and cob not in pending
+            pending[cob] = True
+        elif TSDO < cob <= TSDO + 0x7F:
+            assert not tx and len(data) == 8 and data[0] >> 5 != 4, f"SDO abort {data.hex()}"  # ccs 4: abort
+            del pending[cob - TSDO + RSDO]
+    assert not pending
+
+
+def test_sync_at_0x080_counts_the_cycles_and_each_drive_answers_every_sync_with_its_tpdo(trial):
+    _, frames, config, _ = trial
+    log = _by_id(frames)
+    syncs = [(i, data, t) for i, (cob, data, t, tx) in enumerate(log) if cob == SYNC and tx]
+    cycles = int(round(config.trial.duration_s * config.control.rate_hz))
+    assert len(syncs) == cycles + 1  # and the one the end's hold sends
+    for k, (_, data, t) in enumerate(syncs):
+        assert data == bytes([k % 240 + 1]) and t == pytest.approx(k * config.control.period_s)
+    # Between SYNC(k) and SYNC(k+1): exactly one TPDO1 of each drive (8 bytes), and at least
+    # one RPDO1 to each (4 bytes: controlword, target torque), which acts at SYNC(k+1).
+    for (a, _, _), (b, _, _) in zip(syncs, syncs[1:]):
+        between = log[a + 1:b]
+        tpdos = sorted(cob - TPDO1 for cob, data, _, tx in between if TPDO1 < cob <= TPDO1 + 16 and not tx
+                       and len(data) == 8)
+        rpdos = {cob - RPDO1 for cob, data, _, tx in between if RPDO1 < cob <= RPDO1 + 16 and tx and len(data) == 4}
+        assert tpdos == list(NODES) and rpdos == set(NODES)
+    # No frame of the DBC's winch protocol is on this bus: no DBC SYNC (0x090), brake command
+    # (0x010, 0x011), setpoints (0x100-0x10F), winch heartbeats (0x711-0x728), and the
+    # controller sends no DBC heartbeat at 0x701, node 1's heartbeat here.
+    assert not {cob for cob, _, _, _ in log} & {0x090, 0x010, 0x011, *range(0x100, 0x110), *range(0x711, 0x729)}
+    assert 0x701 not in {cob for cob, _, _, tx in log if tx}
+
+
+def test_heartbeats_are_one_byte_of_the_nmt_state_at_the_configured_period(trial):
+    _, frames, config, _ = trial
+    log = _by_id(frames)
+    start_at = [i for i, (cob, data, _, tx) in enumerate(log) if cob == NMT and tx][1]
+    beats = defaultdict(list)
+    for i, (cob, data, t, tx) in enumerate(log):
+        if HEARTBEAT < cob <= HEARTBEAT + 16:
+            assert not tx and len(data) == 1 and data[0] in (BOOT_UP, PRE_OPERATIONAL, OPERATIONAL)
+            if i > start_at:
+                beats[cob - HEARTBEAT].append((t, data[0]))
+    assert sorted(beats) == list(NODES)
+    period = 0.1  # the DBC's heartbeat period, written to each drive's 0x1017
+    for node, seen in beats.items():
+        assert {state for _, state in seen} == {OPERATIONAL}, node
+        assert np.allclose(np.diff([t for t, _ in seen]), period), node
+
+
+def test_the_tpdos_decode_by_the_eds_to_the_simulators_true_cable_lengths_and_the_drive_states(trial):
+    """Position actual value, read with the EDS's types and the config's mechanics, is
+    the cable's length as the true pose's inverse kinematics gives it; the statusword
+    goes from Switched on (held) to Operation enabled once the controller released the rig."""
+    _, frames, config, out = trial
+    cia = load_cia402(config)
+    od = _od(1)
+    layout = [(od[index].data_type, index) for index in (0x6041, 0x6064, 0x6077)]
+    assert [t for t, _ in layout] == [canopen.objectdictionary.UNSIGNED16, canopen.objectdictionary.INTEGER32,
+                                      canopen.objectdictionary.INTEGER16]
+    log = _by_id(frames)
+    syncs = [i for i, (cob, _, _, tx) in enumerate(log) if cob == SYNC and tx]
+    rows = np.genfromtxt(out / "cycles.csv", delimiter=",", names=True)
+    states, errors = defaultdict(list), []
+    for k, (a, b) in enumerate(zip(syncs, syncs[1:])):
+        for cob, data, _, _ in log[a + 1:b]:
+            if TPDO1 < cob <= TPDO1 + 16:
+                status, counts, _ = struct.unpack("<Hih", data)
+                drive = next(d for d in cia.drives if d.node_id == cob - TPDO1)
+                states[drive.node_id].append(state_of(status))
+                side = config.platforms[drive.platform].side
+                if rows[f"contact_{side}_released"][k] == 0:  # a folded cable reads longer than straight
+                    pose = np.array([rows[f"true_{side}_{a}"][k] for a in ("x", "y", "z", "rx", "ry", "rz")])
+                    platform = config.platforms[drive.platform]
+                    true = cable_lengths(pose, np.asarray(platform.anchors), np.asarray(platform.attachments))
+                    length = drive.length_at_zero_m + drive.sign * counts * drive.metres_per_count
+                    errors.append(length - true[drive.cable])
+    # Within the encoders' resolution (5 um) and a count (3.8 um).
+    assert np.max(np.abs(errors)) < 10e-6 and len(errors) > 16 * 100
+    for node, seen in states.items():
+        assert seen[0] is State.SWITCHED_ON and seen[-1] is State.OPERATION_ENABLED, node
+        enabled = seen.index(State.OPERATION_ENABLED)
+        assert all(s is State.OPERATION_ENABLED for s in seen[enabled:]) and enabled <= 2, node
+
+
+def _faulted_trial(cia_config, tmp_path, fault):
+    out = tmp_path / "run"
+    outcome = simulate(cia_config.with_duration(2.5), out, show_progress=False, faults=(fault,))
+    return outcome, _by_id(can.LogReader(str(out / "can.log")))
+
+
+def test_a_drive_fault_sends_its_emcy_and_trips_the_rig_quick_stopping_every_drive(cia_config, tmp_path):
+    outcome, log = _faulted_trial(cia_config, tmp_path,
+                                  {"kind": "winch_fault_flag", "target": "WINCH_R8", "start_s": 1.0})
+    summary = outcome.summary
+    assert outcome.exit_code == 2 and summary["safety_state"] == "winch_fault"
+    node = 16  # WINCH_R8's
+    emcy = [(data, t) for cob, data, t, tx in log if cob == EMCY + node and not tx]
+    assert len(emcy) == 1  # once, on entering Fault
+    data, t = emcy[0]
+    code, register, vendor = struct.unpack("<HB5s", data)  # CiA 301's EMCY: error code, error register, 5 bytes
+    assert (code, register, vendor) == (0x1000, 0x01, bytes(5)) and t == pytest.approx(1.0)
+    assert summary["trip_cycle"] == 100  # the SYNC it came with, answered in that cycle
+    assert "WINCH_R8 (CANopen node 16) reported a fault: EMCY 0x1000" in summary["trip"]
+    # From the trip on the controller quick-stops every drive (controlword 0x0002 in its RPDO).
+    stamp = 100 * cia_config.control.period_s
+    after = [(cob, data) for cob, data, t, tx in log if tx and RPDO1 < cob <= RPDO1 + 16 and t >= stamp - 1e-9]
+    assert after and all(struct.unpack("<Hh", data)[0] == 0x0002 for _, data in after)
+    assert {cob - RPDO1 for cob, _ in after} == set(NODES)
+
+
+def test_a_drive_whose_heartbeat_stops_trips_the_rig_named_by_its_node(cia_config, tmp_path):
+    outcome, log = _faulted_trial(cia_config, tmp_path, {"kind": "heartbeat_stop", "target": "WINCH_L4",
+                                                         "start_s": 1.0})
+    summary = outcome.summary
+    assert outcome.exit_code == 2 and summary["safety_state"] == "heartbeat_loss"
+    assert "no heartbeat from WINCH_L4 (CANopen node 4, heartbeat COB-ID 0x704)" in summary["trip"]
+    last = max(t for cob, _, t, _ in log if cob == HEARTBEAT + 4)
+    period, timeout = cia_config.control.period_s, cia_config.safety.heartbeat_timeout_s
+    # Unheard longer than the timeout, by at most two periods; its TPDOs kept coming meanwhile.
+    assert timeout < summary["trip_cycle"] * period - last <= timeout + 2 * period + 1e-9
+    assert summary["frames_missing"] == 0
