@@ -35,7 +35,7 @@ import canopen
 import numpy as np
 
 from cdli_hil.config import Config
-from cdli_hil.drivers.binding import Quantity
+from cdli_hil.drivers.binding import DbcBinding, Quantity
 from cdli_hil.drivers.bus import CanPort
 from cdli_hil.drivers.cia402 import (
     CONTROLWORD,
@@ -58,6 +58,7 @@ from cdli_hil.drivers.cia402 import (
     State,
     brake_engaged,
     counts_of,
+    drive_frames,
     field_of,
     load_cia402,
     next_state,
@@ -66,6 +67,7 @@ from cdli_hil.drivers.cia402 import (
     record_bytes,
     tension_n,
 )
+from cdli_hil.drivers.codec import FrameCodec
 from firmware_sim.faults import Fault
 from firmware_sim.node import RIG, FirmwareNodes, saturate_into, stale_into
 
@@ -150,6 +152,13 @@ class Cia402Nodes(FirmwareNodes):
         self.commanded_hold = True  # no drive asked for Operation enabled yet
         for j in range(n):
             self._power_up(j, communication_only=False)
+
+    @staticmethod
+    def frame_ids(config: Config) -> dict[str, int]:
+        """The DBC's names of the frames the drives send in the winches' place, for
+        the bus faults (:func:`~cdli_hil.drivers.cia402.drive_frames`)."""
+        binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
+        return {name: cob for name, (cob, _) in drive_frames(load_cia402(config), binding).items()}
 
     # -- the object dictionary's live values ------------------------------------
     def _reader(self, j: int):
@@ -270,6 +279,14 @@ class Cia402Nodes(FirmwareNodes):
         node.data_store.setdefault(ERROR_REGISTER, {})[0] = bytes([0x01])  # generic error
         if node.nmt.state in ("OPERATIONAL", "PRE-OPERATIONAL") and not self._silent(j, heartbeat=False):
             node.emcy.send(code, 0x01)
+
+    def _apply_physics_faults(self, t: float) -> None:
+        """As the DBC's winches, and an emergency stop cuts every drive's power stage
+        (its safe torque off): each not in Fault drops to Switch on disabled, brake
+        engaged, and stays there while it lasts, whatever its controlword asks."""
+        if "estop" in self.faults.kinds and self.faults.active("estop", RIG, t):
+            self.states = [s if s is State.FAULT else State.SWITCH_ON_DISABLED for s in self.states]
+        super()._apply_physics_faults(t)
 
     def _brake_stale_winches(self, now: float, limit: float) -> None:
         """No RPDO for longer than ``limit`` (CANopen's RPDO timeout): an enabled drive faults."""

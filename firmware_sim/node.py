@@ -480,6 +480,8 @@ def nodes_on_bus(config: Config, bus, lockstep: bool, faults: list[dict] = (), l
     faulty = None
     if any(f.kind in BUS_KINDS for f in parsed):
         frame_ids = {m.name: m.frame_id for m in FrameCodec(config.dbc_path).db.messages}
+        if nodes_class is not FirmwareNodes:  # a winch's DBC messages name its drive's CANopen frames
+            frame_ids.update(nodes_class.frame_ids(config))
         bus = faulty = FaultyBus(bus, parsed, frame_ids, now=lambda: 0.0)
     nodes = nodes_class(config, CanPort(bus, log_path, bitrate_switch), lockstep=lockstep, faults=parsed)
     if faulty is not None:

@@ -1,6 +1,7 @@
 """``cdli-hil faults``: every scenario of ``config/scenarios/`` and the fault matrix.
 
-Exits with ERROR when a scenario's reaction is not the one expected of it.
+Exits with ERROR when a scenario's reaction is not the one expected of it (a
+scenario whose fault the config's rig cannot show is listed with the reason, not run).
 """
 
 from __future__ import annotations
@@ -26,4 +27,4 @@ def handle(args) -> ExitCode:
     print(format_matrix(rows))
     if args.json:
         write_json(args.json, rows)
-    return ExitCode.OK if all(r["passed"] for r in rows) else ExitCode.ERROR
+    return ExitCode.OK if all(r["passed"] is not False for r in rows) else ExitCode.ERROR

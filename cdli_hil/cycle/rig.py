@@ -97,6 +97,12 @@ class Rig(ABC):
         """Make what the rig records (a frame log) durable; called after every
         cycle, so that a crash loses nothing of the cycles done."""
 
+    def config_tables(self) -> dict:
+        """The config's tables the rig reads itself (the schema leaves them to its
+        driver), as the run's ``resolved_config.toml`` carries them: every key
+        written out, paths absolute, so the copy rebuilds this rig alone."""
+        return {}
+
     def await_cycle(self, after: int | None, deadline: float) -> int | None:
         """Listen-only: wait until another controller starts a cycle and return
         its number (the first one when ``after`` is None, else counted on from

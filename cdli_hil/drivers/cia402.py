@@ -29,6 +29,7 @@ import numpy as np
 
 from ..config import Config, ConfigError, read_source
 from ..tomlfile import Key, check, check_keys
+from .binding import DbcBinding
 
 TABLE = "cia402"  # the config's table of this rig driver (the controller's schema leaves it to the driver)
 DRIVER = "cia402"  # its name in the cdli_hil.rig entry points
@@ -236,6 +237,17 @@ class Cia402Config:
     def arrays(self) -> DriveArrays:
         return DriveArrays.of(self.drives)
 
+    def table(self) -> dict:
+        """This ``[cia402]`` as a table that loads to it again: the EDS by its absolute
+        path, every drive's node ID and mechanics written out."""
+        sides: dict[str, list[int]] = {}
+        for d in self.drives:
+            sides.setdefault(d.winch.removeprefix("WINCH_")[:-len(str(d.cable + 1))], []).append(d.node_id)
+        return {"eds": str(self.eds), "boot_timeout_s": self.boot_timeout_s, "sdo_timeout_s": self.sdo_timeout_s,
+                "nodes": sides,
+                "drives": {d.winch.removeprefix("WINCH_"): {name: getattr(d, name) for name in MECHANICS}
+                           for d in self.drives}}
+
 
 @dataclass(frozen=True)
 class DriveArrays:
@@ -276,6 +288,34 @@ def tension_n(per_mille: np.ndarray, drives: DriveArrays) -> np.ndarray:
 def per_mille_of(tension: np.ndarray, drives: DriveArrays) -> np.ndarray:
     """Torques in thousandths of the rated torque (rounded) that pull the cables with ``tension``."""
     return np.rint(drives.sign * tension / drives.newtons_per_mille)
+
+
+# The faults a drive's frames cannot show on this rig, by kind: what a scenario of
+# one on a drive's frame or node would owe the watchdog that the protocol gives it
+# no means to see (the DBC's frames, the sensors', still carry their CRC and counter).
+UNSEEN_ON_DRIVES = {
+    "corrupt": "a PDO carries no end-to-end check: a bit flipped on the wire is CAN's CRC's to refuse "
+               "(the frame is then not delivered: the drop scenarios), one flipped in the drive is delivered",
+    "delay": "a synchronous TPDO carries no counter: held back a cycle, it is read as the next cycle's",
+    "node_stale": "a synchronous TPDO carries no counter: a drive answering with the previous cycle's values "
+                  "is one whose values did not change",
+}
+
+
+def drive_frames(cia: Cia402Config, binding: DbcBinding) -> dict[str, tuple[int, str]]:
+    """The DBC's messages of each winch's node, by name, and the CANopen frame its
+    drive sends in their place: (COB-ID, the frame in words). Its feedback is its
+    TPDO1, its heartbeat its CANopen heartbeat; a bus fault a scenario puts on the
+    one acts on the other."""
+    by_winch = {d.winch: d for d in cia.drives}
+    frames = {}
+    for role, base, messages in (("TPDO1", 0x180, binding.feedback), ("heartbeat", 0x700, binding.heartbeats)):
+        for m in messages:
+            drive = by_winch.get(m.node)
+            if drive is not None:
+                frames[m.name] = (base + drive.node_id, f"{role} (COB-ID 0x{base + drive.node_id:03X}) of "
+                                                        f"{drive.winch}'s drive, CANopen node {drive.node_id}")
+    return frames
 
 
 def load_cia402(config: Config) -> Cia402Config:

@@ -60,6 +60,7 @@ from .cia402 import (
     SYNC_COUNTER_OVERFLOW,
     SYNC_OVERFLOW,
     SYNCHRONOUS,
+    TABLE,
     TARGET_TORQUE,
     TORQUE_ACTUAL,
     TPDO_OBJECTS,
@@ -493,6 +494,9 @@ class Cia402Rig(RigBase):
         if not reason:
             self.stamp = (k + 1) * self.period if self.lockstep else None
             self.network.sync.transmit((k + 1) % SYNC_COUNTER_OVERFLOW + 1)
+
+    def config_tables(self) -> dict:
+        return {TABLE: self.cia.table()}
 
     def flush(self) -> None:
         self.port.flush_log()

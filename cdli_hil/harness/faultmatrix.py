@@ -18,7 +18,14 @@ from .simulate import SimulatorError, simulate
 
 
 def run_scenario(config: Config, scenario: Scenario, out: Path) -> dict:
-    """One scenario's row; a simulator that stopped on an error fails it, with the error."""
+    """One scenario's row; a simulator that stopped on an error fails it, with the
+    error; one whose fault the config's rig cannot show is not run (passed None, its reason the trip)."""
+    if scenario.unseen is not None:
+        return {"scenario": scenario.name, "fault": scenario.description, "expected": scenario.expected,
+                "state": "not_applicable", "detected_after_cycles": None, "brakes_after_cycles": None,
+                "detect_budget": scenario.detect_within_cycles, "brake_budget": scenario.brake_within_cycles,
+                "frames_missing": None, "frames_rejected": None, "passed": None, "trip": scenario.unseen,
+                "mapped": list(scenario.mapped)}
     cfg = config.with_duration(scenario.duration_s)
     try:
         outcome = simulate(cfg, out / scenario.name, show_progress=False, faults=scenario.faults, overwrite=True)
@@ -50,12 +57,14 @@ def format_matrix(rows: list[dict]) -> str:
         det = "-" if r["detected_after_cycles"] is None else f"+{r['detected_after_cycles']} (<={r['detect_budget']})"
         brk = "-" if r["brakes_after_cycles"] is None else f"+{r['brakes_after_cycles']} (<={r['brake_budget']})"
         note = "" if r["expected"] != "ok" else f"  bridged: {r['frames_missing']} missing, {r['frames_rejected']} rejected"
-        if r["state"] == "simulator_error":
+        if r["state"] in ("simulator_error", "not_applicable"):
             note = f"  {r['trip']}"
-        verdict = "PASS" if r["passed"] else "FAIL: " + r["state"]
+        verdict = "N/A" if r["passed"] is None else "PASS" if r["passed"] else "FAIL: " + r["state"]
         lines.append(f"{r['fault'][:47]:<48}{r['expected']:<20}{det:>12}{brk:>10}   {verdict}{note}")
-    passed = sum(r["passed"] for r in rows)
-    lines.append(f"{passed} passed, {len(rows) - passed} failed")
+    passed = sum(r["passed"] is True for r in rows)
+    unseen = sum(r["passed"] is None for r in rows)
+    lines.append(f"{passed} passed, {len(rows) - passed - unseen} failed"
+                 + (f", {unseen} not applicable on this rig (not run)" if unseen else ""))
     mapped = [(r["scenario"], m) for r in rows for m in r["mapped"]]
     if mapped:
         lines.append("targets this DBC names otherwise:")

@@ -33,6 +33,8 @@ from pathlib import Path
 
 from ..config import CONFIG_DIR, Config, load_config
 from ..drivers.binding import WINCH, DbcBinding, Quantity
+from ..drivers.cia402 import DRIVER as CIA402_DRIVER
+from ..drivers.cia402 import UNSEEN_ON_DRIVES, drive_frames, load_cia402
 from ..drivers.codec import FrameCodec
 from ..safety.watchdog import Reason
 from ..tomlfile import ConfigError, Key, check, check_keys, read_toml
@@ -96,7 +98,8 @@ class Scenario:
     brake_within_cycles: int
     duration_s: float
     faults: tuple[dict, ...]  # targets in the config's DBC's names
-    mapped: tuple[str, ...] = ()  # the targets named otherwise in this DBC, in words
+    mapped: tuple[str, ...] = ()  # the targets named otherwise in this DBC (or rig), in words
+    unseen: str | None = None  # why the config's rig cannot show the fault (None: it can); not run then
 
     @property
     def onset_s(self) -> float:
@@ -145,6 +148,10 @@ class _Targets:
         self.dbc = config.dbc_path.name
         self.platforms = {WINCH.format(side=side, cable=""): row for side, row in zip(binding.sides, binding.winches)}
         self.messages = (*binding.answers, *binding.truth, *binding.heartbeats)
+        # On the CiA 402 rig a winch's DBC messages stand for its drive's CANopen frames.
+        self.drive_frames = drive_frames(load_cia402(config), binding) if config.rig_driver == CIA402_DRIVER else {}
+        self.drive_nodes = {m.node for m in (*binding.feedback, *binding.heartbeats)
+                            if m.name in self.drive_frames}
         self.known = {
             WINCH_TARGET: [w for row in binding.winches for w in row] + list(self.platforms),
             SENSOR_TARGET: list(binding.sensors),
@@ -201,6 +208,9 @@ def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> tup
                                                   f"(known: {', '.join(shown)})")
     mapped = None if names == (target,) else \
         f"faults[{n}] {kind} {target} acts on {takes} {', '.join(names)}, which carries it in {targets.dbc}"
+    on_drives = [name for name in names if name in targets.drive_frames]
+    if on_drives:
+        mapped = f"faults[{n}] {kind} {target} acts on the {targets.drive_frames[on_drives[0]][1]}"
     start = check(path, f"{where}start_s", _START, raw.get("start_s"))
     if start >= duration_s:
         raise ConfigError(path, f"{where}start_s", f"{start:g} s is not before the scenario ends (duration_s {duration_s:g}): "
@@ -218,7 +228,11 @@ def _fault(path: Path, n: int, raw, targets: _Targets, duration_s: float) -> tup
         value = float(check(path, f"{where}value", _BABBLE if kind == "babble" else _VALUE, raw["value"]))
         if value == 0.0:
             raise ConfigError(path, f"{where}value", f"a {value_is} of 0 does nothing")
-    return [{"kind": kind, "target": name, "start_s": start, "end_s": end, "value": value} for name in names], mapped
+    unseen = None
+    if kind in UNSEEN_ON_DRIVES and (on_drives or set(names) & targets.drive_nodes):
+        unseen = f"faults[{n}] {kind} on {target}: {UNSEEN_ON_DRIVES[kind]}"
+    return [{"kind": kind, "target": name, "start_s": start, "end_s": end, "value": value} for name in names], \
+        mapped, unseen
 
 
 def _path(name_or_path: str | Path) -> Path:
@@ -235,8 +249,9 @@ def _load(path: Path, targets: _Targets) -> Scenario:
     if not isinstance(faults, list) or not faults:
         raise ConfigError(path, "faults", "must be a non-empty array of tables, each with a kind")
     checked = [_fault(path, n, f, targets, values["duration_s"]) for n, f in enumerate(faults)]
-    return Scenario(name=path.stem, path=path, **values, faults=tuple(f for made, _ in checked for f in made),
-                    mapped=tuple(m for _, m in checked if m is not None))
+    unseen = [u for _, _, u in checked if u is not None]
+    return Scenario(name=path.stem, path=path, **values, faults=tuple(f for made, _, _ in checked for f in made),
+                    mapped=tuple(m for _, m, _ in checked if m is not None), unseen=unseen[0] if unseen else None)
 
 
 def load_scenario(name_or_path: str | Path, config: Config | None = None) -> Scenario:

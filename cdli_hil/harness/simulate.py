@@ -65,6 +65,9 @@ class _WatchedRig(Rig):
     def flush(self) -> None:
         self.rig.flush()
 
+    def config_tables(self) -> dict:
+        return self.rig.config_tables()
+
     def close(self) -> None:
         self.rig.close()
 

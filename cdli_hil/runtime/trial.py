@@ -166,7 +166,7 @@ def run_trial(config: Config, out: Path, rig: Rig, mode: str, show_progress: boo
         started = provenance(config)
         (out / CONFIG_COPY).write_text(f"# {config.path} as this run ran it: every key, the includes merged, the "
                                        f"command line applied (cdli-hil ... --config {CONFIG_COPY})\n\n"
-                                       + tomli_w.dumps(resolved_config(config)))
+                                       + tomli_w.dumps({**resolved_config(config), **rig.config_tables()}))
         log = CycleLog(out / "cycles.csv", 2.0 * config.tension.min_n)
         # Building the controller loads (or compiles) its kernels: a signal meanwhile
         # stops the trial at its first cycle, through the safe state like any other.
