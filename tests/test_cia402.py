@@ -15,7 +15,7 @@ decoded with the object dictionary canopen imports from the shipped EDS.
 from __future__ import annotations
 
 import struct
-from collections import defaultdict
+from collections import Counter, defaultdict
 
 import can
 import canopen
@@ -24,6 +24,9 @@ import pytest
 
 from cdli_hil.config import CONFIG_DIR, load_config
 from cdli_hil.drivers.cia402 import State, load_cia402, state_of
+from cdli_hil.harness.faultmatrix import run_scenario
+from cdli_hil.harness.replay import ReplayError, replay
+from cdli_hil.harness.scenarios import all_scenarios
 from cdli_hil.harness.simulate import simulate
 from cdli_hil.kinematics.geometry import cable_lengths
 
@@ -220,3 +223,57 @@ def test_a_drive_whose_heartbeat_stops_trips_the_rig_named_by_its_node(cia_confi
     # Unheard longer than the timeout, by at most two periods; its TPDOs kept coming meanwhile.
     assert timeout < summary["trip_cycle"] * period - last <= timeout + 2 * period + 1e-9
     assert summary["frames_missing"] == 0
+
+
+def test_the_run_folders_resolved_config_rebuilds_the_same_drives_alone(trial, cia_config):
+    """resolved_config.toml carries [cia402] (the EDS by its absolute path), so the
+    copy in the run folder loads to the rig that ran, without the shipped config."""
+    _, _, _, out = trial
+    again = load_config(out / "resolved_config.toml")
+    assert again.rig_driver == "cia402"
+    ran, loaded = load_cia402(cia_config), load_cia402(again)
+    assert loaded.drives == ran.drives and loaded.eds == ran.eds
+    assert (loaded.boot_timeout_s, loaded.sdo_timeout_s) == (ran.boot_timeout_s, ran.sdo_timeout_s)
+
+
+# The fault matrix on the CiA 402 rig: the scenarios' targets in the DBC's names, a
+# winch's feedback and heartbeat standing for its drive's TPDO1 and heartbeat. Three
+# owe the watchdog what CANopen's process data give it no means to see (no end-to-end
+# check, no counter in a synchronous TPDO): listed with the reason, not run.
+CIA402_SCENARIOS = all_scenarios(load_config(CIA402_CONFIG))
+UNSEEN = {"bus_corrupt_burst_R3": "corrupt", "bus_delay_burst_L6": "delay", "node_slow_R1": "node_stale"}
+
+
+def test_the_scenarios_the_cia402_rig_cannot_show_are_those_of_a_drives_counter_and_crc():
+    unseen = {s.name: s.unseen for s in CIA402_SCENARIOS if s.unseen is not None}
+    assert set(unseen) == set(UNSEEN)
+    for name, why in unseen.items():
+        assert f" {UNSEEN[name]} on " in why
+    # The same kinds on the DBC's sensor frames stay in the matrix: their frames keep CRC and counter.
+    assert next(s for s in CIA402_SCENARIOS if s.name == "bus_corrupt_burst_FTS_R").unseen is None
+
+
+@pytest.mark.parametrize("scenario", [s for s in CIA402_SCENARIOS if s.unseen is None],
+                         ids=[s.name for s in CIA402_SCENARIOS if s.unseen is None])
+def test_cia402_scenario(tmp_path, scenario, cia_config):
+    row = run_scenario(cia_config, scenario, tmp_path)
+    assert row["passed"], row
+    faults = scenario.faults
+    if faults[0]["kind"] in ("drop", "duplicate", "inject") and faults[0]["target"].startswith("WINCH_"):
+        # The fault acted on the drive's TPDO1 (COB-ID 0x180 + node): in the log, from its onset on.
+        node = next(d.node_id for d in load_cia402(cia_config).drives
+                    if d.winch == faults[0]["target"].removesuffix("_FB"))
+        start, end = faults[0]["start_s"], faults[0]["end_s"]
+        with can.LogReader(str(tmp_path / scenario.name / "can.log")) as log:
+            during = [m for m in log if m.arbitration_id == TPDO1 + node and start - 1e-9 <= m.timestamp < end]
+        if faults[0]["kind"] == "drop":
+            assert not during
+        else:  # each SYNC's TPDO twice: itself and its copy (or the forged one before it)
+            stamps = Counter(round(m.timestamp / cia_config.control.period_s) for m in during)
+            assert stamps and set(stamps.values()) == {2}
+
+
+def test_replay_of_a_cia402_run_is_refused_in_one_line_naming_the_rig(trial, tmp_path):
+    _, _, _, out = trial
+    with pytest.raises(ReplayError, match=r"a run of the cia402 rig .*replay rebuilds the DBC rig only"):
+        replay(out / "can.log", load_config(out / "resolved_config.toml"), tmp_path / "replay")

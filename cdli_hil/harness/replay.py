@@ -416,6 +416,9 @@ def replay(log: Path, config: Config, out: Path, show_progress: bool = True, ove
     if out.resolve() == log.resolve().parent:
         raise ReplayError(f"{out}: the replay's run folder is the recorded run's, whose files it would replace: "
                           "give another --out")
+    if config.rig_driver != "dbc":  # its frames and its start-up are another protocol's
+        raise ReplayError(f"{log}: a run of the {config.rig_driver} rig ([rig] driver of {config.path}): replay "
+                          "rebuilds the DBC rig only, not yet this one's start-up and frames")
     codec = FrameCodec(config.dbc_path)
     binding = DbcBinding.build(codec, config)
     recording = read_recording(log, binding)
