@@ -865,7 +865,9 @@ def resolved_config(config: Config) -> dict:
     """``config`` as the TOML it loads from again, every key written out (the
     include chain merged, the command line's --rate and --duration and a
     caller's changes applied) and the DBC by its absolute path, so that the copy
-    in the run folder loads alone to the very Config that ran."""
+    in the run folder loads alone to the very Config that ran; the simulator's
+    own table, if the file has one, copied as it stands (unread), so that the
+    copy also runs the simulator's walker of the run."""
     sections = {"bus": config.bus, "control": config.control, "tension": config.tension, "body": config.body,
                 "dkp": config.dkp, "estimator": config.estimator, "impedance": config.impedance,
                 "interference": config.interference, "safety": config.safety, "firmware": config.firmware,
@@ -890,6 +892,9 @@ def resolved_config(config: Config) -> dict:
         for key in keys:
             value = own[f"{name}.{key}"] if f"{name}.{key}" in own else getattr(sections[name], key)
             table[key] = value.tolist() if hasattr(value, "tolist") else value
+    simulators = read_source(config.path).raw.get(SIMULATOR_TABLE)
+    if simulators is not None:
+        tables[SIMULATOR_TABLE] = simulators
     return tables
 
 

@@ -216,3 +216,21 @@ def test_the_walkers_feet_pelvis_and_load_never_jump(tmp_path):
     assert np.abs(np.diff(block.force, axis=0)).max() < 0.02 * weight  # 15 N in 0.5 ms: 30 kN/s
     moment = block.cop[:, :, 0] * block.force[:, :, 2]
     assert np.abs(np.diff(moment, axis=0)).max() < 2.0  # N m in 0.5 ms
+
+
+def test_a_run_folders_config_runs_the_same_walker_again(tmp_path):
+    """The run folder's resolved_config.toml carries the simulator's own table as
+    it stood (the stack copies it unread): run from it, the simulator walks the
+    same free walker, and the log is the same, bit for bit."""
+    from cdli_hil.harness.simulate import simulate
+    from cdli_hil.runtime.trial import CONFIG_COPY
+
+    _, path = _walking(tmp_path, "mass_kg = 88.0\nseed = 5")
+    first = simulate(load_config(path).with_duration(0.5), tmp_path / "first", show_progress=False)
+    copy = tmp_path / "first" / CONFIG_COPY
+    walkers = [dataclasses.asdict(load_simulator(p).free) for p in (copy, path)]
+    assert walkers[0].keys() == walkers[1].keys()
+    for key, value in walkers[0].items():
+        np.testing.assert_array_equal(value, walkers[1][key], err_msg=key)
+    again = simulate(load_config(copy), tmp_path / "again", show_progress=False)
+    assert again.summary["log_sha256"] == first.summary["log_sha256"]
