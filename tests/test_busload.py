@@ -23,6 +23,7 @@ from cdli_hil.drivers.busload import (
     fd_frame_bits,
     load_schedule,
 )
+from cdli_hil.drivers.cia402 import load_cia402
 from cdli_hil.drivers.codec import DbcError, FrameCodec
 
 CONFIG_DIR = DEFAULT_CONFIG.parent
@@ -326,3 +327,50 @@ def test_bus_load_command_prints_and_writes_json(tmp_path, capsys):
     assert "highest control rate within the limit: 1112.9 Hz" in capsys.readouterr().out
     assert main(["bus-load", "--data-bitrate", "5000000"]) == 1
     assert "needs a CAN FD bus" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------ the CiA 402 rig's bus
+
+CIA402_CONFIG = CONFIG_DIR / "cdli_cia402.toml"
+
+
+def test_cia402_bus_is_the_drives_pdos_and_the_sensors_frames():
+    """The CiA 402 rig's bus (CiA 301's predefined COB-IDs): per cycle SYNC (one
+    byte, its counter), each drive's RPDO1 (controlword 2 + target torque 2 bytes)
+    and TPDO1 (statusword 2 + position 4 + torque 2), the sensors' and the
+    simulator's DBC frames; every drive's heartbeat (the NMT state, one byte) and
+    the sensors' DBC heartbeats at 100 ms. None of the DBC's winch or controller frames."""
+    config = load_config(CIA402_CONFIG)
+    verdict = check_bus_load(config)  # what run admits: this schedule, not the DBC's
+    result, nodes = verdict.all, [d.node_id for d in load_cia402(config).drives]
+    assert nodes == list(range(1, 17))
+    by_id = {m.frame_id: m for m in result.messages}
+    assert by_id[0x080].name == "SYNC" and by_id[0x080].length == 1
+    for n in nodes:
+        assert (by_id[0x200 + n].length, by_id[0x180 + n].length, by_id[0x700 + n].length) == (4, 8, 1)
+        assert by_id[0x700 + n].sent == "100 ms"
+    names = {m.name for m in result.messages}
+    assert not {"SETPOINT_L1", "WINCH_L1_FB", "BRAKE_CMD", "HB_CTRL", "HB_WINCH_L1"} & names
+    assert {"FTS_L_FORCE", "FTS_R_TORQUE", "HB_FTS_L", "HB_FTS_R", "SIM_TRUTH_L_POS"} <= names
+    # By hand (Davis et al.): SYNC 1 byte 65 bits, 16 RPDOs 95, 16 TPDOs 135, 4 wrench and
+    # 12 simulator frames 135 each cycle: 49 frames; heartbeats 16 x 65 + 2 x 85 bits at 10/s.
+    rig_cycle, sim_cycle, heartbeats = 65 + 16 * 95 + 16 * 135 + 4 * 135, 12 * 135, (16 * 65 + 2 * 85) * 10
+    assert len([m for m in result.messages if m.sent == "cycle"]) == 1 + 16 + 16 + 4 + 12
+    assert verdict.rig.load == pytest.approx((100 * rig_cycle + heartbeats) / 1e6)  # 44.06 %
+    assert result.load == pytest.approx((100 * (rig_cycle + sim_cycle) + heartbeats) / 1e6)  # 60.26 %
+    assert verdict.max_rate_hz == pytest.approx((0.70e6 - heartbeats) / rig_cycle)  # 160.5 Hz
+    assert result.max_rate_hz == pytest.approx((0.70e6 - heartbeats) / (rig_cycle + sim_cycle))  # 116.5 Hz
+    with pytest.raises(BusLoadError, match="cdli_cia402.toml's 16 CiA 402 drives.*PDOs are classic CAN frames"):
+        check_bus_load(config, rate_hz=200)
+
+
+def test_bus_load_command_on_the_cia402_config(capsys):
+    assert main(["bus-load", "--config", str(CIA402_CONFIG), "--rate", "100"]) == 0
+    text = capsys.readouterr().out
+    assert "cdli_cia402.toml's 16 CiA 402 drives and cdli.dbc's sensors on classic CAN 1 Mbit/s" in text
+    assert "WINCH_R8_TPDO1   0x190     8 CAN  cycle always     135    135.0     1.35%" in text
+    assert "WINCH_L1_HB      0x701     1 CAN 100 ms always      65     65.0     0.07%" in text
+    assert "highest control rate run and simulate accept: 160.5 Hz" in text
+    # --dbc names a message set: the DBC's, whatever the rig
+    assert main(["bus-load", "--config", str(CIA402_CONFIG), "--dbc", str(CLASSIC_DBC)]) == 0
+    assert "WINCH_L1_FB" in capsys.readouterr().out

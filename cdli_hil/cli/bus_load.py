@@ -29,7 +29,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                               f"but the simulator's SIM, within [bus] load_limit; all within the bus), "
                               f"{ExitCode.ERROR:d} one refused (or a bad config or DBC)")
     add_config(p)
-    p.add_argument("--dbc", help="the message set (default: the config's [bus] dbc)")
+    p.add_argument("--dbc", help="the message set (default: the config's [bus] dbc; with [rig] driver = "
+                                 "\"cia402\", the CiA 402 drives' frames and the DBC's sensors)")
     p.add_argument("--rate", type=_rate_list, action="extend", help="control rate(s) in Hz, repeatable or a comma "
                                                                      "list, e.g. 100,250,500,1000 (default: from config)")
     p.add_argument("-b", "--bitrate", type=int, help="nominal bit rate, bit/s (default: [bus] bitrate)")
@@ -42,11 +43,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def handle(args) -> ExitCode:
-    from ..drivers.busload import bus_with, format_bus_load, judge, load_schedule
+    from ..drivers.busload import bus_with, config_schedule, format_bus_load, judge
 
     config = load_config(args.config)
     bus = bus_with(config, args.bitrate, args.fd, args.data_bitrate)
-    schedule = load_schedule(args.dbc or config.dbc_path, bus, tuple(args.exclude_sender))
+    schedule = config_schedule(config, bus, tuple(args.exclude_sender), args.dbc)
     verdicts = [judge(schedule, rate) for rate in args.rate or [config.control.rate_hz]]
     print(format_bus_load(verdicts))
     if args.json:

@@ -59,8 +59,18 @@ import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import canopen
+
 from ..config import FD_CONFIG, MAX_DATA_BITRATE, NOMINAL_BITRATE_RANGE, BusConfig, Config, ConfigError
-from .binding import check_fd_bus
+from .binding import DbcBinding, check_fd_bus
+from .cia402 import DRIVER as CIA402_DRIVER
+from .cia402 import (
+    RPDO_OBJECTS,
+    SYNC_ID,
+    TPDO_OBJECTS,
+    load_cia402,
+    sensor_heartbeats,
+)
 from .codec import DbcError, FrameCodec
 
 CLASSIC_MAX_BYTES = 8
@@ -185,6 +195,11 @@ class BusLoad:
     messages: tuple[MessageLoad, ...]
     excluded_senders: tuple[str, ...]
     max_rate_hz: float  # the highest control rate within bus.load_limit
+    source: str = ""  # what the frames are, when more than the DBC's (the CiA 402 rig's)
+
+    @property
+    def what(self) -> str:
+        return self.source or self.dbc_path.name
 
     @property
     def load(self) -> float:
@@ -204,7 +219,7 @@ class BusLoad:
 
     def to_dict(self) -> dict:
         return {
-            "dbc": str(self.dbc_path), "rate_hz": self.rate_hz, "bus": describe_bus(self.bus),
+            "dbc": str(self.dbc_path), "source": self.what, "rate_hz": self.rate_hz, "bus": describe_bus(self.bus),
             "bitrate": self.bus.bitrate, "fd": self.bus.fd,
             "data_bitrate": self.bus.data_bitrate if self.bus.fd else None,
             "load_limit": self.bus.load_limit, "excluded_senders": list(self.excluded_senders),
@@ -227,6 +242,7 @@ class Schedule:
     bus: BusConfig
     messages: tuple[ScheduledMessage, ...]
     excluded_senders: tuple[str, ...] = ()
+    source: str = ""  # what the frames are, when more than the DBC's (see BusLoad)
 
     def _cycles(self) -> dict[str, list[ScheduledMessage]]:
         """The messages of an operational and of a safe-state cycle."""
@@ -263,7 +279,8 @@ class Schedule:
                         m.frames_per_s(rate_hz), m.bits, m.frame_s * 1e6, m.frames_per_s(rate_hz) * m.frame_s)
             for m in self.messages
         )
-        return BusLoad(self.dbc_path, rate_hz, self.bus, rows, self.excluded_senders, self.max_rate_hz())
+        return BusLoad(self.dbc_path, rate_hz, self.bus, rows, self.excluded_senders, self.max_rate_hz(),
+                       self.source)
 
 
 def _only(message: ScheduledMessage, node: str) -> bool:
@@ -309,6 +326,56 @@ def load_schedule(dbc_path: Path | str, bus: BusConfig, exclude_senders: tuple[s
         messages.append(ScheduledMessage(m.name, m.frame_id, tuple(m.senders), length, m.is_fd, sent, period,
                                          _send_state(path, db, m), bits, bits.seconds(bus.bitrate, data_bitrate)))
     return Schedule(path, bus, tuple(messages), tuple(exclude_senders))
+
+
+SYNC_BYTES = 1  # CiA 301's SYNC with its counter (0x1019 > 0)
+HEARTBEAT_BYTES = 1  # CiA 301's heartbeat: the NMT state
+RPDO_BASE, TPDO_BASE, HEARTBEAT_BASE = 0x200, 0x180, 0x700  # + the node ID: the predefined COB-IDs
+
+
+def cia402_schedule(config: Config, bus: BusConfig, exclude_senders: tuple[str, ...] = ()) -> Schedule:
+    """The bus of the CiA 402 rig (``[rig] driver = "cia402"``, docs/deploy.md):
+    each control cycle the controller's SYNC and every drive's RPDO1, every
+    drive's TPDO1 answering it (their lengths the mapped objects' of the
+    drives' EDS), the DBC's frames the bus still carries (the sensors', the
+    simulator's truth) as the DBC schedules them, and every drive's heartbeat
+    (one byte) at the period the rig writes to 0x1017, the DBC's heartbeat
+    cycle time. Not counted: NMT and SDO, which go before the first cycle,
+    and EMCY, sent when a drive's error changes, not cyclically."""
+    cia = load_cia402(config)
+    binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
+    od = canopen.import_od(str(cia.eds))
+    dbc = load_schedule(config.dbc_path, bus, exclude_senders)
+    kept = {m.name for m in (*binding.wrench, *binding.truth, *sensor_heartbeats(binding))}
+    controller, heartbeat_ms = binding.control.node, int(round(binding.heartbeat_period_s * 1000))
+
+    def frame(name: str, frame_id: int, sender: str, n_bytes: int, period_s: float | None) -> ScheduledMessage:
+        bits = FrameBits(classic_frame_bits(n_bytes))  # CANopen's PDOs are classic frames, on a CAN FD bus too
+        return ScheduledMessage(name, frame_id, (sender,), n_bytes, False,
+                                "cycle" if period_s is None else f"{heartbeat_ms} ms", period_s, ALWAYS, bits,
+                                bits.seconds(bus.bitrate, bus.bitrate))
+
+    rpdo_bytes, tpdo_bytes = (sum(len(od[index]) for index in objects) // 8 for objects in (RPDO_OBJECTS, TPDO_OBJECTS))
+    canopen_frames = [frame("SYNC", SYNC_ID, controller, SYNC_BYTES, None)]
+    for d in cia.drives:
+        # The RPDO goes in the safe state too (a quick stop's, a hold's controlword): always.
+        canopen_frames += [frame(f"{d.winch}_RPDO1", RPDO_BASE + d.node_id, controller, rpdo_bytes, None),
+                           frame(f"{d.winch}_TPDO1", TPDO_BASE + d.node_id, d.winch, tpdo_bytes, None),
+                           frame(f"{d.winch}_HB", HEARTBEAT_BASE + d.node_id, d.winch, HEARTBEAT_BYTES,
+                                 binding.heartbeat_period_s)]
+    canopen_frames = [m for m in canopen_frames if not set(m.senders) <= set(exclude_senders)]
+    messages = sorted([*canopen_frames, *(m for m in dbc.messages if m.name in kept)], key=lambda m: m.frame_id)
+    return replace(dbc, messages=tuple(messages),
+                   source=f"{config.path.name}'s {len(cia.drives)} CiA 402 drives and {config.dbc_path.name}'s sensors")
+
+
+def config_schedule(config: Config, bus: BusConfig, exclude_senders: tuple[str, ...] = (),
+                    dbc_path: Path | str | None = None) -> Schedule:
+    """The schedule of ``config``'s rig on ``bus``: the CiA 402 rig's
+    (:func:`cia402_schedule`) or a DBC's, ``dbc_path`` (default: the config's)."""
+    if dbc_path is None and config.rig_driver == CIA402_DRIVER:
+        return cia402_schedule(config, bus, exclude_senders)
+    return load_schedule(config.dbc_path if dbc_path is None else dbc_path, bus, exclude_senders)
 
 
 def bus_with(config: Config, bitrate: int | None = None, fd: bool | None = None,
@@ -376,7 +443,7 @@ class BusLoadError(ConfigError):
 
     def __init__(self, config: Config, verdict: Verdict):
         rig, everything = verdict.rig, verdict.all
-        where = f"{everything.dbc_path.name} on {describe_bus(everything.bus)}"
+        where = f"{everything.what} on {describe_bus(everything.bus)}"
         if not rig.fits:
             apart = f", without the simulator's {SIMULATOR_NODE} frames" if rig.excluded_senders else ""
             what = (f"worst-case bus load of the rig's frames {rig.load:.1%} at {rig.rate_hz:g} Hz ({where}{apart}) "
@@ -389,6 +456,8 @@ class BusLoadError(ConfigError):
                if verdict.max_rate_hz >= 1 else "this message set and bus do not carry 1 Hz")
         if everything.bus.fd:
             way = "a faster data phase ([bus] data_bitrate) or a lower rate"
+        elif config.rig_driver == CIA402_DRIVER:
+            way = "the CiA 402 drives' PDOs are classic CAN frames: a lower rate ([control] rate_hz)"
         else:
             way = f"the CAN FD configuration (--config {_shown(FD_CONFIG)}) carries up to 1000 Hz"
         super().__init__(config.path, "bus.load_limit", f"{what}: {fit}; {way} (docs/bus-load.md; "
@@ -404,7 +473,7 @@ def check_bus_load(config: Config, dbc_path: Path | str | None = None, rate_hz: 
     bus = bus_with(config, bitrate, fd, data_bitrate)
     path = config.dbc_path if dbc_path is None else Path(dbc_path)
     check_fd_bus(FrameCodec(path, required=()), config, bus.fd)  # named by the config's key, not the DBC's frame
-    schedule = load_schedule(path, bus, exclude_senders)
+    schedule = config_schedule(config, bus, exclude_senders, dbc_path)
     verdict = judge(schedule, config.control.rate_hz if rate_hz is None else rate_hz)
     if not verdict.accepted:
         raise BusLoadError(config, verdict)
@@ -442,7 +511,7 @@ def format_bus_load(verdicts: list[Verdict]) -> str:
     first = results[0]
     excluded = f", without {', '.join(first.excluded_senders)}" if first.excluded_senders else ""
     limit = f"{first.bus.load_limit:.0%}"
-    lines = [f"worst-case bus load: {first.dbc_path.name} on {describe_bus(first.bus)}{excluded}, limit {limit}"]
+    lines = [f"worst-case bus load: {first.what} on {describe_bus(first.bus)}{excluded}, limit {limit}"]
     head = f"{'message':<16} {'id':>5} {'bytes':>5} {'fmt':>3} {'sent':>6} {'when':>6} {'bits':>7} {'us/frame':>8}"
     lines.append(head + "".join(f"{f'{r.rate_hz:g} Hz':>10}" for r in results))
     for i, m in enumerate(first.messages):

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..config import Config, ConfigError, read_source
 from ..tomlfile import Key, check, check_keys
-from .binding import DbcBinding
+from .binding import DbcBinding, Quantity
 
 TABLE = "cia402"  # the config's table of this rig driver (the controller's schema leaves it to the driver)
 DRIVER = "cia402"  # its name in the cdli_hil.rig entry points
@@ -316,6 +316,11 @@ def drive_frames(cia: Cia402Config, binding: DbcBinding) -> dict[str, tuple[int,
                 frames[m.name] = (base + drive.node_id, f"{role} (COB-ID 0x{base + drive.node_id:03X}) of "
                                                         f"{drive.winch}'s drive, CANopen node {drive.node_id}")
     return frames
+
+
+def sensor_heartbeats(binding: DbcBinding):
+    """The DBC's heartbeats a CiA 402 bus carries: the sensors' (a drive's is its CANopen one)."""
+    return tuple(m for m in binding.heartbeats if m.slots[0].quantity is Quantity.SENSOR_STATE)
 
 
 def load_cia402(config: Config) -> Cia402Config:

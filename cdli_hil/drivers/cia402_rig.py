@@ -76,6 +76,7 @@ from .cia402 import (
     pdo_dtype,
     per_mille_of,
     record_bytes,
+    sensor_heartbeats,
     state_of,
     tension_n,
 )
@@ -187,11 +188,11 @@ class Cia402Rig(RigBase):
         self._values = np.zeros(layout.size)
         view = {q: layout.view(self._values, q) for q in layout.offsets}
         reports = {f"{d.winch}_TPDO1": d for d in self.drives}
-        sensor_heartbeats = [m for m in binding.heartbeats if m.slots[0].quantity is Quantity.SENSOR_STATE]
+        heartbeats = sensor_heartbeats(binding)
         timeout = config.safety.heartbeat_timeout_s
         super().__init__({**{name: [cell] for name, cell in zip(reports, self._cells)},
                           **{m.name: [] for m in binding.wrench}},
-                         (*(d.winch for d in self.drives), *(m.node for m in sensor_heartbeats)),
+                         (*(d.winch for d in self.drives), *(m.node for m in heartbeats)),
                          self.period, HEARTBEAT_TIMEOUT_PERIODS * binding.heartbeat_period_s if timeout is None
                          else timeout, ALIVE_MODULO,
                          Held(lengths=np.zeros(shape), tensions=np.zeros(shape), brakes=np.zeros(shape),
@@ -207,7 +208,7 @@ class Cia402Rig(RigBase):
         self._dbc: dict[int, tuple[str, object, int | None, str | None]] = {}
         for row, m in enumerate(rows):
             self._dbc[m.frame_id] = (m.name, m.codec, row, None)
-        for m in sensor_heartbeats:
+        for m in heartbeats:
             self._dbc[m.frame_id] = (m.name, m.codec, None, m.node)
         self._stamped = {m.name for m in binding.wrench}
         self._rows: list[int] = []
