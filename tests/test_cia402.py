@@ -16,14 +16,17 @@ from __future__ import annotations
 
 import struct
 from collections import Counter, defaultdict
+from pathlib import Path
 
 import can
 import canopen
 import numpy as np
 import pytest
 
-from cdli_hil.config import CONFIG_DIR, load_config
-from cdli_hil.drivers.cia402 import State, load_cia402, state_of
+from cdli_hil.config import CONFIG_DIR, ConfigError, load_config
+from cdli_hil.drivers.binding import DbcBinding
+from cdli_hil.drivers.cia402 import PREDEFINED, State, bus_frames, load_cia402, predefined_cob_ids, state_of
+from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.harness.faultmatrix import run_scenario
 from cdli_hil.harness.replay import ReplayError, replay
 from cdli_hil.harness.scenarios import all_scenarios
@@ -277,3 +280,36 @@ def test_replay_of_a_cia402_run_is_refused_in_one_line_naming_the_rig(trial, tmp
     _, _, _, out = trial
     with pytest.raises(ReplayError, match=r"a run of the cia402 rig .*replay rebuilds the DBC rig only"):
         replay(out / "can.log", load_config(out / "resolved_config.toml"), tmp_path / "replay")
+
+
+def _with_nodes(tmp_path, left: list[int]) -> Path:
+    path = tmp_path / "cia402.toml"
+    path.write_text(f'include = "{CONFIG_DIR / "cdli_cia402.toml"}"\n[cia402]\n'
+                    f'eds = "{CONFIG_DIR / "cdli_winch_drive.eds"}"\n[cia402.nodes]\nL = {left}\n')
+    return path
+
+
+def test_no_drive_takes_a_cob_id_of_a_dbc_frame_on_its_bus(tmp_path):
+    """CiA 301's predefined set: node n owns EMCY 0x080+n, the PDOs 0x180+n..0x500+n, SDO
+    0x580+n and 0x600+n, heartbeat 0x700+n. The shipped node IDs take none of the DBC's
+    frames the CiA 402 bus carries (the sensors', the simulator's); a node ID that would is
+    refused in one line naming the drive, the role and the frame, for every such ID."""
+    config = load_config(CONFIG_DIR / "cdli_cia402.toml")
+    binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
+    on_bus = {m.frame_id: m.name for m in bus_frames(binding)}
+    assert {"FTS_L_FORCE", "HB_FTS_R", "SIM_TRUTH_L_POS"} <= set(on_bus.values())
+    assert not {"WINCH_L1_FB", "HB_WINCH_L1", "SYNC"} & set(on_bus.values())
+    for d in load_cia402(config).drives:
+        assert not predefined_cob_ids(d.node_id).keys() & on_bus.keys(), d.winch
+    taken = {n for n in range(1, 128) for cob in on_bus if cob - n in {base for _, base in PREDEFINED}}
+    assert taken == {0x20, 0x21, 0x22, 0x23, 0x31, 0x32}  # the sensors' TPDO1-like IDs and heartbeats
+    rest = list(range(2, 9))
+    for n in sorted(taken):
+        with pytest.raises(ConfigError) as err:
+            load_cia402(load_config(_with_nodes(tmp_path, [n, *rest])))
+        message = str(err.value)
+        assert f"[cia402.nodes.L] WINCH_L1's node ID {n}: its " in message and "\n" not in message
+        assert any(f"COB-ID 0x{cob:03X} is {name} of cdli.dbc" in message for cob, name in on_bus.items())
+    with pytest.raises(ConfigError, match="TPDO1 COB-ID 0x1A0 is FTS_L_FORCE of cdli.dbc"):
+        load_cia402(load_config(_with_nodes(tmp_path, [32, *rest])))
+    load_cia402(load_config(_with_nodes(tmp_path, [17, *rest])))  # node 17: free on this bus

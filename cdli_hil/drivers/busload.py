@@ -68,8 +68,8 @@ from .cia402 import (
     RPDO_OBJECTS,
     SYNC_ID,
     TPDO_OBJECTS,
+    bus_frames,
     load_cia402,
-    sensor_heartbeats,
 )
 from .codec import DbcError, FrameCodec
 
@@ -346,7 +346,7 @@ def cia402_schedule(config: Config, bus: BusConfig, exclude_senders: tuple[str, 
     binding = DbcBinding.build(FrameCodec(config.dbc_path), config)
     od = canopen.import_od(str(cia.eds))
     dbc = load_schedule(config.dbc_path, bus, exclude_senders)
-    kept = {m.name for m in (*binding.wrench, *binding.truth, *sensor_heartbeats(binding))}
+    kept = {m.name for m in bus_frames(binding)}
     controller, heartbeat_ms = binding.control.node, int(round(binding.heartbeat_period_s * 1000))
 
     def frame(name: str, frame_id: int, sender: str, n_bytes: int, period_s: float | None) -> ScheduledMessage:

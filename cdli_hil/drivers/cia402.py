@@ -30,6 +30,7 @@ import numpy as np
 from ..config import Config, ConfigError, read_source
 from ..tomlfile import Key, check, check_keys
 from .binding import DbcBinding, Quantity
+from .codec import FrameCodec
 
 TABLE = "cia402"  # the config's table of this rig driver (the controller's schema leaves it to the driver)
 DRIVER = "cia402"  # its name in the cdli_hil.rig entry points
@@ -318,6 +319,25 @@ def drive_frames(cia: Cia402Config, binding: DbcBinding) -> dict[str, tuple[int,
     return frames
 
 
+# CiA 301's predefined connection set: the COB-IDs of node n, base + n (NMT 0x000 and SYNC
+# 0x080 are the network's, the controller's).
+PREDEFINED = (("EMCY", 0x080), ("TPDO1", 0x180), ("RPDO1", 0x200), ("TPDO2", 0x280), ("RPDO2", 0x300),
+              ("TPDO3", 0x380), ("RPDO3", 0x400), ("TPDO4", 0x480), ("RPDO4", 0x500),
+              ("SDO response", 0x580), ("SDO request", 0x600), ("heartbeat", 0x700))
+
+
+def predefined_cob_ids(node_id: int) -> dict[int, str]:
+    """Node ``node_id``'s COB-IDs of the predefined connection set, each with its role."""
+    return {base + node_id: role for role, base in PREDEFINED}
+
+
+def bus_frames(binding: DbcBinding):
+    """The DBC's messages a CiA 402 bus still carries: the sensors' frames and
+    heartbeats, the simulator's truth (the drives stand for the winches' and
+    the controller's frames)."""
+    return (*binding.wrench, *binding.truth, *sensor_heartbeats(binding))
+
+
 def sensor_heartbeats(binding: DbcBinding):
     """The DBC's heartbeats a CiA 402 bus carries: the sensors' (a drive's is its CANopen one)."""
     return tuple(m for m in binding.heartbeats if m.slots[0].quantity is Quantity.SENSOR_STATE)
@@ -347,6 +367,7 @@ def load_cia402(config: Config) -> Cia402Config:
     sides = [p.side for p in config.platforms]
     cables = len(config.platforms[0].anchors)
     drives, seen = [], {}
+    on_bus = {m.frame_id: m.name for m in bus_frames(DbcBinding.build(FrameCodec(config.dbc_path), config))}
     for p, side in enumerate(sides):
         key = f"{TABLE}.nodes.{side}"
         ids = check(origin(key), key, Key("array", shape=(cables,)), nodes.get(side))
@@ -357,6 +378,11 @@ def load_cia402(config: Config) -> Cia402Config:
             if int(node_id) in seen:
                 raise ConfigError(origin(key), key, f"node ID {int(node_id)} of {winch} is {seen[int(node_id)]}'s too")
             seen[int(node_id)] = winch
+            for cob_id, role in predefined_cob_ids(int(node_id)).items():
+                if cob_id in on_bus:
+                    raise ConfigError(origin(key), key, f"{winch}'s node ID {int(node_id)}: its {role} COB-ID "
+                                                        f"0x{cob_id:03X} is {on_bus[cob_id]} of {config.dbc_path.name} "
+                                                        "on the same bus (docs/firmware-contract.md, the ID plan)")
             own = overrides.get(f"{side}{i + 1}", {})
             prefix = f"{TABLE}.drives.{side}{i + 1}"
             if not isinstance(own, dict):
