@@ -14,6 +14,7 @@ decoded with the object dictionary canopen imports from the shipped EDS.
 
 from __future__ import annotations
 
+import json
 import struct
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -313,3 +314,25 @@ def test_no_drive_takes_a_cob_id_of_a_dbc_frame_on_its_bus(tmp_path):
     with pytest.raises(ConfigError, match="TPDO1 COB-ID 0x1A0 is FTS_L_FORCE of cdli.dbc"):
         load_cia402(load_config(_with_nodes(tmp_path, [32, *rest])))
     load_cia402(load_config(_with_nodes(tmp_path, [17, *rest])))  # node 17: free on this bus
+
+
+def test_two_programs_on_the_cia402_rig_reproduce_the_in_process_run(tmp_path):
+    """``python -m firmware_sim`` and ``cdli_hil run`` on the CiA 402 config, two
+    processes over a bus between them (an interface-local udp_multicast group):
+    the CANopen boot-up, the SDO configuration and the closed loop give the same
+    log, bit for bit, as the in-process run: nothing but frames crosses."""
+    from twoprocess import LocalBus, spawn_controller, spawn_firmware, stop_process
+
+    bus = LocalBus.new()
+    common = ("--config", str(CIA402_CONFIG), "--lockstep", "--duration", "1")
+    firmware = spawn_firmware(bus, *common)
+    try:
+        controller = spawn_controller(bus, tmp_path / "two", *common)
+        output, _ = controller.communicate(timeout=300)
+    finally:
+        stop_process(firmware)
+    assert controller.returncode == 0, output
+    two = json.loads((tmp_path / "two" / "summary.json").read_text())
+    one = simulate(load_config(CIA402_CONFIG).with_duration(1.0), tmp_path / "one", show_progress=False).summary
+    assert two["safety_state"] == "ok" and two["cycles"] == 100
+    assert two["log_sha256"] == one["log_sha256"]

@@ -4,7 +4,8 @@
 config's DBC, ``cansend`` injects frames. This machine's kernel has no CAN:
 ``tools/vcan-vm test`` runs these inside a small VM (and .ci/run does so after
 the main suite), first on a classic vcan0 (MTU 16), then the CAN FD variants
-(config/cdli_fd.toml) on an FD one (MTU 72). The runs are lock-step so that an
+(config/cdli_fd.toml) on an FD one (MTU 72). The CiA 402 rig (config/cdli_cia402.toml)
+runs on the classic link. The runs are lock-step so that an
 emulated CPU changes their wall time, not their outcome.
 """
 
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from cdli_hil.config import DEFAULT_CONFIG, FD_CONFIG, load_config
+from cdli_hil.config import CONFIG_DIR, DEFAULT_CONFIG, FD_CONFIG, load_config
 from cdli_hil.drivers.codec import FrameCodec
 from cdli_hil.harness.simulate import simulate
 
@@ -216,3 +217,38 @@ def test_the_fd_config_is_refused_on_a_classic_vcan0(tmp_path):
         assert len(proc.stderr.splitlines()) == 1 and "Traceback" not in proc.stderr, proc.stderr
         assert f"'socketcan' channel '{CHANNEL}'" in proc.stderr and "link MTU 16, CAN FD needs 72" in proc.stderr
     assert not (out / "run" / "can.log").exists()
+
+
+CIA402_CONFIG = CONFIG_DIR / "cdli_cia402.toml"
+NMT, SYNC_COB, TPDO1, RPDO1, HEARTBEAT = 0x000, 0x080, 0x180, 0x200, 0x700  # CiA 301's predefined connection set
+
+
+@CLASSIC_LINK
+def test_the_cia402_rig_on_vcan0_is_canopen_as_candump_sees_it(tmp_path):
+    """The CiA 402 drives and the controller as two programs on vcan0, watched
+    by candump: NMT commands of two bytes to every drive, each drive's boot-up
+    (one byte, 0) before the SYNCs, a one-byte SYNC at 0x080 with its counter
+    each cycle, each drive's TPDO1 once per SYNC and its RPDO1 every cycle,
+    heartbeats of one byte, the NMT state (Operational, 5) once started;
+    and the same log as the in-process run, bit for bit."""
+    rig = Rig(_outdir(tmp_path) / "cia402", 1.0, CIA402_CONFIG)
+    code, output, summary = rig.finish()
+    assert code == 0, output
+    assert summary["safety_state"] == "ok" and summary["cycles"] == 100
+    frames = rig.frames()
+    syncs = [i for i, (_, cob, _, _) in enumerate(frames) if cob == SYNC_COB]
+    assert len(syncs) >= 100 and all(len(frames[i][2]) == 1 for i in syncs)
+    nodes = range(1, 17)
+    # reset communication, then start, each to all nodes (0), before the first SYNC
+    nmt = [(i, data) for i, (_, cob, data, _) in enumerate(frames) if cob == NMT]
+    assert [data for _, data in nmt] == [bytes([0x82, 0]), bytes([0x01, 0])] and nmt[1][0] < syncs[0]
+    counts = Counter(cob for _, cob, _, _ in frames)
+    for node in nodes:
+        beats = [(i, data) for i, (_, cob, data, _) in enumerate(frames) if cob == HEARTBEAT + node]
+        assert beats and all(len(data) == 1 for _, data in beats), node
+        assert beats[0][1] == b"\x00" and beats[0][0] < syncs[0], node  # its boot-up, before the first SYNC
+        assert any(data == b"\x05" for _, data in beats), node  # operational once started
+        assert counts[TPDO1 + node] == len(syncs), node
+        assert counts[RPDO1 + node] >= summary["cycles"], node
+    alone = simulate(rig.config.with_duration(1.0), rig.out / "in-process", show_progress=False)
+    assert alone.summary["log_sha256"] == summary["log_sha256"]
