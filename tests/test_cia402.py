@@ -132,10 +132,10 @@ def test_sync_at_0x080_counts_the_cycles_and_each_drive_answers_every_sync_with_
         rpdos = {cob - RPDO1 for cob, data, _, tx in between if RPDO1 < cob <= RPDO1 + 16 and tx and len(data) == 4}
         assert tpdos == list(NODES) and rpdos == set(NODES)
     # No frame of the DBC's winch protocol is on this bus: no DBC SYNC (0x090), brake command
-    # (0x010, 0x011), setpoints (0x100-0x10F), winch heartbeats (0x711-0x728), and the
-    # controller sends no DBC heartbeat at 0x701, node 1's heartbeat here.
-    assert not {cob for cob, _, _, _ in log} & {0x090, 0x010, 0x011, *range(0x100, 0x110), *range(0x711, 0x729)}
-    assert 0x701 not in {cob for cob, _, _, tx in log if tx}
+    # (0x010, 0x011), setpoints (0x100-0x10F), winch heartbeats (0x6B1-0x6C8), and the
+    # controller sends no DBC heartbeat (HB_CTRL, 0x6A1).
+    assert not {cob for cob, _, _, _ in log} & {0x090, 0x010, 0x011, *range(0x100, 0x110), *range(0x6B1, 0x6C9)}
+    assert 0x6A1 not in {cob for cob, _, _, tx in log if tx}
 
 
 def test_heartbeats_are_one_byte_of_the_nmt_state_at_the_configured_period(trial):
@@ -303,7 +303,7 @@ def test_no_drive_takes_a_cob_id_of_a_dbc_frame_on_its_bus(tmp_path):
     for d in load_cia402(config).drives:
         assert not predefined_cob_ids(d.node_id).keys() & on_bus.keys(), d.winch
     taken = {n for n in range(1, 128) for cob in on_bus if cob - n in {base for _, base in PREDEFINED}}
-    assert taken == {0x20, 0x21, 0x22, 0x23, 0x31, 0x32}  # the sensors' TPDO1-like IDs and heartbeats
+    assert taken == {0x20, 0x21, 0x22, 0x23}  # the sensors' TPDO1-like IDs (their heartbeats are off the set)
     rest = list(range(2, 9))
     for n in sorted(taken):
         with pytest.raises(ConfigError) as err:
@@ -336,3 +336,13 @@ def test_two_programs_on_the_cia402_rig_reproduce_the_in_process_run(tmp_path):
     one = simulate(load_config(CIA402_CONFIG).with_duration(1.0), tmp_path / "one", show_progress=False).summary
     assert two["safety_state"] == "ok" and two["cycles"] == 100
     assert two["log_sha256"] == one["log_sha256"]
+
+
+def test_no_dbc_frame_is_in_canopens_heartbeat_range():
+    """A CANopen master or analyser reads 0x701-0x77F as one-byte heartbeats of the
+    NMT state: the DBCs' own heartbeats (three bytes) stay out of that range."""
+    for dbc in ("cdli.dbc", "cdli_fd.dbc"):
+        codec = FrameCodec(CONFIG_DIR / dbc)
+        inside = [m.name for m in codec.db.messages if 0x701 <= m.frame_id <= 0x77F]
+        assert inside == [], dbc
+        assert any(m.name.startswith("HB_") for m in codec.db.messages), dbc

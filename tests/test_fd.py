@@ -250,7 +250,7 @@ def test_the_wall_clock_simulator_serves_the_fd_rig(tmp_path, fd_config):
         listener.shutdown()
         nodes.stop()
     assert heard and all(m.is_fd and m.bitrate_switch for m in heard)
-    assert {m.arbitration_id for m in heard} >= {0x711, 0x721, 0x731, 0x732}  # the four nodes' heartbeats
+    assert {m.arbitration_id for m in heard} >= {0x6B1, 0x6C1, 0x6D1, 0x6D2}  # the four nodes' heartbeats
 
 
 def test_frames_queued_before_the_first_cycle_are_taken_in_off_the_clock(fd_config, tmp_path):
