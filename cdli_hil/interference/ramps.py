@@ -12,7 +12,12 @@ be lost. A release is committed once the contact is nearer than the ramp needs
 at the release ramp rate (gentler than the maximum tension variation, so that
 the other cables can take over its load), plus the commit margin (the
 predictor's error and the winch's settling): :meth:`ReleaseRamps.need`.
-Without IETA a released cable drops to the minimum at once, as in the paper's Fig. 6.
+A cable whose commitment ended without a contact (it lapsed, or Fig. 3 chose
+the other cable) ramps back up at the release ramp rate, so that the other
+cables hand its load back as gently as they took it over, until the OTD no
+longer presses against that bound; while its platform's slack exceeds
+``ramp_pause_slack_n`` it rises at the step limit instead: the platform needs
+it. Without IETA a released cable drops to the minimum at once, as in the paper's Fig. 6.
 """
 
 from __future__ import annotations
@@ -26,16 +31,19 @@ from ..config import Config
 
 
 @njit(cache=True)
-def bounds_with_ramps(previous, released, ramped_cables, steps_left, slacks, margin_steps, pause, t_min, t_max,
-                      step):
+def bounds_with_ramps(previous, released, ramped_cables, steps_left, returning, slacks, margin_steps, pause, t_min,
+                      t_max, step, ramp_step):
     """The bounds per platform and cable: within ``step`` of the ``previous``
     setpoints and the tension limits, a released cable at the minimum, a
     ramped one (``ramped_cables``, stacked indices, the commitments in order,
-    with their ``steps_left`` to the contact) at most at its ramp; per platform
-    whether the step limit kept a cable above its ramp or its release, and
-    whether a ramp runs. The ramp is linear to the minimum ``margin_steps``
-    before the predicted contact, never above the last setpoint; held where it
-    is while the platform's ``slacks`` (equilibrium given way) exceed ``pause``."""
+    with their ``steps_left`` to the contact) at most at its ramp, a
+    ``returning`` one (stacked indices) at most ``ramp_step`` above its last
+    setpoint; per platform whether the step limit kept a cable above its ramp
+    or its release, and whether a ramp (down or back) runs. The ramp is linear
+    to the minimum ``margin_steps`` before the predicted contact, never above
+    the last setpoint; held where it is while the platform's ``slacks``
+    (equilibrium given way) exceed ``pause``, when a returning cable rises at
+    the step limit instead."""
     platforms, cables = previous.shape
     ramp = np.full((platforms, cables), np.inf)
     ramped = np.zeros(platforms, np.bool_)
@@ -45,6 +53,11 @@ def bounds_with_ramps(previous, released, ramped_cables, steps_left, slacks, mar
         steps = max(steps_left[k] - margin_steps, 1.0)
         ramp[p, c] = prev if slacks[p] > pause else prev - (prev - t_min) / steps
         ramped[p] = True
+    for k in range(len(returning)):
+        p, c = returning[k] // cables, returning[k] % cables
+        if slacks[p] <= pause:
+            ramp[p, c] = min(ramp[p, c], previous[p, c] + ramp_step)
+            ramped[p] = True
     lower, upper = np.empty_like(previous), np.empty_like(previous)
     limited = np.zeros(platforms, np.bool_)
     for p in range(platforms):
@@ -79,16 +92,17 @@ class ReleaseRamps:
         return (tension - self.t_min) / self.ramp_step + self.margin_steps
 
     def bounds(self, previous: np.ndarray, released: np.ndarray, ramped_cables: np.ndarray, steps_left: np.ndarray,
-               slacks: np.ndarray):
+               returning: np.ndarray, slacks: np.ndarray):
         """Lower and upper bounds (P, 8) from the ``previous`` setpoints, the
-        ``released`` cables (P, 8) and the committed releases' cables (stacked
-        indices) with their ``steps_left`` to the contact; per platform whether
-        the step limit kept a cable above its ramp or its release, and whether
-        a ramp runs (:func:`bounds_with_ramps`). ``slacks``: each platform's
-        last equilibrium slack."""
+        ``released`` cables (P, 8), the committed releases' cables (stacked
+        indices) with their ``steps_left`` to the contact and the cables
+        ``returning`` from a commitment that ended untouched (stacked indices);
+        per platform whether the step limit kept a cable above its ramp or its
+        release, and whether a ramp runs (:func:`bounds_with_ramps`).
+        ``slacks``: each platform's last equilibrium slack."""
         if not self.ieta:
             n = len(previous)
             return np.full(previous.shape, self.t_min), np.where(released, self.t_min, self.t_max), np.zeros(n, bool), \
                 np.zeros(n, bool)
-        return bounds_with_ramps(previous, released, ramped_cables, steps_left, slacks, self.margin_steps,
-                                 self.pause_slack, self.t_min, self.t_max, self.step)
+        return bounds_with_ramps(previous, released, ramped_cables, steps_left, returning, slacks, self.margin_steps,
+                                 self.pause_slack, self.t_min, self.t_max, self.step, self.ramp_step)

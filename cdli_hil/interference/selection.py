@@ -123,21 +123,26 @@ class ReleaseSelection:
         return wrench_set_feasible(wrench_matrix, target + self.margin_wrenches, self.t_min, self.t_max, ~released)
 
     def select(self, first: int, second: int, matrices, wrenches, states: np.ndarray,
-               tensions: np.ndarray) -> int | None:
+               tensions: np.ndarray, measured=None) -> int | None:
         """The cable of the pair (``first``, ``second``) to release, None in
         case 4 (UID); one already released is released on this contact too
         (it slides on this cable as well). ``matrices`` and ``wrenches`` per
         platform (W at the predicted pose, the commanded wrench), ``tensions``
-        the last setpoints per stacked cable."""
+        the last setpoints per stacked cable. ``measured``, per platform: W at
+        the measured pose, where step 1 must hold too for a release whose ramp
+        begins now, before the contact."""
         for cable in (first, second):
             if states[cable] == RELEASED:
                 return cable
         candidates = []
         for cable in (first, second):
             p = self.platform_of[cable]
+            keeps = self.keeps_workspace(cable, matrices[p], wrenches[p], states)
+            if keeps and measured is not None:
+                keeps = self.keeps_workspace(cable, measured[p], wrenches[p], states)
             candidates.append(Candidate(
                 cable=cable,
-                keeps_workspace=self.keeps_workspace(cable, matrices[p], wrenches[p], states),
+                keeps_workspace=keeps,
                 released_on_platform=int(np.sum(states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED)),
                 tension_n=float(tensions[cable]),
             ))
