@@ -249,6 +249,7 @@ class SafetyConfig:
     safe_box_low: np.ndarray  # (6,) pose offsets from home the platform must stay above
     safe_box_high: np.ndarray  # (6,)
     pose_prediction_limit_m: float  # DKP's centre this far from the dynamics' prediction is implausible
+    released_length_limit_m: float  # a released cable's encoder this far from its fold at the DKP pose is implausible
     wrench_frozen_cycles: int  # this many bit-identical wrench readings in a row, the platform moving: frozen
 
 
@@ -498,7 +499,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                "pretension_min_n": _num(0.0, unit="N"), "heartbeat_timeout_s": _pos("s"), "max_speed_m_s": _pos("m/s"),
                "max_angular_speed_rad_s": _pos("rad/s"),
                "safe_box_low": _arr(6), "safe_box_high": _arr(6), "pose_prediction_limit_m": _pos("m"),
-               "wrench_frozen_cycles": _int(2)},  # one reading alone cannot repeat
+               "released_length_limit_m": _pos("m", 0.001), "wrench_frozen_cycles": _int(2)},  # one reading alone cannot repeat
     "firmware": {"physics_dt_s": _pos("s"), "setpoint_timeout_s": _pos("s"), "winch_natural_hz": _pos("Hz"),
                  "winch_damping_ratio": _pos(), "winch_latency_s": _num(0.0, unit="s"), "winch_max_tension_n": _pos("N"),
                  "encoder_resolution_m": _pos("m"), "cable_radius_m": _num(0.0, unit="m"), "force_noise_n": _num(0.0, unit="N"),

@@ -33,11 +33,10 @@ Each cycle, from both platforms' DKP poses and estimates:
      cycle: the release would now leave the workspace);
    - when its contact is overdue: not come by its deadline, the predicted
      contact plus the commit margin. A confirmed renewed prediction moves the
-     deadline; beyond the horizon plus the margin after the commit only while
-     the pair closes in fast enough to touch within the horizon at its present
-     rate (eq. 6 to first order, from the estimates' velocities). A pair that
-     does not close in, whatever its predictor says, never keeps a commitment
-     longer than ``horizon_steps`` plus the margin;
+     deadline, never beyond the longer of the horizon plus the margin and the
+     ramp's need at the commit (the time it took for the cable to reach the
+     minimum, plus the margin): whatever its predictor says, no commitment
+     outlives that bound untouched;
    - when the pair clearly separates (``release_lapse_m`` beyond its distance
      at the commit, or beyond eps_r);
 
@@ -70,7 +69,6 @@ from .selection import ReleaseSelection
 __all__ = ["METHODS", "Commitment", "Event", "InterferenceManager", "ManagementResult", "PlatformView"]
 
 _NO_CONTACTS = (np.zeros(0, dtype=np.int64), np.zeros(0))  # pairs and sides of no interference in progress
-_RATE_STEP_S = 1e-3  # the central difference of a pair's distance rate: far below a period's motion, far above round-off
 _UNBOUND_N = 1e-6  # a setpoint this far below its bound was not held back by it (the OTD's round-off is far below)
 
 
@@ -154,7 +152,7 @@ class Commitment:
     last predicted in ``cycle``; ``distance`` the pair's |L_md| at the commit;
     ``due`` the cycle by which the contact must come, else the commitment
     lapses (the module's step 4), and ``latest`` the last ``due`` may become
-    unless the pair closes in (the commit plus the horizon and the margin)."""
+    (the commit plus the horizon and the margin, or the ramp's need if longer)."""
 
     cable: int
     steps: float
@@ -194,7 +192,7 @@ class InterferenceManager:
         self.monitor = InterferenceMonitor(self.pairs, len(self.anchors), config.interference.eps_e_m,
                                            config.interference.eps_r_m)
         self.committed: dict[int, Commitment] = {}  # pair -> release committed on a prediction
-        self.returning: dict[int, float] = {}  # cable -> its upper bound of the last cycle, ramping back untouched
+        self.returning: dict[int, float] = {}  # cable -> its upper bound of the last cycle (NaN: none yet), ramping back
         self._predicted: dict[int, float] = {}  # pair -> the cycle of its contact as the last cycle predicted it
         self._wraps = (-1, [])  # the contacts' arguments of wrapped_into, per platform, at a monitor version
 
@@ -325,8 +323,7 @@ class InterferenceManager:
         the release ramp rate (the cable chosen by Fig. 3 at the predicted
         pose, its step 1 holding at the measured pose too), plus the margin.
         A committed one takes the renewed prediction, its deadline moved by a
-        confirmed one (beyond the commitment's ``latest`` only while the pair
-        closes in: :meth:`_closing_in`), and keeps its
+        confirmed one (never beyond the commitment's ``latest``), and keeps its
         cable while releasing it still keeps the workspace at the newly
         predicted pose; else Fig. 3 again, and the first cable returns."""
         events = []
@@ -340,11 +337,7 @@ class InterferenceManager:
                 continue  # not yet due, whichever cable Fig. 3 would choose, or unconfirmed: no need to choose it
             predicted = self._predicted_matrices(to_contact, views, self.pair_cables_platforms[pair])
             if held is not None:
-                due = held.due
-                if sure:
-                    due = cycle + to_contact + margin
-                    if due > held.latest and not self._closing_in(pair, distance, views):
-                        due = held.latest
+                due = min(cycle + to_contact + margin, held.latest) if sure else held.due
                 p = self.platform_of[held.cable]
                 if self.selection.keeps_workspace(held.cable, predicted[p], views[p].wrench, states):
                     self.committed[pair] = Commitment(held.cable, to_contact, cycle, held.distance, due, held.latest)
@@ -355,27 +348,15 @@ class InterferenceManager:
                 continue
             if held is not None:
                 if cable != held.cable:
-                    self.returning[held.cable] = np.inf
+                    self.returning[held.cable] = np.nan
                 self.committed[pair] = Commitment(cable, to_contact, cycle, held.distance, due, held.latest)
                 events.append(Event("recommit", self.pair_name(pair), cable_label(cable), to_contact))
             elif to_contact <= need(tensions[cable]):
-                self.committed[pair] = Commitment(cable, to_contact, cycle, distance, cycle + to_contact + margin,
-                                                  cycle + self.config.horizon_steps + margin)
+                latest = cycle + max(self.config.horizon_steps + margin, need(tensions[cable]))
+                self.committed[pair] = Commitment(cable, to_contact, cycle, distance, cycle + to_contact + margin, latest)
                 self.returning.pop(cable, None)
                 events.append(Event("commit", self.pair_name(pair), cable_label(cable), to_contact))
         return events
-
-    def _closing_in(self, pair: int, distance: float, views) -> bool:
-        """Does ``pair``, ``distance`` apart, close in fast enough to touch
-        within the horizon at its present rate (eq. 6 to first order)? The
-        rate of |L_md| from the estimates' velocities, a central difference
-        over +-``_RATE_STEP_S``."""
-        estimates = np.array([v.estimate for v in views])
-        ends = self.pairs.first[pair:pair + 1], self.pairs.second[pair:pair + 1]
-        ahead, _ = pair_check(estimates[:, 0] + _RATE_STEP_S * estimates[:, 1], self.attachments, self.anchors, *ends)
-        behind, _ = pair_check(estimates[:, 0] - _RATE_STEP_S * estimates[:, 1], self.attachments, self.anchors, *ends)
-        rate = (abs(ahead[0]) - abs(behind[0])) / (2.0 * _RATE_STEP_S)
-        return -rate * self.config.interference.horizon_s >= distance - self.config.interference.eps_e_m
 
     def _lapse(self, cycle: int, near: np.ndarray, l_md: np.ndarray, views, states: np.ndarray) -> list[Event]:
         """Commitments that lapse untouched (the module's step 4): Fig. 3's
@@ -391,7 +372,7 @@ class InterferenceManager:
             if (pair not in still_near or abs(l_md[pair]) > held.distance + lapse or cycle > held.due
                     or not self.selection.keeps_workspace(held.cable, views[p].wrench_matrix, views[p].wrench, states)):
                 del self.committed[pair]
-                self.returning[held.cable] = np.inf
+                self.returning[held.cable] = np.nan
                 events.append(Event("lapse", self.pair_name(pair), cable_label(held.cable), held.steps_left(cycle)))
         return events
 

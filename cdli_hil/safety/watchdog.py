@@ -13,7 +13,7 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
-from ..config import CABLES_PER_PLATFORM, Config
+from ..config import CABLES_PER_PLATFORM, Config, cable_label
 from ..cycle.data import CycleInputs
 from ..drivers.binding import Quantity
 from ..drivers.names import DbcNames
@@ -42,6 +42,7 @@ class Reason(IntEnum):
     BRAKE_UNCOMMANDED = 17
     POSE_IMPLAUSIBLE = 18
     WRENCH_FROZEN = 19
+    LENGTH_IMPLAUSIBLE = 20
 
 
 # What :func:`_input_verdict` found, in the order the checks are made.
@@ -135,7 +136,8 @@ class Watchdog:
     non-finite frames, saturated sensors, winch faults and brakes, heartbeats, measured
     tension against the setpoint), :meth:`judge_update` the controller's
     computation (the UID of Fig. 3's case 4 and a-posteriori crossings of
-    eq. 3, pose box and jumps, DKP, OTD) and, with that cycle's inputs, the
+    eq. 3, pose box and jumps, DKP, OTD) and, with that cycle's inputs, each
+    released cable's encoder against its fold at the DKP pose and the
     common-mode checks of :class:`~.plausibility.Plausibility` (the DKP pose
     against the dynamics, a frozen wrench sensor). The first trip is latched in
     ``trip`` until :meth:`reset` finds no cause left. Owns the counters of the
@@ -280,6 +282,26 @@ class Watchdog:
                   for p, i in np.argwhere(fresh & ~np.isfinite(inputs.lengths))]
         return _listed(found)
 
+    def _released_length(self, k: int, inputs: CycleInputs, update) -> Trip | None:
+        """A released cable's fresh encoder reading against its length folded
+        over its support at the DKP poses (the fold model of section III-A,
+        ``update.management.folded``): DKP leaves a released cable out, so
+        nothing else would see its encoder jump or freeze until it is free
+        again. Judged only where every platform's DKP converged this cycle (the
+        support may be the other platform's cable)."""
+        folded = update.management.folded
+        if not np.isfinite(folded).any() or not all(r.dkp.converged and not r.dkp.skipped for r in update.platforms):
+            return None
+        off = np.abs(inputs.lengths - folded)  # NaN where not released: never over the limit
+        bad = np.argwhere(inputs.lengths_fresh & (off > self.config.safety.released_length_limit_m))
+        if not len(bad):
+            return None
+        p, i = (int(v) for v in bad[0])
+        reading = self.names.reading(Quantity.LENGTH, p, i, inputs.lengths[p, i])
+        return Trip(k, Reason.LENGTH_IMPLAUSIBLE,
+                    f"{reading}: {cable_label(p * CABLES_PER_PLATFORM + i)} released, its fold over its support at "
+                    f"the DKP pose is {folded[p, i]:.4f} m ({off[p, i] * 1e3:.1f} mm off)")
+
     def judge_update(self, k: int, update) -> Trip | None:
         """Judge the controller's computation for this cycle; latch and return a trip."""
         if self.trip is not None:
@@ -332,6 +354,8 @@ class Watchdog:
                                      f"{self._otd_failures[p]} cycles in a row")
             if self.trip is not None:
                 break
+        if self.trip is None and self._inputs is not None and self._inputs.cycle == k:
+            self.trip = self._released_length(k, self._inputs, update)
         if self.trip is None and self._inputs is not None and self._inputs.cycle == k:
             found = self._plausibility.judge(self._inputs, update, self._last_setpoints)
             if found is not None:
