@@ -151,7 +151,7 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
     def update(self, cycle, views):
         if cycle == 44:  # the first L2-L6 contact begins at 51: hold L6 as if chosen earlier
             pair = next(p for p in range(len(self.pairs.first)) if self.pair_name(p) == "L2-L6")
-            self.committed[pair] = Commitment(l6, 7.0, cycle, 0.007, cycle + 9.0, cycle + 22.0)
+            self.committed[pair] = Commitment(l6, 7.0, cycle, 0.007, cycle + 9.0, cycle + 22.0, views[0].previous[l6])
         return original_update(self, cycle, views)
 
     def keeps(self, cable, *args):

@@ -149,8 +149,9 @@ def test_a_release_whose_step_1_fails_at_the_measured_pose_lapses_and_ramps_back
     for k in range(40):  # the filter settles
         rig.cycle(k)
     far = 10.0 ** 6  # the contact's deadline: never due while the test runs
+    start = float(rig.setpoints[0, L2])  # L2's setpoint at the commit: where its ramp back ends
     for k in range(40, 60):  # committed, and renewed each cycle as a steady prediction would: down to the minimum
-        manager.committed[pair] = Commitment(L2, 3.0, k, 0.0058, far, far)
+        manager.committed[pair] = Commitment(L2, 3.0, k, 0.0058, far, far, start)
         rig.cycle(k)
         assert manager.committed  # step 1 holds for the standing platform
     assert rig.setpoints[0, L2] == pytest.approx(config.tension.min_n)
@@ -168,7 +169,7 @@ def test_a_release_whose_step_1_fails_at_the_measured_pose_lapses_and_ramps_back
     for k in range(60, 160):  # the load grows over 60 cycles to midway between the two edges, then stays
         rig.wrench[0] = base + min((k - 59) / 60.0, 1.0) * 0.5 * (margin_edge + free_edge) * column
         if lapsed is None:
-            manager.committed[pair] = Commitment(L2, 3.0, k, 0.0058, far, far)
+            manager.committed[pair] = Commitment(L2, 3.0, k, 0.0058, far, far, start)
         before = rig.setpoints[0, L2]
         result = rig.cycle(k)
         view = rig.seen[0]
@@ -186,6 +187,7 @@ def test_a_release_whose_step_1_fails_at_the_measured_pose_lapses_and_ramps_back
         assert rig.setpoints[0, L2] <= result.upper[0, L2] + 1e-6
         climbed += rig.setpoints[0, L2] == pytest.approx(before + step)  # held back by the ramp: climbing at its rate
     assert lapsed is not None and climbed >= 3 and L2 not in manager.returning  # ramped back, then free again
+    assert rig.setpoints[0, L2] > start  # what the load asks of it now: above where it was at the commit
 
 
 @pytest.mark.parametrize("released, support", [(L2, L6), (L6, L2)])

@@ -152,7 +152,9 @@ class Commitment:
     last predicted in ``cycle``; ``distance`` the pair's |L_md| at the commit;
     ``due`` the cycle by which the contact must come, else the commitment
     lapses (the module's step 4), and ``latest`` the last ``due`` may become
-    (the commit plus the horizon and the margin, or the ramp's need if longer)."""
+    (the commit plus the horizon and the margin, or the ramp's need if longer);
+    ``start_n`` the cable's setpoint at the commit, to which it ramps back if
+    the commitment ends untouched."""
 
     cable: int
     steps: float
@@ -160,6 +162,7 @@ class Commitment:
     distance: float
     due: float
     latest: float
+    start_n: float
 
     def steps_left(self, cycle: int) -> float:
         return self.steps - (cycle - self.cycle)
@@ -192,7 +195,8 @@ class InterferenceManager:
         self.monitor = InterferenceMonitor(self.pairs, len(self.anchors), config.interference.eps_e_m,
                                            config.interference.eps_r_m)
         self.committed: dict[int, Commitment] = {}  # pair -> release committed on a prediction
-        self.returning: dict[int, float] = {}  # cable -> its upper bound of the last cycle (NaN: none yet), ramping back
+        # cable ramping back untouched -> (its setpoint at the commit, its upper bound of the last cycle: NaN, none yet)
+        self.returning: dict[int, tuple[float, float]] = {}
         self._predicted: dict[int, float] = {}  # pair -> the cycle of its contact as the last cycle predicted it
         self._wraps = (-1, [])  # the contacts' arguments of wrapped_into, per platform, at a monitor version
 
@@ -277,8 +281,8 @@ class InterferenceManager:
             np.array([v.previous for v in views]), released, np.array([h.cable for h in held], dtype=np.int64),
             np.array([h.steps_left(cycle) for h in held], dtype=float), self._returning(tensions, states),
             np.array([v.slack for v in views], dtype=float))
-        for cable in self.returning:  # the bound each returning cable was given: the next cycle's test
-            self.returning[cable] = float(upper.flat[cable])
+        for cable, (start, _) in self.returning.items():  # the bound each returning cable was given: the next cycle's test
+            self.returning[cable] = start, float(upper.flat[cable])
         wrapped = tuple(self._wrapped(p, v.pose, v.wrench_matrix) for p, v in enumerate(views))
         return ManagementResult(lower, upper, wrapped, states, released, self._folded(views), ieta, ends, limited,
                                 ramped, tuple(events), fault, kind)
@@ -340,7 +344,8 @@ class InterferenceManager:
                 due = min(cycle + to_contact + margin, held.latest) if sure else held.due
                 p = self.platform_of[held.cable]
                 if self.selection.keeps_workspace(held.cable, predicted[p], views[p].wrench, states):
-                    self.committed[pair] = Commitment(held.cable, to_contact, cycle, held.distance, due, held.latest)
+                    self.committed[pair] = Commitment(held.cable, to_contact, cycle, held.distance, due, held.latest,
+                                                      held.start_n)
                     continue
             cable = self.selection.select(first, second, predicted, [v.wrench for v in views], states, tensions,
                                           measured)
@@ -348,12 +353,14 @@ class InterferenceManager:
                 continue
             if held is not None:
                 if cable != held.cable:
-                    self.returning[held.cable] = np.nan
-                self.committed[pair] = Commitment(cable, to_contact, cycle, held.distance, due, held.latest)
+                    self.returning[held.cable] = held.start_n, np.nan
+                self.committed[pair] = Commitment(cable, to_contact, cycle, held.distance, due, held.latest,
+                                                  float(tensions[cable]))
                 events.append(Event("recommit", self.pair_name(pair), cable_label(cable), to_contact))
             elif to_contact <= need(tensions[cable]):
                 latest = cycle + max(self.config.horizon_steps + margin, need(tensions[cable]))
-                self.committed[pair] = Commitment(cable, to_contact, cycle, distance, cycle + to_contact + margin, latest)
+                self.committed[pair] = Commitment(cable, to_contact, cycle, distance, cycle + to_contact + margin, latest,
+                                                  float(tensions[cable]))
                 self.returning.pop(cable, None)
                 events.append(Event("commit", self.pair_name(pair), cable_label(cable), to_contact))
         return events
@@ -372,17 +379,19 @@ class InterferenceManager:
             if (pair not in still_near or abs(l_md[pair]) > held.distance + lapse or cycle > held.due
                     or not self.selection.keeps_workspace(held.cable, views[p].wrench_matrix, views[p].wrench, states)):
                 del self.committed[pair]
-                self.returning[held.cable] = np.nan
+                self.returning[held.cable] = held.start_n, np.nan
                 events.append(Event("lapse", self.pair_name(pair), cable_label(held.cable), held.steps_left(cycle)))
         return events
 
     def _returning(self, tensions: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """The cables still ramping back (stacked indices): those returning
-        but committed again, released, or whose last setpoint the OTD left
-        below the bound it was given (no longer held back) are done."""
+        """The cables still ramping back (stacked indices): done are those
+        committed again or released, those back at their setpoint of the
+        commit, and those whose last setpoint the OTD left below the bound it
+        was given (no longer held back)."""
         committed = {h.cable for h in self.committed.values()}
-        for cable, bound in list(self.returning.items()):
-            if cable in committed or states[cable] == RELEASED or tensions[cable] < bound - _UNBOUND_N:
+        for cable, (start, bound) in list(self.returning.items()):
+            if (cable in committed or states[cable] == RELEASED or tensions[cable] >= start - _UNBOUND_N
+                    or tensions[cable] < bound - _UNBOUND_N):
                 del self.returning[cable]
         return np.array(list(self.returning), dtype=np.int64)
 

@@ -14,8 +14,8 @@ the other cables can take over its load), plus the commit margin (the
 predictor's error and the winch's settling): :meth:`ReleaseRamps.need`.
 A cable whose commitment ended without a contact (it lapsed, or Fig. 3 chose
 the other cable) ramps back up at the release ramp rate, so that the other
-cables hand its load back as gently as they took it over, until the OTD no
-longer presses against that bound; while its platform's slack exceeds
+cables hand its load back as gently as they took it over, until it is back at
+its setpoint of the commit or the OTD no longer presses against that bound; while its platform's slack exceeds
 ``ramp_pause_slack_n`` it rises at the step limit instead: the platform needs
 it. Without IETA a released cable drops to the minimum at once, as in the paper's Fig. 6.
 """
