@@ -299,17 +299,17 @@ def test_the_cycles_ieta_is_the_chosen_predictor_and_every_one_on_the_closest_pa
 def test_the_bounds_kernel_is_the_ramp_loop(config):
     """The committed ramps inside the bounds' kernel: what the loop over the
     commitments in numpy gave (and the cables ramping back, at most a ramp
-    step above their last setpoint unless their platform's slack pauses the
-    ramps), then the step limit and the releases."""
+    step above their last setpoint while their platform's equilibrium holds),
+    then the step limit and the releases."""
     rng = np.random.default_rng(10)
-    t, step, margin, pause, ramp_step = config.tension, 150.0, 2.0, 1.0, 50.0
+    t, step, margin, pause, held, ramp_step = config.tension, 150.0, 2.0, 1.0, 0.5, 50.0
     for _ in range(200):
         previous = rng.uniform(t.min_n, t.max_n, (2, 8))
         released = rng.random((2, 8)) < 0.1
         cables = rng.choice(16, int(rng.integers(0, 4)), replace=True).astype(np.int64)
         steps_left = rng.uniform(-3.0, 20.0, len(cables))
         returning = rng.choice(16, int(rng.integers(0, 3)), replace=False).astype(np.int64)
-        slacks = rng.choice([0.0, 5.0], 2)
+        slacks = rng.choice([0.0, 0.7, 5.0], 2)
         ramp = np.full((2, 8), np.inf)
         for cable, left in zip(cables, steps_left):
             p, c = divmod(int(cable), 8)
@@ -317,12 +317,12 @@ def test_the_bounds_kernel_is_the_ramp_loop(config):
             ramp[p, c] = prev if slacks[p] > pause else prev - (prev - t.min_n) / max(left - margin, 1.0)
         for cable in returning:
             p, c = divmod(int(cable), 8)
-            if slacks[p] <= pause:
+            if slacks[p] <= held:
                 ramp[p, c] = min(ramp[p, c], previous[p, c] + ramp_step)
         low = np.maximum(t.min_n, previous - step)
         wanted = np.minimum(np.where(released, t.min_n, np.minimum(t.max_n, previous + step)), ramp)
         lower, upper, limited, ramped = bounds_with_ramps(previous, released, cables, steps_left, returning, slacks,
-                                                          margin, pause, t.min_n, t.max_n, step, ramp_step)
+                                                          margin, pause, held, t.min_n, t.max_n, step, ramp_step)
         np.testing.assert_array_equal(lower, low)
         np.testing.assert_array_equal(upper, np.maximum(wanted, low))
         np.testing.assert_array_equal(limited, (wanted < low - 1e-9).any(axis=1))

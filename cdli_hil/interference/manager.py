@@ -27,15 +27,16 @@ Each cycle, from both platforms' DKP poses and estimates:
    decreases monotonically to the minimum tension, reached a margin before
    the contact predicted anew each cycle, and the cable is released at the
    contact. A commitment is safe when wrong: it lapses, and its cable ramps
-   back up at the release ramp rate (:mod:`~cdli_hil.interference.ramps`),
+   back up at the release ramp rate, at most to its setpoint at the commit
+   (:mod:`~cdli_hil.interference.ramps`),
 
    - in the cycle Fig. 3's step 1 fails at the measured pose (judged every
      cycle: the release would now leave the workspace);
    - when its contact is overdue: not come by its deadline, the predicted
      contact plus the commit margin. A confirmed renewed prediction moves the
      deadline, never beyond the longer of the horizon plus the margin and the
-     ramp's need at the commit (the time it took for the cable to reach the
-     minimum, plus the margin): whatever its predictor says, no commitment
+     ramp's need at the commit (its ramp's time to the minimum at the release
+     ramp rate, plus the margin): whatever its predictor says, no commitment
      outlives that bound untouched;
    - when the pair clearly separates (``release_lapse_m`` beyond its distance
      at the commit, or beyond eps_r);

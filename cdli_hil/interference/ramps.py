@@ -15,9 +15,10 @@ predictor's error and the winch's settling): :meth:`ReleaseRamps.need`.
 A cable whose commitment ended without a contact (it lapsed, or Fig. 3 chose
 the other cable) ramps back up at the release ramp rate, so that the other
 cables hand its load back as gently as they took it over, until it is back at
-its setpoint of the commit or the OTD no longer presses against that bound; while its platform's slack exceeds
-``ramp_pause_slack_n`` it rises at the step limit instead: the platform needs
-it. Without IETA a released cable drops to the minimum at once, as in the paper's Fig. 6.
+its setpoint of the commit or the OTD no longer presses against that bound;
+but only while equilibrium holds (its platform's last slack within
+``slack_tolerance_n``): where it gave way the platform needs the cable, which
+then rises at the step limit. Without IETA a released cable drops to the minimum at once, as in the paper's Fig. 6.
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ from ..config import Config
 
 
 @njit(cache=True)
-def bounds_with_ramps(previous, released, ramped_cables, steps_left, returning, slacks, margin_steps, pause, t_min,
-                      t_max, step, ramp_step):
+def bounds_with_ramps(previous, released, ramped_cables, steps_left, returning, slacks, margin_steps, pause, held,
+                      t_min, t_max, step, ramp_step):
     """The bounds per platform and cable: within ``step`` of the ``previous``
     setpoints and the tension limits, a released cable at the minimum, a
     ramped one (``ramped_cables``, stacked indices, the commitments in order,
@@ -42,8 +43,8 @@ def bounds_with_ramps(previous, released, ramped_cables, steps_left, returning, 
     or its release, and whether a ramp (down or back) runs. The ramp is linear
     to the minimum ``margin_steps`` before the predicted contact, never above
     the last setpoint; held where it is while the platform's ``slacks``
-    (equilibrium given way) exceed ``pause``, when a returning cable rises at
-    the step limit instead."""
+    (equilibrium given way) exceed ``pause``. A returning cable keeps to its
+    ramp step only while the slack is within ``held`` (equilibrium held)."""
     platforms, cables = previous.shape
     ramp = np.full((platforms, cables), np.inf)
     ramped = np.zeros(platforms, np.bool_)
@@ -55,7 +56,7 @@ def bounds_with_ramps(previous, released, ramped_cables, steps_left, returning, 
         ramped[p] = True
     for k in range(len(returning)):
         p, c = returning[k] // cables, returning[k] % cables
-        if slacks[p] <= pause:
+        if slacks[p] <= held:
             ramp[p, c] = min(ramp[p, c], previous[p, c] + ramp_step)
             ramped[p] = True
     lower, upper = np.empty_like(previous), np.empty_like(previous)
@@ -80,12 +81,14 @@ class ReleaseRamps:
     ramp_step: float  # N per control step at the release ramp rate
     margin_steps: float  # the commit margin, in control steps
     pause_slack: float  # N: a ramp pauses while its platform's equilibrium slack exceeds it
+    held_slack: float  # N: equilibrium holds within this slack; a cable ramps back only then
 
     @classmethod
     def of(cls, config: Config) -> ReleaseRamps:
         i, period = config.interference, config.control.period_s
         return cls(i.ieta_enabled, config.tension.min_n, config.tension.max_n, i.max_tension_rate_n_s * period,
-                   i.release_ramp_rate_n_s * period, i.commit_margin_s * config.control.rate_hz, i.ramp_pause_slack_n)
+                   i.release_ramp_rate_n_s * period, i.commit_margin_s * config.control.rate_hz, i.ramp_pause_slack_n,
+                   i.slack_tolerance_n)
 
     def need(self, tension: float) -> float:
         """The steps a cable's ramp needs from its last setpoint ``tension`` to the minimum, plus the commit margin."""
@@ -105,4 +108,4 @@ class ReleaseRamps:
             return np.full(previous.shape, self.t_min), np.where(released, self.t_min, self.t_max), np.zeros(n, bool), \
                 np.zeros(n, bool)
         return bounds_with_ramps(previous, released, ramped_cables, steps_left, returning, slacks, self.margin_steps,
-                                 self.pause_slack, self.t_min, self.t_max, self.step, self.ramp_step)
+                                 self.pause_slack, self.held_slack, self.t_min, self.t_max, self.step, self.ramp_step)
