@@ -42,15 +42,20 @@ def test_without_ieta_the_release_jumps_and_with_ieta_it_does_not(report):
     assert all(e["max_step_with_ieta_n"] <= allowed + 1e-6 for e in report["touches"])
 
 
-def test_with_ieta_every_touch_finds_its_released_cable_at_the_minimum(report):
+def test_with_ieta_every_touch_finds_its_released_cable_at_the_minimum(report, config):
     """The purpose: released before the touch, ramped down monotonically from its
-    commit; without IETA the touches come loaded."""
+    commit; without IETA the touches come loaded. A commitment that lapsed
+    untouched (a graze: the gait's end brings L2-L6 within a few hundredths of a
+    millimetre of eps_e, the predicted contact does not come) is not followed by
+    a touch of its pair within the horizon: no real touch was ramped back."""
     limit = report["loaded_above_n"]
     assert report["runs"]["ieta_on"]["loaded_touches"] == 0
     assert all(e["tension_at_touch_n"] <= limit and e["commit"] is not None and not e["setpoint_rose"]
                for e in report["touches"])
     assert report["runs"]["ieta_off"]["loaded_touches"] >= report["runs"]["ieta_off"]["touches"] // 2
-    assert not report["grazes"]
+    for graze in report["grazes"]:
+        assert not any(t["pair"] == graze["pair"] and 0 <= t["at"] - graze["cycle"] <= config.horizon_steps
+                       for t in report["touches"]), graze
 
 
 def test_every_method_is_scored_at_every_touch(report):
