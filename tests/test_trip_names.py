@@ -139,4 +139,5 @@ def _update_with(config, setpoints):
                                                      pose=np.asarray(pc.home, float)),
                                  otd=SimpleNamespace(solved=True, status="solved"), setpoints=setpoints[p])
                  for p, pc in enumerate(config.platforms)]
-    return SimpleNamespace(platforms=platforms, management=SimpleNamespace(fault_kind=None, fault=None))
+    return SimpleNamespace(platforms=platforms, management=SimpleNamespace(fault_kind=None, fault=None,
+                                                                           folded=np.full(setpoints.shape, np.nan)))

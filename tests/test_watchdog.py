@@ -17,7 +17,8 @@ def _update(config, otd_solved=(True, True), fault_kind=None):
                                  otd=SimpleNamespace(solved=s, status="OSQP_SOLVED" if s else "OSQP_MAX_ITER_REACHED"),
                                  setpoints=np.full(8, 100.0))
                  for s, pc in zip(otd_solved, config.platforms)]
-    management = SimpleNamespace(fault_kind=fault_kind, fault=None if fault_kind is None else "L2-L6")
+    management = SimpleNamespace(fault_kind=fault_kind, fault=None if fault_kind is None else "L2-L6",
+                                 folded=np.full((len(config.platforms), 8), np.nan))  # no cable released
     return SimpleNamespace(platforms=platforms, management=management)
 
 
