@@ -69,7 +69,7 @@ from cdli_hil.drivers.cia402 import (
 )
 from cdli_hil.drivers.codec import FrameCodec
 from firmware_sim.faults import Fault
-from firmware_sim.node import RIG, FirmwareNodes, saturate_into, stale_into
+from firmware_sim.node import RIG, FirmwareNodes, stale_into
 
 NMT_COMMAND_ID, NMT_START, NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x000, 0x01, 0x81, 0x82
 NMT_OPERATIONAL = 5
@@ -315,36 +315,16 @@ class Cia402Nodes(FirmwareNodes):
             return  # it never reached the nodes
         self._apply_rpdos()
         self._brakes_follow_states()
-        if self.cycle is not None:
-            self.prototype.advance((elapsed - self.elapsed) * self.period)
-        self.cycle, self.elapsed = k, elapsed
-        if self.lockstep:
-            self._brake_stale_winches(float(self.elapsed), float(round(self.timeout / self.period)))
-        t = self.elapsed * self.period
+        t = self._run_periods(k, elapsed)
         stamp = self.stamp()
-        if self._physics_faults:
-            self._apply_physics_faults(t)
-        readings, brake = self._readings, self.prototype.winches.brake
-        self.prototype.sample_into(readings, self._at)
-        self.prototype.feet_into(self._feet)
-        if self._sensor_faults:
-            self._apply_sensor_faults(t)
-        if "winch_fault_flag" in self.faults.kinds:
-            for p, i, node in self._winches:
-                self._flags[p, i] = self.faults.active("winch_fault_flag", node, t) is not None
-        saturate_into(readings, self._low, self._high, self._at, self._fault_at, self._flags, self._max_tension,
-                      brake, self._faulty)
+        readings = self._readings
+        self._sample(t)
         for j in np.flatnonzero(self._faulty[self._platforms, self._cables]):
             flagged = self._flags[self._platforms[j], self._cables[j]]
             self._fault(j, EMCY_GENERIC if flagged else EMCY_EXCESS_TORQUE)
         self._brakes_follow_states()
         # The answer: the truth, the drives' TPDOs, the sensors' frames.
-        counters, silenced = self._counters, ()
-        counters[:] = k
-        if self.faults.kinds:
-            faulted = [self._faulted(message, k, heartbeat=False) for message in self._answers]
-            silenced = {m for m, alive in enumerate(faulted) if alive is None}
-            counters[:] = [k if alive is None else alive for alive in faulted]
+        counters, silenced = self._answer_counters(k)
         frames = self._answer_block.encode(readings, counters)
         send = self.port.send
         for m in range(self._truth_count):

@@ -276,35 +276,12 @@ class FirmwareNodes:
             elapsed = self.elapsed + gap
         if "sync_loss" in self.faults.kinds and self.faults.active("sync_loss", RIG, elapsed * self.period):
             return  # it never reached the nodes: no period run, no answer
-        if self.cycle is not None:
-            self.prototype.advance((elapsed - self.elapsed) * self.period)
-        self.cycle, self.elapsed = k, elapsed
-        if self.lockstep:
-            # Counted in whole cycles, so the limit does not hang on round-off.
-            self._brake_stale_winches(float(self.elapsed), float(round(self.timeout / self.period)))
-        t = self.elapsed * self.period
+        t = self._run_periods(k, elapsed)
         stamp = t if self.lockstep else None
-        if self._physics_faults:
-            self._apply_physics_faults(t)
-        readings, brake = self._readings, self.prototype.winches.brake
-        self.prototype.sample_into(readings, self._at)  # the true poses too: the simulator's node has no flag to raise
-        self.prototype.feet_into(self._feet)
-        if self._sensor_faults:
-            self._apply_sensor_faults(t)
-        if "winch_fault_flag" in self.faults.kinds:
-            for p, i, node in self._winches:
-                self._flags[p, i] = self.faults.active("winch_fault_flag", node, t) is not None
-        # A winch whose reading its frame cannot carry says so with its fault flag, a sensor with its saturation
-        # flag; a winch brakes on its own faults: its fault flag, or over-tension.
-        if saturate_into(readings, self._low, self._high, self._at, self._fault_at, self._flags, self._max_tension,
-                         brake, self._faulty):
+        readings = self._readings
+        if self._sample(t):
             self.prototype.engage_brakes(self._faulty)
-        counters, silenced = self._counters, ()
-        counters[:] = k
-        if self.faults.kinds:
-            faulted = [self._faulted(message, k, heartbeat=False) for message in self._answers]
-            silenced = {m for m, alive in enumerate(faulted) if alive is None}
-            counters[:] = [k if alive is None else alive for alive in faulted]
+        counters, silenced = self._answer_counters(k)
         send = self.port.send  # as _put sends, less its call per frame
         for m, ((frame_id, fd), data) in enumerate(zip(self._answer_sends, self._answer_block.encode(readings,
                                                                                                      counters))):
@@ -316,6 +293,49 @@ class FirmwareNodes:
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
+
+    def _run_periods(self, k: int, elapsed: int) -> float:
+        """The physics run to SYNC(k), ``elapsed`` periods from the start (the
+        winches braked that waited too long for a setpoint, the physics faults
+        applied); its time."""
+        if self.cycle is not None:
+            self.prototype.advance((elapsed - self.elapsed) * self.period)
+        self.cycle, self.elapsed = k, elapsed
+        if self.lockstep:
+            # Counted in whole cycles, so the limit does not hang on round-off.
+            self._brake_stale_winches(float(self.elapsed), float(round(self.timeout / self.period)))
+        t = self.elapsed * self.period
+        if self._physics_faults:
+            self._apply_physics_faults(t)
+        return t
+
+    def _sample(self, t: float) -> bool:
+        """The readings at ``t`` into ``self._readings`` (the true poses and feet
+        too: the simulator's node has no flag to raise), the sensor faults and
+        the winches' fault flags applied, the readings saturated; whether a winch
+        faulted (``self._faulty``): its fault flag, or over-tension. A winch
+        whose reading its frame cannot carry says so with its fault flag, a
+        sensor with its saturation flag."""
+        readings = self._readings
+        self.prototype.sample_into(readings, self._at)
+        self.prototype.feet_into(self._feet)
+        if self._sensor_faults:
+            self._apply_sensor_faults(t)
+        if "winch_fault_flag" in self.faults.kinds:
+            for p, i, node in self._winches:
+                self._flags[p, i] = self.faults.active("winch_fault_flag", node, t) is not None
+        return bool(saturate_into(readings, self._low, self._high, self._at, self._fault_at, self._flags,
+                                  self._max_tension, self.prototype.winches.brake, self._faulty))
+
+    def _answer_counters(self, k: int) -> tuple[np.ndarray, set[int] | tuple[()]]:
+        """The alive counter of each answer message for SYNC(k), and the answers the faults silence."""
+        counters, silenced = self._counters, ()
+        counters[:] = k
+        if self.faults.kinds:
+            faulted = [self._faulted(message, k, heartbeat=False) for message in self._answers]
+            silenced = {m for m, alive in enumerate(faulted) if alive is None}
+            counters[:] = [k if alive is None else alive for alive in faulted]
+        return counters, silenced
 
     def _apply_physics_faults(self, t: float) -> None:
         faults = self.faults
