@@ -321,17 +321,10 @@ def test_two_programs_on_the_cia402_rig_reproduce_the_in_process_run(tmp_path):
     processes over a bus between them (an interface-local udp_multicast group):
     the CANopen boot-up, the SDO configuration and the closed loop give the same
     log, bit for bit, as the in-process run: nothing but frames crosses."""
-    from twoprocess import LocalBus, spawn_controller, spawn_firmware, stop_process
+    from twoprocess import run_both
 
-    bus = LocalBus.new()
-    common = ("--config", str(CIA402_CONFIG), "--lockstep", "--duration", "1")
-    firmware = spawn_firmware(bus, *common)
-    try:
-        controller = spawn_controller(bus, tmp_path / "two", *common)
-        output, _ = controller.communicate(timeout=300)
-    finally:
-        stop_process(firmware)
-    assert controller.returncode == 0, output
+    code, output = run_both(tmp_path / "two", "--config", str(CIA402_CONFIG), "--lockstep", "--duration", "1")
+    assert code == 0, output
     two = json.loads((tmp_path / "two" / "summary.json").read_text())
     one = simulate(load_config(CIA402_CONFIG).with_duration(1.0), tmp_path / "one", show_progress=False).summary
     assert two["safety_state"] == "ok" and two["cycles"] == 100

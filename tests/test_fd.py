@@ -174,17 +174,10 @@ def test_two_processes_at_1_khz_on_can_fd_reproduce_the_in_process_run(tmp_path,
     1 kHz: accepted by the bus-load check, FD frames with the bit-rate switch,
     and the in-process simulate's very log."""
     pytest.importorskip("msgpack", reason="python-can's udp_multicast interface needs msgpack")
-    from twoprocess import LocalBus, spawn_controller, spawn_firmware, stop_process
+    from twoprocess import run_both
 
-    bus = LocalBus.new()
-    options = ["--config", str(FD_CONFIG), "--lockstep", "--rate", "1000", "--duration", "0.3"]
-    firmware = spawn_firmware(bus, *options)
-    try:
-        controller = spawn_controller(bus, tmp_path / "two", *options)
-        output, _ = controller.communicate(timeout=300)
-    finally:
-        stop_process(firmware)
-    assert controller.returncode == 0, output
+    code, output = run_both(tmp_path / "two", "--config", str(FD_CONFIG), "--lockstep", "--rate", "1000", "--duration", "0.3")
+    assert code == 0, output
     two = json.loads((tmp_path / "two" / "summary.json").read_text())
     assert two["safety_state"] == "ok" and two["cycles"] == 300
     assert two["bus_load"]["accepted"] and not two["bus_load"]["ignored"]

@@ -83,3 +83,16 @@ def stop_process(proc: subprocess.Popen) -> None:
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def run_both(out: Path, *options: str, timeout_s: float = 300.0) -> tuple[int, str]:
+    """``python -m firmware_sim`` and ``run`` with the same ``options`` on a bus of
+    their own, the controller writing into ``out``: its exit code and output."""
+    bus = LocalBus.new()
+    firmware = spawn_firmware(bus, *options)
+    try:
+        controller = spawn_controller(bus, out, *options)
+        output, _ = controller.communicate(timeout=timeout_s)
+    finally:
+        stop_process(firmware)
+    return controller.returncode, output
