@@ -613,7 +613,9 @@ def _merge(base: dict, over: dict, origins: dict[str, Path], path: Path, prefix:
             base[key] = value
             for stale in [k for k in origins if k.startswith(f"{dotted}.")]:
                 del origins[stale]
-            origins[dotted] = path
+            # a table the base has not: each of its keys is this file's (a path in it is relative to it)
+            origins.update({leaf: path for leaf in _leaves(value, f"{dotted}.")} if isinstance(value, dict)
+                           else {dotted: path})
 
 
 def _leaves(table: dict, prefix: str = ""):

@@ -70,9 +70,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         nodes = nodes_on_bus(config, bus, args.lockstep, faults, args.log, options.bitrate_switch)
-    except ValueError as exc:  # a scenario's fault of an unknown kind or message
+    except ValueError as exc:  # a scenario's fault of an unknown kind or message; a rig's table (ConfigError) names its file
         bus.shutdown()
-        print(f"firmware_sim: error: {args.scenario}: {exc}", file=sys.stderr)
+        where = "" if isinstance(exc, ConfigError) or args.scenario is None else f"{args.scenario}: "
+        print(f"firmware_sim: error: {where}{exc}", file=sys.stderr)
         return 1
     cycles = None if args.duration is None else int(round(config.trial.duration_s / config.control.period_s))
     try:

@@ -339,3 +339,24 @@ def test_no_dbc_frame_is_in_canopens_heartbeat_range():
         inside = [m.name for m in codec.db.messages if 0x701 <= m.frame_id <= 0x77F]
         assert inside == [], dbc
         assert any(m.name.startswith("HB_") for m in codec.db.messages), dbc
+
+
+def test_an_including_config_keeps_the_eds_of_the_file_that_names_it(tmp_path):
+    """A config elsewhere that includes the CiA 402 one (and changes another
+    table) runs the drives of the EDS beside that file; one that names its own
+    EDS is read relative to itself, and a missing one is one line naming the
+    file and key, from the simulator as from the stack."""
+    import subprocess
+    import sys
+
+    beside = tmp_path / "lab.toml"
+    beside.write_text(f'include = "{CIA402_CONFIG}"\n[control]\nlockstep_timeout_s = 10.0\n')
+    assert load_cia402(load_config(beside)).eds == (CONFIG_DIR / "cdli_winch_drive.eds").resolve()
+    own = tmp_path / "own.toml"
+    own.write_text(f'include = "{CIA402_CONFIG}"\n[cia402]\neds = "nothere.eds"\n')
+    with pytest.raises(ConfigError, match=rf"{own}: \[cia402.eds\] no EDS file {tmp_path / 'nothere.eds'}"):
+        load_cia402(load_config(own))
+    done = subprocess.run([sys.executable, "-m", "firmware_sim", "--config", str(own), "-i", "virtual", "-c", "lab",
+                           "--lockstep", "--duration", "0.1"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and done.stderr.splitlines() == [
+        f"firmware_sim: error: {own}: [cia402.eds] no EDS file {tmp_path / 'nothere.eds'}"]
