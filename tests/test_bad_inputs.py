@@ -8,21 +8,23 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cdli_hil.drivers.bus import BusError, BusOptions, open_bus
+from cdli_hil.tomlfile import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 TOML = (ROOT / "config" / "cdli.toml").read_text()
 DBC = (ROOT / "config" / "cdli.dbc").read_text()
 
 
-def _simulate(tmp_path, toml=TOML, dbc=DBC):
+def _simulate(tmp_path, toml=TOML, dbc=DBC, duration="0.2"):
     (tmp_path / "cdli.toml").write_text(toml)
     (tmp_path / "cdli.dbc").write_text(dbc)
     out = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "cdli_hil.cli", "simulate", "--config", str(tmp_path / "cdli.toml"),
-                           "--out", str(out), "--quiet", "--duration", "0.2"], capture_output=True, text=True, timeout=120)
+                           "--out", str(out), "--quiet", "--duration", duration], capture_output=True, text=True, timeout=120)
     return proc, out
 
 
@@ -58,6 +60,38 @@ def test_geometry_without_wrench_closure_at_home(tmp_path):
                                                (-1.5, 0.8), (-1.5, 0.1), (-1.4, 0.7), (-1.4, 0.2)], start=1))
     proc, out = _simulate(tmp_path, TOML[:a] + "anchors = [\n" + rows + "]\n" + TOML[b:])
     _assert_refused(proc, out, "cdli.toml", "platform.left.anchors", "no wrench closure at the home pose")
+
+
+def test_a_prescribed_gait_beyond_the_safe_box(tmp_path):
+    """A long step at a low cadence: the stance carries the foot back by speed x
+    stance fraction x stride, 1.34 m/s x 0.6 x 1.257 s = 1.01 m, half of it beyond the
+    box's 0.5 m. Unrefused, the watchdog stopped this walker at cycle 121 (t = 1.21 s,
+    `pose_out_of_box`, x offset 0.503 m); refused, nothing moves, and the line says where."""
+    toml = re.sub(r"^cadence_steps_per_min = .*$", "cadence_steps_per_min = 95.4545", TOML, count=1, flags=re.M)
+    toml = re.sub(r"^speed_m_s = .*$", "speed_m_s = 1.3371", toml, count=1, flags=re.M)
+    proc, out = _simulate(tmp_path, toml, duration="3.0")
+    _assert_refused(proc, out, "cdli.toml", "[walker]", "leaves the safe box", "platform left", "x offset 0.50",
+                    "safe_box_high 0.5")
+    assert len(proc.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_a_prescribed_gait_within_the_safe_box_is_not_refused():
+    """The refusal is exactly the box: a walker that reaches 1 cm short of it passes."""
+    import dataclasses
+
+    from cdli_hil.config import load_config
+    from cdli_hil.control.gait import GaitTrajectory
+    from cdli_hil.cycle.controller import check_gait_in_box
+
+    config = load_config(ROOT / "config" / "cdli.toml")
+    low, high = config.safety.safe_box_low, config.safety.safe_box_high
+    reach = max(np.abs(GaitTrajectory.of_platform(config, i).poses(np.arange(0.0, config.trial.duration_s, 0.001))
+                       - p.home).max(axis=0)[0] for i, p in enumerate(config.platforms))
+    check_gait_in_box(dataclasses.replace(config, safety=dataclasses.replace(
+        config.safety, safe_box_low=np.r_[-reach - 0.01, low[1:]], safe_box_high=np.r_[reach + 0.01, high[1:]])))
+    with pytest.raises(ConfigError, match="x offset"):
+        check_gait_in_box(dataclasses.replace(config, safety=dataclasses.replace(
+            config.safety, safe_box_low=np.r_[-reach + 0.01, low[1:]], safe_box_high=np.r_[reach - 0.01, high[1:]])))
 
 
 def test_dbc_without_a_needed_message(tmp_path):

@@ -176,8 +176,9 @@ def test_the_walkers_spec_draws_100_walkers_for_every_predictor(tmp_path):
 
 def test_the_releases_per_predictor_count_touches_trips_and_the_worst_figures():
     """Per IETA method: the touches pooled over its trials, the share unloaded, trips by
-    safety state (a trial not run to its end is one), the largest felt change and slack,
-    the commit's error (the median of the trials' medians, the largest)."""
+    safety state (a trial not run to its end is one; one refused before the rig moved is
+    not, and is counted apart), the largest felt change and slack, the commit's error (the
+    median of the trials' medians, the largest)."""
     def row(method, touches, unloaded, state="ok", felt=(1.0, 2.0), slack=1.0, errors=(0.5, 1.0), status=cp.DONE):
         return {"ieta_method": method, "status": status, "exit_code": ExitCode.OK if state == "ok" else ExitCode.SAFE_STATE,
                 "safety_state": state, "touches": touches, "touches_unloaded": unloaded, "touches_committed": touches,
@@ -186,14 +187,16 @@ def test_the_releases_per_predictor_count_touches_trips_and_the_worst_figures():
 
     rows = [row("stride", 10, 10), row("stride", 8, 7, felt=(6.0, None), slack=3.0, errors=(1.5, 4.0)),
             row("quartic", 9, 5, state="uid", slack=21.0),
-            {"ieta_method": "quartic", "status": cp.TIMEOUT, "exit_code": None}]
+            {"ieta_method": "quartic", "status": cp.TIMEOUT, "exit_code": None},
+            {"ieta_method": "stride", "status": cp.FAILED, "exit_code": ExitCode.ERROR}]
     stride, quartic = cp.release_summary(rows, "ieta_method")
-    assert (stride["trials"], stride["trips"], stride["touches"], stride["unloaded"]) == (2, 0, 18, 17)
+    assert (stride["trials"], stride["refused"], stride["trips"], stride["touches"], stride["unloaded"]) == (3, 1, 0, 18, 17)
     assert stride["unloaded_share"] == pytest.approx(17 / 18) and stride["felt_max_n"] == 6.0
     assert (stride["slack_max_n"], stride["error_median_steps"], stride["error_max_steps"]) == (3.0, 1.0, 4.0)
     assert (quartic["trips"], quartic["trip_kinds"], quartic["touches"]) == (2, {"timeout": 1, "uid": 1}, 9)
     text = cp.format_releases([stride, quartic], "ieta_method")
-    assert "17 (94.4 %)" in text and "2 timeout:1 uid:1" in text
+    assert "17 (94.4 %)" in text and "2 timeout:1 uid:1" in text and "3 (1 refused)" in text
+    assert quartic["refused"] == 0
 
 
 @pytest.mark.parametrize("body, key, reason", [

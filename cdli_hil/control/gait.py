@@ -229,6 +229,18 @@ class GaitTrajectory:
         derivatives_into(*self.kernel_args(), float(t), out)
         return out
 
+    def first_outside(self, low: np.ndarray, high: np.ndarray, period_s: float) -> tuple[float, int, float] | None:
+        """Where the gait first leaves the box ``low`` < pose - home < ``high``
+        (6,), sampled every ``period_s`` over the trial: (time, axis, offset),
+        or None when it never does."""
+        times = np.arange(0.0, self.duration_s + period_s / 2, period_s)
+        offsets = self.poses(times) - self.home
+        outside = (offsets < low) | (offsets > high)
+        if not outside.any():
+            return None
+        k, axis = np.argwhere(outside)[0]
+        return float(times[k]), int(axis), float(offsets[k, axis])
+
     def poses(self, times: np.ndarray) -> np.ndarray:
         """The desired pose at each of ``times`` (n, 6), as row 0 of
         :meth:`derivatives` gives it, in one compiled pass over the times

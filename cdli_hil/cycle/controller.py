@@ -30,6 +30,7 @@ from ..control.recentring import SelfPacedBelt
 from ..interference.manager import InterferenceManager, PlatformView
 from ..kinematics.dkp import DkpResult, solve_dkp
 from ..kinematics.geometry import cable_lengths, wrench_matrix_at
+from ..tomlfile import ConfigError
 from .data import CycleInputs, CycleUpdate, PlatformCycle
 
 if TYPE_CHECKING:
@@ -218,6 +219,29 @@ class HapticLoop:
         return answer.wrench, answer.in_contact
 
 
+POSE_AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+def check_gait_in_box(config: Config, trajectories: list[GaitTrajectory] | None = None) -> None:
+    """Refuse a prescribed gait (``trajectories``, the config's unless given)
+    that leaves ``[safety]``'s safe box, before the rig moves: the watchdog
+    would stop it there (``pose_out_of_box``) on the first stride that reaches
+    out so far. A stance carries the foot back by speed x stance fraction x
+    stride time, which a long step at a low cadence makes longer than the box."""
+    safety = config.safety
+    if trajectories is None:
+        trajectories = [GaitTrajectory.of_platform(config, i) for i in range(len(config.platforms))]
+    for platform, trajectory in zip(config.platforms, trajectories):
+        outside = trajectory.first_outside(safety.safe_box_low, safety.safe_box_high, config.control.period_s)
+        if outside is not None:
+            t, axis, offset = outside
+            side, bound = (("high", safety.safe_box_high) if offset > 0 else ("low", safety.safe_box_low))
+            raise ConfigError(config.path, "walker", f"the prescribed gait leaves the safe box: platform {platform.name} "
+                              f"at t = {t:.3f} s, {POSE_AXES[axis]} offset {offset:.3f} beyond [safety] "
+                              f"safe_box_{side} {bound[axis]:g} (the stance carries the foot "
+                              f"{config.gait.stance_excursion_m:.3f} m: speed x stance_fraction x stride)")
+
+
 class Controller:
     """Both platforms' update step: in ``[control] mode`` "prescribed" on the
     gait, in "haptic" on the admittance against ``environment`` (the one
@@ -229,6 +253,8 @@ class Controller:
         self.management = InterferenceManager(config, ORDER)
         self.released = np.zeros((len(self.platforms), CABLES_PER_PLATFORM), bool)  # the last cycle's released cables
         self.haptic: HapticLoop | None = None
+        if config.control.mode == "prescribed":
+            check_gait_in_box(config, [pc.trajectory for pc in self.platforms])
         if config.control.mode == "haptic":
             if environment is None:
                 # imported here: the physics engine behind it costs the prescribed mode nothing

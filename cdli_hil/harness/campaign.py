@@ -605,8 +605,11 @@ def format_campaign(campaign: Campaign, rows: list[dict]) -> str:
 
 
 def release_summary(rows: list[dict], axis: str) -> list[dict]:
-    """Per value of ``axis`` (the IETA method, say): its trials, the trips
-    (ended in the safe state, or not run to their end; by safety state), the physical touches
+    """Per value of ``axis`` (the IETA method, say): its trials, those refused
+    (failed before the rig moved: a prescribed gait that leaves the safe box
+    is refused by the controller, say; the reasons are in the list of failed
+    trials), the trips (ended in the safe state, or not run to their end; by
+    safety state), the physical touches
     and the share unloaded (the released cable at most ``UNLOADED`` x the
     minimum tension at the touch), the largest felt change at a release and
     equilibrium slack over its trials, and the chosen predictor's error at the
@@ -618,9 +621,10 @@ def release_summary(rows: list[dict], axis: str) -> list[dict]:
         touches = sum(r.get("touches") or 0 for r in group)
         unloaded = sum(r.get("touches_unloaded") or 0 for r in group)
         medians = [r["commit_error_median_steps"] for r in group if r.get("commit_error_median_steps") is not None]
-        tripped = [r for r in group if r["status"] != DONE or r.get("exit_code") != ExitCode.OK]
+        refused = [r for r in group if r["status"] == FAILED]
+        tripped = [r for r in group if r["status"] not in (DONE, FAILED) or r.get("exit_code") == ExitCode.SAFE_STATE]
         out.append({
-            axis: value, "trials": len(group), "trips": len(tripped),
+            axis: value, "trials": len(group), "refused": len(refused), "trips": len(tripped),
             "trip_kinds": dict(sorted(collections.Counter(r.get("safety_state") or r["status"] for r in tripped).items())),
             "touches": touches, "unloaded": unloaded, "unloaded_share": unloaded / touches if touches else None,
             "committed": sum(r.get("touches_committed") or 0 for r in group),
@@ -637,7 +641,7 @@ def release_summary(rows: list[dict], axis: str) -> list[dict]:
 def format_releases(summary: list[dict], axis: str, markdown: bool = False) -> str:
     """:func:`release_summary` as a text table (or a Markdown one, for the README)."""
     heads = [axis, "trials", "trips", "touches", "unloaded", "felt N", "slack N", "error steps (median, max)"]
-    body = [[str(s[axis]), str(s["trials"]),
+    body = [[str(s[axis]), f"{s['trials']} ({s['refused']} refused)" if s["refused"] else str(s["trials"]),
              " ".join([str(s["trips"]), *(f"{k}:{n}" for k, n in s["trip_kinds"].items())]), str(s["touches"]),
              "-" if s["unloaded_share"] is None else f"{s['unloaded']} ({100 * s['unloaded_share']:.1f} %)",
              _fmt(s["felt_max_n"], ".1f"), _fmt(s["slack_max_n"], ".1f"),

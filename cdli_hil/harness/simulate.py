@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..config import Config
+from ..cycle.controller import check_gait_in_box
 from ..cycle.data import CycleInputs
 from ..cycle.rig import Rig, RigError, rig_factory
 from ..drivers.bus import BusOptions
@@ -96,6 +97,8 @@ def simulate(config: Config, out: Path, lockstep: bool = True, show_progress: bo
     Raises :class:`SimulatorError` when the simulator stopped on an error
     (the run folder is written all the same)."""
     bus_load = admit_schedule(config, ignore_bus_load)  # before the run folder: a refused run leaves none
+    if config.control.mode == "prescribed":
+        check_gait_in_box(config)
     prepare_run_folder(out, overwrite, can_log)
     options = BusOptions(interface="virtual", channel=SIM_CHANNEL)
     mode = "lock-step" if lockstep else "real-time"
