@@ -4,6 +4,15 @@ Cycle-driven like the real firmware: on SYNC(k) the nodes first let the
 prototype run one control period under the setpoints they hold (none before the
 first SYNC), then sample and answer with frames stamped for k, their readings
 coded whole (:class:`~cdli_hil.drivers.codec.FrameBlock`, the controller's codec).
+On the wall clock the same is done ahead, so that the answer leaves as its SYNC
+comes: once cycle k's setpoints are all in (every brake released), or
+``AHEAD_SHARE`` of the period after SYNC(k) whatever came, the period k -> k+1
+is run and its readings sampled; SYNC(k+1) then only codes and sends them (the
+brakes changed since as they are now). A setpoint later than that acts from
+k+1 on, as one after SYNC(k+1) does; a SYNC that skipped cycles runs the rest of
+its periods and samples afresh; with ``sync_loss`` faults (a SYNC whose period
+must not run) nothing is run ahead, nor by the CiA 402 drives (their RPDOs act
+at SYNC).
 Brake commands are applied as they arrive; setpoints wait for the next frame
 that is none (in lock-step; on the wall clock they are applied at once), then
 are decoded in one call and applied, each winch's last: every SYNC and brake
@@ -41,6 +50,9 @@ from firmware_sim.prototype import Prototype
 
 RIG = "RIG"  # the target of faults acting on the whole rig
 MAX_SKIPPED_CYCLES = 1000  # a longer SYNC gap is a restarted controller
+# Wall clock: the share of a period after SYNC(k) past which the answer to SYNC(k+1) is computed
+# without waiting for more setpoints (late ones act a period later); the rest is the computation's.
+AHEAD_SHARE = 0.7
 STATE_OPERATIONAL, STATE_BRAKED = 1, 2
 SENSOR_FAULTS = ("encoder_freeze", "encoder_jump", "tension_drift", "wrench_saturation", "wrench_nan", "wrench_freeze")
 PHYSICS_FAULTS = ("estop", "cable_break", "winch_stuck")
@@ -143,6 +155,12 @@ class FirmwareNodes:
             raise ValueError(f"{config.dbc_path}: a winch's setpoint is carried by more than one message")
         self._arrived_rows: list[int] = []
         self._arrived_frames: list[bytes] = []
+        # Wall clock: the setpoint messages come since the last SYNC, when it came (None: nothing to run
+        # ahead), the elapsed periods the physics was run to ahead of it (None: not yet), and the brakes then.
+        self._rows_in: set[int] = set()
+        self._synced_at: float | None = None
+        self._ahead: int | None = None
+        self._ahead_brake = np.zeros(self._last_setpoint.shape, bool)
         # A cycle's setpoints as they usually come, every message once in order: its cells concatenated once.
         self._every_row = list(range(len(binding.setpoints)))
         self._every_cell = tuple(np.concatenate(column) for column in zip(*self._setpoint_cells))
@@ -159,6 +177,7 @@ class FirmwareNodes:
         self._lengths, self._tensions, self._wrench, self._saturated = (
             layout.view(self._readings, q) for q in (Quantity.LENGTH, Quantity.TENSION, Quantity.WRENCH,
                                                      Quantity.FORCE_SATURATED))
+        self._brakes_read = layout.view(self._readings, Quantity.BRAKE)  # an answer run ahead: brakes changed since
         shape = self._last_setpoint.shape
         self._flags = np.zeros(shape, bool)  # the injected winch fault flags (winch_fault_flag)
         self._faulty, self._stale = np.zeros(shape, bool), np.zeros(shape, bool)
@@ -210,7 +229,9 @@ class FirmwareNodes:
                 self._arrived_rows.append(row)
                 self._arrived_frames.append(data)
                 if not self.lockstep:
+                    self._rows_in.add(row)
                     self._apply_setpoints()
+                    self._answer_ahead_if_due(time.monotonic())
             return
         self._apply_setpoints()  # those that came before this frame
         codec = self.codec.by_id(frame_id)
@@ -228,6 +249,8 @@ class FirmwareNodes:
                 self.prototype.engage_brakes()
             else:
                 self.prototype.release_brakes()
+                if not self.lockstep:  # a release after the setpoints: the period may run now
+                    self._answer_ahead_if_due(time.monotonic())
 
     def _apply_setpoints(self) -> None:
         """The setpoint frames that arrived, in one decoding, each winch's last one
@@ -276,11 +299,22 @@ class FirmwareNodes:
             elapsed = self.elapsed + gap
         if "sync_loss" in self.faults.kinds and self.faults.active("sync_loss", RIG, elapsed * self.period):
             return  # it never reached the nodes: no period run, no answer
-        t = self._run_periods(k, elapsed)
+        ahead, self._ahead, self._rows_in = self._ahead, None, set()
+        if ahead is not None and gap == 1:  # its answer was sampled ahead: the brakes changed since as they are
+            self.cycle, self.elapsed, t = k, elapsed, elapsed * self.period
+            brake = self.prototype.winches.brake
+            changed = brake != self._ahead_brake
+            self._brakes_read[changed] = brake[changed]
+        else:
+            if ahead is not None:  # skipped or repeated: the physics is one period on already
+                self.elapsed, elapsed = ahead, max(elapsed, ahead)
+            t = self._run_periods(k, elapsed)
+            if self._sample(t):
+                self.prototype.engage_brakes(self._faulty)
+        if not self.lockstep and "sync_loss" not in self.faults.kinds:
+            self._synced_at = time.monotonic()  # the next period runs ahead of the next SYNC
         stamp = t if self.lockstep else None
         readings = self._readings
-        if self._sample(t):
-            self.prototype.engage_brakes(self._faulty)
         counters, silenced = self._answer_counters(k)
         send = self.port.send  # as _put sends, less its call per frame
         for m, ((frame_id, fd), data) in enumerate(zip(self._answer_sends, self._answer_block.encode(readings,
@@ -293,6 +327,35 @@ class FirmwareNodes:
         if self.lockstep and slot != self._heartbeat_slot:  # a heartbeat period began (skipped cycles included)
             self._heartbeat_slot = slot
             self._send_heartbeats(stamp)
+
+    def _answer_ahead_if_due(self, now: float) -> None:
+        """Wall clock: run the period after the last SYNC and sample the next
+        answer now (``now``, monotonic) if it is due: the cycle's setpoint
+        messages all came and no brake is engaged (a release follows the
+        setpoints it comes with), or ``AHEAD_SHARE`` of the period passed since
+        the SYNC. As the next SYNC would: the period run under the setpoints
+        held, the physics faults applied at its end, the readings sampled, a
+        winch that faulted braked."""
+        if self._synced_at is None or self._ahead is not None:
+            return
+        complete = len(self._rows_in) == len(self._setpoints) and not self.prototype.winches.brake.any()
+        if not complete and now - self._synced_at < AHEAD_SHARE * self.period:
+            return
+        elapsed = self.elapsed + 1
+        self.prototype.advance(self.period)
+        t = elapsed * self.period
+        if self._physics_faults:
+            self._apply_physics_faults(t)
+        if self._sample(t):
+            self.prototype.engage_brakes(self._faulty)
+        self._ahead = elapsed
+        self._ahead_brake[:] = self.prototype.winches.brake
+
+    def _ahead_due(self) -> float | None:
+        """When (monotonic) the next answer is to be run ahead at the latest; None when none waits."""
+        if self._synced_at is None or self._ahead is not None:
+            return None
+        return self._synced_at + AHEAD_SHARE * self.period
 
     def _run_periods(self, k: int, elapsed: int) -> float:
         """The physics run to SYNC(k), ``elapsed`` periods from the start (the
@@ -423,7 +486,8 @@ class FirmwareNodes:
             self._serving.set()
             started = heard = time.monotonic()
             while not self._stop.is_set():
-                msg = self.port.recv(timeout=poll_s)
+                due = None if self.lockstep else self._ahead_due()
+                msg = self.port.recv(timeout=poll_s if due is None else min(poll_s, due - time.monotonic()))
                 if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
                     self.handle(msg.arbitration_id, msg.data)  # a received frame's data: no one changes it
                 if cycles is not None:
@@ -439,6 +503,7 @@ class FirmwareNodes:
                     if slot != self._heartbeat_slot:
                         self._heartbeat_slot = slot
                         self._send_heartbeats(None)
+                    self._answer_ahead_if_due(now)  # after the stale winches braked: the period runs with them
         except Exception as exc:  # noqa: BLE001 - reported by stop()
             self.error = exc
 

@@ -382,3 +382,147 @@ def test_a_platform_target_freezes_all_its_encoders(config, codec):
     assert all(lengths(a, "L") == lengths(answers[2], "L") for a in answers[3:])
     assert lengths(answers[5], "R") != lengths(answers[2], "R")  # 20 N cannot hold the platforms: they move
     assert lengths(answers[2], "L") != lengths(answers[1], "L")
+
+
+def _setpoints(codec, k, skip=()):
+    """Cycle ``k``'s setpoint frames, each winch's tension its own and changing by cycle (none for ``skip``)."""
+    return [_frame(codec, f"SETPOINT_{side}{i}",
+                   {f"SETPOINT_{side}{i}_Tension": 150.0 + 10.0 * i + 15.0 * np.sin(0.7 * k + i)}, k)
+            for side in "LR" for i in range(1, 9) if f"{side}{i}" not in skip]
+
+
+def _answer_bytes(controller, codec):
+    """One answer's frames as sent, by message name (the stamps, and the heartbeats between answers, left out)."""
+    frames = {}
+    while (msg := controller.recv(timeout=2.0)) is not None:
+        name = codec.by_id(msg.arbitration_id).name
+        if not name.startswith("HB_"):
+            frames[name] = bytes(msg.data)
+        if name == "FTS_R_TORQUE":
+            return frames
+    raise AssertionError(f"the answer stopped after {sorted(frames)}")
+
+
+def _lockstep_and_wall_clock(config, name):
+    """The nodes in lock-step and on the wall clock (driven by hand: no thread), each with its controller's end."""
+    pairs = []
+    for lockstep in (True, False):
+        channel = f"fw-test-{name}-{lockstep}"
+        nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel), lockstep=lockstep)),
+                              lockstep=lockstep)
+        pairs.append((nodes, CanPort(open_bus(BusOptions(channel=channel), lockstep=lockstep))))
+    return pairs
+
+
+def test_a_wall_clock_answer_is_run_ahead_as_the_lock_step_one(config, codec):
+    """On the wall clock the answer to SYNC(k+1) is ready before SYNC(k+1) comes:
+    once cycle k's setpoints are all in (and the release that follows the first
+    ones), the period k -> k+1 has run under them, and SYNC(k+1) runs no physics,
+    only sends. It is the lock-step answer, byte for byte: the setpoints of cycle
+    k act over k -> k+1 in both, and the readings, noise and walker's load with them."""
+    (lock, lock_ctl), (wall, wall_ctl) = _lockstep_and_wall_clock(config, "ahead")
+    release = _frame(codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": 0, "BRAKE_CMD_Reason": 0}, 0)
+    period_steps = round(config.control.period_s / config.firmware.physics_dt_s)
+    try:
+        for k in range(40):
+            sync = _frame(codec, "SYNC", {"SYNC_Cycle": k}, k)
+            steps = wall.prototype.steps
+            for nodes in (lock, wall):
+                nodes.handle(*sync)
+            assert wall.prototype.steps == steps, f"SYNC({k}) ran physics on the wall clock"
+            assert _answer_bytes(wall_ctl, codec) == _answer_bytes(lock_ctl, codec), f"answer to SYNC({k})"
+            for frame in _setpoints(codec, k) + ([release] if k == 0 else []):
+                for nodes in (lock, wall):
+                    nodes.handle(*frame)
+            # Before SYNC(k+1): the wall-clock nodes have run the period, the lock-step ones wait for it.
+            assert wall.prototype.steps == lock.prototype.steps + period_steps
+        assert not wall.prototype.winches.brake.any()
+    finally:
+        for nodes, controller in ((lock, lock_ctl), (wall, wall_ctl)):
+            nodes.port.close()
+            controller.close()
+
+
+def test_a_brake_command_after_the_answer_was_run_ahead_is_in_that_answer(config, codec):
+    """A BRAKE_CMD that comes after cycle k's setpoints (so after the answer to
+    SYNC(k+1) was run ahead) acts from k+1 on, and the answer to SYNC(k+1)
+    already reports every brake engaged, as a node reports its brake when asked."""
+    (_, _), (wall, controller) = _lockstep_and_wall_clock(config, "brake-after")
+    brake = {engage: _frame(codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": engage, "BRAKE_CMD_Reason": 0}, 0)
+             for engage in (0, 1)}
+    try:
+        for k, after in ((0, brake[0]), (1, None), (2, brake[1]), (3, None)):
+            wall.handle(*_frame(codec, "SYNC", {"SYNC_Cycle": k}, k))
+            answer = _answer_bytes(controller, codec)
+            engaged = [codec[name].decode(data)[f"{name}_BrakeEngaged"]
+                       for name, data in answer.items() if name.startswith("WINCH_")]
+            assert engaged == [k != 1 and k != 2] * 16, f"SYNC({k})"  # held, released, released, engaged
+            steps = wall.prototype.steps
+            for frame in _setpoints(codec, k) + ([after] if after else []):
+                wall.handle(*frame)
+            # Run ahead once the setpoints are in and the rig released (cycle 0: by the release after them);
+            # braked, the nodes wait for the period's AHEAD_SHARE instead (a release may follow).
+            assert (wall.prototype.steps > steps) == (k < 3), f"cycle {k}"
+    finally:
+        wall.port.close()
+        controller.close()
+
+
+def test_a_skipped_sync_runs_its_periods_on_from_the_one_run_ahead(config, codec):
+    """A controller that overran skips SYNC(k+1): at SYNC(k+2) the wall-clock nodes
+    run the second period on from the one they ran ahead, so the winches and
+    platforms are where lock-step's two periods put them (the wrench's noise
+    aside: the answer sampled ahead drew its own)."""
+    (lock, lock_ctl), (wall, wall_ctl) = _lockstep_and_wall_clock(config, "skip")
+    release = _frame(codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": 0, "BRAKE_CMD_Reason": 0}, 0)
+    try:
+        for k in (0, 1, 2, 4, 5):
+            for nodes in (lock, wall):
+                nodes.handle(*_frame(codec, "SYNC", {"SYNC_Cycle": k}, k))
+            lock_answer, wall_answer = _answer_bytes(lock_ctl, codec), _answer_bytes(wall_ctl, codec)
+            for name in lock_answer:
+                if name.startswith(("WINCH_", "SIM_TRUTH")):
+                    assert wall_answer[name] == lock_answer[name], f"{name} at SYNC({k})"
+            for frame in _setpoints(codec, k) + ([release] if k == 0 else []):
+                for nodes in (lock, wall):
+                    nodes.handle(*frame)
+        assert wall.elapsed == lock.elapsed == 5
+    finally:
+        for nodes, controller in ((lock, lock_ctl), (wall, wall_ctl)):
+            nodes.port.close()
+            controller.close()
+
+
+def test_a_missing_setpoint_still_brakes_its_winch_with_answers_run_ahead(config, codec):
+    """On the wall clock, a winch whose setpoints stop (the others' still coming)
+    engages its brake after its setpoint timeout and says so in its answer, and
+    only that winch: its cycles' setpoints never all come, so their answers are
+    run ahead at the period's AHEAD_SHARE, and every SYNC is still answered."""
+    import time
+
+    channel = "fw-test-missing-one"
+    nodes = FirmwareNodes(config, CanPort(open_bus(BusOptions(channel=channel))), lockstep=False)
+    controller = CanPort(open_bus(BusOptions(channel=channel)))
+    nodes.start()
+    cycles = 4 * round(config.firmware.setpoint_timeout_s / config.control.period_s) + 10
+    brake_of, released = {}, False  # the rig powers up held: released first, then L3's own brake
+    try:
+        for k in range(cycles):
+            controller.send(*_frame(codec, "SYNC", {"SYNC_Cycle": k}, k))
+            answer = _answer_bytes(controller, codec)
+            brake_of = {name: codec[name].decode(data)[f"{name}_BrakeEngaged"]
+                        for name, data in answer.items() if name.startswith("WINCH_")}
+            for frame in _setpoints(codec, k, skip=("L3",) if k >= 2 else ()):
+                controller.send(*frame)
+            if k == 0:
+                controller.send(*_frame(codec, "BRAKE_CMD", {"BRAKE_CMD_Engage": 0, "BRAKE_CMD_Reason": 0}, 0))
+            time.sleep(config.control.period_s)
+            released |= not any(brake_of.values())
+            if released and brake_of["WINCH_L3_FB"] == 1:
+                break
+    finally:
+        nodes.stop()
+        controller.close()
+    assert nodes.error is None
+    assert released and brake_of["WINCH_L3_FB"] == 1, f"L3 not braked after {cycles} cycles without its setpoint"
+    assert [name for name, engaged in brake_of.items() if engaged] == ["WINCH_L3_FB"]
