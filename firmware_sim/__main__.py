@@ -10,6 +10,7 @@ closes its log, then exits 130 or 143.
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 import threading
@@ -76,6 +77,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"firmware_sim: error: {where}{exc}", file=sys.stderr)
         return 1
     cycles = None if args.duration is None else int(round(config.trial.duration_s / config.control.period_s))
+    # The set-up's objects (numba's, cantools', canopen's) out of the collector's sight: a full
+    # collection of them takes many real-time periods; what serving allocates is still collected.
+    gc.collect()
+    gc.freeze()
     try:
         if not signals:  # none while the nodes' kernels loaded
             print(f"firmware_sim: serving on {bus_name(options)}; Ctrl-C to stop", file=sys.stderr)
