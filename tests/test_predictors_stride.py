@@ -113,6 +113,39 @@ def test_the_learned_predictor_predicts_a_varied_gait_better_than_the_quartic_af
     assert np.percentile(stride_error, 90) < np.percentile(quartic_error, 90)
 
 
+def test_the_present_state_corrects_a_learned_contact_the_quartic_sees_nearer(config):
+    """Within the quartic's reach (the paper: best below 7 steps) the present state
+    corrects the strides: where the quartic sees a pair's contact nearer than the
+    strides do, its contact is taken; beyond that reach, or where the strides see it
+    nearer, the strides' own. A stride aligned a few steps off its phase (the
+    campaign's misses: 6 steps late) otherwise commits too late to unload the cable."""
+    config = _varied(config)
+    cables = Cables.of(config)
+    stage = IetaStage(config, cables, 3)
+    stride, quartic = (stage.predictors[METHODS.index(m)] for m in ("stride", "quartic"))
+    reach = stride.present_steps
+    assert reach == pytest.approx(0.07 * config.control.rate_hz)
+    gaits = [GaitTrajectory.of_platform(config, p) for p in range(2)]
+    pairs = np.arange(len(cables.pairs), dtype=np.int64)
+    corrected = kept = 0
+    for k in range(int((config.trial.duration_s - config.gait.ramp_s) * config.control.rate_hz)):
+        estimates = np.array([g.derivatives(k / config.control.rate_hz, 3) for g in gaits])
+        stage.observe(estimates)
+        approach = stage.approach(np.zeros(len(pairs)), estimates, None)
+        answer, present = stride.steps(approach, pairs), quartic.steps(approach, pairs)
+        stride.present_steps = 0.0  # the strides' own contacts, uncorrected
+        own = stride.steps(approach, pairs)
+        stride.present_steps = reach
+        if np.array_equal(own, present, equal_nan=True):
+            continue  # not learned yet: the quartic itself
+        near = present < np.minimum(reach, own)
+        np.testing.assert_array_equal(answer[near], present[near])
+        np.testing.assert_array_equal(answer[~near], own[~near])
+        corrected += int(near.sum())
+        kept += int((np.isfinite(own) & ~near).sum())
+    assert corrected > 0 and kept > corrected  # both happen; mostly the strides' own
+
+
 @pytest.mark.parametrize("variability", [0.0, VARIABILITY])
 def test_a_trial_with_the_learned_predictor_ends_ok(config, tmp_path, variability):
     chosen = replace(_varied(config, variability, seed=11),

@@ -20,7 +20,11 @@ shifted by the present offset from it (:func:`stride_futures`). Eqs (1)-(5) alon
 (:func:`~.model.model_steps`); the prediction is the contact along the
 strides' mean poses, less the spread (standard deviation) of the strides' own
 contacts, so that the gait's variability, the predictor's uncertainty, moves
-the commit earlier by as much. Fig. 3 judges a release at the strides' mean pose
+the commit earlier by as much. The present state corrects it: where the quartic
+(eq. 11 on the estimator's derivatives) sees the contact nearer and within
+``PRESENT_S`` (the paper's methods are best below 7 steps at 100 Hz), its
+contact is taken, since a stride aligned a few steps off its phase would
+commit too late. Fig. 3 judges a release at the strides' mean pose
 of the contact.
 
 Until a platform has a period, ``STRIDES`` periods behind it and one stride
@@ -57,6 +61,7 @@ ALIGN_REACH = 0.1  # a stride is aligned within this fraction of the period of j
 STRIDES = 3  # the strides the prediction is made of, the last ones
 MIN_STRIDES = 1  # of which at least these must match the present (none: the quartic)
 SHAPE_TOLERANCE = 0.005  # a stride matches when its aligned shape error is at most this RMS (m, rad)
+PRESENT_S = 0.07  # the quartic's reach: the paper's methods are best below 7 steps at 100 Hz
 SEARCH_RATE_HZ = 100.0  # the period search's samples: every control step at 100 Hz, fewer above
 LIFT_M = 0.01  # a lift-off: the platform rises this far above the stance's height (a step lifts it 5-10 cm)
 LAND_M = 0.005  # a landing: back below this (hysteresis: the estimator's noise makes no events)
@@ -199,6 +204,7 @@ class StridePredictor(Predictor):
         super().__init__(config, cables, estimate_order)
         self.fallback = CoplanarPredictor(config, cables, estimate_order, order=2)
         self.model_stride = config.model_stride
+        self.present_steps = PRESENT_S * self.fe
         self.samples = config.model_samples + 1
         fe = self.fe
         self.step = max(1, round(fe / SEARCH_RATE_HZ))
@@ -224,7 +230,8 @@ class StridePredictor(Predictor):
         stride_scores(scratch, 0, self.window, self.lo, self.step, scores)
         stride_period(scores, self.lo, self.step, MATCH_SCORE)
         lag, _ = align_lag(scratch, 0, float(self.hi), 1.0, self.align)
-        stride_futures(scratch, 0, np.array([lag]), self.model_stride, np.empty((1, self.samples, 6)))
+        # the layout the cycle passes (a platform's column of _futures): another would load in a cycle
+        stride_futures(scratch, 0, np.array([lag]), self.model_stride, np.zeros_like(self._futures)[:, 0])
 
     def observe(self, estimates: np.ndarray) -> None:
         """Store the cycle's estimated poses; every ``PERIOD_EVERY_S`` search
@@ -293,7 +300,8 @@ class StridePredictor(Predictor):
             if not self._ready[p]:
                 continue
             self._kept[p] = len(kept)
-            stride_futures(m.poses[p], m.newest, np.array(kept), self.model_stride, self._futures[:len(kept), p])
+            # the whole column, of which the kernel writes the kept rows: one layout, the one warmed up
+            stride_futures(m.poses[p], m.newest, np.array(kept), self.model_stride, self._futures[:, p])
             for j in range(len(kept), STRIDES):  # the pairs across platforms take the strides side by side
                 self._futures[j, p] = self._futures[j % len(kept), p]
 
@@ -319,7 +327,11 @@ class StridePredictor(Predictor):
             spread = np.zeros(len(chosen))
             several = found.sum(axis=0) >= 2
             spread[several] = np.nanstd(np.where(found, each, np.nan)[:, several], axis=0)
-            out[learned] = np.maximum(contact - spread, 0.0)
+            strides = np.maximum(contact - spread, 0.0)
+            # corrected by the present state: a contact the quartic sees nearer, within its reach, is taken
+            present = self.fallback.steps(approach, chosen)
+            closer = present < np.minimum(self.present_steps, strides)
+            out[learned] = np.where(closer, present, strides)
         return out
 
     def pose(self, estimate: np.ndarray, future: np.ndarray, steps: float) -> np.ndarray:
