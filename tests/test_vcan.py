@@ -92,7 +92,9 @@ class Rig:
         self.config = load_config(config_path)
         self.out, self.codec = out, FrameCodec(self.config.dbc_path)
         self.dump_path = out / "candump.log"
-        self.dump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=open(self.dump_path, "w"))
+        # An 8 MiB receive buffer (-r): on a busy host candump, starved of CPU, dropped 50 of 5094
+        # frames from the socket's default buffer, while both programs' own logs had every one.
+        self.dump = subprocess.Popen(["candump", "-L", "-r", str(8 << 20), CHANNEL], stdout=open(self.dump_path, "w"))
         self.firmware = subprocess.Popen([sys.executable, "-m", "firmware_sim", "-i", "socketcan", "-c", CHANNEL, "--lockstep",
                                           "--config", config_path, "--duration", str(duration_s)],
                                          stderr=subprocess.PIPE, text=True)
