@@ -31,7 +31,7 @@ from ..interference.manager import InterferenceManager, PlatformView
 from ..kinematics.dkp import DkpResult, solve_dkp
 from ..kinematics.geometry import cable_lengths, wrench_matrix_at
 from ..tomlfile import ConfigError
-from .data import CycleInputs, CycleUpdate, PlatformCycle
+from .data import POSE_AXES, CycleInputs, CycleUpdate, PlatformCycle
 
 if TYPE_CHECKING:
     from ..environment import VirtualEnvironment
@@ -217,9 +217,6 @@ class HapticLoop:
                 speed: float) -> tuple[np.ndarray, np.ndarray]:
         answer = self.environment.step(t, poses.copy(), velocities.copy(), speed)
         return answer.wrench, answer.in_contact
-
-
-POSE_AXES = ("x", "y", "z", "rx", "ry", "rz")
 
 
 def check_gait_in_box(config: Config, trajectories: list[GaitTrajectory] | None = None) -> None:

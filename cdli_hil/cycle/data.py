@@ -31,7 +31,8 @@ CONTACT_FIELDS = ("released", "support", "depth_m", "tension_n", "age_s")
 # never a control input): its sole centre's pose (frame axes, m and rotation
 # vector), 1 while it bears weight on its platform (0 in swing), and the walker's
 # pelvis position along x (m, frame axes: how far it drifted).
-FOOT_FIELDS = ("x", "y", "z", "rx", "ry", "rz", "stance", "walker_x")
+POSE_AXES = ("x", "y", "z", "rx", "ry", "rz")  # a pose's six, as the log and the messages name them
+FOOT_FIELDS = (*POSE_AXES, "stance", "walker_x")
 
 # Why a frame of the rig was rejected: stamped for an earlier cycle (within half
 # the alive counter's range: it came after its cycle's deadline), its CRC (or

@@ -39,14 +39,13 @@ import numpy as np
 import orjson
 
 from ..config import CABLES_PER_PLATFORM, PLATFORM_NAMES, SIDES
-from ..cycle.data import CONTACT_FIELDS, FOOT_FIELDS, REJECTIONS, CycleInputs, CycleUpdate
+from ..cycle.data import CONTACT_FIELDS, FOOT_FIELDS, POSE_AXES, REJECTIONS, CycleInputs, CycleUpdate
 from ..cycle.logwriter import LogWriter
 from ..interference.manager import METHODS
 from .runfolder import contact_summary, load_events, load_log
 from .scoring import TARGETS, haptic_summary
 
 CABLES = range(1, CABLES_PER_PLATFORM + 1)  # cable numbers, from 1
-AXES = ("x", "y", "z", "rx", "ry", "rz")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
 CONTACT = ("released", "support", "depth_mm", "tension_n", "age_s", "loaded")  # CONTACT_FIELDS as logged, and the flag
 _RELEASED, _DEPTH, _TENSION = (CONTACT_FIELDS.index(f) for f in ("released", "depth_m", "tension_n"))
@@ -91,7 +90,7 @@ def format_row(row: list[float | int]) -> bytes:
 def _columns() -> list[str]:
     cols = ["cycle", "t"]
     for s in SIDES:
-        cols += [f"true_{s}_{a}" for a in AXES] + [f"est_{s}_{a}" for a in AXES] + [f"des_{s}_{a}" for a in AXES]
+        cols += [f"true_{s}_{a}" for a in POSE_AXES] + [f"est_{s}_{a}" for a in POSE_AXES] + [f"des_{s}_{a}" for a in POSE_AXES]
         cols += [f"dkp_iter_{s}", f"dkp_res_{s}", f"otd_iter_{s}", f"wres_{s}"]
         cols += [f"wrench_{s}_{a}" for a in WRENCH]
         cols += [f"sp_{s}{i}" for i in CABLES] + [f"meas_{s}{i}" for i in CABLES]
@@ -288,8 +287,8 @@ def summarise(path: Path, rate_hz: float, safety_state: str, extra: dict | None 
     platforms = {}
     setpoints, measured = [], []
     for s, name in zip(SIDES, PLATFORM_NAMES):
-        true = np.column_stack([log[f"true_{s}_{a}"] for a in AXES[:3]])
-        des = np.column_stack([log[f"des_{s}_{a}"] for a in AXES[:3]])
+        true = np.column_stack([log[f"true_{s}_{a}"] for a in POSE_AXES[:3]])
+        des = np.column_stack([log[f"des_{s}_{a}"] for a in POSE_AXES[:3]])
         err_mm = 1000.0 * np.linalg.norm(true - des, axis=1)
         platforms[name] = {
             "tracking_error_mm": _stats(err_mm),
@@ -453,8 +452,8 @@ def plot_run(out: Path, log_path: Path) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(10, 4))
     for s, name in zip(SIDES, PLATFORM_NAMES):
-        true = np.column_stack([log[f"true_{s}_{a}"] for a in AXES[:3]])
-        des = np.column_stack([log[f"des_{s}_{a}"] for a in AXES[:3]])
+        true = np.column_stack([log[f"true_{s}_{a}"] for a in POSE_AXES[:3]])
+        des = np.column_stack([log[f"des_{s}_{a}"] for a in POSE_AXES[:3]])
         ax.plot(t, 1000 * np.linalg.norm(true - des, axis=1), lw=1, label=name)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("|p - p_d| [mm]")

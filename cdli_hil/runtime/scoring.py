@@ -34,7 +34,8 @@ import numpy as np
 from numpy.polynomial import polynomial
 from scipy.spatial.transform import Rotation
 
-AXES = ("x", "y", "z", "rx", "ry", "rz")
+from ..cycle.data import POSE_AXES
+
 FORCE = ("fx", "fy", "fz")
 WRENCH = (*FORCE, "mx", "my", "mz")
 # The felt change at a release (:func:`felt_change`), in seconds so that every rate scores alike.
@@ -170,14 +171,14 @@ def haptic_summary(log: dict[str, np.ndarray], events: list[dict[str, str]] | No
     columns are absent or NaN; ``events`` None: no events.csv, no releases to
     score; ``sole_height_m`` None: the platform's sole unknown, no offset."""
     force = _columns(log, [f"fts_{side}_{a}" for a in FORCE])
-    foot = _columns(log, [f"foot_{side}_{a}" for a in AXES[:3]])
+    foot = _columns(log, [f"foot_{side}_{a}" for a in POSE_AXES[:3]])
     stance, walker_x = log.get(f"foot_{side}_stance"), log.get(f"foot_{side}_walker_x")
     told = stance is not None and bool(np.isfinite(stance).any())  # the truth says when the foot is in the air
 
     interaction = swing_force(force, stance) if force is not None and told else {"swing_rms": None, "swing_max": None}
     offset = {"rms": None, "max": None}
     if foot is not None and sole_height_m is not None:
-        platform = np.column_stack([log[f"true_{side}_{a}"] for a in AXES])
+        platform = np.column_stack([log[f"true_{side}_{a}"] for a in POSE_AXES])
         distance_mm = 1000.0 * sole_offset(foot, platform, sole_height_m)
         distance_mm = distance_mm[np.isfinite(distance_mm)]
         if len(distance_mm):
