@@ -213,7 +213,7 @@ class HapticConfig:
     rotation_damping_n_m_s_rad: np.ndarray  # (3,)
     substep_s: float  # the admittance and the environment are stepped at most this far apart
     walking_filter_hz: float  # the belt's estimate of the walker: a low-pass of the platforms' mean x and its rate
-    lift_force_n: float  # a foot pulling its platform up by more than this is lifting it off what it touches
+    hold_load_n: float  # a contact carrying this much force holds the virtual body at the platform's own mass
     recentre_gain_per_s: float  # belt speed per metre the walker is ahead of the frame's centre
     belt_max_speed_m_s: float
     belt_max_accel_m_s2: float
@@ -536,7 +536,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                "virtual_mass_kg": _arr(3), "virtual_inertia_kg_m2": _arr(3),
                "translation_damping_n_s_m": _arr(3), "rotation_damping_n_m_s_rad": _arr(3),
                "substep_s": _pos("s"), "walking_filter_hz": _pos("Hz"),
-               "lift_force_n": _num(0.0, unit="N"),
+               "hold_load_n": _pos("N"),
                "recentre_gain_per_s": _num(0.0, unit="1/s"), "belt_max_speed_m_s": _pos("m/s"),
                "belt_max_accel_m_s2": _pos("m/s^2")},
     **{f"platform.{name}": _PLATFORM for name in PLATFORM_NAMES},

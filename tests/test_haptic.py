@@ -30,15 +30,15 @@ def haptic():
 def test_a_constant_force_drives_the_virtual_mass_damper_to_f_over_d_and_no_force_holds_it(haptic):
     h = haptic.haptic
     poses = np.array([p.home for p in haptic.platforms])
-    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
-    still = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
+    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.hold_load_n)
+    still = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.hold_load_n)
     wrench = np.zeros((2, 6))
     wrench[0] = [4.0, -2.0, 1.0, 0.02, -0.01, 0.03]
-    none, free = np.zeros((2, 6)), np.zeros(2, bool)
+    none, free = np.zeros((2, 6)), np.zeros(2)
     tau = np.max(h.mass / h.damping)  # the slowest axis's time constant M/D
     for k in range(round(10 * tau / 0.01)):
-        adm.advance(0.01 * k, wrench, lambda t, p, v: (none, free), (none, free))
-        still.advance(0.01 * k, none, lambda t, p, v: (none, free), (none, free))
+        adm.advance(0.01 * k, wrench, lambda t, p, v: none, none)
+        still.advance(0.01 * k, none, lambda t, p, v: none, none)
     # M x'' + D x' = F: the velocity tends to F / D (10 time constants: within e^-10)
     np.testing.assert_allclose(adm.velocities[0], wrench[0] / h.damping, rtol=1e-3)
     np.testing.assert_array_equal(adm.velocities[1], 0.0)
@@ -49,25 +49,39 @@ def test_a_constant_force_drives_the_virtual_mass_damper_to_f_over_d_and_no_forc
     np.testing.assert_allclose(rows[0, 2, :3], 0.0, atol=1e-3 * np.abs(wrench[0, :3] / h.mass[:3]).max())
 
 
-def test_a_foot_lifting_its_platform_off_the_floor_moves_the_light_body_at_once(haptic):
-    """On the floor at no load (in contact, no reaction: a foot at lift-off) the body is
-    held, with the platform's own mass, while the foot presses or rests on it; once it
-    pulls up by more than lift_force_n the light body follows at once: the foot's first
-    cycle of pull moves it by F T^2 / 2M, not by a fifteenth of that (which would leave the
-    strap stretching, then let go of)."""
+def test_the_body_lightens_as_the_foot_unloads_the_floor_and_moves_light_at_no_load(haptic):
+    """The floor carrying hold_load_n or more holds the body at the platform's own mass;
+    carrying nothing (a foot at lift-off, still within the engine's contact margin) it
+    is the swing's light one, so the foot's first cycle of pull moves it by F T^2 / 2M,
+    not by a fifteenth of that; in between the inverse masses blend in proportion to
+    the load, so the body's acceleration under a steady pull grows continuously as the
+    foot unloads the floor, with no step at the contact's end."""
     h = haptic.haptic
     poses = np.array([p.home for p in haptic.platforms])
-    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
-    touching = np.ones(2, bool)
-    action = np.zeros((2, 6))
-    action[:, 2] = [-300.0, 40.0]  # the left foot stands on its platform, the right one lifts
-    np.testing.assert_array_equal(adm.held(touching, action), [True, False])
-    np.testing.assert_array_equal(adm.held(touching, np.zeros((2, 6))), [True, True])
-    np.testing.assert_array_equal(adm.held(np.zeros(2, bool), action), [False, False])
+    own = 15 * h.mass
+    adm = Admittance(h.mass, h.damping, own, 0.01, h.substep_s, poses, h.hold_load_n)
+    reaction = np.zeros((2, 6))
+    reaction[:, 2] = [2 * h.hold_load_n, 0.0]  # the left foot stands on its floor, the right one carries nothing
+    np.testing.assert_array_equal(adm.held(reaction), [1.0, 0.0])
+    np.testing.assert_allclose(adm.masses(adm.held(reaction)), [own, h.mass])
+    half = np.zeros((2, 6))
+    half[0, :2] = 0.3 * h.hold_load_n, 0.4 * h.hold_load_n  # friction and normal force count alike: |f| = hold / 2
+    np.testing.assert_allclose(adm.masses(adm.held(half))[0], 2.0 / (1.0 / h.mass + 1.0 / own))
+    loads = np.linspace(1.5 * h.hold_load_n, 0.0, 31)
+    pull = 50.0
+    accelerations = []
+    for load in loads:
+        floor = np.zeros((2, 6))
+        floor[:, 2] = load
+        accelerations.append(pull / adm.masses(adm.held(floor))[0, 0])
+    steps = np.diff(accelerations)
+    assert np.all(steps >= 0) and accelerations[0] == pytest.approx(pull / own[0])
+    assert accelerations[-1] == pytest.approx(pull / h.mass[0])
+    assert steps.max() <= 2.0 * (pull / h.mass[0] - pull / own[0]) / 20  # spread over the load's fall, no jump
     lift = np.zeros((2, 6))
     lift[:, 2] = 40.0
-    floor = (np.zeros((2, 6)), touching)  # touching, pushing nothing (the sole at its undeflected height)
-    adm.advance(0.0, lift, lambda t, p, v: floor, floor)
+    none = np.zeros((2, 6))  # touching, pushing nothing (the sole at its undeflected height)
+    adm.advance(0.0, lift, lambda t, p, v: none, none)
     rise = adm.poses[:, 2] - poses[:, 2]
     np.testing.assert_allclose(rise, 40.0 * 0.01**2 / (2 * h.virtual_mass_kg[2]), rtol=0.1)
 
@@ -75,12 +89,11 @@ def test_a_foot_lifting_its_platform_off_the_floor_moves_the_light_body_at_once(
 def test_the_environment_is_stepped_at_every_substep_of_a_period(haptic):
     h = haptic.haptic
     poses = np.array([p.home for p in haptic.platforms])
-    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.lift_force_n)
+    adm = Admittance(h.mass, h.damping, 15 * h.mass, 0.01, h.substep_s, poses, h.hold_load_n)
     floor = FlatFloor(poses[0, 2] + 0.01)  # the soles 1 cm into the floor
 
     def answer(t, p, v):
-        a = floor.step(t, p, v, 0.0)
-        return a.wrench, a.in_contact
+        return floor.step(t, p, v, 0.0).wrench
 
     adm.advance(0.0, np.zeros((2, 6)), answer, answer(0.0, adm.poses, adm.velocities))
     np.testing.assert_allclose(floor.calls, np.arange(10) * 0.001)

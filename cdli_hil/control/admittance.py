@@ -13,13 +13,17 @@ damper, M a + D v. The law commands the platform's own mass times the virtual
 body's acceleration, m (h_a + h_r - D x') / M: a force feedback of gain m / M on
 a sensor read one cycle late, through the winches' lag, which the strap's and
 the foot's stiffness close into a loop; M is the lightest the loop keeps stable
-(``config/cdli.toml``). Held (in the environment's contact, and the foot not
-lifting it: the action's vertical force no more than ``lift_n`` upward) the virtual body
-takes the platform's own mass and inertia, the gain falls to one, and the
-floor holds it (moving with the belt) as stiff as the environment makes it:
-a light mass on a stiff floor would ring far above what the winches follow.
-The impedance law, which compensates the measured foot wrench, holds the real
-platform where the virtual one is.
+(``config/cdli.toml``). Held (the environment's contact carrying at least
+``hold_load_n``) the virtual body takes the platform's own mass and inertia,
+the gain falls to one, and the floor holds it (moving with the belt) as stiff
+as the environment makes it: a light mass on a stiff floor would ring far
+above what the winches follow. Between no load and that load the inverse
+masses blend in proportion, so that the body lightens as the foot unloads the
+floor at lift-off rather than at the contact's end: a contact within the
+engine's margin carries nothing, and a body held at 15 kg while the foot
+already pulls would lag it, then, let go, ask the cables for fifteen times the
+strap's force within a cycle. The impedance law, which compensates the
+measured foot wrench, holds the real platform where the virtual one is.
 
 The state is integrated between cycles in substeps at most ``substep_s`` apart,
 the environment answering at each, with the measured action held over the
@@ -41,8 +45,8 @@ import numpy as np
 from ..kinematics.geometry import angular_velocity_map, rotation_matrix, rotation_vector
 
 # The environment's answer at one substep: (time, the (2, 6) poses and velocities) -> the (2, 6) reaction
-# wrenches (frame axes, moment about the platform origin) and which platforms are in contact (2,).
-Reaction = Callable[[float, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+# wrenches (frame axes, moment about the platform origin).
+Reaction = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 
 class Admittance:
@@ -51,9 +55,9 @@ class Admittance:
     (omega, frame axes)."""
 
     def __init__(self, mass: np.ndarray, damping: np.ndarray, contact_mass: np.ndarray, period_s: float,
-                 substep_s: float, poses: np.ndarray, lift_n: float):
+                 substep_s: float, poses: np.ndarray, hold_load_n: float):
         self.mass = np.asarray(mass, float)  # (6,) per frame axis: kg, kg m^2
-        self.lift_n = lift_n  # an action pulling up by more than this lifts the body off its contact
+        self.hold_load_n = hold_load_n  # a contact carrying this much holds the body at contact_mass
         self.contact_mass = np.asarray(contact_mass, float)  # (6,) in contact: the platform's own
         self.damping = np.asarray(damping, float)  # (6,) N s/m, N m s/rad
         self.substeps = max(1, int(np.ceil(period_s / substep_s - 1e-9)))
@@ -66,20 +70,22 @@ class Admittance:
         self.poses[platform] = pose
         self.velocities[platform] = 0.0
 
-    def held(self, in_contact: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """(2,) bool: the body is held by what it touches, ``in_contact`` (2,) and
-        the ``action`` (2, 6) not lifting it (its vertical force at most ``lift_n``):
-        a foot taking off is in contact, at no load, until it has lifted the body."""
-        return np.asarray(in_contact, bool) & (np.asarray(action)[:, 2] <= self.lift_n)
+    def held(self, reaction: np.ndarray) -> np.ndarray:
+        """(2,) how far each body is held, 0 (free) to 1: the force of the
+        environment's ``reaction`` (2, 6) over ``hold_load_n``, at most 1."""
+        load = np.linalg.norm(np.asarray(reaction)[:, :3], axis=1)
+        return np.minimum(load / self.hold_load_n, 1.0)
 
     def masses(self, held: np.ndarray) -> np.ndarray:
-        """(2, 6) each platform's virtual mass and inertia: the contact's where ``held`` (2,)."""
-        return np.where(np.asarray(held, bool)[:, None], self.contact_mass, self.mass)
+        """(2, 6) each platform's virtual mass and inertia, ``held`` (2,) that far:
+        the inverse masses blend, 1 / M = (1 - held) / M_free + held / M_contact."""
+        share = np.asarray(held, float)[:, None]
+        return 1.0 / ((1.0 - share) / self.mass + share / self.contact_mass)
 
     def desired(self, wrench: np.ndarray, held: np.ndarray) -> np.ndarray:
         """(2, 4, 6): each platform's desired pose, velocity, acceleration and jerk
-        now, under the total ``wrench`` (2, 6) (action plus reaction), held,
-        ``held`` (2, :meth:`held`) or not: x'' = (h - D x') / M, the jerk the damper's,
+        now, under the total ``wrench`` (2, 6) (action plus reaction), held
+        ``held`` (2, :meth:`held`) that far: x'' = (h - D x') / M, the jerk the damper's,
         -D/M x''. Translations as they are; rotations in rotation-vector rates,
         J(r)^-1 omega and J(r)^-1 alpha."""
         mass = self.masses(held)
@@ -94,17 +100,16 @@ class Admittance:
                 rows[p, row, 3:] = np.linalg.solve(jac, value[3:])
         return rows
 
-    def advance(self, t: float, action: np.ndarray, reaction: Reaction,
-                first: tuple[np.ndarray, np.ndarray]) -> None:
+    def advance(self, t: float, action: np.ndarray, reaction: Reaction, first: np.ndarray) -> None:
         """Integrate one control period from ``t`` under the measured ``action``
         (2, 6) held and the environment's ``reaction``, called at each substep
-        but the first, whose answer ``first`` (wrench, contact) the caller has
+        but the first, whose answer ``first`` (the wrench) the caller has
         (at ``t``, the present state)."""
-        wrench, in_contact = first
+        wrench = first
         for j in range(self.substeps):
             if j:
-                wrench, in_contact = reaction(t + j * self.h, self.poses, self.velocities)
-            self._substep(action + wrench, self.masses(self.held(in_contact, action)))
+                wrench = reaction(t + j * self.h, self.poses, self.velocities)
+            self._substep(action + wrench, self.masses(self.held(wrench)))
 
     def _substep(self, wrench: np.ndarray, m: np.ndarray) -> None:
         h = self.h

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..kinematics.geometry import angular_velocity_map_into, rodrigues_into, rotation_vector_into
+from ..kinematics.geometry import angular_velocity_map_into, rodrigues_into, rotation_matrix, rotation_vector_into
 from .gait import GRAVITY
 
 
@@ -63,3 +63,15 @@ def impedance_into(estimate, desired, foot_platform, mass, inertia_body, w_p, z_
     moment[2] += omega[0] * spin[1] - omega[1] * spin[0]
     for a in range(3):
         out[3 + a] = moment[a] - foot[3 + a]
+
+
+def holding_wrench(foot_platform: np.ndarray, rotvec: np.ndarray, mass: float) -> np.ndarray:
+    """The law's wrench with its motion left out (desired acceleration, errors
+    and angular velocity all zero): ``[f, n]`` = ``[-m g - f_foot, -n_foot]``,
+    what the cables must balance to hold the platform where it is against its
+    weight and the measured foot wrench ``foot_platform`` (platform frame, turned
+    by ``rotvec``)."""
+    rot = rotation_matrix(rotvec)
+    wrench = -np.concatenate((rot @ foot_platform[:3], rot @ foot_platform[3:]))
+    wrench[2] += mass * GRAVITY
+    return wrench

@@ -25,6 +25,7 @@ from ..control.admittance import Admittance, frame_wrench
 from ..control.dynamics import ClosedLoopPredictor
 from ..control.estimation import ORDER, PoseEstimator
 from ..control.gait import GaitTrajectory
+from ..control.impedance import holding_wrench
 from ..control.otd import TensionDistributor, residual_weights
 from ..control.recentring import SelfPacedBelt
 from ..interference.manager import InterferenceManager, PlatformView
@@ -47,6 +48,9 @@ class _Sensed:
     future: np.ndarray  # (S+1, 6) the poses the model under the impedance law predicts, Config.model_stride steps apart
     desired: np.ndarray
     wrench: np.ndarray
+    # the wrench Fig. 3's step 1 judges a release at: the commanded one, which follows a prescribed
+    # gait; in haptic mode the one that holds the platform (the virtual body's motion yields to a release)
+    judged: np.ndarray
 
 
 class PlatformController:
@@ -97,15 +101,23 @@ class PlatformController:
         desired, wrench, future = self.predictor.command(self.trajectory, t, estimate,
                                                          np.ascontiguousarray(foot_wrench_sensor, dtype=float),
                                                          self.config.body.mass_kg, self.inertia)
-        return _Sensed(dkp, estimate, future, desired, wrench)
+        return _Sensed(dkp, estimate, future, desired, wrench, wrench)
 
     def follow(self, dkp: DkpResult, estimate: np.ndarray, desired: np.ndarray,
                foot_wrench_sensor: np.ndarray) -> _Sensed:
         """The haptic loop's cycle after :meth:`measure`: the impedance law on the
-        admittance's ``desired`` rows (4, 6)."""
-        wrench, future = self.predictor.track(desired, estimate, np.ascontiguousarray(foot_wrench_sensor, dtype=float),
-                                              self.config.body.mass_kg, self.inertia)
-        return _Sensed(dkp, estimate, future, desired, wrench)
+        admittance's ``desired`` rows (4, 6). Fig. 3's step 1 judges a release at
+        the wrench that holds the platform (:func:`holding_wrench`), not at the
+        commanded one: that carries the virtual body's acceleration, the walker's
+        pull times the platform's mass over the virtual one, which is the
+        admittance's to give up (the OTD's elastic slack: the walker feels a
+        heavier body over the release) where the rig's control is not: a swing's
+        first cycles ask for hundreds of newtons that no cable released can spare,
+        and with them judged a release is refused until its cables touch (UID)."""
+        foot = np.ascontiguousarray(foot_wrench_sensor, dtype=float)
+        wrench, future = self.predictor.track(desired, estimate, foot, self.config.body.mass_kg, self.inertia)
+        judged = holding_wrench(foot, estimate[0, 3:], self.config.body.mass_kg)
+        return _Sensed(dkp, estimate, future, desired, wrench, judged)
 
     def measure(self, t: float, lengths: np.ndarray, fresh: np.ndarray, tensions: np.ndarray,
                 released: np.ndarray) -> tuple[DkpResult, np.ndarray]:
@@ -137,7 +149,7 @@ class PlatformController:
         return dkp, self.estimator.step(dkp.pose if dkp.converged else None, periods)
 
     def view(self, sensed: _Sensed) -> PlatformView:
-        return PlatformView(self.last_pose, sensed.estimate, sensed.future, sensed.wrench,
+        return PlatformView(self.last_pose, sensed.estimate, sensed.future, sensed.judged,
                             self.last_wrench_matrix, self.last_setpoints, self.last_slack)
 
     def distribute(self, sensed: _Sensed, wrench_matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -185,7 +197,7 @@ class HapticLoop:
         self.environment = environment
         own = np.concatenate((np.full(3, config.body.mass_kg), np.diag(config.body.inertia_kg_m2)))
         self.admittance = Admittance(haptic.mass, haptic.damping, own, self.period_s, haptic.substep_s, homes,
-                                     haptic.lift_force_n)
+                                     haptic.hold_load_n)
         self.belt = SelfPacedBelt(haptic, float(np.mean(homes[:, 0])))
         self.started = False
 
@@ -200,23 +212,20 @@ class HapticLoop:
             if not all(pc.started for pc in platforms):
                 for p, pc in enumerate(platforms):
                     adm.restart(p, pc.last_pose)
-                return adm.desired(np.zeros_like(adm.poses), np.zeros(len(adm.poses), bool))
+                return adm.desired(np.zeros_like(adm.poses), np.zeros(len(adm.poses)))
             for p, pc in enumerate(platforms):
                 adm.restart(p, pc.last_pose)
             self.environment.reset(adm.poses.copy())
             self.started = True
         action = np.array([frame_wrench(w, e[0, 3:]) for w, e in zip(foot_wrench, estimates)])
         answer = self.environment.step(t, adm.poses.copy(), adm.velocities.copy(), self.belt.speed)
-        desired = adm.desired(action + answer.wrench, adm.held(answer.in_contact, action))
+        desired = adm.desired(action + answer.wrench, adm.held(answer.wrench))
         speed = self.belt.update(self.period_s, estimates[:, 0, 0])
-        adm.advance(t, action, lambda ts, poses, velocities: self._answer(ts, poses, velocities, speed),
-                    (answer.wrench, answer.in_contact))
+        adm.advance(t, action, lambda ts, poses, velocities: self._answer(ts, poses, velocities, speed), answer.wrench)
         return desired
 
-    def _answer(self, t: float, poses: np.ndarray, velocities: np.ndarray,
-                speed: float) -> tuple[np.ndarray, np.ndarray]:
-        answer = self.environment.step(t, poses.copy(), velocities.copy(), speed)
-        return answer.wrench, answer.in_contact
+    def _answer(self, t: float, poses: np.ndarray, velocities: np.ndarray, speed: float) -> np.ndarray:
+        return self.environment.step(t, poses.copy(), velocities.copy(), speed).wrench
 
 
 def check_gait_in_box(config: Config, trajectories: list[GaitTrajectory] | None = None) -> None:

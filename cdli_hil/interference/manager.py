@@ -106,7 +106,7 @@ class PlatformView:
     pose: np.ndarray  # (6,) DKP pose
     estimate: np.ndarray  # (4, 6) pose and derivatives
     future: np.ndarray  # (S+1, 6) the poses the rigid-body model predicts, Config.model_stride steps apart
-    wrench: np.ndarray  # (6,) commanded cable wrench
+    wrench: np.ndarray  # (6,) the cable wrench Fig. 3's step 1 judges a release at (the commanded one in prescribed mode)
     wrench_matrix: np.ndarray  # (6, 8) at the DKP pose
     previous: np.ndarray  # (8,) last setpoints
     slack: float  # the last OTD's equilibrium slack (N): a ramp pauses above ``ramp_pause_slack_n``
