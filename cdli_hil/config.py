@@ -192,9 +192,13 @@ class InterferenceConfig:
     ramp_pause_slack_n: float  # a committed ramp pauses (never rising) while the last equilibrium slack exceeds this
     release_margin_force_n: np.ndarray  # (3,) a release must leave this much force capacity each way per axis (Fig. 3, step 1)
     release_margin_moment_nm: float  # and this much moment capacity
+    # the predictors the log's ieta_<method> columns hold: "all" (section V's comparison) or "chosen"
+    # (ieta_method's alone, the others NaN: the rest cost a real-time cycle time and act on nothing)
+    log_predictors: str = "all"
 
 
 IETA_METHODS = ("distance", "quartic", "sextic", "model", "stride")
+LOG_PREDICTORS = ("all", "chosen")
 CONTROL_MODES = ("prescribed", "haptic")
 
 
@@ -508,7 +512,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                      "slack_tolerance_n": _num(0.0, unit="N"), "release_margin_force_n": _arr(3),
                      "release_margin_moment_nm": _num(0.0, unit="N m"), "commit_margin_s": _num(0.0, 1.0, unit="s"),
                      "release_ramp_rate_n_s": _pos("N/s"), "ramp_pause_slack_n": _pos("N"),
-                     "release_lapse_m": _pos("m")},
+                     "release_lapse_m": _pos("m"),
+                     "log_predictors": Key("choice", choices=LOG_PREDICTORS, default=InterferenceConfig.log_predictors,
+                                           optional=True)},
     "otd": {"solver": Key("choice", choices=OTD_SOLVERS, default=OtdConfig.solver, optional=True),
             "elastic_norm": Key("choice", choices=ELASTIC_NORMS, default=OtdConfig.elastic_norm, optional=True)},
     "safety": {"missing_frames_trip": _int(1), "brake_confirm_cycles": _int(1), "otd_failures_trip": _int(1),

@@ -11,7 +11,8 @@ reads them), never from the controller's own model. Per touch:
   the minimum) and the time it then spent loaded in contact;
 - the ramp's lead: from the release's commit to the touch, in steps, and whether
   its setpoint rose in between;
-- each IETA method's prediction against the continuous touch time: its error at
+- each IETA method's prediction (all of them logged, whatever ``[interference]
+  log_predictors`` says) against the continuous touch time: its error at
   the commit (NaN: no prediction there, listed as missed; at or beyond the
   horizon: out of it), and the largest error over the cycles from the commit on;
 - the largest one-step tension change around it, with IETA and without;
@@ -126,7 +127,8 @@ def run_ieta_experiment(config: Config, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     runs = {}
     for name, enabled in (("ieta_off", False), ("ieta_on", True)):
-        cfg = replace(config, interference=replace(config.interference, ieta_enabled=enabled))
+        # every predictor logged, whatever log_predictors says: the experiment compares them
+        cfg = replace(config, interference=replace(config.interference, ieta_enabled=enabled, log_predictors="all"))
         runs[name] = simulate(cfg, out / name, show_progress=False, overwrite=True)  # the experiment's own folders
     folders = {name: RunFolder(out / name) for name in runs}
     logs = {name: folder.log for name, folder in folders.items()}

@@ -1,7 +1,9 @@
 """IETA of one cycle (Fig. 1's IETA box; section IV): the configured predictor
-on every pair within eps_r (its steps drive the releases), every predictor on
-each platform's closest pair of its own cables (the log, for section V's
-comparison), and eq. (6) on the end of each interference in progress.
+on every pair within eps_r (its steps drive the releases), the logged
+predictors on each platform's closest pair of its own cables (the log, for
+section V's comparison: every one, or with ``[interference] log_predictors =
+"chosen"`` the configured one alone), and eq. (6) on the end of each
+interference in progress.
 
 The predictors, by the names ``[interference] ieta_method`` takes, in the log's
 order: :data:`PREDICTORS`.
@@ -46,7 +48,9 @@ def closest_rows(near, l_md, pair_platform, platforms):
 
 
 class IetaStage:
-    """The predictors of :data:`METHODS` on the rig's cables, the configured one ``chosen``."""
+    """The predictors of :data:`METHODS` on the rig's cables, the configured one
+    ``chosen``; ``logged`` those the cycle runs (and lets observe): all of them, or
+    ``chosen`` alone (``[interference] log_predictors``)."""
 
     def __init__(self, config: Config, cables: Cables, estimate_order: int):
         self.cables = cables
@@ -55,11 +59,13 @@ class IetaStage:
         self.predictors: tuple[Predictor, ...] = tuple(PREDICTORS[m](config, cables, estimate_order) for m in METHODS)
         self.chosen = self.predictors[METHODS.index(config.interference.ieta_method)]
         self.distance = self.predictors[METHODS.index("distance")]  # eq. (6) also predicts the ends
+        every = config.interference.log_predictors == "all"
+        self.logged = tuple((m, p) for m, p in enumerate(self.predictors) if every or p is self.chosen)
 
     def observe(self, estimates: np.ndarray) -> None:
-        """The cycle's platform ``estimates`` (P, n+1, 6) for the predictors
-        that learn from the past (:meth:`Predictor.observe`), every cycle."""
-        for predictor in self.predictors:
+        """The cycle's platform ``estimates`` (P, n+1, 6) for the logged
+        predictors that learn from the past (:meth:`Predictor.observe`), every cycle."""
+        for _, predictor in self.logged:
             predictor.observe(estimates)
 
     def approach(self, l_md: np.ndarray, estimates: np.ndarray, future: np.ndarray | None) -> Approach:
@@ -71,8 +77,9 @@ class IetaStage:
     def cycle(self, near: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, future: np.ndarray,
               ending: tuple[np.ndarray, np.ndarray] = _NO_CONTACTS):
         """The cycle's IETA: the chosen predictor's steps to the contact for
-        every pair of ``near``; per platform every predictor's for its closest
-        pair of its own cables, (P, len(METHODS)) NaN where none; and per
+        every pair of ``near``; per platform each logged predictor's for its
+        closest pair of its own cables, (P, len(METHODS)) NaN where none or not
+        logged; and per
         platform the steps until the first of its interferences ``ending``
         (pairs, and the sides of L_md before their contacts) ends (eq. 6)."""
         approach = self.approach(l_md, estimates, future)
@@ -84,7 +91,7 @@ class IetaStage:
         if found:
             rows = [closest[p] for p in found]
             logged = near[rows]
-            for m, predictor in enumerate(self.predictors):
+            for m, predictor in self.logged:
                 ieta[found, m] = steps[rows] if predictor is self.chosen else predictor.steps(approach, logged)
         ends = np.full(platforms, np.nan)
         pairs, sides = ending
