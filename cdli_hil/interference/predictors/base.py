@@ -2,8 +2,9 @@
 
 Each cycle the predictors see an :class:`Approach`: L_md of every pair now, the
 platforms' estimates (pose and derivatives), the cables' vector derivatives of
-eq. (9) from them (computed once for all), and the poses the rigid-body model
-predicts over the horizon. A :class:`Predictor` answers, for the pairs asked,
+eq. (9) from them (computed once for all, at the first predictor that asks: the
+model's alone needs none), and the poses the rigid-body model predicts over the
+horizon. A :class:`Predictor` answers, for the pairs asked,
 the control steps until their cables come within eps_e (the contact); and, for
 Fig. 3, a platform's pose predicted that many steps ahead.
 """
@@ -12,13 +13,14 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import cached_property
 from math import factorial
 
 import numpy as np
 from numba import njit
 
 from ...config import CABLES_PER_PLATFORM, Config
-from ...kinematics.geometry import attachment_derivatives_into
+from ...kinematics.geometry import TaylorFit, attachment_derivatives_into
 from ..distances import CablePairs
 
 
@@ -65,8 +67,16 @@ class Approach:
 
     l_md: np.ndarray  # (pairs,) L_md of every pair now (eq. 2)
     estimates: np.ndarray  # (P, n+1, 6) the platforms' poses and their derivatives
-    g: np.ndarray  # (P m, n+1, 3) the cables' vectors and their derivatives (eq. 9), from ``estimates``
     future: np.ndarray | None  # (P, S+1, 6) the model's predicted poses, Config.model_stride steps apart; None: not given
+    cables: Cables
+    pose_fit: TaylorFit  # the estimate's derivatives -> the attachment points' (eq. 9)
+
+    @cached_property
+    def g(self) -> np.ndarray:
+        """(P m, n+1, 3) the cables' vectors and their derivatives (eq. 9), from
+        ``estimates``: once a cycle, when a predictor first asks."""
+        return cable_derivatives(self.estimates, self.cables.attachments, self.cables.anchors,
+                                 self.pose_fit.extrapolate, self.pose_fit.fit)
 
 
 class Predictor(ABC):

@@ -12,13 +12,14 @@ order: :data:`PREDICTORS`.
 from __future__ import annotations
 
 from functools import partial
+from math import isfinite
 
 import numpy as np
 from numba import njit
 
 from ...config import IETA_METHODS, Config
 from ...kinematics.geometry import TaylorFit
-from .base import Approach, Cables, Predictor, cable_derivatives
+from .base import Approach, Cables, Predictor
 from .coplanar import CoplanarPredictor
 from .distance import DistancePredictor
 from .model import ModelPredictor
@@ -69,10 +70,9 @@ class IetaStage:
             predictor.observe(estimates)
 
     def approach(self, l_md: np.ndarray, estimates: np.ndarray, future: np.ndarray | None) -> Approach:
-        """What the predictors see: eq. (9) on the platforms' ``estimates`` (P, n+1, 6), once."""
-        g = cable_derivatives(estimates, self.cables.attachments, self.cables.anchors, self.pose_fit.extrapolate,
-                              self.pose_fit.fit)
-        return Approach(l_md, estimates, g, future)
+        """What the predictors see: the platforms' ``estimates`` (P, n+1, 6), and
+        eq. (9) on them once, if a predictor asks."""
+        return Approach(l_md, estimates, future, self.cables, self.pose_fit)
 
     def cycle(self, near: np.ndarray, l_md: np.ndarray, estimates: np.ndarray, future: np.ndarray,
               ending: tuple[np.ndarray, np.ndarray] = _NO_CONTACTS):
@@ -86,21 +86,21 @@ class IetaStage:
         platforms = len(estimates)
         steps = self.chosen.steps(approach, near) if len(near) else np.zeros(0)
         ieta = np.full((platforms, len(METHODS)), np.nan)
-        closest = closest_rows(near, l_md, self.cables.pair_platform, platforms).tolist()
-        found = [p for p in range(platforms) if closest[p] >= 0]
-        if found:
-            rows = [closest[p] for p in found]
+        closest = closest_rows(near, l_md, self.cables.pair_platform, platforms)
+        found = np.flatnonzero(closest >= 0)
+        if len(found):
+            rows = closest[found]
             logged = near[rows]
             for m, predictor in self.logged:
                 ieta[found, m] = steps[rows] if predictor is self.chosen else predictor.steps(approach, logged)
-        ends = np.full(platforms, np.nan)
+        ends = [np.nan] * platforms
         pairs, sides = ending
         if len(pairs):
-            for pair, value in zip(pairs.tolist(), self.distance.end_steps(approach, pairs, sides).tolist()):
-                p = self.cables.pair_platform[pair]
-                if np.isfinite(value) and not value >= ends[p]:  # NaN compares false: the first finite value is taken
+            for p, value in zip(self.cables.pair_platform[pairs].tolist(),
+                                self.distance.end_steps(approach, pairs, sides).tolist()):
+                if isfinite(value) and not value >= ends[p]:  # NaN compares false: the first finite value is taken
                     ends[p] = value
-        return steps, ieta, ends
+        return steps, ieta, np.array(ends)
 
     def all_methods(self, pairs: np.ndarray, estimates: np.ndarray, future: np.ndarray | None = None) -> np.ndarray:
         """Steps to the contact at eps_e of each of ``pairs`` by every predictor,
