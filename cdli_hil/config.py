@@ -257,6 +257,7 @@ class SafetyConfig:
     max_angular_speed_rad_s: float
     safe_box_low: np.ndarray  # (6,) pose offsets from home the platform must stay above
     safe_box_high: np.ndarray  # (6,)
+    gait_box_margin: np.ndarray  # (6,) a prescribed gait must stay this far inside the box: the platform's tracking error
     pose_prediction_limit_m: float  # DKP's centre this far from the dynamics' prediction is implausible
     released_length_limit_m: float  # a released cable's encoder this far from its fold at the DKP pose is implausible
     wrench_frozen_cycles: int  # this many bit-identical wrench readings in a row, the platform moving: frozen
@@ -515,7 +516,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                "overrun_cycles_trip": _int(1), "tension_deviation_n": _pos("N"), "tension_deviation_cycles": _int(1),
                "pretension_min_n": _num(0.0, unit="N"), "heartbeat_timeout_s": _pos("s"), "max_speed_m_s": _pos("m/s"),
                "max_angular_speed_rad_s": _pos("rad/s"),
-               "safe_box_low": _arr(6), "safe_box_high": _arr(6), "pose_prediction_limit_m": _pos("m"),
+               "safe_box_low": _arr(6), "safe_box_high": _arr(6),
+               "gait_box_margin": Key("array", shape=(6,), low=0.0, default=(0.01, 0.01, 0.01, 0.07, 0.07, 0.07),
+                                      optional=True),
+               "pose_prediction_limit_m": _pos("m"),
                "released_length_limit_m": _pos("m", 0.001), "wrench_frozen_cycles": _int(2)},  # one reading alone cannot repeat
     "firmware": {"physics_dt_s": _pos("s"), "setpoint_timeout_s": _pos("s"), "winch_natural_hz": _pos("Hz"),
                  "winch_damping_ratio": _pos(), "winch_latency_s": _num(0.0, unit="s"), "winch_max_tension_n": _pos("N"),
@@ -733,6 +737,9 @@ def _load(path: Path, raw: dict[str, Any]) -> Config:
     safety = SafetyConfig(**v["safety"])
     if not np.all(safety.safe_box_low < 0) or not np.all(safety.safe_box_high > 0):
         raise error("safety.safe_box_low", "the safe box must contain the home pose (low < 0 < high on every axis)")
+    if not np.all(safety.safe_box_low + safety.gait_box_margin < 0) or \
+            not np.all(safety.safe_box_high - safety.gait_box_margin > 0):
+        raise error("safety.gait_box_margin", "the safe box less the margin must contain the home pose on every axis")
     interference = InterferenceConfig(**v["interference"])
     if interference.eps_r_m < interference.eps_e_m:
         raise error("interference.eps_r_m", f"must be >= eps_e_m ({interference.eps_e_m} m): IETA acts before contact, "

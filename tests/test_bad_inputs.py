@@ -70,9 +70,24 @@ def test_a_prescribed_gait_beyond_the_safe_box(tmp_path):
     toml = re.sub(r"^cadence_steps_per_min = .*$", "cadence_steps_per_min = 95.4545", TOML, count=1, flags=re.M)
     toml = re.sub(r"^speed_m_s = .*$", "speed_m_s = 1.3371", toml, count=1, flags=re.M)
     proc, out = _simulate(tmp_path, toml, duration="3.0")
-    _assert_refused(proc, out, "cdli.toml", "[walker]", "leaves the safe box", "platform left", "x offset 0.50",
-                    "safe_box_high 0.5")
+    _assert_refused(proc, out, "cdli.toml", "[walker]", "leaves the safe box", "platform left", "x offset 0.49",
+                    "gait_box_margin 0.01 of safe_box_high 0.5")
     assert len(proc.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_a_prescribed_gait_within_the_tracking_error_of_the_box(tmp_path):
+    """The 100-walker campaign's draw 23 (67 kg, 100.7 steps/min, 1.319 m/s): its
+    gait reaches 0.496 m back, inside the box's 0.5 m, but the platform
+    overshoots the stance's turnaround by its tracking error (4 mm here, up to
+    6.5 mm over 88 walkers near the box's x edges), and the watchdog stopped it
+    at cycle 849 (`pose_out_of_box`, x offset -0.500) under every predictor.
+    Refused now by [safety] gait_box_margin, before anything moves."""
+    toml = re.sub(r"^cadence_steps_per_min = .*$", "cadence_steps_per_min = 100.6902", TOML, count=1, flags=re.M)
+    toml = re.sub(r"^speed_m_s = .*$", "speed_m_s = 1.319", toml, count=1, flags=re.M)
+    toml = re.sub(r"^walker_mass_kg = .*$", "walker_mass_kg = 67.2457", toml, count=1, flags=re.M)
+    toml = re.sub(r"^(\[walker\]\n)", "\\1seed = 954277\nvariability = 0.03\n", toml, count=1, flags=re.M)
+    proc, out = _simulate(tmp_path, toml, duration="10.0")
+    _assert_refused(proc, out, "[walker]", "leaves the safe box", "x offset", "gait_box_margin 0.01 of safe_box_")
 
 
 def test_a_prescribed_gait_within_the_safe_box_is_not_refused():
@@ -87,11 +102,12 @@ def test_a_prescribed_gait_within_the_safe_box_is_not_refused():
     low, high = config.safety.safe_box_low, config.safety.safe_box_high
     reach = max(np.abs(GaitTrajectory.of_platform(config, i).poses(np.arange(0.0, config.trial.duration_s, 0.001))
                        - p.home).max(axis=0)[0] for i, p in enumerate(config.platforms))
+    edge = reach + config.safety.gait_box_margin[0]  # the platform's tracking error beyond the gait's reach
     check_gait_in_box(dataclasses.replace(config, safety=dataclasses.replace(
-        config.safety, safe_box_low=np.r_[-reach - 0.01, low[1:]], safe_box_high=np.r_[reach + 0.01, high[1:]])))
-    with pytest.raises(ConfigError, match="x offset"):
+        config.safety, safe_box_low=np.r_[-edge - 0.001, low[1:]], safe_box_high=np.r_[edge + 0.001, high[1:]])))
+    with pytest.raises(ConfigError, match="x offset .* within \\[safety\\] gait_box_margin"):
         check_gait_in_box(dataclasses.replace(config, safety=dataclasses.replace(
-            config.safety, safe_box_low=np.r_[-reach + 0.01, low[1:]], safe_box_high=np.r_[reach - 0.01, high[1:]])))
+            config.safety, safe_box_low=np.r_[-edge + 0.001, low[1:]], safe_box_high=np.r_[edge - 0.001, high[1:]])))
 
 
 def test_dbc_without_a_needed_message(tmp_path):

@@ -169,3 +169,44 @@ def test_a_renewed_prediction_keeps_its_cable_only_while_its_release_keeps_the_w
         assert [e["kind"] for e in events] == []
     else:  # chosen anew at the renewed prediction, and released at the contact
         assert [(e["kind"], e["cable"]) for e in events] == [("recommit", "L2"), ("begin", "L2")]
+
+
+def test_heavy_walker_release_is_chosen_where_the_present_wrench_is_balanced():
+    """A 97 kg walker's R2-R6 contact, 15 steps ahead (the 100-walker campaign's
+    draw 9 with the oracle, cycle 93): at the pose predicted for the contact,
+    step 1 fails for both cables with the present wrench (870 N up), though
+    the contact comes at a pose where R2's release keeps the workspace under
+    the wrench of that instant (1247 N up). Fig. 3 at the predicted geometry
+    alone refused the release until 12 steps remained, and R2's 700 N ramped
+    down faster than the other cables' step limit could take it over:
+    equilibrium gave way, step 1 failed at the measured pose, the release
+    lapsed, and R2 touched at 200 N. Where neither cable keeps the workspace
+    at the predicted pose, the one that keeps it at the measured pose, with
+    the wrench that is balanced there, is released."""
+    from pathlib import Path
+
+    from cdli_hil.config import load_config
+    from cdli_hil.interference.selection import ReleaseSelection
+    from cdli_hil.kinematics.geometry import wrench_matrix_at
+
+    config = load_config(Path(__file__).resolve().parents[1] / "config" / "cdli.toml")
+    right = config.platforms[1]
+    selection = ReleaseSelection.of(config)
+    states = np.full(16, FREE)
+    r2, r6 = 9, 13
+    at = lambda pose: wrench_matrix_at(np.array(pose), right.anchors, right.attachments)  # noqa: E731
+    predicted = at([-0.2171, -0.1532, 0.4841, 0.0, 0.0093, 0.0])  # the oracle's pose at the contact
+    measured = at([-0.0185, -0.1593, 0.4860, 0.0062, -0.0224, -0.0008])
+    contact = at([-0.2236, -0.1529, 0.4817, -0.0248, 0.0328, -0.0057])  # where the contact came
+    present = np.array([14.0, 51.4, 870.3, -3.0, -13.4, 1.2])
+    at_contact = np.array([189.7, 34.0, 1247.4, -0.1, -74.9, 2.9])
+    tensions = np.zeros(16)
+    tensions[8:] = [245.4, 705.5, 20.0, 333.3, 458.6, 379.4, 41.5, 424.3]
+    assert not selection.keeps_workspace(r2, predicted, present, states)
+    assert not selection.keeps_workspace(r6, predicted, present, states)
+    assert selection.keeps_workspace(r2, contact, at_contact, states)  # the physics at the contact allows R2
+    assert selection.keeps_workspace(r2, measured, present, states)
+    assert not selection.keeps_workspace(r6, measured, present, states)
+    assert selection.select(r2, r6, [None, predicted], [None, present], states, tensions, [None, measured]) == r2
+    # Where the predicted pose keeps it too, Fig. 3 there decides, as before.
+    assert selection.select(r2, r6, [None, contact], [None, at_contact], states, tensions, [None, measured]) == r2

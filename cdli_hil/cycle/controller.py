@@ -221,22 +221,26 @@ class HapticLoop:
 
 def check_gait_in_box(config: Config, trajectories: list[GaitTrajectory] | None = None) -> None:
     """Refuse a prescribed gait (``trajectories``, the config's unless given)
-    that leaves ``[safety]``'s safe box, before the rig moves: the watchdog
-    would stop it there (``pose_out_of_box``) on the first stride that reaches
-    out so far. A stance carries the foot back by speed x stance fraction x
-    stride time, which a long step at a low cadence makes longer than the box."""
+    that comes nearer ``[safety]``'s safe box than ``gait_box_margin``, before
+    the rig moves: the platform follows the gait with a tracking error (it
+    overshoots at the turnaround of a long stance), so the watchdog would stop
+    it (``pose_out_of_box``) on the first stride that reaches out so far. A
+    stance carries the foot back by speed x stance fraction x stride time,
+    which a long step at a low cadence makes longer than the box."""
     safety = config.safety
     if trajectories is None:
         trajectories = [GaitTrajectory.of_platform(config, i) for i in range(len(config.platforms))]
+    low, high = safety.safe_box_low + safety.gait_box_margin, safety.safe_box_high - safety.gait_box_margin
     for platform, trajectory in zip(config.platforms, trajectories):
-        outside = trajectory.first_outside(safety.safe_box_low, safety.safe_box_high, config.control.period_s)
+        outside = trajectory.first_outside(low, high, config.control.period_s)
         if outside is not None:
             t, axis, offset = outside
             side, bound = (("high", safety.safe_box_high) if offset > 0 else ("low", safety.safe_box_low))
             raise ConfigError(config.path, "walker", f"the prescribed gait leaves the safe box: platform {platform.name} "
-                              f"at t = {t:.3f} s, {POSE_AXES[axis]} offset {offset:.3f} beyond [safety] "
-                              f"safe_box_{side} {bound[axis]:g} (the stance carries the foot "
-                              f"{config.gait.stance_excursion_m:.3f} m: speed x stance_fraction x stride)")
+                              f"at t = {t:.3f} s, {POSE_AXES[axis]} offset {offset:.3f} within [safety] "
+                              f"gait_box_margin {safety.gait_box_margin[axis]:g} of safe_box_{side} {bound[axis]:g} "
+                              f"(the stance carries the foot {config.gait.stance_excursion_m:.3f} m: "
+                              f"speed x stance_fraction x stride)")
 
 
 class Controller:

@@ -130,21 +130,27 @@ class ReleaseSelection:
         platform (W at the predicted pose, the commanded wrench), ``tensions``
         the last setpoints per stacked cable. ``measured``, per platform: W at
         the measured pose, where step 1 must hold too for a release whose ramp
-        begins now, before the contact."""
+        begins now, before the contact. Step 1 at the predicted pose pairs that
+        pose with the present wrench, not the one the platform will need at the
+        contact (the walker's load rises towards the contact on a heavy walker's
+        stance): where neither cable keeps the workspace there, Fig. 3 chooses
+        among those that keep it at the measured pose, the present wrench's own,
+        and the commitment stays judged there every cycle and at the contact."""
         for cable in (first, second):
             if states[cable] == RELEASED:
                 return cable
-        candidates = []
-        for cable in (first, second):
-            p = self.platform_of[cable]
-            keeps = self.keeps_workspace(cable, matrices[p], wrenches[p], states)
-            if keeps and measured is not None:
-                keeps = self.keeps_workspace(cable, measured[p], wrenches[p], states)
-            candidates.append(Candidate(
-                cable=cable,
-                keeps_workspace=keeps,
-                released_on_platform=int(np.sum(states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED)),
-                tension_n=float(tensions[cable]),
-            ))
+        keeps = [self.keeps_workspace(c, matrices[self.platform_of[c]], wrenches[self.platform_of[c]], states)
+                 for c in (first, second)]
+        if measured is not None:
+            now = [self.keeps_workspace(c, measured[self.platform_of[c]], wrenches[self.platform_of[c]], states)
+                   for c in (first, second)]
+            both = [k and n for k, n in zip(keeps, now)]
+            keeps = both if any(both) else now
+        candidates = [Candidate(
+            cable=cable,
+            keeps_workspace=keep,
+            released_on_platform=int(np.sum(states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED)),
+            tension_n=float(tensions[cable]),
+        ) for cable, keep, p in ((c, k, self.platform_of[c]) for c, k in zip((first, second), keeps))]
         selection = select_release(*candidates)
         return None if selection.case == Case.UID else selection.released
