@@ -281,7 +281,10 @@ def test_a_lockstep_trial_on_the_can_fd_dbc_is_the_classic_ones_bit_for_bit(tmp_
     """cdli_fd.dbc packs the same signals, at the same resolutions, into one
     frame per platform: the closed loop must not notice."""
     assert PACKED_CONFIG.dbc_path == FD  # the simulator reads config/cdli_fd.toml too, so it binds the FD DBC itself
-    classic = simulate(CONFIG.with_duration(1.0), tmp_path / "classic", show_progress=False).summary
+    # cdli_fd.toml logs ieta_method's predictor alone: the classic run does the same, so that the DBC is all that differs
+    alone = dataclasses.replace(CONFIG.interference, log_predictors=PACKED_CONFIG.interference.log_predictors)
+    classic = simulate(dataclasses.replace(CONFIG, interference=alone).with_duration(1.0), tmp_path / "classic",
+                       show_progress=False).summary
     packed = simulate(PACKED_CONFIG.with_duration(1.0), tmp_path / "fd", show_progress=False).summary
     assert packed["safety_state"] == "ok" and packed["frames_missing"] == packed["frames_rejected"] == 0
     assert packed["log_sha256"] == classic["log_sha256"]

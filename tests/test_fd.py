@@ -47,8 +47,12 @@ def _frames(path: Path) -> list[can.Message]:
 def test_the_fd_config_is_the_default_rig_on_a_can_fd_bus(config, fd_config):
     assert fd_config.bus == BusConfig(bitrate=1_000_000, fd=True, data_bitrate=5_000_000, load_limit=0.70)
     assert fd_config.dbc_path == DEFAULT_CONFIG.parent / "cdli_fd.dbc"
+    # The real-time set runs ieta_method's predictor alone, the others off the cycle's path.
+    assert fd_config.interference.log_predictors == "chosen"
     # Every other key is cdli.toml's, read through its include.
-    same = dataclasses.replace(fd_config, path=config.path, dbc_path=config.dbc_path, bus=config.bus)
+    interference = dataclasses.replace(fd_config.interference, log_predictors=config.interference.log_predictors)
+    same = dataclasses.replace(fd_config, path=config.path, dbc_path=config.dbc_path, bus=config.bus,
+                               interference=interference)
     np.testing.assert_equal(dataclasses.astuple(same), dataclasses.astuple(config))
 
 
