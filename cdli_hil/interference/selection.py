@@ -133,9 +133,10 @@ class ReleaseSelection:
         begins now, before the contact. Step 1 at the predicted pose pairs that
         pose with the present wrench, not the one the platform will need at the
         contact (the walker's load rises towards the contact on a heavy walker's
-        stance): where neither cable keeps the workspace there, Fig. 3 chooses
-        among those that keep it at the measured pose, the present wrench's own,
-        and the commitment stays judged there every cycle and at the contact."""
+        stance): where no cable keeps the workspace at both poses, Fig. 3
+        chooses among those that keep it at the measured pose, the present
+        wrench's own, and the commitment stays judged there every cycle and at
+        the contact."""
         for cable in (first, second):
             if states[cable] == RELEASED:
                 return cable
