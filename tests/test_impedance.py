@@ -55,3 +55,21 @@ def test_a_position_error_pulls_back_with_the_configured_stiffness(config):
     damper = -2 * gains.translation_damping_ratio * w_p * body.mass_kg * estimate[1, :3]
     np.testing.assert_allclose(wrench[:3], spring + damper + [0.0, 0.0, body.mass_kg * GRAVITY], rtol=1e-12)
     np.testing.assert_allclose(wrench[3:], 0.0, atol=1e-12)
+
+
+def test_the_holding_wrench_is_the_law_at_rest_on_its_desired_pose():
+    """Fig. 3's step 1 in haptic mode judges a release at the wrench that holds the
+    platform: the impedance law's with estimate and desired equal and every rate
+    zero, the weight and the measured foot wrench balanced, turned into frame axes."""
+    from cdli_hil.control.impedance import holding_wrench, impedance_into
+
+    pose = np.array([0.02, -0.15, 0.5, 0.05, -0.1, 0.2])
+    rows = np.zeros((4, 6))
+    rows[0] = pose
+    foot = np.array([30.0, -12.0, -700.0, 4.0, 9.0, -2.0])  # a stance foot in the platform frame
+    mass, inertia = 15.0, np.diag([0.06, 0.1, 0.12])
+    law = np.empty(6)
+    impedance_into(rows, rows, foot, mass, inertia, 50.0, 0.7, 50.0, 0.7, law)
+    np.testing.assert_allclose(holding_wrench(foot, pose[3:], mass), law, atol=1e-9)
+    rot = Rotation.from_rotvec(pose[3:]).as_matrix()
+    np.testing.assert_allclose(holding_wrench(foot, pose[3:], mass)[:3], -rot @ foot[:3] + [0, 0, mass * GRAVITY])

@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..kinematics.geometry import angular_velocity_map_into, rodrigues_into, rotation_matrix, rotation_vector_into
+from ..kinematics.geometry import angular_velocity_map_into, rodrigues_into, rotation_vector_into
+from .admittance import frame_wrench
 from .gait import GRAVITY
 
 
@@ -71,7 +72,6 @@ def holding_wrench(foot_platform: np.ndarray, rotvec: np.ndarray, mass: float) -
     what the cables must balance to hold the platform where it is against its
     weight and the measured foot wrench ``foot_platform`` (platform frame, turned
     by ``rotvec``)."""
-    rot = rotation_matrix(rotvec)
-    wrench = -np.concatenate((rot @ foot_platform[:3], rot @ foot_platform[3:]))
+    wrench = -frame_wrench(foot_platform, rotvec)
     wrench[2] += mass * GRAVITY
     return wrench

@@ -140,11 +140,11 @@ class ReleaseSelection:
         for cable in (first, second):
             if states[cable] == RELEASED:
                 return cable
-        keeps = [self.keeps_workspace(c, matrices[self.platform_of[c]], wrenches[self.platform_of[c]], states)
-                 for c in (first, second)]
+        pair = (first, second)
+        platforms = [self.platform_of[c] for c in pair]
+        keeps = [self.keeps_workspace(c, matrices[p], wrenches[p], states) for c, p in zip(pair, platforms)]
         if measured is not None:
-            now = [self.keeps_workspace(c, measured[self.platform_of[c]], wrenches[self.platform_of[c]], states)
-                   for c in (first, second)]
+            now = [self.keeps_workspace(c, measured[p], wrenches[p], states) for c, p in zip(pair, platforms)]
             both = [k and n for k, n in zip(keeps, now)]
             keeps = both if any(both) else now
         candidates = [Candidate(
@@ -152,6 +152,6 @@ class ReleaseSelection:
             keeps_workspace=keep,
             released_on_platform=int(np.sum(states[p * CABLES_PER_PLATFORM:(p + 1) * CABLES_PER_PLATFORM] == RELEASED)),
             tension_n=float(tensions[cable]),
-        ) for cable, keep, p in ((c, k, self.platform_of[c]) for c, k in zip((first, second), keeps))]
+        ) for cable, keep, p in zip(pair, keeps, platforms)]
         selection = select_release(*candidates)
         return None if selection.case == Case.UID else selection.released
